@@ -2,7 +2,8 @@
 
 - :class:`PinholeCamera`, :func:`camera_rays` — primary rays.
 - :class:`RenderSettings` — static, hashable: which terms are traced.
-- :func:`gather` — Σ_j w_j Rd(|x_i − x_j|), chunked, memory bounded.
+- :func:`gather` — Σ_j w_j Rd(|x_i − x_j|), chunked, memory bounded;
+  :func:`gather_dipole` — the classical-dipole case at full speed.
 - :func:`beam_spot_maps` — pencil-beam surface maps R(x, y) on a slab.
 - :class:`Scene`, :func:`render_image` — the cup image pass.
 """
@@ -11,6 +12,8 @@ from .camera import PinholeCamera as PinholeCamera
 from .camera import camera_rays as camera_rays
 from .camera import pinhole_ray as pinhole_ray
 from .gather import gather as gather
+from .gather import gather_compiler_options as gather_compiler_options
+from .gather import gather_dipole as gather_dipole
 from .gather import gather_numpy as gather_numpy
 from .image import Scene as Scene
 from .image import render_image as render_image

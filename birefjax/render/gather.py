@@ -25,11 +25,21 @@ profile must be finite for every r ≥ 0 (every profile in ``birefjax.scatter``
 is; the dipole is finite at r = 0).
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
 DEFAULT_CHUNK_QUERIES = 2048
 DEFAULT_CHUNK_SAMPLES = 1024
+
+# XLA:CPU option that turns the YNNPACK custom fusion off for one program
+# (``jax.jit(..., compiler_options=...)`` or ``.compile(compiler_options=...)``):
+# the dipole gather then runs as one vectorised XLA loop over whole sample
+# rows. Measured on this CPU kind (experiments/bench_gather.py,
+# papers/gao-xiao/rendering.md): 409 vs 200 Mpair/s in float32 for
+# q16 × whole rows. Per program, so the rest of a process keeps the default.
+_YNN_OFF = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 def _pad_rows(x, multiple, fill_last=True):
@@ -50,6 +60,7 @@ def gather(
     chunk_queries: int = DEFAULT_CHUNK_QUERIES,
     chunk_samples: int = DEFAULT_CHUNK_SAMPLES,
     sample_args: tuple = (),
+    squared_distance: bool = False,
 ):
     r"""$M_i = \sum_j w_j\, R_d(\lVert x_i - x_j\rVert)$, chunked, memory bounded.
 
@@ -66,6 +77,9 @@ def gather(
     - ``sample_args``: optional tuple of ``(M,)`` per-sample profile
       parameters (e.g. a per-sample relative index); then the profile is
       called as ``profile_fn(r, *args)`` with each arg shaped ``(1, block)``.
+    - ``squared_distance`` (static): hand the profile r² instead of r (saves
+      the square root per pair for profiles written in r², such as
+      :func:`birefjax.scatter.dipole_optical`).
 
     **Returns:** ``(N,)`` gathered exitance M_i (units of w × mm⁻²), in the
     dtype of the inputs.
@@ -91,8 +105,8 @@ def gather(
             dx = qx - sb[0][None, :]
             dy = qy - sb[1][None, :]
             dz = qz - sb[2][None, :]
-            r = jnp.sqrt(dx * dx + dy * dy + dz * dz)
-            rd = profile_fn(r, *(a[None, :] for a in ab))
+            r2 = dx * dx + dy * dy + dz * dz
+            rd = profile_fn(r2 if squared_distance else jnp.sqrt(r2), *(a[None, :] for a in ab))
             return acc + jnp.sum(rd * wb[None, :], axis=1), None
 
         acc0 = jnp.zeros((cq,), dtype=jnp.result_type(qb, w_blocks))
@@ -107,6 +121,73 @@ def gather(
     else:
         out = jax.lax.map(one_query_block, q_blocks)
     return out.reshape(-1)[:n]
+
+
+@functools.cache
+def gather_compiler_options() -> dict:
+    """XLA compiler options under which :func:`gather_dipole` is fastest on
+    the default backend: YNNPACK fusion off on CPU (``{}`` elsewhere, or if
+    this jaxlib does not know the option). Pass them to ``jax.jit(...,
+    compiler_options=...)`` or to an AOT ``.compile(compiler_options=...)``
+    of the program that contains the gather."""
+    if jax.default_backend() != "cpu":
+        return {}
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=_YNN_OFF).lower(jnp.zeros(())).compile()
+    except Exception:  # an unknown option name in another jaxlib
+        return {}
+    return dict(_YNN_OFF)
+
+
+def gather_dipole(
+    query_points,
+    sample_points,
+    weights,
+    sigma_a,
+    sigma_s_prime,
+    eta,
+    *,
+    exact_fdr: bool = False,
+    chunk_queries: int = 16,
+    chunk_samples: int = 65536,
+):
+    r"""Classical-dipole gather $M_i = \sum_j w_j R_d(\lVert x_i - x_j\rVert; \eta_j)$.
+
+    The same sum as :func:`gather` with ``birefjax.scatter.dipole_profile``
+    (Jensen et al. 2001), written for throughput: everything that depends on
+    the material or on a sample (α′σt′²/4π folded into the weights, μ, and
+    ẑ_v(η_j) per sample) is computed once, outside the pair loop, and the
+    pair kernel is :func:`birefjax.scatter.dipole_optical` of the squared
+    optical distance (r²σt′², no square root of r, no branch).
+
+    **Arguments:** as :func:`gather`, plus ``sigma_a``, ``sigma_s_prime``
+    (scalars, mm⁻¹; ``jax.vmap`` over channels) and ``eta``: the relative
+    index, a scalar or ``(M,)`` per sample (the birefringent boundary's
+    per-sample η). ``exact_fdr`` as in ``dipole_profile``.
+
+    Fastest on CPU with :func:`gather_compiler_options` applied to the
+    enclosing program and the defaults here (16 queries × whole sample rows
+    up to 65536; larger M is scanned in blocks, which the YNNPACK path
+    prefers). Differs from ``dipole_profile`` only beyond ρ = rσt′ = 1e9,
+    where that returns exactly 0 and this keeps the (≤ 1e-27) tail.
+    """
+    from ..scatter.dipole import _promote, dipole_optical, dipole_optical_constants
+
+    sigma_a, sigma_s_prime, eta = _promote(sigma_a, sigma_s_prime, eta)
+    scale, st, mu, zv = dipole_optical_constants(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
+    st2 = st * st
+    w = weights * scale
+    m = sample_points.shape[0]
+    if jnp.ndim(zv) == 0:
+        prof = lambda r2: dipole_optical(r2 * st2, mu, zv)
+        args = ()
+    else:
+        prof = lambda r2, zj: dipole_optical(r2 * st2, mu, zj)
+        args = (jnp.broadcast_to(zv, (m,)),)
+    return gather(
+        query_points, sample_points, w, prof, chunk_queries=chunk_queries, chunk_samples=chunk_samples,
+        sample_args=args, squared_distance=True,
+    )
 
 
 def gather_numpy(query_points, sample_points, weights, profile_fn, *, chunk_queries: int = 256):

@@ -33,7 +33,7 @@ import numpy as np
 
 from .._numerics import safe_normalize
 from .camera import PinholeCamera, camera_rays
-from .gather import gather
+from .gather import gather, gather_compiler_options
 from .settings import RenderSettings
 
 
@@ -238,27 +238,59 @@ def footprint_profile(profile_fn, footprint):
     return K
 
 
-def sample_transmittance(scene: Scene, settings: RenderSettings):
+def _channel_indices(med, ch):
+    """``(n_o, delta_n)`` per channel ``(ch,)`` when the medium's indices are
+    per band (dispersion), else ``None`` (scalar indices: one evaluation
+    serves every channel). Decided from shapes, i.e. statically."""
+    if jnp.ndim(med.n_o) == 0 and jnp.ndim(med.delta_n) == 0:
+        return None
+    return jnp.broadcast_to(med.n_o, ch), jnp.broadcast_to(med.delta_n, ch)
+
+
+def sample_transmittance(scene: Scene, settings: RenderSettings, n_o=None, delta_n=None):
     """Per-sample entry split ``(T_o, T_e)`` ``(M,)`` of the directional light
     at each sample's normal (``birefjax.optics.fresnel_split``; isotropic
-    1 − R at n_o with T_e = 0 when ``single_e`` is off)."""
+    1 − R at n_o with T_e = 0 when ``single_e`` is off). ``n_o``,
+    ``delta_n``: scalar indices overriding the medium's (one band of a
+    dispersive medium)."""
     from ..optics import fresnel_dielectric
 
     med = scene.medium
+    n_o = med.n_o if n_o is None else n_o
+    delta_n = med.delta_n if delta_n is None else delta_n
     omega = scene.light.to_light
 
     def one(n):
         front = jnp.dot(n, omega) > 0
         d_in = jnp.where(front, -omega, -n)  # back side: finite, unused (E = 0)
         if not settings.single_e:
-            T = 1 - fresnel_dielectric(jnp.abs(jnp.dot(d_in, n)), med.n_outside, med.n_o).R
+            T = 1 - fresnel_dielectric(jnp.abs(jnp.dot(d_in, n)), med.n_outside, n_o).R
             return T, jnp.zeros_like(T)
         from ..optics import fresnel_split
 
-        T_o, T_e, _ = fresnel_split(d_in, -n, med.optic_axis, med.n_outside, med.n_o, delta_n=med.delta_n, method=settings.fresnel)
+        T_o, T_e, _ = fresnel_split(d_in, -n, med.optic_axis, med.n_outside, n_o, delta_n=delta_n, method=settings.fresnel)
         return T_o, T_e
 
     return jax.vmap(one)(scene.samples.normals)
+
+
+def sample_boundary(scene: Scene, settings: RenderSettings, n_o=None, delta_n=None):
+    """``(T, eta)`` ``(M,)`` per sample: the entry transmittance T_o + T_e and
+    the relative index η_j of the diffusion boundary (depolarised model:
+    ½(η_o + η̄_e(n_j)); η_o without e-ray work). Scalar ``n_o``,
+    ``delta_n`` override the medium's (one band)."""
+    med = scene.medium
+    n_o = med.n_o if n_o is None else n_o
+    delta_n = med.delta_n if delta_n is None else delta_n
+    T_o, T_e = sample_transmittance(scene, settings, n_o, delta_n)
+    if settings.single_e:
+        from ..scatter.birefringent import mode_etas
+
+        e_o, e_e = jax.vmap(lambda n: mode_etas(n_o, delta_n, med.optic_axis, n, med.n_outside))(scene.samples.normals)
+        eta = 0.5 * (e_o + e_e)
+    else:
+        eta = jnp.broadcast_to(n_o / med.n_outside, T_o.shape)
+    return T_o + T_e, eta
 
 
 def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None):
@@ -277,32 +309,44 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     (``birefjax.scatter.birefringent.mode_etas``, evaluated once per sample,
     then passed to the gather as a per-sample profile argument). With
     ``settings.single_e`` False, η = n_o/n_outside for every sample and no
-    e-mode quantity is traced; at Δn = 0 the two coincide.
+    e-mode quantity is traced; at Δn = 0 the two coincide. A medium with
+    per-band indices (``n_o``, ``delta_n`` of shape ``(ch,)``, dispersion)
+    gets T_j and η_j per band.
+
+    The classical dipole (``settings.profile == "dipole"``, no footprint,
+    no ``profile_fn``) goes through :func:`birefjax.render.gather_dipole`
+    (constants per material and per sample hoisted out of the pair loop);
+    other profiles through the generic :func:`birefjax.render.gather`.
     """
-    if profile_fn is None:
-        profile_fn = resolve_profile(settings.profile)
+    from .gather import gather_dipole
+
     med = scene.medium
     s = scene.samples
-    if settings.footprint:
-        profile_fn = footprint_profile(profile_fn, jnp.sqrt(jnp.mean(s.areas) / (2 * jnp.pi)))
     ch = E_lit.shape[1:]
     sig_a = jnp.broadcast_to(jnp.asarray(med.sigma_a), ch)
     sig_sp = jnp.broadcast_to(jnp.asarray(med.sigma_s_prime), ch)
-    T_o, T_e = sample_transmittance(scene, settings)
-    eta_o = med.n_o / med.n_outside
-    if settings.single_e:
-        from ..scatter.birefringent import mode_etas
-
-        e_o, e_e = jax.vmap(lambda n: mode_etas(med.n_o, med.delta_n, med.optic_axis, n, med.n_outside))(s.normals)
-        eta = 0.5 * (e_o + e_e)
+    idx = _channel_indices(med, ch)
+    if idx is None:
+        T, eta = sample_boundary(scene, settings)  # (M,), shared by all channels
+        eta_axis = None
     else:
-        eta = jnp.broadcast_to(eta_o, T_o.shape)
-    w = (E_lit * ((T_o + T_e) * s.areas)[:, None]).T  # (ch, M)
-    f = lambda wc, a, sp: gather(
-        x, s.points, wc, lambda r, et: profile_fn(r, a, sp, et),
-        chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples, sample_args=(eta,),
-    )
-    M = jax.vmap(f)(w, sig_a, sig_sp).T  # (K, ch)
+        T, eta = jax.vmap(lambda a, b: sample_boundary(scene, settings, a, b))(*idx)  # (ch, M)
+        T = T.T  # (M, ch)
+        eta_axis = 0
+    T = T if T.ndim == 2 else T[:, None]
+    w = (E_lit * T * s.areas[:, None]).T  # (ch, M)
+    kw = dict(chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples)
+    if profile_fn is None and settings.profile == "dipole" and not settings.footprint:
+        f = lambda wc, a, sp, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
+    else:
+        if profile_fn is None:
+            profile_fn = resolve_profile(settings.profile)
+        if settings.footprint:
+            profile_fn = footprint_profile(profile_fn, jnp.sqrt(jnp.mean(s.areas) / (2 * jnp.pi)))
+        f = lambda wc, a, sp, et: gather(
+            x, s.points, wc, lambda r, e: profile_fn(r, a, sp, e), sample_args=(et,), **kw,
+        )
+    M = jax.vmap(f, in_axes=(0, 0, 0, eta_axis))(w, sig_a, sig_sp, eta).T  # (K, ch)
     return T_view * (M * scene.light.irradiance) / jnp.pi
 
 
@@ -422,7 +466,7 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     if settings.multiple:
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene, compiler_options=fc)
-        multiple = _timed(timings, f"{prefix}gather", multiple_scattering, scene, settings, x, sh.T_view, irradiance)
+        multiple = _timed(timings, f"{prefix}gather", multiple_scattering, scene, settings, x, sh.T_view, irradiance, compiler_options=gather_compiler_options())
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {
         "specular": img(sh.specular),

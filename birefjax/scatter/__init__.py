@@ -12,6 +12,8 @@ from .birefringent import mode_etas as mode_etas
 from .dipole import A_coefficient as A_coefficient
 from .dipole import albedo_from_total as albedo_from_total
 from .dipole import coefficients_from_total as coefficients_from_total
+from .dipole import dipole_optical as dipole_optical
+from .dipole import dipole_optical_constants as dipole_optical_constants
 from .dipole import dipole_profile as dipole_profile
 from .dipole import dipole_total as dipole_total
 from .dipole import fdr as fdr

@@ -38,6 +38,8 @@ __all__ = [
     "z_r",
     "z_v",
     "dipole_profile",
+    "dipole_optical",
+    "dipole_optical_constants",
     "dipole_total",
     "albedo_from_total",
     "coefficients_from_total",
@@ -165,10 +167,41 @@ def z_v(sigma_a, sigma_s_prime, eta, *, exact_fdr=False):
     return z_r(sigma_a, sigma_s_prime) * (1 + 4 * A / 3)
 
 
-def _dipole_term(d, mu):
-    # (1 + μ d) e^{−μ d} / d³ written as two products that stay finite.
-    e = jnp.exp(-mu * d)
-    return e / (d * d * d) + mu * e / (d * d)
+def dipole_optical(rho2, mu, zv):
+    r"""The dipole's two source terms in optical units, from the squared radius.
+
+    $\hat R(\rho) = (1+\mu d_r)\frac{e^{-\mu d_r}}{d_r^3}
+    + \hat z_v(1+\mu d_v)\frac{e^{-\mu d_v}}{d_v^3}$,
+    $d_r = \sqrt{\rho^2 + 1}$, $d_v = \sqrt{\rho^2 + \hat z_v^2}$ (Jensen et al. 2001
+    with lengths in units of $1/\sigma_t'$: $\hat z_r = 1$, $\hat z_v = 1 + 4A/3$,
+    $\mu = \sigma_{tr}/\sigma_t' = \sqrt{3(1-\alpha')}$), so that
+    $R_d(r) = \sigma_t'^2 \frac{\alpha'}{4\pi} \hat R(r\sigma_t')$.
+
+    The pair kernel of the multiple-scattering gather
+    (:func:`birefjax.render.gather_dipole`) and of :func:`dipole_profile`:
+    two square roots, two exponentials, two divisions and no branch, so XLA
+    fuses it into one vectorised loop. ``rho2 = (r σt′)²`` ≥ 0 is taken
+    directly (no square root of the distance). Finite for every ρ² ≥ 0
+    up to ρ ≈ 1e12 in float32 (d³ overflows beyond; :func:`dipole_profile`
+    returns 0 past ρ = 1e9).
+    """
+    dr = jnp.sqrt(rho2 + 1)
+    dv = jnp.sqrt(rho2 + zv * zv)
+    return (1 + mu * dr) * jnp.exp(-mu * dr) / (dr * dr * dr) + zv * (1 + mu * dv) * jnp.exp(-mu * dv) / (dv * dv * dv)
+
+
+def dipole_optical_constants(sigma_a, sigma_s_prime, eta, *, exact_fdr=False):
+    r"""``(scale, sigma_t_prime, mu, zv)`` with
+    $R_d(r) = \mathrm{scale}\cdot$ :func:`dipole_optical` $((r\sigma_t')^2, \mu, \hat z_v)$:
+    scale = σt′² α′/(4π) (mm⁻²), μ = √(3σa/σt′), ẑ_v = 1 + 4A(η)/3.
+    Broadcasts; everything a gather needs once per material (and per
+    sample for a per-sample η) instead of once per pair."""
+    sigma_a, sigma_s_prime, eta = _promote(sigma_a, sigma_s_prime, eta)
+    st = sigma_a + sigma_s_prime
+    mu = safe_sqrt(3 * (sigma_a / st))  # σtr/σt′, 1 − α′ formed without cancellation
+    zv = 1 + 4 * A_coefficient(eta, exact=exact_fdr) / 3
+    scale = st * st * (sigma_s_prime / st) * _INV_4PI
+    return scale, st, mu, zv
 
 
 @functools.partial(jax.jit, static_argnames=("exact_fdr",))
@@ -191,19 +224,12 @@ def dipole_profile(r, sigma_a, sigma_s_prime, eta, *, exact_fdr=False):
     Finite for r = 0, underflows to 0 as r → ∞ (exactly 0 for ρ > 1e9).
     """
     r, sigma_a, sigma_s_prime, eta = _promote(r, sigma_a, sigma_s_prime, eta)
-    st = sigma_a + sigma_s_prime
-    alpha = sigma_s_prime / st
-    om = sigma_a / st  # 1 − α′ without cancellation
-    mu = safe_sqrt(3 * om)  # σtr / σt′
-    A = A_coefficient(eta, exact=exact_fdr)
-    zv = 1 + 4 * A / 3
+    scale, st, mu, zv = dipole_optical_constants(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
     rho = r * st
     far = rho > RHO_MAX
     rho = jnp.where(far, jnp.zeros_like(rho), rho)
-    dr = jnp.sqrt(rho * rho + 1)
-    dv = jnp.sqrt(rho * rho + zv * zv)
-    R = alpha * _INV_4PI * (_dipole_term(dr, mu) + zv * _dipole_term(dv, mu))
-    return jnp.where(far, jnp.zeros_like(R), st * st * R)
+    R = scale * dipole_optical(rho * rho, mu, zv)
+    return jnp.where(far, jnp.zeros_like(R), R)
 
 
 def _total_x(alpha, x, A):

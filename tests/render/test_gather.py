@@ -87,3 +87,80 @@ def test_per_sample_profile_arguments():
     out = gather(jnp.asarray(q, jnp.float32), jnp.asarray(s, jnp.float32), jnp.asarray(w, jnp.float32),
                  lambda r, kk: kk * _profile(r), chunk_queries=5, chunk_samples=8, sample_args=(jnp.asarray(k, jnp.float32),))
     np.testing.assert_allclose(np.asarray(out), ref, rtol=1e-5)
+
+
+# ---------------------------------------------------------------- gather_dipole
+
+
+def _dipole_np(r, sigma_a, sigma_sp, eta):
+    """Jensen et al. 2001 classical dipole in mm, transcribed directly from
+    the paper (F_dr: Egan & Hilgeman polynomial as printed there), float64."""
+    st = sigma_a + sigma_sp
+    fdr = -1.440 / eta**2 + 0.710 / eta + 0.668 + 0.0636 * eta
+    A = (1 + fdr) / (1 - fdr)
+    zr = 1 / st
+    zv = zr * (1 + 4 * A / 3)
+    s_tr = np.sqrt(3 * sigma_a * st)
+    dr = np.sqrt(r * r + zr * zr)
+    dv = np.sqrt(r * r + zv * zv)
+    return (sigma_sp / st) / (4 * np.pi) * (
+        zr * (1 + s_tr * dr) * np.exp(-s_tr * dr) / dr**3 + zv * (1 + s_tr * dv) * np.exp(-s_tr * dv) / dv**3
+    )
+
+
+def _dipole_loop(q, s, w, sigma_a, sigma_sp, eta):
+    eta = np.broadcast_to(eta, (len(s),))
+    return np.array([(w * _dipole_np(np.sqrt(((qi - s) ** 2).sum(-1)), sigma_a, sigma_sp, eta)).sum() for qi in q])
+
+
+@pytest.mark.parametrize("cq,cs", [(16, 65536), (5, 8)])
+def test_gather_dipole_matches_paper_formula(dtype, cq, cs):
+    """gather_dipole (hoisted constants, squared optical distance) == a float64
+    double loop of Jensen 2001's printed dipole, with a per-sample η (the
+    birefringent boundary) and with one scalar η; whole rows and scanned blocks."""
+    from birefjax.render import gather_dipole
+
+    q, s, w = _data(23, 41, seed=5)
+    eta = np.linspace(1.3, 1.65, 41)
+    for et in (eta, 1.61):
+        ref = _dipole_loop(q, s, w, 0.014, 0.7, et)
+        out = gather_dipole(*(jnp.asarray(a, dtype) for a in (q, s, w, 0.014, 0.7, et)), chunk_queries=cq, chunk_samples=cs)
+        assert out.dtype == dtype
+        np.testing.assert_allclose(np.asarray(out), ref, rtol=2e-5 if dtype == jnp.float32 else 1e-12)
+
+
+def test_gather_dipole_fast_compile_options_same_result():
+    """Compiled with gather_compiler_options() (YNNPACK fusion off on CPU) and
+    under jit/vmap over RGB channels, the result equals per-channel eager calls
+    and the float64 paper-formula loop."""
+    from birefjax.render import gather_compiler_options, gather_dipole
+
+    q, s, w = _data(19, 33, seed=6)
+    sa = np.array([0.01, 0.02, 0.05])
+    sp = np.array([0.7, 1.0, 2.0])
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    f = lambda wc, a, b: gather_dipole(f32(q), f32(s), wc, a, b, jnp.float32(1.5))
+    W = f32(np.stack([w, 2 * w, w**2]))
+    batched = jax.jit(jax.vmap(f), compiler_options=gather_compiler_options())(W, f32(sa), f32(sp))
+    for c in range(3):
+        ref = _dipole_loop(q, s, np.asarray(W[c], np.float64), sa[c], sp[c], 1.5)
+        np.testing.assert_allclose(np.asarray(batched[c]), ref, rtol=2e-5)
+        np.testing.assert_allclose(np.asarray(f(W[c], f32(sa[c]), f32(sp[c]))), np.asarray(batched[c]), rtol=1e-5)
+
+
+def test_gather_dipole_grads_and_extremes(x64):
+    """Gradients in σa, σs′, η match finite differences (float64); values and
+    gradients stay finite for coincident points (r = 0), σa = 0, tiny and
+    huge σt′ (1e-4 … 1e4 mm⁻¹) and in float32."""
+    from birefjax.render import gather_dipole
+
+    q, s, w = _data(6, 9, seed=7)
+    s[0] = q[0]  # a coincident pair: r = 0
+    total = lambda th: jnp.sum(gather_dipole(jnp.asarray(q), jnp.asarray(s), jnp.asarray(w), th[0], th[1], th[2], chunk_queries=4, chunk_samples=4))
+    check_grad(total, np.array([0.02, 0.9, 1.4]), rtol=1e-6)
+    for dt in (jnp.float32, jnp.float64):
+        for sa, sp in ((0.0, 1.0), (1e-4, 1e-4), (1e3, 1e4), (1e-6, 1e4)):
+            th = jnp.asarray([sa, sp, 1.5], dt)
+            fq = lambda th, dt=dt: jnp.sum(gather_dipole(jnp.asarray(q, dt), jnp.asarray(s, dt), jnp.asarray(w, dt), th[0], th[1], th[2]))
+            v, g = jax.value_and_grad(fq)(th)
+            assert np.isfinite(float(v)) and np.all(np.isfinite(np.asarray(g))), (dt, sa, sp)
