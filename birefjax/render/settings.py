@@ -79,10 +79,18 @@ class RenderSettings:
         """True when any e-ray work is traced."""
         return self.single_e
 
-    def for_medium(self, delta_n: float) -> "RenderSettings":
+    def for_medium(self, delta_n) -> "RenderSettings":
         """Same settings, with the e-ray term dropped when Δn == 0 (a Python
-        float from the config: the decision is static)."""
-        return dataclasses.replace(self, single_e=self.single_e and float(delta_n) != 0.0)
+        float from the config: the decision is static). A tuple or concrete
+        array of per-band Δn (spectral, dispersive) drops it only when every
+        band has Δn == 0."""
+        if isinstance(delta_n, int | float):
+            bire = float(delta_n) != 0.0
+        else:
+            import numpy as np
+
+            bire = bool(np.any(np.asarray(delta_n) != 0))
+        return dataclasses.replace(self, single_e=self.single_e and bire)
 
     def replace(self, **kw) -> "RenderSettings":
         return dataclasses.replace(self, **kw)

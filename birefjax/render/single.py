@@ -28,18 +28,38 @@ class ViewSplit(NamedTuple):
     R: jnp.ndarray
 
 
+def _channel_indices(medium):
+    """``(n_o, delta_n)`` broadcast to one shape: ``()`` when both are
+    scalars (one index for every channel), else ``(ch,)`` (dispersive)."""
+    n_o = jnp.asarray(medium.n_o)
+    delta_n = jnp.asarray(medium.delta_n)
+    shape = jnp.broadcast_shapes(n_o.shape, delta_n.shape)
+    if shape == ():
+        return n_o, delta_n
+    return jnp.broadcast_to(n_o, shape).reshape(-1), jnp.broadcast_to(delta_n, shape).reshape(-1)
+
+
 def view_split(medium, d, n, *, birefringent: bool, fresnel: str = "exact") -> ViewSplit:
     """``fresnel_split`` of the camera ray ``d`` at outward normal ``n``
-    (``birefringent=False``: isotropic Fresnel at n_o, no e-ray traced)."""
-    from ..optics import fresnel_dielectric
+    (``birefringent=False``: isotropic Fresnel at n_o, no e-ray traced).
 
-    if not birefringent:
-        R = fresnel_dielectric(jnp.abs(jnp.dot(d, n)), medium.n_outside, medium.n_o).R
-        return ViewSplit(1 - R, jnp.zeros_like(R), R)
-    from ..optics import fresnel_split
+    Scalar ``n_o``/``delta_n`` give scalar fields; per-channel indices
+    (shape ``(ch,)``, a dispersive medium, :mod:`birefjax.render.spectral`)
+    give ``(ch,)`` fields, one split per channel (vmapped)."""
+    from ..optics import fresnel_dielectric, fresnel_split
 
-    T_o, T_e, R = fresnel_split(d, -n, medium.optic_axis, medium.n_outside, medium.n_o, delta_n=medium.delta_n, method=fresnel)
-    return ViewSplit(T_o, T_e, R)
+    n_o, delta_n = _channel_indices(medium)
+
+    def one(n_o, delta_n):
+        if not birefringent:
+            R = fresnel_dielectric(jnp.abs(jnp.dot(d, n)), medium.n_outside, n_o).R
+            return ViewSplit(1 - R, jnp.zeros_like(R), R)
+        T_o, T_e, R = fresnel_split(d, -n, medium.optic_axis, medium.n_outside, n_o, delta_n=delta_n, method=fresnel)
+        return ViewSplit(T_o, T_e, R)
+
+    if n_o.ndim == 0:
+        return one(n_o, delta_n)
+    return jax.vmap(one)(n_o, delta_n)
 
 
 def mesh_entry_distance(bvh):
@@ -78,7 +98,10 @@ def single_scatter_view(scene, settings, x, n, d):
     Evaluated by ``birefjax.scatter.single_scattering_birefringent``
     (Fresnel-weighted o/e legs, marching along the ray directions; see its
     docstring and ``papers/gao-xiao/rendering.md``) with ``return_modes`` and
-    summed over the light modes; vmapped over the medium's channels. With
+    summed over the light modes; vmapped over the medium's channels (with
+    per-channel ``n_o``/``delta_n`` of shape ``(ch,)`` — spectral bands with
+    dispersion — the indices are vmapped too, so the o/e view and light
+    refraction, walk-off and Fresnel split differ per channel). With
     ``settings.single_e`` off its static ``extraordinary=False`` path is used:
     no e-ray work is traced. ``"mesh"`` entry distances come from a ray cast
     through the scene's BVH (``birefjax.geometry.distance_to_surface``).
@@ -91,20 +114,26 @@ def single_scatter_view(scene, settings, x, n, d):
     if settings.entry_distance == "mesh":
         entry = mesh_entry_distance(scene.bvh)
 
-    ch = jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(light.irradiance))
+    n_o, delta_n = _channel_indices(med)
+    ch = jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(light.irradiance), n_o.shape)
     sig_a = jnp.broadcast_to(jnp.asarray(med.sigma_a), ch).reshape(-1)
     sig_s = jnp.broadcast_to(jnp.asarray(med.sigma_s), ch).reshape(-1)
     E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch).reshape(-1)
 
-    def one(a, s_, e):
+    def one(a, s_, e, n_o, delta_n):
         M = single_scattering_birefringent(
-            x, -d, n, light.to_light, a, s_, med.g, med.n_o, med.delta_n, med.optic_axis, med.n_outside,
+            x, -d, n, light.to_light, a, s_, med.g, n_o, delta_n, med.optic_axis, med.n_outside,
             irradiance=e, n_samples=settings.samples_per_ray, entry_distance=entry,
             extraordinary=settings.single_e, fresnel_method=settings.fresnel, return_modes=True,
         )
         return jnp.sum(M, axis=0)  # (camera mode o, e)
 
-    L = jax.vmap(one)(sig_a, sig_s, E)  # (ch, 2)
+    if n_o.ndim == 0:  # one index for all channels: closed over, as before
+        L = jax.vmap(lambda a, s_, e: one(a, s_, e, n_o, delta_n))(sig_a, sig_s, E)  # (ch, 2)
+    else:  # dispersive: the refraction, split and marching differ per channel
+        n_o = jnp.broadcast_to(n_o, ch).reshape(-1)
+        delta_n = jnp.broadcast_to(delta_n, ch).reshape(-1)
+        L = jax.vmap(one)(sig_a, sig_s, E, n_o, delta_n)  # (ch, 2)
     L_o = L[:, 0].reshape(ch) if settings.single_o else jnp.zeros(ch, x.dtype)
     L_e = L[:, 1].reshape(ch) if settings.single_e else jnp.zeros(ch, x.dtype)
     return L_o, L_e

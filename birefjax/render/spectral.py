@@ -1,0 +1,219 @@
+r"""Spectral bands for the image pass: band grids, dispersive media, light
+spectra and the bands → linear sRGB conversion.
+
+A spectral render is an ordinary render whose channels are wavelength bands:
+the :class:`~birefjax.medium.Medium` carries per-band ``n_o``, ``delta_n``
+(and σa, σs) of shape ``(bands,)``, the light's ``irradiance`` is its
+spectrum sampled at the band centres, and every per-pixel term (o/e
+refraction, walk-off, Fresnel split, single scattering) is evaluated per band
+(:mod:`birefjax.render.single` vmaps over the channel axis). The band images
+are then mapped to linear sRGB.
+
+Colour convention (built on :func:`birefjax.color.bands_to_linear_srgb_matrix`,
+CIE 1931 2°, D65, white → Y = 1): with band radiances $L_k$ rendered under a
+light of band irradiances $s_k E$,
+
+$\mathrm{rgb} = \sum_k L_k\,M_k / d_k$, $\quad d_k = D65(\lambda_k)/\overline{D65}$,
+
+where $M$ is the reflectance matrix of ``color.py`` (which already weights
+by D65) and $d$ is the D65 light spectrum of :func:`light_spectrum`
+(mean 1 over the bands). So a white Lambertian-like response under the D65
+light ($L_k = d_k$) gives the sRGB white, and an equal-energy light
+($s_k$ = const, scaled to Y = 1) looks slightly warm, as it should.
+
+Host-side helpers (numpy, colour-science) build grids and matrices once;
+:func:`dispersive_medium` is jnp (differentiable in the medium's values).
+"""
+
+import warnings
+
+import numpy as np
+
+from ..medium import Medium
+
+__all__ = [
+    "DISPERSION_MODES",
+    "LIGHT_SPECTRA",
+    "RGB_PRIMARY_WAVELENGTHS_NM",
+    "band_wavelengths",
+    "band_label",
+    "bands_to_srgb",
+    "bands_to_srgb_matrix",
+    "dispersive_medium",
+    "light_spectrum",
+    "rgb_to_bands_radiance",
+    "rgb_values_to_bands",
+]
+
+DISPERSION_MODES = ("none", "crystal", "shape")
+LIGHT_SPECTRA = ("d65", "equal_energy")
+# Nominal wavelengths of the R, G, B channels (nm) used to spread 3-valued
+# (RGB) coefficients over bands: the same values as the speed/accuracy
+# study's RGB model (experiments/speed_accuracy.py, rgb_wavelengths_nm).
+RGB_PRIMARY_WAVELENGTHS_NM = (612.0, 549.0, 465.0)
+
+
+def band_wavelengths(n_bands: int, range_nm=(400.0, 700.0)) -> np.ndarray:
+    """``(n_bands,)`` evenly spaced band centres in nm, both ends included
+    (the sampling :mod:`birefjax.color` integrates over). ``n_bands ≥ 6``:
+    colour-science aligns the CMFs with a Sprague interpolant that needs at
+    least six samples."""
+    lo, hi = (float(v) for v in range_nm)
+    if n_bands < 6:
+        raise ValueError(f"need at least 6 bands for the colour conversion, got {n_bands}")
+    if not hi > lo:
+        raise ValueError(f"range_nm must be increasing, got {range_nm}")
+    return np.linspace(lo, hi, int(n_bands))
+
+
+def band_label(wavelength_nm) -> str:
+    """EXR channel stem of one band: ``"spectral.450nm"`` (rounded to 0.1 nm,
+    trailing ``.0`` dropped: ``"spectral.442.9nm"``)."""
+    w = round(float(wavelength_nm), 1)
+    return f"spectral.{w:g}nm"
+
+
+def dispersive_medium(medium: Medium, wavelengths_nm, *, crystal: str | None = None, reference_nm: float = 589.3, mode: str = "shape") -> Medium:
+    r"""``medium`` evaluated at the band centres: a :class:`Medium` whose
+    ``n_o``, ``delta_n``, ``sigma_a``, ``sigma_s`` have shape ``(bands,)``.
+
+    Modes (``crystal`` names a preset of :mod:`birefjax.materials`):
+
+    - ``"crystal"``: the crystal's own Sellmeier indices at each band,
+      $n_o(\lambda_k), \Delta n(\lambda_k)$ =
+      ``birefjax.materials.birefringence(crystal, λ_k)`` (``medium.n_o``,
+      ``medium.delta_n`` are not used).
+    - ``"shape"``: the medium's indices hold at ``reference_nm`` and borrow
+      the crystal's dispersion shape,
+      $n_o(\lambda) = n_o + [n_{o,c}(\lambda) - n_{o,c}(\lambda_{ref})]$,
+      $\Delta n(\lambda) = \Delta n\,\Delta n_c(\lambda)/\Delta n_c(\lambda_{ref})$
+      (so the seed's n_o = 1.61, Δn = 0.03 are kept at λ_ref).
+    - ``"none"``: the same indices in every band (``crystal`` ignored).
+
+    σa, σs must be scalars, one value, or one per band (broadcast). The
+    wavelengths are checked against the crystal's fitted range (InputError).
+    Dtype follows ``medium``; differentiable in the medium's values.
+    """
+    import jax.numpy as jnp
+
+    from ..materials import birefringence
+
+    wl = np.asarray(wavelengths_nm, dtype=float).reshape(-1)
+    B = wl.size
+    if mode not in DISPERSION_MODES:
+        raise ValueError(f"dispersion mode must be one of {DISPERSION_MODES}, got {mode!r}")
+    if mode != "none" and not crystal:
+        raise ValueError(f"dispersion mode {mode!r} needs a crystal name")
+    dtype = medium.sigma_a.dtype
+
+    def per_band(v, name):
+        v = jnp.asarray(v)
+        if v.size not in (1, B):
+            raise ValueError(f"{name} has {v.size} values but there are {B} bands")
+        return jnp.broadcast_to(v.reshape(-1), (B,))
+
+    if mode == "none":
+        n_o = per_band(medium.n_o, "n_o")
+        delta_n = per_band(medium.delta_n, "delta_n")
+    else:
+        n_c, dn_c = (np.asarray(v, dtype=float) for v in birefringence(crystal, wl))
+        if mode == "crystal":
+            n_o = jnp.asarray(n_c, dtype)
+            delta_n = jnp.asarray(dn_c, dtype)
+        else:
+            n_ref, dn_ref = (float(v) for v in birefringence(crystal, float(reference_nm)))
+            if dn_ref == 0:
+                raise ValueError(f"{crystal} has Δn = 0 at {reference_nm} nm: no dispersion shape for Δn")
+            n_o = jnp.reshape(medium.n_o, ()) + jnp.asarray(n_c - n_ref, dtype)
+            delta_n = jnp.reshape(medium.delta_n, ()) * jnp.asarray(dn_c / dn_ref, dtype)
+    return Medium(
+        sigma_a=per_band(medium.sigma_a, "sigma_a"),
+        sigma_s=per_band(medium.sigma_s, "sigma_s"),
+        g=medium.g,
+        n_o=n_o,
+        delta_n=delta_n,
+        optic_axis=medium.optic_axis,
+        n_outside=medium.n_outside,
+    )
+
+
+def _d65_relative(wl):
+    import colour
+
+    d65 = colour.SDS_ILLUMINANTS["D65"]
+    v = np.asarray(d65[np.asarray(wl, dtype=float)], dtype=float)
+    return v / v.mean()
+
+
+def bands_to_srgb_matrix(wavelengths_nm) -> np.ndarray:
+    """``(bands, 3)``: linear sRGB = band radiance @ this, for band radiances
+    rendered under the light spectra of :func:`light_spectrum` (the rows of
+    ``color.bands_to_linear_srgb_matrix`` divided by the relative D65 value
+    of each band; see the module docstring)."""
+    from ..color import bands_to_linear_srgb_matrix
+
+    wl = np.asarray(wavelengths_nm, dtype=float)
+    return bands_to_linear_srgb_matrix(wl) / _d65_relative(wl)[:, None]
+
+
+def light_spectrum(wavelengths_nm, kind: str = "d65") -> np.ndarray:
+    """``(bands,)`` light irradiance per band, normalised so that a perfect
+    white under it has luminance Y = 1 through :func:`bands_to_srgb_matrix`.
+
+    ``"d65"``: CIE D65 (colour-science) at the band centres (mean 1; white →
+    sRGB (1, 1, 1) up to the band quadrature). ``"equal_energy"``: a constant
+    spectrum (CIE illuminant E), scaled to Y = 1."""
+    from ..color import bands_to_xyz_matrix
+
+    wl = np.asarray(wavelengths_nm, dtype=float)
+    d = _d65_relative(wl)
+    if kind == "d65":
+        return d
+    if kind == "equal_energy":
+        y = bands_to_xyz_matrix(wl)[:, 1] / d  # luminance of unit radiance per band
+        return np.full(wl.shape, 1.0 / y.sum())
+    raise ValueError(f"light spectrum must be one of {LIGHT_SPECTRA}, got {kind!r}")
+
+
+def bands_to_srgb(images, wavelengths_nm) -> np.ndarray:
+    """``(..., bands)`` band radiances → ``(..., 3)`` linear sRGB (numpy,
+    float32 out; host side, for EXR channels and PNG previews)."""
+    M = bands_to_srgb_matrix(wavelengths_nm)
+    a = np.asarray(images, dtype=np.float64)
+    return (a @ M).astype(np.float32)
+
+
+def rgb_values_to_bands(values, wavelengths_nm, primaries_nm=RGB_PRIMARY_WAVELENGTHS_NM) -> np.ndarray:
+    """Spread per-channel coefficients given as 1 value (grey) or 3 (R, G, B)
+    over bands: 3 values are taken as samples at ``primaries_nm`` (R, G, B)
+    and interpolated linearly in λ, held constant beyond the outer primaries
+    (``np.interp``). For σa, σs given in RGB; a modelling choice, not a
+    spectral recovery."""
+    v = np.asarray(values, dtype=float).reshape(-1)
+    wl = np.asarray(wavelengths_nm, dtype=float)
+    if v.size == 1:
+        return np.full(wl.shape, v[0])
+    if v.size == wl.size:
+        return v
+    if v.size == 3:
+        p = np.asarray(primaries_nm, dtype=float)
+        order = np.argsort(p)
+        return np.interp(wl, p[order], v[order])
+    raise ValueError(f"give 1, 3 (RGB) or {wl.size} (one per band) values, got {v.size}")
+
+
+def rgb_to_bands_radiance(rgb, wavelengths_nm) -> np.ndarray:
+    """An environment radiance given in linear sRGB → band radiances that map
+    back to about the same sRGB through :func:`bands_to_srgb_matrix`: the
+    Mallett & Yuksel (2019) reflectance basis (``color.rgb_to_bands_matrix``)
+    lit by the D65 spectrum of :func:`light_spectrum`."""
+    from ..color import rgb_to_bands_matrix
+
+    wl = np.asarray(wavelengths_nm, dtype=float)
+    refl = np.asarray(rgb, dtype=float).reshape(-1)
+    if refl.size == 1:
+        refl = np.repeat(refl, 3)
+    with warnings.catch_warnings():  # colour: the basis is resampled to the band grid
+        warnings.simplefilter("ignore")
+        basis = rgb_to_bands_matrix(wl)
+    return (refl @ basis) * _d65_relative(wl)
