@@ -1,51 +1,85 @@
 """Benchmark: the multiple-scattering gather Σ_j w_j Rd(|x_i − x_j|) in pairs/s.
 
-Run:  python experiments/bench_gather.py [--n 4096] [--out runs/bench_gather.json]
+Run: ``birefjax run configs/bench_gather.toml`` (``--smoke`` for CI).
 
-For each XLA:CPU fusion path (YNNPACK fusion on = JAX default, and off via
-``XLA_FLAGS=--xla_cpu_experimental_ynn_fusion_type=``; the flag must be set
-before JAX starts, so each path runs in its own subprocess) it times
-``birefjax.render.gather`` for several (chunk_queries, chunk_samples) pairs in
-float32 and float64, the naive broadcasting JAX version, and a NumPy
-implementation of the same formula (row blocks, same run, same machine).
-Compile time is reported separately from the best-of-3 run time.
+The profile is the classical dipole of Jensen et al. 2001. Rows, float32 and
+float64, all on the same points in the same run (ratios are what count on
+a shared machine):
 
-The profile is the textbook classical dipole R(r) of Jensen et al. 2001 with
-its constants (α'/4π, z_r, z_v, σ_tr) precomputed — the same expression in
-jnp and NumPy, so the comparison is kernel against kernel. 
-``birefjax.scatter.dipole_profile`` (the renderer's profile) is timed too:
-its ``where`` guards take it off the YNNPACK path, so it wants few query rows
-and whole sample rows without a scan (the renderer: 16 × up to 65536).
+- ``numpy``: the textbook formula with NumPy, in row blocks;
+- ``C/OpenMP``: ``experiments/_gather_baseline.c``, the same formula as a
+  hand-written loop, ``gcc -O3 -march=native -ffast-math -fopenmp`` on all
+  cores (the issue's baseline), and again with ``-mprefer-vector-width=256``;
+- ``gather_dipole``: ``birefjax.render.gather_dipole``, exactly as the cup
+  renderer calls it (per-sample η, 16 queries × whole sample rows, compiled
+  with ``gather_compiler_options()``, i.e. XLA:CPU's YNNPACK fusion off
+  for that program), and the same call under the default options;
+- ``gather+textbook``: ``birefjax.render.gather`` with a user-written
+  jnp profile of r (constants precomputed) at several chunkings;
+- ``gather+dipole_profile``: the generic gather with the library's
+  ``birefjax.scatter.dipole_profile`` (per-pair constants and guards);
+- ``naive``: broadcasting ``(N,1,3) − (1,M,3)``, norm, profile, sum.
+
+Compile time is reported apart from the best-of-``repeat`` run time; every
+row carries its max relative error against NumPy float64.
 """
 
-import argparse
-import json
+import dataclasses
+import math
 import os
+import shutil
 import subprocess
-import sys
+import tempfile
 import time
+from pathlib import Path
 
-YNN_OFF = "--xla_cpu_experimental_ynn_fusion_type="
-CHUNKS = [(4096, 256), (2048, 1024), (256, 4096), (64, 4096), (16, 4096)]
+from birefjax.config import ExperimentConfig, param, section
 
 
-def _dipole_constants():
-    # Seed Table II material (σs = 0.7, σt = 0.714 mm⁻¹, g = 0, η = 1.61).
-    import math
+@dataclasses.dataclass(frozen=True)
+class BenchSection:
+    """Problem size and repetitions."""
 
-    sigma_a, sigma_sp, eta = 0.014, 0.7, 1.61
+    n_queries: int = param(2048, doc="shading points N", ge=1)
+    n_samples: int = param(32768, doc="surface samples M (the cup's set is 31488)", ge=1)
+    repeat: int = param(3, doc="timed runs per row (best kept)", ge=1)
+    dtypes: tuple[str, ...] = param(("float32", "float64"), doc="dtypes to time", nonempty=True)
+    chunks: tuple[tuple[int, int], ...] = param(
+        ((16, 65536), (2048, 1024)),
+        doc="(chunk_queries, chunk_samples) pairs for the generic gather rows", nonempty=True,
+    )
+    c_baseline: bool = param(True, doc="build and time the C/OpenMP loop (needs gcc)")
+
+    def validate(self):
+        bad = [d for d in self.dtypes if d not in ("float32", "float64")]
+        if bad:
+            return "dtypes", f"unknown dtype {bad[0]!r} (use 'float32' or 'float64')"
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class Config(ExperimentConfig):
+    bench: BenchSection = section(BenchSection)
+
+
+SMOKE = {"bench.n_queries": 256, "bench.n_samples": 2048, "bench.repeat": 1, "bench.chunks": [[16, 65536], [256, 1024]]}
+
+# Seed Table II material (σs = 0.7, σt = 0.714 mm⁻¹, g = 0, η = 1.61).
+SIGMA_A, SIGMA_SP, ETA = 0.014, 0.7, 1.61
+TARGET_F32 = 3e8  # pairs/s: issue 7's C/OpenMP figure for this machine kind
+
+
+def textbook_constants(sigma_a=SIGMA_A, sigma_sp=SIGMA_SP, eta=ETA):
+    """(α′/4π, z_r, z_v, σ_tr) of Jensen 2001 (F_dr: Egan–Hilgeman fit)."""
     sigma_tp = sigma_a + sigma_sp
     fdr = -1.440 / eta**2 + 0.710 / eta + 0.668 + 0.0636 * eta
     A = (1 + fdr) / (1 - fdr)
     zr = 1 / sigma_tp
-    zv = zr * (1 + 4 * A / 3)
-    sigma_tr = math.sqrt(3 * sigma_a * sigma_tp)
-    c = (sigma_sp / sigma_tp) / (4 * math.pi)
-    return c, zr, zv, sigma_tr
+    return (sigma_sp / sigma_tp) / (4 * math.pi), zr, zr * (1 + 4 * A / 3), math.sqrt(3 * sigma_a * sigma_tp)
 
 
-def dipole_xp(xp, r, c, zr, zv, sigma_tr):
-    """Classical dipole R(r) (Jensen 2001), constants precomputed; ``xp`` = jnp or np."""
+def textbook_dipole(xp, r, c, zr, zv, sigma_tr):
+    """Jensen 2001 R(r) with precomputed constants; ``xp`` = jnp or np."""
     dr = xp.sqrt(r * r + zr * zr)
     dv = xp.sqrt(r * r + zv * zv)
     return c * (
@@ -54,123 +88,185 @@ def dipole_xp(xp, r, c, zr, zv, sigma_tr):
     )
 
 
-def _time(fn, *args, repeat=3):
+def _numpy_gather(q, s, w, consts, block=256):
+    import numpy as np
+
+    dt = q.dtype.type
+    k = tuple(dt(v) for v in consts)
+    out = np.empty(q.shape[0], q.dtype)
+    for a in range(0, q.shape[0], block):
+        b = q[a : a + block]
+        r = np.sqrt((b[:, 0:1] - s[:, 0]) ** 2 + (b[:, 1:2] - s[:, 1]) ** 2 + (b[:, 2:3] - s[:, 2]) ** 2)
+        out[a : a + block] = (textbook_dipole(np, r, *k) * w).sum(1)
+    return out
+
+
+def _c_rows(ctx, q, s, w, consts, repeat):
+    """Build the C loop in two flavours and time it on the same arrays."""
+    import numpy as np
+
+    cc = shutil.which("gcc")
+    if cc is None:
+        ctx.log("bench_gather: gcc not found, C baseline skipped")
+        return []
+    src = Path(__file__).with_name("_gather_baseline.c")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, a in (("q", q), ("s", s), ("w", w)):
+            np.ascontiguousarray(a).tofile(os.path.join(tmp, f"{name}.bin"))
+        real = ["-DREAL_DOUBLE"] if q.dtype == np.float64 else []
+        for label, extra in (("C/OpenMP -O3 -march=native -ffast-math", []),
+                             ("C/OpenMP same, -mprefer-vector-width=256", ["-mprefer-vector-width=256"])):
+            exe = os.path.join(tmp, "gb")
+            subprocess.run([cc, "-O3", "-march=native", "-ffast-math", "-fopenmp", *extra, *real, "-o", exe, str(src), "-lm"],
+                           check=True, capture_output=True)
+            res = subprocess.run([exe, tmp, str(len(q)), str(len(s)), str(repeat), *(repr(float(v)) for v in consts)],
+                                 check=True, capture_output=True, text=True).stdout.split()
+            run_s, threads = float(res[0]), int(res[1])
+            out = np.fromfile(os.path.join(tmp, "out.bin"), dtype=q.dtype)
+            rows.append(dict(impl=label, compile_s=None, run_s=run_s, threads=threads, out=out))
+    return rows
+
+
+def run(cfg, ctx):
     import jax
 
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    out = jax.block_until_ready(compiled(*args))
-    best = float("inf")
-    for _ in range(repeat):
-        t1 = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t1)
-    return out, compile_s, best
-
-
-def worker(n: int) -> dict:
-    """Runs in a subprocess (the fusion path is fixed by XLA_FLAGS at start)."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_enable_x64", True)  # float64 rows; float32 arrays stay float32
     import jax.numpy as jnp
     import numpy as np
 
-    from birefjax.render.gather import gather
+    from birefjax.render import gather, gather_compiler_options, gather_dipole
+    from birefjax.scatter import dipole_profile
 
-    c, zr, zv, sigma_tr = _dipole_constants()
-    rng = np.random.default_rng(0)
-    # Points on a 40 mm patch (a few diffusion lengths), weights in [0, 1).
-    qn = rng.random((n, 3)) * np.array([40.0, 40.0, 1.0])
-    sn = rng.random((n, 3)) * np.array([40.0, 40.0, 1.0])
-    wn = rng.random(n)
+    b = cfg.bench
+    n, m = b.n_queries, b.n_samples
+    pairs = n * m
+    rng = np.random.default_rng(cfg.seed)
+    # Points in a 80 × 80 × 60 mm box (the cup's extent), weights in [0, 1),
+    # per-sample η around the seed's 1.61 (the birefringent boundary's spread).
+    qn = rng.random((n, 3)) * np.array([80.0, 80.0, 60.0])
+    sn = rng.random((m, 3)) * np.array([80.0, 80.0, 60.0])
+    wn = rng.random(m)
+    eta_n = ETA + 0.03 * rng.random(m)
+    consts = textbook_constants()
+    fast = gather_compiler_options()
+    load0 = os.getloadavg()
+
+    t0 = time.perf_counter()
+    ref64 = _numpy_gather(qn, sn, wn, consts)
+    ref_s = time.perf_counter() - t0
+    # gather_dipole with per-sample η has its own float64 NumPy reference.
+    ref64_eta = None
+
+    def jax_row(label, fn, args, opts):
+        t0 = time.perf_counter()
+        compiled = jax.jit(fn).lower(*args).compile(compiler_options=opts or None)
+        compile_s = time.perf_counter() - t0
+        out = jax.block_until_ready(compiled(*args))
+        best = math.inf
+        for _ in range(b.repeat):
+            t1 = time.perf_counter()
+            out = jax.block_until_ready(compiled(*args))
+            best = min(best, time.perf_counter() - t1)
+        return dict(impl=label, compile_s=compile_s, run_s=best, out=np.asarray(out))
+
     rows = []
-    ref64 = None
-    for dt in ("float32", "float64"):
-        q, s, w = (jnp.asarray(a, dtype=dt) for a in (qn, sn, wn))
-        def prof(r):
-            return dipole_xp(jnp, r, c, zr, zv, sigma_tr)
-
-        # NumPy baseline, same formula, same dtype.
+    steps = [dt for dt in b.dtypes]
+    for dt in ctx.progress(steps, desc="dtypes"):
         npd = np.dtype(dt)
         qa, sa, wa = qn.astype(npd), sn.astype(npd), wn.astype(npd)
         t0 = time.perf_counter()
-        out_np = np.empty(n, npd)
+        out_np = _numpy_gather(qa, sa, wa, consts)
+        rows.append(dict(dtype=dt, impl="numpy", compile_s=None, run_s=time.perf_counter() - t0, out=out_np, ref="textbook"))
+        if b.c_baseline:
+            for r in _c_rows(ctx, qa, sa, wa, consts, b.repeat):
+                rows.append(dict(r, dtype=dt, ref="textbook"))
+        q, s, w, et = (jnp.asarray(a, dtype=dt) for a in (qn, sn, wn, eta_n))
+        sig_a, sig_sp = jnp.asarray(SIGMA_A, dt), jnp.asarray(SIGMA_SP, dt)
+        lib = lambda q, s, w, et, a=sig_a, b=sig_sp: gather_dipole(q, s, w, a, b, et)
+        for label, opts in (("gather_dipole (renderer: YNNPACK off)", fast), ("gather_dipole, default XLA options", {})):
+            rows.append(dict(jax_row(label, lib, (q, s, w, et), opts), dtype=dt, ref="eta"))
+        k = tuple(jnp.asarray(v, dt) for v in consts)
+        prof = lambda r, k=k: textbook_dipole(jnp, r, *k)
+        for opts_label, opts in (("YNN off", fast), ("default", {})):
+            for cq, cs in b.chunks:
+                fn = lambda q, s, w, cq=cq, cs=cs, prof=prof: gather(q, s, w, prof, chunk_queries=cq, chunk_samples=cs)
+                rows.append(dict(jax_row(f"gather+textbook q{cq} s{cs} ({opts_label})", fn, (q, s, w), opts), dtype=dt, ref="textbook"))
+            libp = lambda q, s, w, et, a=sig_a, b=sig_sp: gather(q, s, w, lambda dist, e: dipole_profile(dist, a, b, e), chunk_queries=16, chunk_samples=65536, sample_args=(et,))
+            rows.append(dict(jax_row(f"gather+scatter.dipole_profile q16 s65536 ({opts_label})", libp, (q, s, w, et), opts), dtype=dt, ref="eta"))
+            if n * m <= 2**27:  # the naive version materialises N × M values
+                naive = lambda q, s, w, prof=prof: (prof(jnp.linalg.norm(q[:, None, :] - s[None, :, :], axis=-1)) * w).sum(-1)
+                rows.append(dict(jax_row(f"naive broadcast ({opts_label})", naive, (q, s, w), opts), dtype=dt, ref="textbook"))
+        if ref64_eta is None and dt == "float64":
+            ref64_eta = next(r["out"] for r in rows if r["dtype"] == "float64" and r["impl"].startswith("gather+scatter.dipole_profile") and "YNN off" in r["impl"]).astype(np.float64)
+    if ref64_eta is None:  # float32 only: per-sample-η reference in NumPy float64
+        from birefjax.scatter.dipole import A_coefficient
+
+        zv = np.asarray(A_coefficient(jnp.asarray(eta_n)))
+        st = SIGMA_A + SIGMA_SP
+        zvm = (1 + 4 * zv / 3) / st
+        ref64_eta = np.empty(n)
         for a in range(0, n, 256):
-            b = qa[a : a + 256]
-            r = np.sqrt((b[:, 0:1] - sa[:, 0]) ** 2 + (b[:, 1:2] - sa[:, 1]) ** 2 + (b[:, 2:3] - sa[:, 2]) ** 2)
-            out_np[a : a + 256] = (dipole_xp(np, r, npd.type(c), npd.type(zr), npd.type(zv), npd.type(sigma_tr)) * wa).sum(1)
-        np_s = time.perf_counter() - t0
-        rows.append(dict(impl="numpy", dtype=dt, compile_s=0.0, run_s=np_s, pairs_per_s=n * n / np_s))
-        if dt == "float64":
-            ref64 = out_np.astype(np.float64)
-        for cq, cs in CHUNKS:
-            fn = lambda q, s, w, cq=cq, cs=cs, prof=prof: gather(q, s, w, prof, chunk_queries=cq, chunk_samples=cs)
-            out, cs_, rs_ = _time(fn, q, s, w)
-            rows.append(dict(impl=f"gather q{cq} s{cs}", dtype=dt, compile_s=cs_, run_s=rs_, pairs_per_s=n * n / rs_, out=np.asarray(out, np.float64)))
-        naive = lambda q, s, w, prof=prof: (prof(jnp.linalg.norm(q[:, None, :] - s[None, :, :], axis=-1)) * w).sum(-1)
-        out, cs_, rs_ = _time(naive, q, s, w)
-        rows.append(dict(impl="jax naive broadcast", dtype=dt, compile_s=cs_, run_s=rs_, pairs_per_s=n * n / rs_, out=np.asarray(out, np.float64)))
-        try:
-            from birefjax.scatter import dipole_profile
+            blk = qn[a : a + 256]
+            r2 = ((blk[:, None, :] - sn[None]) ** 2).sum(-1)
+            dr, dv = np.sqrt(r2 + 1 / st**2), np.sqrt(r2 + zvm**2)
+            strr = math.sqrt(3 * SIGMA_A * st)
+            R = consts[0] * ((1 + strr * dr) * np.exp(-strr * dr) / (st * dr**3) + zvm * (1 + strr * dv) * np.exp(-strr * dv) / dv**3)
+            ref64_eta[a : a + 256] = (R * wn).sum(1)
 
-            sa_, ssp, eta = (jnp.asarray(v, dtype=dt) for v in (0.014, 0.7, 1.61))
-            lib = lambda r, sa_=sa_, ssp=ssp, eta=eta: dipole_profile(r, sa_, ssp, eta)
-            libs = []
-            for cq, cs in ((2048, 1024), (16, 1024), (16, 4096)):
-                libs.append((f"gather+scatter.dipole_profile q{cq} s{cs}", lambda q, s, w, lib=lib, cq=cq, cs=cs: gather(q, s, w, lib, chunk_queries=cq, chunk_samples=cs)))
-            for name, f in libs:
-                out, cs_, rs_ = _time(f, q, s, w)
-                rows.append(dict(impl=name, dtype=dt, compile_s=cs_, run_s=rs_, pairs_per_s=n * n / rs_, out=np.asarray(out, np.float64)))
-        except ImportError:
-            pass
-    for row in rows:
-        out = row.pop("out", None)
-        if out is not None:
-            row["max_rel_err_vs_numpy_f64"] = float(np.max(np.abs(out - ref64) / np.abs(ref64)))
-    return dict(xla_flags=os.environ.get("XLA_FLAGS"), rows=rows)
+    np_rate = {}
+    c_rate = {}
+    for r in rows:
+        ref = ref64 if r.pop("ref") == "textbook" else ref64_eta
+        out = r.pop("out").astype(np.float64)
+        r["max_rel_err_vs_numpy_f64"] = float(np.max(np.abs(out - ref) / np.abs(ref)))
+        r["pairs_per_s"] = pairs / r["run_s"]
+        if r["impl"] == "numpy":
+            np_rate[r["dtype"]] = r["pairs_per_s"]
+        if r["impl"].startswith("C/OpenMP -O3"):
+            c_rate[r["dtype"]] = r["pairs_per_s"]
+    for r in rows:
+        r["ratio_vs_numpy"] = r["pairs_per_s"] / np_rate[r["dtype"]]
+        r["ratio_vs_c"] = r["pairs_per_s"] / c_rate[r["dtype"]] if r["dtype"] in c_rate else None
 
-
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--n", type=int, default=4096, help="N = M (queries = samples)")
-    p.add_argument("--out", default="runs/bench_gather.json")
-    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
-    a = p.parse_args(argv)
-    if a.worker:
-        print(json.dumps(worker(a.n)))
-        return 0
-    results = {"n": a.n, "cpu_count": os.cpu_count(), "paths": {}}
-    base_flags = os.environ.get("XLA_FLAGS", "")
-    for label, flags in (("ynn_on (default)", base_flags), ("ynn_off", f"{base_flags} {YNN_OFF}".strip())):
-        env = dict(os.environ, XLA_FLAGS=flags)
-        proc = subprocess.run([sys.executable, __file__, "--worker", "--n", str(a.n)], env=env, capture_output=True, text=True, check=True)
-        res = json.loads(proc.stdout.strip().splitlines()[-1])
-        results["paths"][label] = res
-        print(f"\n== {label}  XLA_FLAGS={flags!r}  N=M={a.n}")
-        print(f"{'impl':44s} {'dtype':8s} {'Mpair/s':>9s} {'compile s':>10s} {'run s':>8s} {'rel.err':>9s}")
-        for r in res["rows"]:
-            err = r.get("max_rel_err_vs_numpy_f64")
-            print(f"{r['impl']:44s} {r['dtype']:8s} {r['pairs_per_s'] / 1e6:9.1f} {r['compile_s']:10.3f} {r['run_s']:8.4f} {'' if err is None else f'{err:9.1e}'}")
-    best = {}
-    for label, res in results["paths"].items():
-        for r in res["rows"]:
-            if r["impl"].startswith("gather q"):
-                k = r["dtype"]
-                if k not in best or r["pairs_per_s"] > best[k]["pairs_per_s"]:
-                    best[k] = dict(r, path=label)
-    npy = {r["dtype"]: r["pairs_per_s"] for r in results["paths"]["ynn_on (default)"]["rows"] if r["impl"] == "numpy"}
-    results["best"] = best
-    print("\nbest gather:")
-    for k, r in best.items():
-        print(f"  {k}: {r['pairs_per_s'] / 1e6:.0f} Mpair/s ({r['impl']}, {r['path']}); {r['pairs_per_s'] / npy[k]:.1f}x NumPy")
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    with open(a.out, "w") as fh:
-        json.dump(results, fh, indent=2)
-    print(f"wrote {a.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    lib_rows = {r["dtype"]: r for r in rows if r["impl"].startswith("gather_dipole (renderer")}
+    summary = {
+        dt: {
+            "gather_dipole_pairs_per_s": r["pairs_per_s"],
+            "ratio_vs_numpy": r["ratio_vs_numpy"],
+            "ratio_vs_c_openmp": r["ratio_vs_c"],
+            "c_openmp_pairs_per_s": c_rate.get(dt),
+            "numpy_pairs_per_s": np_rate[dt],
+            "compile_s": r["compile_s"],
+        }
+        for dt, r in lib_rows.items()
+    }
+    result = {
+        "n_queries": n, "n_samples": m, "pairs": pairs, "repeat": b.repeat,
+        "material": {"sigma_a": SIGMA_A, "sigma_s_prime": SIGMA_SP, "eta": ETA},
+        "renderer_compiler_options": fast,
+        "target_pairs_per_s_f32": TARGET_F32,
+        "meets_target_f32": lib_rows["float32"]["pairs_per_s"] >= TARGET_F32 if "float32" in lib_rows else None,
+        "summary": summary,
+        "rows": rows,
+        "numpy_f64_reference_s": ref_s,
+        "cpu_count": os.cpu_count(),
+        "loadavg_before": load0,
+        "loadavg_after": os.getloadavg(),
+    }
+    ctx.write_json("bench_gather.json", result)
+    lines = [f"gather N={n} M={m} ({pairs / 1e6:.1f} Mpair), best of {b.repeat}, load {load0[0]:.1f}",
+             f"{'impl':58s} {'dtype':8s} {'Mpair/s':>8s} {'xNumPy':>7s} {'xC':>6s} {'compile s':>9s} {'rel.err':>8s}"]
+    for r in rows:
+        xc = "" if r["ratio_vs_c"] is None else f"{r['ratio_vs_c']:.2f}"
+        cs = "" if r["compile_s"] is None else f"{r['compile_s']:.2f}"
+        lines.append(f"{r['impl']:58s} {r['dtype']:8s} {r['pairs_per_s'] / 1e6:8.1f} {r['ratio_vs_numpy']:7.1f} {xc:>6s} {cs:>9s} {r['max_rel_err_vs_numpy_f64']:8.1e}")
+    for dt, sm in summary.items():
+        c = sm["c_openmp_pairs_per_s"]
+        lines.append(f"library gather_dipole {dt}: {sm['gather_dipole_pairs_per_s'] / 1e6:.0f} Mpair/s = "
+                     f"{sm['ratio_vs_numpy']:.1f}x NumPy" + ("" if c is None else f", {sm['ratio_vs_c_openmp']:.2f}x C/OpenMP ({c / 1e6:.0f} Mpair/s)"))
+    text = "\n".join(lines)
+    ctx.write_text("bench_gather.txt", text + "\n")
+    if not ctx.quiet:
+        print(text)
+    return {"summary": summary, "meets_target_f32": result["meets_target_f32"], "loadavg_before": load0}

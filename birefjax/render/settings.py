@@ -46,10 +46,11 @@ class RenderSettings:
       kept (:func:`birefjax.render.image.footprint_profile`); off = the
       plain point sum.
     - ``chunk_queries``, ``chunk_samples``: gather block sizes (memory bound).
-      The library profiles (with their ``where`` guards) run on XLA:CPU's
-      own fusion path, where few query rows × whole sample rows (no scan)
-      are fastest: 16 × 32768 measured 58 Mpair/s vs 11–15 for 16 × 4096
-      or 2048 × 1024 on the loaded machine (papers/gao-xiao/rendering.md).
+      The renderer compiles its gather with YNNPACK fusion off
+      (:func:`birefjax.render.gather_compiler_options`); on that path few
+      query rows × whole sample rows (no scan) are fastest:
+      ``birefjax.render.gather_dipole`` at 16 × whole rows ran 410 Mpair/s
+      in float32 vs 85–90 for scanned blocks (papers/gao-xiao/rendering.md).
       Memory per block: chunk_queries × min(M, chunk_samples) values.
     """
 
