@@ -10,10 +10,25 @@ comparison figure ``cup_comparison.png`` (side by side, difference
 magnified, detail crops, multiple-scattering image), ``timings.json`` (per
 stage, compile and run apart) with the with/without-birefringence cost
 ratio. Run: ``birefjax run configs/paper_cup.toml`` (``--smoke`` for CI).
+
+Spectral mode (``[render] color = "spectral"``, configs/paper_cup_spectral.toml):
+the medium is evaluated at ``bands`` wavelengths over ``range_nm`` with
+per-band n_o, Δn (``dispersion`` = a crystal, ``dispersion_mode`` =
+``"crystal"`` or ``"shape"``; birefjax.render.spectral.dispersive_medium), the
+light has the ``light_spectrum`` (D65 or equal energy), σ given as 3 RGB
+values is interpolated linearly in λ between 612/549/465 nm, and the RGB
+background goes through the Mallett–Yuksel basis under D65. The EXR keeps
+the ``R,G,B``, ``single_o.*``, ``single_e.*``, ``multiple.*``, ``specular.*``
+channels as linear sRGB converted from the bands, plus each band's total as
+``spectral.<λ>nm`` (centre rounded to the nearest nm; exact centres in the
+``birefjax_band_wavelengths_nm`` attribute); PNGs come from the sRGB.
+``timings.json`` of every run has ``gather_pairs`` (visible pixels × mesh
+samples × channels gathered) and ``gather_pairs_per_s`` per variant.
 """
 
 import dataclasses
 import math
+from typing import Literal
 
 from _common import MediumConfig
 
@@ -76,6 +91,13 @@ class RenderConfig:
     block: int = param(2048, doc="pixels per block in the per-pixel passes (memory bound)", ge=64)
     fast_compile: bool = param(False, doc="compile the visibility, irradiance and shading stages without LLVM optimisation (small images: compile dominates; same results to rounding)")
     check_recompile: bool = param(True, doc="re-render with new material values and record that nothing recompiled")
+    color: Literal["rgb", "spectral"] = param("rgb", doc="'rgb' (channels = the medium's 1 or 3 values, grey or RGB) or 'spectral' (bands with per-band indices; EXR/PNG in linear sRGB from the bands)")
+    bands: int = param(8, doc="spectral: number of wavelength bands, evenly spaced over range_nm, ends included (≥ 6: the CIE conversion resamples the CMFs with a 6-point interpolant)", ge=6)
+    range_nm: tuple[float, float] = param((400.0, 700.0), doc="spectral: first and last band centre", unit="nm", gt=0)
+    dispersion: str = param("none", doc="spectral: 'none' (same n_o, Δn in every band) or a crystal of birefjax.materials ('calcite', 'quartz', 'sapphire') whose dispersion is used", nonempty=True)
+    dispersion_mode: Literal["crystal", "shape"] = param("shape", doc="spectral with a crystal: 'crystal' = the crystal's own Sellmeier indices (medium.n_o, delta_n unused); 'shape' = medium.n_o, delta_n hold at reference_nm and follow the crystal's dispersion (n_o shifted, Δn scaled)")
+    reference_nm: float = param(589.3, doc="spectral, dispersion_mode = 'shape': wavelength at which medium.n_o and delta_n are given", unit="nm", gt=0)
+    light_spectrum: Literal["d65", "equal_energy"] = param("d65", doc="spectral: the light's spectrum ('d65' = CIE D65, 'equal_energy' = CIE E), normalised so a white has Y = 1; scene.light_irradiance (1 value) scales it")
 
     def validate(self):
         if self.entry_distance not in ("planar", "mesh"):
@@ -84,6 +106,26 @@ class RenderConfig:
             return "sample_set", "must be 'centroids' or 'stratified'"
         if self.fresnel not in ("exact", "projected"):
             return "fresnel", "must be 'exact' or 'projected'"
+        if self.color == "rgb":
+            if self.dispersion != "none":
+                return "dispersion", "needs render.color = 'spectral' (RGB channels have no wavelengths)"
+            return None
+        lo, hi = self.range_nm
+        if not hi > lo:
+            return "range_nm", f"must be increasing, got {list(self.range_nm)}"
+        if self.dispersion != "none":
+            from birefjax.errors import InputError
+            from birefjax.materials import crystal
+
+            try:
+                c = crystal(self.dispersion)
+            except InputError as e:
+                return "dispersion", str(e)
+            clo, chi = c.range_nm
+            if lo < clo or hi > chi:
+                return "range_nm", f"{lo:g}-{hi:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm ({c.source})"
+            if self.dispersion_mode == "shape" and not clo <= self.reference_nm <= chi:
+                return "reference_nm", f"{self.reference_nm:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm"
         return None
 
 
@@ -103,6 +145,28 @@ class Config(ExperimentConfig):
     camera: CameraConfig = section(CameraConfig)
     render: RenderConfig = section(RenderConfig)
     output: OutputConfig = section(OutputConfig)
+
+    def validate(self):
+        m, r = self.medium, self.render
+        if r.color == "spectral":
+            for key in ("sigma_a", "sigma_s"):
+                k = len(getattr(m, key))
+                if k not in (1, 3, r.bands):
+                    return f"medium.{key}", (f"give 1, 3 (RGB, interpolated linearly in λ between {RGB_NM} nm) or {r.bands} "
+                                             f"(one per band) values in spectral mode, got {k}")
+            if len(self.scene.light_irradiance) != 1:
+                return "scene.light_irradiance", "give 1 value (a scale) in spectral mode: the light's spectrum is render.light_spectrum"
+        else:
+            for key in ("sigma_a", "sigma_s"):
+                k = len(getattr(m, key))
+                if k not in (1, 3):
+                    return f"medium.{key}", f"give 1 (grey) or 3 (RGB) values in rgb mode, got {k} (per-band values need render.color = 'spectral')"
+        return None
+
+
+# R, G, B wavelengths for 3-valued coefficients in spectral mode (the
+# speed/accuracy study's RGB model; birefjax.render.spectral).
+RGB_NM = (612.0, 549.0, 465.0)
 
 
 SMOKE = {
@@ -151,21 +215,58 @@ def build_scene(cfg, ctx, dtype):
         samples = jax.block_until_ready(samples)
     cam = cfg.camera
     camera = PinholeCamera(cam.eye, cam.look_at, cam.up, fov=math.radians(cam.fov_deg), width=cam.width, height=cam.height, dtype=dtype)
-    light = DirectionalLight(jnp.asarray(sc.to_light, dtype), jnp.asarray(sc.light_irradiance, dtype))
+    background = jnp.asarray(sc.background, dtype)
+    if cfg.render.color == "spectral":
+        from birefjax.render.spectral import light_spectrum, rgb_to_bands_radiance
+
+        wl, medium = spectral_medium(cfg, dtype)
+        irradiance = jnp.asarray(sc.light_irradiance[0] * light_spectrum(wl, cfg.render.light_spectrum), dtype)
+        background = jnp.asarray(rgb_to_bands_radiance(sc.background, wl), dtype)
+    else:
+        medium = cfg.medium.to_medium(dtype)
+        irradiance = jnp.asarray(sc.light_irradiance, dtype)
+    light = DirectionalLight(jnp.asarray(sc.to_light, dtype), irradiance)
     scene = Scene(
-        medium=cfg.medium.to_medium(dtype),
+        medium=medium,
         camera=camera,
         bvh=bvh,
         samples=samples,
         light=light,
         light_angular_radius=jnp.asarray(math.radians(sc.light_angular_radius_deg), dtype),
-        background=jnp.asarray(sc.background, dtype),
+        background=background,
     )
     info = {"n_faces": mesh.n_faces, "n_samples": samples.n, "surface_area_mm2": float(samples.total_area)}
     return scene, info
 
 
-def settings_for(cfg, birefringent: bool):
+def spectral_medium(cfg, dtype):
+    """Spectral mode: ``(wavelengths_nm, Medium)`` with per-band ``n_o``,
+    ``delta_n``, σa, σs (``birefjax.render.spectral.dispersive_medium``; σ
+    given as 3 RGB values is interpolated linearly in λ between the
+    :data:`RGB_NM` wavelengths, constant beyond them)."""
+    import jax.numpy as jnp
+
+    from birefjax.render.spectral import (
+        band_wavelengths,
+        dispersive_medium,
+        rgb_values_to_bands,
+    )
+
+    r, m = cfg.render, cfg.medium
+    wl = band_wavelengths(r.bands, r.range_nm)
+    base = dataclasses.replace(m, sigma_a=tuple(rgb_values_to_bands(m.sigma_a, wl, RGB_NM)),
+                               sigma_s=tuple(rgb_values_to_bands(m.sigma_s, wl, RGB_NM))).to_medium(dtype)
+    crystal = None if r.dispersion == "none" else r.dispersion
+    med = dispersive_medium(base, wl, crystal=crystal, reference_nm=r.reference_nm,
+                            mode="none" if crystal is None else r.dispersion_mode)
+    assert med.n_o.dtype == jnp.dtype(dtype)
+    return wl, med
+
+
+def settings_for(cfg, birefringent: bool, delta_n=None):
+    """Static settings of one variant; ``delta_n`` (the scene medium's, per
+    band in spectral mode) decides whether the e-ray is traced (all zero →
+    not); default the config's ``medium.delta_n``."""
     from birefjax.render import RenderSettings
 
     r = cfg.render
@@ -180,7 +281,9 @@ def settings_for(cfg, birefringent: bool):
         n_mesh_samples=r.n_mesh_samples,
         fresnel=r.fresnel,
     )
-    return s.for_medium(cfg.medium.delta_n if birefringent else 0.0)
+    if delta_n is None:
+        delta_n = cfg.medium.delta_n
+    return s.for_medium(delta_n if birefringent else 0.0)
 
 
 def _rgb(a):
@@ -206,15 +309,35 @@ def run(cfg, ctx):
     dtype = jnp.zeros(()).dtype
     scene, info = build_scene(cfg, ctx, dtype)
     ctx.log(f"paper_cup: {info['n_faces']} faces, {info['n_samples']} samples, {cfg.camera.width}x{cfg.camera.height} px")
+    spectral = cfg.render.color == "spectral"
+    dn = np.asarray(scene.medium.delta_n)
+    wl = None
+    if spectral:
+        from birefjax.render.spectral import band_label, band_wavelengths, bands_to_srgb
+
+        wl = band_wavelengths(cfg.render.bands, cfg.render.range_nm)
+        info["wavelengths_nm"] = [float(w) for w in wl]
+        info["n_o_bands"] = [float(v) for v in np.asarray(scene.medium.n_o)]
+        info["delta_n_bands"] = [float(v) for v in dn]
+        ctx.log(f"paper_cup: spectral, {wl.size} bands {wl[0]:g}-{wl[-1]:g} nm, n_o {info['n_o_bands'][0]:.4f}..{info['n_o_bands'][-1]:.4f}, "
+                f"Δn {dn[0]:.4f}..{dn[-1]:.4f} (dispersion: {cfg.render.dispersion}/{cfg.render.dispersion_mode})")
     variants = {}
+    band_totals = {}
+    gather_pairs = {}
     vis = irr = None
     for name, bire in (("birefringent", True), ("isotropic", False)):
-        st = settings_for(cfg, bire)
+        st = settings_for(cfg, bire, dn)
         sc = scene if bire else dc.replace(scene, medium=dc.replace(scene.medium, delta_n=jnp.zeros_like(scene.medium.delta_n)))
         ctx.log(f"paper_cup: rendering {name} (single_e traced: {st.single_e})")
         out = render_image(sc, st, timings=ctx.timings, prefix=f"{name}.", visibility=vis, irradiance=irr, block=cfg.render.block, fast_compile=cfg.render.fast_compile)
         vis = out.pop("visibility")
         irr = out.pop("irradiance")
+        # Pairs the gather evaluated: visible pixels × mesh samples × channels.
+        gather_pairs[name] = (int(out["n_visible"]) * int(irr.shape[0]) * int(np.prod(irr.shape[1:]))) if st.multiple and irr is not None else 0
+        if spectral:  # EXR/PNG channels in linear sRGB; the band totals kept apart
+            band_totals[name] = out["total"]
+            for term in ("total", "single_o", "single_e", "multiple", "specular", "background"):
+                out[term] = bands_to_srgb(out[term], wl)
         variants[name] = out
     # Re-render with new material values: nothing may recompile.
     recompile = None
@@ -223,7 +346,7 @@ def run(cfg, ctx):
 
         t2 = Timings()
         med2 = dc.replace(scene.medium, sigma_s=scene.medium.sigma_s * 0.9, sigma_a=scene.medium.sigma_a * 1.5)
-        render_image(dc.replace(scene, medium=med2), settings_for(cfg, True), timings=t2, prefix="rerender.", visibility=vis, irradiance=irr, block=cfg.render.block, fast_compile=cfg.render.fast_compile)
+        render_image(dc.replace(scene, medium=med2), settings_for(cfg, True, dn), timings=t2, prefix="rerender.", visibility=vis, irradiance=irr, block=cfg.render.block, fast_compile=cfg.render.fast_compile)
         recompile = {"compile_s": t2.total(".compile_s"), "run_s": t2.total(".run_s")}
         ctx.log(f"paper_cup: re-render with new material values: compile {recompile['compile_s']:.3f} s, run {recompile['run_s']:.2f} s")
 
@@ -245,7 +368,13 @@ def run(cfg, ctx):
                 ch[term] = _rgb(out[term])
             ch["depth"] = out["depth"]
             ch["mask"] = out["mask"]
-            p = write_exr(ctx.path(f"cup_{name}.exr"), ch, dict(attrs, birefjax_variant=name))
+            extra = {}
+            if spectral:  # per-band totals (radiance per band), e.g. spectral.443nm
+                for k, w in enumerate(wl):
+                    ch[band_label(w)] = band_totals[name][..., k]
+                extra = {"birefjax_band_wavelengths_nm": json.dumps([float(w) for w in wl]),
+                         "birefjax_color": "R,G,B and term channels: linear sRGB (D65 white) from the bands; spectral.<λ>nm: band totals"}
+            p = write_exr(ctx.path(f"cup_{name}.exr"), ch, dict(attrs, birefjax_variant=name, **extra))
             files.append(p.name)
             files.append(write_png(ctx.path(f"cup_{name}.png"), _rgb(out["total"]), exposure=exposure, metadata={"variant": name, "exposure": exposure}).name)
         single_b = _rgb(variants["birefringent"]["single_o"] + variants["birefringent"]["single_e"])
@@ -276,6 +405,11 @@ def run(cfg, ctx):
         "rerender_new_material": recompile,
         "resolution": [cfg.camera.width, cfg.camera.height],
         "n_visible_pixels": variants["birefringent"]["n_visible"],
+        "color": cfg.render.color,
+        "channels": int(np.prod(np.shape(scene.medium.sigma_t))) if spectral else None,
+        # gather_pairs = visible pixels × mesh samples × channels gathered.
+        "gather_pairs": gather_pairs,
+        "gather_pairs_per_s": {k: (v / tv[f"{k}.gather.run_s"]) if v and tv.get(f"{k}.gather.run_s") else None for k, v in gather_pairs.items()},
     }
     ctx.write_json("timings.json", timings)
     diff = np.abs(tot_b - _rgb(variants["isotropic"]["total"]))
@@ -291,7 +425,10 @@ def run(cfg, ctx):
         "mean_abs_difference": float(diff[mask].mean()),
         "cost_ratio_run": timings["cost_ratio_run"],
         "rerender_compile_s": None if recompile is None else recompile["compile_s"],
+        "gather_pairs_per_s": timings["gather_pairs_per_s"],
     }
+    if spectral:
+        summary["mean_band_total"] = {k: [float(v) for v in b[mask].mean(0)] for k, b in band_totals.items()}
     ctx.log(f"paper_cup: cost ratio with/without birefringence (run): {timings['cost_ratio_run']:.2f}")
     return summary
 
@@ -350,5 +487,10 @@ def comparison_figure(ctx, cfg, variants, exposure, s_exp):
         a.set_yticks([])
     for a in (ax[1, 0], ax[1, 1], ax[1, 2]):
         a.add_patch(__import__("matplotlib").patches.Rectangle((c0 - 0.5, r0 - 0.5), size, size, fill=False, ec="y", lw=1))
-    fig.suptitle("Seed Table II material (n_o = 1.61, n_e = 1.64, σs = 0.7, σt = 0.714 mm⁻¹): with vs without double refraction")
+    title = "Seed Table II material (n_o = 1.61, n_e = 1.64, σs = 0.7, σt = 0.714 mm⁻¹): with vs without double refraction"
+    r = cfg.render
+    if r.color == "spectral":
+        disp = "no dispersion" if r.dispersion == "none" else f"{r.dispersion} dispersion ({r.dispersion_mode})"
+        title += f"\nspectral: {r.bands} bands {r.range_nm[0]:g}–{r.range_nm[1]:g} nm, {disp}, {r.light_spectrum} light"
+    fig.suptitle(title)
     return savefig(fig, ctx.path("cup_comparison.png"), metadata={"exposure": exposure, "single_exposure": s_exp})

@@ -6,6 +6,8 @@
   :func:`gather_dipole` — the classical-dipole case at full speed.
 - :func:`beam_spot_maps` — pencil-beam surface maps R(x, y) on a slab.
 - :class:`Scene`, :func:`render_image` — the cup image pass.
+- :func:`band_wavelengths`, :func:`dispersive_medium`, :func:`light_spectrum`,
+  :func:`bands_to_srgb` — spectral bands with dispersion (``render.spectral``).
 """
 
 from .camera import PinholeCamera as PinholeCamera
@@ -23,3 +25,8 @@ from .slices import beam_entry as beam_entry
 from .slices import beam_spot_maps as beam_spot_maps
 from .slices import line_profile as line_profile
 from .slices import radial_profile as radial_profile
+from .spectral import band_wavelengths as band_wavelengths
+from .spectral import bands_to_srgb as bands_to_srgb
+from .spectral import bands_to_srgb_matrix as bands_to_srgb_matrix
+from .spectral import dispersive_medium as dispersive_medium
+from .spectral import light_spectrum as light_spectrum

@@ -67,10 +67,10 @@ def band_wavelengths(n_bands: int, range_nm=(400.0, 700.0)) -> np.ndarray:
 
 
 def band_label(wavelength_nm) -> str:
-    """EXR channel stem of one band: ``"spectral.450nm"`` (rounded to 0.1 nm,
-    trailing ``.0`` dropped: ``"spectral.442.9nm"``)."""
-    w = round(float(wavelength_nm), 1)
-    return f"spectral.{w:g}nm"
+    """EXR channel name of one band's total: ``"spectral.443nm"`` (band
+    centre rounded to the nearest nm, so that the name has a single layer
+    dot; the exact centres go in the file's attributes)."""
+    return f"spectral.{int(round(float(wavelength_nm)))}nm"
 
 
 def dispersive_medium(medium: Medium, wavelengths_nm, *, crystal: str | None = None, reference_nm: float = 589.3, mode: str = "shape") -> Medium:
