@@ -29,6 +29,12 @@ class BeamConfig:
     samples: int = param(64, doc="quadrature samples along each refracted beam (single scattering)", ge=1)
     supersample: int = param(4, doc="sub-pixel points per side averaged per map pixel", ge=1)
     profile: str = param("dipole", doc="diffusion profile name (birefjax.scatter registry)", nonempty=True)
+    fresnel: str = param("exact", doc="o/e Fresnel split at the entry: 'exact' boundary solve or the cheap 'projected' model")
+
+    def validate(self):
+        if self.fresnel not in ("exact", "projected"):
+            return "fresnel", "must be 'exact' or 'projected'"
+        return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,7 +62,7 @@ class Config(ExperimentConfig):
 SMOKE = {"beam.pixels": 24, "beam.samples": 16, "beam.supersample": 2, "montecarlo.enabled": False}
 
 
-def model_maps(medium, incidence_deg, half_width, pixels, samples, profile, supersample=1):
+def model_maps(medium, incidence_deg, half_width, pixels, samples, profile, supersample=1, fresnel="exact"):
     """The model maps (jitted) on pixel centres of a ``pixels²`` grid."""
     import jax
     import jax.numpy as jnp
@@ -68,7 +74,7 @@ def model_maps(medium, incidence_deg, half_width, pixels, samples, profile, supe
     d = jnp.asarray([math.sin(th), 0.0, -math.cos(th)], dtype)
     edges = jnp.linspace(-half_width, half_width, pixels + 1, dtype=dtype)
     c = 0.5 * (edges[1:] + edges[:-1])
-    st = RenderSettings(samples_per_ray=samples, profile=profile).for_medium(float(medium.delta_n))
+    st = RenderSettings(samples_per_ray=samples, profile=profile, fresnel=fresnel).for_medium(float(medium.delta_n))
     f = jax.jit(lambda m: beam_spot_maps(d, m, c, c, st, supersample=supersample))
     return f(medium), c, st
 
@@ -86,7 +92,7 @@ def run(cfg, ctx):
     for name, mc in (("seed", cfg.seed_material), ("calcite", cfg.calcite)):
         med = mc.to_medium()
         with ctx.timings.timed(f"{name}.model_s"):
-            maps, c, st = model_maps(med, b.incidence_deg, b.half_width, b.pixels, b.samples, b.profile, b.supersample)
+            maps, c, st = model_maps(med, b.incidence_deg, b.half_width, b.pixels, b.samples, b.profile, b.supersample, b.fresnel)
             maps = jax.block_until_ready(maps)
         maps = {k: np.asarray(v, np.float64) for k, v in maps.items()}
         for k in ("single_o", "single_e", "multiple", "total"):
