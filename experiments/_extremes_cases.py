@@ -368,6 +368,25 @@ def render_cases(ax: Axes) -> list[Case]:
                        "d": lambda p: incident_direction(45.0), "optic_axis": lambda p: axis_vector("oblique", 45.0, n_o),
                        "delta_n": lambda p: 0.01, "n_o": lambda p: n_o})
     cases.append(Case("render.beam_spot_maps[medium]", "render", lambda p: maps(p, sigma_t=p["sigma_t"], albedo=p["albedo"], g=p["g"]), inp, labels2, ("sigma_t", "albedo", "g", "delta_n")))
+
+    import jax.numpy as jnp
+
+    # The renderer's dipole gather: one query, a sample at distance r and a
+    # coincident one (r = 0), on σt × albedo′ × r × η.
+    from birefjax.render import gather_dipole
+
+    pts, labels3 = _medium_grid(ax, with_r=True)
+    inp = _stack(pts, {"r": lambda p: p["r"], "sigma_a": lambda p: (1 - p["albedo"]) * p["sigma_t"],
+                       "sigma_s_prime": lambda p: p["albedo"] * p["sigma_t"], "eta": lambda p: p["eta"]})
+
+    def gd(p):
+        z = jnp_zeros3(p["r"])
+        q = z[None, :]
+        s = jnp.stack([z.at[0].set(p["r"]), z])
+        w = jnp.asarray([1.0, 0.5], p["r"].dtype)
+        return gather_dipole(q, s, w, p["sigma_a"], p["sigma_s_prime"], jnp.stack([p["eta"], p["eta"]]))
+
+    cases.append(Case("render.gather_dipole", "render", gd, inp, labels3, ("r", "sigma_a", "sigma_s_prime", "eta")))
     return cases
 
 
