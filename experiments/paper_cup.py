@@ -224,7 +224,9 @@ def build_scene(cfg, ctx, dtype):
         background = jnp.asarray(rgb_to_bands_radiance(sc.background, wl), dtype)
     else:
         medium = cfg.medium.to_medium(dtype)
-        irradiance = jnp.asarray(sc.light_irradiance, dtype)
+        # One light value is a grey light: spread over the RGB background's
+        # channels (a (1,) light with the 3-valued background cannot broadcast).
+        irradiance = jnp.broadcast_to(jnp.asarray(sc.light_irradiance, dtype), (max(len(sc.light_irradiance), len(sc.background)),))
     light = DirectionalLight(jnp.asarray(sc.to_light, dtype), irradiance)
     scene = Scene(
         medium=medium,
