@@ -94,6 +94,7 @@ def dispersive_medium(medium: Medium, wavelengths_nm, *, crystal: str | None = N
     wavelengths are checked against the crystal's fitted range (InputError).
     Dtype follows ``medium``; differentiable in the medium's values.
     """
+    import jax
     import jax.numpy as jnp
 
     from ..materials import birefringence
@@ -116,12 +117,15 @@ def dispersive_medium(medium: Medium, wavelengths_nm, *, crystal: str | None = N
         n_o = per_band(medium.n_o, "n_o")
         delta_n = per_band(medium.delta_n, "delta_n")
     else:
-        n_c, dn_c = (np.asarray(v, dtype=float) for v in birefringence(crystal, wl))
+        # Crystal curves are constants (host values even under jit).
+        with jax.ensure_compile_time_eval():
+            n_c, dn_c = (np.asarray(v, dtype=float) for v in birefringence(crystal, wl))
+            if mode == "shape":
+                n_ref, dn_ref = (float(v) for v in birefringence(crystal, float(reference_nm)))
         if mode == "crystal":
             n_o = jnp.asarray(n_c, dtype)
             delta_n = jnp.asarray(dn_c, dtype)
         else:
-            n_ref, dn_ref = (float(v) for v in birefringence(crystal, float(reference_nm)))
             if dn_ref == 0:
                 raise ValueError(f"{crystal} has Δn = 0 at {reference_nm} nm: no dispersion shape for Δn")
             n_o = jnp.reshape(medium.n_o, ()) + jnp.asarray(n_c - n_ref, dtype)

@@ -110,6 +110,35 @@ def test_dispersive_render_equals_per_band_renders(small_scene, surface_inputs):
     assert float(out["multiple"].mean()) > 0
 
 
+@pytest.mark.slow
+def test_spectral_shading_grad_matches_fd_and_f32_agrees(x64, surface_inputs):
+    """d/d(n_o, Δn at λ_ref) of the spectral shading (calcite shape) equals
+    central finite differences (float64, rtol 1e-5), and the float32 shading
+    agrees with float64 within 1e-4 relative. Slow (three compiles, ≈ 25 s)."""
+    from birefjax.medium import Medium
+    from tests.helpers import check_grad
+    from tests.render.conftest import make_scene
+
+    x, n, d, lit = (jnp.asarray(a, jnp.float64) if a.dtype != bool else a for a in _points(surface_inputs, 3))
+    outs = {}
+    for dt in (jnp.float32, jnp.float64):
+        scene, _ = make_scene(dtype=dt)
+
+        def f(p, scene=scene, dt=dt):
+            base = Medium(scene.medium.sigma_a, scene.medium.sigma_s, 0.0, p[0], p[1], scene.medium.optic_axis)
+            sc = _spectral_scene(scene, dispersive_medium(base, WL, crystal="calcite", mode="shape"))
+            pts = [a.astype(dt) if a.dtype != bool else a for a in (x, n, d)]
+            sh = shade_surface(sc, SETTINGS, *pts, lit)
+            return jnp.sum(sh.single_o + sh.single_e + sh.specular, axis=0)
+
+        p = jnp.asarray([1.61, 0.03], dt)
+        outs[dt] = np.asarray(jax.jit(f)(p))
+        if dt == jnp.float64:
+            g = check_grad(lambda q: jnp.sum(jax.jit(f)(q)), np.asarray(p), rtol=1e-5, atol=1e-9)
+            assert np.all(np.isfinite(g)) and np.any(g != 0)
+    np.testing.assert_allclose(outs[jnp.float32], outs[jnp.float64], rtol=1e-4)
+
+
 def test_grey_constant_indices_under_d65_are_neutral(small_scene, surface_inputs):
     """Constant indices and grey σ under the D65 light give equal linear sRGB
     channels within 1.5 % (the 8-band quadrature of the CIE integrals; the
