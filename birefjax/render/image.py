@@ -187,7 +187,7 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
     directions, ``lit`` shadow flags. Terms off in ``settings`` are not traced.
     """
     med = scene.medium
-    ch = jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(scene.light.irradiance))
+    ch = jnp.broadcast_shapes(medium_channels(med), jnp.shape(scene.light.irradiance))
 
     from .single import single_scatter_view, view_split
 
@@ -236,6 +236,12 @@ def footprint_profile(profile_fn, footprint):
         return profile_fn(jnp.sqrt(r * r + b * b), sigma_a, sigma_s_prime, eta) + E_b * jnp.exp(-(r * r) / (2 * b * b)) / (2 * jnp.pi * b * b)
 
     return K
+
+
+def medium_channels(med) -> tuple:
+    """Channel shape of a medium: σt's, n_o's and Δn's shapes broadcast
+    (``()`` grey, ``(3,)`` RGB, ``(bands,)`` spectral or dispersive)."""
+    return jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(med.n_o), jnp.shape(med.delta_n))
 
 
 def _channel_indices(med, ch):
@@ -432,7 +438,7 @@ def irradiance_stage(scene: Scene):
     # Unit irradiance per *medium* channel: the light's colour is applied
     # after the gather (linear), so a grey medium under a coloured light
     # gathers one channel, not three.
-    unit = DirectionalLight(scene.light.to_light, jnp.ones(jnp.shape(scene.medium.sigma_t), scene.light.to_light.dtype))
+    unit = DirectionalLight(scene.light.to_light, jnp.ones(medium_channels(scene.medium), scene.light.to_light.dtype))
     E, _ = irradiance_at_samples(scene.bvh, scene.samples, [unit], scene.medium, transmittance=_unit_split)
     return E
 

@@ -40,7 +40,7 @@ from birefjax.render.spectral import (
     rgb_values_to_bands,
 )
 
-SETTINGS = RenderSettings(samples_per_ray=4, fresnel="projected", chunk_queries=256, chunk_samples=256)
+SETTINGS = RenderSettings(samples_per_ray=4, fresnel="projected")
 WL = band_wavelengths(8)
 
 
@@ -108,6 +108,27 @@ def test_dispersive_render_equals_per_band_renders(small_scene, surface_inputs):
         for term in ("specular", "single_o", "single_e", "multiple", "total"):
             np.testing.assert_allclose(out[term][..., k], ref[term][..., 0], rtol=1e-4, atol=1e-7, err_msg=f"{term} band {k}")
     assert float(out["multiple"].mean()) > 0
+
+
+def test_grey_sigma_with_per_band_indices(small_scene, surface_inputs):
+    """A medium whose only per-band fields are n_o and Δn (σ grey, one value)
+    under a one-value light renders the same bands as the same medium with σ
+    and the light repeated per band: the channel count follows the indices
+    too (image.medium_channels)."""
+    scene, _ = small_scene
+    vis = surface_inputs[0]
+    full = dispersive_medium(scene.medium, WL, crystal="calcite", mode="shape")
+    grey = dc.replace(full, sigma_a=full.sigma_a[:1], sigma_s=full.sigma_s[:1])
+    assert grey.sigma_a.shape == (1,) and grey.n_o.shape == (8,)
+    st = SETTINGS.for_medium(np.asarray(full.delta_n))
+    dt = full.sigma_a.dtype
+    bg = jnp.asarray(rgb_to_bands_radiance([0.03, 0.03, 0.035], WL), dt)
+    lit = lambda med, k: dc.replace(scene, medium=med, light=DirectionalLight(scene.light.to_light, jnp.ones((k,), dt)), background=bg)
+    a = render_image(lit(full, 8), st, visibility=vis, block=256)
+    b = render_image(lit(grey, 1), st, visibility=vis, block=256)
+    for term in ("specular", "single_o", "single_e", "multiple", "total"):
+        assert b[term].shape == a[term].shape == (16, 16, 8), term
+        np.testing.assert_allclose(b[term], a[term], rtol=1e-5, atol=1e-8, err_msg=term)
 
 
 @pytest.mark.slow
