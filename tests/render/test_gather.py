@@ -158,9 +158,10 @@ def test_gather_dipole_grads_and_extremes(x64):
     s[0] = q[0]  # a coincident pair: r = 0
     total = lambda th: jnp.sum(gather_dipole(jnp.asarray(q), jnp.asarray(s), jnp.asarray(w), th[0], th[1], th[2], chunk_queries=4, chunk_samples=4))
     check_grad(total, np.array([0.02, 0.9, 1.4]), rtol=1e-6)
+    media = np.array([(0.0, 1.0, 1.5), (1e-4, 1e-4, 1.5), (1e3, 1e4, 1.5), (1e-6, 1e4, 1.5)])
     for dt in (jnp.float32, jnp.float64):
-        for sa, sp in ((0.0, 1.0), (1e-4, 1e-4), (1e3, 1e4), (1e-6, 1e4)):
-            th = jnp.asarray([sa, sp, 1.5], dt)
-            fq = lambda th, dt=dt: jnp.sum(gather_dipole(jnp.asarray(q, dt), jnp.asarray(s, dt), jnp.asarray(w, dt), th[0], th[1], th[2]))
-            v, g = jax.value_and_grad(fq)(th)
-            assert np.isfinite(float(v)) and np.all(np.isfinite(np.asarray(g))), (dt, sa, sp)
+        def fq(th, dt=dt):
+            return jnp.sum(gather_dipole(jnp.asarray(q, dt), jnp.asarray(s, dt), jnp.asarray(w, dt), th[0], th[1], th[2]))
+
+        v, g = jax.jit(jax.vmap(jax.value_and_grad(fq)))(jnp.asarray(media, dt))
+        assert np.all(np.isfinite(np.asarray(v))) and np.all(np.isfinite(np.asarray(g))), (dt, v, g)

@@ -99,7 +99,7 @@ def test_dispersive_render_equals_per_band_renders(small_scene, surface_inputs):
     out = render_image(sc, st, visibility=vis, block=256)
     assert out["total"].shape == (16, 16, 8)
     irr = None
-    for k in range(len(WL)):
+    for k in (0, 3, len(WL) - 1):  # the ends and a middle band (each band is the same program)
         mk = dc.replace(med, sigma_a=med.sigma_a[k : k + 1], sigma_s=med.sigma_s[k : k + 1], n_o=med.n_o[k], delta_n=med.delta_n[k])
         sk = dc.replace(sc, medium=mk, light=DirectionalLight(sc.light.to_light, sc.light.irradiance[k : k + 1]),
                         background=sc.background[k : k + 1])
@@ -112,23 +112,33 @@ def test_dispersive_render_equals_per_band_renders(small_scene, surface_inputs):
 
 def test_grey_sigma_with_per_band_indices(small_scene, surface_inputs):
     """A medium whose only per-band fields are n_o and Δn (σ grey, one value)
-    under a one-value light renders the same bands as the same medium with σ
-    and the light repeated per band: the channel count follows the indices
-    too (image.medium_channels)."""
+    under a one-value light has per-band shading terms and the same gathered
+    bands (entry split and η per band) as the same medium with σ and the
+    light repeated per band: the channel count follows the indices too
+    (image.medium_channels)."""
+    from birefjax.render.image import irradiance_stage, multiple_scattering
+
     scene, _ = small_scene
-    vis = surface_inputs[0]
+    x, n, d, lit = _points(surface_inputs, k=16)
     full = dispersive_medium(scene.medium, WL, crystal="calcite", mode="shape")
     grey = dc.replace(full, sigma_a=full.sigma_a[:1], sigma_s=full.sigma_s[:1])
     assert grey.sigma_a.shape == (1,) and grey.n_o.shape == (8,)
     st = SETTINGS.for_medium(np.asarray(full.delta_n))
     dt = full.sigma_a.dtype
     bg = jnp.asarray(rgb_to_bands_radiance([0.03, 0.03, 0.035], WL), dt)
-    lit = lambda med, k: dc.replace(scene, medium=med, light=DirectionalLight(scene.light.to_light, jnp.ones((k,), dt)), background=bg)
-    a = render_image(lit(full, 8), st, visibility=vis, block=256)
-    b = render_image(lit(grey, 1), st, visibility=vis, block=256)
-    for term in ("specular", "single_o", "single_e", "multiple", "total"):
-        assert b[term].shape == a[term].shape == (16, 16, 8), term
-        np.testing.assert_allclose(b[term], a[term], rtol=1e-5, atol=1e-8, err_msg=term)
+    lit_scene = lambda med, k: dc.replace(scene, medium=med, light=DirectionalLight(scene.light.to_light, jnp.ones((k,), dt)), background=bg)
+
+    # Shading: the per-band shapes (tracing only; its values per band are test (a)).
+    sh = eqx.filter_eval_shape(lambda sc: shade_surface(sc, st, x, n, d, lit), lit_scene(grey, 1))
+    assert all(t.shape == (16, 8) for t in sh), [t.shape for t in sh]
+    # Gather: the per-band entry split and η for a grey σ, against the broadcast medium.
+    T_view = jnp.ones((16, 8), dt)
+    ms = eqx.filter_jit(lambda sc: multiple_scattering(sc, st, x, T_view, irradiance_stage(sc)))
+    a, b = ms(lit_scene(full, 8)), ms(lit_scene(grey, 1))
+    assert a.shape == b.shape == (16, 8)
+    assert float(jnp.min(a)) > 0
+    np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-8)
+
 
 
 @pytest.mark.slow
