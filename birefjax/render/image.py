@@ -35,6 +35,7 @@ from .._numerics import safe_normalize
 from .camera import PinholeCamera, camera_rays
 from .gather import gather, gather_compiler_options
 from .settings import RenderSettings
+from .single import channel_indices
 
 
 def centroid_samples(mesh, n_target: int, *, dtype=None):
@@ -244,15 +245,6 @@ def medium_channels(med) -> tuple:
     return jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(med.n_o), jnp.shape(med.delta_n))
 
 
-def _channel_indices(med, ch):
-    """``(n_o, delta_n)`` per channel ``(ch,)`` when the medium's indices are
-    per band (dispersion), else ``None`` (scalar indices: one evaluation
-    serves every channel). Decided from shapes, i.e. statically."""
-    if jnp.ndim(med.n_o) == 0 and jnp.ndim(med.delta_n) == 0:
-        return None
-    return jnp.broadcast_to(med.n_o, ch), jnp.broadcast_to(med.delta_n, ch)
-
-
 def sample_transmittance(scene: Scene, settings: RenderSettings, n_o=None, delta_n=None):
     """Per-sample entry split ``(T_o, T_e)`` ``(M,)`` of the directional light
     at each sample's normal (``birefjax.optics.fresnel_split``; isotropic
@@ -331,11 +323,12 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     ch = E_lit.shape[1:]
     sig_a = jnp.broadcast_to(jnp.asarray(med.sigma_a), ch)
     sig_sp = jnp.broadcast_to(jnp.asarray(med.sigma_s_prime), ch)
-    idx = _channel_indices(med, ch)
-    if idx is None:
+    n_o, delta_n = channel_indices(med)
+    if n_o.ndim == 0:
         T, eta = sample_boundary(scene, settings)  # (M,), shared by all channels
         eta_axis = None
-    else:
+    else:  # per-band indices (dispersion): entry split and η per band
+        idx = (jnp.broadcast_to(n_o, ch), jnp.broadcast_to(delta_n, ch))
         T, eta = jax.vmap(lambda a, b: sample_boundary(scene, settings, a, b))(*idx)  # (ch, M)
         T = T.T  # (M, ch)
         eta_axis = 0

@@ -28,7 +28,7 @@ class ViewSplit(NamedTuple):
     R: jnp.ndarray
 
 
-def _channel_indices(medium):
+def channel_indices(medium):
     """``(n_o, delta_n)`` broadcast to one shape: ``()`` when both are
     scalars (one index for every channel), else ``(ch,)`` (dispersive)."""
     n_o = jnp.asarray(medium.n_o)
@@ -48,7 +48,7 @@ def view_split(medium, d, n, *, birefringent: bool, fresnel: str = "exact") -> V
     give ``(ch,)`` fields, one split per channel (vmapped)."""
     from ..optics import fresnel_dielectric, fresnel_split
 
-    n_o, delta_n = _channel_indices(medium)
+    n_o, delta_n = channel_indices(medium)
 
     def one(n_o, delta_n):
         if not birefringent:
@@ -114,7 +114,7 @@ def single_scatter_view(scene, settings, x, n, d):
     if settings.entry_distance == "mesh":
         entry = mesh_entry_distance(scene.bvh)
 
-    n_o, delta_n = _channel_indices(med)
+    n_o, delta_n = channel_indices(med)
     ch = jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(light.irradiance), n_o.shape)
     sig_a = jnp.broadcast_to(jnp.asarray(med.sigma_a), ch).reshape(-1)
     sig_s = jnp.broadcast_to(jnp.asarray(med.sigma_s), ch).reshape(-1)

@@ -14,6 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import birefjax.optics as optics
 import birefjax.scatter.single as scatter_single
@@ -86,6 +87,7 @@ def test_delta_n_zero_equals_isotropic_renderer(small_scene, surface_inputs):
     assert float(a["total"][a["mask"] > 0].mean()) > 0
 
 
+@pytest.mark.slow  # 21-29 s of compiles (two meshes); `pytest -m slow`
 def test_image_energy_independent_of_tessellation():
     """Mean radiance of the cup image at 24×3 vs 72×9 facets agrees within 3 %
     (stated tolerance; the silhouette and the faceted normals differ;
