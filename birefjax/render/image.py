@@ -369,7 +369,10 @@ _COMPILED: dict = {}
 # (``render_image(fast_compile=True)``, the CI smoke size): no LLVM backend
 # optimisation. Same program, same results up to rounding; measured on the
 # smoke cup: compile of visibility + irradiance + shading 19.4 s → 11.8 s,
-# their run 0.26 s → 2.2 s (papers/gao-xiao/rendering.md).
+# their run 0.26 s → 2.2 s (papers/gao-xiao/rendering.md). Caveat, measured:
+# at this level the BVH traversal can miss rays aimed exactly at a mesh
+# vertex (69 of 3202 vertex/edge-aimed rays on a sphere, float32; none at
+# the default level), so keep it for smoke-sized previews.
 FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
 
 
