@@ -89,7 +89,7 @@ class RenderConfig:
     multiple: bool = param(True, doc="render multiple scattering")
     specular: bool = param(True, doc="render the specular reflection")
     block: int = param(2048, doc="pixels per block in the per-pixel passes (memory bound)", ge=64)
-    fast_compile: bool = param(False, doc="compile the visibility, irradiance and shading stages without LLVM optimisation (small images: compile dominates; same results to rounding)")
+    fast_compile: bool = param(False, doc="compile the shading stage without LLVM optimisation (small images: compile dominates; same results to rounding)")
     check_recompile: bool = param(True, doc="re-render with new material values and record that nothing recompiled")
     color: Literal["rgb", "spectral"] = param("rgb", doc="'rgb' (channels = the medium's 1 or 3 values, grey or RGB) or 'spectral' (bands with per-band indices; EXR/PNG in linear sRGB from the bands)")
     bands: int = param(8, doc="spectral: number of wavelength bands, evenly spaced over range_nm, ends included (≥ 6: the CIE conversion resamples the CMFs with a 6-point interpolant)", ge=6)

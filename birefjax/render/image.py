@@ -365,14 +365,15 @@ def scatter_to_image(values, idx, n_valid, n_pixels, fill=0.0):
 _COMPILED: dict = {}
 
 
-# XLA options for stages whose run time is small next to their compile time
-# (``render_image(fast_compile=True)``, the CI smoke size): no LLVM backend
-# optimisation. Same program, same results up to rounding; measured on the
-# smoke cup: compile of visibility + irradiance + shading 19.4 s → 11.8 s,
-# their run 0.26 s → 2.2 s (papers/gao-xiao/rendering.md). Caveat, measured:
-# at this level the BVH traversal can miss rays aimed exactly at a mesh
-# vertex (69 of 3202 vertex/edge-aimed rays on a sphere, float32; none at
-# the default level), so keep it for smoke-sized previews.
+# XLA options for the shading stage when its run time is small next to its
+# compile time (``render_image(fast_compile=True)``, the CI smoke size): no
+# LLVM backend optimisation. Same program, same results up to rounding.
+# Only the shading stage uses it: with the BVH passes (visibility,
+# irradiance) at this level the traversal missed rays aimed exactly at a mesh
+# vertex (69 of 3202 vertex/edge-aimed rays on a sphere, float32; none at the
+# default level, and the same rays' triangle tests hit at both levels), and
+# compiling those two passes at the default level costs the smoke cup only
+# +0.4 s (14.0 → 14.4 s wall, papers/gao-xiao/rendering.md).
 FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
 
 
@@ -448,16 +449,16 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
 
     Stage timings go to ``timings`` (a :class:`birefjax.runs.Timings`) as
     ``{prefix}{stage}.compile_s`` / ``.run_s``. ``fast_compile``: compile
-    the visibility, irradiance and shading stages with
-    :data:`FAST_COMPILE_OPTIONS` (for small images, where compile dominates;
-    the gather, whose run time grows fastest, keeps full optimisation).
+    the shading stage with :data:`FAST_COMPILE_OPTIONS` (for small images,
+    where compile dominates; the BVH passes and the gather keep full
+    optimisation).
     """
     fc = FAST_COMPILE_OPTIONS if fast_compile else None
     cam = scene.camera
     H, W = cam.height, cam.width
     P = H * W
     if visibility is None:
-        visibility = _timed(timings, f"{prefix}visibility", primary_visibility, scene.bvh, cam, scene.light.to_light, block=block, compiler_options=fc)
+        visibility = _timed(timings, f"{prefix}visibility", primary_visibility, scene.bvh, cam, scene.light.to_light, block=block)
     vis = visibility
     idx, n_valid = compact_indices(vis.mask, block)
     j = jnp.asarray(idx)
@@ -467,7 +468,7 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     multiple = jnp.zeros_like(sh.specular)
     if settings.multiple:
         if irradiance is None:
-            irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene, compiler_options=fc)
+            irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
         multiple = _timed(timings, f"{prefix}gather", multiple_scattering, scene, settings, x, sh.T_view, irradiance, compiler_options=gather_compiler_options())
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {
