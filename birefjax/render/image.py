@@ -24,6 +24,7 @@ Stages (each a jitted function; the experiment times them separately):
 Radiance units: per unit light irradiance (the light's colour multiplies).
 """
 
+import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
@@ -35,7 +36,7 @@ from .._numerics import safe_normalize
 from .camera import PinholeCamera, camera_rays
 from .gather import gather, gather_compiler_options
 from .settings import RenderSettings
-from .single import channel_indices
+from .single import channel_indices, medium_channels
 
 
 def centroid_samples(mesh, n_target: int, *, dtype=None):
@@ -239,35 +240,25 @@ def footprint_profile(profile_fn, footprint):
     return K
 
 
-def medium_channels(med) -> tuple:
-    """Channel shape of a medium: σt's, n_o's and Δn's shapes broadcast
-    (``()`` grey, ``(3,)`` RGB, ``(bands,)`` spectral or dispersive)."""
-    return jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(med.n_o), jnp.shape(med.delta_n))
-
-
 def sample_transmittance(scene: Scene, settings: RenderSettings, n_o=None, delta_n=None):
     """Per-sample entry split ``(T_o, T_e)`` ``(M,)`` of the directional light
-    at each sample's normal (``birefjax.optics.fresnel_split``; isotropic
-    1 − R at n_o with T_e = 0 when ``single_e`` is off). ``n_o``,
+    at each sample's normal (:func:`birefjax.render.single.view_split` of the
+    incoming light direction: ``fresnel_split``, or isotropic 1 − R at n_o
+    with T_e = 0 when ``single_e`` is off). ``n_o``,
     ``delta_n``: scalar indices overriding the medium's (one band of a
     dispersive medium)."""
-    from ..optics import fresnel_dielectric
+    from .single import view_split
 
     med = scene.medium
-    n_o = med.n_o if n_o is None else n_o
-    delta_n = med.delta_n if delta_n is None else delta_n
+    if n_o is not None:
+        med = dataclasses.replace(med, n_o=n_o, delta_n=delta_n)
     omega = scene.light.to_light
 
     def one(n):
         front = jnp.dot(n, omega) > 0
         d_in = jnp.where(front, -omega, -n)  # back side: finite, unused (E = 0)
-        if not settings.single_e:
-            T = 1 - fresnel_dielectric(jnp.abs(jnp.dot(d_in, n)), med.n_outside, n_o).R
-            return T, jnp.zeros_like(T)
-        from ..optics import fresnel_split
-
-        T_o, T_e, _ = fresnel_split(d_in, -n, med.optic_axis, med.n_outside, n_o, delta_n=delta_n, method=settings.fresnel)
-        return T_o, T_e
+        sp = view_split(med, d_in, n, birefringent=settings.single_e, fresnel=settings.fresnel)
+        return sp.T_o, sp.T_e
 
     return jax.vmap(one)(scene.samples.normals)
 
@@ -326,13 +317,13 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     n_o, delta_n = channel_indices(med)
     if n_o.ndim == 0:
         T, eta = sample_boundary(scene, settings)  # (M,), shared by all channels
+        T = T[:, None]
         eta_axis = None
     else:  # per-band indices (dispersion): entry split and η per band
         idx = (jnp.broadcast_to(n_o, ch), jnp.broadcast_to(delta_n, ch))
         T, eta = jax.vmap(lambda a, b: sample_boundary(scene, settings, a, b))(*idx)  # (ch, M)
         T = T.T  # (M, ch)
         eta_axis = 0
-    T = T if T.ndim == 2 else T[:, None]
     w = (E_lit * T * s.areas[:, None]).T  # (ch, M)
     kw = dict(chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples)
     if profile_fn is None and settings.profile == "dipole" and not settings.footprint:

@@ -85,12 +85,9 @@ class RenderSettings:
         float from the config: the decision is static). A tuple or concrete
         array of per-band Δn (spectral, dispersive) drops it only when every
         band has Δn == 0."""
-        if isinstance(delta_n, int | float):
-            bire = float(delta_n) != 0.0
-        else:
-            import numpy as np
+        import numpy as np
 
-            bire = bool(np.any(np.asarray(delta_n) != 0))
+        bire = bool(np.any(np.asarray(delta_n) != 0))
         return dataclasses.replace(self, single_e=self.single_e and bire)
 
     def replace(self, **kw) -> "RenderSettings":

@@ -39,6 +39,12 @@ def channel_indices(medium):
     return jnp.broadcast_to(n_o, shape).reshape(-1), jnp.broadcast_to(delta_n, shape).reshape(-1)
 
 
+def medium_channels(med) -> tuple:
+    """Channel shape of a medium: σt's, n_o's and Δn's shapes broadcast
+    (``()`` grey, ``(3,)`` RGB, ``(bands,)`` spectral or dispersive)."""
+    return jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(med.n_o), jnp.shape(med.delta_n))
+
+
 def view_split(medium, d, n, *, birefringent: bool, fresnel: str = "exact") -> ViewSplit:
     """``fresnel_split`` of the camera ray ``d`` at outward normal ``n``
     (``birefringent=False``: isotropic Fresnel at n_o, no e-ray traced).
@@ -115,7 +121,7 @@ def single_scatter_view(scene, settings, x, n, d):
         entry = mesh_entry_distance(scene.bvh)
 
     n_o, delta_n = channel_indices(med)
-    ch = jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(light.irradiance), n_o.shape)
+    ch = jnp.broadcast_shapes(medium_channels(med), jnp.shape(light.irradiance))
     sig_a = jnp.broadcast_to(jnp.asarray(med.sigma_a), ch).reshape(-1)
     sig_s = jnp.broadcast_to(jnp.asarray(med.sigma_s), ch).reshape(-1)
     E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch).reshape(-1)

@@ -40,3 +40,24 @@ def surface_inputs(small_scene):
     idx = np.flatnonzero(np.asarray(vis.mask))[:64]
     j = jnp.asarray(idx)
     return vis, (vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j])
+
+
+@pytest.fixture
+def e_ray_calls(monkeypatch):
+    """Counts of traced ``refract_extraordinary`` / ``fresnel_split`` calls
+    at the optics and scatter.single entry points (a test resets the values
+    to 0 between traces): the check that e-ray work is not traced."""
+    import birefjax.optics as optics
+    import birefjax.scatter.single as scatter_single
+
+    calls = {"refract_extraordinary": 0, "fresnel_split": 0}
+    for name in calls:
+        for mod in (optics, scatter_single):
+            orig = getattr(mod, name)
+
+            def counted(*a, _orig=orig, _name=name, **k):
+                calls[_name] += 1
+                return _orig(*a, **k)
+
+            monkeypatch.setattr(mod, name, counted)
+    return calls

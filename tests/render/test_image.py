@@ -16,8 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import birefjax.optics as optics
-import birefjax.scatter.single as scatter_single
 from birefjax.render import RenderSettings, render_image
 from birefjax.render.image import shade_surface
 from tests.render.conftest import make_scene
@@ -25,20 +23,11 @@ from tests.render.conftest import make_scene
 SETTINGS = RenderSettings(samples_per_ray=4, fresnel="projected")
 
 
-def test_e_ray_work_not_traced_when_off(small_scene, surface_inputs, monkeypatch):
+def test_e_ray_work_not_traced_when_off(small_scene, surface_inputs, e_ray_calls):
     """single_e=False traces no refract_extraordinary / fresnel_split call, and its jaxpr is smaller."""
     scene, _ = small_scene
     x, n, d, lit = surface_inputs[1]
-    calls = {"refract_extraordinary": 0, "fresnel_split": 0}
-    for name in calls:
-        for mod in (optics, scatter_single):
-            orig = getattr(mod, name)
-
-            def counted(*a, _orig=orig, _name=name, **k):
-                calls[_name] += 1
-                return _orig(*a, **k)
-
-            monkeypatch.setattr(mod, name, counted)
+    calls = e_ray_calls
     sizes = {}
     for bire in (True, False):
         for k in calls:

@@ -23,8 +23,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import birefjax.optics as optics
-import birefjax.scatter.single as scatter_single
 from birefjax.geometry import DirectionalLight
 from birefjax.materials import birefringence, indices
 from birefjax.render import RenderSettings, render_image
@@ -231,7 +229,7 @@ def test_crystal_indices_match_sellmeier_and_published():
         dispersive_medium(base, wl, mode="shape")
 
 
-def test_zero_delta_n_in_all_bands_traces_no_e_ray(small_scene, surface_inputs, monkeypatch):
+def test_zero_delta_n_in_all_bands_traces_no_e_ray(small_scene, surface_inputs, e_ray_calls):
     """for_medium drops the e-ray only when every band has Δn = 0; then the
     spectral shading traces no refract_extraordinary / fresnel_split."""
     assert not SETTINGS.for_medium((0.0,) * 8).single_e
@@ -244,16 +242,7 @@ def test_zero_delta_n_in_all_bands_traces_no_e_ray(small_scene, surface_inputs, 
     med = dispersive_medium(dc.replace(scene.medium, delta_n=jnp.zeros_like(scene.medium.delta_n)), WL, crystal="quartz", mode="shape")
     assert np.all(np.asarray(med.delta_n) == 0) and np.ptp(np.asarray(med.n_o)) > 0
     st = SETTINGS.for_medium(np.asarray(med.delta_n))
-    calls = {"refract_extraordinary": 0, "fresnel_split": 0}
-    for name in calls:
-        for mod in (optics, scatter_single):
-            orig = getattr(mod, name)
-
-            def counted(*a, _orig=orig, _name=name, **k):
-                calls[_name] += 1
-                return _orig(*a, **k)
-
-            monkeypatch.setattr(mod, name, counted)
+    calls = e_ray_calls
     sc = _spectral_scene(scene, med)
     out = jax.eval_shape(lambda s: shade_surface(s, st, x, n, d, lit), sc)
     assert out.single_o.shape == (8, 8)
