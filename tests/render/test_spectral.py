@@ -113,7 +113,7 @@ def test_grey_sigma_with_per_band_indices(small_scene, surface_inputs):
     under a one-value light has per-band shading terms and the same gathered
     bands (entry split and η per band) as the same medium with σ and the
     light repeated per band: the channel count follows the indices too
-    (image.medium_channels)."""
+    (render.single.medium_channels)."""
     from birefjax.render.image import irradiance_stage, multiple_scattering
 
     scene, _ = small_scene
