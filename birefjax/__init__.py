@@ -14,6 +14,7 @@ Subpackages are imported lazily so that ``import birefjax`` (and the CLI's
 - ``birefjax.render``     cameras, slices and images
 - ``birefjax.fit``        parameter fitting with optimistix
 - ``birefjax.color``      spectral bands → CIE XYZ → sRGB
+- ``birefjax.cache``      persistent compilation cache (``birefjax.enable_cache()``)
 """
 
 import importlib
@@ -34,7 +35,20 @@ _SUBMODULES = {
     "runs",
     "io",
     "viz",
+    "cache",
 }
+
+
+def enable_cache(path=None):
+    """Reuse compiled XLA programs across processes: JAX's persistent
+    compilation cache in ``path`` (default ``$JAX_COMPILATION_CACHE_DIR``,
+    else ``$XDG_CACHE_HOME/birefjax/jax-cache`` or ``~/.cache/birefjax/jax-cache``),
+    caching every program however small. Returns the folder, or ``None`` when
+    ``BIREFJAX_CACHE=0`` switches it off. Imports JAX (``import birefjax``
+    alone does not); see :mod:`birefjax.cache`."""
+    from .cache import enable_cache as _enable
+
+    return _enable(path)
 
 
 def __getattr__(name):

@@ -2,6 +2,20 @@
 
 Imports are lazy: ``birefjax --help`` starts no JAX. Every user-input problem
 (config, mesh, data file) ends as one line on stderr and exit code 2.
+
+Before a run (and in ``birefjax check``) the config is resolved and validated
+and every input file it names is checked (:func:`birefjax.config.check_files`);
+an experiment module may add its own checks with two optional hooks, called
+before any output folder exists and before JAX starts:
+
+- ``check_inputs(cfg, config_path)``: validate data-file contents (raise
+  :class:`~birefjax.errors.InputError`);
+- ``estimate_memory(cfg) -> (bytes, key)``: peak memory of the run and the
+  config key that drives it; a run that cannot fit this machine's memory is
+  refused naming that key.
+
+Every run uses the persistent compilation cache (:mod:`birefjax.cache`)
+unless ``cache = false`` or ``BIREFJAX_CACHE=0``.
 """
 
 import argparse
@@ -18,12 +32,17 @@ examples:
   birefjax run configs/paper_cup.toml              render the seed paper's cup
   birefjax run configs/paper_cup.toml --smoke      the same, CI-sized (seconds)
   birefjax run configs/beam_spot.toml --set medium.delta_n=0.0 --out runs/iso
+  birefjax check configs/paper_cup.toml            validate a config and its files, compute nothing
   birefjax schema paper_cup                        list a config's keys, units, defaults
-  birefjax info                                    versions, JAX backend and devices
+  birefjax info                                    versions, JAX backend and devices, cache
+  birefjax cache clear                             delete the compiled programs (only those)
 
 Units: mm for lengths, mm^-1 for coefficients, nm for wavelengths, degrees
 where a key ends in _deg. Outputs go to runs/<config>-<hash>/ with run.json
 (provenance and timings) and config.resolved.toml (reproduces the run).
+Compiled XLA programs are kept in $XDG_CACHE_HOME/birefjax/jax-cache (or
+~/.cache/birefjax/jax-cache; $JAX_COMPILATION_CACHE_DIR wins when set) and
+reused by later runs; off: BIREFJAX_CACHE=0 or `cache = false` in a config.
 """
 
 
@@ -61,6 +80,27 @@ def _parser() -> argparse.ArgumentParser:
     )
     for a in r._actions[1:]:
         f._add_action(a)
+
+    c = sub.add_parser(
+        "check", help="validate a config and the files it names, without computing",
+        description="Resolve CONFIG (with --set overrides, --smoke), validate its keys, types and "
+        "ranges, and check that every input file it names exists and is readable. "
+        "Prints `ok: CONFIG (EXPERIMENT)` and exits 0, or one line and exit 2.",
+    )
+    c.add_argument("config", type=Path, help="path to a configs/*.toml file")
+    c.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a config key (as for run)",
+    )
+    c.add_argument("--smoke", action="store_true", help="check the CI-sized variant")
+
+    k = sub.add_parser(
+        "cache", help="the persistent compilation cache: where it is, how big, clear it",
+        description="Compiled XLA programs reused across runs. `info`: location, entries, size; "
+        "`clear`: delete the compiled programs (nothing else: no profile tables, no runs).",
+    )
+    k.add_argument("action", choices=["info", "clear"], help="info or clear")
+    k.add_argument("--dir", type=Path, default=None, help="cache folder (default: the one runs use)")
 
     s = sub.add_parser("schema", help="list an experiment's config keys with units and defaults")
     s.add_argument("experiment", help="experiment name or config path")
@@ -129,6 +169,77 @@ def resolve_config(config_path: Path, overrides, smoke: bool):
     return mod, cfg
 
 
+def available_memory_bytes() -> int | None:
+    """Memory this process may use: MemAvailable from /proc/meminfo, else the
+    physical memory; ``None`` when neither is known."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def preflight(mod, cfg, config_path: Path):
+    """Every check that needs no computation: input files named by the
+    config, the experiment's ``check_inputs`` and ``estimate_memory`` hooks.
+    Raises :class:`InputError` (one line)."""
+    from . import config as C
+
+    C.check_files(cfg, config_path)
+    hook = getattr(mod, "check_inputs", None)
+    if callable(hook):
+        hook(cfg, config_path)
+    estimate = getattr(mod, "estimate_memory", None)
+    if callable(estimate):
+        need, key = estimate(cfg)
+        have = available_memory_bytes()
+        if have is not None and need > have:
+            raise InputError(
+                f"needs about {need / 2**30:.3g} GiB of memory, this machine has {have / 2**30:.3g} GiB available",
+                path=config_path, key=key,
+            )
+
+
+def setup_cache(cfg) -> dict:
+    """Turn the persistent compilation cache on (default) or off for this run;
+    returns what run.json records of it before the run."""
+    from . import cache
+
+    if not getattr(cfg, "cache", True):
+        cache.disable_cache()
+        return {"enabled": False, "off_by": "config key cache = false"}
+    if cache.cache_disabled_by_env():
+        cache.disable_cache()
+        return {"enabled": False, "off_by": f"{cache.ENV_SWITCH}={os.environ.get(cache.ENV_SWITCH)}"}
+    try:
+        folder = cache.enable_cache()
+    except OSError as e:
+        # the cache only saves time: a folder that cannot be made is no reason to stop
+        cache.disable_cache()
+        where = cache.default_cache_dir()
+        print(f"birefjax: warning: compile cache off ({where}: {e.strerror or e})", file=sys.stderr)
+        return {"enabled": False, "off_by": f"cannot create {where}"}
+    cache.reset_counts()
+    return {"enabled": True, "dir": str(folder), "entries_before": cache.cache_info(folder)["entries"]}
+
+
+def cache_record(before: dict) -> dict:
+    from . import cache
+
+    if not before.get("enabled"):
+        return before
+    stats = cache.cache_stats()
+    info = cache.cache_info(before["dir"])
+    return {**before, **{k: stats[k] for k in ("hits", "misses", "written")},
+            "entries_after": info["entries"], "bytes_after": info["bytes"]}
+
+
 def use_host_devices(mod):
     """Experiments that set ``HOST_DEVICES = True`` (independent streams, e.g.
     the Monte Carlo walk) get one XLA CPU device per core. Must run before
@@ -151,6 +262,7 @@ def cmd_run(args) -> int:
 
     t_start = time.perf_counter()
     mod, cfg = resolve_config(args.config, args.overrides, args.smoke)
+    preflight(mod, cfg, args.config)
     digest = C.config_hash(cfg)
     final = args.out or Path("runs") / f"{args.config.stem}{'-smoke' if args.smoke else ''}-{digest[:10]}"
     tmp = runs.prepare_run_dir(final, args.overwrite)
@@ -158,6 +270,7 @@ def cmd_run(args) -> int:
     try:
         use_host_devices(mod)
         set_precision(cfg.precision)
+        cache_before = setup_cache(cfg)
         ctx = runs.RunContext(
             out_dir=tmp, final_dir=Path(final), smoke=args.smoke,
             config_path=args.config.resolve(), quiet=args.quiet,
@@ -178,16 +291,61 @@ def cmd_run(args) -> int:
         record["compile_s"] = ctx.timings.total(".compile_s")
         record["run_s"] = ctx.timings.total(".run_s")
         record.update(ctx.extra)
+        record["compilation_cache"] = cache_record(cache_before)
         ctx.write_json("run.json", record)
         runs.commit_run_dir(tmp, Path(final))
         ok = True
-        print(f"birefjax: wrote {final} in {record['wall_s']:.1f} s")
+        cc = record["compilation_cache"]
+        hits = f"; compile cache: {cc['hits']} hits, {cc['misses']} misses" if cc.get("enabled") else ""
+        print(f"birefjax: wrote {final} in {record['wall_s']:.1f} s{hits}")
         return 0
     finally:
         if not ok:
             import shutil
 
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def cmd_check(args) -> int:
+    mod, cfg = resolve_config(args.config, args.overrides, args.smoke)
+    preflight(mod, cfg, args.config)
+    print(f"ok: {args.config} ({cfg.experiment})")
+    return 0
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return str(n)
+
+
+def _cache_lines(path=None) -> list[str]:
+    from . import cache
+
+    info = cache.cache_info(path)
+    if cache.cache_disabled_by_env():
+        state = f"off ({cache.ENV_SWITCH}={os.environ.get(cache.ENV_SWITCH)})"
+    else:
+        state = "on for runs (off: BIREFJAX_CACHE=0 or cache = false in a config)"
+    src = f" (from ${cache.JAX_ENV_DIR})" if path is None and os.environ.get(cache.JAX_ENV_DIR) else ""
+    return [
+        f"{'compile cache':16s} {info['dir']}{src}",
+        f"{'cache state':16s} {state}",
+        f"{'cache entries':16s} {info['entries']} programs, {_size(info['bytes'])}",
+    ]
+
+
+def cmd_cache(args) -> int:
+    from . import cache
+
+    if args.action == "info":
+        print("\n".join(_cache_lines(args.dir)))
+        return 0
+    out = cache.clear_cache(args.dir)
+    print(f"birefjax: removed {out['removed']} compiled programs ({_size(out['bytes'])}) from {out['dir']}")
+    return 0
 
 
 def cmd_schema(args) -> int:
@@ -223,6 +381,7 @@ def cmd_info(args) -> int:
     print(f"{'x64':16s} {env['x64']}")
     git = runs.git_revision()
     print(f"{'git':16s} {git['commit']} {'(dirty)' if git['dirty'] else ''}")
+    print("\n".join(_cache_lines()))
     return 0
 
 
@@ -233,11 +392,13 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     try:
-        return {"run": cmd_run, "fit": cmd_run, "schema": cmd_schema, "info": cmd_info, "list": cmd_list}[
-            args.command
-        ](args)
+        return {
+            "run": cmd_run, "fit": cmd_run, "check": cmd_check, "cache": cmd_cache,
+            "schema": cmd_schema, "info": cmd_info, "list": cmd_list,
+        }[args.command](args)
     except InputError as e:
-        print(f"birefjax: error: {e}", file=sys.stderr)
+        # one line, whatever the message holds (a quoted key may contain a newline)
+        print(f"birefjax: error: {' '.join(str(e).splitlines())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("birefjax: interrupted; no partial run was kept", file=sys.stderr)

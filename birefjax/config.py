@@ -12,6 +12,7 @@ Schema conventions: lengths in mm, coefficients in mm⁻¹, angles in degrees
 where the name ends in ``_deg``, wavelengths in nm.
 """
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -39,13 +40,18 @@ def param(
     abs_lt: float | None = None,
     unit_vector: bool = False,
     nonempty: bool = False,
+    file: bool | None = None,
     factory=None,
 ):
     """A config field with documentation, unit and range checks.
 
     ``ge/gt/le/lt`` bound every number in the value (scalars and arrays);
     ``abs_lt`` bounds ``|x|`` (e.g. the HG ``g``); ``unit_vector`` requires a
-    3-vector of (close to) unit length.
+    3-vector of (close to) unit length. ``file=True`` declares a string (or
+    tuple of strings) that names an input file relative to the config (checked
+    to exist and be readable before a run, see :func:`check_files`);
+    ``file=False`` declares that it does not, whatever its name; ``None``
+    (default) follows the naming convention of :func:`is_file_key`.
     """
     meta = dict(
         doc=doc,
@@ -57,6 +63,7 @@ def param(
         abs_lt=abs_lt,
         unit_vector=unit_vector,
         nonempty=nonempty,
+        file=file,
     )
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=meta)
@@ -157,7 +164,10 @@ def _convert(value, tp, meta, path, key):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             _fail(path, key, f"expected a number, got {value!r}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            _fail(path, key, f"number too large for a float, got {value}")
         _check_number(value, meta, path, key)
         return value
     if tp is str:
@@ -194,7 +204,12 @@ def build(cls, raw: dict, *, path=None, prefix: str = ""):
         _fail(path, prefix, str(e))
     check = getattr(obj, "validate", None)
     if callable(check):
-        problem = check()
+        try:
+            problem = check()
+        except ConfigError:
+            raise
+        except (TypeError, ValueError, ArithmeticError) as e:
+            _fail(path, prefix, f"invalid combination of values ({e})")
         if problem:
             sub, msg = problem
             _fail(path, f"{prefix}.{sub}" if prefix else sub, msg)
@@ -217,6 +232,15 @@ class ExperimentConfig:
         "float32", doc="float32 (default) or float64 (switches jax x64 at start-up)"
     )
     description: str = param("", doc="free text, kept in the run record")
+    cache: bool = param(
+        True,
+        doc="reuse compiled XLA programs across runs (persistent compilation cache, "
+        "see `birefjax cache info`); false = compile afresh. Not part of the config hash",
+    )
+
+
+# Top-level keys that do not change a run's results: left out of config_hash.
+NOT_HASHED = ("cache",)
 
 
 def parse_override(item: str):
@@ -235,7 +259,7 @@ def parse_override(item: str):
 
 def apply_overrides(raw: dict, overrides) -> dict:
     """Return a copy of ``raw`` with dotted-key overrides applied."""
-    raw = json.loads(json.dumps(raw))
+    raw = copy.deepcopy(raw)
     for item in overrides:
         if isinstance(item, str):
             parts, value = parse_override(item)
@@ -251,14 +275,29 @@ def apply_overrides(raw: dict, overrides) -> dict:
 
 
 def read_toml(path) -> dict:
+    """Read a TOML file; a missing, unreadable, non-UTF-8 or malformed file
+    raises a one-line :class:`ConfigError` naming it."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ConfigError("config file not found", path=path)
+    if not path.is_file():
+        raise ConfigError("not a file", path=path)
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        data = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"cannot read ({e.strerror or e})", path=path) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); a config is a TOML text file",
+            path=path,
+        ) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"not valid TOML ({e})", path=path) from None
+        msg = " ".join(str(e).split())
+        raise ConfigError(f"not valid TOML ({msg})", path=path) from None
 
 
 def to_dict(cfg) -> dict:
@@ -277,8 +316,10 @@ def to_dict(cfg) -> dict:
 
 
 def config_hash(cfg) -> str:
-    """sha256 of the resolved config's canonical JSON."""
-    blob = json.dumps(to_dict(cfg), sort_keys=True, separators=(",", ":"))
+    """sha256 of the resolved config's canonical JSON (without the
+    :data:`NOT_HASHED` keys, which do not change results)."""
+    d = {k: v for k, v in to_dict(cfg).items() if k not in NOT_HASHED}
+    blob = json.dumps(d, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -304,3 +345,61 @@ def describe(cls, prefix: str = "") -> list[str]:
         default = f.default if f.default is not MISSING else ("<required>" if f.default_factory is MISSING else f.default_factory())
         lines.append(f"  {key} ({_type_name(tp)}{unit}): {meta.get('doc', '')} [default {default!r}]")
     return lines
+
+
+# Naming convention for input-file keys (used where a field does not declare
+# ``param(file=...)``): a string field named one of FILE_KEY_NAMES or ending
+# in "_" + one of them names a file, relative to the config's folder; the
+# empty string means "none".
+FILE_KEY_NAMES = ("path", "file", "mesh", "config", "image", "table")
+
+
+def is_file_key(name: str, meta=None) -> bool:
+    """Whether field ``name`` (with its ``param`` metadata) names an input file."""
+    declared = (meta or {}).get("file")
+    if declared is not None:
+        return bool(declared)
+    return name in FILE_KEY_NAMES or any(name.endswith("_" + n) for n in FILE_KEY_NAMES)
+
+
+def named_files(cfg, prefix: str = "") -> list[tuple[str, str]]:
+    """``[(dotted key, file name)]`` of every non-empty input-file value in a
+    built config (see :func:`is_file_key`)."""
+    out = []
+    for f in dataclasses.fields(cfg):
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            out.extend(named_files(v, key))
+        elif is_file_key(f.name, f.metadata):
+            if isinstance(v, str) and v:
+                out.append((key, v))
+            elif isinstance(v, tuple):
+                out.extend((f"{key}[{i}]", x) for i, x in enumerate(v) if isinstance(x, str) and x)
+    return out
+
+
+def check_files(cfg, config_path=None) -> list[Path]:
+    """Check that every input file a config names exists, is a file and is
+    readable (a ``.toml`` one must also parse as a config file); relative
+    names are relative to ``config_path``'s folder. Raises a one-line
+    :class:`ConfigError` naming the config, the key and the file; returns the
+    files checked. Reads no more than the first byte of a data file."""
+    base = Path(config_path).resolve().parent if config_path is not None else Path.cwd()
+    checked = []
+    for key, name in named_files(cfg):
+        p = Path(name).expanduser()
+        p = p if p.is_absolute() else base / p
+        if not p.exists():
+            _fail(config_path, key, f"file not found: {p}")
+        if not p.is_file():
+            _fail(config_path, key, f"not a file: {p}")
+        try:
+            with open(p, "rb") as fh:
+                fh.read(1)
+        except OSError as e:
+            _fail(config_path, key, f"cannot read {p} ({e.strerror or e})")
+        if p.suffix == ".toml":
+            read_toml(p)
+        checked.append(p)
+    return checked

@@ -17,6 +17,18 @@ ROOT = Path(__file__).resolve().parent.parent
 HELLO = ROOT / "configs" / "hello.toml"
 
 
+@pytest.fixture(autouse=True)
+def _private_compile_cache(tmp_path_factory, monkeypatch):
+    """In-process runs switch the compile cache on: keep it out of the user's
+    ~/.cache (CI's JAX_COMPILATION_CACHE_DIR still wins) and give later tests
+    the setting they had."""
+    from birefjax import cache
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("xdg")))
+    with cache.preserved_setting():
+        yield
+
+
 def test_help_does_not_import_jax():
     """`birefjax --help` must answer without starting JAX."""
     code = (
