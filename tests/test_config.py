@@ -82,3 +82,88 @@ def test_int_promotes_to_float_and_hash_roundtrip():
 def test_overrides_nested():
     raw = apply_overrides({"a": {"b": 1}}, ["a.b=2", "a.c=[1, 2]", "d.e='s'", "f=word"])
     assert raw == {"a": {"b": 2, "c": [1, 2]}, "d": {"e": "s"}, "f": "word"}
+
+
+# ---- files: config text and the input files a config names (issue 17) ----
+
+from birefjax.config import check_files, is_file_key, read_toml  # noqa: E402
+
+
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        (b"experiment = \"hello\"\n\xff\xfe\x00binary", "not UTF-8 text (byte 0xff at offset 21)"),
+        (bytes(range(256)), "not UTF-8 text (byte 0x80 at offset 128)"),
+        (b"experiment = \n", "not valid TOML"),
+    ],
+)
+def test_unreadable_config_text_is_one_line_naming_the_file(tmp_path, content, words):
+    p = tmp_path / "c.toml"
+    p.write_bytes(content)
+    with pytest.raises(ConfigError) as e:
+        read_toml(p)
+    msg = str(e.value)
+    assert msg.startswith(f"{p}: ") and words in msg and "\n" not in msg
+
+
+def test_missing_or_folder_config(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found"):
+        read_toml(tmp_path / "none.toml")
+    with pytest.raises(ConfigError, match="not a file"):
+        read_toml(tmp_path)
+
+
+def test_huge_integer_into_float_field():
+    with pytest.raises(ConfigError, match="inner.sigma_a: number too large"):
+        _build({"inner": {"sigma_a": 10**400}})
+
+
+@dataclasses.dataclass(frozen=True)
+class Files:
+    """Input files."""
+
+    mesh: str = param("", doc="a mesh (by name)")
+    spot_image: str = param("", doc="an image (by name suffix)")
+    data: tuple[str, ...] = param((), doc="declared file list", file=True)
+    path_like: str = param("", doc="not a file: the convention is a whole name or an '_<name>' suffix")
+    profile: str = param("dipole", doc="a registry name, not a file")
+    table: str = param("", doc="declared not a file", file=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class WithFiles(ExperimentConfig):
+    files: Files = section(Files)
+
+
+def test_file_key_convention():
+    assert is_file_key("path") and is_file_key("mesh") and is_file_key("dark_image") and is_file_key("sub_config")
+    assert not is_file_key("profile") and not is_file_key("path_like") and not is_file_key("filename")
+    assert is_file_key("x", {"file": True}) and not is_file_key("path", {"file": False})
+
+
+def test_check_files_names_key_and_file(tmp_path):
+    cfgfile = tmp_path / "c.toml"
+    (tmp_path / "m.obj").write_text("v 0 0 0\n")
+    (tmp_path / "a.bin").write_bytes(b"\x00")
+    ok = build(WithFiles, {"experiment": "t", "files": {"mesh": "m.obj", "data": ["a.bin", str(tmp_path / "m.obj")],
+                                                         "table": "not-there"}})
+    assert check_files(ok, cfgfile) == [tmp_path / "m.obj", tmp_path / "a.bin", tmp_path / "m.obj"]
+    for files, key, words in [
+        ({"mesh": "gone.obj"}, "files.mesh", "file not found"),
+        ({"spot_image": "."}, "files.spot_image", "not a file"),
+        ({"data": ["a.bin", "b.bin"]}, "files.data[1]", "file not found"),
+    ]:
+        bad = build(WithFiles, {"experiment": "t", "files": files})
+        with pytest.raises(ConfigError) as e:
+            check_files(bad, cfgfile)
+        msg = str(e.value)
+        assert msg.startswith(f"{cfgfile}: {key}: ") and words in msg and "\n" not in msg
+    # a named .toml (a sub-config) must itself be readable text
+    (tmp_path / "sub.toml").write_bytes(b"\xff")
+
+    @dataclasses.dataclass(frozen=True)
+    class Sub(ExperimentConfig):
+        config: str = param("", doc="sub-config")
+
+    with pytest.raises(ConfigError, match="sub.toml: not UTF-8"):
+        check_files(build(Sub, {"experiment": "t", "config": "sub.toml"}), cfgfile)
