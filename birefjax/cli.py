@@ -12,7 +12,9 @@ before any output folder exists and before JAX starts:
   :class:`~birefjax.errors.InputError`);
 - ``estimate_memory(cfg) -> (bytes, key)``: peak memory of the run and the
   config key that drives it; a run that cannot fit this machine's memory is
-  refused naming that key.
+  refused naming that key. Without the hook, the largest image the config
+  asks for (a section with ``width`` and ``height``) is the lower bound
+  checked (:func:`image_memory_lower_bound`).
 
 Every run uses the persistent compilation cache (:mod:`birefjax.cache`)
 unless ``cache = false`` or ``BIREFJAX_CACHE=0``.
@@ -185,6 +187,35 @@ def available_memory_bytes() -> int | None:
         return None
 
 
+def image_memory_lower_bound(cfg) -> tuple[int, str] | None:
+    """The memory of the largest image a config asks for, as a lower bound
+    of its run's need: every section with integer ``width`` and ``height``
+    (a camera, a slice) is taken as an image of ``width × height`` RGB pixels
+    in the run's precision. Returns ``(bytes, key of the larger side)`` or
+    ``None`` (no such section). Used when an experiment has no
+    ``estimate_memory`` hook."""
+    import dataclasses
+
+    itemsize = 8 if getattr(cfg, "precision", "float32") == "float64" else 4
+    best = None
+
+    def walk(node, prefix):
+        nonlocal best
+        w, h = getattr(node, "width", None), getattr(node, "height", None)
+        if isinstance(w, int) and isinstance(h, int) and not isinstance(w, bool) and not isinstance(h, bool):
+            need = w * h * 3 * itemsize
+            key = f"{prefix}.width" if w >= h else f"{prefix}.height"
+            if best is None or need > best[0]:
+                best = (need, key.lstrip("."))
+        for f in dataclasses.fields(node):
+            v = getattr(node, f.name)
+            if dataclasses.is_dataclass(v):
+                walk(v, f"{prefix}.{f.name}")
+
+    walk(cfg, "")
+    return best
+
+
 def preflight(mod, cfg, config_path: Path):
     """Every check that needs no computation: input files named by the
     config, the experiment's ``check_inputs`` and ``estimate_memory`` hooks.
@@ -196,12 +227,14 @@ def preflight(mod, cfg, config_path: Path):
     if callable(hook):
         hook(cfg, config_path)
     estimate = getattr(mod, "estimate_memory", None)
-    if callable(estimate):
-        need, key = estimate(cfg)
+    found = estimate(cfg) if callable(estimate) else image_memory_lower_bound(cfg)
+    if found is not None:
+        need, key = found
         have = available_memory_bytes()
         if have is not None and need > have:
+            what = "needs about" if callable(estimate) else "asks for an image of at least"
             raise InputError(
-                f"needs about {need / 2**30:.3g} GiB of memory, this machine has {have / 2**30:.3g} GiB available",
+                f"{what} {need / 2**30:.3g} GiB of memory, this machine has {have / 2**30:.3g} GiB available",
                 path=config_path, key=key,
             )
 

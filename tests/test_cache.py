@@ -73,18 +73,33 @@ def test_second_process_hits_tiny_programs(tmp_path):
     assert cache.cache_info(folder)["entries"] == on_disk
 
 
-def test_default_folder_and_env_overrides(tmp_path):
-    """Default: $XDG_CACHE_HOME/birefjax/jax-cache; JAX_COMPILATION_CACHE_DIR
-    wins; BIREFJAX_CACHE=0 switches enable_cache off."""
+def test_default_folder_written_by_enable_cache(tmp_path):
+    """With no path and no JAX variable, enable_cache() writes the programs
+    to $XDG_CACHE_HOME/birefjax/jax-cache."""
     r = _program(tmp_path)
     assert Path(r["folder"]) == (tmp_path / "xdg" / "birefjax" / "jax-cache").resolve()
-    assert cache.cache_info(r["folder"])["entries"] >= 2
-    jd = tmp_path / "ci-cache"
-    r = _program(tmp_path, **{cache.JAX_ENV_DIR: str(jd)})
-    assert Path(r["folder"]) == jd.resolve() and r["misses"] >= 2
-    r = _program(tmp_path, str(tmp_path / "off"), **{cache.ENV_SWITCH: "0"})
-    assert r["folder"] is None and not r["enabled"] and r["requests"] == 0
+    assert cache.cache_info(r["folder"])["entries"] == r["written"] >= 2
+
+
+def test_folder_precedence_and_env_switch(tmp_path, monkeypatch):
+    """JAX_COMPILATION_CACHE_DIR wins over XDG_CACHE_HOME, which wins over
+    ~/.cache; BIREFJAX_CACHE=0 makes enable_cache a no-op (no folder made)."""
+    for var in (cache.JAX_ENV_DIR, cache.ENV_SWITCH, "XDG_CACHE_HOME"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache.default_cache_dir() == tmp_path / "home" / ".cache" / "birefjax" / "jax-cache"
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/ignored")  # XDG spec: relative paths are invalid
+    assert cache.default_cache_dir() == tmp_path / "home" / ".cache" / "birefjax" / "jax-cache"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache.default_cache_dir() == tmp_path / "xdg" / "birefjax" / "jax-cache"
+    monkeypatch.setenv(cache.JAX_ENV_DIR, str(tmp_path / "ci"))
+    assert cache.default_cache_dir() == tmp_path / "ci"
+    for off in ("0", "false", "OFF", "no"):
+        monkeypatch.setenv(cache.ENV_SWITCH, off)
+        assert cache.cache_disabled_by_env() and cache.enable_cache(tmp_path / "off") is None
     assert not (tmp_path / "off").exists()
+    monkeypatch.setenv(cache.ENV_SWITCH, "1")
+    assert not cache.cache_disabled_by_env()
 
 
 def test_import_birefjax_does_not_import_jax():

@@ -282,3 +282,19 @@ def test_estimate_memory_hook_refuses_before_any_folder(tmp_path, monkeypatch):
     assert cli.available_memory_bytes() > 2**20
     monkeypatch.setattr(mod, "estimate_memory", lambda cfg: (1024, "camera.width"))
     assert _call(["check", str(HELLO)])[0] == 0
+
+
+def test_image_too_large_for_memory_refused_naming_the_key(tmp_path):
+    """camera.width = 1e9 (issue 17: an XLA out-of-memory traceback before):
+    the image alone (1e9 × 256 px × 3 × 4 B = 3.07e12 B = 2861 GiB) cannot fit; one line
+    naming the key, exit 2, no output folder, from check and run alike."""
+    from birefjax import cli
+
+    cup = ROOT / "configs" / "paper_cup.toml"
+    for cmd in ("check", "run"):
+        rc, out, err = _call([cmd, str(cup), "--set", "camera.width=1000000000", "--out", str(tmp_path / "r")][: 4 if cmd == "check" else None])
+        assert rc == 2 and len(err.splitlines()) == 1, err
+        assert f"{cup}: camera.width: asks for an image of at least 2.86e+03 GiB" in err
+    assert list(tmp_path.iterdir()) == []
+    _, cfg = resolve_config(cup, ["camera.height=4096", "precision='float64'"], smoke=False)
+    assert cli.image_memory_lower_bound(cfg) == (256 * 4096 * 3 * 8, "camera.height")
