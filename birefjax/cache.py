@@ -47,7 +47,9 @@ SUBDIR = "jax-cache"
 # "<key>-cache" (the program), "<key>-atime" (access time), ".lockfile".
 _ENTRY_SUFFIX = "-cache"
 _OWN_SUFFIXES = ("-cache", "-atime")
-_OWN_NAMES = (".lockfile",)
+# birefjax's own record of the hits and misses of CLI runs in this folder.
+STATS_NAME = "birefjax-stats.json"
+_OWN_NAMES = (".lockfile", STATS_NAME)
 
 _EVENT_REQUEST = "/jax/compilation_cache/compile_requests_use_cache"
 _EVENT_HIT = "/jax/compilation_cache/cache_hits"
@@ -188,23 +190,66 @@ def _own_files(folder: Path):
     ]
 
 
+def _read_stats(folder: Path) -> dict:
+    import json
+
+    try:
+        d = json.loads((folder / STATS_NAME).read_text())
+        return d if isinstance(d, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def record_run_stats(folder, hits: int, misses: int, label: str = "") -> dict:
+    """Add one run's hits and misses to the folder's ``birefjax-stats.json``
+    (totals since the last clear, and the last run's). Best effort: a
+    failure to write is ignored (the counts are also in the run's run.json)."""
+    import json
+    import time
+
+    from .runs import atomic_write_text
+
+    folder = Path(folder)
+    d = _read_stats(folder)
+    d = {
+        "runs": int(d.get("runs", 0)) + 1,
+        "hits": int(d.get("hits", 0)) + int(hits),
+        "misses": int(d.get("misses", 0)) + int(misses),
+        "last": {"hits": int(hits), "misses": int(misses), "run": label,
+                 "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
+    }
+    try:
+        atomic_write_text(folder / STATS_NAME, json.dumps(d, indent=1) + "\n")
+    except OSError:
+        pass
+    return d
+
+
 def cache_info(path=None) -> dict:
-    """``{"dir", "exists", "entries", "bytes"}`` of a compiled-program folder
-    (default :func:`default_cache_dir`); ``entries`` counts stored programs."""
+    """``{"dir", "exists", "entries", "bytes", "runs", "hits", "misses",
+    "last"}`` of a compiled-program folder (default
+    :func:`default_cache_dir`): ``entries`` counts stored programs; the
+    counts are those of the CLI runs recorded since the last clear."""
     folder = Path(path).expanduser() if path is not None else default_cache_dir()
     files = _own_files(folder)
+    st = _read_stats(folder)
     return {
         "dir": str(folder),
         "exists": folder.is_dir(),
         "entries": sum(1 for p in files if p.name.endswith(_ENTRY_SUFFIX)),
-        "bytes": sum(p.stat().st_size for p in files),
+        "bytes": sum(p.stat().st_size for p in files if p.name != STATS_NAME),
+        "runs": st.get("runs", 0),
+        "hits": st.get("hits", 0),
+        "misses": st.get("misses", 0),
+        "last": st.get("last"),
     }
 
 
 def clear_cache(path=None) -> dict:
     """Delete the compiled programs in ``path`` (default
     :func:`default_cache_dir`): only the files JAX's file cache writes
-    (``*-cache``, ``*-atime``, ``.lockfile``) directly in that folder; any
+    (``*-cache``, ``*-atime``, ``.lockfile``) and birefjax's record of their
+    hits and misses (``birefjax-stats.json``) directly in that folder; any
     other file or folder there, and every other birefjax cache, is left
     alone. Returns ``{"dir", "removed", "bytes"}``."""
     folder = Path(path).expanduser() if path is not None else default_cache_dir()

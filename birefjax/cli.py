@@ -262,12 +262,13 @@ def setup_cache(cfg) -> dict:
     return {"enabled": True, "dir": str(folder), "entries_before": cache.cache_info(folder)["entries"]}
 
 
-def cache_record(before: dict) -> dict:
+def cache_record(before: dict, label: str = "") -> dict:
     from . import cache
 
     if not before.get("enabled"):
         return before
     stats = cache.cache_stats()
+    cache.record_run_stats(before["dir"], stats["hits"], stats["misses"], label)
     info = cache.cache_info(before["dir"])
     return {**before, **{k: stats[k] for k in ("hits", "misses", "written")},
             "entries_after": info["entries"], "bytes_after": info["bytes"]}
@@ -324,7 +325,7 @@ def cmd_run(args) -> int:
         record["compile_s"] = ctx.timings.total(".compile_s")
         record["run_s"] = ctx.timings.total(".run_s")
         record.update(ctx.extra)
-        record["compilation_cache"] = cache_record(cache_before)
+        record["compilation_cache"] = cache_record(cache_before, f"{args.config}{' --smoke' if args.smoke else ''}")
         ctx.write_json("run.json", record)
         runs.commit_run_dir(tmp, Path(final))
         ok = True
@@ -363,10 +364,13 @@ def _cache_lines(path=None) -> list[str]:
     else:
         state = "on for runs (off: BIREFJAX_CACHE=0 or cache = false in a config)"
     src = f" (from ${cache.JAX_ENV_DIR})" if path is None and os.environ.get(cache.JAX_ENV_DIR) else ""
+    last = info["last"]
+    last = f"; last run {last['hits']} / {last['misses']} ({last['run']}, {last['utc']})" if last else ""
     return [
         f"{'compile cache':16s} {info['dir']}{src}",
         f"{'cache state':16s} {state}",
-        f"{'cache entries':16s} {info['entries']} programs, {_size(info['bytes'])}",
+        f"{'cache entries':16s} {info['entries']} compiled programs, {_size(info['bytes'])}",
+        f"{'cache hits/miss':16s} {info['hits']} / {info['misses']} over {info['runs']} runs since the last clear{last}",
     ]
 
 

@@ -127,7 +127,10 @@ def test_cli_second_run_reuses_programs(tmp_path):
     info = subprocess.run(
         [sys.executable, "-m", "birefjax.cli", "cache", "info"], env=env, check=True, capture_output=True, text=True,
     ).stdout
-    assert str(folder) in info and f"{recs[0]['entries_after']} programs" in info
+    assert str(folder) in info and f"{recs[0]['entries_after']} compiled programs" in info
+    total = recs[0]["hits"] + recs[1]["hits"], recs[0]["misses"] + recs[1]["misses"]
+    assert f"{total[0]} / {total[1]} over 2 runs" in info
+    assert f"last run {recs[1]['hits']} / 0 ({HELLO} --smoke" in info
 
 
 @pytest.mark.parametrize("switch", ["config", "env"])
@@ -174,9 +177,11 @@ def test_clear_removes_compiled_programs_only(tmp_path, capsys):
     sub = folder / "runs" / "x-cache"
     sub.parent.mkdir()
     sub.write_text("a run, not a program")
+    cache.record_run_stats(folder, 3, 1, "a run")
+    assert cache.cache_info(folder)["hits"] == 3
     assert main(["cache", "clear", "--dir", str(folder)]) == 0
     assert f"removed {n} compiled programs" in capsys.readouterr().out
-    assert cache.cache_info(folder)["entries"] == 0
+    assert cache.cache_info(folder)["entries"] == 0 and cache.cache_info(folder)["runs"] == 0
     assert sorted(p.name for p in folder.iterdir()) == ["notes.txt", "runs"]
     assert table.read_bytes() == b"table" and sub.read_text() == "a run, not a program"
     # a folder that does not exist: nothing to do, no error
