@@ -379,12 +379,64 @@ def named_files(cfg, prefix: str = "") -> list[tuple[str, str]]:
     return out
 
 
+# What a data file must start with, by suffix (the formats' own signatures:
+# NumPy .npy/.npz format docs, OpenEXR file layout (magic 20000630), PNG
+# spec §5.2, TIFF 6.0 §2, PLY header, zip local/empty headers).
+FILE_SIGNATURES = {
+    ".npy": ("NumPy array", (b"\x93NUMPY",)),
+    ".npz": ("NumPy .npz (zip)", (b"PK\x03\x04", b"PK\x05\x06")),
+    ".exr": ("OpenEXR", (b"\x76\x2f\x31\x01",)),
+    ".png": ("PNG", (b"\x89PNG\r\n\x1a\n",)),
+    ".tif": ("TIFF", (b"II*\x00", b"MM\x00*")),
+    ".tiff": ("TIFF", (b"II*\x00", b"MM\x00*")),
+    ".ply": ("PLY", (b"ply",)),
+}
+# Text formats: the start of the file must be UTF-8 text.
+TEXT_SUFFIXES = (".obj", ".mtl", ".csv", ".txt", ".json", ".toml", ".off")
+_PROBE_BYTES = 1 << 16
+
+
+def check_file_content(p: Path) -> str | None:
+    """A cheap look at a data file's first bytes by its suffix (no parsing
+    library, at most 64 KiB read): the format's signature for binary formats
+    (:data:`FILE_SIGNATURES`), UTF-8 text for text formats, the size rule of
+    a binary STL. Returns what is wrong, or ``None``."""
+    import codecs
+    import struct
+
+    size = p.stat().st_size
+    if size == 0:
+        return "is empty"
+    with open(p, "rb") as fh:
+        head = fh.read(_PROBE_BYTES)
+    suffix = p.suffix.lower()
+    if suffix in FILE_SIGNATURES:
+        kind, sigs = FILE_SIGNATURES[suffix]
+        if not head.startswith(sigs):
+            return f"is not a {kind} file (starts with {head[:8]!r})"
+    text = suffix in TEXT_SUFFIXES or (suffix == ".stl" and head.startswith(b"solid") and b"facet" in head)
+    if text:
+        try:
+            codecs.getincrementaldecoder("utf-8")().decode(head, final=size <= _PROBE_BYTES)
+        except UnicodeDecodeError as e:
+            return f"is not UTF-8 text (byte 0x{head[e.start]:02x} at offset {e.start})"
+        if b"\x00" in head:
+            return "is not text (holds NUL bytes)"
+    elif suffix == ".stl":
+        if size < 84:
+            return f"is not an STL file ({size} bytes, a binary STL has at least 84)"
+        (n,) = struct.unpack("<I", head[80:84])
+        if size != 84 + 50 * n:
+            return f"is not a binary STL file ({n} triangles need {84 + 50 * n} bytes, it has {size})"
+    return None
+
+
 def check_files(cfg, config_path=None) -> list[Path]:
-    """Check that every input file a config names exists, is a file and is
-    readable (a ``.toml`` one must also parse as a config file); relative
-    names are relative to ``config_path``'s folder. Raises a one-line
-    :class:`ConfigError` naming the config, the key and the file; returns the
-    files checked. Reads no more than the first byte of a data file."""
+    """Check that every input file a config names exists, is a readable
+    file and looks like its format (:func:`check_file_content`; a ``.toml``
+    one must also parse as a config file); relative names are relative to
+    ``config_path``'s folder. Raises a one-line :class:`ConfigError` naming
+    the config, the key and the file; returns the files checked."""
     base = Path(config_path).resolve().parent if config_path is not None else Path.cwd()
     checked = []
     for key, name in named_files(cfg):
@@ -395,10 +447,11 @@ def check_files(cfg, config_path=None) -> list[Path]:
         if not p.is_file():
             _fail(config_path, key, f"not a file: {p}")
         try:
-            with open(p, "rb") as fh:
-                fh.read(1)
+            problem = check_file_content(p)
         except OSError as e:
             _fail(config_path, key, f"cannot read {p} ({e.strerror or e})")
+        if problem:
+            _fail(config_path, key, f"{p} {problem}")
         if p.suffix == ".toml":
             read_toml(p)
         checked.append(p)

@@ -165,5 +165,57 @@ def test_check_files_names_key_and_file(tmp_path):
     class Sub(ExperimentConfig):
         config: str = param("", doc="sub-config")
 
-    with pytest.raises(ConfigError, match="sub.toml: not UTF-8"):
+    with pytest.raises(ConfigError, match="config: .*sub.toml is not UTF-8 text"):
         check_files(build(Sub, {"experiment": "t", "config": "sub.toml"}), cfgfile)
+    (tmp_path / "sub.toml").write_text("a = [\n")
+    with pytest.raises(ConfigError, match="sub.toml: not valid TOML"):
+        check_files(build(Sub, {"experiment": "t", "config": "sub.toml"}), cfgfile)
+
+
+def _real_files(d):
+    """Files written by their formats' own writers (numpy, OpenEXR, a PNG
+    encoder, trimesh): the signature check must accept every one."""
+    import numpy as np
+    import OpenEXR
+    import trimesh
+
+    from birefjax.io import write_png
+
+    np.save(d / "a.npy", np.zeros(3))
+    np.savez(d / "a.npz", r=np.zeros(3))
+    with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION}, {"Y": np.zeros((2, 2), np.float32)}) as f:
+        f.write(str(d / "a.exr"))
+    write_png(d / "a.png", np.zeros((2, 2, 3), np.float32))
+    box = trimesh.creation.box()
+    box.export(d / "a.stl")  # binary STL
+    box.export(d / "b.stl", file_type="stl_ascii")
+    box.export(d / "a.ply")
+    box.export(d / "a.obj")
+    (d / "a.csv").write_text("r_mm,R_per_mm2\n0.1,1.5\n")
+    return sorted(p for p in d.iterdir())
+
+
+def test_file_content_signatures(tmp_path):
+    from birefjax.config import check_file_content
+
+    good = tmp_path / "good"
+    good.mkdir()
+    files = _real_files(good)
+    assert len(files) == 9
+    for p in files:
+        assert check_file_content(p) is None, p
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    junk = bytes(range(128, 256)) * 3
+    for p in files:
+        q = bad / p.name
+        q.write_bytes(junk)
+        assert check_file_content(q) is not None, q
+        q.write_bytes(b"")
+        assert check_file_content(q) == "is empty"
+    q = bad / "short.stl"
+    q.write_bytes((good / "a.stl").read_bytes()[:-1])
+    assert "binary STL" in check_file_content(q)
+    q = bad / "nul.obj"
+    q.write_bytes(b"v 0 0 0\x00\n")
+    assert "NUL" in check_file_content(q)
