@@ -440,6 +440,24 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("birefjax: interrupted; no partial run was kept", file=sys.stderr)
         return 130
+    except RuntimeError as e:
+        # XLA's allocator failing on work too large for this machine (what the
+        # preflight's lower bound did not catch): one line, like bad input.
+        if not _is_out_of_memory(e):
+            raise
+        first = " ".join(str(e).split())[:200]
+        print(f"birefjax: error: {getattr(args, 'config', '')}: ran out of memory ({first}); "
+              "reduce the image size or sample counts (no partial run was kept)", file=sys.stderr)
+        return 2
+
+
+def _is_out_of_memory(e: BaseException) -> bool:
+    """A JAX/XLA runtime error reporting an exhausted allocation."""
+    jax = sys.modules.get("jax")
+    if jax is None or not isinstance(e, getattr(jax.errors, "JaxRuntimeError", ())):
+        return False
+    text = str(e)
+    return "RESOURCE_EXHAUSTED" in text or "Out of memory" in text
 
 
 if __name__ == "__main__":

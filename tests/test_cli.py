@@ -298,3 +298,27 @@ def test_image_too_large_for_memory_refused_naming_the_key(tmp_path):
     assert list(tmp_path.iterdir()) == []
     _, cfg = resolve_config(cup, ["camera.height=4096", "precision='float64'"], smoke=False)
     assert cli.image_memory_lower_bound(cfg) == (256 * 4096 * 3 * 8, "camera.height")
+
+
+def test_xla_out_of_memory_is_one_line_and_leaves_no_folder(tmp_path, monkeypatch):
+    """A real allocation failure inside a run (an 8 TiB array: XLA raises
+    JaxRuntimeError RESOURCE_EXHAUSTED) ends as one line, exit 2, no output
+    folder; any other runtime error still propagates."""
+    import jax
+    import jax.numpy as jnp
+
+    mod = load_experiment("hello")
+
+    def oom(cfg, ctx):
+        ctx.write_json("partial.json", {})
+        jnp.zeros((2**41,), jnp.float32).block_until_ready()
+
+    monkeypatch.setattr(mod, "run", oom)
+    monkeypatch.setattr("birefjax.cli.load_experiment", lambda *a, **k: mod)
+    rc, out, err = _call(["run", str(HELLO), "--quiet", "--out", str(tmp_path / "r")])
+    assert rc == 2 and len(err.splitlines()) == 1 and "ran out of memory (RESOURCE_EXHAUSTED" in err
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(mod, "run", lambda cfg, ctx: (_ for _ in ()).throw(jax.errors.JaxRuntimeError("INTERNAL: other")))
+    with pytest.raises(jax.errors.JaxRuntimeError):
+        main(["run", str(HELLO), "--quiet", "--out", str(tmp_path / "r")])
+    assert list(tmp_path.iterdir()) == []
