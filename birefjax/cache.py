@@ -155,6 +155,7 @@ def preserved_setting():
 
 
 def reset_counts():
+    """Zero the hit/miss counts of this process (the CLI does so per run)."""
     with _lock:
         for k in _counts:
             _counts[k] = 0
