@@ -20,6 +20,9 @@ import time
 from pathlib import Path
 
 from .errors import InputError
+from .io.atomic import atomic_path as atomic_path
+from .io.atomic import atomic_write_bytes as atomic_write_bytes
+from .io.atomic import atomic_write_text as atomic_write_text
 
 PACKAGES = (
     "birefjax",
@@ -34,26 +37,6 @@ PACKAGES = (
     "OpenEXR",
     "trimesh",
 )
-
-
-def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temp file in the same folder + rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def atomic_write_text(path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _json_default(x):
@@ -74,21 +57,6 @@ def to_json(obj) -> str:
 
 def atomic_write_json(path, obj) -> Path:
     return atomic_write_text(path, to_json(obj) + "\n")
-
-
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temp path to hand to writers that need a file name (PNG, EXR);
-    it is renamed onto ``path`` when the block succeeds."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
 
 
 def package_versions() -> dict:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..runs import atomic_path
+from .atomic import atomic_path
 
 # Header keys owned by OpenEXR itself (not user attributes).
 _STANDARD_KEYS = frozenset(

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..runs import atomic_path
+from .atomic import atomic_path
 
 
 def srgb_encode(linear):

@@ -22,14 +22,15 @@ light ($L_k = d_k$) gives the sRGB white, and an equal-energy light
 ($s_k$ = const, scaled to Y = 1) looks slightly warm, as it should.
 
 Host-side helpers (numpy, colour-science) build grids and matrices once;
-:func:`dispersive_medium` is jnp (differentiable in the medium's values).
+:func:`dispersive_medium` (jnp, differentiable in the medium's values) lives in
+:mod:`birefjax.materials.dispersion` and is re-exported here.
 """
 
 import warnings
 
 import numpy as np
 
-from ..medium import Medium
+from ..materials.dispersion import DISPERSION_MODES, dispersive_medium
 
 __all__ = [
     "DISPERSION_MODES",
@@ -45,7 +46,6 @@ __all__ = [
     "rgb_values_to_bands",
 ]
 
-DISPERSION_MODES = ("none", "crystal", "shape")
 LIGHT_SPECTRA = ("d65", "equal_energy")
 # Nominal wavelengths of the R, G, B channels (nm) used to spread 3-valued
 # (RGB) coefficients over bands: the same values as the speed/accuracy
@@ -71,74 +71,6 @@ def band_label(wavelength_nm) -> str:
     centre rounded to the nearest nm, so that the name has a single layer
     dot; the exact centres go in the file's attributes)."""
     return f"spectral.{int(round(float(wavelength_nm)))}nm"
-
-
-def dispersive_medium(medium: Medium, wavelengths_nm, *, crystal: str | None = None, reference_nm: float = 589.3, mode: str = "shape") -> Medium:
-    r"""``medium`` evaluated at the band centres: a :class:`Medium` whose
-    ``n_o``, ``delta_n``, ``sigma_a``, ``sigma_s`` have shape ``(bands,)``.
-
-    Modes (``crystal`` names a preset of :mod:`birefjax.materials`):
-
-    - ``"crystal"``: the crystal's own Sellmeier indices at each band,
-      $n_o(\lambda_k), \Delta n(\lambda_k)$ =
-      ``birefjax.materials.birefringence(crystal, λ_k)`` (``medium.n_o``,
-      ``medium.delta_n`` are not used).
-    - ``"shape"``: the medium's indices hold at ``reference_nm`` and borrow
-      the crystal's dispersion shape,
-      $n_o(\lambda) = n_o + [n_{o,c}(\lambda) - n_{o,c}(\lambda_{ref})]$,
-      $\Delta n(\lambda) = \Delta n\,\Delta n_c(\lambda)/\Delta n_c(\lambda_{ref})$
-      (so the seed's n_o = 1.61, Δn = 0.03 are kept at λ_ref).
-    - ``"none"``: the same indices in every band (``crystal`` ignored).
-
-    σa, σs must be scalars, one value, or one per band (broadcast). The
-    wavelengths are checked against the crystal's fitted range (InputError).
-    Dtype follows ``medium``; differentiable in the medium's values.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    from ..materials import birefringence
-
-    wl = np.asarray(wavelengths_nm, dtype=float).reshape(-1)
-    B = wl.size
-    if mode not in DISPERSION_MODES:
-        raise ValueError(f"dispersion mode must be one of {DISPERSION_MODES}, got {mode!r}")
-    if mode != "none" and not crystal:
-        raise ValueError(f"dispersion mode {mode!r} needs a crystal name")
-    dtype = medium.sigma_a.dtype
-
-    def per_band(v, name):
-        v = jnp.asarray(v)
-        if v.size not in (1, B):
-            raise ValueError(f"{name} has {v.size} values but there are {B} bands")
-        return jnp.broadcast_to(v.reshape(-1), (B,))
-
-    if mode == "none":
-        n_o = per_band(medium.n_o, "n_o")
-        delta_n = per_band(medium.delta_n, "delta_n")
-    else:
-        # Crystal curves are constants (host values even under jit).
-        with jax.ensure_compile_time_eval():
-            n_c, dn_c = (np.asarray(v, dtype=float) for v in birefringence(crystal, wl))
-            if mode == "shape":
-                n_ref, dn_ref = (float(v) for v in birefringence(crystal, float(reference_nm)))
-        if mode == "crystal":
-            n_o = jnp.asarray(n_c, dtype)
-            delta_n = jnp.asarray(dn_c, dtype)
-        else:
-            if dn_ref == 0:
-                raise ValueError(f"{crystal} has Δn = 0 at {reference_nm} nm: no dispersion shape for Δn")
-            n_o = jnp.reshape(medium.n_o, ()) + jnp.asarray(n_c - n_ref, dtype)
-            delta_n = jnp.reshape(medium.delta_n, ()) * jnp.asarray(dn_c / dn_ref, dtype)
-    return Medium(
-        sigma_a=per_band(medium.sigma_a, "sigma_a"),
-        sigma_s=per_band(medium.sigma_s, "sigma_s"),
-        g=medium.g,
-        n_o=n_o,
-        delta_n=delta_n,
-        optic_axis=medium.optic_axis,
-        n_outside=medium.n_outside,
-    )
 
 
 def _d65_relative(wl):

@@ -1,0 +1,225 @@
+"""Config sections of a rendered scene: medium, mesh scene and light, camera,
+render settings and a pencil beam.
+
+Each section is a frozen dataclass whose fields are made with
+:func:`birefjax.config.param` (doc, unit, range), so an experiment composes
+its schema from them and the strict loader (:func:`birefjax.config.build`)
+rejects bad values with one line naming the key. Besides the per-field
+ranges, each section checks what is physical as a whole in ``validate``
+(indices ≥ 1: a refractive index below 1 has no meaning for these
+dielectrics; a camera whose eye sits on its look-at point or whose up vector
+is parallel to the view direction has no image plane).
+
+This module imports only the standard library and :mod:`birefjax.config`
+(schemas load before JAX starts); the builders are in
+:mod:`birefjax.scene.build`.
+"""
+
+import dataclasses
+import math
+from typing import Literal
+
+from ..config import ExperimentConfig, param, section
+
+__all__ = [
+    "BeamConfig",
+    "CameraConfig",
+    "MediumConfig",
+    "RGB_NM",
+    "RenderConfig",
+    "SceneConfig",
+    "SceneSections",
+]
+
+# Nominal wavelengths (nm) of the R, G, B channels used to spread 3-valued
+# coefficients over spectral bands (birefjax.render.spectral.RGB_PRIMARY_WAVELENGTHS_NM).
+RGB_NM = (612.0, 549.0, 465.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class MediumConfig:
+    """A homogeneous (possibly birefringent) scattering medium. Values given
+    per band are tuples (one entry per RGB channel or spectral band); a single
+    entry broadcasts."""
+
+    sigma_a: tuple[float, ...] = param((0.014,), doc="absorption coefficient σa per band", unit="mm^-1", ge=0, nonempty=True)
+    sigma_s: tuple[float, ...] = param((0.7,), doc="scattering coefficient σs per band", unit="mm^-1", ge=0, nonempty=True)
+    g: float = param(0.0, doc="Henyey–Greenstein mean cosine", abs_lt=1)
+    n_o: float = param(1.61, doc="ordinary refractive index (isotropic index when delta_n = 0)", ge=1)
+    delta_n: float = param(0.03, doc="birefringence Δn = n_e − n_o (n_e = n_o + Δn must be ≥ 1)", gt=-1, lt=1)
+    optic_axis: tuple[float, float, float] = param((0.0, 0.0, 1.0), doc="unit optic axis in world coordinates", unit_vector=True)
+    n_outside: float = param(1.0, doc="index of the surrounding medium", ge=1)
+
+    @property
+    def n_e(self) -> float:
+        """Extraordinary principal index n_e = n_o + Δn."""
+        return self.n_o + self.delta_n
+
+    def validate(self):
+        if len(self.sigma_a) != len(self.sigma_s) and 1 not in (len(self.sigma_a), len(self.sigma_s)):
+            return "sigma_s", f"has {len(self.sigma_s)} bands but sigma_a has {len(self.sigma_a)}"
+        if not self.n_e >= 1:
+            return "delta_n", f"n_e = n_o + delta_n = {self.n_e:g} must be >= 1"
+        return None
+
+    def to_medium(self, dtype=None):
+        """The :class:`birefjax.medium.Medium` of this section (σ per band)."""
+        from .build import build_medium
+
+        return build_medium(self, dtype)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    """The cup (procedural unless ``mesh`` names a file), one directional light, background."""
+
+    mesh: str = param("", doc="OBJ/PLY/STL mesh file relative to the config; empty = the procedural cup")
+    cup_height: float = param(60.0, doc="cup height", unit="mm", gt=0)
+    cup_radius: float = param(30.0, doc="cup outer radius", unit="mm", gt=0)
+    cup_wall: float = param(3.0, doc="wall thickness", unit="mm", gt=0)
+    cup_base: float = param(4.0, doc="base thickness", unit="mm", gt=0)
+    cup_segments: int = param(96, doc="facets around the axis", ge=8)
+    cup_rings: int = param(16, doc="subdivisions of each wall along z", ge=1)
+    to_light: tuple[float, float, float] = param((0.45, -0.55, 0.70), doc="direction towards the directional light (normalised)")
+    light_irradiance: tuple[float, ...] = param((1.0, 0.97, 0.92), doc="light irradiance normal to the beam, per RGB channel", unit="relative", ge=0, nonempty=True)
+    light_angular_radius_deg: float = param(3.0, doc="angular radius of the light's disk in the specular reflection", unit="deg", gt=0, lt=45)
+    background: tuple[float, float, float] = param((0.03, 0.03, 0.035), doc="environment radiance (RGB)", unit="relative", ge=0)
+
+    def validate(self):
+        if self.cup_wall >= self.cup_radius:
+            return "cup_wall", "must be smaller than cup_radius"
+        if self.cup_base >= self.cup_height:
+            return "cup_base", "must be smaller than cup_height"
+        if sum(v * v for v in self.to_light) == 0:
+            return "to_light", "must be nonzero"
+        if len(self.light_irradiance) not in (1, 3):
+            return "light_irradiance", "give 1 or 3 (RGB) values"
+        return None
+
+
+def _sub(a, b):
+    return tuple(x - y for x, y in zip(a, b, strict=True))
+
+
+def _norm(a) -> float:
+    return math.sqrt(sum(x * x for x in a))
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """Pinhole camera."""
+
+    eye: tuple[float, float, float] = param((0.0, -150.0, 95.0), doc="centre of projection", unit="mm")
+    look_at: tuple[float, float, float] = param((0.0, 0.0, 24.0), doc="point on the optical axis", unit="mm")
+    up: tuple[float, float, float] = param((0.0, 0.0, 1.0), doc="approximate up vector (not parallel to look_at − eye)")
+    fov_deg: float = param(30.0, doc="vertical field of view", unit="deg", gt=0, lt=180)
+    width: int = param(256, doc="image width", unit="px", ge=8)
+    height: int = param(256, doc="image height", unit="px", ge=8)
+
+    def validate(self):
+        view = _sub(self.look_at, self.eye)
+        dist = _norm(view)
+        scale = max(_norm(self.eye), _norm(self.look_at), 1.0)
+        if not dist > 1e-9 * scale:
+            return "look_at", f"must differ from eye {list(self.eye)} (no view direction)"
+        nu = _norm(self.up)
+        if nu == 0:
+            return "up", "must be nonzero"
+        # |up × view| / (|up| |view|) = sin of the angle between them.
+        cx = (self.up[1] * view[2] - self.up[2] * view[1], self.up[2] * view[0] - self.up[0] * view[2],
+              self.up[0] * view[1] - self.up[1] * view[0])
+        if _norm(cx) / (nu * dist) < 1e-6:
+            return "up", f"must not be parallel to the view direction look_at − eye = {[round(v, 6) for v in view]}"
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    """Static render settings (birefjax.render.RenderSettings)."""
+
+    samples_per_ray: int = param(8, doc="quadrature samples along each refracted view ray (no effect with planar entry: the σtc quadrature is exact there; converges at O(1/N) with mesh entry)", ge=1)
+    profile: str = param("dipole", doc="diffusion profile name (birefjax.scatter registry)", nonempty=True)
+    entry_distance: str = param("planar", doc="light entry distance: 'planar' (tangent plane) or 'mesh' (ray cast)")
+    n_mesh_samples: int = param(32768, doc="mesh sample points for the multiple-scattering gather", ge=16)
+    sample_set: str = param("centroids", doc="'centroids' (each face cut into k² sub-triangles, their centroids: deterministic, F·k² points with k = max(1, round(√(n_mesh_samples/F))), so at least one per face: smaller requests give F points) or 'stratified' (random, birefjax.geometry.sample_mesh)")
+    fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
+    single: bool = param(True, doc="render single scattering")
+    multiple: bool = param(True, doc="render multiple scattering")
+    specular: bool = param(True, doc="render the specular reflection")
+    block: int = param(2048, doc="pixels per block in the per-pixel passes (memory bound)", ge=64)
+    fast_compile: bool = param(False, doc="compile the shading stage without LLVM optimisation (small images: compile dominates; same results to rounding)")
+    check_recompile: bool = param(True, doc="re-render with new material values and record that nothing recompiled")
+    color: Literal["rgb", "spectral"] = param("rgb", doc="'rgb' (channels = the medium's 1 or 3 values, grey or RGB) or 'spectral' (bands with per-band indices; EXR/PNG in linear sRGB from the bands)")
+    bands: int = param(8, doc="spectral: number of wavelength bands, evenly spaced over range_nm, ends included (≥ 6: the CIE conversion resamples the CMFs with a 6-point interpolant)", ge=6)
+    range_nm: tuple[float, float] = param((400.0, 700.0), doc="spectral: first and last band centre", unit="nm", gt=0)
+    dispersion: str = param("none", doc="spectral: 'none' (same n_o, Δn in every band) or a crystal of birefjax.materials ('calcite', 'quartz', 'sapphire') whose dispersion is used", nonempty=True)
+    dispersion_mode: Literal["crystal", "shape"] = param("shape", doc="spectral with a crystal: 'crystal' = the crystal's own Sellmeier indices (medium.n_o, delta_n unused); 'shape' = medium.n_o, delta_n hold at reference_nm and follow the crystal's dispersion (n_o shifted, Δn scaled)")
+    reference_nm: float = param(589.3, doc="spectral, dispersion_mode = 'shape': wavelength at which medium.n_o and delta_n are given", unit="nm", gt=0)
+    light_spectrum: Literal["d65", "equal_energy"] = param("d65", doc="spectral: the light's spectrum ('d65' = CIE D65, 'equal_energy' = CIE E), normalised so a white has Y = 1; scene.light_irradiance (1 value) scales it")
+
+    def validate(self):
+        if self.entry_distance not in ("planar", "mesh"):
+            return "entry_distance", "must be 'planar' or 'mesh'"
+        if self.sample_set not in ("centroids", "stratified"):
+            return "sample_set", "must be 'centroids' or 'stratified'"
+        if self.fresnel not in ("exact", "projected"):
+            return "fresnel", "must be 'exact' or 'projected'"
+        if self.color == "rgb":
+            if self.dispersion != "none":
+                return "dispersion", "needs render.color = 'spectral' (RGB channels have no wavelengths)"
+            return None
+        lo, hi = self.range_nm
+        if not hi > lo:
+            return "range_nm", f"must be increasing, got {list(self.range_nm)}"
+        if self.dispersion != "none":
+            from ..errors import InputError
+            from ..materials import crystal
+
+            try:
+                c = crystal(self.dispersion)
+            except InputError as e:
+                return "dispersion", str(e)
+            clo, chi = c.range_nm
+            if lo < clo or hi > chi:
+                return "range_nm", f"{lo:g}-{hi:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm ({c.source})"
+            if self.dispersion_mode == "shape" and not clo <= self.reference_nm <= chi:
+                return "reference_nm", f"{self.reference_nm:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm"
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class BeamConfig:
+    """A pencil beam on a flat slab and the surface map around it."""
+
+    incidence_deg: float = param(45.0, doc="beam incidence angle from the normal (in the x–z plane)", unit="deg", ge=0, lt=90)
+    half_width_mm: float = param(4.0, doc="half width of the square surface map", unit="mm", gt=0)
+    pixels: int = param(48, doc="map pixels per side", ge=4)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSections(ExperimentConfig):
+    """Top-level config of a rendered mesh scene: ``[medium]``, ``[scene]``,
+    ``[camera]``, ``[render]``; experiments subclass it to add sections.
+    Checks the medium's band counts against the colour mode."""
+
+    medium: MediumConfig = section(MediumConfig)
+    scene: SceneConfig = section(SceneConfig)
+    camera: CameraConfig = section(CameraConfig)
+    render: RenderConfig = section(RenderConfig)
+
+    def validate(self):
+        m, r = self.medium, self.render
+        if r.color == "spectral":
+            for key in ("sigma_a", "sigma_s"):
+                k = len(getattr(m, key))
+                if k not in (1, 3, r.bands):
+                    return f"medium.{key}", (f"give 1, 3 (RGB, interpolated linearly in λ between {RGB_NM} nm) or {r.bands} "
+                                             f"(one per band) values in spectral mode, got {k}")
+            if len(self.scene.light_irradiance) != 1:
+                return "scene.light_irradiance", "give 1 value (a scale) in spectral mode: the light's spectrum is render.light_spectrum"
+        else:
+            for key in ("sigma_a", "sigma_s"):
+                k = len(getattr(m, key))
+                if k not in (1, 3):
+                    return f"medium.{key}", f"give 1 (grey) or 3 (RGB) values in rgb mode, got {k} (per-band values need render.color = 'spectral')"
+        return None
