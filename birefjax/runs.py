@@ -124,19 +124,67 @@ class Timings:
         return sum(v for k, v in self.values.items() if k.endswith(suffix))
 
 
-def time_jit(fn, *args, name: str | None = None, timings: Timings | None = None, repeat: int = 1):
-    """Compile ``jax.jit(fn)`` ahead of time and run it.
+# The ahead-of-time compile cache: one per process, keyed by
+# (function, static arguments, array shapes/dtypes, compiler options).
+_COMPILED: dict = {}
+_COMPILE_STATS = {"hits": 0, "misses": 0, "compile_s": 0.0}
 
-    Returns ``(output, compile_s, run_s)`` with the run time the best of
-    ``repeat`` blocked calls. If ``timings`` and ``name`` are given, records
-    ``name.compile_s`` and ``name.run_s``.
+
+def compile_cached(fn, *args, compiler_options=None, **kw):
+    """Ahead-of-time compile ``fn(*args, **kw)`` once, keyed.
+
+    Array leaves of ``(args, kw)`` are traced, everything else is static
+    (as ``equinox.filter_jit`` splits them). The compiled program is cached
+    on (``fn``, the static parts, the arrays' shapes and dtypes,
+    ``compiler_options``), so new array values (material, light) never
+    recompile. Returns ``(call, compile_s)``: ``call()`` runs the program
+    on these arguments; ``compile_s`` is the lowering + compile time, 0.0
+    when the program came from the cache. Hits, misses and total compile
+    time: :func:`compile_cache_info`.
     """
+    import equinox as eqx
     import jax
 
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    return run_compiled(compiled, *args, compile_s=compile_s, name=name, timings=timings, repeat=repeat)
+    dyn, stat = eqx.partition((args, kw), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(stat)
+    sig = tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(dyn))
+    opts = dict(compiler_options or {})
+    key = (fn, treedef, tuple(leaves), sig, tuple(sorted(opts.items())))
+    compile_s = 0.0
+    compiled = _COMPILED.get(key)
+    if compiled is None:
+        def program(dyn):
+            a, k = eqx.combine(dyn, stat)
+            return fn(*a, **k)
+
+        t0 = time.perf_counter()
+        compiled = jax.jit(program).lower(dyn).compile(compiler_options=opts or None)
+        compile_s = time.perf_counter() - t0
+        _COMPILED[key] = compiled
+        _COMPILE_STATS["misses"] += 1
+        _COMPILE_STATS["compile_s"] += compile_s
+    else:
+        _COMPILE_STATS["hits"] += 1
+    return (lambda: compiled(dyn)), compile_s
+
+
+def compile_cache_info() -> dict:
+    """``{"programs", "hits", "misses", "compile_s"}`` of :func:`compile_cached`
+    in this process."""
+    return {"programs": len(_COMPILED), **_COMPILE_STATS}
+
+
+def time_jit(fn, *args, name: str | None = None, timings: Timings | None = None, repeat: int = 1,
+             compiler_options=None):
+    """Compile ``fn(*args)`` through :func:`compile_cached` and run it.
+
+    Returns ``(output, compile_s, run_s)`` with the run time the best of
+    ``repeat`` blocked calls (``compile_s`` = 0 when the program was cached).
+    If ``timings`` and ``name`` are given, records ``name.compile_s`` and
+    ``name.run_s``.
+    """
+    call, compile_s = compile_cached(fn, *args, compiler_options=compiler_options)
+    return run_compiled(lambda *_: call(), compile_s=compile_s, name=name, timings=timings, repeat=repeat)
 
 
 def run_compiled(compiled, *args, compile_s: float = 0.0, name: str | None = None,
