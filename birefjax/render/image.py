@@ -353,9 +353,6 @@ def scatter_to_image(values, idx, n_valid, n_pixels, fill=0.0):
 # Driver: all stages, with compile and run times kept apart.
 # ---------------------------------------------------------------------------
 
-_COMPILED: dict = {}
-
-
 # XLA options for the shading stage when its run time is small next to its
 # compile time (``render_image(fast_compile=True)``, the CI smoke size): no
 # LLVM backend optimisation. Same program, same results up to rounding.
@@ -371,29 +368,13 @@ FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
 def compile_stage(fn, *args, compiler_options=None, **kw):
     """Ahead-of-time compile ``fn(*args, **kw)`` (arrays traced, everything
     else static, as ``eqx.filter_jit`` would). Returns ``(call, compile_s)``
-    where ``call()`` runs the compiled program on these arguments. Compiled
-    programs are cached on (function, static parts, array shapes/dtypes,
-    ``compiler_options``), so new array values (material, light) never
-    recompile."""
-    import time
+    where ``call()`` runs the compiled program on these arguments; the
+    program comes from the library's one keyed cache
+    (:func:`birefjax.runs.compile_cached`), so new array values (material,
+    light) never recompile."""
+    from ..runs import compile_cached
 
-    dyn, stat = eqx.partition((args, kw), eqx.is_array)
-    leaves, treedef = jax.tree_util.tree_flatten(stat)
-    sig = tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(dyn))
-    opts = dict(compiler_options or {})
-    key = (fn, treedef, tuple(leaves), sig, tuple(sorted(opts.items())))
-    compile_s = 0.0
-    compiled = _COMPILED.get(key)
-    if compiled is None:
-        def g(dyn):
-            a, k = eqx.combine(dyn, stat)
-            return fn(*a, **k)
-
-        t0 = time.perf_counter()
-        compiled = jax.jit(g).lower(dyn).compile(compiler_options=opts or None)
-        compile_s = time.perf_counter() - t0
-        _COMPILED[key] = compiled
-    return (lambda: compiled(dyn)), compile_s
+    return compile_cached(fn, *args, compiler_options=compiler_options, **kw)
 
 
 def _timed(timings, name, fn, *args, compiler_options=None, **kw):
