@@ -1,0 +1,55 @@
+"""The scene pipeline: config sections → medium, mesh scene, camera, light,
+render settings, sample set and beam, and the comparisons the studies make.
+
+- Sections (:mod:`birefjax.scene.sections`, stdlib only):
+  :class:`MediumConfig`, :class:`SceneConfig` (mesh, light, background),
+  :class:`CameraConfig`, :class:`RenderConfig`, :class:`BeamConfig`, and
+  :class:`SceneSections` (an experiment config with all four scene sections).
+- Builders (:mod:`birefjax.scene.build`): :func:`build_medium`,
+  :func:`spectral_medium`, :func:`build_camera`, :func:`build_mesh`,
+  :func:`build_samples`, :func:`build_scene`, :func:`render_settings`,
+  :func:`render_with_cost`, :func:`load_scene_config`.
+- Beam (:mod:`birefjax.scene.beam`): :func:`beam_direction`,
+  :func:`pixel_centres`, :func:`beam_maps`, :func:`refracted_rays`,
+  :func:`surface_offset`.
+- Comparisons (:mod:`birefjax.scene.compare`, numpy): :func:`rel_l2`,
+  :func:`rel_max`, :func:`centroid`, :func:`block_mean`,
+  :func:`pareto_front`, :func:`cheapest_within`, :func:`recommendations`,
+  :func:`greedy_minimal_model`, :func:`term_report`,
+  :func:`predicted_separation`.
+
+Importing this package imports only the sections (no JAX); the builders
+import JAX when called.
+"""
+
+from .beam import beam_direction as beam_direction
+from .beam import beam_maps as beam_maps
+from .beam import pixel_centres as pixel_centres
+from .beam import refracted_rays as refracted_rays
+from .beam import surface_offset as surface_offset
+from .build import build_camera as build_camera
+from .build import build_medium as build_medium
+from .build import build_mesh as build_mesh
+from .build import build_samples as build_samples
+from .build import build_scene as build_scene
+from .build import load_scene_config as load_scene_config
+from .build import render_settings as render_settings
+from .build import render_with_cost as render_with_cost
+from .build import spectral_medium as spectral_medium
+from .compare import block_mean as block_mean
+from .compare import centroid as centroid
+from .compare import cheapest_within as cheapest_within
+from .compare import greedy_minimal_model as greedy_minimal_model
+from .compare import pareto_front as pareto_front
+from .compare import predicted_separation as predicted_separation
+from .compare import recommendations as recommendations
+from .compare import rel_l2 as rel_l2
+from .compare import rel_max as rel_max
+from .compare import term_report as term_report
+from .sections import RGB_NM as RGB_NM
+from .sections import BeamConfig as BeamConfig
+from .sections import CameraConfig as CameraConfig
+from .sections import MediumConfig as MediumConfig
+from .sections import RenderConfig as RenderConfig
+from .sections import SceneConfig as SceneConfig
+from .sections import SceneSections as SceneSections

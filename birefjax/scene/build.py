@@ -1,0 +1,233 @@
+"""Resolved config sections → library objects: :class:`~birefjax.medium.Medium`,
+mesh, sample set, :class:`~birefjax.render.PinholeCamera`,
+:class:`~birefjax.render.Scene` and :class:`~birefjax.render.RenderSettings`.
+
+Spectral media: σ given as 3 RGB values is interpolated linearly in λ between
+:data:`~birefjax.scene.sections.RGB_NM` (``render.spectral.rgb_values_to_bands``)
+and the indices follow the crystal dispersion of
+:func:`birefjax.materials.dispersive_medium`.
+"""
+
+import contextlib
+import dataclasses
+import math
+
+from .sections import RGB_NM, MediumConfig
+
+__all__ = [
+    "build_camera",
+    "build_medium",
+    "build_mesh",
+    "build_samples",
+    "build_scene",
+    "load_scene_config",
+    "render_settings",
+    "render_with_cost",
+    "spectral_medium",
+]
+
+
+def build_medium(medium: MediumConfig, dtype=None):
+    """``[medium]`` → :class:`~birefjax.medium.Medium` (σa, σs per band;
+    ``dtype`` default: JAX's default float)."""
+    import jax.numpy as jnp
+
+    from ..medium import Medium
+
+    return Medium(
+        sigma_a=jnp.asarray(medium.sigma_a, dtype=dtype),
+        sigma_s=jnp.asarray(medium.sigma_s, dtype=dtype),
+        g=medium.g,
+        n_o=medium.n_o,
+        delta_n=medium.delta_n,
+        optic_axis=medium.optic_axis,
+        n_outside=medium.n_outside,
+    )
+
+
+def spectral_medium(medium: MediumConfig, render, dtype=None):
+    """``(wavelengths_nm, Medium)`` at ``render.bands`` band centres over
+    ``render.range_nm`` with per-band ``n_o``, ``delta_n`` (the crystal
+    ``render.dispersion`` in ``render.dispersion_mode``, or the same indices
+    in every band) and σa, σs (3 values: RGB at :data:`RGB_NM`, linear in λ)."""
+    from ..materials import dispersive_medium
+    from ..render.spectral import band_wavelengths, rgb_values_to_bands
+
+    wl = band_wavelengths(render.bands, render.range_nm)
+    base = build_medium(dataclasses.replace(
+        medium, sigma_a=tuple(rgb_values_to_bands(medium.sigma_a, wl, RGB_NM)),
+        sigma_s=tuple(rgb_values_to_bands(medium.sigma_s, wl, RGB_NM))), dtype)
+    crystal = None if render.dispersion == "none" else render.dispersion
+    med = dispersive_medium(base, wl, crystal=crystal, reference_nm=render.reference_nm,
+                            mode="none" if crystal is None else render.dispersion_mode)
+    return wl, med
+
+
+def build_camera(camera, dtype=None):
+    """``[camera]`` → :class:`~birefjax.render.PinholeCamera` (fov in radians)."""
+    from ..render import PinholeCamera
+
+    c = camera
+    return PinholeCamera(c.eye, c.look_at, c.up, fov=math.radians(c.fov_deg), width=c.width, height=c.height, dtype=dtype)
+
+
+def build_mesh(scene, resolve=None):
+    """``[scene]`` → validated mesh: the file ``scene.mesh`` (through
+    ``resolve``, e.g. ``RunContext.resolve`` for paths relative to the
+    config) or the procedural cup."""
+    from ..geometry import cup_mesh, load_mesh, validate_mesh
+
+    if scene.mesh:
+        return load_mesh(resolve(scene.mesh) if resolve else scene.mesh)
+    return validate_mesh(cup_mesh(scene.cup_height, scene.cup_radius, scene.cup_wall, scene.cup_base,
+                                  scene.cup_segments, scene.cup_rings))
+
+
+def build_samples(mesh, render, *, seed: int = 0, dtype=None):
+    """The mesh sample set of the multiple-scattering gather, from
+    ``render.sample_set`` and ``render.n_mesh_samples``: ``"centroids"``
+    (deterministic, :func:`birefjax.render.image.centroid_samples`) or
+    ``"stratified"`` (:func:`birefjax.geometry.sample_mesh` with the key
+    ``fold_in(key(seed), 1)``). Returns ``birefjax.geometry.MeshSamples``."""
+    import jax
+
+    if render.sample_set == "centroids":
+        from ..render.image import centroid_samples
+
+        samples = centroid_samples(mesh, render.n_mesh_samples, dtype=dtype)
+    else:
+        from ..geometry import sample_mesh
+
+        samples = sample_mesh(jax.random.fold_in(jax.random.key(seed), 1), mesh, render.n_mesh_samples, dtype=dtype)
+    return jax.block_until_ready(samples)
+
+
+def _timed(timings, name):
+    return timings.timed(name) if timings is not None else contextlib.nullcontext()
+
+
+def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
+    """A :class:`~birefjax.render.Scene` from a config with ``medium``,
+    ``scene``, ``camera``, ``render`` and ``seed`` (e.g.
+    :class:`~birefjax.scene.SceneSections`): mesh → BVH, sample set, light,
+    camera, background (host work; timed as ``mesh.build_s``, ``bvh.build_s``,
+    ``samples.build_s`` in ``timings``). In spectral mode the medium, the
+    light (``light_irradiance[0]`` × ``render.light_spectrum``) and the
+    background (Mallett–Yuksel basis under D65) are per band. Returns
+    ``(scene, info)`` with ``info = {n_faces, n_samples, surface_area_mm2}``."""
+    import jax.numpy as jnp
+
+    from ..geometry import DirectionalLight, build_bvh
+    from ..render import Scene
+
+    if dtype is None:
+        dtype = jnp.zeros(()).dtype
+    sc = cfg.scene
+    with _timed(timings, "mesh.build_s"):
+        mesh = build_mesh(sc, resolve)
+    with _timed(timings, "bvh.build_s"):
+        bvh = build_bvh(mesh, dtype=dtype)
+    with _timed(timings, "samples.build_s"):
+        samples = build_samples(mesh, cfg.render, seed=cfg.seed, dtype=dtype)
+    background = jnp.asarray(sc.background, dtype)
+    if cfg.render.color == "spectral":
+        from ..render.spectral import light_spectrum, rgb_to_bands_radiance
+
+        wl, medium = spectral_medium(cfg.medium, cfg.render, dtype)
+        irradiance = jnp.asarray(sc.light_irradiance[0] * light_spectrum(wl, cfg.render.light_spectrum), dtype)
+        background = jnp.asarray(rgb_to_bands_radiance(sc.background, wl), dtype)
+    else:
+        medium = build_medium(cfg.medium, dtype)
+        # One light value is a grey light: spread over the RGB background's
+        # channels (a (1,) light with the 3-valued background cannot broadcast).
+        irradiance = jnp.broadcast_to(jnp.asarray(sc.light_irradiance, dtype), (max(len(sc.light_irradiance), len(sc.background)),))
+    scene = Scene(
+        medium=medium,
+        camera=build_camera(cfg.camera, dtype),
+        bvh=bvh,
+        samples=samples,
+        light=DirectionalLight(jnp.asarray(sc.to_light, dtype), irradiance),
+        light_angular_radius=jnp.asarray(math.radians(sc.light_angular_radius_deg), dtype),
+        background=background,
+    )
+    info = {"n_faces": mesh.n_faces, "n_samples": samples.n, "surface_area_mm2": float(samples.total_area)}
+    return scene, info
+
+
+def render_settings(render, delta_n, *, birefringent: bool = True):
+    """Static :class:`~birefjax.render.RenderSettings` of ``[render]`` for a
+    medium with ``delta_n`` (scalar or per band): the e-ray is traced only
+    when ``birefringent`` and some Δn ≠ 0 (``RenderSettings.for_medium``)."""
+    from ..render import RenderSettings
+
+    r = render
+    s = RenderSettings(
+        single_o=r.single,
+        single_e=r.single or r.multiple,
+        multiple=r.multiple,
+        specular=r.specular,
+        samples_per_ray=r.samples_per_ray,
+        profile=r.profile,
+        entry_distance=r.entry_distance,
+        n_mesh_samples=r.n_mesh_samples,
+        fresnel=r.fresnel,
+    )
+    return s.for_medium(delta_n if birefringent else 0.0)
+
+
+def load_scene_config(path, overrides: dict | None = None, cls=None):
+    """The scene sections of a TOML config file as ``cls`` (default
+    :class:`~birefjax.scene.SceneSections`), with dotted-key overrides
+    (``{"camera.width": 64}``). Top-level keys and tables that ``cls`` does
+    not declare (e.g. another experiment's ``[output]``) are left out; the
+    rest is checked strictly (ConfigError naming the file and key)."""
+    from .. import config as C
+    from .sections import SceneSections
+
+    cls = SceneSections if cls is None else cls
+    raw = C.read_toml(path)
+    names = {f.name for f in dataclasses.fields(cls)}
+    raw = {k: v for k, v in raw.items() if k in names}
+    raw = C.apply_overrides(raw, [(k.split("."), v) for k, v in (overrides or {}).items()])
+    return C.build(cls, raw, path=path)
+
+
+def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None = None, repeat: int = 1):
+    """Render ``scene`` with ``settings`` (:func:`birefjax.render.render_image`)
+    and return ``(images, cost)`` with ``cost = {"compile_s", "run_s", "stages"}``.
+
+    ``cache`` (a dict) keeps the visibility and irradiance passes (they
+    depend on camera, mesh and light only) across calls; their run time,
+    measured once, is charged to every render that needs them (visibility
+    always, irradiance when ``settings.multiple``), so costs compare whole
+    renders. With ``repeat`` > 1 the render is repeated and the best run
+    time per stage is kept (the first call's compile time)."""
+    from ..render import render_image
+    from ..runs import Timings
+
+    cache = {} if cache is None else cache
+    tv = None
+    for _ in range(max(1, repeat)):
+        t = Timings()
+        out = render_image(scene, settings, timings=t, prefix="", visibility=cache.get("visibility"),
+                           irradiance=cache.get("irradiance"), block=block)
+        if tv is None:
+            tv = dict(t.values)
+        else:
+            for k, v in t.values.items():
+                if k.endswith(".run_s"):
+                    tv[k] = min(tv.get(k, v), v)
+    for stage in ("visibility", "irradiance"):
+        if f"{stage}.run_s" in tv and f"{stage}.run_s" not in cache:
+            cache[f"{stage}.run_s"] = tv[f"{stage}.run_s"]
+            cache[f"{stage}.compile_s"] = tv.get(f"{stage}.compile_s", 0.0)
+    cache["visibility"] = out.pop("visibility")
+    irr = out.pop("irradiance", None)
+    if irr is not None:
+        cache["irradiance"] = irr
+    stages = {k[:-6]: v for k, v in tv.items() if k.endswith(".run_s")}
+    stages.setdefault("visibility", cache.get("visibility.run_s", 0.0))
+    if settings.multiple:
+        stages.setdefault("irradiance", cache.get("irradiance.run_s", 0.0))
+    compile_s = sum(v for k, v in tv.items() if k.endswith(".compile_s"))
+    return out, {"compile_s": compile_s, "run_s": float(sum(stages.values())), "stages": stages}
