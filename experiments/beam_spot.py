@@ -14,9 +14,8 @@ Run: ``birefjax run configs/beam_spot.toml`` (``--smoke`` for CI).
 import dataclasses
 import math
 
-from _common import MediumConfig
-
 from birefjax.config import ExperimentConfig, param, section
+from birefjax.scene import MediumConfig
 
 
 @dataclasses.dataclass(frozen=True)

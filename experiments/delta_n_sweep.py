@@ -17,7 +17,7 @@ Method (every kernel from the library):
   spot's centroid is L̄ ŝ_xy for an escape-weighted mean path length L̄,
   calibrated on the o spot alone (``calibrated``) or taken as one mean free
   path 1/σt (``mfp``); see :func:`predicted_separation`.
-- Cup: ``experiments/paper_cup.py`` scene, small resolution, Δn values from
+- Cup: the paper_cup config's scene (``birefjax.scene.build_scene``), small resolution, Δn values from
   the presets; relative L2 of the image difference against Δn = 0 (the
   isotropic render of the same cup).
 - Colour: the beam spot in spectral bands with the Sellmeier indices per band
@@ -34,18 +34,23 @@ import dataclasses
 import math
 
 import numpy as np
-from _common import MediumConfig
-from _research import (
-    BeamConfig,
-    beam_maps,
-    load_cup_config,
-    pixel_centres,
-    rel_l2,
-    rel_max,
-    render_cup,
-)
 
 from birefjax.config import ExperimentConfig, param, section
+from birefjax.scene import (
+    BeamConfig,
+    MediumConfig,
+    beam_maps,
+    build_scene,
+    centroid,
+    load_scene_config,
+    pixel_centres,
+    predicted_separation,
+    refracted_rays,
+    rel_l2,
+    rel_max,
+    render_settings,
+    render_with_cost,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,48 +110,11 @@ SMOKE = {
 }
 
 
-# ------------------------------------------------------------------ pure helpers (tested)
-
-
-def centroid(img, xs, ys):
-    """Intensity-weighted centroid (x, y) in mm of a non-negative map
-    ``img[iy, ix]`` (extra channel axes summed); (nan, nan) if it is all 0."""
-    a = np.asarray(img, np.float64)
-    while a.ndim > 2:
-        a = a.sum(axis=-1)
-    w = float(a.sum())
-    if not w > 0:
-        return (math.nan, math.nan)
-    X, Y = np.meshgrid(np.asarray(xs, np.float64), np.asarray(ys, np.float64), indexing="xy")
-    return (float((a * X).sum() / w), float((a * Y).sum() / w))
-
-
 def tilt_axis(tilt_deg: float):
     """Optic axis at ``tilt_deg`` from the surface normal (+z) towards +x
     (the plane of incidence)."""
     t = math.radians(tilt_deg)
     return (math.sin(t), 0.0, math.cos(t))
-
-
-def predicted_separation(ray_o, ray_e, sigma_t, centroid_o=None):
-    """Predicted e-spot minus o-spot centroid offset (mm, (x, y)).
-
-    Light scattered once at s ŝ leaves around the point above it (isotropic
-    phase function, symmetric exit), so a spot's centroid is L̄ ŝ_xy with L̄
-    the escape-weighted mean path length along the ray, nearly the same for
-    both modes (same σt, nearly the same depth per unit path). Hence
-    separation = L̄ (ŝ_e − ŝ_o)_xy with
-    ``mfp``: L̄ = 1/σt (one mean free path; over-estimates, since escape
-    favours short paths) and ``calibrated``: L̄ = c_o,x / ŝ_o,x from the o
-    spot alone (None when the o ray is vertical)."""
-    ro = np.asarray(ray_o, np.float64)
-    re = np.asarray(ray_e, np.float64)
-    mfp = tuple(float(v) for v in (re[:2] - ro[:2]) / sigma_t)
-    cal = None
-    if centroid_o is not None and abs(ro[0]) > 1e-9 and math.isfinite(centroid_o[0]):
-        L = centroid_o[0] / ro[0]
-        cal = tuple(float(v) for v in L * (re[:2] - ro[:2]))
-    return {"mfp": mfp, "calibrated": cal}
 
 
 # ------------------------------------------------------------------ pieces
@@ -166,17 +134,8 @@ def _medium(cfg, dtype, *, n_o=None, delta_n=None, axis=None):
 
 def _rays(medium, beam):
     """Refracted o and e ray directions and the walk-off angle (optics)."""
-    import jax.numpy as jnp
-    from _research import beam_direction
-
-    from birefjax.optics import refract_extraordinary, refract_ordinary, walkoff_between
-
-    dt = medium.n_o.dtype
-    d = beam_direction(beam.incidence_deg, dt)
-    n_in = jnp.asarray([0.0, 0.0, -1.0], dt)
-    ro = refract_ordinary(d, n_in, medium.n_outside, medium.n_o)
-    re = refract_extraordinary(d, n_in, medium.optic_axis, medium.n_outside, medium.n_o, delta_n=medium.delta_n)
-    return np.asarray(ro.direction), np.asarray(re.ray), float(walkoff_between(re.wave_normal, re.ray))
+    r = refracted_rays(medium, beam.incidence_deg)
+    return np.asarray(r["ray_o"]), np.asarray(r["ray_e"]), r["walkoff_rad"]
 
 
 def spot_row(cfg, medium, xs, label, st, **extra):
@@ -311,23 +270,25 @@ def cup_difference(cfg, ctx, dtype):
     from birefjax.viz import figure, savefig
 
     c = cfg.cup
-    pc, ccfg = load_cup_config(ctx.resolve(c.config), {
+    ccfg = load_scene_config(ctx.resolve(c.config), {
         "camera.width": c.width, "camera.height": c.height, "render.n_mesh_samples": c.n_mesh_samples,
         "scene.cup_segments": c.cup_segments, "scene.cup_rings": c.cup_rings})
     cache = {}
-    iso_st = pc.settings_for(ccfg, False)
-    bir_st = pc.settings_for(dataclasses.replace(ccfg, medium=dataclasses.replace(ccfg.medium, delta_n=0.03)), True)
-    scene, _ = pc.build_scene(ccfg, ctx, dtype)
+    iso_st = render_settings(ccfg.render, ccfg.medium.delta_n, birefringent=False)
+    bir_st = render_settings(ccfg.render, 0.03)
+    scene, _ = build_scene(ccfg, dtype=dtype, timings=ctx.timings, resolve=ctx.resolve)
     base_med = scene.medium
     import jax.numpy as jnp
 
-    ref, cost0, _ = render_cup(pc, ccfg, ctx, iso_st, dtype=dtype, scene=scene, cache=cache,
-                               medium=dataclasses.replace(base_med, delta_n=jnp.zeros_like(base_med.delta_n)))
+    def render(st, med, repeat=1):
+        return render_with_cost(dataclasses.replace(scene, medium=med), st, block=ccfg.render.block, cache=cache, repeat=repeat)
+
+    ref, cost0 = render(iso_st, dataclasses.replace(base_med, delta_n=jnp.zeros_like(base_med.delta_n)))
     mask = ref["mask"] > 0
     rows, imgs = [], []
     for dn in c.delta_n:
         med = dataclasses.replace(base_med, delta_n=jnp.asarray(dn, base_med.delta_n.dtype))
-        out, cost, _ = render_cup(pc, ccfg, ctx, bir_st, dtype=dtype, scene=scene, cache=cache, medium=med, repeat=2)
+        out, cost = render(bir_st, med, repeat=2)
         rows.append({"delta_n": dn, "rel_l2_vs_dn0": rel_l2(out["total"], ref["total"], mask),
                      "rel_max_vs_dn0": rel_max(out["total"], ref["total"], mask),
                      "mean_single_e_fraction": float(np.sum(out["single_e"][mask]) / max(np.sum((out["total"] - out["background"])[mask]), 1e-300)),
@@ -465,10 +426,7 @@ def run(cfg, ctx):
     beam, files = beam_sweeps(cfg, ctx, dtype)
     ctx.log("delta_n_sweep: beam-spot sweeps done")
     res = {"beam": beam}
-    try:
-        res["weighting"] = weighting_comparison(cfg, dtype)
-    except (ImportError, TypeError, ValueError) as e:  # scattering API not there
-        res["weighting"] = {"skipped": str(e)}
+    res["weighting"] = weighting_comparison(cfg, dtype)
     if cfg.colour.enabled:
         res["colour"], f = colour_shift(cfg, ctx, dtype)
         files += f
@@ -485,8 +443,7 @@ def run(cfg, ctx):
         "rel_l2_vs_dn0": {f"{r['delta_n']:+g}": r["rel_l2_vs_dn0"] for r in beam["delta_n"]},
         "files": files,
     }
-    if isinstance(res.get("weighting"), list):
-        summary["seed_over_fresnel_weighting"] = {r["material"]: [round(v, 4) for v in r["seed_over_fresnel"]] for r in res["weighting"]}
+    summary["seed_over_fresnel_weighting"] = {r["material"]: [round(v, 4) for v in r["seed_over_fresnel"]] for r in res["weighting"]}
     if "colour" in res:
         summary["colour_delta_E76_max"] = res["colour"]["delta_E76_max"]
         summary["colour_delta_xy_max"] = res["colour"]["delta_xy_max"]

@@ -6,7 +6,7 @@ relative to the config file), or, when it is empty, a synthetic profile from
 
 Outputs in the run directory:
 
-- ``fitted_medium.toml``: a ``[medium]`` table (experiments/_common.py
+- ``fitted_medium.toml``: a ``[medium]`` table (birefjax.scene
   ``MediumConfig``) that a render config can include as it is;
 - ``fit_report.json``: values, standard errors, covariance, correlations,
   χ²_red, result code and message, steps, time, bound flags (+ bootstrap /

@@ -25,17 +25,21 @@ import dataclasses
 import math
 
 import numpy as np
-from _common import MediumConfig
-from _research import (
-    BeamConfig,
-    beam_maps,
-    greedy_minimal_model,
-    predicted_walkoff,
-    rel_l2,
-    rel_max,
-)
 
 from birefjax.config import ExperimentConfig, param, section
+from birefjax.scene import (
+    BeamConfig,
+    MediumConfig,
+    beam_maps,
+    build_scene,
+    load_scene_config,
+    refracted_rays,
+    rel_l2,
+    rel_max,
+    render_settings,
+    render_with_cost,
+    term_report,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,41 +126,6 @@ def _reduced(settings, dropped):
     return settings.replace(**{t: False for t in dropped})
 
 
-def term_report(full, evaluate, terms, tol, mask=None) -> dict:
-    """Evaluate every single-term reduction and the greedy minimal model.
-
-    ``full``: dict with ``total`` (the reference map) plus ``cost``;
-    ``evaluate(dropped) -> (total_map, cost)``. Pure bookkeeping (cached
-    evaluations), tested with a fake ``evaluate``."""
-    cache = {(): (full["total"], full["cost"])}
-
-    def ev(dropped):
-        key = tuple(sorted(dropped))
-        if key not in cache:
-            cache[key] = evaluate(key)
-        return cache[key]
-
-    def err(dropped):
-        return rel_l2(ev(dropped)[0], full["total"], mask)
-
-    single = {}
-    for t in terms:
-        m, cost = ev((t,))
-        single[t] = {"rel_l2": rel_l2(m, full["total"], mask), "rel_max": rel_max(m, full["total"], mask), "cost": cost}
-        single[t]["negligible"] = bool(single[t]["rel_l2"] <= tol)
-    dropped = greedy_minimal_model(terms, err, tol)
-    m, cost = ev(tuple(dropped))
-    minimal = {
-        "dropped": dropped,
-        "kept": [t for t in terms if t not in dropped],
-        "rel_l2": rel_l2(m, full["total"], mask),
-        "rel_max": rel_max(m, full["total"], mask),
-        "cost": cost,
-        "speedup_run": (full["cost"]["run_s"] / cost["run_s"]) if cost["run_s"] > 0 else None,
-    }
-    return {"full_cost": full["cost"], "drop_one": single, "minimal": minimal}
-
-
 def _energy_fractions(maps, terms):
     tot = float(np.sum(maps["total"]))
     return {t: (float(np.sum(maps[t])) / tot if tot > 0 else 0.0) for t in terms if t in maps}
@@ -177,14 +146,11 @@ def beam_scene_report(cfg, scene, ctx, dtype):
     rep["energy_fraction"] = _energy_fractions(maps, BEAM_TERMS)
     rep["T_o"] = float(np.ravel(maps["T_o"])[0])
     rep["T_e"] = float(np.ravel(maps["T_e"])[0])
-    try:
-        rep["prediction"] = predicted_walkoff(scene.medium, scene.beam.incidence_deg)
-        # o/e spot separation at one transport mean free path depth, mm.
-        st = float(np.max(np.asarray(scene.medium.sigma_a) + np.asarray(scene.medium.sigma_s)))
-        rep["prediction"]["oe_separation_at_1mfp_mm"] = float(np.tan(rep["prediction"]["oe_ray_angle_rad"]) / st)
-        rep["prediction"]["pixel_mm"] = 2 * scene.beam.half_width_mm / scene.beam.pixels
-    except Exception as e:  # prediction is informative only
-        rep["prediction"] = {"error": str(e)}
+    rep["prediction"] = refracted_rays(med, scene.beam.incidence_deg)
+    # o/e spot separation at one transport mean free path depth, mm.
+    st = float(np.max(np.asarray(scene.medium.sigma_a) + np.asarray(scene.medium.sigma_s)))
+    rep["prediction"]["oe_separation_at_1mfp_mm"] = float(np.tan(rep["prediction"]["oe_ray_angle_rad"]) / st)
+    rep["prediction"]["pixel_mm"] = 2 * scene.beam.half_width_mm / scene.beam.pixels
     return rep
 
 
@@ -210,27 +176,26 @@ def delta_n_sweep(cfg, ctx, dtype):
 
 
 def cup_report(cfg, ctx, dtype):
-    from _research import cup_settings, load_cup_config, render_cup
-
     c = cfg.cup
-    pc, ccfg = load_cup_config(ctx.resolve(c.config), {
+    ccfg = load_scene_config(ctx.resolve(c.config), {
         "camera.width": c.width, "camera.height": c.height, "render.n_mesh_samples": c.n_mesh_samples,
         "scene.cup_segments": c.cup_segments, "scene.cup_rings": c.cup_rings, "render.fresnel": c.fresnel,
         "render.samples_per_ray": cfg.samples_per_ray, "render.profile": cfg.profile})
+    scene, _ = build_scene(ccfg, dtype=dtype, timings=ctx.timings, resolve=ctx.resolve)
     cache = {}
-    full_st = cup_settings(pc, ccfg)
-    out, cost, scene = render_cup(pc, ccfg, ctx, full_st, dtype=dtype, cache=cache)
+    full_st = render_settings(ccfg.render, ccfg.medium.delta_n)
+
+    def timed(st):
+        """Render once (compile), then re-time without the compile, best of ``repeat``."""
+        _, c1 = render_with_cost(scene, st, block=ccfg.render.block, cache=cache)
+        o, c2 = render_with_cost(scene, st, block=ccfg.render.block, cache=cache, repeat=cfg.repeat)
+        return o, {"compile_s": c1["compile_s"], "run_s": c2["run_s"], "stages": c2["stages"]}
+
+    out, cost = timed(full_st)
     mask = out["mask"] > 0
-    # Re-time the full model now that the shared passes are cached (compile excluded).
-    out, cost2, _ = render_cup(pc, ccfg, ctx, full_st, dtype=dtype, scene=scene, cache=cache, repeat=cfg.repeat)
-    cost = {"compile_s": cost["compile_s"], "run_s": cost2["run_s"], "stages": cost2["stages"]}
 
     def evaluate(dropped):
-        st = _reduced(full_st, dropped)
-        o, cst, _ = render_cup(pc, ccfg, ctx, st, dtype=dtype, scene=scene, cache=cache)
-        # Time again without the compile, best of `repeat`.
-        o, c2, _ = render_cup(pc, ccfg, ctx, st, dtype=dtype, scene=scene, cache=cache, repeat=cfg.repeat)
-        cst = {"compile_s": cst["compile_s"], "run_s": c2["run_s"], "stages": c2["stages"]}
+        o, cst = timed(_reduced(full_st, dropped))
         return o["total"] - o["background"], cst
 
     total = out["total"] - out["background"]

@@ -14,7 +14,7 @@ ratio. Run: ``birefjax run configs/paper_cup.toml`` (``--smoke`` for CI).
 Spectral mode (``[render] color = "spectral"``, configs/paper_cup_spectral.toml):
 the medium is evaluated at ``bands`` wavelengths over ``range_nm`` with
 per-band n_o, Δn (``dispersion`` = a crystal, ``dispersion_mode`` =
-``"crystal"`` or ``"shape"``; birefjax.render.spectral.dispersive_medium), the
+``"crystal"`` or ``"shape"``; birefjax.materials.dispersive_medium), the
 light has the ``light_spectrum`` (D65 or equal energy), σ given as 3 RGB
 values is interpolated linearly in λ between 612/549/465 nm, and the RGB
 background goes through the Mallett–Yuksel basis under D65. The EXR keeps
@@ -27,106 +27,9 @@ samples × channels gathered) and ``gather_pairs_per_s`` per variant.
 """
 
 import dataclasses
-import math
-from typing import Literal
 
-from _common import MediumConfig
-
-from birefjax.config import ExperimentConfig, param, section
-
-
-@dataclasses.dataclass(frozen=True)
-class SceneConfig:
-    """The cup (procedural unless ``mesh`` names a file), one directional light, background."""
-
-    mesh: str = param("", doc="OBJ/PLY/STL mesh file relative to the config; empty = the procedural cup")
-    cup_height: float = param(60.0, doc="cup height", unit="mm", gt=0)
-    cup_radius: float = param(30.0, doc="cup outer radius", unit="mm", gt=0)
-    cup_wall: float = param(3.0, doc="wall thickness", unit="mm", gt=0)
-    cup_base: float = param(4.0, doc="base thickness", unit="mm", gt=0)
-    cup_segments: int = param(96, doc="facets around the axis", ge=8)
-    cup_rings: int = param(16, doc="subdivisions of each wall along z", ge=1)
-    to_light: tuple[float, float, float] = param((0.45, -0.55, 0.70), doc="direction towards the directional light (normalised)")
-    light_irradiance: tuple[float, ...] = param((1.0, 0.97, 0.92), doc="light irradiance normal to the beam, per RGB channel", unit="relative", ge=0, nonempty=True)
-    light_angular_radius_deg: float = param(3.0, doc="angular radius of the light's disk in the specular reflection", unit="deg", gt=0, lt=45)
-    background: tuple[float, float, float] = param((0.03, 0.03, 0.035), doc="environment radiance (RGB)", unit="relative", ge=0)
-
-    def validate(self):
-        if self.cup_wall >= self.cup_radius:
-            return "cup_wall", "must be smaller than cup_radius"
-        if self.cup_base >= self.cup_height:
-            return "cup_base", "must be smaller than cup_height"
-        if sum(v * v for v in self.to_light) == 0:
-            return "to_light", "must be nonzero"
-        if len(self.light_irradiance) not in (1, 3):
-            return "light_irradiance", "give 1 or 3 (RGB) values"
-        return None
-
-
-@dataclasses.dataclass(frozen=True)
-class CameraConfig:
-    """Pinhole camera."""
-
-    eye: tuple[float, float, float] = param((0.0, -150.0, 95.0), doc="centre of projection", unit="mm")
-    look_at: tuple[float, float, float] = param((0.0, 0.0, 24.0), doc="point on the optical axis", unit="mm")
-    up: tuple[float, float, float] = param((0.0, 0.0, 1.0), doc="approximate up vector")
-    fov_deg: float = param(30.0, doc="vertical field of view", unit="deg", gt=0, lt=180)
-    width: int = param(256, doc="image width", unit="px", ge=8)
-    height: int = param(256, doc="image height", unit="px", ge=8)
-
-
-@dataclasses.dataclass(frozen=True)
-class RenderConfig:
-    """Static render settings (birefjax.render.RenderSettings)."""
-
-    samples_per_ray: int = param(8, doc="quadrature samples along each refracted view ray (no effect with planar entry: the σtc quadrature is exact there; converges at O(1/N) with mesh entry)", ge=1)
-    profile: str = param("dipole", doc="diffusion profile name (birefjax.scatter registry)", nonempty=True)
-    entry_distance: str = param("planar", doc="light entry distance: 'planar' (tangent plane) or 'mesh' (ray cast)")
-    n_mesh_samples: int = param(32768, doc="mesh sample points for the multiple-scattering gather", ge=16)
-    sample_set: str = param("centroids", doc="'centroids' (each face cut into k² sub-triangles, their centroids: deterministic, F·k² points with k = max(1, round(√(n_mesh_samples/F))), so at least one per face: smaller requests give F points) or 'stratified' (random, birefjax.geometry.sample_mesh)")
-    fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
-    single: bool = param(True, doc="render single scattering")
-    multiple: bool = param(True, doc="render multiple scattering")
-    specular: bool = param(True, doc="render the specular reflection")
-    block: int = param(2048, doc="pixels per block in the per-pixel passes (memory bound)", ge=64)
-    fast_compile: bool = param(False, doc="compile the shading stage without LLVM optimisation (small images: compile dominates; same results to rounding)")
-    check_recompile: bool = param(True, doc="re-render with new material values and record that nothing recompiled")
-    color: Literal["rgb", "spectral"] = param("rgb", doc="'rgb' (channels = the medium's 1 or 3 values, grey or RGB) or 'spectral' (bands with per-band indices; EXR/PNG in linear sRGB from the bands)")
-    bands: int = param(8, doc="spectral: number of wavelength bands, evenly spaced over range_nm, ends included (≥ 6: the CIE conversion resamples the CMFs with a 6-point interpolant)", ge=6)
-    range_nm: tuple[float, float] = param((400.0, 700.0), doc="spectral: first and last band centre", unit="nm", gt=0)
-    dispersion: str = param("none", doc="spectral: 'none' (same n_o, Δn in every band) or a crystal of birefjax.materials ('calcite', 'quartz', 'sapphire') whose dispersion is used", nonempty=True)
-    dispersion_mode: Literal["crystal", "shape"] = param("shape", doc="spectral with a crystal: 'crystal' = the crystal's own Sellmeier indices (medium.n_o, delta_n unused); 'shape' = medium.n_o, delta_n hold at reference_nm and follow the crystal's dispersion (n_o shifted, Δn scaled)")
-    reference_nm: float = param(589.3, doc="spectral, dispersion_mode = 'shape': wavelength at which medium.n_o and delta_n are given", unit="nm", gt=0)
-    light_spectrum: Literal["d65", "equal_energy"] = param("d65", doc="spectral: the light's spectrum ('d65' = CIE D65, 'equal_energy' = CIE E), normalised so a white has Y = 1; scene.light_irradiance (1 value) scales it")
-
-    def validate(self):
-        if self.entry_distance not in ("planar", "mesh"):
-            return "entry_distance", "must be 'planar' or 'mesh'"
-        if self.sample_set not in ("centroids", "stratified"):
-            return "sample_set", "must be 'centroids' or 'stratified'"
-        if self.fresnel not in ("exact", "projected"):
-            return "fresnel", "must be 'exact' or 'projected'"
-        if self.color == "rgb":
-            if self.dispersion != "none":
-                return "dispersion", "needs render.color = 'spectral' (RGB channels have no wavelengths)"
-            return None
-        lo, hi = self.range_nm
-        if not hi > lo:
-            return "range_nm", f"must be increasing, got {list(self.range_nm)}"
-        if self.dispersion != "none":
-            from birefjax.errors import InputError
-            from birefjax.materials import crystal
-
-            try:
-                c = crystal(self.dispersion)
-            except InputError as e:
-                return "dispersion", str(e)
-            clo, chi = c.range_nm
-            if lo < clo or hi > chi:
-                return "range_nm", f"{lo:g}-{hi:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm ({c.source})"
-            if self.dispersion_mode == "shape" and not clo <= self.reference_nm <= chi:
-                return "reference_nm", f"{self.reference_nm:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm"
-        return None
+from birefjax.config import param, section
+from birefjax.scene import SceneSections
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,34 +42,8 @@ class OutputConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class Config(ExperimentConfig):
-    medium: MediumConfig = section(MediumConfig)
-    scene: SceneConfig = section(SceneConfig)
-    camera: CameraConfig = section(CameraConfig)
-    render: RenderConfig = section(RenderConfig)
+class Config(SceneSections):
     output: OutputConfig = section(OutputConfig)
-
-    def validate(self):
-        m, r = self.medium, self.render
-        if r.color == "spectral":
-            for key in ("sigma_a", "sigma_s"):
-                k = len(getattr(m, key))
-                if k not in (1, 3, r.bands):
-                    return f"medium.{key}", (f"give 1, 3 (RGB, interpolated linearly in λ between {RGB_NM} nm) or {r.bands} "
-                                             f"(one per band) values in spectral mode, got {k}")
-            if len(self.scene.light_irradiance) != 1:
-                return "scene.light_irradiance", "give 1 value (a scale) in spectral mode: the light's spectrum is render.light_spectrum"
-        else:
-            for key in ("sigma_a", "sigma_s"):
-                k = len(getattr(m, key))
-                if k not in (1, 3):
-                    return f"medium.{key}", f"give 1 (grey) or 3 (RGB) values in rgb mode, got {k} (per-band values need render.color = 'spectral')"
-        return None
-
-
-# R, G, B wavelengths for 3-valued coefficients in spectral mode (the
-# speed/accuracy study's RGB model; birefjax.render.spectral).
-RGB_NM = (612.0, 549.0, 465.0)
 
 
 SMOKE = {
@@ -180,112 +57,6 @@ SMOKE = {
     "render.check_recompile": False,
     "render.fast_compile": True,
 }
-
-
-def build_scene(cfg, ctx, dtype):
-    """Mesh → BVH, sample set, light, camera (host work, timed)."""
-    import jax
-    import jax.numpy as jnp
-
-    from birefjax.geometry import (
-        DirectionalLight,
-        build_bvh,
-        cup_mesh,
-        load_mesh,
-        sample_mesh,
-        validate_mesh,
-    )
-    from birefjax.render import PinholeCamera, Scene
-    from birefjax.render.image import centroid_samples
-
-    sc = cfg.scene
-    with ctx.timings.timed("mesh.build_s"):
-        if sc.mesh:
-            mesh = load_mesh(ctx.resolve(sc.mesh))
-        else:
-            mesh = validate_mesh(cup_mesh(sc.cup_height, sc.cup_radius, sc.cup_wall, sc.cup_base, sc.cup_segments, sc.cup_rings))
-    with ctx.timings.timed("bvh.build_s"):
-        bvh = build_bvh(mesh, dtype=dtype)
-    key = jax.random.key(cfg.seed)
-    with ctx.timings.timed("samples.build_s"):
-        if cfg.render.sample_set == "centroids":
-            samples = centroid_samples(mesh, cfg.render.n_mesh_samples, dtype=dtype)
-        else:
-            samples = sample_mesh(jax.random.fold_in(key, 1), mesh, cfg.render.n_mesh_samples, dtype=dtype)
-        samples = jax.block_until_ready(samples)
-    cam = cfg.camera
-    camera = PinholeCamera(cam.eye, cam.look_at, cam.up, fov=math.radians(cam.fov_deg), width=cam.width, height=cam.height, dtype=dtype)
-    background = jnp.asarray(sc.background, dtype)
-    if cfg.render.color == "spectral":
-        from birefjax.render.spectral import light_spectrum, rgb_to_bands_radiance
-
-        wl, medium = spectral_medium(cfg, dtype)
-        irradiance = jnp.asarray(sc.light_irradiance[0] * light_spectrum(wl, cfg.render.light_spectrum), dtype)
-        background = jnp.asarray(rgb_to_bands_radiance(sc.background, wl), dtype)
-    else:
-        medium = cfg.medium.to_medium(dtype)
-        # One light value is a grey light: spread over the RGB background's
-        # channels (a (1,) light with the 3-valued background cannot broadcast).
-        irradiance = jnp.broadcast_to(jnp.asarray(sc.light_irradiance, dtype), (max(len(sc.light_irradiance), len(sc.background)),))
-    light = DirectionalLight(jnp.asarray(sc.to_light, dtype), irradiance)
-    scene = Scene(
-        medium=medium,
-        camera=camera,
-        bvh=bvh,
-        samples=samples,
-        light=light,
-        light_angular_radius=jnp.asarray(math.radians(sc.light_angular_radius_deg), dtype),
-        background=background,
-    )
-    info = {"n_faces": mesh.n_faces, "n_samples": samples.n, "surface_area_mm2": float(samples.total_area)}
-    return scene, info
-
-
-def spectral_medium(cfg, dtype):
-    """Spectral mode: ``(wavelengths_nm, Medium)`` with per-band ``n_o``,
-    ``delta_n``, σa, σs (``birefjax.render.spectral.dispersive_medium``; σ
-    given as 3 RGB values is interpolated linearly in λ between the
-    :data:`RGB_NM` wavelengths, constant beyond them)."""
-    import jax.numpy as jnp
-
-    from birefjax.render.spectral import (
-        band_wavelengths,
-        dispersive_medium,
-        rgb_values_to_bands,
-    )
-
-    r, m = cfg.render, cfg.medium
-    wl = band_wavelengths(r.bands, r.range_nm)
-    base = dataclasses.replace(m, sigma_a=tuple(rgb_values_to_bands(m.sigma_a, wl, RGB_NM)),
-                               sigma_s=tuple(rgb_values_to_bands(m.sigma_s, wl, RGB_NM))).to_medium(dtype)
-    crystal = None if r.dispersion == "none" else r.dispersion
-    med = dispersive_medium(base, wl, crystal=crystal, reference_nm=r.reference_nm,
-                            mode="none" if crystal is None else r.dispersion_mode)
-    assert med.n_o.dtype == jnp.dtype(dtype)
-    return wl, med
-
-
-def settings_for(cfg, birefringent: bool, delta_n=None):
-    """Static settings of one variant; ``delta_n`` (the scene medium's, per
-    band in spectral mode) decides whether the e-ray is traced (all zero →
-    not); default the config's ``medium.delta_n``."""
-    from birefjax.render import RenderSettings
-
-    r = cfg.render
-    s = RenderSettings(
-        single_o=r.single,
-        single_e=r.single or r.multiple,
-        multiple=r.multiple,
-        specular=r.specular,
-        samples_per_ray=r.samples_per_ray,
-        profile=r.profile,
-        entry_distance=r.entry_distance,
-        n_mesh_samples=r.n_mesh_samples,
-        fresnel=r.fresnel,
-    )
-    if delta_n is None:
-        delta_n = cfg.medium.delta_n
-    return s.for_medium(delta_n if birefringent else 0.0)
 
 
 def _rgb(a):
@@ -307,9 +78,10 @@ def run(cfg, ctx):
     from birefjax.io import write_exr, write_png
     from birefjax.render import render_image
     from birefjax.runs import package_versions
+    from birefjax.scene import build_scene, render_settings
 
     dtype = jnp.zeros(()).dtype
-    scene, info = build_scene(cfg, ctx, dtype)
+    scene, info = build_scene(cfg, dtype=dtype, timings=ctx.timings, resolve=ctx.resolve)
     ctx.log(f"paper_cup: {info['n_faces']} faces, {info['n_samples']} samples, {cfg.camera.width}x{cfg.camera.height} px")
     spectral = cfg.render.color == "spectral"
     dn = np.asarray(scene.medium.delta_n)
@@ -328,7 +100,7 @@ def run(cfg, ctx):
     gather_pairs = {}
     vis = irr = None
     for name, bire in (("birefringent", True), ("isotropic", False)):
-        st = settings_for(cfg, bire, dn)
+        st = render_settings(cfg.render, dn, birefringent=bire)
         sc = scene if bire else dc.replace(scene, medium=dc.replace(scene.medium, delta_n=jnp.zeros_like(scene.medium.delta_n)))
         ctx.log(f"paper_cup: rendering {name} (single_e traced: {st.single_e})")
         out = render_image(sc, st, timings=ctx.timings, prefix=f"{name}.", visibility=vis, irradiance=irr, block=cfg.render.block, fast_compile=cfg.render.fast_compile)
@@ -348,7 +120,7 @@ def run(cfg, ctx):
 
         t2 = Timings()
         med2 = dc.replace(scene.medium, sigma_s=scene.medium.sigma_s * 0.9, sigma_a=scene.medium.sigma_a * 1.5)
-        render_image(dc.replace(scene, medium=med2), settings_for(cfg, True, dn), timings=t2, prefix="rerender.", visibility=vis, irradiance=irr, block=cfg.render.block, fast_compile=cfg.render.fast_compile)
+        render_image(dc.replace(scene, medium=med2), render_settings(cfg.render, dn), timings=t2, prefix="rerender.", visibility=vis, irradiance=irr, block=cfg.render.block, fast_compile=cfg.render.fast_compile)
         recompile = {"compile_s": t2.total(".compile_s"), "run_s": t2.total(".run_s")}
         ctx.log(f"paper_cup: re-render with new material values: compile {recompile['compile_s']:.3f} s, run {recompile['run_s']:.2f} s")
 

@@ -34,17 +34,22 @@ import math
 import time
 
 import numpy as np
-from _common import MediumConfig
-from _research import (
-    BeamConfig,
-    beam_maps,
-    cheapest_within,
-    pareto_front,
-    rel_l2,
-    rel_max,
-)
 
 from birefjax.config import ExperimentConfig, param, section
+from birefjax.scene import (
+    BeamConfig,
+    MediumConfig,
+    beam_maps,
+    block_mean,
+    build_scene,
+    load_scene_config,
+    pareto_front,
+    recommendations,
+    rel_l2,
+    rel_max,
+    render_settings,
+    render_with_cost,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,30 +142,6 @@ SMOKE = {
 }
 
 
-# ------------------------------------------------------------------ pure helpers (tested)
-
-
-def block_mean(img, s: int):
-    """Average ``s × s`` blocks of ``img[(H·s), (W·s), ...]`` → ``(H, W, ...)``."""
-    a = np.asarray(img)
-    if s == 1:
-        return a
-    H, W = a.shape[0] // s, a.shape[1] // s
-    return a.reshape((H, s, W, s) + a.shape[2:]).mean(axis=(1, 3))
-
-
-def recommendations(rows, targets, *, error_key="rel_l2_total", cost_key="run_s"):
-    """For each target, the cheapest variant whose error ≤ target (None if
-    none): ``{target: {"variant": name, "error": e, "run_s": t}}``."""
-    cost = [r[cost_key] for r in rows]
-    err = [r[error_key] for r in rows]
-    out = {}
-    for t in targets:
-        i = cheapest_within(cost, err, t)
-        out[f"{t:g}"] = None if i is None else {"variant": rows[i]["variant"], "error": err[i], cost_key: cost[i]}
-    return out
-
-
 # ------------------------------------------------------------------ beam spot
 
 
@@ -197,8 +178,6 @@ def _beam_variant(cfg, medium, settings, dtype_name, truth):
     import jax
     import jax.numpy as jnp
 
-    from birefjax.render.slices import beam_spot_maps
-
     b = cfg.beam.beam
     s = cfg.beam.supersample
     old = jax.config.jax_enable_x64
@@ -209,7 +188,6 @@ def _beam_variant(cfg, medium, settings, dtype_name, truth):
         maps, c_s, r_s = beam_maps(med, fine, settings, repeat=cfg.repeat)
     finally:
         jax.config.update("jax_enable_x64", old)
-    del beam_spot_maps
     model = {
         "single": block_mean(np.sum(maps["single_o"] + maps["single_e"], axis=-1) if maps["single_o"].ndim == 3 else maps["single_o"] + maps["single_e"], s),
         "multiple": block_mean(np.sum(maps["multiple"], axis=-1) if maps["multiple"].ndim == 3 else maps["multiple"], s),
@@ -348,13 +326,14 @@ def bands_section(cfg, ctx):
 def cup_section(cfg, ctx):
     import jax
     import jax.numpy as jnp
-    from _research import load_cup_config, render_cup
+
+    from birefjax.scatter import PROFILE_NAMES
 
     c = cfg.cup
     path = ctx.resolve(c.config)
 
     def cup_cfg(n_mesh):
-        return load_cup_config(path, {"camera.width": c.width, "camera.height": c.height, "scene.cup_segments": c.cup_segments,
+        return load_scene_config(path, {"camera.width": c.width, "camera.height": c.height, "scene.cup_segments": c.cup_segments,
                                       "scene.cup_rings": c.cup_rings, "render.n_mesh_samples": n_mesh})
 
     scenes = {}
@@ -366,14 +345,14 @@ def cup_section(cfg, ctx):
             dtype = jnp.dtype(dtype_name)
             key = (n_mesh, dtype_name)
             if key not in scenes:
-                pc, ccfg = cup_cfg(n_mesh)
-                scene, _ = pc.build_scene(ccfg, ctx, dtype)
-                scenes[key] = (pc, ccfg, scene, {})
-            pc, ccfg, scene, cache = scenes[key]
-            st = pc.settings_for(ccfg, True).replace(n_mesh_samples=n_mesh, **kw)
-            out, cost, _ = render_cup(pc, ccfg, ctx, st, dtype=dtype, scene=scene, cache=cache)
+                ccfg = cup_cfg(n_mesh)
+                scene, _ = build_scene(ccfg, dtype=dtype, timings=ctx.timings, resolve=ctx.resolve)
+                scenes[key] = (ccfg, scene, {})
+            ccfg, scene, cache = scenes[key]
+            st = render_settings(ccfg.render, ccfg.medium.delta_n).replace(n_mesh_samples=n_mesh, **kw)
+            out, cost = render_with_cost(scene, st, block=ccfg.render.block, cache=cache)
             if cost["compile_s"] > 0 or cfg.repeat > 1:
-                out, cost2, _ = render_cup(pc, ccfg, ctx, st, dtype=dtype, scene=scene, cache=cache, repeat=cfg.repeat)
+                out, cost2 = render_with_cost(scene, st, block=ccfg.render.block, cache=cache, repeat=cfg.repeat)
                 cost = {"compile_s": cost["compile_s"], "run_s": cost2["run_s"], "stages": cost2["stages"]}
         finally:
             jax.config.update("jax_enable_x64", old)
@@ -404,7 +383,7 @@ def cup_section(cfg, ctx):
         if key in seen:
             continue
         seen.add(key)
-        if kw["profile"] not in _profile_names():
+        if kw["profile"] not in PROFILE_NAMES:
             continue
         try:
             terms, _, cost = render(name, dt, nm, **kw)
@@ -424,12 +403,6 @@ def cup_section(cfg, ctx):
     return {"rows": rows, "pareto": [rows[i]["variant"] for i in front], "reference": dataclasses.asdict(R), "reference_cost": ref_cost,
             "recommendations": recommendations(rows, cfg.targets), "figures": [fig], "errors": errors,
             "note": "no Monte Carlo for meshes: the reference is the renderer at its highest settings; errors are convergence/approximation differences"}
-
-
-def _profile_names():
-    from birefjax import scatter
-
-    return tuple(getattr(scatter, "PROFILE_NAMES", ("dipole",)))
 
 
 # ------------------------------------------------------------------ outputs
