@@ -136,7 +136,7 @@ def compile_cached(fn, *args, compiler_options=None, **kw):
     Array leaves of ``(args, kw)`` are traced, everything else is static
     (as ``equinox.filter_jit`` splits them). The compiled program is cached
     on (``fn``, the static parts, the arrays' shapes and dtypes,
-    ``compiler_options``), so new array values (material, light) never
+    ``compiler_options``, the x64 flag), so new array values (material, light) never
     recompile. Returns ``(call, compile_s)``: ``call()`` runs the program
     on these arguments; ``compile_s`` is the lowering + compile time, 0.0
     when the program came from the cache. Hits, misses and total compile
@@ -149,7 +149,8 @@ def compile_cached(fn, *args, compiler_options=None, **kw):
     leaves, treedef = jax.tree_util.tree_flatten(stat)
     sig = tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(dyn))
     opts = dict(compiler_options or {})
-    key = (fn, treedef, tuple(leaves), sig, tuple(sorted(opts.items())))
+    # x64 changes how Python scalars and weak types lower: part of the key.
+    key = (fn, treedef, tuple(leaves), sig, tuple(sorted(opts.items())), bool(jax.config.jax_enable_x64))
     compile_s = 0.0
     compiled = _COMPILED.get(key)
     if compiled is None:

@@ -1,4 +1,4 @@
-"""Kernel cases for ``experiments/extremes.py``: what is evaluated, on which grid.
+"""Kernel cases of the extremes study: what is evaluated, on which grid.
 
 A :class:`Case` is one public library kernel wrapped as a single-sample
 function ``fn(inputs: dict) -> pytree`` plus a grid of numpy (float64)
@@ -8,9 +8,7 @@ vmaps ``fn``, takes ``jax.grad`` of the sum of its finite-by-contract
 outputs w.r.t. the continuous inputs named in ``diff``, and counts
 non-finite values in both.
 
-Every kernel is imported from the library (never re-implemented here). A
-kernel that does not exist yet is skipped with a note, so the experiment
-keeps running while teammates land code.
+Every kernel is the library's own (never re-implemented here).
 """
 
 import dataclasses
@@ -19,6 +17,8 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+
+__all__ = ["Axes", "Case", "all_cases", "axis_vector", "incident_direction", "product_grid"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +107,7 @@ def _sum_floats(tree):
 
 
 def optics_cases(ax: Axes) -> list[Case]:
-    from birefjax import optics as O
+    from .. import optics as O
 
     n_o = ax.n_o
     pts, labels = product_grid(delta_n=list(ax.delta_n), incidence_deg=list(ax.incidence_deg), axis=list(ax.axis))
@@ -176,7 +176,7 @@ def _medium_grid(ax: Axes, with_r: bool):
 
 
 def scatter_cases(ax: Axes) -> list[Case]:
-    from birefjax import scatter as S
+    from .. import scatter as S
 
     cases = []
     # Henyey–Greenstein phase and sampling.
@@ -316,17 +316,10 @@ def jnp_zeros3(like):
 
 
 def profile_names() -> list[str]:
-    """Names in the scattering registry (``birefjax.scatter.PROFILES`` or
-    ``profile_names()``), falling back to ``["dipole"]``."""
-    from birefjax import scatter as S
+    """Names in the scattering profile registry (``birefjax.scatter.PROFILE_NAMES``)."""
+    from ..scatter import PROFILE_NAMES
 
-    for attr in ("PROFILE_NAMES", "profile_names", "PROFILES"):
-        v = getattr(S, attr, None)
-        if v is None:
-            continue
-        v = v() if callable(v) else v
-        return list(v)
-    return ["dipole"]
+    return list(PROFILE_NAMES)
 
 
 # ---------------------------------------------------------------- render (beam-spot kernels)
@@ -335,12 +328,8 @@ def profile_names() -> list[str]:
 def render_cases(ax: Axes) -> list[Case]:
     """The slice kernels (beam entry, single-scattering exitance, maps) on
     Δn × incidence × axis × (σt, albedo, g) extremes."""
-    try:
-        from birefjax.medium import Medium
-        from birefjax.render import slices
-        from birefjax.render.settings import RenderSettings
-    except ImportError:
-        return []
+    from ..medium import Medium
+    from ..render import RenderSettings, slices
     n_o = ax.n_o
     pts, labels = product_grid(delta_n=list(ax.delta_n), incidence_deg=[0.0, 60.0, 89.99], axis=["normal", "in_plane", "ray"])
     base = _stack(pts, {
@@ -373,7 +362,7 @@ def render_cases(ax: Axes) -> list[Case]:
 
     # The renderer's dipole gather: one query, a sample at distance r and a
     # coincident one (r = 0), on σt × albedo′ × r × η.
-    from birefjax.render import gather_dipole
+    from ..render import gather_dipole
 
     pts, labels3 = _medium_grid(ax, with_r=True)
     inp = _stack(pts, {"r": lambda p: p["r"], "sigma_a": lambda p: (1 - p["albedo"]) * p["sigma_t"],
@@ -398,7 +387,7 @@ def geometry_cases(ax: Axes) -> list[Case]:
     rays started on the surface; t on a miss is +inf by contract (masked)."""
     import jax.numpy as jnp
 
-    from birefjax import geometry as G
+    from .. import geometry as G
 
     box = G.box_mesh(size=(2.0, 2.0, 1.0))
 
@@ -459,8 +448,5 @@ def all_cases(ax: Axes, groups) -> tuple[list[Case], list[str]]:
     makers = {"optics": optics_cases, "scatter": scatter_cases, "geometry": geometry_cases, "render": render_cases}
     cases, notes = [], []
     for gname in groups:
-        try:
-            cases.extend(makers[gname](ax))
-        except (ImportError, AttributeError) as e:
-            notes.append(f"{gname}: skipped ({type(e).__name__}: {e})")
+        cases.extend(makers[gname](ax))
     return cases, notes
