@@ -41,14 +41,11 @@ def test_fit_from_csv_round_trip(tmp_path, monkeypatch):
     """Noise-free dipole data for Skin1 red written as CSV → the fit returns
     σa, σs′ to 1e-3 and the TOML's [medium] table builds a MediumConfig."""
     monkeypatch.setenv("BIREFJAX_EXPERIMENTS", str(ROOT / "experiments"))
-    import sys
-
-    sys.path.insert(0, str(ROOT / "experiments"))
     import jax.numpy as jnp
-    from _common import MediumConfig
 
     from birefjax.fit import Profile, save_profile_csv
     from birefjax.scatter import dipole_profile
+    from birefjax.scene import MediumConfig
 
     r = np.geomspace(0.1, 20, 30)
     y = np.asarray(dipole_profile(jnp.asarray(r), 0.032, 0.74, 1.3), np.float64)

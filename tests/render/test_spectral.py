@@ -12,8 +12,6 @@ References:
 """
 
 import dataclasses as dc
-import importlib.util
-import sys
 import warnings
 from pathlib import Path
 
@@ -273,16 +271,6 @@ def test_colour_helpers():
 # ----------------------------------------------------------------- config
 
 
-def _paper_cup():
-    exp = Path(__file__).resolve().parents[2] / "experiments"
-    if str(exp) not in sys.path:
-        sys.path.insert(0, str(exp))
-    spec = importlib.util.spec_from_file_location("test_spectral_paper_cup", exp / "paper_cup.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 SPECTRAL = {"color": "spectral", "bands": 8}
 
 
@@ -308,10 +296,10 @@ def test_spectral_config_errors_name_the_field(raw, key, words):
     """Bad spectral fields fail at load time with one line naming the key."""
     from birefjax.config import build
     from birefjax.errors import ConfigError
+    from birefjax.scene import SceneSections
 
-    pc = _paper_cup()
     with pytest.raises(ConfigError) as e:
-        build(pc.Config, {"experiment": "paper_cup", **raw}, path="f.toml")
+        build(SceneSections, {"experiment": "paper_cup", **raw}, path="f.toml")
     msg = str(e.value)
     assert f": {key}: " in msg and words in msg, msg
     assert "\n" not in msg
@@ -320,12 +308,11 @@ def test_spectral_config_errors_name_the_field(raw, key, words):
 def test_configs_load():
     """configs/paper_cup.toml stays RGB; paper_cup_spectral.toml is spectral
     with 8 bands and a dispersion crystal."""
-    from birefjax.config import build, read_toml
+    from birefjax.scene import load_scene_config
 
-    pc = _paper_cup()
     root = Path(__file__).resolve().parents[2] / "configs"
-    rgb = build(pc.Config, read_toml(root / "paper_cup.toml"))
-    spec = build(pc.Config, read_toml(root / "paper_cup_spectral.toml"))
+    rgb = load_scene_config(root / "paper_cup.toml")
+    spec = load_scene_config(root / "paper_cup_spectral.toml")
     assert rgb.render.color == "rgb" and spec.render.color == "spectral"
     assert spec.render.bands == 8 and spec.render.dispersion in ("quartz", "calcite")
 
@@ -334,11 +321,11 @@ def test_spectral_config_builds_the_dispersive_medium():
     """The spectral config's medium: 8 bands, seed indices at 589.3 nm, σ
     given as RGB spread over the bands by the primaries' wavelengths."""
     from birefjax.config import build
+    from birefjax.scene import SceneSections, spectral_medium
 
-    pc = _paper_cup()
-    cfg = build(pc.Config, {"experiment": "paper_cup", "medium": {"sigma_s": [0.8, 0.7, 0.6]}, "scene": {"light_irradiance": [1.0]},
+    cfg = build(SceneSections, {"experiment": "paper_cup", "medium": {"sigma_s": [0.8, 0.7, 0.6]}, "scene": {"light_irradiance": [1.0]},
                             "render": {"color": "spectral", "bands": 8, "dispersion": "quartz", "dispersion_mode": "shape"}})
-    wl, med = pc.spectral_medium(cfg, jnp.zeros(()).dtype)
+    wl, med = spectral_medium(cfg.medium, cfg.render, jnp.zeros(()).dtype)
     assert wl.shape == (8,) and med.n_o.shape == (8,)
     np.testing.assert_allclose(np.asarray(med.sigma_s), rgb_values_to_bands((0.8, 0.7, 0.6), wl), rtol=1e-6)
     np.testing.assert_allclose(np.interp(589.3, wl, np.asarray(med.n_o)), 1.61, atol=2e-4)
