@@ -67,7 +67,6 @@ def _rgb(a):
 
 
 def run(cfg, ctx):
-    import dataclasses as dc
     import json
 
     import jax
@@ -76,56 +75,27 @@ def run(cfg, ctx):
 
     from birefjax.config import to_dict
     from birefjax.io import write_exr, write_png
-    from birefjax.render import render_image
     from birefjax.runs import package_versions
-    from birefjax.scene import build_scene, render_settings
+    from birefjax.scene import build_scene, pair_timings, render_birefringence_pair
 
     dtype = jnp.zeros(()).dtype
     scene, info = build_scene(cfg, dtype=dtype, timings=ctx.timings, resolve=ctx.resolve)
     ctx.log(f"paper_cup: {info['n_faces']} faces, {info['n_samples']} samples, {cfg.camera.width}x{cfg.camera.height} px")
     spectral = cfg.render.color == "spectral"
-    dn = np.asarray(scene.medium.delta_n)
-    wl = None
     if spectral:
-        from birefjax.render.spectral import band_label, band_wavelengths, bands_to_srgb
+        from birefjax.render.spectral import band_label
 
-        wl = band_wavelengths(cfg.render.bands, cfg.render.range_nm)
-        info["wavelengths_nm"] = [float(w) for w in wl]
+        dn = np.asarray(scene.medium.delta_n)
         info["n_o_bands"] = [float(v) for v in np.asarray(scene.medium.n_o)]
         info["delta_n_bands"] = [float(v) for v in dn]
-        ctx.log(f"paper_cup: spectral, {wl.size} bands {wl[0]:g}-{wl[-1]:g} nm, n_o {info['n_o_bands'][0]:.4f}..{info['n_o_bands'][-1]:.4f}, "
+        ctx.log(f"paper_cup: spectral, {dn.size} bands, n_o {info['n_o_bands'][0]:.4f}..{info['n_o_bands'][-1]:.4f}, "
                 f"Δn {dn[0]:.4f}..{dn[-1]:.4f} (dispersion: {cfg.render.dispersion}/{cfg.render.dispersion_mode})")
-    variants = {}
-    band_totals = {}
-    gather_pairs = {}
-    vis = irr = None
-    for name, bire in (("birefringent", True), ("isotropic", False)):
-        st = render_settings(cfg.render, dn, birefringent=bire)
-        sc = scene if bire else dc.replace(scene, medium=dc.replace(scene.medium, delta_n=jnp.zeros_like(scene.medium.delta_n)))
-        ctx.log(f"paper_cup: rendering {name} (single_e traced: {st.single_e})")
-        out = render_image(sc, st, timings=ctx.timings, prefix=f"{name}.", visibility=vis, irradiance=irr, block=cfg.render.block, fast_compile=cfg.render.fast_compile)
-        vis = out.pop("visibility")
-        irr = out.pop("irradiance")
-        # Pairs the gather evaluated: visible pixels × mesh samples × channels.
-        gather_pairs[name] = (int(out["n_visible"]) * int(irr.shape[0]) * int(np.prod(irr.shape[1:]))) if st.multiple and irr is not None else 0
-        if spectral:  # EXR/PNG channels in linear sRGB; the band totals kept apart
-            band_totals[name] = out["total"]
-            for term in ("total", "single_o", "single_e", "multiple", "specular", "background"):
-                out[term] = bands_to_srgb(out[term], wl)
-        variants[name] = out
-    # Re-render with new material values: nothing may recompile.
-    recompile = None
-    if cfg.render.check_recompile:
-        from birefjax.runs import Timings
-
-        t2 = Timings()
-        med2 = dc.replace(scene.medium, sigma_s=scene.medium.sigma_s * 0.9, sigma_a=scene.medium.sigma_a * 1.5)
-        render_image(dc.replace(scene, medium=med2), render_settings(cfg.render, dn), timings=t2, prefix="rerender.", visibility=vis, irradiance=irr, block=cfg.render.block, fast_compile=cfg.render.fast_compile)
-        recompile = {"compile_s": t2.total(".compile_s"), "run_s": t2.total(".run_s")}
-        ctx.log(f"paper_cup: re-render with new material values: compile {recompile['compile_s']:.3f} s, run {recompile['run_s']:.2f} s")
+    pair = render_birefringence_pair(scene, cfg.render, timings=ctx.timings, log=lambda m: ctx.log(f"paper_cup: {m}"))
+    variants, band_totals, wl = pair["variants"], pair["band_totals"], pair["wavelengths_nm"]
+    if spectral:
+        info["wavelengths_nm"] = [float(w) for w in wl]
 
     # Outputs.
-    tv = ctx.timings.values
     attrs = {
         "birefjax_config": json.dumps(to_dict(cfg), sort_keys=True),
         "birefjax_versions": json.dumps(package_versions(), sort_keys=True),
@@ -160,31 +130,10 @@ def run(cfg, ctx):
         fig_path = comparison_figure(ctx, cfg, variants, exposure, s_exp)
         files.append(fig_path.name)
 
-    def stage_sum(prefix, suffix=".run_s"):
-        return sum(v for k, v in tv.items() if k.startswith(prefix) and k.endswith(suffix))
-
-    run_b = stage_sum("birefringent.")
-    run_i = stage_sum("isotropic.")
-    # The shared visibility and irradiance passes are counted once, under
-    # the first variant; add them to the other for the cost ratio.
-    vis_run = tv.get("birefringent.visibility.run_s", 0.0) + tv.get("birefringent.irradiance.run_s", 0.0)
-    timings = {
-        "stages": dict(tv),
-        "birefringent_run_s": run_b,
-        "isotropic_run_s": run_i + vis_run,
-        "cost_ratio_run": (run_b / (run_i + vis_run)) if run_i + vis_run > 0 else None,
-        "cost_ratio_shading_run": (tv.get("birefringent.shade.run_s", 0) / tv["isotropic.shade.run_s"]) if tv.get("isotropic.shade.run_s") else None,
-        "birefringent_compile_s": stage_sum("birefringent.", ".compile_s"),
-        "isotropic_compile_s": stage_sum("isotropic.", ".compile_s"),
-        "rerender_new_material": recompile,
-        "resolution": [cfg.camera.width, cfg.camera.height],
-        "n_visible_pixels": variants["birefringent"]["n_visible"],
-        "color": cfg.render.color,
-        "channels": int(np.prod(np.shape(scene.medium.sigma_t))) if spectral else None,
-        # gather_pairs = visible pixels × mesh samples × channels gathered.
-        "gather_pairs": gather_pairs,
-        "gather_pairs_per_s": {k: (v / tv[f"{k}.gather.run_s"]) if v and tv.get(f"{k}.gather.run_s") else None for k, v in gather_pairs.items()},
-    }
+    timings = {**pair_timings(ctx.timings.values, pair), "resolution": [cfg.camera.width, cfg.camera.height],
+               "n_visible_pixels": variants["birefringent"]["n_visible"], "color": cfg.render.color,
+               "channels": int(np.prod(np.shape(scene.medium.sigma_t))) if spectral else None}
+    recompile = pair["rerender"]
     ctx.write_json("timings.json", timings)
     diff = np.abs(tot_b - _rgb(variants["isotropic"]["total"]))
     mask = variants["birefringent"]["mask"] > 0

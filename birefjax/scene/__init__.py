@@ -9,6 +9,8 @@ render settings, sample set and beam, and the comparisons the studies make.
   :func:`spectral_medium`, :func:`build_camera`, :func:`build_mesh`,
   :func:`build_samples`, :func:`build_scene`, :func:`render_settings`,
   :func:`render_with_cost`, :func:`load_scene_config`.
+- With/without double refraction (:mod:`birefjax.scene.variants`):
+  :func:`render_birefringence_pair`, :func:`pair_timings`.
 - Beam (:mod:`birefjax.scene.beam`): :func:`beam_direction`,
   :func:`pixel_centres`, :func:`beam_maps`, :func:`refracted_rays`,
   :func:`surface_offset`.
@@ -53,3 +55,5 @@ from .sections import MediumConfig as MediumConfig
 from .sections import RenderConfig as RenderConfig
 from .sections import SceneConfig as SceneConfig
 from .sections import SceneSections as SceneSections
+from .variants import pair_timings as pair_timings
+from .variants import render_birefringence_pair as render_birefringence_pair
