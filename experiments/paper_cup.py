@@ -67,15 +67,9 @@ def _rgb(a):
 
 
 def run(cfg, ctx):
-    import json
-
-    import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from birefjax.config import to_dict
-    from birefjax.io import write_exr, write_png
-    from birefjax.runs import package_versions
     from birefjax.scene import build_scene, pair_timings, render_birefringence_pair
 
     dtype = jnp.zeros(()).dtype
@@ -83,8 +77,6 @@ def run(cfg, ctx):
     ctx.log(f"paper_cup: {info['n_faces']} faces, {info['n_samples']} samples, {cfg.camera.width}x{cfg.camera.height} px")
     spectral = cfg.render.color == "spectral"
     if spectral:
-        from birefjax.render.spectral import band_label
-
         dn = np.asarray(scene.medium.delta_n)
         info["n_o_bands"] = [float(v) for v in np.asarray(scene.medium.n_o)]
         info["delta_n_bands"] = [float(v) for v in dn]
@@ -95,41 +87,9 @@ def run(cfg, ctx):
     if spectral:
         info["wavelengths_nm"] = [float(w) for w in wl]
 
-    # Outputs.
-    attrs = {
-        "birefjax_config": json.dumps(to_dict(cfg), sort_keys=True),
-        "birefjax_versions": json.dumps(package_versions(), sort_keys=True),
-        "birefjax_units": "radiance per unit light irradiance (relative); depth in mm",
-        "jax_x64": str(bool(jax.config.jax_enable_x64)),
-    }
-    tot_b = _rgb(variants["birefringent"]["total"])
-    exposure = cfg.output.exposure or float(0.9 / max(np.percentile(tot_b, 99.5), 1e-12))
-    files = []
     with ctx.timings.timed("outputs.write_s"):
-        for name, out in variants.items():
-            ch = {"": _rgb(out["total"])}
-            for term in ("single_o", "single_e", "multiple", "specular"):
-                ch[term] = _rgb(out[term])
-            ch["depth"] = out["depth"]
-            ch["mask"] = out["mask"]
-            extra = {}
-            if spectral:  # per-band totals (radiance per band), e.g. spectral.443nm
-                for k, w in enumerate(wl):
-                    ch[band_label(w)] = band_totals[name][..., k]
-                extra = {"birefjax_band_wavelengths_nm": json.dumps([float(w) for w in wl]),
-                         "birefjax_color": "R,G,B and term channels: linear sRGB (D65 white) from the bands; spectral.<λ>nm: band totals"}
-            p = write_exr(ctx.path(f"cup_{name}.exr"), ch, dict(attrs, birefjax_variant=name, **extra))
-            files.append(p.name)
-            files.append(write_png(ctx.path(f"cup_{name}.png"), _rgb(out["total"]), exposure=exposure, metadata={"variant": name, "exposure": exposure}).name)
-        single_b = _rgb(variants["birefringent"]["single_o"] + variants["birefringent"]["single_e"])
-        single_i = _rgb(variants["isotropic"]["single_o"])
-        s_exp = float(0.7 / max(np.percentile(single_i, 99.5), 1e-12))
-        files.append(write_png(ctx.path("cup_single_birefringent.png"), single_b, exposure=s_exp).name)
-        files.append(write_png(ctx.path("cup_single_isotropic.png"), single_i, exposure=s_exp).name)
-        files.append(write_png(ctx.path("cup_multiple.png"), _rgb(variants["birefringent"]["multiple"]), exposure=exposure).name)
-        fig_path = comparison_figure(ctx, cfg, variants, exposure, s_exp)
-        files.append(fig_path.name)
-
+        files, exposure, single_b, single_i = write_images(ctx, cfg, pair)
+    tot_b = _rgb(variants["birefringent"]["total"])
     timings = {**pair_timings(ctx.timings.values, pair), "resolution": [cfg.camera.width, cfg.camera.height],
                "n_visible_pixels": variants["birefringent"]["n_visible"], "color": cfg.render.color,
                "channels": int(np.prod(np.shape(scene.medium.sigma_t))) if spectral else None}
@@ -154,6 +114,56 @@ def run(cfg, ctx):
         summary["mean_band_total"] = {k: [float(v) for v in b[mask].mean(0)] for k, b in band_totals.items()}
     ctx.log(f"paper_cup: cost ratio with/without birefringence (run): {timings['cost_ratio_run']:.2f}")
     return summary
+
+
+def write_images(ctx, cfg, pair):
+    """EXR (all terms, depth, mask; spectral: band totals) and PNG previews
+    per variant, the single/multiple previews and the comparison figure."""
+    import json
+
+    import jax
+    import numpy as np
+
+    from birefjax.config import to_dict
+    from birefjax.io import write_exr, write_png
+    from birefjax.render.spectral import band_label
+    from birefjax.runs import package_versions
+
+    variants, band_totals, wl = pair["variants"], pair["band_totals"], pair["wavelengths_nm"]
+    spectral = wl is not None
+    attrs = {
+        "birefjax_config": json.dumps(to_dict(cfg), sort_keys=True),
+        "birefjax_versions": json.dumps(package_versions(), sort_keys=True),
+        "birefjax_units": "radiance per unit light irradiance (relative); depth in mm",
+        "jax_x64": str(bool(jax.config.jax_enable_x64)),
+    }
+    tot_b = _rgb(variants["birefringent"]["total"])
+    exposure = cfg.output.exposure or float(0.9 / max(np.percentile(tot_b, 99.5), 1e-12))
+    files = []
+    for name, out in variants.items():
+        ch = {"": _rgb(out["total"])}
+        for term in ("single_o", "single_e", "multiple", "specular"):
+            ch[term] = _rgb(out[term])
+        ch["depth"] = out["depth"]
+        ch["mask"] = out["mask"]
+        extra = {}
+        if spectral:  # per-band totals (radiance per band), e.g. spectral.443nm
+            for k, w in enumerate(wl):
+                ch[band_label(w)] = band_totals[name][..., k]
+            extra = {"birefjax_band_wavelengths_nm": json.dumps([float(w) for w in wl]),
+                     "birefjax_color": "R,G,B and term channels: linear sRGB (D65 white) from the bands; spectral.<λ>nm: band totals"}
+        p = write_exr(ctx.path(f"cup_{name}.exr"), ch, dict(attrs, birefjax_variant=name, **extra))
+        files.append(p.name)
+        files.append(write_png(ctx.path(f"cup_{name}.png"), _rgb(out["total"]), exposure=exposure, metadata={"variant": name, "exposure": exposure}).name)
+    single_b = _rgb(variants["birefringent"]["single_o"] + variants["birefringent"]["single_e"])
+    single_i = _rgb(variants["isotropic"]["single_o"])
+    s_exp = float(0.7 / max(np.percentile(single_i, 99.5), 1e-12))
+    files.append(write_png(ctx.path("cup_single_birefringent.png"), single_b, exposure=s_exp).name)
+    files.append(write_png(ctx.path("cup_single_isotropic.png"), single_i, exposure=s_exp).name)
+    files.append(write_png(ctx.path("cup_multiple.png"), _rgb(variants["birefringent"]["multiple"]), exposure=exposure).name)
+    fig_path = comparison_figure(ctx, cfg, variants, exposure, s_exp)
+    files.append(fig_path.name)
+    return files, exposure, single_b, single_i
 
 
 def _auto_crop(diff, mask, size):
