@@ -88,7 +88,7 @@ class CupReference:
     entry_distance: str = param("mesh", doc="'planar' or 'mesh'")
     fresnel: str = param("exact", doc="'exact' or 'projected'")
     profile: str = param("dipole", doc="diffusion profile", nonempty=True)
-    dtype: str = param("float32", doc="precision of the reference (float64 cup renders failed: geometry traverse_many int32/int64 loop carry under x64)")
+    dtype: str = param("float32", doc="precision of the reference ('float32' or 'float64')")
 
 
 @dataclasses.dataclass(frozen=True)
