@@ -11,7 +11,12 @@ import pytest
 
 from birefjax.config import build
 from birefjax.runs import Timings
-from birefjax.scene import SceneSections, build_scene, pair_timings, render_birefringence_pair
+from birefjax.scene import (
+    SceneSections,
+    build_scene,
+    pair_timings,
+    render_birefringence_pair,
+)
 
 
 def _cfg(delta_n):
