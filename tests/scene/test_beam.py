@@ -60,7 +60,7 @@ def test_beam_maps_new_material_does_not_recompile():
     (compile_s = 0) and the maps change with the material."""
     beam = BeamConfig(incidence_deg=30.0, half_width_mm=2.0, pixels=6)
     mc = MediumConfig(optic_axis=(math.sqrt(0.5), 0.0, math.sqrt(0.5)))
-    st = dataclasses.replace(render_settings(RenderConfig(samples_per_ray=2, specular=False), mc.delta_n))
+    st = render_settings(RenderConfig(samples_per_ray=2, specular=False), mc.delta_n)
     a, c1, _ = beam_maps(build_medium(mc), beam, st)
     med2 = dataclasses.replace(build_medium(mc), sigma_s=jnp.asarray([0.9]), delta_n=jnp.asarray(0.05))
     b, c2, _ = beam_maps(med2, beam, st)
