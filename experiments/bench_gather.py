@@ -136,6 +136,7 @@ def run(cfg, ctx):
     import numpy as np
 
     from birefjax.render import gather, gather_compiler_options, gather_dipole
+    from birefjax.runs import compile_cached, run_compiled
     from birefjax.scatter import dipole_profile
 
     b = cfg.bench
@@ -159,15 +160,10 @@ def run(cfg, ctx):
     ref64_eta = None
 
     def jax_row(label, fn, args, opts):
-        t0 = time.perf_counter()
-        compiled = jax.jit(fn).lower(*args).compile(compiler_options=opts or None)
-        compile_s = time.perf_counter() - t0
-        out = jax.block_until_ready(compiled(*args))
-        best = math.inf
-        for _ in range(b.repeat):
-            t1 = time.perf_counter()
-            out = jax.block_until_ready(compiled(*args))
-            best = min(best, time.perf_counter() - t1)
+        # One warm-up call, then the best of `repeat` (compile timed apart).
+        call, compile_s = compile_cached(fn, *args, compiler_options=opts)
+        jax.block_until_ready(call())
+        out, _, best = run_compiled(call, repeat=b.repeat)
         return dict(impl=label, compile_s=compile_s, run_s=best, out=np.asarray(out))
 
     rows = []

@@ -122,6 +122,7 @@ def run(cfg, ctx):
         intersect_many,
     )
     from birefjax.geometry.bvh import traverse
+    from birefjax.runs import compile_cached, run_compiled, time_jit
 
     b = cfg.bench
     rng = np.random.default_rng(cfg.seed)
@@ -153,17 +154,10 @@ def run(cfg, ctx):
                 fn = lambda bvh, o, d, w=lanes: intersect_many(bvh, o, d, lanes=w).t
             else:
                 fn = lambda bvh, o, d: jax.vmap(intersect, in_axes=(None, 0, 0))(bvh, o, d).t
-            oj, dj = sets["camera"]
-            t0 = time.perf_counter()
-            compiled = jax.jit(fn).lower(bvh, oj, dj).compile()  # same shapes for both sets
-            compile_s = time.perf_counter() - t0
+            _, compile_s = compile_cached(fn, bvh, *sets["camera"])  # same shapes for both sets
             for kind, (oj, dj) in sets.items():
                 r = rec["rays"][kind]
-                best = math.inf
-                for _ in range(b.repeat):
-                    t0 = time.perf_counter()
-                    t_hit = jax.block_until_ready(compiled(bvh, oj, dj))
-                    best = min(best, time.perf_counter() - t0)
+                t_hit, _, best = run_compiled(compile_cached(fn, bvh, oj, dj)[0], repeat=b.repeat)
                 name = f"{mesh.n_faces}.{kind}.{_mode(lanes)}"
                 ctx.timings.add(f"{name}.run_s", best)
                 r["modes"][_mode(lanes)] = {"compile_s": compile_s, "run_s": best, "rays_per_s": b.n_rays / best}
@@ -178,12 +172,8 @@ def run(cfg, ctx):
             nb = min(b.brute_force_rays, b.n_rays)
             oj, dj = (x[:nb] for x in sets["random"])
             tris = jnp.asarray(mesh.triangles(), dtype)
-            t0 = time.perf_counter()
-            bf = jax.jit(lambda tr, o, d: _brute_force(tr, o, d, jnp, jax)).lower(tris, oj, dj).compile()
-            bf_compile = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            t_bf = np.asarray(jax.block_until_ready(bf(tris, oj, dj)))
-            bf_run = time.perf_counter() - t0
+            t_bf, bf_compile, bf_run = time_jit(lambda tr, o, d: _brute_force(tr, o, d, jnp, jax), tris, oj, dj)
+            t_bf = np.asarray(t_bf)
             t_bvh = t_last["random"][:nb]
             agree = float(np.mean(np.isclose(t_bf, t_bvh, rtol=1e-4, atol=1e-4) | (np.isinf(t_bf) & np.isinf(t_bvh))))
             out["brute_force"] = {"n_faces": mesh.n_faces, "n_rays": nb, "compile_s": bf_compile, "run_s": bf_run,
