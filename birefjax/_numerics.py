@@ -61,6 +61,19 @@ def default_float():
     return jnp.zeros(()).dtype
 
 
+def promote_floats(*xs):
+    """Cast all inputs to their common float dtype.
+
+    Python scalars follow the arrays (JAX's weak typing); integers go to the
+    default float, so constants derived from one input never carry a
+    different precision than the others. Returns a tuple of arrays.
+    """
+    dt = jnp.result_type(*xs)
+    if not jnp.issubdtype(dt, jnp.inexact):
+        dt = default_float()
+    return tuple(jnp.asarray(x, dt) for x in xs)
+
+
 def as_float(x, dtype=None):
     """Promote ``x`` to an inexact array (integers go to the default float)."""
     x = jnp.asarray(x)

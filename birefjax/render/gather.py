@@ -171,9 +171,10 @@ def gather_dipole(
     prefers). Differs from ``dipole_profile`` only beyond ρ = rσt′ = 1e9,
     where that returns exactly 0 and this keeps the (≤ 1e-27) tail.
     """
-    from ..scatter.dipole import _promote, dipole_optical, dipole_optical_constants
+    from .._numerics import promote_floats
+    from ..scatter import dipole_optical, dipole_optical_constants
 
-    sigma_a, sigma_s_prime, eta = _promote(sigma_a, sigma_s_prime, eta)
+    sigma_a, sigma_s_prime, eta = promote_floats(sigma_a, sigma_s_prime, eta)
     scale, st, mu, zv = dipole_optical_constants(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
     st2 = st * st
     w = weights * scale

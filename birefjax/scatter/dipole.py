@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._numerics import safe_sqrt
+from .._numerics import promote_floats, safe_sqrt
 from ..optics import fresnel_dielectric
 
 __all__ = [
@@ -56,14 +56,8 @@ def _dt(*xs):
     return jnp.result_type(*[jnp.asarray(x) for x in xs])
 
 
-def _promote(*xs):
-    """Cast all inputs to their common float dtype (Python scalars follow the
-    arrays; integers go to the default float), so that constants derived from
-    η never carry a different precision than r and the coefficients."""
-    dt = jnp.result_type(*xs)
-    if not jnp.issubdtype(dt, jnp.inexact):
-        dt = jnp.zeros(()).dtype
-    return tuple(jnp.asarray(x, dt) for x in xs)
+# Constants derived from η must carry the precision of r and the coefficients.
+_promote = promote_floats
 
 
 def fdr(eta):
