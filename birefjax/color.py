@@ -15,6 +15,7 @@ extrapolation outside the bands), i.e. ``colour.msds_to_XYZ(..., method=
 import functools
 import warnings
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -91,22 +92,41 @@ def rgb_to_bands_matrix(wavelengths_nm) -> np.ndarray:
     return np.asarray(basis.values, dtype=float).T.copy()
 
 
+def _namespace(x):
+    """numpy for host arrays and Python numbers, ``jax.numpy`` for JAX arrays
+    (tracers included), so the one transfer function serves previews in exact
+    float64 and jitted/differentiated pipelines alike."""
+    return jnp if isinstance(x, jax.Array) else np
+
+
 def srgb_encode(linear):
-    r"""sRGB transfer function (IEC 61966-2-1): $12.92x$ for $x \le 0.0031308$,
-    else $1.055x^{1/2.4} - 0.055$; negative inputs are clipped to 0. Finite
-    gradient at 0 (double-where)."""
-    x = jnp.maximum(jnp.asarray(linear), 0)
+    r"""sRGB transfer function (IEC 61966-2-1:1999, the display encoding; the
+    same curve as ``colour.cctf_encoding(x, function="sRGB")``):
+
+    $V = 12.92\,L$ for $L \le 0.0031308$, else $V = 1.055\,L^{1/2.4} - 0.055$.
+
+    Negative inputs are clipped to 0; values above 1 are encoded, not clipped
+    (8-bit writers clip, :func:`birefjax.io.write_png`). A JAX array in gives a
+    JAX array of its dtype (finite gradient at 0, double-where); a numpy array or
+    Python number gives numpy. This is the project's only sRGB encoder
+    (``birefjax.io.srgb_encode`` is this function).
+    """
+    xp = _namespace(linear)
+    x = xp.maximum(xp.asarray(linear), 0)
     hi = x > 0.0031308
-    x_hi = jnp.where(hi, x, jnp.ones_like(x))
-    return jnp.where(hi, 1.055 * x_hi ** (1 / 2.4) - 0.055, 12.92 * x)
+    x_hi = xp.where(hi, x, xp.ones_like(x))
+    return xp.where(hi, 1.055 * x_hi ** (1 / 2.4) - 0.055, 12.92 * x)
 
 
 def srgb_decode(encoded):
-    """Inverse of :func:`srgb_encode` (display sRGB → linear)."""
-    v = jnp.maximum(jnp.asarray(encoded), 0)
+    r"""Inverse of :func:`srgb_encode` (display sRGB → linear, IEC 61966-2-1):
+    $L = V / 12.92$ for $V \le 0.04045$, else $((V + 0.055)/1.055)^{2.4}$.
+    Same namespace rule as :func:`srgb_encode`."""
+    xp = _namespace(encoded)
+    v = xp.maximum(xp.asarray(encoded), 0)
     hi = v > 0.04045
-    v_hi = jnp.where(hi, v, jnp.ones_like(v))
-    return jnp.where(hi, ((v_hi + 0.055) / 1.055) ** 2.4, v / 12.92)
+    v_hi = xp.where(hi, v, xp.ones_like(v))
+    return xp.where(hi, ((v_hi + 0.055) / 1.055) ** 2.4, v / 12.92)
 
 
 def spectral_to_srgb(spectra, matrix, *, display=True):

@@ -52,3 +52,26 @@ def test_rgb_to_bands_round_trip():
     B = rgb_to_bands_matrix(WL)
     rgb = np.array([0.8, 0.4, 0.2])
     np.testing.assert_allclose(rgb @ B @ bands_to_linear_srgb_matrix(WL), rgb, atol=2e-2)
+
+
+def test_one_srgb_encoder_for_host_and_jax():
+    """``birefjax.io.srgb_encode`` is ``birefjax.color.srgb_encode``; numpy in →
+    numpy float64 out equal to ``colour.cctf_encoding`` (IEC 61966-2-1) to 1e-12,
+    JAX in → JAX out in the input dtype, equal to the same reference within that
+    dtype's rounding; the decode inverts it on both paths; an 8-bit PNG clips above 1."""
+    import birefjax.io
+    from birefjax.io.png import to_uint8
+
+    assert birefjax.io.srgb_encode is srgb_encode
+    x = np.concatenate([np.linspace(0.0, 1.0, 1001), [0.0031308, 0.0031309, 1e-6]])
+    ref = colour.cctf_encoding(x, function="sRGB")
+    host = srgb_encode(x)
+    assert isinstance(host, np.ndarray) and host.dtype == np.float64
+    np.testing.assert_allclose(host, ref, atol=1e-12)
+    np.testing.assert_allclose(srgb_decode(host), x, atol=1e-12)
+    xj = jnp.asarray(x)
+    dev = srgb_encode(xj)
+    assert isinstance(dev, jax.Array) and dev.dtype == xj.dtype
+    eps = float(jnp.finfo(xj.dtype).eps)
+    np.testing.assert_allclose(np.asarray(dev, np.float64), ref, atol=8 * eps)
+    np.testing.assert_array_equal(to_uint8(np.array([-1.0, 0.5, 1.0, 7.0])), np.round(np.clip(ref[[0, 500, 1000, 1000]], 0, 1) * 255))

@@ -1,11 +1,7 @@
 """sRGB PNG previews of linear images.
 
-The display encoding is the IEC 61966-2-1 sRGB transfer function (the same
-piecewise curve as ``colour.cctf_encoding(x, function="sRGB")``, which
-tests/io checks against):
-
-    V = 12.92 L                       for L <= 0.0031308
-    V = 1.055 L^(1/2.4) − 0.055       otherwise.
+The display encoding is :func:`birefjax.color.srgb_encode` (IEC 61966-2-1),
+re-exported here as ``srgb_encode``; values are clipped to [0, 1] before it.
 """
 
 import json
@@ -13,20 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
+from ..color import srgb_encode
 from ..runs import atomic_path
 
-
-def srgb_encode(linear):
-    """Linear sRGB values → display sRGB in [0, 1] (clipped), numpy float."""
-    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+__all__ = ["srgb_encode", "to_uint8", "write_png"]
 
 
 def to_uint8(linear, *, exposure: float = 1.0, encode: bool = True) -> np.ndarray:
     """Scale by ``exposure``, sRGB-encode (unless ``encode=False``) and quantise."""
     x = np.asarray(linear, dtype=np.float64) * exposure
-    x = np.nan_to_num(x, nan=0.0, posinf=1.0, neginf=0.0)
-    v = srgb_encode(x) if encode else np.clip(x, 0.0, 1.0)
+    x = np.clip(np.nan_to_num(x, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    v = srgb_encode(x) if encode else x
     return np.round(v * 255.0).astype(np.uint8)
 
 
