@@ -19,7 +19,7 @@ from birefjax.errors import InputError
 
 from .models import ForwardModel
 from .params import ParamSpec
-from .solve import GENERIC_START, SolveSettings, converged_from, data_weights, solve_one
+from .solve import SolveSettings, converged_from, data_weights, solve_one, start_values
 
 
 @dataclasses.dataclass
@@ -119,20 +119,7 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
     x = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=dtype), x)
     W, relative = data_weights(Y, sigma, dtype)
     fixed_b = {k: jnp.broadcast_to(jnp.asarray(v, dtype=dtype), (B,)) for k, v in fixed.items()}
-    init = dict(init or {})
-    for k in init:
-        if k not in spec.free:
-            raise InputError(f"init given for {k!r}, which is not free", key="init")
-    start = {}
-    missing = [k for k in spec.free if k not in init]
-    if missing and model.initial is not None:
-        g = _batched_start(spec, model, x_shared)(x, Y, fixed_b)
-        start.update({k: g[k] for k in missing if k in g})
-    for k in spec.free:
-        if k in init:
-            start[k] = init[k]
-        elif k not in start:
-            start[k] = model.defaults.get(k, GENERIC_START.get(k.split("[")[0], 1.0))
+    start = start_values(model, spec, init, lambda: _batched_start(spec, model, x_shared)(x, Y, fixed_b))
     start = {k: jnp.broadcast_to(jnp.asarray(v, dtype=dtype), (B,)) for k, v in start.items()}
     U0 = jax.vmap(lambda s: spec.pack(s, dtype))(start)
 

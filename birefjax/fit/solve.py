@@ -320,25 +320,35 @@ def data_weights(y, sigma, dtype):
     return jnp.broadcast_to(1.0 / jnp.asarray(sigma, dtype=dtype), jnp.shape(y)), False
 
 
-def resolve_start(model: ForwardModel, spec: ParamSpec, x, y, fixed: dict, init: dict | None, dtype) -> dict:
-    """Start values for the free parameters: ``init`` > model's closed form > generic."""
+def start_values(model: ForwardModel, spec: ParamSpec, init: dict | None, guess) -> dict:
+    """Start values for the free parameters, by precedence ``init`` > the
+    model's closed form > ``model.defaults`` > :data:`GENERIC_START`.
+
+    ``guess()`` evaluates the closed form (``model.initial``) and is called only
+    when some free parameter has no ``init``; values are returned as given (the
+    caller casts and broadcasts: one data set or a batch).
+    """
     init = dict(init or {})
     for n in init:
         if n not in spec.free:
             raise InputError(f"init given for {n!r}, which is not free (free: {', '.join(spec.free)})", key="init")
-    start = {}
     missing = [n for n in spec.free if n not in init]
-    if missing and model.initial is not None:
-        guess = model.initial(x, y, {k: jnp.asarray(v, dtype) for k, v in fixed.items()})
-        for n in missing:
-            if n in guess:
-                start[n] = guess[n]
+    guessed = guess() if missing and model.initial is not None else {}
+    start = {}
     for n in spec.free:
         if n in init:
             start[n] = init[n]
-        elif n not in start:
+        elif n in guessed:
+            start[n] = guessed[n]
+        else:
             start[n] = model.defaults.get(n, GENERIC_START.get(n.split("[")[0], 1.0))
-    return {n: jnp.asarray(v, dtype=dtype) for n, v in start.items()}
+    return start
+
+
+def resolve_start(model: ForwardModel, spec: ParamSpec, x, y, fixed: dict, init: dict | None, dtype) -> dict:
+    """:func:`start_values` for one data set, as ``dtype`` arrays."""
+    guess = lambda: model.initial(x, y, {k: jnp.asarray(v, dtype) for k, v in fixed.items()})
+    return {n: jnp.asarray(v, dtype=dtype) for n, v in start_values(model, spec, init, guess).items()}
 
 
 # Generic starts (mm⁻¹) when neither init nor a closed form is available.

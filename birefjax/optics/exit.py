@@ -4,7 +4,9 @@ Conventions as in :mod:`birefjax.optics.uniaxial`: ``ray`` is the unit ray
 (energy) direction of the internal o- or e-wave travelling towards the face;
 ``normal_out`` is the unit face normal pointing OUT of the crystal, i.e. into
 the medium being entered (``ray·normal_out > 0``). ``mode`` is the Python
-string ``"o"`` or ``"e"`` (static). uniaxial.md §1.6.
+string ``"o"`` or ``"e"`` (static). uniaxial.md §1.6. Birefringence is
+converted once on entry to (n_o, Δn) (:mod:`birefjax.optics.uniaxial`); the
+internal calls pass ``delta_n=``.
 """
 
 from typing import NamedTuple
@@ -14,11 +16,13 @@ import jax.numpy as jnp
 from .._numerics import safe_sqrt
 from .uniaxial import (
     Refracted,
+    _anisotropy,
+    _as_delta_n,
+    _e_wave,
+    _e_wave_from_ray,
     _refract_isotropic_from_t,
     _safe_unit,
     _unit_axis,
-    birefringence_delta,
-    e_wave_from_tangent,
     refract_extraordinary,
     refract_ordinary,
 )
@@ -41,11 +45,8 @@ def internal_index_vector(ray, optic_axis, n_o, n_e=None, *, mode, delta_n=None)
     n_o = jnp.asarray(n_o)
     if mode == "o":
         return n_o * s
-    c = _unit_axis(optic_axis)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
-    n_e2 = n_o * n_o + Delta
-    sc = jnp.dot(s, c)
-    return (n_e2 * s - Delta * sc * c) / jnp.sqrt(n_e2 - Delta * sc * sc)
+    Delta = _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
+    return _e_wave_from_ray(s, _unit_axis(optic_axis), n_o, Delta)
 
 
 def exit_direction(ray, normal_out, optic_axis, n_o, n_e, n_out, mode, *, delta_n=None) -> Refracted:
@@ -61,7 +62,7 @@ def exit_direction(ray, normal_out, optic_axis, n_o, n_e, n_out, mode, *, delta_
     """
     s = jnp.asarray(ray)
     N = jnp.asarray(normal_out)
-    m = internal_index_vector(s, optic_axis, n_o, n_e, mode=mode, delta_n=delta_n)
+    m = internal_index_vector(s, optic_axis, n_o, mode=mode, delta_n=_as_delta_n(n_o, n_e, delta_n))
     t = m - jnp.dot(m, N) * N
     return _refract_isotropic_from_t(t, s, N, jnp.asarray(n_out))
 
@@ -73,7 +74,7 @@ def exit_ordinary(ray, normal_out, n_o, n_out) -> Refracted:
 
 def exit_extraordinary(ray, normal_out, optic_axis, n_o, n_e, n_out, *, delta_n=None) -> Refracted:
     """Exit of an internal extraordinary ray (:func:`exit_direction` with mode "e")."""
-    return exit_direction(ray, normal_out, optic_axis, n_o, n_e, n_out, "e", delta_n=delta_n)
+    return exit_direction(ray, normal_out, optic_axis, n_o, None, n_out, "e", delta_n=_as_delta_n(n_o, n_e, delta_n))
 
 
 class InternalReflection(NamedTuple):
@@ -111,25 +112,17 @@ def reflect_internal(ray, normal_out, optic_axis, n_o, n_e=None, *, mode_in, mod
     N_out = _safe_unit(jnp.asarray(normal_out))
     N_in = -N_out
     n_o = jnp.asarray(n_o)
-    m_in = internal_index_vector(s, optic_axis, n_o, n_e, mode=mode_in, delta_n=delta_n)
+    delta_n = _as_delta_n(n_o, n_e, delta_n)
+    m_in = internal_index_vector(s, optic_axis, n_o, mode=mode_in, delta_n=delta_n)
     t = m_in - jnp.dot(m_in, N_out) * N_out
     mirror = s - 2 * jnp.dot(s, N_out) * N_out
     if mode_out == "o":
         q2 = n_o * n_o - jnp.dot(t, t)
         valid = q2 > 0
-        m = t + safe_sqrt(q2) * N_in
-        k = m / n_o
-        ray_r = k
+        k = ray_r = jnp.where(valid, (t + safe_sqrt(q2) * N_in) / n_o, mirror)
         n_phase = n_o * jnp.ones_like(q2)
     else:
-        c = _unit_axis(optic_axis)
-        Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
-        m, valid, _ = e_wave_from_tangent(t, N_in, c, n_o, Delta)
-        n_phase = jnp.sqrt(jnp.dot(m, m))
-        k = m / n_phase
-        ray_r = _safe_unit(n_o * n_o * m + Delta * jnp.dot(m, c) * c)
-    k = jnp.where(valid, k, mirror)
-    ray_r = jnp.where(valid, ray_r, mirror)
+        k, ray_r, n_phase, _, valid = _e_wave(t, N_in, _unit_axis(optic_axis), n_o, _anisotropy(n_o, delta_n), mirror)
     n_phase = jnp.where(valid, n_phase, jnp.sqrt(jnp.dot(m_in, m_in)))
     return InternalReflection(k, ray_r, n_phase, valid)
 
@@ -148,5 +141,5 @@ def internal_ray_towards(omega, normal_out, optic_axis, n_out, n_o, n_e=None, *,
     if mode == "o":
         r = refract_ordinary(-w, N_in, n_out, n_o)
         return -r.direction, r.valid
-    r = refract_extraordinary(-w, N_in, optic_axis, n_out, n_o, n_e, delta_n=delta_n)
+    r = refract_extraordinary(-w, N_in, optic_axis, n_out, n_o, delta_n=_as_delta_n(n_o, n_e, delta_n))
     return -r.ray, r.valid

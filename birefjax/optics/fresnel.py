@@ -1,7 +1,9 @@
-"""Fresnel coefficients: isotropic dielectric interface.
+"""Fresnel coefficients: isotropic dielectric interface (Born & Wolf §1.5) and
+the exact isotropic ↔ uniaxial boundary solve (Berreman 1972; Yeh 1979;
+Lekner 1991).
 
-Single-sample, dtype-generic functions; callers vmap. See
-``shared/reference/uniaxial.md`` §2 and ``papers/uniaxial.md``.
+Single-sample, dtype-generic functions; callers vmap. Birefringence is
+converted once on entry to (n_o, Δn); derivations in ``papers/uniaxial.md`` §2.
 """
 
 from typing import NamedTuple
@@ -9,13 +11,14 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .._numerics import any_perpendicular, safe_div, safe_sqrt
+from .._numerics import any_perpendicular, safe_div, safe_normalize, safe_sqrt
 from .uniaxial import (
+    _anisotropy,
+    _as_delta_n,
+    _entry,
     _safe_unit,
     _unit_axis,
-    birefringence_delta,
     e_wave_from_tangent,
-    tangential_index,
 )
 
 
@@ -121,9 +124,7 @@ def _cunit(v):
 
 def _perp_unit(x, normal):
     """``x/|x|`` or, where ``x = 0``, some unit vector ⟂ ``normal``."""
-    n2 = jnp.dot(x, x)
-    ok = n2 > 0
-    return jnp.where(ok, x / jnp.sqrt(jnp.where(ok, n2, 1)), any_perpendicular(normal))
+    return safe_normalize(x, fallback=any_perpendicular(normal))
 
 
 def _degenerate_safe_axis(m_real, c, normal):
@@ -222,13 +223,8 @@ def fresnel_split(d, normal, optic_axis, n1, n_o, n_e=None, *, delta_n=None, met
     Where k̂ ∥ c the o/e split is ambiguous (degenerate modes); any valid
     basis is used. Grazing incidence (zero incident flux) returns R = 1.
     """
-    d = jnp.asarray(d)
-    N = jnp.asarray(normal)
-    n_o = jnp.asarray(n_o)
     n1 = jnp.asarray(n1)
-    c = _unit_axis(optic_axis)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
-    t = tangential_index(d, N, n1)
+    d, N, n_o, c, Delta, t = _entry(d, normal, optic_axis, n1, n_o, _as_delta_n(n_o, n_e, delta_n))
     s_hat = _perp_unit(jnp.cross(d, N), N)
     if method == "exact":
         # Tangential E, H continuity with the isotropic incident side
@@ -279,7 +275,7 @@ def fresnel_split(d, normal, optic_axis, n1, n_o, n_e=None, *, delta_n=None, met
     raise ValueError(f"method must be 'exact' or 'projected', got {method!r}")
 
 
-def fresnel_exit(ray, normal_out, optic_axis, n_o, n_e, n_out, mode, *, delta_n=None, method="exact") -> FresnelExit:
+def fresnel_exit(ray, normal_out, optic_axis, n_o, n_e, n_out, mode, *, delta_n=None, method="exact", guard=True) -> FresnelExit:
     r"""Energy split ``(T, R_o, R_e)`` of an internal o/e wave at a crystal →
     isotropic (``n_out``) face; ``normal_out`` points out of the crystal.
 
@@ -287,12 +283,15 @@ def fresnel_exit(ray, normal_out, optic_axis, n_o, n_e, n_out, mode, *, delta_n=
     the roles swapped (incident o or e with field from
     :func:`~birefjax.optics.exit.internal_index_vector`, reflected o and e
     along the inward normal, transmitted s and p); fluxes normal to the face.
-    ``T + R_o + R_e = 1``; an evanescent (TIR or "inhibited") mode carries 0.
-    ``ray`` and ``normal_out`` are normalised here. Each fraction is clamped
-    to ≥ 0 and the three rescaled to sum to 1 as a last guard against
-    rounding (all in ``[0, 1]``); values and gradients stay finite, also
-    under TIR at grazing incidence. Grazing exit (zero incident flux) returns
-    all the energy reflected into the incident mode.
+    ``T + R_o + R_e = 1`` by the Poynting theorem (the solve does not impose
+    it: ``guard=False`` returns the raw fluxes, which the tests check); an
+    evanescent (TIR or "inhibited") mode carries 0.
+    ``ray`` and ``normal_out`` are normalised here. With ``guard=True``
+    (default) each fraction is clamped to ≥ 0 and the three rescaled to sum
+    to 1 as a last guard against rounding (all in ``[0, 1]``); values and
+    gradients stay finite, also under TIR at grazing incidence. Grazing exit
+    (zero incident flux) returns all the energy reflected into the incident
+    mode (both settings).
     The internal wave is a single linear eigen-polarisation, so no
     polarisation average is taken.
 
@@ -310,8 +309,9 @@ def fresnel_exit(ray, normal_out, optic_axis, n_o, n_e, n_out, mode, *, delta_n=
     n_o = jnp.asarray(n_o)
     n_out = jnp.asarray(n_out)
     c = _unit_axis(optic_axis)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
-    m = internal_index_vector(s, c, n_o, n_e, mode=mode, delta_n=delta_n)
+    delta_n = _as_delta_n(n_o, n_e, delta_n)
+    Delta = _anisotropy(n_o, delta_n)
+    m = internal_index_vector(s, c, n_o, mode=mode, delta_n=delta_n)
     q_i = jnp.dot(m, N)
     t = m - q_i * N
     if method == "isotropic":
@@ -356,6 +356,12 @@ def fresnel_exit(ray, normal_out, optic_axis, n_o, n_e, n_out, mode, *, delta_n=
     T = jnp.real(q) * jnp.real(a_s * jnp.conj(a_s) + a_p * jnp.conj(a_p)) / f_inc
     R_o = jnp.real(r_o * jnp.conj(r_o)) * _flux(m_ro, E_ro, -N) / f_inc
     R_e = jnp.real(r_e * jnp.conj(r_e)) * _flux(m_re, E_re, -N) / f_inc
+    if not guard:
+        return FresnelExit(
+            jnp.where(ok, T, 0.0),
+            jnp.where(ok, R_o, 1.0 if mode == "o" else 0.0),
+            jnp.where(ok, R_e, 1.0 if mode == "e" else 0.0),
+        )
     # Last guard (changes only rounding-level values): negative parts are
     # clamped to 0 and the three renormalised to sum to exactly 1.
     T, R_o, R_e = (jnp.maximum(x, 0) for x in (T, R_o, R_e))

@@ -1,18 +1,23 @@
 """Refraction into isotropic and uniaxial media (ordinary and extraordinary waves).
 
-Conventions (``shared/reference/uniaxial.md`` §0): ``d`` is the unit direction
+Conventions (``papers/uniaxial.md``): ``d`` is the unit direction
 of the incident ray, ``normal`` the unit surface normal pointing INTO the
 medium being entered, ``optic_axis`` a vector (normalised here; its sign is
 irrelevant). The tangential index vector ``t = n1 (d − (d·N) N)`` is
 conserved across the interface; every wave has index vector ``m = t + q N``.
 All functions are pure, single-sample and follow the input dtype.
+
+Birefringence travels inside as (n_o, Δn), Δn = n_e − n_o (exact for tiny Δn in
+float32); public functions also accept ``n_e`` and convert it once on entry
+(:func:`_as_delta_n`). Internal helpers take the dielectric anisotropy
+Δ = n_e² − n_o² = Δn (2 n_o + Δn).
 """
 
 from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .._numerics import safe_sqrt
+from .._numerics import safe_normalize, safe_sqrt
 
 
 class Refracted(NamedTuple):
@@ -97,29 +102,72 @@ class ExtraordinaryRefraction(NamedTuple):
     valid: jnp.ndarray
 
 
-def birefringence_delta(n_o, n_e=None, *, delta_n=None):
-    """Δ = n_e² − n_o² in product form, ``(n_e − n_o)(n_e + n_o)``; from
-    ``delta_n`` (Δn = n_e − n_o) as ``Δn (2 n_o + Δn)`` when given (then exact
-    for tiny Δn in float32; ``n_e`` is not used). uniaxial.md §4.1."""
-    n_o = jnp.asarray(n_o)
+def _as_delta_n(n_o, n_e, delta_n):
+    """Δn = n_e − n_o at the public edge: ``delta_n`` when given (``n_e`` is then
+    not used), else from ``n_e`` (the difference is exact for n_e/n_o in [½, 2],
+    Sterbenz); None when neither is given (an ordinary-only call)."""
     if delta_n is not None:
-        delta_n = jnp.asarray(delta_n)
-        return delta_n * (2 * n_o + delta_n)
-    n_e = jnp.asarray(n_e)
-    return (n_e - n_o) * (n_e + n_o)
+        return jnp.asarray(delta_n)
+    if n_e is None:
+        return None
+    return jnp.asarray(n_e) - jnp.asarray(n_o)
+
+
+def _anisotropy(n_o, delta_n):
+    """Δ = n_e² − n_o² = Δn (2 n_o + Δn) from the internal (n_o, Δn)."""
+    if delta_n is None:
+        raise TypeError("an extraordinary wave needs the birefringence: give n_e or delta_n")
+    return delta_n * (2 * n_o + delta_n)
+
+
+def birefringence_delta(n_o, n_e=None, *, delta_n=None):
+    """Δ = n_e² − n_o² as ``Δn (2 n_o + Δn)`` (Δn = n_e − n_o: exact for tiny Δn
+    in float32; equal to ``(n_e − n_o)(n_e + n_o)`` when ``n_e`` is given,
+    since that difference is exact). ``delta_n`` takes precedence over ``n_e``.
+    uniaxial.md §4.1."""
+    n_o = jnp.asarray(n_o)
+    return _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
 
 
 def _unit_axis(optic_axis):
-    c = jnp.asarray(optic_axis)
-    n2 = jnp.dot(c, c)
-    ok = n2 > 0
-    return jnp.where(ok, c / jnp.sqrt(jnp.where(ok, n2, 1)), jnp.zeros_like(c).at[-1].set(1))
+    """The unit optic axis (+z where it is the zero vector; sign irrelevant)."""
+    return safe_normalize(jnp.asarray(optic_axis))
 
 
-def _safe_unit(v):
-    n2 = jnp.dot(v, v)
-    ok = n2 > 0
-    return jnp.where(ok, v / jnp.sqrt(jnp.where(ok, n2, 1)), jnp.zeros_like(v).at[-1].set(1))
+_safe_unit = safe_normalize
+
+
+def _e_ray(m, c, n_o, Delta):
+    r"""Unit ray (Poynting) direction of the e-wave with index vector ``m``:
+    $\hat s \propto \varepsilon\mathbf m = n_o^2\mathbf m + \Delta(\mathbf m\cdot\hat c)\hat c$."""
+    return _safe_unit(n_o * n_o * m + Delta * jnp.dot(m, c) * c)
+
+
+def _e_wave_from_ray(s, c, n_o, Delta):
+    r"""Index vector of the e-wave with unit ray ``s`` (inverse of :func:`_e_ray`):
+    $\mathbf m = (n_e^2\hat s - \Delta(\hat s\cdot\hat c)\hat c)/\sqrt{n_e^2 - \Delta(\hat s\cdot\hat c)^2}$."""
+    n_e2 = n_o * n_o + Delta
+    sc = jnp.dot(s, c)
+    return (n_e2 * s - Delta * sc * c) / jnp.sqrt(n_e2 - Delta * sc * sc)
+
+
+def _e_wave(t, side_normal, c, n_o, Delta, mirror):
+    """The e-wave with tangential index ``t`` leaving along ``side_normal``
+    (refracted or internally reflected): ``(k, s, n_phase, n_ray, valid)``;
+    where it does not propagate, ``k`` and ``s`` are ``mirror``."""
+    m, valid, _ = e_wave_from_tangent(t, side_normal, c, n_o, Delta)
+    n_phase = jnp.sqrt(jnp.dot(m, m))
+    s = _e_ray(m, c, n_o, Delta)
+    n_ray = jnp.dot(m, s)
+    return jnp.where(valid, m / n_phase, mirror), jnp.where(valid, s, mirror), n_phase, n_ray, valid
+
+
+def _entry(d, normal, optic_axis, n1, n_o, delta_n):
+    """Common start of an isotropic → uniaxial face: ``(d, N, n_o, ĉ, Δ, t)``."""
+    d = jnp.asarray(d)
+    normal = jnp.asarray(normal)
+    n_o = jnp.asarray(n_o)
+    return d, normal, n_o, _unit_axis(optic_axis), _anisotropy(n_o, delta_n), tangential_index(d, normal, n1)
 
 
 def e_wave_from_tangent(t, normal, c, n_o, Delta):
@@ -164,11 +212,9 @@ def ray_direction(m, optic_axis, n_o, n_e=None, *, delta_n=None):
     r"""Unit ray (Poynting) direction of an e-wave with index vector ``m``:
     $\hat s \propto \varepsilon\mathbf m = n_o^2\mathbf m + \Delta(\mathbf m\cdot\hat c)\hat c$
     (normal to the index ellipsoid; Born & Wolf §15.3; uniaxial.md §1.4)."""
-    c = _unit_axis(optic_axis)
     n_o = jnp.asarray(n_o)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
-    m = jnp.asarray(m)
-    return _safe_unit(n_o * n_o * m + Delta * jnp.dot(m, c) * c)
+    Delta = _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
+    return _e_ray(jnp.asarray(m), _unit_axis(optic_axis), n_o, Delta)
 
 
 def refract_extraordinary(d, normal, optic_axis, n1, n_o, n_e=None, *, delta_n=None) -> ExtraordinaryRefraction:
@@ -189,21 +235,9 @@ def refract_extraordinary(d, normal, optic_axis, n1, n_o, n_e=None, *, delta_n=N
     :func:`refract_ordinary`; values and gradients stay finite for k̂ ∥ c,
     normal and grazing incidence.
     """
-    d = jnp.asarray(d)
-    normal = jnp.asarray(normal)
-    n_o = jnp.asarray(n_o)
-    c = _unit_axis(optic_axis)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
-    t = tangential_index(d, normal, n1)
-    m, valid, _ = e_wave_from_tangent(t, normal, c, n_o, Delta)
-    n_phase = jnp.sqrt(jnp.dot(m, m))
-    k = m / n_phase
-    s = _safe_unit(n_o * n_o * m + Delta * jnp.dot(m, c) * c)
-    n_ray = jnp.dot(m, s)
+    d, normal, n_o, c, Delta, t = _entry(d, normal, optic_axis, n1, n_o, _as_delta_n(n_o, n_e, delta_n))
     mirror = d - 2 * jnp.dot(d, normal) * normal
-    k = jnp.where(valid, k, mirror)
-    s = jnp.where(valid, s, mirror)
-    return ExtraordinaryRefraction(k, s, n_phase, n_ray, valid)
+    return ExtraordinaryRefraction(*_e_wave(t, normal, c, n_o, Delta, mirror))
 
 
 def extraordinary_index(theta, n_o, n_e=None, *, delta_n=None):
@@ -219,9 +253,9 @@ def extraordinary_index_cos2(cos2_theta, n_o, n_e=None, *, delta_n=None):
     r"""$n(\theta) = n_o n_e/\sqrt{n_o^2 + \Delta\cos^2\theta}$ from
     $\cos^2\theta = (\hat k\cdot\hat c)^2$ (no explicit angle)."""
     n_o = jnp.asarray(n_o)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
-    n_e = n_o + delta_n if delta_n is not None else jnp.asarray(n_e)
-    return n_o * n_e / jnp.sqrt(n_o * n_o + Delta * cos2_theta)
+    delta_n = _as_delta_n(n_o, n_e, delta_n)
+    Delta = _anisotropy(n_o, delta_n)
+    return n_o * (n_o + delta_n) / jnp.sqrt(n_o * n_o + Delta * cos2_theta)
 
 
 def walkoff_angle(theta, n_o, n_e=None, *, delta_n=None):
@@ -234,7 +268,7 @@ def walkoff_angle(theta, n_o, n_e=None, *, delta_n=None):
     tan ρ_max = |Δ|/(2 n_o n_e)."""
     theta = jnp.asarray(theta)
     n_o = jnp.asarray(n_o)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
+    Delta = _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
     c, s = jnp.cos(theta), jnp.sin(theta)
     return jnp.arctan2(Delta * s * c, n_o * n_o + Delta * c * c)
 
@@ -244,7 +278,7 @@ def walkoff_tan_cos2(cos2_theta, n_o, n_e=None, *, delta_n=None):
     $\Delta\sqrt{\cos^2\theta(1-\cos^2\theta)}/(n_o^2 + \Delta\cos^2\theta)$
     (sign of Δ; finite gradient at θ = 0 and π/2)."""
     n_o = jnp.asarray(n_o)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
+    Delta = _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
     return Delta * safe_sqrt(cos2_theta * (1 - cos2_theta)) / (n_o * n_o + Delta * cos2_theta)
 
 
@@ -263,13 +297,9 @@ def wave_from_ray(ray, optic_axis, n_o, n_e=None, *, delta_n=None):
     $\mathbf m = (n_e^2\hat s - \Delta(\hat s\cdot\hat c)\hat c)/\sqrt{n_e^2 - \Delta(\hat s\cdot\hat c)^2}$,
     i.e. $n_o n_e\,\eta\hat s/\sqrt{\hat s^T\eta\hat s}$ with $\eta = \varepsilon^{-1}$.
     ``|m|`` is the phase index and ``m·ŝ`` the ray index."""
-    s = jnp.asarray(ray)
-    c = _unit_axis(optic_axis)
     n_o = jnp.asarray(n_o)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
-    n_e2 = n_o * n_o + Delta
-    sc = jnp.dot(s, c)
-    return (n_e2 * s - Delta * sc * c) / jnp.sqrt(n_e2 - Delta * sc * sc)
+    Delta = _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
+    return _e_wave_from_ray(jnp.asarray(ray), _unit_axis(optic_axis), n_o, Delta)
 
 
 def ray_index(ray, optic_axis, n_o, n_e=None, *, delta_n=None):
@@ -279,6 +309,6 @@ def ray_index(ray, optic_axis, n_o, n_e=None, *, delta_n=None):
     s = jnp.asarray(ray)
     c = _unit_axis(optic_axis)
     n_o = jnp.asarray(n_o)
-    Delta = birefringence_delta(n_o, n_e, delta_n=delta_n)
+    Delta = _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
     sc = jnp.dot(s, c)
     return jnp.sqrt(n_o * n_o + Delta * (1 - sc * sc))
