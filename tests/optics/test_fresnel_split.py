@@ -1,5 +1,7 @@
 """Energy split at isotropic → uniaxial faces (entry) and back (exit)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -93,20 +95,57 @@ def test_projected_error_vs_exact(x64):
         assert err <= bound, (th_max, err)
 
 
+exit_raw = jax.jit(functools.partial(fresnel_exit, guard=False), static_argnames=("mode",))
+
+
 @pytest.mark.parametrize("mode", ["o", "e"])
 def test_exit_energy_and_reciprocity(x64, mode):
-    """Exit: T + R_o + R_e = 1; and by reciprocity (Stokes–Helmholtz) the
+    """Exit, on the raw fluxes (``guard=False``: before the clamp and
+    renormalisation, so the sum is not 1 by construction): T + R_o + R_e = 1
+    (Poynting theorem) and each ≥ 0; and by reciprocity (Stokes–Helmholtz) the
     transmittance of the internal wave that leaves along ω equals
-    T_{s→mode} + T_{p→mode} = 2 T_mode of entry from −ω (Born & Wolf §1.6)."""
+    T_{s→mode} + T_{p→mode} = 2 T_mode of entry from −ω (Born & Wolf §1.6),
+    an independent solve. The guarded result equals the raw one to rounding."""
     rng = np.random.default_rng(8)
     n_o, n_e = CALCITE
     for w, c, Nf in zip(random_unit(rng, 12), random_unit(rng, 12), random_unit(rng, 12), strict=True):
         w = w if w @ Nf > 0.05 else (-w if -w @ Nf > 0.05 else Nf)
         s, _ = internal_ray_towards(w, Nf, c, 1.0, n_o, n_e, mode=mode)
-        ex = exit_j(s, jnp.asarray(Nf), jnp.asarray(c), n_o, n_e, 1.0, mode)
-        np.testing.assert_allclose(float(sum(ex)), 1.0, atol=1e-12)
+        raw = exit_raw(s, jnp.asarray(Nf), jnp.asarray(c), n_o, n_e, 1.0, mode=mode)
+        np.testing.assert_allclose(float(sum(raw)), 1.0, atol=1e-12)
+        assert min(float(x) for x in raw) >= -1e-14
         ent = split(jnp.asarray(-w), jnp.asarray(-Nf), jnp.asarray(c), 1.0, n_o, n_e)
-        np.testing.assert_allclose(float(ex.T), 2 * float(ent.T_o if mode == "o" else ent.T_e), atol=1e-10)
+        np.testing.assert_allclose(float(raw.T), 2 * float(ent.T_o if mode == "o" else ent.T_e), atol=1e-10)
+        ex = exit_j(s, jnp.asarray(Nf), jnp.asarray(c), n_o, n_e, 1.0, mode)
+        np.testing.assert_allclose(np.asarray(ex), np.asarray(raw), atol=1e-14)
+
+
+@pytest.mark.parametrize("mode", ["o", "e"])
+def test_exit_delta_zero_is_polarised_isotropic_fresnel(x64, mode):
+    """Δn = 0: an internal o (e) wave is linearly polarised along m × ĉ
+    (along m × (m × ĉ)); its raw exit transmittance is the isotropic
+    Fresnel mix w_s (1 − R_s) + (1 − w_s)(1 − R_p) with w_s = (Ê·ŝ)² the
+    s-share of its field (Born & Wolf §1.5.2, fresnel_dielectric), and the
+    reflected total R_o + R_e is w_s R_s + (1 − w_s) R_p."""
+    rng = np.random.default_rng(12)
+    n_o, n_out = 1.55, 1.0
+    N = np.array([0.0, 0.0, 1.0])
+    for th in [0.0, 0.2, 0.5, 0.6]:  # 0.6 rad < critical angle asin(1/1.55) = 0.70
+        phi = rng.uniform(0, 2 * np.pi)
+        s = np.asarray(_dirs(th, phi))
+        c = random_unit(rng, 1)[0]
+        raw = exit_raw(jnp.asarray(s), jnp.asarray(N), jnp.asarray(c), n_o, None, n_out, mode=mode, delta_n=0.0)
+        m = n_o * s
+        E = np.cross(m, c) if mode == "o" else np.cross(m, np.cross(m, c))
+        E /= np.linalg.norm(E)
+        t = m - (m @ N) * N
+        u = np.cross(N, t) if np.linalg.norm(t) > 1e-12 else np.cross(N, [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        w_s = (E @ u) ** 2
+        f = fresnel_dielectric(np.cos(th), n_o, n_out)
+        R = w_s * float(f.R_s) + (1 - w_s) * float(f.R_p)
+        np.testing.assert_allclose(float(raw.T), 1 - R, atol=1e-12)
+        np.testing.assert_allclose(float(raw.R_o + raw.R_e), R, atol=1e-12)
 
 
 def test_exit_tir_mode_conversion(x64):
