@@ -112,28 +112,22 @@ def _ray_integral(x_o, normal, ray_c, ray_l, k_c, k_l, sigma_t, g, n_samples, sa
     return p * jnp.mean(w)
 
 
+def _beam_factor(radiometry, cos_i, ray_l, normal, eta_exit):
+    """cosθ_i/μ′_i (irradiance → refracted-beam flux density) times 1/η_exit²
+    (radiance leaving the denser medium; η_exit = n_exit/n_outside); 1 for the
+    paper's printed ``radiometry="jensen"`` form."""
+    if radiometry == "jensen":
+        return 1.0
+    return cos_i / jnp.abs(jnp.dot(ray_l, normal)) / (eta_exit * eta_exit)
+
+
 def _geometry_ok(w_o, w_i, normal):
     return (jnp.dot(w_o, normal) > 0) & (jnp.dot(w_i, normal) > 0)
 
 
 @functools.partial(jax.jit, static_argnames=("n_samples", "sampling", "radiometry", "entry_distance"))
-def single_scattering(
-    x_o,
-    w_o,
-    normal,
-    w_i,
-    sigma_a,
-    sigma_s,
-    g,
-    eta,
-    *,
-    irradiance=1.0,
-    n_samples=16,
-    sampling="sigma_tc",
-    radiometry="physical",
-    jitter=0.5,
-    entry_distance=None,
-):
+def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradiance=1.0, n_samples=16,
+                      sampling="sigma_tc", radiometry="physical", jitter=0.5, entry_distance=None):
     r"""Once-scattered radiance L_o(x_o, w_o) of an isotropic medium (Jensen 2001 / Hery 2003).
 
     See the module docstring for the geometry, the defining integral and the
@@ -156,7 +150,7 @@ def single_scattering(
     T_out = 1 - fresnel_dielectric(cos_o, one, eta).R
     sigma_t = sigma_a + sigma_s
     I = _ray_integral(x_o, normal, cam.direction, lig.direction, cam.direction, lig.direction, sigma_t, g, n_samples, sampling, jitter, entry_distance)
-    factor = cos_i / jnp.abs(jnp.dot(lig.direction, normal)) / (eta * eta) if radiometry == "physical" else 1.0
+    factor = _beam_factor(radiometry, cos_i, lig.direction, normal, eta)
     L = irradiance * factor * T_in * T_out * sigma_s * I
     return jnp.where(_geometry_ok(w_o, w_i, normal), L, jnp.zeros_like(L))
 
@@ -165,31 +159,10 @@ def single_scattering(
     jax.jit,
     static_argnames=("n_samples", "sampling", "radiometry", "entry_distance", "weighting", "extraordinary", "phase_direction", "fresnel_method", "return_modes"),
 )
-def single_scattering_birefringent(
-    x_o,
-    w_o,
-    normal,
-    w_i,
-    sigma_a,
-    sigma_s,
-    g,
-    n_o,
-    delta_n,
-    optic_axis,
-    n_outside=1.0,
-    *,
-    irradiance=1.0,
-    n_samples=16,
-    sampling="sigma_tc",
-    radiometry="physical",
-    jitter=0.5,
-    entry_distance=None,
-    weighting="fresnel",
-    extraordinary=True,
-    phase_direction="wave_normal",
-    fresnel_method="exact",
-    return_modes=False,
-):
+def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n_o, delta_n, optic_axis, n_outside=1.0,
+                                   *, irradiance=1.0, n_samples=16, sampling="sigma_tc", radiometry="physical",
+                                   jitter=0.5, entry_distance=None, weighting="fresnel", extraordinary=True,
+                                   phase_direction="wave_normal", fresnel_method="exact", return_modes=False):
     r"""Once-scattered radiance of a uniaxial medium along the o and e rays (seed eqs. 4–5).
 
     Each refracted leg (camera ray refracted at x_o from −w_o; light ray
@@ -280,9 +253,7 @@ def single_scattering_birefringent(
         return _ray_integral(x_o, normal, ray_c[b], ray_l[a], k_c[b], k_l[a], sigma_t, g, n_samples, sampling, jitter, entry_distance)
 
     def beam_factor(a, n_exit):
-        if radiometry == "jensen":
-            return 1.0
-        return cos_i / jnp.abs(jnp.dot(ray_l[a], normal)) * (n_out / n_exit) ** 2
+        return _beam_factor(radiometry, cos_i, ray_l[a], normal, n_exit / n_out)
 
     n_ord = jnp.asarray(n_o)
 
