@@ -9,7 +9,7 @@ Convention: band values are reflectance-like factors sampled at evenly spaced
 band centres; XYZ is normalised so a perfect white (all bands 1) has Y = 1.
 The band grid is used as is (CMFs and illuminant aligned to it, no
 extrapolation outside the bands), i.e. ``colour.msds_to_XYZ(..., method=
-"Integration", shape=...)`` (ecosystem.md §2.2).
+"Integration", shape=...)`` (colour-science; CIE 15:2004 tristimulus integration).
 """
 
 import functools

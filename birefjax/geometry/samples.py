@@ -20,7 +20,7 @@ from the key.
 
 Mitsuba 0.6 instead draws Poisson-disk (blue-noise) points with radius
 ``∝ ℓ'`` and pbrt-v2 dart-throws with ``A_i = π (d/2)²`` (biased unless
-renormalised, shared/reference/bssrdf.md §1.7); here ``A_i = A / N`` exactly.
+renormalised: N such disks do not cover A exactly); here ``A_i = A / N`` exactly.
 
 **Files.** :func:`save_samples` / :func:`load_samples` write ``.npz`` with
 the arrays, any per-sample material maps (``attr_<name>``) and a JSON

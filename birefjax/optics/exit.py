@@ -4,7 +4,8 @@ Conventions as in :mod:`birefjax.optics.uniaxial`: ``ray`` is the unit ray
 (energy) direction of the internal o- or e-wave travelling towards the face;
 ``normal_out`` is the unit face normal pointing OUT of the crystal, i.e. into
 the medium being entered (``ray·normal_out > 0``). ``mode`` is the Python
-string ``"o"`` or ``"e"`` (static). uniaxial.md §1.6. Birefringence is
+string ``"o"`` or ``"e"`` (static). Exit and internal reflection by phase
+matching (Beyerle & McDermid, Appl. Opt. 37, 7947 (1998)). Birefringence is
 converted once on entry to (n_o, Δn) (:mod:`birefjax.optics.uniaxial`); the
 internal calls pass ``delta_n=``.
 """
@@ -36,7 +37,7 @@ def _check_mode(mode):
 def internal_index_vector(ray, optic_axis, n_o, n_e=None, *, mode, delta_n=None):
     r"""Index vector $\mathbf m$ of an internal wave from its ray direction.
 
-    o: $\mathbf m = n_o\hat s$. e: the inverse ray → wave map (uniaxial.md §1.5)
+    o: $\mathbf m = n_o\hat s$. e: the inverse ray → wave map (Born & Wolf §15.3, ray ellipsoid)
     $\mathbf m = (n_e^2\hat s - \Delta(\hat s\cdot\hat c)\hat c)/\sqrt{n_e^2 - \Delta(\hat s\cdot\hat c)^2}$
     (the role of Stavroudis' (1962) "fictive ordinary ray": same tangential
     component, hence the same exit direction)."""
@@ -55,7 +56,7 @@ def exit_direction(ray, normal_out, optic_axis, n_o, n_e, n_out, mode, *, delta_
     Phase matching: $\mathbf t = \mathbf m - (\mathbf m\cdot\hat N)\hat N$ with
     $\mathbf m$ from :func:`internal_index_vector`, then
     $\hat d_{out} = (\mathbf t + \sqrt{n_{out}^2 - |\mathbf t|^2}\,\hat N)/n_{out}$
-    (uniaxial.md §1.6). ``valid`` is False under TIR ($|\mathbf t| \ge n_{out}$);
+    (Beyerle & McDermid 1998). ``valid`` is False under TIR ($|\mathbf t| \ge n_{out}$);
     for the e-ray the critical angle depends on the full 3-D ray direction.
     Where not valid, ``direction`` is the mirror image of ``ray`` (a finite
     placeholder; use :func:`reflect_internal` for the reflected waves).
@@ -101,7 +102,8 @@ def reflect_internal(ray, normal_out, optic_axis, n_o, n_e=None, *, mode_in, mod
     one and leaves along $\hat N_{in} = -\hat N_{out}$: reflected o
     $\mathbf m = \mathbf t + \sqrt{n_o^2 - |\mathbf t|^2}\hat N_{in}$ (absent if
     $|\mathbf t| > n_o$); reflected e the energy-flow root of §1.3 with
-    $(\mathbf t, \hat N_{in})$ (uniaxial.md §1.6). An incident wave generally
+    $(\mathbf t, \hat N_{in})$ (Beyerle & McDermid 1998; "inhibited" reflection:
+    Simon & Echarri, "Inhibited reflection in uniaxial crystals"). An incident wave generally
     feeds both reflected modes; call once per ``mode_out``. ``ray`` and
     ``normal_out`` are normalised here. Where not valid, ``wave_normal`` and
     ``ray`` are the mirror image of ``ray`` and ``n_phase`` is the incident
@@ -130,7 +132,7 @@ def reflect_internal(ray, normal_out, optic_axis, n_o, n_e=None, *, mode_in, mod
 def internal_ray_towards(omega, normal_out, optic_axis, n_out, n_o, n_e=None, *, mode, delta_n=None):
     r"""The internal o/e ray that leaves the face along external direction ``omega``.
 
-    Reciprocity (uniaxial.md §1.6): refract the reversed direction $-\omega$
+    Reciprocity (Stokes–Helmholtz): refract the reversed direction $-\omega$
     into the crystal (inward normal $-\hat N_{out}$) and reverse the ray:
     $\hat s = -\hat s_{mode}(-\omega)$. Returns ``(ray, valid)``; the camera leg
     of single scattering needs only this. ``omega·normal_out > 0``.

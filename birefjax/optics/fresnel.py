@@ -130,7 +130,7 @@ def _perp_unit(x, normal):
 def _degenerate_safe_axis(m_real, c, normal):
     """The optic axis, or (where the wave normal is ∥ c and the o/e
     polarisations are undefined) a vector ⟂ ``m`` that makes any orthonormal
-    pair a valid o/e basis (uniaxial.md §4.6)."""
+    pair a valid o/e basis (the modes are degenerate there)."""
     x = jnp.cross(m_real, c)
     ok = jnp.dot(x, x) > 1e-12 * jnp.dot(m_real, m_real)
     return jnp.where(ok, c, any_perpendicular(_safe_unit(m_real)))
@@ -211,11 +211,11 @@ def fresnel_split(d, normal, optic_axis, n1, n_o, n_e=None, *, delta_n=None, met
     $E = \eta\,\mathbf m_e\times(\mathbf m_e\times\hat c)$), continuity of
     tangential $\mathbf E$ and $\mathbf H = \mathbf m\times\mathbf E$; energy
     fractions are normal Poynting fluxes; unpolarised
-    $T_o = \frac12(T_{s\to o} + T_{p\to o})$ etc. (uniaxial.md §2.1, §2.3).
+    $T_o = \frac12(T_{s\to o} + T_{p\to o})$ etc. (Lekner 1991; derivation in ``papers/uniaxial.md``).
     $R + T_o + T_e = 1$ to rounding. Evanescent modes (entry from a denser
     medium) carry no flux; under TIR of both, R = 1.
 
-    ``method="projected"``: the cheap model of uniaxial.md §2.3: isotropic
+    ``method="projected"``: our cheap model (``papers/uniaxial.md``): isotropic
     Fresnel with n_o (o) and n(θ) (e), each weighting T_s and T_p by the
     squared projection of its polarisation on the s direction; R = 1 − T_o − T_e.
     Measured error vs exact in papers/uniaxial.md.

@@ -57,7 +57,7 @@ def _refract_isotropic_from_t(t, d, normal, n2):
 def refract_ordinary(d, normal, n1, n_o) -> Refracted:
     r"""Snell refraction from an isotropic medium ``n1`` into index ``n_o``.
 
-    Vector Snell law (Born & Wolf ch. 1; uniaxial.md §1.1):
+    Vector Snell law (Born & Wolf §1.5.1):
     $\mathbf t = n_1(\hat d - (\hat d\cdot\hat N)\hat N)$,
     $q = \sqrt{n_o^2 - |\mathbf t|^2}$, $\hat k = (\mathbf t + q\hat N)/n_o$.
     Serves both the ordinary wave of a uniaxial crystal and any isotropic
@@ -124,7 +124,7 @@ def birefringence_delta(n_o, n_e=None, *, delta_n=None):
     """Δ = n_e² − n_o² as ``Δn (2 n_o + Δn)`` (Δn = n_e − n_o: exact for tiny Δn
     in float32; equal to ``(n_e − n_o)(n_e + n_o)`` when ``n_e`` is given,
     since that difference is exact). ``delta_n`` takes precedence over ``n_e``.
-    uniaxial.md §4.1."""
+    ``papers/uniaxial.md``, numerical forms."""
     n_o = jnp.asarray(n_o)
     return _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
 
@@ -172,7 +172,8 @@ def _entry(d, normal, optic_axis, n1, n_o, delta_n):
 
 def e_wave_from_tangent(t, normal, c, n_o, Delta):
     r"""Extraordinary index vector $\mathbf m_e = \mathbf t + q_e \hat N$ leaving
-    the interface along ``normal`` (closed form, uniaxial.md §1.3).
+    the interface along ``normal`` (closed form; Lekner 1991; derivation in
+    ``papers/uniaxial.md``).
 
     Solves $\mathbf m^T\varepsilon\mathbf m = n_o^2 n_e^2$ with
     $\varepsilon = n_o^2 I + \Delta\,\hat c\hat c^T$:
@@ -211,7 +212,7 @@ def e_wave_from_tangent(t, normal, c, n_o, Delta):
 def ray_direction(m, optic_axis, n_o, n_e=None, *, delta_n=None):
     r"""Unit ray (Poynting) direction of an e-wave with index vector ``m``:
     $\hat s \propto \varepsilon\mathbf m = n_o^2\mathbf m + \Delta(\mathbf m\cdot\hat c)\hat c$
-    (normal to the index ellipsoid; Born & Wolf §15.3; uniaxial.md §1.4)."""
+    (normal to the index ellipsoid; Born & Wolf §15.3)."""
     n_o = jnp.asarray(n_o)
     Delta = _anisotropy(n_o, _as_delta_n(n_o, n_e, delta_n))
     return _e_ray(jnp.asarray(m), _unit_axis(optic_axis), n_o, Delta)
@@ -221,9 +222,9 @@ def refract_extraordinary(d, normal, optic_axis, n1, n_o, n_e=None, *, delta_n=N
     r"""Extraordinary wave refracted from isotropic ``n1`` into a uniaxial crystal.
 
     Closed form for any optic-axis orientation and either sign of Δn
-    (:func:`e_wave_from_tangent`, uniaxial.md §1.3), transmitted root chosen by
+    (:func:`e_wave_from_tangent`, Lekner 1991), transmitted root chosen by
     energy flow; ray $\hat s_e \propto n_o^2\mathbf m_e + \Delta(\mathbf m_e\cdot\hat c)\hat c$
-    (§1.4); $n_{ray} = \mathbf m_e\cdot\hat s_e$ (§1.5).
+    (Born & Wolf §15.3); $n_{ray} = \mathbf m_e\cdot\hat s_e$ (Veiras et al. 2010).
 
     **Arguments:** ``d`` unit incident direction; ``normal`` unit normal into
     the crystal; ``optic_axis`` (normalised here, sign irrelevant); ``n1``
@@ -244,7 +245,7 @@ def extraordinary_index(theta, n_o, n_e=None, *, delta_n=None):
     r"""Phase index of the e-wave whose wave normal makes angle ``theta`` (rad)
     with the optic axis: $1/n^2 = \cos^2\theta/n_o^2 + \sin^2\theta/n_e^2$, i.e.
     $n(\theta) = n_o n_e/\sqrt{n_o^2 + \Delta\cos^2\theta}$ (Born & Wolf §15.3;
-    uniaxial.md §1.2). ``theta`` is the WAVE-NORMAL angle, not the ray angle."""
+    Yariv & Yeh, *Optical Waves in Crystals* (1984) ch. 4). ``theta`` is the WAVE-NORMAL angle, not the ray angle."""
     c = jnp.cos(jnp.asarray(theta))
     return extraordinary_index_cos2(c * c, n_o, n_e, delta_n=delta_n)
 
@@ -284,7 +285,7 @@ def walkoff_tan_cos2(cos2_theta, n_o, n_e=None, *, delta_n=None):
 
 def walkoff_between(wave_normal, ray):
     """Unsigned angle between a wave normal and a ray, ``atan2(|k×s|, k·s)``
-    (exact for tiny angles, unlike ``acos``; uniaxial.md §4.5)."""
+    (exact for tiny angles, unlike ``acos``)."""
     k = jnp.asarray(wave_normal)
     s = jnp.asarray(ray)
     x = jnp.cross(k, s)
@@ -293,7 +294,7 @@ def walkoff_between(wave_normal, ray):
 
 def wave_from_ray(ray, optic_axis, n_o, n_e=None, *, delta_n=None):
     r"""Index vector $\mathbf m$ of the e-wave whose ray direction is ``ray``
-    (inverse of :func:`ray_direction`; uniaxial.md §1.5):
+    (inverse of :func:`ray_direction`; Born & Wolf §15.3, ray ellipsoid):
     $\mathbf m = (n_e^2\hat s - \Delta(\hat s\cdot\hat c)\hat c)/\sqrt{n_e^2 - \Delta(\hat s\cdot\hat c)^2}$,
     i.e. $n_o n_e\,\eta\hat s/\sqrt{\hat s^T\eta\hat s}$ with $\eta = \varepsilon^{-1}$.
     ``|m|`` is the phase index and ``m·ŝ`` the ray index."""
@@ -305,7 +306,7 @@ def wave_from_ray(ray, optic_axis, n_o, n_e=None, *, delta_n=None):
 def ray_index(ray, optic_axis, n_o, n_e=None, *, delta_n=None):
     r"""Ray index along a unit e-ray at angle ψ to the axis:
     $n_{ray} = \sqrt{n_o^2\cos^2\psi + n_e^2\sin^2\psi} = \sqrt{n_e^2 - \Delta\cos^2\psi}$
-    (uniaxial.md §1.5; Veiras et al., Appl. Opt. 49, 2769 (2010))."""
+    (Veiras et al., Appl. Opt. 49, 2769 (2010), eq. 9)."""
     s = jnp.asarray(ray)
     c = _unit_axis(optic_axis)
     n_o = jnp.asarray(n_o)

@@ -7,7 +7,7 @@ w_j = E_j A_j their weights (irradiance × area). Rd is any radial profile
 (``birefjax.scatter.dipole_profile`` or a registry profile), evaluated
 elementwise.
 
-Performance rules measured on this CPU kind (shared/reference/jax-cpu.md):
+Performance rules measured on this CPU kind (``experiments/bench_gather.py``):
 
 - never form the N×M matrix and ``@ w`` (XLA cannot fuse a producer into a
   dot, so the matrix is materialised); we multiply and reduce instead;

@@ -3,7 +3,7 @@ r"""Classical dipole diffusion profile (Jensen, Marschner, Levoy & Hanrahan 2001
 H. W. Jensen, S. R. Marschner, M. Levoy, P. Hanrahan, "A practical model for
 subsurface light transport", SIGGRAPH 2001 (the seed paper's ref. [2]).
 
-Conventions (``shared/reference/bssrdf.md`` §0): η = n_medium / n_outside;
+Conventions (as Jensen et al. 2001 and pbrt-v3): η = n_medium / n_outside;
 σs′ = σs (1 − g), σt′ = σa + σs′, α′ = σs′/σt′; ``R(r)`` (mm⁻²) is the radiant
 exitance per unit area per unit power *entering* the medium for a normally
 incident pencil beam on a semi-infinite medium with a smooth boundary;

@@ -175,7 +175,7 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
     - **marching, attenuation, s′_i and G along the ray (Poynting) direction ŝ**:
       energy travels along ŝ, so the points that feed the pixel lie on
       x_o + s ŝ_c and Beer–Lambert lengths are geometric lengths along ŝ
-      (uniaxial.md §1.8);
+      (Born & Wolf §15.3; ``papers/gao-xiao-single-scattering.md``);
     - **the phase function between wave normals k̂** (``phase_direction=
       "wave_normal"``, default): the scattering amplitude of a particle depends
       on the incident and scattered wave vectors; ``"ray"`` uses ŝ instead
@@ -195,7 +195,7 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
 
     The radiance factor is a modelling choice: an exact treatment weights the
     outgoing modes by their étendue J_b (J_o = n_o², J_e between n_o² and
-    n_e⁴/n_o², uniaxial.md §1.7) with a detailed-balance split; keeping n_o²
+    n_e⁴/n_o²; generalised n² law, ``papers/gao-xiao-single-scattering.md``) with a detailed-balance split; keeping n_o²
     for both modes makes the model reciprocal (tested) and exact at Δn = 0,
     at a relative error ≤ (n_e/n_o)⁴ − 1 on e-exit terms (7.6 % for the seed's
     Table II when k̂_e ∥ c, 0 when k̂_e ⟂ c). See the paper note.
