@@ -74,6 +74,9 @@ PENDING = {
     ("probe", "experiments/speed_accuracy.py"): "H2: getattr(scatter, 'PROFILE_NAMES', ...) probe",
     ("probe", "experiments/delta_n_sweep.py"): "H2: except ImportError around weighting_comparison",
     ("probe", "experiments/extremes.py"): "H2: except ImportError around birefjax.montecarlo",
+    # files the parallel branches add, seen with this test before the merge:
+    ("probe", "birefjax/extremes/cases.py"): "H2's move of _extremes_cases.py keeps its hasattr(S, ...) probes",
+    ("probe", "experiments/boundary_models.py"): "H1's new experiment probes hasattr(scatter, ...)",
     ("experiment", "experiments/_research.py"): "H2 moves the scene pipeline to birefjax/scene/",
     ("experiment", "experiments/beam_spot.py"): "H2 moves the scene pipeline to birefjax/scene/",
     ("experiment", "experiments/delta_n_sweep.py"): "H2 moves the scene pipeline to birefjax/scene/",
