@@ -247,7 +247,7 @@ def extraordinary_index(theta, n_o, n_e=None, *, delta_n=None):
     $n(\theta) = n_o n_e/\sqrt{n_o^2 + \Delta\cos^2\theta}$ (Born & Wolf §15.3;
     Yariv & Yeh, *Optical Waves in Crystals* (1984) ch. 4). ``theta`` is the WAVE-NORMAL angle, not the ray angle."""
     c = jnp.cos(jnp.asarray(theta))
-    return extraordinary_index_cos2(c * c, n_o, n_e, delta_n=delta_n)
+    return extraordinary_index_cos2(c * c, n_o, delta_n=_as_delta_n(n_o, n_e, delta_n))
 
 
 def extraordinary_index_cos2(cos2_theta, n_o, n_e=None, *, delta_n=None):
