@@ -3,7 +3,7 @@ r"""Classical dipole diffusion profile (Jensen, Marschner, Levoy & Hanrahan 2001
 H. W. Jensen, S. R. Marschner, M. Levoy, P. Hanrahan, "A practical model for
 subsurface light transport", SIGGRAPH 2001 (the seed paper's ref. [2]).
 
-Conventions (``shared/reference/bssrdf.md`` §0): η = n_medium / n_outside;
+Conventions (as Jensen et al. 2001 and pbrt-v3): η = n_medium / n_outside;
 σs′ = σs (1 − g), σt′ = σa + σs′, α′ = σs′/σt′; ``R(r)`` (mm⁻²) is the radiant
 exitance per unit area per unit power *entering* the medium for a normally
 incident pencil beam on a semi-infinite medium with a smooth boundary;
@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._numerics import safe_sqrt
+from .._numerics import promote_floats, safe_sqrt
 from ..optics import fresnel_dielectric
 
 __all__ = [
@@ -56,14 +56,8 @@ def _dt(*xs):
     return jnp.result_type(*[jnp.asarray(x) for x in xs])
 
 
-def _promote(*xs):
-    """Cast all inputs to their common float dtype (Python scalars follow the
-    arrays; integers go to the default float), so that constants derived from
-    η never carry a different precision than r and the coefficients."""
-    dt = jnp.result_type(*xs)
-    if not jnp.issubdtype(dt, jnp.inexact):
-        dt = jnp.zeros(()).dtype
-    return tuple(jnp.asarray(x, dt) for x in xs)
+# Constants derived from η must carry the precision of r and the coefficients.
+_promote = promote_floats
 
 
 def fdr(eta):
