@@ -15,6 +15,8 @@ import jax.numpy as jnp
 
 from ._numerics import as_float, safe_normalize
 
+_CHANNEL_FIELDS = ("sigma_a", "sigma_s", "g", "n_o", "delta_n", "n_outside")
+
 
 class Medium(eqx.Module):
     """Homogeneous, possibly birefringent, scattering medium.
@@ -62,6 +64,28 @@ class Medium(eqx.Module):
         """Build from the reduced scattering coefficient σs′ = σs (1 − g)."""
         g_arr = as_float(g)
         return cls(sigma_a, as_float(sigma_s_prime) / (1 - g_arr), g, **kw)
+
+    @property
+    def channel_shape(self) -> tuple:
+        """Channel shape: the shapes of every per-channel field broadcast
+        (``()`` grey, ``(3,)`` RGB, ``(bands,)`` spectral or dispersive)."""
+        return jnp.broadcast_shapes(*(jnp.shape(getattr(self, f)) for f in _CHANNEL_FIELDS))
+
+    def channels(self, shape=None) -> "Medium":
+        """This medium with every per-channel field (σa, σs, g, n_o, Δn,
+        n_outside) broadcast to ``shape`` (default :attr:`channel_shape`);
+        the optic axis is left as is. The one per-channel adapter of the
+        package: vmap over channels takes its fields at axis 0. Values are
+        not recomputed (the fields are broadcast, not re-normalised), so
+        derived quantities (σs′, σt, ...) are bit-identical per channel."""
+        shape = self.channel_shape if shape is None else tuple(shape)
+        vals = tuple(jnp.broadcast_to(getattr(self, f), shape) for f in _CHANNEL_FIELDS)
+        return eqx.tree_at(lambda m: tuple(getattr(m, f) for f in _CHANNEL_FIELDS), self, vals)
+
+    def with_indices(self, n_o, delta_n) -> "Medium":
+        """This medium with ``n_o`` and ``delta_n`` replaced (e.g. one band of
+        a dispersive medium); nothing else is recomputed."""
+        return eqx.tree_at(lambda m: (m.n_o, m.delta_n), self, (jnp.asarray(n_o, self.n_o.dtype), jnp.asarray(delta_n, self.delta_n.dtype)))
 
     @property
     def n_e(self):

@@ -7,14 +7,14 @@ The fitting code never looks inside: the scattering engineer's profiles
 plug in the same way. Models are evaluated for **one** data set (x of shape
 ``(n,)`` or any pytree); batches are vmapped outside.
 
-Registered by name (looked up lazily so that importing ``birefjax.fit`` does
-not need the scattering module):
+Registered by name (built on first use):
 
-- ``"dipole"``: Jensen et al. 2001 classical dipole R_d(r) in mm⁻²,
-  ``birefjax.scatter.dipole_profile(r, sigma_a, sigma_s_prime, eta)``.
-- any name known to ``birefjax.scatter.profile(name)`` (``"better_dipole"``,
-  d'Eon 2012; ``"pbd"``, photon beam diffusion, multiple scattering), with the
-  same signature.
+- any name in the profile registry ``birefjax.scatter.profile(name)``
+  (``"dipole"``, Jensen et al. 2001; ``"better_dipole"``, d'Eon 2012;
+  ``"pbd"``, photon beam diffusion, multiple scattering; and whatever
+  :func:`birefjax.scatter.register_profile` adds): R(r) in mm⁻², parameters
+  (σa, σs′, η, g), η = 1.3 and g = 0 by default (g reaches the profile;
+  diffusion ignores it).
 - ``"pbd_total"``: photon beam diffusion multiple + single scattering
   (``birefjax.scatter.pbd_profile``), parameters (σa, σs′, g, η).
 - ``"birefringent_<profile>"``: the uniaxial radial profile
@@ -110,33 +110,23 @@ def diffusion_start(r, R, eta, coefficients_from_total):
 
 
 def _scatter_profile_model(name: str) -> ForwardModel:
+    """A registered profile (:func:`birefjax.scatter.profile`) as a model of
+    (σa, σs′, η), with the medium's g fixed at 0 by default (diffusion
+    profiles ignore it; a transport-exact profile uses it)."""
+    from birefjax import scatter
+
     try:
-        from birefjax import scatter
-    except ImportError as e:  # pragma: no cover - depends on the teammate's module
-        raise InputError(f"model {name!r} needs birefjax.scatter, which cannot be imported ({e})", key="model") from None
-    if name == "dipole" and hasattr(scatter, "dipole_profile"):
-        prof = scatter.dipole_profile
-    elif hasattr(scatter, "profile"):
-        try:
-            prof = scatter.profile(name)
-        except (KeyError, ValueError) as e:
-            raise InputError(f"unknown profile model {name!r} ({e})", key="model") from None
-    else:
-        raise InputError(f"unknown model {name!r}; registered: {sorted(_REGISTRY)}", key="model")
-    c_from_t = getattr(scatter, "coefficients_from_total", None)
+        prof = scatter.profile(name)
+    except InputError:
+        raise InputError(f"unknown model {name!r}; registered models: {sorted(_REGISTRY)}, profiles: {list(scatter.profile_names())}", key="model") from None
 
     def fn(p, r):
-        return prof(r, p["sigma_a"], p["sigma_s_prime"], p["eta"])
+        return prof(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p["g"])
 
-    initial = None
-    if c_from_t is not None:
+    def initial(r, R, fixed):
+        return diffusion_start(r, R, fixed["eta"], scatter.coefficients_from_total)
 
-        def initial(r, R, fixed):
-            return diffusion_start(r, R, fixed["eta"], c_from_t)
-
-    return ForwardModel(
-        fn, ("sigma_a", "sigma_s_prime", "eta"), {"eta": DEFAULT_ETA}, initial, name=name
-    )
+    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "eta", "g"), {"eta": DEFAULT_ETA, "g": 0.0}, initial, name=name)
 
 
 def _pbd_total_model() -> ForwardModel:
@@ -157,10 +147,11 @@ def _pbd_total_model() -> ForwardModel:
 
 def _birefringent_model(profile_name: str = "dipole") -> ForwardModel:
     """Radial profile of a uniaxial medium (``birefjax.scatter.birefringent_profile``,
-    depolarised o/e boundary), surface normal +z, optic axis at polar angle
-    ``axis_theta`` and azimuth ``axis_phi`` (radians) from the normal.
-    Parameters (σa, σs′, n_o, Δn, axis_theta, axis_phi); all but σa, σs′ fixed
-    by default (n_o = 1.3, Δn = 0, axis along the normal)."""
+    the package's one boundary model, ``scatter.boundary_modes``), surface
+    normal +z, optic axis at polar angle ``axis_theta`` and azimuth
+    ``axis_phi`` (radians) from the normal. Parameters (σa, σs′, n_o, Δn,
+    axis_theta, axis_phi, g); all but σa, σs′ fixed by default (n_o = 1.3,
+    Δn = 0, axis along the normal, g = 0)."""
     from birefjax import scatter
 
     def fn(p, r):
@@ -168,13 +159,13 @@ def _birefringent_model(profile_name: str = "dipole") -> ForwardModel:
         axis = jnp.stack([jnp.sin(th) * jnp.cos(ph), jnp.sin(th) * jnp.sin(ph), jnp.cos(th)])
         normal = jnp.zeros_like(axis).at[2].set(1.0)
         return scatter.birefringent_profile(r, p["sigma_a"], p["sigma_s_prime"], p["n_o"], p["delta_n"], axis, normal,
-                                            profile_name=profile_name)
+                                            profile_name=profile_name, g=p["g"])
 
     def initial(r, R, fixed):
         return diffusion_start(r, R, fixed["n_o"], scatter.coefficients_from_total)
 
-    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "n_o", "delta_n", "axis_theta", "axis_phi"),
-                        {"n_o": DEFAULT_ETA, "delta_n": 0.0, "axis_theta": 0.0, "axis_phi": 0.0}, initial,
+    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "n_o", "delta_n", "axis_theta", "axis_phi", "g"),
+                        {"n_o": DEFAULT_ETA, "delta_n": 0.0, "axis_theta": 0.0, "axis_phi": 0.0, "g": 0.0}, initial,
                         name=f"birefringent_{profile_name}")
 
 

@@ -24,7 +24,6 @@ Stages (each a jitted function; the experiment times them separately):
 Radiance units: per unit light irradiance (the light's colour multiplies).
 """
 
-import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
@@ -36,7 +35,6 @@ from .._numerics import safe_normalize
 from .camera import PinholeCamera, camera_rays
 from .gather import gather, gather_compiler_options
 from .settings import RenderSettings
-from .single import channel_indices, medium_channels
 
 
 def centroid_samples(mesh, n_target: int, *, dtype=None):
@@ -69,17 +67,12 @@ def centroid_samples(mesh, n_target: int, *, dtype=None):
 
 
 def resolve_profile(name: str):
-    """``(r, sigma_a, sigma_s_prime, eta) -> Rd`` for a profile name: the
-    ``birefjax.scatter.profile`` registry when present, else the classical
-    dipole for ``"dipole"``."""
-    from .. import scatter
+    """The registered profile ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> Rd``
+    called ``name`` (:func:`birefjax.scatter.profile`; unknown names raise
+    :class:`birefjax.errors.InputError`)."""
+    from ..scatter import profile
 
-    reg = getattr(scatter, "profile", None)
-    if reg is not None:
-        return reg(name)
-    if name == "dipole":
-        return scatter.dipole_profile
-    raise ValueError(f"unknown diffusion profile {name!r}")
+    return profile(name)
 
 
 class Scene(eqx.Module):
@@ -189,7 +182,7 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
     directions, ``lit`` shadow flags. Terms off in ``settings`` are not traced.
     """
     med = scene.medium
-    ch = jnp.broadcast_shapes(medium_channels(med), jnp.shape(scene.light.irradiance))
+    ch = jnp.broadcast_shapes(med.channel_shape, jnp.shape(scene.light.irradiance))
 
     from .single import single_scatter_view, view_split
 
@@ -231,11 +224,11 @@ def footprint_profile(profile_fn, footprint):
 
     xg, wg = np.polynomial.legendre.leggauss(16)
 
-    def K(r, sigma_a, sigma_s_prime, eta):
+    def K(r, sigma_a, sigma_s_prime, eta, *, g=0.0):
         b = jnp.asarray(footprint, r.dtype)
         u = b * (jnp.asarray(xg, r.dtype) + 1) / 2
-        E_b = jnp.sum(jnp.asarray(wg, r.dtype) * profile_fn(u, sigma_a, sigma_s_prime, eta) * 2 * jnp.pi * u) * b / 2
-        return profile_fn(jnp.sqrt(r * r + b * b), sigma_a, sigma_s_prime, eta) + E_b * jnp.exp(-(r * r) / (2 * b * b)) / (2 * jnp.pi * b * b)
+        E_b = jnp.sum(jnp.asarray(wg, r.dtype) * profile_fn(u, sigma_a, sigma_s_prime, eta, g=g) * 2 * jnp.pi * u) * b / 2
+        return profile_fn(jnp.sqrt(r * r + b * b), sigma_a, sigma_s_prime, eta, g=g) + E_b * jnp.exp(-(r * r) / (2 * b * b)) / (2 * jnp.pi * b * b)
 
     return K
 
@@ -251,7 +244,7 @@ def sample_transmittance(scene: Scene, settings: RenderSettings, n_o=None, delta
 
     med = scene.medium
     if n_o is not None:
-        med = dataclasses.replace(med, n_o=n_o, delta_n=delta_n)
+        med = med.with_indices(n_o, delta_n)
     omega = scene.light.to_light
 
     def one(n):
@@ -264,79 +257,84 @@ def sample_transmittance(scene: Scene, settings: RenderSettings, n_o=None, delta
 
 
 def sample_boundary(scene: Scene, settings: RenderSettings, n_o=None, delta_n=None):
-    """``(T, eta)`` ``(M,)`` per sample: the entry transmittance T_o + T_e and
-    the relative index η_j of the diffusion boundary (depolarised model:
-    ½(η_o + η̄_e(n_j)); η_o without e-ray work). Scalar ``n_o``,
-    ``delta_n`` override the medium's (one band)."""
+    """``(T, modes)`` per sample: ``T`` ``(M,)`` the entry transmittance
+    T_o + T_e (:func:`sample_transmittance`) and ``modes`` the diffusion
+    boundary at each sample's normal, a
+    :class:`birefjax.scatter.BoundaryModes` with fields ``(M, K)``
+    (:func:`birefjax.scatter.boundary_modes`, the package's one birefringent
+    boundary model, fed with the sample's entry split; η_o with weight 1
+    when ``settings.single_e`` is off, so no e-mode quantity is traced).
+    Scalar ``n_o``, ``delta_n`` override the medium's (one band)."""
+    from ..scatter import BoundaryModes, boundary_modes
+
     med = scene.medium
     n_o = med.n_o if n_o is None else n_o
     delta_n = med.delta_n if delta_n is None else delta_n
     T_o, T_e = sample_transmittance(scene, settings, n_o, delta_n)
     if settings.single_e:
-        from ..scatter.birefringent import mode_etas
-
-        e_o, e_e = jax.vmap(lambda n: mode_etas(n_o, delta_n, med.optic_axis, n, med.n_outside))(scene.samples.normals)
-        eta = 0.5 * (e_o + e_e)
+        one = lambda n, to, te: boundary_modes(n_o, delta_n, med.optic_axis, n, med.n_outside, T_o=to, T_e=te)
+        modes = jax.vmap(one)(scene.samples.normals, T_o, T_e)
     else:
         eta = jnp.broadcast_to(n_o / med.n_outside, T_o.shape)
-    return T_o + T_e, eta
+        modes = BoundaryModes(eta[:, None], jnp.ones_like(eta)[:, None])
+    return T_o + T_e, modes
 
 
 def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None):
-    """Stage 4: L_ms(x) = (1/π) T_view Σ_j (T_o,j + T_e,j) E_j A_j Rd(|x − x_j|; η_j).
+    """Stage 4: L_ms(x) = (1/π) T_view Σ_j (T_o,j + T_e,j) E_j A_j Σ_k w_jk Rd(|x − x_j|; η_jk).
 
     ``E_lit`` ``(M, ch_medium)``: max(n·ω, 0) V per unit light irradiance at
     each sample before the surface (:func:`irradiance_stage`; the light's
     ``irradiance`` multiplies the result); T_o,j + T_e,j its entry
     transmittance (:func:`sample_transmittance`).
 
-    Birefringent multiple scattering follows the scattering module's
-    depolarised model (``birefjax.scatter.birefringent_profile``,
-    ``mixing="depolarized"``; papers/birefringent-multiple-scattering.md):
-    the diffusion boundary sees η_mix = ½(η_o + η̄_e(n_j)), with η̄_e the
-    effective e-mode index at the entry sample's normal
-    (``birefjax.scatter.birefringent.mode_etas``, evaluated once per sample,
-    then passed to the gather as a per-sample profile argument). With
-    ``settings.single_e`` False, η = n_o/n_outside for every sample and no
-    e-mode quantity is traced; at Δn = 0 the two coincide. A medium with
-    per-band indices (``n_o``, ``delta_n`` of shape ``(ch,)``, dispersion)
-    gets T_j and η_j per band.
+    Birefringent multiple scattering follows the package's one boundary
+    model, :func:`birefjax.scatter.boundary_modes` (default depolarised: one
+    mode η_mix = ½(η_o + η̄_e(n_j)), η̄_e the effective e-mode index at the
+    entry sample's normal; papers/birefringent-multiple-scattering.md),
+    evaluated once per sample and passed to the gather as a per-sample
+    profile argument, one gather per boundary mode k (linear in the
+    weights). With ``settings.single_e`` False, η = n_o/n_outside for every
+    sample and no e-mode quantity is traced; at Δn = 0 the two coincide. A
+    medium with per-band indices (``n_o``, ``delta_n`` of shape ``(ch,)``,
+    dispersion) gets T_j and the modes per band. The medium's ``g`` is passed
+    to the profile (diffusion profiles ignore it).
 
     The classical dipole (``settings.profile == "dipole"``, no footprint,
     no ``profile_fn``) goes through :func:`birefjax.render.gather_dipole`
     (constants per material and per sample hoisted out of the pair loop);
     other profiles through the generic :func:`birefjax.render.gather`.
+    ``profile_fn``: registry signature ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0)``.
     """
     from .gather import gather_dipole
 
-    med = scene.medium
+    med = scene.medium.channels(E_lit.shape[1:])
     s = scene.samples
-    ch = E_lit.shape[1:]
-    sig_a = jnp.broadcast_to(jnp.asarray(med.sigma_a), ch)
-    sig_sp = jnp.broadcast_to(jnp.asarray(med.sigma_s_prime), ch)
-    n_o, delta_n = channel_indices(med)
-    if n_o.ndim == 0:
-        T, eta = sample_boundary(scene, settings)  # (M,), shared by all channels
+    if jnp.ndim(scene.medium.n_o) == 0 and jnp.ndim(scene.medium.delta_n) == 0:
+        T, modes = sample_boundary(scene, settings)  # (M,), (M, K): shared by all channels
         T = T[:, None]
+        wk = modes.weight.T[:, :, None]  # (K, M, 1)
         eta_axis = None
-    else:  # per-band indices (dispersion): entry split and η per band
-        idx = (jnp.broadcast_to(n_o, ch), jnp.broadcast_to(delta_n, ch))
-        T, eta = jax.vmap(lambda a, b: sample_boundary(scene, settings, a, b))(*idx)  # (ch, M)
+    else:  # per-band indices (dispersion): entry split and modes per band
+        T, modes = jax.vmap(lambda a, b: sample_boundary(scene, settings, a, b))(med.n_o, med.delta_n)  # (ch, M), (ch, M, K)
         T = T.T  # (M, ch)
+        wk = jnp.moveaxis(modes.weight, -1, 0).transpose(0, 2, 1)  # (K, M, ch)
         eta_axis = 0
-    w = (E_lit * T * s.areas[:, None]).T  # (ch, M)
     kw = dict(chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples)
     if profile_fn is None and settings.profile == "dipole" and not settings.footprint:
-        f = lambda wc, a, sp, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
+        f = lambda wc, a, sp, g, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
     else:
         if profile_fn is None:
             profile_fn = resolve_profile(settings.profile)
         if settings.footprint:
             profile_fn = footprint_profile(profile_fn, jnp.sqrt(jnp.mean(s.areas) / (2 * jnp.pi)))
-        f = lambda wc, a, sp, et: gather(
-            x, s.points, wc, lambda r, e: profile_fn(r, a, sp, e), sample_args=(et,), **kw,
+        f = lambda wc, a, sp, g, et: gather(
+            x, s.points, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(et,), **kw,
         )
-    M = jax.vmap(f, in_axes=(0, 0, 0, eta_axis))(w, sig_a, sig_sp, eta).T  # (K, ch)
+    M = 0
+    for k in range(modes.eta.shape[-1]):  # static: 1 (depolarised) or 2 (independent) modes
+        w = (E_lit * T * wk[k] * s.areas[:, None]).T  # (ch, M)
+        M = M + jax.vmap(f, in_axes=(0, 0, 0, 0, eta_axis))(w, med.sigma_a, med.sigma_s_prime, med.g, modes.eta[..., k]).T  # (K, ch)
     return T_view * (M * scene.light.irradiance) / jnp.pi
 
 
@@ -426,7 +424,7 @@ def irradiance_stage(scene: Scene):
     # Unit irradiance per *medium* channel: the light's colour is applied
     # after the gather (linear), so a grey medium under a coloured light
     # gathers one channel, not three.
-    unit = DirectionalLight(scene.light.to_light, jnp.ones(medium_channels(scene.medium), scene.light.to_light.dtype))
+    unit = DirectionalLight(scene.light.to_light, jnp.ones(scene.medium.channel_shape, scene.light.to_light.dtype))
     E, _ = irradiance_at_samples(scene.bvh, scene.samples, [unit], scene.medium, transmittance=_unit_split)
     return E
 

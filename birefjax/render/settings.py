@@ -15,8 +15,6 @@ jaxpr sizes).
 import dataclasses
 from typing import Literal
 
-PROFILES = ("dipole",)
-
 
 @dataclasses.dataclass(frozen=True)
 class RenderSettings:
@@ -33,8 +31,9 @@ class RenderSettings:
       every N (the weight is constant on a flat boundary), so N changes
       nothing there by design; it matters for ``"mesh"`` entry, which
       converges at O(1/N) (tests/render/test_single_samples.py).
-    - ``profile``: name of the diffusion profile (``birefjax.scatter``
-      registry; ``"dipole"`` = Jensen et al. 2001).
+    - ``profile``: name of the diffusion profile in the one profile registry,
+      ``birefjax.scatter.profile_names()`` (``"dipole"`` = Jensen et al.
+      2001); an unknown name raises :class:`birefjax.errors.InputError`.
     - ``entry_distance``: ``"planar"`` (Jensen's refracted planar estimate)
       or ``"mesh"`` (ray cast from each sample towards the light).
     - ``n_mesh_samples``: size of the mesh sample set for the gather (the
@@ -74,6 +73,9 @@ class RenderSettings:
             raise ValueError(f"fresnel must be 'exact' or 'projected', got {self.fresnel!r}")
         if self.samples_per_ray < 1 or self.n_mesh_samples < 1:
             raise ValueError("samples_per_ray and n_mesh_samples must be >= 1")
+        from ..scatter import profile
+
+        profile(self.profile)  # the scatter registry is the one list of names
 
     @property
     def birefringent(self) -> bool:

@@ -28,21 +28,15 @@ class ViewSplit(NamedTuple):
     R: jnp.ndarray
 
 
-def channel_indices(medium):
-    """``(n_o, delta_n)`` broadcast to one shape: ``()`` when both are
-    scalars (one index for every channel), else ``(ch,)`` (dispersive)."""
-    n_o = jnp.asarray(medium.n_o)
-    delta_n = jnp.asarray(medium.delta_n)
-    shape = jnp.broadcast_shapes(n_o.shape, delta_n.shape)
-    if shape == ():
-        return n_o, delta_n
-    return jnp.broadcast_to(n_o, shape).reshape(-1), jnp.broadcast_to(delta_n, shape).reshape(-1)
-
-
 def medium_channels(med) -> tuple:
-    """Channel shape of a medium: σt's, n_o's and Δn's shapes broadcast
-    (``()`` grey, ``(3,)`` RGB, ``(bands,)`` spectral or dispersive)."""
-    return jnp.broadcast_shapes(jnp.shape(med.sigma_t), jnp.shape(med.n_o), jnp.shape(med.delta_n))
+    """Channel shape of a medium (:attr:`birefjax.medium.Medium.channel_shape`:
+    ``()`` grey, ``(3,)`` RGB, ``(bands,)`` spectral or dispersive)."""
+    return med.channel_shape
+
+
+def _dispersive(med) -> bool:
+    """Per-channel indices (a dispersive medium): the optics differ per channel."""
+    return jnp.ndim(med.n_o) > 0 or jnp.ndim(med.delta_n) > 0
 
 
 def view_split(medium, d, n, *, birefringent: bool, fresnel: str = "exact") -> ViewSplit:
@@ -54,8 +48,6 @@ def view_split(medium, d, n, *, birefringent: bool, fresnel: str = "exact") -> V
     give ``(ch,)`` fields, one split per channel (vmapped)."""
     from ..optics import fresnel_dielectric, fresnel_split
 
-    n_o, delta_n = channel_indices(medium)
-
     def one(n_o, delta_n):
         if not birefringent:
             R = fresnel_dielectric(jnp.abs(jnp.dot(d, n)), medium.n_outside, n_o).R
@@ -63,9 +55,11 @@ def view_split(medium, d, n, *, birefringent: bool, fresnel: str = "exact") -> V
         T_o, T_e, R = fresnel_split(d, -n, medium.optic_axis, medium.n_outside, n_o, delta_n=delta_n, method=fresnel)
         return ViewSplit(T_o, T_e, R)
 
-    if n_o.ndim == 0:
-        return one(n_o, delta_n)
-    return jax.vmap(one)(n_o, delta_n)
+    if not _dispersive(medium):
+        return one(medium.n_o, medium.delta_n)
+    ch = jnp.broadcast_shapes(jnp.shape(medium.n_o), jnp.shape(medium.delta_n))
+    m = medium.channels(ch)
+    return jax.vmap(one)(m.n_o, m.delta_n)
 
 
 def mesh_entry_distance(bvh):
@@ -120,10 +114,9 @@ def single_scatter_view(scene, settings, x, n, d):
     if settings.entry_distance == "mesh":
         entry = mesh_entry_distance(scene.bvh)
 
-    n_o, delta_n = channel_indices(med)
-    ch = jnp.broadcast_shapes(medium_channels(med), jnp.shape(light.irradiance))
-    sig_a = jnp.broadcast_to(jnp.asarray(med.sigma_a), ch).reshape(-1)
-    sig_s = jnp.broadcast_to(jnp.asarray(med.sigma_s), ch).reshape(-1)
+    ch = jnp.broadcast_shapes(med.channel_shape, jnp.shape(light.irradiance))
+    mc = med.channels(ch)
+    sig_a, sig_s = mc.sigma_a.reshape(-1), mc.sigma_s.reshape(-1)
     E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch).reshape(-1)
 
     def one(a, s_, e, n_o, delta_n):
@@ -134,12 +127,10 @@ def single_scatter_view(scene, settings, x, n, d):
         )
         return jnp.sum(M, axis=0)  # (camera mode o, e)
 
-    if n_o.ndim == 0:  # one index for all channels: closed over, as before
-        L = jax.vmap(lambda a, s_, e: one(a, s_, e, n_o, delta_n))(sig_a, sig_s, E)  # (ch, 2)
+    if not _dispersive(med):  # one index for all channels: closed over
+        L = jax.vmap(lambda a, s_, e: one(a, s_, e, med.n_o, med.delta_n))(sig_a, sig_s, E)  # (ch, 2)
     else:  # dispersive: the refraction, split and marching differ per channel
-        n_o = jnp.broadcast_to(n_o, ch).reshape(-1)
-        delta_n = jnp.broadcast_to(delta_n, ch).reshape(-1)
-        L = jax.vmap(one)(sig_a, sig_s, E, n_o, delta_n)  # (ch, 2)
+        L = jax.vmap(one)(sig_a, sig_s, E, mc.n_o.reshape(-1), mc.delta_n.reshape(-1))  # (ch, 2)
     L_o = L[:, 0].reshape(ch) if settings.single_o else jnp.zeros(ch, x.dtype)
     L_e = L[:, 1].reshape(ch) if settings.single_e else jnp.zeros(ch, x.dtype)
     return L_o, L_e

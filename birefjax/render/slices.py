@@ -21,10 +21,13 @@ Monte Carlo ``surface_map`` tallies them.
   scattering event redirects energy, not wave fronts. The s integral is
   done with the substitution u = 1 − e^{−σt s}:
   ∫ σs e^{−σt s} f ds = (σs/σt) ∫_0^1 f(s(u)) du, midpoint rule in u.
-- Multiple scattering: the classical dipole (Jensen et al. 2001) per mode,
-  centred at the entry point: M(x) = Σ_k T_k Rd(|x|; η_k) with η_o = n_o,
-  η_e = n_e (relative to n_outside) — each mode's diffusion boundary sees
-  its own index (seed future work; Δn = 0 gives the isotropic dipole).
+- Multiple scattering: a registered diffusion profile (default the classical
+  dipole, Jensen et al. 2001) centred at the entry point, with the package's
+  one birefringent boundary model (:func:`birefjax.scatter.boundary_modes`,
+  the same as the cup's gather and ``scatter.birefringent_profile``):
+  M(x) = (T_o + T_e) Σ_k w_k Rd(|x|; η_k); default depolarised, one mode
+  η_mix = ½(η_o + η̄_e) at the surface normal +z (Δn = 0 gives the
+  isotropic profile at η_o; papers/birefringent-multiple-scattering.md).
 
 Which terms are traced follows :class:`~birefjax.render.RenderSettings`
 (``single_e`` off ⇒ no e-ray work at all).
@@ -106,7 +109,7 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
     :class:`~birefjax.medium.Medium` (per-channel σ's allowed); ``xs``, ``ys``
     1-D pixel-centre coordinates, mm; ``settings`` (``single_o``,
     ``single_e``, ``multiple``, ``samples_per_ray``, ``fresnel``, ``profile`` are used); ``profile_fn``
-    ``(r, sigma_a, sigma_s_prime, eta) -> Rd`` (default: the registry profile
+    ``(r, sigma_a, sigma_s_prime, eta, *, g=0.0) -> Rd`` (registry signature; default: the registry profile
     named by ``settings.profile``); ``supersample`` (static): average over
     ``supersample²`` points per pixel (uniform grids; the once-scattered
     exitance has an integrable 1/ℓ² peak at the beam's path, which pixel
@@ -138,17 +141,22 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
     if settings.single_e:
         out["single_e"] = ent.T_e * pix(X, Y, ent.ray_e)
     if settings.multiple:
+        from ..scatter import BoundaryModes, boundary_modes, modes_profile
+
         if profile_fn is None:
             from .image import resolve_profile
 
             profile_fn = resolve_profile(settings.profile)
         r = jnp.sqrt(X * X + Y * Y)[..., None] if ch_shape else jnp.sqrt(X * X + Y * Y)
-        eta_o = medium.n_o / medium.n_outside
-        m = ent.T_o * profile_fn(r, medium.sigma_a, medium.sigma_s_prime, eta_o)
         if settings.single_e:
-            eta_e = medium.n_e / medium.n_outside
-            m = m + ent.T_e * profile_fn(r, medium.sigma_a, medium.sigma_s_prime, eta_e)
-        out["multiple"] = m
+            normal = jnp.zeros_like(jnp.asarray(d)).at[2].set(1.0)
+            modes = boundary_modes(medium.n_o, medium.delta_n, medium.optic_axis, normal, medium.n_outside, T_o=ent.T_o, T_e=ent.T_e)
+            T = ent.T_o + ent.T_e
+        else:
+            eta_o = jnp.asarray(medium.n_o / medium.n_outside)
+            modes = BoundaryModes(eta_o[..., None], jnp.ones_like(eta_o)[..., None])
+            T = ent.T_o
+        out["multiple"] = T * modes_profile(profile_fn, r, medium.sigma_a, medium.sigma_s_prime, modes, g=medium.g)
     if ss > 1:
         # Average the sub-pixel axis (the last before the channels).
         ax = 2

@@ -7,8 +7,13 @@ All functions are pure, single-sample and dtype-generic; callers ``vmap``.
 from .birefringent import birefringent_profile as birefringent_profile
 from .birefringent import birefringent_total as birefringent_total
 from .birefringent import bssrdf_birefringent as bssrdf_birefringent
-from .birefringent import effective_extraordinary_index as effective_extraordinary_index
-from .birefringent import mode_etas as mode_etas
+from .boundary import MIXINGS as MIXINGS
+from .boundary import BoundaryModes as BoundaryModes
+from .boundary import boundary_modes as boundary_modes
+from .boundary import effective_extraordinary_index as effective_extraordinary_index
+from .boundary import mode_etas as mode_etas
+from .boundary import modes_profile as modes_profile
+from .boundary import modes_total as modes_total
 from .dipole import A_coefficient as A_coefficient
 from .dipole import albedo_from_total as albedo_from_total
 from .dipole import coefficients_from_total as coefficients_from_total
@@ -27,6 +32,7 @@ from .phase import hg_phase as hg_phase
 from .phase import sample_hg_cos as sample_hg_cos
 from .phase import sample_hg_direction as sample_hg_direction
 from .profiles import PROFILE_NAMES as PROFILE_NAMES
+from .profiles import RegisteredProfile as RegisteredProfile
 from .profiles import better_dipole_profile as better_dipole_profile
 from .profiles import better_dipole_total as better_dipole_total
 from .profiles import bssrdf as bssrdf
@@ -36,7 +42,11 @@ from .profiles import pbd_ms_profile as pbd_ms_profile
 from .profiles import pbd_profile as pbd_profile
 from .profiles import pbd_single_profile as pbd_single_profile
 from .profiles import profile as profile
+from .profiles import profile_jit as profile_jit
+from .profiles import profile_names as profile_names
+from .profiles import profile_static_knobs as profile_static_knobs
 from .profiles import profile_total as profile_total
+from .profiles import register_profile as register_profile
 from .single import planar_entry_distance as planar_entry_distance
 from .single import single_scattering as single_scattering
 from .single import single_scattering_birefringent as single_scattering_birefringent

@@ -17,9 +17,13 @@ Every profile here is *multiple scattering only* (α′² weighting: light
 scattered at least twice) unless said otherwise; add the exact single
 scattering (:mod:`birefjax.scatter.single` or :func:`pbd_single_profile`).
 
-Common signature of the registry (:func:`profile`):
-``f(r, sigma_a, sigma_s_prime, eta, **knobs) -> R(r)`` in mm⁻², with r in mm
-and coefficients in mm⁻¹. Knobs: ``"dipole"``: ``exact_fdr`` (bool);
+Common signature of the registry (:func:`profile`, :func:`register_profile`):
+``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r)`` in mm⁻², with
+r in mm and coefficients in mm⁻¹; ``g`` is the medium's HG mean cosine, which
+the diffusion profiles here ignore (they see it only through σs′) and a
+transport-exact (tabulated) profile uses. Static knobs are declared at
+registration (:func:`profile_static_knobs`; :func:`profile_jit` makes every
+one static). Knobs: ``"dipole"``: ``exact_fdr`` (bool);
 ``"better_dipole"``: ``n_nodes`` (Fresnel-moment quadrature nodes);
 ``"pbd"``: ``n_samples`` (beam depth samples, default 100 as pbrt-v3),
 ``n_nodes``. All evaluated in optical units (see ``dipole.py``).
@@ -27,6 +31,9 @@ Equation → function map: ``papers/jensen2001.md``.
 """
 
 import functools
+import inspect
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -47,6 +54,11 @@ __all__ = [
     "profile",
     "profile_total",
     "PROFILE_NAMES",
+    "RegisteredProfile",
+    "register_profile",
+    "profile_names",
+    "profile_static_knobs",
+    "profile_jit",
     "bssrdf",
     "bssrdf_dipole",
     "fresnel_transmittance_in",
@@ -206,24 +218,114 @@ def pbd_profile(r, sigma_a, sigma_s, g, eta, *, n_samples=100, single=True, n_no
     return ms + pbd_single_profile(r, sigma_a, sigma_s, g, eta, n_samples=n_samples)
 
 
-_REGISTRY = {
-    "dipole": dipole_profile,
-    "better_dipole": better_dipole_profile,
-    "pbd": pbd_ms_profile,
-}
-PROFILE_NAMES = tuple(_REGISTRY)
+class RegisteredProfile(NamedTuple):
+    """One entry of the profile registry (:func:`register_profile`)."""
+
+    name: str
+    fn: Callable  # f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r), mm⁻²
+    total: Callable | None  # t(sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> ∫ 2πr R dr, or None (quadrature)
+    static_knobs: tuple[str, ...]  # keyword knobs that jit wrappers must treat as static
+
+
+_REGISTRY: dict[str, RegisteredProfile] = {}
+
+
+def register_profile(name: str, fn: Callable, *, total: Callable | None = None, static_knobs: tuple[str, ...] = ()) -> Callable:
+    r"""Register a radial profile under ``name`` (returns ``fn``).
+
+    ``fn(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r)`` in mm⁻²
+    per unit power entering (r in mm, coefficients in mm⁻¹, η = n/n_outside,
+    g the medium's HG mean cosine; a diffusion profile ignores g).
+    ``total(sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs)``: its plane
+    integral $\int_0^\infty 2\pi r R\,dr$ in closed form (default: the
+    log-radius quadrature of :func:`profile_total`). ``static_knobs``: the
+    keyword knobs that change shapes or Python control flow (loop counts,
+    flags, part names); every jit wrapper of the package makes them static
+    (:func:`profile_static_knobs`, :func:`profile_jit`). Registering a
+    tabulated profile is one line, e.g.
+    ``register_profile("mc_table", tabulated_profile, static_knobs=("part",))``.
+    The name is then accepted everywhere a profile name is (``scatter``,
+    ``RenderSettings.profile``, ``render.beam_spot_maps``, ``fit`` models).
+    """
+    if not isinstance(name, str) or not name:
+        raise InputError(f"profile name must be a non-empty string, got {name!r}", key="profile")
+    _REGISTRY[name] = RegisteredProfile(name, fn, total, tuple(static_knobs))
+    return fn
+
+
+def profile_names() -> tuple[str, ...]:
+    """Names of every registered profile (the registry as it is now)."""
+    return tuple(_REGISTRY)
+
+
+def profile_static_knobs() -> tuple[str, ...]:
+    """The union of the static knobs of every registered profile, sorted: the
+    ``static_argnames`` a jit wrapper of a profile-taking function needs."""
+    return tuple(sorted({k for e in _REGISTRY.values() for k in e.static_knobs}))
+
+
+def profile_jit(fn=None, *, static_argnames: tuple[str, ...] = (), static_argnums: tuple[int, ...] = ()):
+    """``jax.jit`` whose static arguments are ``static_argnames`` plus every
+    registered profile's static knobs (:func:`profile_static_knobs`); re-jitted
+    when the registry gains a knob. Use as ``@profile_jit(static_argnames=(...))``."""
+    if fn is None:
+        return functools.partial(profile_jit, static_argnames=static_argnames, static_argnums=static_argnums)
+    cache: dict = {}
+    params = inspect.signature(fn).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kw):
+        knobs = tuple(k for k in profile_static_knobs() if takes_any or k in params)
+        j = cache.get(knobs)
+        if j is None:
+            j = cache[knobs] = jax.jit(fn, static_argnames=tuple(static_argnames) + knobs, static_argnums=static_argnums)
+        return j(*args, **kw)
+
+    return wrapper
+
+
+def _diffusion(fn):
+    """Registry adapter of a diffusion profile: accepts and ignores ``g``."""
+
+    @functools.wraps(fn)
+    def f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs):
+        del g  # diffusion depends on g only through σs′
+        return fn(r, sigma_a, sigma_s_prime, eta, **knobs)
+
+    return f
+
+
+def _albedo_total(fn):
+    def t(sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs):
+        del g
+        return fn(sigma_s_prime / (sigma_a + sigma_s_prime), eta, **knobs)
+
+    return t
+
+
+register_profile("dipole", _diffusion(dipole_profile), total=_albedo_total(dipole_total), static_knobs=("exact_fdr",))
+register_profile("better_dipole", _diffusion(better_dipole_profile), total=_albedo_total(better_dipole_total), static_knobs=("n_nodes",))
+register_profile("pbd", _diffusion(pbd_ms_profile), static_knobs=("n_samples", "n_nodes"))
+# The built-in names (the registry may grow: :func:`profile_names`).
+PROFILE_NAMES = profile_names()
 
 
 def profile(name):
-    """The profile function registered under ``name`` (``"dipole"``, ``"better_dipole"``, ``"pbd"``).
+    """The profile function registered under ``name`` (built in: ``"dipole"``,
+    ``"better_dipole"``, ``"pbd"``; more via :func:`register_profile`).
 
-    Signature ``f(r, sigma_a, sigma_s_prime, eta, **knobs)`` → mm⁻² (module
-    docstring lists the knobs). Unknown names raise :class:`birefjax.errors.InputError`.
+    Signature ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs)`` → mm⁻²
+    (module docstring lists the knobs). Unknown names raise :class:`birefjax.errors.InputError`.
     """
+    return _entry(name).fn
+
+
+def _entry(name) -> RegisteredProfile:
     try:
         return _REGISTRY[name]
-    except KeyError:
-        raise InputError(f"unknown diffusion profile {name!r}; choose one of {', '.join(PROFILE_NAMES)}", key="profile") from None
+    except (KeyError, TypeError):
+        raise InputError(f"unknown diffusion profile {name!r}; choose one of {', '.join(_REGISTRY)}", key="profile") from None
 
 
 @functools.lru_cache(maxsize=4)
@@ -237,21 +339,20 @@ def _log_nodes(n_per_decade, lo, hi):
     return rho, wt * rho * np.log(10.0)  # dρ = ρ ln10 dt
 
 
-@functools.partial(jax.jit, static_argnums=(0,), static_argnames=("exact_fdr", "n_nodes", "n_samples"))
-def profile_total(name, sigma_a, sigma_s_prime, eta, **knobs):
+@profile_jit(static_argnums=(0,))
+def profile_total(name, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs):
     r"""Total diffuse reflectance $\int_0^\infty 2\pi r R(r)\,dr$ of a registered profile.
 
-    Closed forms for ``"dipole"`` (:func:`dipole_total`) and
-    ``"better_dipole"`` (:func:`better_dipole_total`); ``"pbd"`` by composite
-    Gauss–Legendre in log(r σt′) over [1e-6, 1e4] (relative error < 1e-4 for
-    σa/σt′ ≥ 1e-4, tested against scipy quad; for weaker absorption the tail
-    beyond 1e4 mean free paths is missed).
+    The registered closed form when there is one (``"dipole"``:
+    :func:`dipole_total`; ``"better_dipole"``: :func:`better_dipole_total`);
+    otherwise (``"pbd"``) composite Gauss–Legendre in log(r σt′) over
+    [1e-6, 1e4] (relative error < 1e-4 for σa/σt′ ≥ 1e-4, tested against
+    scipy quad; for weaker absorption the tail beyond 1e4 mean free paths is
+    missed). ``g`` is passed to the profile (diffusion ignores it).
     """
-    if name == "dipole":
-        return dipole_total(sigma_s_prime / (sigma_a + sigma_s_prime), eta, **knobs)
-    if name == "better_dipole":
-        return better_dipole_total(sigma_s_prime / (sigma_a + sigma_s_prime), eta, **knobs)
-    f = profile(name)
+    e = _entry(name)
+    if e.total is not None:
+        return e.total(sigma_a, sigma_s_prime, eta, g=g, **knobs)
     sigma_a, sigma_s_prime, eta = _promote(sigma_a, sigma_s_prime, eta)
     st = sigma_a + sigma_s_prime
     rho, w = _log_nodes(6, -6.0, 4.0)
@@ -259,7 +360,7 @@ def profile_total(name, sigma_a, sigma_s_prime, eta, **knobs):
     rho = jnp.asarray(rho, dtype)
     w = jnp.asarray(w, dtype)
     # R(r) dr 2πr with r = ρ/σt′: the σt′² of R cancels.
-    vals = jax.vmap(lambda x: f(x / st, sigma_a, sigma_s_prime, eta, **knobs))(rho)
+    vals = jax.vmap(lambda x: e.fn(x / st, sigma_a, sigma_s_prime, eta, g=g, **knobs))(rho)
     return jnp.sum(w * 2 * np.pi * rho * vals, axis=0) / (st * st)
 
 
@@ -268,21 +369,22 @@ def fresnel_transmittance_in(cos_theta, eta):
     return 1 - fresnel_dielectric(jnp.abs(cos_theta), jnp.ones_like(jnp.asarray(eta)), eta).R
 
 
-@functools.partial(jax.jit, static_argnames=("profile_name", "exact_fdr", "n_nodes", "n_samples"))
-def bssrdf(x_i, w_i, normal_i, x_o, w_o, normal_o, sigma_a, sigma_s_prime, eta, *, profile_name="dipole", **knobs):
+@profile_jit(static_argnames=("profile_name",))
+def bssrdf(x_i, w_i, normal_i, x_o, w_o, normal_o, sigma_a, sigma_s_prime, eta, *, profile_name="dipole", g=0.0, **knobs):
     r"""Diffusion BSSRDF $S_d = \frac1\pi F_t(\eta,\omega_i)\,R(|x_i - x_o|)\,F_t(\eta,\omega_o)$, mm⁻² sr⁻¹.
 
     Jensen et al. 2001 (multiple-scattering term). ``w_i``, ``w_o`` point away
     from the surface (towards light and viewer); ``normal_*`` are outward unit
     normals; $F_t = 1 - F_r$ is the unpolarised Fresnel transmittance from
     outside at $|\mathbf n\cdot\omega|$. ``profile_name`` selects the radial
-    profile from the registry. Symmetric in (i ↔ o): reciprocal.
+    profile from the registry (``g``: the medium's HG mean cosine, passed to
+    it). Symmetric in (i ↔ o): reciprocal.
     Convention: $L_o(x_o,\omega_o) = \int\!\int S_d\,L_i\,|\mathbf n_i\cdot\omega_i|\,d\omega_i\,dA_i$.
     Note that this S_d re-emits only the fraction $(1/\pi)\int F_t\cos\,d\omega$
     (0.939 at η = 1.3) of R_d (bssrdf.md §1.1), exactly as in the paper.
     """
     r = norm(jnp.asarray(x_i) - jnp.asarray(x_o))
-    R = profile(profile_name)(r, sigma_a, sigma_s_prime, eta, **knobs)
+    R = profile(profile_name)(r, sigma_a, sigma_s_prime, eta, g=g, **knobs)
     ti = fresnel_transmittance_in(jnp.dot(normal_i, w_i), eta)
     to = fresnel_transmittance_in(jnp.dot(normal_o, w_o), eta)
     return ti * R * to / np.pi

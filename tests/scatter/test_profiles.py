@@ -98,7 +98,9 @@ def test_pbd_ms_total_and_convergence(x64):
 def test_registry_and_properties():
     """Registry names, unknown name error, positivity and monotone decay of each profile."""
     assert set(PROFILE_NAMES) == {"dipole", "better_dipole", "pbd"}
-    assert profile("dipole") is dipole_profile
+    rr = jnp.asarray([0.3, 2.0])
+    # the registry adapter calls the classical dipole (Jensen 2001) and ignores g (diffusion sees g only via σs′)
+    np.testing.assert_array_equal(np.asarray(profile("dipole")(rr, 0.032, 0.74, 1.3, g=0.7)), np.asarray(dipole_profile(rr, 0.032, 0.74, 1.3)))
     with pytest.raises(InputError):
         profile("quantized")
     r = jnp.asarray(np.geomspace(1e-3, 50, 60), jnp.float32)
@@ -159,6 +161,24 @@ def test_birefringent_reduces_and_is_continuous(mixing, x64):
     t0, t1, t2 = float(f(0.0)), float(f(1e-6)), float(f(0.03))
     assert abs(t1 - t0) < 1e-6 and abs(t2 - t0) > 1e-4
     check_grad(jax.jit(lambda v: birefringent_profile(v[0], v[1], v[2], v[3], v[4], c, n, mixing=mixing)), np.array([0.7, 0.02, 0.9, 1.6, 0.04]), rtol=1e-6)
+
+
+def test_birefringent_bssrdf_reciprocal_other_normals(x64):
+    """Exactly reciprocal also when the two normals differ (the issue's case: axis (1,0,0), Δn = 0.3,
+    normals +z and (0.5,0,1)), where a profile taken at one point's normal alone gives a ratio 1.0004."""
+    xi, xo = jnp.asarray([0.0, 0.0, 0.0]), jnp.asarray([1.2, -0.4, 0.1])
+    ni = jnp.asarray([0.0, 0.0, 1.0])
+    no = jnp.asarray([0.5, 0.0, 1.0]) / np.sqrt(1.25)
+    wi, wo = jnp.asarray([0.6, 0.0, 0.8]), jnp.asarray([0.28, 0.0, 0.96])
+    c = jnp.asarray([1.0, 0.0, 0.0])
+    p = (0.032, 0.74, 1.3, 0.3, c)
+    a = float(bssrdf_birefringent(xi, wi, ni, xo, wo, no, *p))
+    b = float(bssrdf_birefringent(xo, wo, no, xi, wi, ni, *p))
+    assert a == pytest.approx(b, rel=1e-13)
+    # the one-sided profiles differ by the quoted amount, so the symmetrisation is what makes it hold
+    r = float(np.linalg.norm(np.asarray(xi - xo)))
+    one = lambda n: float(birefringent_profile(r, 0.032, 0.74, 1.3, 0.3, c, n))
+    assert abs(one(no) / one(ni) - 1) > 2e-4
 
 
 def test_birefringent_bssrdf(x64):
