@@ -13,8 +13,8 @@ Registered by name (built on first use):
   (``"dipole"``, Jensen et al. 2001; ``"better_dipole"``, d'Eon 2012;
   ``"pbd"``, photon beam diffusion, multiple scattering; and whatever
   :func:`birefjax.scatter.register_profile` adds): R(r) in mm⁻², parameters
-  (σa, σs′, η, g), η = 1.3 and g = 0 by default (g reaches the profile;
-  diffusion ignores it).
+  (σa, σs′, η), η = 1.3 by default; the profile gets ``g=p.get("g", 0.0)``
+  (diffusion ignores it).
 - ``"pbd_total"``: photon beam diffusion multiple + single scattering
   (``birefjax.scatter.pbd_profile``), parameters (σa, σs′, g, η).
 - ``"birefringent_<profile>"``: the uniaxial radial profile
@@ -111,8 +111,9 @@ def diffusion_start(r, R, eta, coefficients_from_total):
 
 def _scatter_profile_model(name: str) -> ForwardModel:
     """A registered profile (:func:`birefjax.scatter.profile`) as a model of
-    (σa, σs′, η), with the medium's g fixed at 0 by default (diffusion
-    profiles ignore it; a transport-exact profile uses it)."""
+    (σa, σs′, η). The medium's g reaches the profile as ``p["g"]`` when a
+    model lists it (0 otherwise; diffusion profiles ignore it, a
+    transport-exact profile registers its own model with g as a parameter)."""
     from birefjax import scatter
 
     try:
@@ -121,12 +122,12 @@ def _scatter_profile_model(name: str) -> ForwardModel:
         raise InputError(f"unknown model {name!r}; registered models: {sorted(_REGISTRY)}, profiles: {list(scatter.profile_names())}", key="model") from None
 
     def fn(p, r):
-        return prof(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p["g"])
+        return prof(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p.get("g", 0.0))
 
     def initial(r, R, fixed):
         return diffusion_start(r, R, fixed["eta"], scatter.coefficients_from_total)
 
-    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "eta", "g"), {"eta": DEFAULT_ETA, "g": 0.0}, initial, name=name)
+    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "eta"), {"eta": DEFAULT_ETA}, initial, name=name)
 
 
 def _pbd_total_model() -> ForwardModel:
@@ -159,13 +160,13 @@ def _birefringent_model(profile_name: str = "dipole") -> ForwardModel:
         axis = jnp.stack([jnp.sin(th) * jnp.cos(ph), jnp.sin(th) * jnp.sin(ph), jnp.cos(th)])
         normal = jnp.zeros_like(axis).at[2].set(1.0)
         return scatter.birefringent_profile(r, p["sigma_a"], p["sigma_s_prime"], p["n_o"], p["delta_n"], axis, normal,
-                                            profile_name=profile_name, g=p["g"])
+                                            profile_name=profile_name, g=p.get("g", 0.0))
 
     def initial(r, R, fixed):
         return diffusion_start(r, R, fixed["n_o"], scatter.coefficients_from_total)
 
-    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "n_o", "delta_n", "axis_theta", "axis_phi", "g"),
-                        {"n_o": DEFAULT_ETA, "delta_n": 0.0, "axis_theta": 0.0, "axis_phi": 0.0, "g": 0.0}, initial,
+    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "n_o", "delta_n", "axis_theta", "axis_phi"),
+                        {"n_o": DEFAULT_ETA, "delta_n": 0.0, "axis_theta": 0.0, "axis_phi": 0.0}, initial,
                         name=f"birefringent_{profile_name}")
 
 
