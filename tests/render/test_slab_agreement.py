@@ -28,8 +28,11 @@ from birefjax import optics, scatter
 from birefjax.geometry import DirectionalLight, build_bvh, slab_mesh
 from birefjax.medium import Medium
 from birefjax.render import PinholeCamera, RenderSettings, Scene, beam_spot_maps
-from birefjax.render.image import centroid_samples, irradiance_stage, multiple_scattering
-
+from birefjax.render.image import (
+    centroid_samples,
+    irradiance_stage,
+    multiple_scattering,
+)
 
 N_O, DN = 1.658, -0.172  # calcite at 589 nm (Ghosh 1999)
 
