@@ -9,11 +9,11 @@ from .bvh import BVH as BVH
 from .bvh import build_bvh as build_bvh
 from .bvh import traverse_many as traverse_many
 from .irradiance import DirectionalLight as DirectionalLight
+from .irradiance import Incidence as Incidence
 from .irradiance import PointLight as PointLight
-from .irradiance import default_transmittance as default_transmittance
+from .irradiance import incidence_at_samples as incidence_at_samples
 from .irradiance import irradiance_at_point as irradiance_at_point
 from .irradiance import irradiance_at_samples as irradiance_at_samples
-from .irradiance import isotropic_split as isotropic_split
 from .mesh import Mesh as Mesh
 from .mesh import box_mesh as box_mesh
 from .mesh import cup_mesh as cup_mesh

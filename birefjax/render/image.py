@@ -408,25 +408,19 @@ def _timed(timings, name, fn, *args, compiler_options=None, **kw):
     return out
 
 
-def _unit_split(d, normal, optic_axis, n1, n_o, n_e):
-    one = jnp.ones_like(jnp.asarray(n_o))
-    return one, jnp.zeros_like(one), jnp.zeros_like(one)
-
-
 def irradiance_stage(scene: Scene):
     """``E_lit`` ``(M, ch_medium)``: max(n·ω, 0) V(x_j, ω) per unit light
     irradiance at each sample, shadowed through the BVH
-    (``birefjax.geometry.irradiance_at_samples`` with unit transmittance;
-    the o/e entry split is applied per variant in
-    :func:`multiple_scattering`, so the shadow rays are cast once for both)."""
-    from ..geometry.irradiance import DirectionalLight, irradiance_at_samples
+    (:func:`birefjax.geometry.incidence_at_samples`: geometry only; the o/e
+    entry split is applied per variant in :func:`multiple_scattering`, so
+    the shadow rays are cast once for both). The light's colour is applied
+    after the gather (linear), so a grey medium under a coloured light
+    gathers one channel, not three."""
+    from ..geometry.irradiance import DirectionalLight, incidence_at_samples
 
-    # Unit irradiance per *medium* channel: the light's colour is applied
-    # after the gather (linear), so a grey medium under a coloured light
-    # gathers one channel, not three.
-    unit = DirectionalLight(scene.light.to_light, jnp.ones(scene.medium.channel_shape, scene.light.to_light.dtype))
-    E, _ = irradiance_at_samples(scene.bvh, scene.samples, [unit], scene.medium, transmittance=_unit_split)
-    return E
+    unit = DirectionalLight(scene.light.to_light, jnp.ones((), scene.light.to_light.dtype))
+    inc = incidence_at_samples(scene.bvh, scene.samples, [unit])
+    return inc.cos[0][:, None] * jnp.ones(scene.medium.channel_shape, inc.cos.dtype)
 
 
 def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix: str = "", visibility=None, irradiance=None, block: int = 2048, fast_compile: bool = False) -> dict:
