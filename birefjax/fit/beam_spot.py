@@ -4,7 +4,10 @@ The forward model is the renderer's pencil-beam slab map
 (:func:`birefjax.render.beam_spot_maps`): a beam of unit power arrives at the
 origin along d = (sin i, 0, −cos i) (incidence ``i`` in the x–z plane,
 travelling towards +x) on a flat uniaxial slab filling z < 0; the map R(x, y)
-(mm⁻²) is the once-scattered o and e exitance plus the per-mode dipole. The
+(mm⁻²) is the once-scattered o and e exitance plus the multiple scattering
+of the package's one birefringent boundary model
+(:func:`birefjax.scatter.boundary_modes`, depolarised η_mix = ½(η_o + η̄_e),
+the same as the cup's gather and ``scatter.birefringent_profile``). The
 optic axis is
 
     c(θ, φ) = (sin θ cos φ, sin θ sin φ, cos θ),
@@ -12,7 +15,8 @@ optic axis is
 θ = ``axis_theta`` the tilt from the surface normal, φ = ``axis_phi`` the
 azimuth from the plane of incidence (radians). Δn (``delta_n``) and the axis
 act on the map through the e-ray direction (refraction + walk-off), the
-Fresnel o/e split T_o, T_e and the e-mode boundary index of the dipole.
+Fresnel o/e split T_o, T_e and the effective e-mode index η̄_e of the
+diffusion boundary.
 
 Symmetries (exact, tested): c and −c are the same axis, so (θ, φ) ≡ (π − θ,
 φ + π) ≡ (−θ, φ + π); with φ fixed, θ is defined modulo π and is reported
