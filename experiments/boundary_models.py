@@ -27,8 +27,9 @@ w_b = T_b/(T_o + T_e) of the actual beam):
 - ``entry_split``: w_o R(η_o) + w_e R(η̄_e) (two polarisation-keeping diffusions);
 - ``principal``: w_o R(η_o) + w_e R(n_e/n_out) (the former beam-spot slices).
 
-The library's chosen model (``scatter.boundary_modes``) is reported as
-``library`` when it exists.
+The library's one model (``scatter.boundary_modes``, default mixing) is
+reported as ``library`` (it equals ``mix``). Results:
+``papers/birefringent-multiple-scattering.md``.
 """
 
 import dataclasses
@@ -166,7 +167,7 @@ def run(cfg, ctx):
     far = rc >= b.far_r
     key = jax.random.key(cfg.seed)
     sa, ss = b.sigma_a, b.sigma_s
-    candidates = list(CANDIDATES) + (["library"] if hasattr(scatter, "boundary_modes") else [])
+    candidates = [*CANDIDATES, "library"]
     results = {}
     fig, axs = figure(1, 2, figsize=(10, 4))
     for im, mat in enumerate(b.materials):
