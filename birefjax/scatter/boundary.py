@@ -4,7 +4,11 @@ One model, used by every multiple-scattering caller of the package
 (:func:`birefjax.scatter.birefringent_profile` and its BSSRDF, the renderer's
 gather, the beam-spot slices and the fit models built on them). The choice
 was measured against the birefringent slab Monte Carlo
-(``experiments/boundary_models.py``; ``papers/birefringent-multiple-scattering.md``).
+(``experiments/boundary_models.py``; ``papers/birefringent-multiple-scattering.md``):
+over 12 cases (seed Table II and calcite; optic axis along the normal,
+tilted 45°, in the surface; 0° and 45° beams) the depolarised one-mode model
+has the smallest error in the birefringent change of R_d (rms 3.4e-3; the
+former beam-spot model T_o R(η_o) + T_e R(n_e/n_out): 1.24e-2).
 
 A diffusion profile of a uniaxial medium is a weighted sum over boundary
 modes k of a registered isotropic profile (:mod:`birefjax.scatter.profiles`):
