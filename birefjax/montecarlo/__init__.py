@@ -1,10 +1,22 @@
 """Monte Carlo ground truth: photon-packet random walk in a slab.
 
-Public entry: :func:`simulate_slab` → :class:`SlabResult`. Notes, model
-choices and validation: ``papers/montecarlo.md``.
+Public entries: :func:`simulate_slab` → :class:`SlabResult`;
+:func:`build_profile_table` → :class:`ProfileTable` (the tabulated baseline
+run behind :func:`birefjax.scatter.tabulated_profile`) and
+:func:`save_profile_table`. Notes, model choices and validation:
+``papers/montecarlo.md``, ``papers/profile-tables.md``.
 """
 
+from ..scatter.tabulated import ProfileTable as ProfileTable
 from .slab import SlabResult as SlabResult
 from .slab import simulate_slab as simulate_slab
+from .tables import build_profile_table as build_profile_table
+from .tables import default_k_edges as default_k_edges
+from .tables import default_k_max as default_k_max
+from .tables import default_rho_edges as default_rho_edges
+from .tables import save_profile_table as save_profile_table
 
-__all__ = ["SlabResult", "simulate_slab"]
+__all__ = [
+    "ProfileTable", "SlabResult", "build_profile_table", "default_k_edges", "default_k_max",
+    "default_rho_edges", "save_profile_table", "simulate_slab",
+]

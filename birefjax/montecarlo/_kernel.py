@@ -37,8 +37,11 @@ from ..optics.uniaxial import ray_direction
 from ..scatter.phase import sample_hg_cos
 
 # lane status codes
-IDLE, ALIVE, LEFT_TOP, LEFT_BOTTOM, KILLED, AT_FACE = 0, 1, 2, 3, 4, 5
+IDLE, ALIVE, LEFT_TOP, LEFT_BOTTOM, KILLED, AT_FACE, TRUNCATED = 0, 1, 2, 3, 4, 5, 6
 N_LANE_SUMS = 11  # R, R², T, T², A, A², R1, R1², T1, T1², roulette net gain
+# with the interaction tally on: + truncated weight and its square
+N_TALLY_LANE_SUMS = 2
+N_HIST_COLUMNS = 4  # Σw, Σw², Σw·(k − k_lo), Σw·(k − k_lo)² per (r, k) bin
 
 
 class Static(NamedTuple):
@@ -53,6 +56,14 @@ class Static(NamedTuple):
     max_iterations: int
     flush_every: int
     fresnel_method: str  # birefringent exit: "exact" or "isotropic"
+    # (radius, interaction-count) tally of lit-face exits: numbers of radial
+    # and k bins; 0 = off (the walk is then exactly the plain one)
+    tally_radial: int = 0
+    tally_k: int = 0
+
+    @property
+    def tally(self) -> bool:
+        return self.tally_radial > 0
 
 
 class Params(NamedTuple):
@@ -72,9 +83,15 @@ class Params(NamedTuple):
     launch_p_e: jnp.ndarray  # () probability of entering as e (0 isotropic)
     # birefringent boundary (unused when isotropic)
     n_o: jnp.ndarray
-    n_e: jnp.ndarray
+    delta_n: jnp.ndarray  # Δn = n_e − n_o
     n_out: jnp.ndarray
     optic_axis: jnp.ndarray  # (3,) unit
+    # interaction tally (None when off): radial edges (mm), integer k edges
+    # (k_edges[0] ≥ 1) and K_max ≤ k_edges[-1]: a photon whose K_max-th
+    # interaction happens is stopped and its weight booked as truncated
+    tally_r_edges: jnp.ndarray | None = None
+    tally_k_edges: jnp.ndarray | None = None
+    k_max: jnp.ndarray | None = None  # () int32
 
 
 class Lanes(NamedTuple):
@@ -106,10 +123,21 @@ class Tallies(NamedTuple):
     bins: jnp.ndarray
     launched: jnp.ndarray  # () int32
     iterations: jnp.ndarray  # () int32
+    # (tally_radial · tally_k + 1, N_HIST_COLUMNS) interaction tally, the
+    # last row the dump; (1, N_HIST_COLUMNS) zeros when the tally is off
+    hist: jnp.ndarray | None = None
 
 
 def n_bins(static: Static) -> int:
     return 2 * static.n_radial + 3 * static.map_pixels**2 + 1
+
+
+def n_lane_sums(static: Static) -> int:
+    return N_LANE_SUMS + (N_TALLY_LANE_SUMS if static.tally else 0)
+
+
+def n_hist(static: Static) -> int:
+    return static.tally_radial * static.tally_k + 1
 
 
 # ---------------------------------------------------------------- RNG
@@ -317,6 +345,9 @@ def _step(static: Static, p: Params, L: Lanes, u) -> Lanes:
     ky = jnp.where(interact, ny, ky)
     kz = jnp.where(interact, nz, kz)
     n_sc = L.n_scatter + interact.astype(jnp.int32)
+    if static.tally:
+        # K_max reached: the photon stops, its weight is booked as truncated
+        status = jnp.where(interact & (n_sc >= p.k_max), TRUNCATED, status)
     is_e = L.is_e
     if static.birefringent:
         # unpolarised re-emission: o or e with probability ½ each; the e ray
@@ -324,7 +355,7 @@ def _step(static: Static, p: Params, L: Lanes, u) -> Lanes:
         is_e = jnp.where(interact, u_mode < 0.5, is_e)
         k3 = jnp.stack([kx, ky, kz])
         s_e = jax.vmap(ray_direction, in_axes=(1, None, None, None), out_axes=1)(
-            k3, p.optic_axis, p.n_o, p.n_e
+            k3, p.optic_axis, p.n_o, delta_n=p.delta_n
         )
         s_new = jnp.where(is_e[None], s_e, k3)
         sx = jnp.where(interact, s_new[0], sx)
@@ -385,10 +416,10 @@ def _resolve_faces(static: Static, p: Params, L: Lanes) -> Lanes:
     zero = jnp.zeros_like(L.w)
     n_out = jnp.stack([zero, zero, jnp.where(top, -1.0, 1.0).astype(dtype)])
     s = L.s
-    c, n_o, n_e = p.optic_axis, p.n_o, p.n_e
+    c, n_o, dn = p.optic_axis, p.n_o, p.delta_n
 
     def fx(mode):
-        f = lambda r, n: fresnel_exit(r, n, c, n_o, n_e, p.n_out, mode, method=static.fresnel_method)
+        f = lambda r, n: fresnel_exit(r, n, c, n_o, None, p.n_out, mode, delta_n=dn, method=static.fresnel_method)
         return jax.vmap(f, in_axes=(1, 1))(s, n_out)
 
     fo, fe = fx("o"), fx("e")
@@ -398,7 +429,7 @@ def _resolve_faces(static: Static, p: Params, L: Lanes) -> Lanes:
     to_o = ~transmit & (u < T + R_o)
 
     def refl(mode_in, mode_out):
-        f = lambda r, n: reflect_internal(r, n, c, n_o, n_e, mode_in=mode_in, mode_out=mode_out)
+        f = lambda r, n: reflect_internal(r, n, c, n_o, mode_in=mode_in, mode_out=mode_out, delta_n=dn)
         out = jax.vmap(f, in_axes=(1, 1))(s, n_out)
         return out.wave_normal.T, out.ray.T
 
@@ -434,16 +465,21 @@ def _flush(static: Static, p: Params, L: Lanes, t: Tallies, quota) -> tuple[Lane
     st = L.status
     top = st == LEFT_TOP
     bot = st == LEFT_BOTTOM
-    ended = top | bot | (st == KILLED)
+    truncated = st == TRUNCATED
+    ended = top | bot | (st == KILLED) | truncated
     once = L.n_scatter == 1
     r_w = jnp.where(top, L.w, 0)
     t_w = jnp.where(bot, L.w, 0)
     r1 = jnp.where(once, r_w, 0)
     t1 = jnp.where(once, t_w, 0)
     a = jnp.where(ended, L.absorbed, 0)
-    lane_sums = t.lane_sums + jnp.stack(
-        [r_w, r_w * r_w, t_w, t_w * t_w, a, a * a, r1, r1 * r1, t1, t1 * t1, L.gain], axis=1
-    )
+    cols = [r_w, r_w * r_w, t_w, t_w * t_w, a, a * a, r1, r1 * r1, t1, t1 * t1, L.gain]
+    hist = t.hist
+    if static.tally:
+        tr_w = jnp.where(truncated, L.w, 0)
+        cols += [tr_w, tr_w * tr_w]
+        hist = _tally_interactions(static, p, L, top, r_w, hist)
+    lane_sums = t.lane_sums + jnp.stack(cols, axis=1)
     ir, im = _bin_index(static, p, L.pos[0], L.pos[1])
     ir = jnp.where(top, ir, dump)
     im = jnp.where(top, im, dump)
@@ -482,8 +518,25 @@ def _flush(static: Static, p: Params, L: Lanes, t: Tallies, quota) -> tuple[Lane
         gain=jnp.zeros_like(L.gain),
         rng=rng,
     )
-    t = Tallies(lane_sums, bins, t.launched + jnp.sum(launch, dtype=jnp.int32), t.iterations)
+    t = Tallies(lane_sums, bins, t.launched + jnp.sum(launch, dtype=jnp.int32), t.iterations, hist)
     return L, t
+
+
+def _tally_interactions(static: Static, p: Params, L: Lanes, top, r_w, hist):
+    """Add lit-face exits to the (radius, interaction count k) tally: per bin
+    Σw, Σw², Σw·(k − k_lo) and Σw·(k − k_lo)² (offsets from the bin's lower
+    edge k_lo keep the float32 sums of squares well conditioned)."""
+    dtype = L.w.dtype
+    dump = n_hist(static) - 1
+    r = jnp.sqrt(L.pos[0] * L.pos[0] + L.pos[1] * L.pos[1])
+    ir = jnp.searchsorted(p.tally_r_edges, r, side="right").astype(jnp.int32) - 1
+    k = L.n_scatter
+    ik = jnp.searchsorted(p.tally_k_edges, k, side="right").astype(jnp.int32) - 1
+    ok = top & (ir >= 0) & (ir < static.tally_radial) & (ik >= 0) & (ik < static.tally_k)
+    idx = jnp.where(ok, ir * static.tally_k + ik, dump)
+    dk = (k - p.tally_k_edges[jnp.clip(ik, 0, static.tally_k)]).astype(dtype)
+    vals = jnp.stack([r_w, r_w * r_w, r_w * dk, r_w * dk * dk], axis=1)
+    return hist.at[idx].add(vals, mode="drop")
 
 
 def run_chunk(static: Static, p: Params, lanes: Lanes, quota):
@@ -495,10 +548,11 @@ def run_chunk(static: Static, p: Params, lanes: Lanes, quota):
     dtype = lanes.w.dtype
     b = static.batch
     tallies = Tallies(
-        lane_sums=jnp.zeros((b, N_LANE_SUMS), dtype),
+        lane_sums=jnp.zeros((b, n_lane_sums(static)), dtype),
         bins=jnp.zeros((n_bins(static), 2), dtype),
         launched=jnp.zeros((), jnp.int32),
         iterations=jnp.zeros((), jnp.int32),
+        hist=jnp.zeros((n_hist(static), N_HIST_COLUMNS), dtype) if static.tally else None,
     )
 
     def cond(carry):

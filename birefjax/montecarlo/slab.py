@@ -9,6 +9,7 @@ estimates with standard errors. Model choices are documented in
 ``papers/montecarlo.md``.
 """
 
+import dataclasses
 import math
 import sys
 
@@ -57,6 +58,16 @@ class SlabResult(eqx.Module):
       ``transmission_map`` / ``transmission_map_errors``: T(x, y) on the far
       face (same grid).
 
+    Interaction tally (only with ``tally_r_edges``/``tally_k_edges``):
+    ``interaction_tally`` (shape ``(n_r, n_k, 4)``, float64 sums over all
+    photons, not normalised) holds, per lit-face exit bin
+    ``tally_r_edges[i] ≤ r < tally_r_edges[i+1]`` (mm) and
+    ``tally_k_edges[j] ≤ k < tally_k_edges[j+1]`` (k = interactions before
+    the exit), Σw, Σw², Σw·(k − k_lo) and Σw·(k − k_lo)² with
+    k_lo = ``tally_k_edges[j]``. ``truncated`` / ``truncated_stderr``: weight
+    per incident photon of photons stopped at K_max = ``tally_k_edges[-1]``
+    interactions (kept in ``energy_balance``; 0 without the tally).
+
     ``n_photons``: incident photons; ``iterations``: loop iterations run.
     """
 
@@ -88,13 +99,20 @@ class SlabResult(eqx.Module):
     transmission_map: np.ndarray
     transmission_map_errors: np.ndarray
     iterations: int = eqx.field(static=True)
+    tally_r_edges: np.ndarray | None = None
+    tally_k_edges: np.ndarray | None = None
+    interaction_tally: np.ndarray | None = None
+    k_max: int | None = eqx.field(static=True, default=None)
+    truncated: np.ndarray = eqx.field(default_factory=lambda: np.float64(0.0))
+    truncated_stderr: np.ndarray = eqx.field(default_factory=lambda: np.float64(0.0))
 
     @property
     def energy_balance(self):
-        """specular + R + T + A + lost − roulette_net (= 1 up to rounding)."""
+        """specular + R + T + A + lost + truncated − roulette_net (= 1 up to
+        rounding)."""
         return (
             self.specular + self.total_reflectance + self.total_transmittance
-            + self.absorbed + self.lost - self.roulette_net
+            + self.absorbed + self.lost + self.truncated - self.roulette_net
         )
 
 
@@ -135,6 +153,9 @@ def simulate_slab(
     streams=2,
     progress=None,
     dtype=None,
+    tally_r_edges=None,
+    tally_k_edges=None,
+    k_max=None,
 ) -> SlabResult:
     r"""Photon-packet Monte Carlo for a slab under a pencil beam.
 
@@ -178,6 +199,12 @@ def simulate_slab(
       documented approximation).
     - ``dtype``: float dtype of the walk (default from the inputs / x64 flag);
       the tallies are summed in float64 on the host.
+    - ``tally_r_edges`` (mm), ``tally_k_edges`` (increasing integers ≥ 1):
+      give both to tally lit-face exits by radius and interaction count k
+      (see :class:`SlabResult`); a photon whose interaction count reaches
+      ``k_max`` (default and at most ``tally_k_edges[-1]``) is then stopped
+      and booked as truncated.
+      Without them the walk is the plain one (same compiled code and result).
 
     **Returns:** :class:`SlabResult`.
     """
@@ -197,6 +224,20 @@ def simulate_slab(
     birefringent = all(bire)
     if fresnel_method not in ("exact", "isotropic"):
         raise ValueError(f"fresnel_method must be 'exact' or 'isotropic', got {fresnel_method!r}")
+    if (tally_r_edges is None) != (tally_k_edges is None):
+        raise ValueError("give both tally_r_edges and tally_k_edges, or neither")
+    tally = tally_r_edges is not None
+    if tally:
+        tr = np.asarray(tally_r_edges, np.float64)
+        tk = np.asarray(tally_k_edges)
+        if tr.ndim != 1 or tr.size < 2 or np.any(np.diff(tr) <= 0) or tr[0] < 0:
+            raise ValueError("tally_r_edges must be a 1-D increasing array of >= 2 radii >= 0 (mm)")
+        if (tk.ndim != 1 or tk.size < 2 or not np.all(tk == np.round(tk)) or np.any(np.diff(tk) <= 0)
+                or tk[0] < 1 or tk[-1] >= 2**31 - 1):
+            raise ValueError("tally_k_edges must be a 1-D increasing array of >= 2 integers >= 1")
+        k_max = int(tk[-1] if k_max is None else k_max)
+        if not 1 <= k_max <= tk[-1]:
+            raise ValueError(f"k_max must be in [1, tally_k_edges[-1]], got {k_max}")
     dtype = jnp.dtype(dtype) if dtype is not None else as_float(sigma_s).dtype
     batch = int(min(batch, n_photons))
     chunk_photons = int(chunk_photons or 16 * batch)
@@ -212,6 +253,8 @@ def simulate_slab(
         max_iterations=int(max_iterations),
         flush_every=int(flush_every),
         fresnel_method=fresnel_method,
+        tally_radial=tr.size - 1 if tally else 0,
+        tally_k=tk.size - 1 if tally else 0,
     )
     f = lambda x: jnp.asarray(x, dtype)
     theta_i = math.radians(float(incidence_deg))
@@ -222,10 +265,11 @@ def simulate_slab(
         if axis.shape != (3,) or not np.linalg.norm(axis) > 0:
             raise ValueError("optic_axis must be a nonzero 3-vector")
         axis = f(axis / np.linalg.norm(axis))
-        n_o_, n_e_, n_out = f(n_o), f(n_e), f(eta_out)
-        split = fresnel_split(d_in, normal, axis, n_out, n_o_, n_e_)
+        # the walk works in (n_o, Δn): Δn formed in float64 before the cast
+        n_o_, dn_, n_out = f(n_o), f(float(n_e) - float(n_o)), f(eta_out)
+        split = fresnel_split(d_in, normal, axis, n_out, n_o_, delta_n=dn_)
         k_o = refract_ordinary(d_in, normal, n_out, n_o_).direction
-        ext = refract_extraordinary(d_in, normal, axis, n_out, n_o_, n_e_)
+        ext = refract_extraordinary(d_in, normal, axis, n_out, n_o_, delta_n=dn_)
         t_sum = float(split.T_o) + float(split.T_e)
         specular = 1.0 - t_sum
         launch_k = jnp.stack([k_o, ext.wave_normal])
@@ -233,7 +277,7 @@ def simulate_slab(
         p_e = float(split.T_e) / t_sum if t_sum > 0 else 0.0
         eta_iso = f(1.0)
     else:
-        axis, n_o_, n_e_, n_out = normal, f(eta), f(eta), f(1.0)
+        axis, n_o_, dn_, n_out = normal, f(eta), f(0.0), f(1.0)
         specular = float(fresnel_dielectric(d_in[2], f(1.0), f(eta)).R)
         k_o = refract_ordinary(d_in, normal, f(1.0), f(eta)).direction
         launch_k = launch_s = jnp.stack([k_o, k_o])
@@ -243,7 +287,10 @@ def simulate_slab(
         sigma_a=f(sigma_a), sigma_s=f(sigma_s), g=f(g), eta=eta_iso,
         thickness=f(float(thickness)), r_edges=f(r_edges_np), map_half_width=f(h),
         launch_k=launch_k, launch_s=launch_s, launch_weight=f(1 - specular),
-        launch_p_e=f(p_e), n_o=n_o_, n_e=n_e_, n_out=n_out, optic_axis=axis,
+        launch_p_e=f(p_e), n_o=n_o_, delta_n=dn_, n_out=n_out, optic_axis=axis,
+        tally_r_edges=f(tr) if tally else None,
+        tally_k_edges=jnp.asarray(tk, jnp.int32) if tally else None,
+        k_max=jnp.asarray(k_max, jnp.int32) if tally else None,
     )
 
     n_streams = max(1, min(int(streams), n_photons // static.batch or 1))
@@ -281,7 +328,15 @@ def simulate_slab(
     bins = sum(o[1] for o in outs)
     lost = sum(o[2] for o in outs) / n_photons
     iterations = sum(o[3] for o in outs)
-    return _assemble(static, n_photons, lane_sums, bins, r_edges_np, h, specular, lost, iterations)
+    res = _assemble(static, n_photons, lane_sums, bins, r_edges_np, h, specular, lost, iterations)
+    if not tally:
+        return res
+    hist = sum(o[4] for o in outs)[:-1].reshape(static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
+    trunc, trunc_e = _mean_and_stderr(lane_sums[K.N_LANE_SUMS], lane_sums[K.N_LANE_SUMS + 1], n_photons)
+    return dataclasses.replace(
+        res, tally_r_edges=tr, tally_k_edges=tk.astype(np.int64), interaction_tally=hist,
+        k_max=k_max, truncated=np.float64(trunc), truncated_stderr=np.float64(trunc_e),
+    )
 
 
 def _run_stream_on(device, static, params, key, *rest):
@@ -295,10 +350,12 @@ def _run_stream_on(device, static, params, key, *rest):
 def _run_stream(static, params, key, n_photons, chunk_photons, dtype, bar):
     """Stream ``n_photons`` through one lane set in chunks of
     ``chunk_photons`` launches (lanes carry over between chunks; the last
-    call, quota 0, drains them). Returns float64 sums, lost weight, steps."""
+    call, quota 0, drains them). Returns float64 sums, lost weight, steps and
+    the interaction tally (None when off)."""
     lanes = K.init_lanes(static, key, dtype)
-    lane_sums = np.zeros(K.N_LANE_SUMS)
+    lane_sums = np.zeros(K.n_lane_sums(static))
     bins = np.zeros((K.n_bins(static), 2))
+    hist = np.zeros((K.n_hist(static), K.N_HIST_COLUMNS)) if static.tally else None
     iterations = 0
     remaining = n_photons
     while True:
@@ -306,6 +363,8 @@ def _run_stream(static, params, key, n_photons, chunk_photons, dtype, bar):
         lanes, t = _chunk_jit(static, params, lanes, jnp.int32(quota))
         lane_sums += np.asarray(t.lane_sums, np.float64).sum(axis=0)
         bins += np.asarray(t.bins, np.float64)
+        if hist is not None:
+            hist += np.asarray(t.hist, np.float64)
         iterations += int(t.iterations)
         launched = int(t.launched)
         remaining -= launched
@@ -315,7 +374,7 @@ def _run_stream(static, params, key, n_photons, chunk_photons, dtype, bar):
             break
     busy = np.asarray(lanes.status) != K.IDLE
     lost = float(np.sum(np.asarray(lanes.w, np.float64)[busy]))
-    return lane_sums, bins, lost, iterations
+    return lane_sums, bins, lost, iterations, hist
 
 
 def _assemble(static, n, lane_sums, bins, r_edges, h, specular, lost, iterations) -> SlabResult:

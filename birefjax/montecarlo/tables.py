@@ -1,0 +1,126 @@
+r"""Profile tables from the slab walk: :func:`build_profile_table`.
+
+One baseline run of :func:`birefjax.montecarlo.simulate_slab` (σa = 0,
+σs = σt = 1 mm⁻¹, half-space, normal pencil beam) with its (radius,
+interaction-count) tally gives a :class:`birefjax.scatter.tabulated.ProfileTable`
+from which :func:`birefjax.scatter.tabulated_profile` rescales R(r) to every
+(σa, σs′) exactly (discrete scaled Monte Carlo: Graaff et al., Appl. Opt. 32,
+426 (1993); Kienle & Patterson, Phys. Med. Biol. 41, 2221 (1996)). With
+σa = 0 a packet keeps its entering weight (no absorption, so no roulette) and
+every exit is one count. Format and errors: ``papers/profile-tables.md``.
+"""
+
+import json
+import math
+import time
+
+import jax
+import numpy as np
+
+from ..scatter.tabulated import ProfileTable
+from .slab import simulate_slab
+
+RHO_PER_DECADE = 10  # log-spaced ρ̃ annuli per decade
+RHO_MIN = 1e-3  # mfp: radius of the inner disc
+RHO_MAX = 2e3  # mfp: start of the outer annulus (to ∞)
+K_EXACT = 64  # k = 1 … 64 binned exactly
+K_PER_OCTAVE = 8  # integer k bins above K_EXACT
+K_TOP = 2**18  # last k edge (the largest K_max a table can have)
+ALBEDO_PRIME_MAX = 0.999  # the largest albedo′ the default K_max supports
+TRUNCATION_EXPONENT = 6.0  # default K_max: a^K_max ≤ e^−6 at ALBEDO_PRIME_MAX
+
+
+def default_rho_edges() -> np.ndarray:
+    """ρ̃ edges (mfp): 0, 10⁻³ … 2·10³ at 10 per decade, ∞."""
+    n = int(round(math.log10(RHO_MAX / RHO_MIN) * RHO_PER_DECADE))
+    return np.concatenate([[0.0], np.geomspace(RHO_MIN, RHO_MAX, n + 1), [np.inf]])
+
+
+def default_k_edges() -> np.ndarray:
+    """Integer k edges: 1, 2, …, 64, then 8 per octave (rounded) up to 2¹⁸."""
+    octaves = int(round(math.log2(K_TOP / K_EXACT)))
+    logs = np.round(K_EXACT * 2.0 ** (np.arange(1, octaves * K_PER_OCTAVE + 1) / K_PER_OCTAVE))
+    return np.unique(np.concatenate([np.arange(1, K_EXACT + 1), logs])).astype(np.int64)
+
+
+def default_k_max(g) -> int:
+    r"""Smallest power of two K with $a^K \le e^{-6}$ at albedo′ = 0.999:
+    $1 - a = \sigma_a/\sigma_t \approx (1-\alpha')(1-g)$, so
+    $K \ge 6/((1-\alpha')(1-g))$ (8192 at g = 0, 131072 at g = 0.95)."""
+    need = TRUNCATION_EXPONENT / ((1 - ALBEDO_PRIME_MAX) * (1 - float(g)))
+    return int(min(2 ** math.ceil(math.log2(need)), K_TOP))
+
+
+def build_profile_table(
+    key,
+    *,
+    g,
+    eta,
+    n_photons,
+    k_max=None,
+    rho_edges=None,
+    k_edges=None,
+    batch=1024,
+    streams=2,
+    progress=None,
+    dtype=None,
+    seed=None,
+) -> ProfileTable:
+    r"""Baseline slab Monte Carlo run tabulated by (ρ̃ = σt r, k).
+
+    **Arguments:** ``key`` JAX PRNG key; ``g`` HG mean cosine; ``eta``
+    relative index n_slab/n_outside; ``n_photons`` photons (all enter, with
+    weight 1 − R_sp); ``k_max`` truncation (default :func:`default_k_max`);
+    ``rho_edges`` (mfp, 0 … ∞) and ``k_edges`` (integers from 1, 2) override
+    the default bins; ``batch``, ``streams``, ``progress``, ``dtype`` are
+    passed to :func:`simulate_slab`; ``seed`` (an int) is recorded in the
+    provenance.
+
+    **Returns:** :class:`birefjax.scatter.tabulated.ProfileTable`.
+    """
+    rho = default_rho_edges() if rho_edges is None else np.asarray(rho_edges, np.float64)
+    ks = default_k_edges() if k_edges is None else np.asarray(k_edges, np.int64)
+    k_max = default_k_max(g) if k_max is None else int(k_max)
+    if not (rho[0] == 0 and np.isinf(rho[-1])):
+        raise ValueError("rho_edges must start at 0 and end at inf")
+    # the kernel needs finite edges: the outer annulus ends beyond any exit
+    walk_rho = rho.copy()
+    walk_rho[-1] = 1e30
+    t0 = time.time()
+    res = simulate_slab(
+        key, n_photons=n_photons, sigma_a=0.0, sigma_s=1.0, g=g, eta=eta, thickness=math.inf,
+        r_edges=[0.0, 1.0], map_pixels=1, batch=batch, streams=streams, progress=progress,
+        dtype=dtype, tally_r_edges=walk_rho, tally_k_edges=ks, k_max=k_max,
+    )
+    w0 = 1.0 - float(res.specular)
+    h = res.interaction_tally
+    counts = np.rint(h[..., 0] / w0).astype(np.int64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(counts > 0, h[..., 2] / (counts * w0), 0.0)
+        var = np.where(counts > 0, np.maximum(h[..., 3] / (counts * w0) - mean * mean, 0.0), 0.0)
+    truncated = int(round(float(res.truncated) * n_photons / w0))
+    from ..runs import git_revision, package_versions
+
+    provenance = {
+        "n_photons": int(n_photons), "seed": seed, "key_data": np.asarray(jax.random.key_data(key)).tolist(),
+        "g": float(g), "eta": float(eta), "k_max": k_max, "batch": batch, "streams": streams,
+        "walk_dtype": str(jax.numpy.dtype(dtype) if dtype is not None else jax.numpy.zeros(()).dtype),
+        "git": git_revision(), "versions": package_versions(),
+        "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "build_s": round(time.time() - t0, 1),
+        "lost": float(res.lost), "energy_balance": float(res.energy_balance),
+        "specular": float(res.specular), "total_reflectance": float(res.total_reflectance),
+    }
+    return ProfileTable(
+        g=float(g), eta=float(eta), rho_edges=rho, k_edges=ks, counts=counts,
+        k_offset_mean=mean.astype(np.float32), k_offset_var=var.astype(np.float32),
+        n_photons=int(n_photons), truncated=truncated, k_max=k_max,
+        provenance=json.dumps(provenance, sort_keys=True, default=str),
+    )
+
+
+def save_profile_table(table: ProfileTable, path):
+    """Write ``table`` as a compressed ``.npz`` atomically (temp file + rename);
+    :meth:`ProfileTable.load` reads it. Returns the path."""
+    from ..runs import atomic_write_bytes
+
+    return atomic_write_bytes(path, table.to_bytes())

@@ -1,0 +1,507 @@
+r"""Transport-exact reflectance profiles from tabulated Monte Carlo biographies.
+
+One baseline slab Monte Carlo run per (g, η) without absorption (σa = 0,
+σs = σt = 1, a half-space under a normal pencil beam; built by
+:func:`birefjax.montecarlo.build_profile_table`) records every lit-face exit
+by its radius in mean free paths ρ̃ = σt r and its number of interactions k.
+Because the transport problem has no length scale but 1/σt, and an
+absorption-by-weight walk multiplies a packet by the albedo a = σs/σt at each
+interaction, every (σa, σs) follows exactly from that one run (discrete
+"single" / "scaled" Monte Carlo):
+
+$$R(r;\sigma_a,\sigma_s) = \sigma_t^2\,\tilde R(\sigma_t r; a), \qquad
+\tilde R(\tilde\rho; a) = \sum_k H(\tilde\rho, k)\,a^k,$$
+
+with H the baseline's exit density per entering photon and per mfp² (Graaff
+et al., "Condensed Monte Carlo simulations for the description of light
+transport", Appl. Opt. 32, 426 (1993); Kienle & Patterson, "Determination of
+the optical properties of turbid media from a single Monte Carlo simulation",
+Phys. Med. Biol. 41, 2221 (1996); Martinelli et al., "Analysis of single Monte
+Carlo methods for prediction of reflectance from turbid media", Opt. Express
+19, 19627 (2011)). σt = σa + σs with σs = σs′/(1 − g).
+
+This module only *loads* table files (package data under
+``birefjax/data/profile_tables/``) and evaluates them; it never imports
+``birefjax.montecarlo``. Table format, bins, interpolation and their measured
+errors: ``papers/profile-tables.md``.
+
+Evaluation of one table (all in the log domain, so nothing underflows to a
+NaN gradient):
+
+- k bins: exact for k = 1…64 (k = 1 is the single-scattering part), then
+  integer bins 8 per octave up to the table's ``k_edges[-1]``. A bin's a^k
+  average uses the count c, the mean m and variance v of k − k_lo in the bin:
+  $\langle a^k\rangle \approx a^{k_{lo}}\exp(\min(m\ln a + \tfrac12 v\ln^2 a, 0))$
+  (second-order cumulant expansion; the min keeps the bound a^{k−k_lo} ≤ 1).
+- ρ̃ bins: an inner disc [0, ρ̃₁), log-spaced annuli (10 per decade) to
+  ``rho_edges[-2]`` and an outer annulus to ∞ (counted in totals only). R̃ at
+  ρ̃ is interpolated linearly in (log ρ̃, log R̃) between the annuli's
+  geometric centres, after a second-order correction of each annulus average
+  to its centre value (local power law R̃ ∝ ρ̃^p with p from the neighbours:
+  mean over the annulus = R̃(ρ̃_c)·2 sinh(qt/2)/(q sinh t), q = p + 2,
+  t = ln(ρ̃_hi/ρ̃_lo)); below the disc's node the disc average is used, beyond
+  the last annulus the log decays linearly in ρ̃ with the last slope.
+- Between grid tables: bilinear in (g, η) of log R (profiles) or of R_d
+  (totals), each corner evaluated at the same (σa, σs′) with its own g.
+"""
+
+import functools
+import io
+import json
+import math
+from importlib import resources
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._numerics import as_float
+from ..errors import InputError
+
+FORMAT = "birefjax-profile-table/1"
+PARTS = ("total", "multiple", "single")
+_LOG_FLOOR = math.log(1e-30)  # floor of a per-annulus probability (log domain)
+_SLOPE_CLIP = (-30.0, 5.0)  # local log-log slope range used by the centre correction
+
+
+def table_filename(g, eta) -> str:
+    """File name of the table for HG mean cosine ``g`` and relative index ``eta``."""
+    return f"g{float(g):.2f}_eta{float(eta):.2f}.npz"
+
+
+class ProfileTable(eqx.Module):
+    r"""Tallies of one baseline slab Monte Carlo run (σa = 0, σt = 1, half-space).
+
+    Fields (numpy; lengths in mean free paths 1/σt):
+
+    - ``g``, ``eta``: HG mean cosine and relative index n_slab / n_outside.
+    - ``rho_edges`` (n_ρ + 1,): 0, then log-spaced radii, last ``inf``
+      (bin 0 the inner disc, bin n_ρ − 1 the outer annulus).
+    - ``k_edges`` (n_k + 1,) integers: interactions before the exit,
+      ``k_edges[j] ≤ k < k_edges[j+1]``; ``k_edges[:2] == [1, 2]`` so column 0
+      is the single-scattering part.
+    - ``counts`` (n_ρ, n_k): exits per bin (each carries the entering weight:
+      σa = 0 and no roulette).
+    - ``k_offset_mean``, ``k_offset_var`` (n_ρ, n_k): mean and variance of
+      k − k_edges[j] over the bin's exits (0 for empty and width-1 bins).
+    - ``n_photons``: entering photons; ``truncated``: photons stopped at
+      ``k_max`` interactions (counted in no bin).
+    - ``provenance``: JSON text (seed, git revision, package versions,
+      walk settings, build time).
+    """
+
+    g: float = eqx.field(static=True)
+    eta: float = eqx.field(static=True)
+    rho_edges: np.ndarray
+    k_edges: np.ndarray
+    counts: np.ndarray
+    k_offset_mean: np.ndarray
+    k_offset_var: np.ndarray
+    n_photons: int = eqx.field(static=True)
+    truncated: int = eqx.field(static=True)
+    k_max: int = eqx.field(static=True)
+    provenance: str = eqx.field(static=True, default="{}")
+
+    # ------------------------------------------------------------ summaries
+    @property
+    def single_counts(self) -> np.ndarray:
+        """Exits after exactly one interaction, per ρ̃ bin."""
+        return self.counts[:, 0]
+
+    @property
+    def fractions(self) -> np.ndarray:
+        """Exit probability per entering photon and (ρ̃, k) bin."""
+        return self.counts / self.n_photons
+
+    @property
+    def fraction_stderr(self) -> np.ndarray:
+        """Binomial standard error of :attr:`fractions`."""
+        p = self.fractions
+        return np.sqrt(p * (1 - p) / self.n_photons)
+
+    @property
+    def truncated_fraction(self) -> float:
+        """Share of entering photons stopped at ``k_max`` interactions. Their
+        contribution to R_d at albedo a is at most ``truncated_fraction · a^k_max``."""
+        return self.truncated / self.n_photons
+
+    @property
+    def provenance_dict(self) -> dict:
+        return json.loads(self.provenance)
+
+    # ------------------------------------------------------------ file format
+    def to_bytes(self) -> bytes:
+        """The ``.npz`` (compressed) file content; :meth:`load` reads it back."""
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf,
+            format=np.array(FORMAT),
+            g=np.float64(self.g),
+            eta=np.float64(self.eta),
+            rho_edges=np.asarray(self.rho_edges, np.float64),
+            k_edges=np.asarray(self.k_edges, np.int64),
+            counts=np.asarray(self.counts, np.int64),
+            k_offset_mean=np.asarray(self.k_offset_mean, np.float32),
+            k_offset_var=np.asarray(self.k_offset_var, np.float32),
+            n_photons=np.int64(self.n_photons),
+            truncated=np.int64(self.truncated),
+            k_max=np.int64(self.k_max),
+            provenance=np.array(self.provenance),
+        )
+        return buf.getvalue()
+
+    @classmethod
+    def load(cls, path, *, g=None, eta=None) -> "ProfileTable":
+        """Read a table file; with ``g``/``eta`` given, check it was built
+        for them. A missing, unreadable or inconsistent file, or one built
+        for other settings, raises a one-line :class:`InputError` naming it."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError("profile table file not found", path=path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                d = {k: z[k] for k in z.files}
+        except Exception as e:  # zip/npy format errors of every kind
+            raise InputError(f"not a readable .npz profile table ({type(e).__name__})", path=path) from None
+        need = ("format", "g", "eta", "rho_edges", "k_edges", "counts", "k_offset_mean", "k_offset_var",
+                "n_photons", "truncated", "k_max", "provenance")
+        missing = [k for k in need if k not in d]
+        if missing:
+            raise InputError(f"profile table lacks {', '.join(missing)}", path=path)
+        if str(d["format"]) != FORMAT:
+            raise InputError(f"profile table format {str(d['format'])!r}, expected {FORMAT!r}", path=path)
+        t = cls(
+            g=float(d["g"]), eta=float(d["eta"]), rho_edges=d["rho_edges"], k_edges=d["k_edges"],
+            counts=d["counts"], k_offset_mean=d["k_offset_mean"], k_offset_var=d["k_offset_var"],
+            n_photons=int(d["n_photons"]), truncated=int(d["truncated"]), k_max=int(d["k_max"]),
+            provenance=str(d["provenance"]),
+        )
+        problem = t._consistency_problem()
+        if problem:
+            raise InputError(f"inconsistent profile table: {problem}", path=path)
+        for name, want, got in (("g", g, t.g), ("eta", eta, t.eta)):
+            if want is not None and abs(float(want) - got) > 1e-9:
+                raise InputError(f"profile table built for {name} = {got}, expected {float(want)}", path=path)
+        return t
+
+    def _consistency_problem(self):
+        nr, nk = len(self.rho_edges) - 1, len(self.k_edges) - 1
+        if nr < 3 or nk < 2:
+            return "too few bins"
+        for name in ("counts", "k_offset_mean", "k_offset_var"):
+            if np.shape(getattr(self, name)) != (nr, nk):
+                return f"{name} has shape {np.shape(getattr(self, name))}, expected {(nr, nk)}"
+        if self.rho_edges[0] != 0 or not np.isinf(self.rho_edges[-1]) or np.any(np.diff(self.rho_edges) <= 0):
+            return "rho_edges must rise from 0 to inf"
+        if list(self.k_edges[:2]) != [1, 2] or np.any(np.diff(self.k_edges) <= 0):
+            return "k_edges must start 1, 2 and increase"
+        if not 1 <= self.k_max <= self.k_edges[-1]:
+            return "k_max outside the k bins"
+        if self.n_photons < 1 or np.any(self.counts < 0) or self.counts.sum() + self.truncated > self.n_photons:
+            return "counts do not fit n_photons"
+        return None
+
+
+# ---------------------------------------------------------------- evaluation of one table
+class _Arrays(eqx.Module):
+    """One table (or a stack of them, leading axis) in evaluation form
+    (numpy arrays of the evaluation dtype)."""
+
+    log_counts: jnp.ndarray  # (..., n_ρ, n_k) log c − log N (−inf if empty)
+    k_lo: jnp.ndarray  # (n_k,)
+    mean: jnp.ndarray  # (..., n_ρ, n_k)
+    var: jnp.ndarray  # (..., n_ρ, n_k)
+    log_area: jnp.ndarray  # (n_ρ − 1,) log annulus area (mfp²) of the finite bins
+    log_node: jnp.ndarray  # (n_ρ − 1,) log ρ̃ of the nodes (disc: ρ̃₁/2, annuli: geometric centres)
+    log_width: jnp.ndarray  # (n_ρ − 1,) t = ln(ρ̃_hi/ρ̃_lo) (disc: 0, unused)
+
+
+def _arrays(tables, dtype) -> _Arrays:
+    """Evaluation arrays of tables that share their bins (stacked in order)."""
+    t0 = tables[0]
+    rho = np.asarray(t0.rho_edges, np.float64)
+    fin = rho[:-1]  # lower edges of the finite bins and the outer one
+    hi = rho[1:-1]
+    lo = fin[:-1]
+    area = np.pi * (hi**2 - lo**2)
+    node = np.concatenate([[hi[0] / 2], np.sqrt(lo[1:] * hi[1:])])
+    width = np.concatenate([[0.0], np.log(hi[1:] / lo[1:])])
+    with np.errstate(divide="ignore"):
+        lc = np.stack([np.where(t.counts > 0, np.log(np.maximum(t.counts, 1)) - math.log(t.n_photons), -np.inf)
+                       for t in tables])
+    # numpy (cached across calls; jnp ops take them as constants)
+    f = lambda x: np.asarray(x, dtype)
+    return _Arrays(
+        log_counts=f(lc), k_lo=f(t0.k_edges[:-1]),
+        mean=f(np.stack([t.k_offset_mean for t in tables])), var=f(np.stack([t.k_offset_var for t in tables])),
+        log_area=f(np.log(area)), log_node=f(np.log(node)), log_width=f(width),
+    )
+
+
+def _log_bin_probability(A: _Arrays, ln_a, part):
+    """log of Σ_k (exit probability in the bin) a^k per ρ̃ bin, (…, n_ρ)."""
+    sl = {"total": slice(None), "single": slice(0, 1), "multiple": slice(1, None)}[part]
+    lc, klo, m, v = A.log_counts[..., sl], A.k_lo[sl], A.mean[..., sl], A.var[..., sl]
+    ln_a = ln_a[..., None, None]
+    spread = jnp.minimum(m * ln_a + 0.5 * v * ln_a * ln_a, 0)
+    terms = lc + klo * ln_a + spread
+    floor = jnp.full(terms.shape[:-1] + (1,), _LOG_FLOOR, terms.dtype)
+    return jax.nn.logsumexp(jnp.concatenate([terms, floor], axis=-1), axis=-1)
+
+
+def _sinhc(x):
+    small = jnp.abs(x) < 1e-3
+    xs = jnp.where(small, jnp.ones_like(x), x)
+    return jnp.where(small, 1 + x * x / 6, jnp.sinh(xs) / xs)
+
+
+def _log_profile_nodes(A: _Arrays, ln_a, part):
+    """Node values log R̃ (per mfp², per entering photon), (…, n_ρ − 1):
+    annulus averages corrected to their geometric centres."""
+    L = _log_bin_probability(A, ln_a, part)[..., :-1] - A.log_area
+    x = A.log_node
+    # local log-log slope from the neighbours (one-sided at the ends)
+    Lp = jnp.concatenate([L[..., 1:2], L[..., 2:], L[..., -1:]], axis=-1)
+    Lm = jnp.concatenate([L[..., :1], L[..., :-2], L[..., -2:-1]], axis=-1)
+    xp = jnp.concatenate([x[1:2], x[2:], x[-1:]])
+    xm = jnp.concatenate([x[:1], x[:-2], x[-2:-1]])
+    p = jnp.clip((Lp - Lm) / (xp - xm), *_SLOPE_CLIP)
+    t = A.log_width
+    q = p + 2
+    # log of the annulus-mean / centre-value ratio 2 sinh(qt/2)/(q sinh t)
+    log_ratio = jnp.log(_sinhc(q * t / 2)) - jnp.log(_sinhc(t))
+    corr = jnp.where(t > 0, log_ratio, jnp.zeros_like(log_ratio))
+    return L - corr
+
+
+def _log_profile_at(A: _Arrays, nodes, rho):
+    """log R̃ at ρ̃ (same leading shape as ``nodes[..., 0]``) by linear
+    interpolation in log ρ̃; constant below the first node, log-linear decay
+    in ρ̃ beyond the last."""
+    x = A.log_node
+    x_lo, x_hi = x[0], x[-1]
+    rho_lo = jnp.exp(x_lo)
+    rho_hi = jnp.exp(x_hi)
+    rho_c = jnp.clip(rho, rho_lo, rho_hi)
+    xq = jnp.log(rho_c)
+    val = jnp.vectorize(lambda q, f: jnp.interp(q, x, f), signature="(),(n)->()")(xq, nodes)
+    slope = jnp.minimum((nodes[..., -1] - nodes[..., -2]) / (jnp.exp(x[-1]) - jnp.exp(x[-2])), 0)
+    beyond = jnp.where(rho > rho_hi, rho - rho_hi, jnp.zeros_like(rho))
+    return val + slope * beyond
+
+
+# ---------------------------------------------------------------- the shipped grid
+def table_dir() -> Path:
+    """Folder of the shipped tables (package data)."""
+    return Path(str(resources.files("birefjax") / "data" / "profile_tables"))
+
+
+class TableGrid(eqx.Module):
+    """The shipped tables on their (g, η) grid (``present[i, j]``: a table for
+    ``g_values[i]``, ``eta_values[j]`` was found)."""
+
+    g_values: np.ndarray
+    eta_values: np.ndarray
+    present: np.ndarray
+    tables: tuple
+    folder: str = eqx.field(static=True)
+
+
+@functools.lru_cache(maxsize=4)
+def load_grid(folder=None) -> TableGrid:
+    """Load every ``g*_eta*.npz`` table of ``folder`` (default: the shipped
+    package data) onto its (g, η) grid. Tables must share their bins."""
+    folder = Path(folder) if folder is not None else table_dir()
+    files = sorted(folder.glob("g*_eta*.npz")) if folder.is_dir() else []
+    if not files:
+        raise InputError("no profile tables (g*_eta*.npz) found", path=folder)
+    tabs = [ProfileTable.load(f) for f in files]
+    for f, t in zip(files, tabs, strict=True):
+        if f.name != table_filename(t.g, t.eta):
+            raise InputError(f"holds the table for g = {t.g}, eta = {t.eta} (name mismatch)", path=f)
+        if t.rho_edges.shape != tabs[0].rho_edges.shape or np.any(t.rho_edges != tabs[0].rho_edges) \
+                or t.k_edges.shape != tabs[0].k_edges.shape or np.any(t.k_edges != tabs[0].k_edges):
+            raise InputError(f"bins differ from {files[0].name}", path=f)
+    gs = np.array(sorted({t.g for t in tabs}))
+    es = np.array(sorted({t.eta for t in tabs}))
+    present = np.zeros((gs.size, es.size), bool)
+    grid = [[None] * es.size for _ in gs]
+    for t in tabs:
+        i, j = int(np.searchsorted(gs, t.g)), int(np.searchsorted(es, t.eta))
+        present[i, j] = True
+        grid[i][j] = t
+    # missing grid points are filled by a present table (never used: every
+    # concrete request that needs one raises, see check_table_range)
+    fill = tabs[0]
+    ordered = tuple(grid[i][j] or fill for i in range(gs.size) for j in range(es.size))
+    return TableGrid(g_values=gs, eta_values=es, present=present, tables=ordered, folder=str(folder))
+
+
+@functools.lru_cache(maxsize=8)
+def _grid_arrays(folder, dtype_name):
+    grid = load_grid(folder)
+    A = _arrays(grid.tables, jnp.dtype(dtype_name))
+    return grid, A
+
+
+def _is_concrete(x):
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _cell(values, x):
+    """Lower grid index and weight of x on the sorted ``values`` (clamped)."""
+    v = jnp.asarray(values, x.dtype)
+    if values.size == 1:
+        return jnp.zeros(x.shape, jnp.int32), jnp.zeros_like(x)
+    i = jnp.clip(jnp.searchsorted(v, x, side="right") - 1, 0, values.size - 2)
+    t = jnp.clip((x - v[i]) / (v[i + 1] - v[i]), 0, 1)
+    return i.astype(jnp.int32), t
+
+
+def check_table_range(g, eta, *, folder=None):
+    """Raise :class:`InputError` unless every (g, η) lies inside the table grid
+    and the grid tables around it are present. Values must be concrete
+    (under ``jit`` the evaluators clamp traced g and η to the grid instead;
+    call this check outside ``jit``)."""
+    grid = load_grid(folder)
+    g_np = np.atleast_1d(np.asarray(g, np.float64)).ravel()
+    e_np = np.atleast_1d(np.asarray(eta, np.float64)).ravel()
+    tol = 1e-6
+    for name, vals, grid_vals in (("g", g_np, grid.g_values), ("eta", e_np, grid.eta_values)):
+        bad = vals[(vals < grid_vals[0] - tol) | (vals > grid_vals[-1] + tol) | ~np.isfinite(vals)]
+        if bad.size:
+            raise InputError(
+                f"{float(bad[0])} is outside the profile table grid [{grid_vals[0]}, {grid_vals[-1]}] "
+                "(no extrapolation)", key=name)
+    gb, eb = np.broadcast_arrays(g_np, e_np) if g_np.size == e_np.size or 1 in (g_np.size, e_np.size) else (g_np, e_np)
+    for gv, ev in zip(np.ravel(gb), np.ravel(eb), strict=False):
+        for i in _needed(grid.g_values, gv):
+            for j in _needed(grid.eta_values, ev):
+                if not grid.present[i, j]:
+                    raise InputError(
+                        f"profile table for g = {grid.g_values[i]}, eta = {grid.eta_values[j]} is not built "
+                        f"(needed for g = {gv}, eta = {ev})",
+                        path=Path(grid.folder) / table_filename(grid.g_values[i], grid.eta_values[j]))
+
+
+def _needed(values, x, tol=1e-6):
+    i = int(np.clip(np.searchsorted(values, x, side="right") - 1, 0, max(values.size - 2, 0)))
+    if values.size == 1:
+        return [0]
+    t = (x - values[i]) / (values[i + 1] - values[i])
+    return [k for k, w in ((i, 1 - t), (i + 1, t)) if w > tol]
+
+
+def _check_static(part, g, eta, folder):
+    if part not in PARTS:
+        raise InputError(f"part must be one of {', '.join(PARTS)}, got {part!r}", key="part")
+    if _is_concrete(g) and _is_concrete(eta):
+        check_table_range(g, eta, folder=folder)
+
+
+def _corners(grid, A, g, eta):
+    """Flat indices, g values and bilinear weights of the 4 corner tables."""
+    ig, tg = _cell(grid.g_values, g)
+    ie, te = _cell(grid.eta_values, eta)
+    ne = grid.eta_values.size
+    ig1 = jnp.minimum(ig + 1, grid.g_values.size - 1)
+    ie1 = jnp.minimum(ie + 1, ne - 1)
+    gv = jnp.asarray(grid.g_values, g.dtype)
+    idx = jnp.stack([ig * ne + ie, ig * ne + ie1, ig1 * ne + ie, ig1 * ne + ie1], axis=-1)
+    gc = jnp.stack([gv[ig], gv[ig], gv[ig1], gv[ig1]], axis=-1)
+    w = jnp.stack([(1 - tg) * (1 - te), (1 - tg) * te, tg * (1 - te), tg * te], axis=-1)
+    return idx, gc, w
+
+
+def _ln_albedo(sigma_a, sigma_s):
+    """ln a = ln(σs/σt) = log1p(−σa/σt), accurate for a → 1; a ≥ eps."""
+    st = sigma_a + sigma_s
+    ratio = sigma_a / jnp.where(st > 0, st, jnp.ones_like(st))
+    eps = jnp.finfo(ratio.dtype).eps
+    return jnp.log1p(-jnp.minimum(ratio, 1 - eps))
+
+
+def _profile_one(A, grid, r, sigma_a, sigma_s_prime, eta, g, part):
+    """Scalar (σa, σs′, η, g), r of any shape → R(r), mm⁻²."""
+    idx, gc, w = _corners(grid, A, g, eta)
+    sub = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if x.ndim == 3 else x, A)
+    sigma_s = sigma_s_prime / (1 - gc)  # (4,)
+    st = sigma_a + sigma_s
+    ln_a = _ln_albedo(sigma_a, sigma_s)
+    nodes = _log_profile_nodes(sub, ln_a, part)  # (4, n)
+    rho = st[:, None] * jnp.reshape(r, (1, -1))  # (4, m)
+    logR = _log_profile_at(sub, nodes[:, None, :], rho) + 2 * jnp.log(st)[:, None]
+    return jnp.exp(jnp.sum(w[:, None] * logR, axis=0)).reshape(jnp.shape(r))
+
+
+def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", folder=None):
+    r"""Diffuse reflectance profile R(r) of a half-space from the Monte Carlo
+    tables, mm⁻², per unit power *entering* the medium (the convention of
+    :func:`birefjax.scatter.dipole_profile`), normally incident pencil beam.
+
+    $R(r) = \sigma_t^2\,\tilde R(\sigma_t r;\,a)$, $\sigma_t = \sigma_a + \sigma_s$,
+    $\sigma_s = \sigma_s'/(1-g)$, $a = \sigma_s/\sigma_t$ (discrete scaled
+    Monte Carlo; Kienle & Patterson 1996, Martinelli et al. 2011); see the
+    module docstring for bins, the a^k evaluation and the interpolation.
+
+    **Arguments:** ``r`` mm (≥ 0, any shape); ``sigma_a``, ``sigma_s_prime``
+    mm⁻¹ (σs′ ≥ 0, σa + σs′ > 0); ``eta`` relative index n_medium/n_outside;
+    ``g`` HG mean cosine (the tables' phase function); ``part`` (static):
+    ``"total"``, ``"multiple"`` (k ≥ 2 interactions) or ``"single"`` (k = 1);
+    ``folder`` (static) another table folder (default: the shipped tables).
+    ``r`` broadcasts against the (broadcast) material parameters.
+
+    g and η must lie on the table grid (bilinear interpolation between grid
+    tables, never extrapolation): concrete values outside it, or next to a
+    table that is not built, raise :class:`InputError`; traced values (under
+    ``jit``/``vmap``) are clamped to the grid — check them with
+    :func:`check_table_range` first. Finite, with finite gradients, for all
+    r ≥ 0 (r = 0 gives the inner disc's average) and albedo′ in [0, 1).
+    """
+    _check_static(part, g, eta, folder)
+    r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
+    grid, A = _grid_arrays(folder, jnp.dtype(r.dtype).name)
+    pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, g.shape)
+    if pshape == ():
+        return _profile_one(A, grid, r, sigma_a, sigma_s_prime, eta, g, part)
+    shape = jnp.broadcast_shapes(r.shape, pshape)
+    args = [jnp.broadcast_to(x, shape).ravel() for x in (r, sigma_a, sigma_s_prime, eta, g)]
+    f = lambda rr, sa, sp, e, gg: _profile_one(A, grid, rr, sa, sp, e, gg, part)
+    return jax.vmap(f)(*args).reshape(shape)
+
+
+def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):
+    r"""Total diffuse reflectance $R_d = \int_0^\infty 2\pi r R(r)\,dr$ from the
+    tables: the **total (single + multiple)** part by default, per unit
+    entering power, unitless. $R_d = \sum_{\tilde\rho,k} P(\tilde\rho,k)\,a^k$
+    over every bin (the outer annulus to ∞ included), with
+    $a = \alpha'/(\alpha' + (1-\alpha')(1-g))$ for σt′ = 1.
+
+    Photons stopped at ``k_max`` are missing: at most
+    ``truncated_fraction · a^k_max`` (≤ 2·10⁻⁴ for albedo′ ≤ 0.999 on the
+    shipped tables, see ``papers/profile-tables.md``). ``part`` as in
+    :func:`tabulated_profile`; g and η as there (bilinear in (g, η) of R_d).
+    Broadcasts.
+    """
+    _check_static(part, g, eta, folder)
+    albedo_prime, eta, g = _promote(albedo_prime, eta, g)
+    grid, A = _grid_arrays(folder, jnp.dtype(albedo_prime.dtype).name)
+
+    def one(al, e, gg):
+        idx, gc, w = _corners(grid, A, gg, e)
+        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if x.ndim == 3 else x, A)
+        sigma_s = al / (1 - gc)
+        ln_a = _ln_albedo(1 - al, sigma_s)
+        tot = jnp.exp(jax.nn.logsumexp(_log_bin_probability(sub, ln_a, part), axis=-1))
+        return jnp.sum(w * tot)
+
+    shape = jnp.broadcast_shapes(albedo_prime.shape, eta.shape, g.shape)
+    args = [jnp.broadcast_to(x, shape).ravel() for x in (albedo_prime, eta, g)]
+    return jax.vmap(one)(*args).reshape(shape)
+
+
+def _promote(*xs):
+    dtype = jnp.result_type(*[as_float(x) for x in xs])
+    return tuple(jnp.asarray(x, dtype) for x in xs)
