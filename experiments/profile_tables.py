@@ -1,0 +1,108 @@
+"""Build the Monte Carlo profile tables behind ``scatter.tabulated_profile``.
+
+One :func:`birefjax.montecarlo.build_profile_table` run (σa = 0, σt = 1,
+half-space, normal pencil beam) per grid point (g, η), written as
+``g<g>_eta<η>.npz`` into ``tables.folder`` (relative to the config file;
+empty = the run folder). Resumable: a table already in the folder that was
+built with the same settings (photons, seed, K_max, bins) is kept, not
+rebuilt. Tables are built g-major in increasing cost (cost per photon grows
+like 1/(1 − g)). The shipped tables are copied from the folder into
+``birefjax/data/profile_tables/``; formats and errors:
+``papers/profile-tables.md``.
+"""
+
+import dataclasses
+import os
+import time
+
+from birefjax.config import ExperimentConfig, param, section
+
+
+@dataclasses.dataclass(frozen=True)
+class TablesSection:
+    """The (g, η) grid and the photons per table."""
+
+    g_values: tuple[float, ...] = param((0.0, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95), doc="HG mean cosines of the grid", nonempty=True)
+    eta_values: tuple[float, ...] = param((1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8), doc="relative indices n_medium/n_outside of the grid", nonempty=True)
+    n_photons: int = param(200_000, doc="photons per table", ge=1)
+    batch: int = param(1024, doc="photon lanes per stream", ge=1)
+    streams: int = param(2, doc="concurrent lane sets (one XLA device each)", ge=1)
+    folder: str = param("../runs/profile_tables", doc="output folder of the tables, relative to the config file (empty: the run folder)")
+
+    def validate(self):
+        if any(not (0.0 <= g < 1.0) for g in self.g_values):
+            return "g_values", "every g must be in [0, 1)"
+        if any(not (e >= 1.0) for e in self.eta_values):
+            return "eta_values", "every eta must be >= 1"
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class Config(ExperimentConfig):
+    tables: TablesSection = section(TablesSection)
+
+
+SMOKE = {"tables.g_values": [0.0, 0.5], "tables.eta_values": [1.0, 1.4], "tables.n_photons": 2048,
+         "tables.batch": 256, "tables.folder": ""}
+HOST_DEVICES = True
+
+
+def table_key(seed, g, eta):
+    """The PRNG key of one grid point (independent of the grid's extent)."""
+    import jax
+
+    return jax.random.fold_in(jax.random.key(seed), round(g * 1000) * 10_000 + round(eta * 1000))
+
+
+def _same_settings(path, n_photons, seed, k_max):
+    from birefjax.errors import InputError
+    from birefjax.montecarlo import ProfileTable, default_k_edges, default_rho_edges
+
+    try:
+        t = ProfileTable.load(path)
+    except InputError:
+        return None
+    prov = t.provenance_dict
+    ok = (t.n_photons == n_photons and prov.get("seed") == seed and t.k_max == k_max
+          and t.k_edges.shape == default_k_edges().shape and (t.k_edges == default_k_edges()).all()
+          and t.rho_edges.shape == default_rho_edges().shape and (t.rho_edges == default_rho_edges()).all())
+    return t if ok else None
+
+
+def run(cfg, ctx):
+    from birefjax.montecarlo import build_profile_table, default_k_max, save_profile_table
+    from birefjax.scatter.tabulated import table_filename
+
+    t = cfg.tables
+    folder = ctx.resolve(t.folder) if t.folder else ctx.out_dir
+    folder.mkdir(parents=True, exist_ok=True)
+    shown = folder if t.folder else ctx.final_dir  # where the files end up
+    grid = [(g, e) for g in sorted(t.g_values) for e in sorted(t.eta_values)]
+    rows = []
+    bar = ctx.progress(grid, desc="tables", total=len(grid))
+    for g, eta in bar:
+        path = folder / table_filename(g, eta)
+        k_max = default_k_max(g)
+        t0 = time.perf_counter()
+        tab = _same_settings(path, t.n_photons, cfg.seed, k_max)
+        skipped = tab is not None
+        if not skipped:
+            tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
+                                      k_max=k_max, batch=t.batch, streams=t.streams, progress=False, seed=cfg.seed)
+            save_profile_table(tab, path)
+        dt = time.perf_counter() - t0
+        ctx.timings.add("tables.build_s", dt)
+        prov = tab.provenance_dict
+        rows.append({
+            "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
+            "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
+            "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
+            "loadavg": os.getloadavg()[0],
+        })
+        ctx.log(f"table g={g:.2f} eta={eta:.2f}: {'kept' if skipped else f'built in {dt:.0f} s'}, "
+                f"truncated {tab.truncated_fraction:.4f}, {rows[-1]['bytes'] / 1024:.0f} KiB")
+    out = {"folder": str(shown), "tables": rows, "total_bytes": sum(r["bytes"] for r in rows),
+           "n_built": sum(not r["skipped"] for r in rows)}
+    ctx.write_json("profile_tables.json", out)
+    print(f"profile tables: {len(rows)} in {shown} ({out['n_built']} built), {out['total_bytes'] / 1e6:.2f} MB")
+    return out
