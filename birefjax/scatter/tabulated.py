@@ -64,6 +64,7 @@ FORMAT = "birefjax-profile-table/1"
 PARTS = ("total", "multiple", "single")
 _LOG_FLOOR = math.log(1e-30)  # floor of a per-annulus probability (log domain)
 _SLOPE_CLIP = (-30.0, 5.0)  # local log-log slope range used by the centre correction
+_CURV_CLIP = 100.0  # |second log-log derivative| used by the centre correction
 
 
 def table_filename(g, eta) -> str:
@@ -257,37 +258,59 @@ def _sinhc(x):
     return jnp.where(small, 1 + x * x / 6, jnp.sinh(xs) / xs)
 
 
+def _derivatives(x, L):
+    """First and second derivative of L(x) at the nodes by (non-uniform)
+    central differences; one-sided first / zero second derivative at the ends."""
+    d = (L[..., 1:] - L[..., :-1]) / (x[1:] - x[:-1])  # interval slopes
+    w = x[2:] - x[:-2]
+    d1 = (d[..., 1:] * (x[1:-1] - x[:-2]) + d[..., :-1] * (x[2:] - x[1:-1])) / w
+    d2 = 2 * (d[..., 1:] - d[..., :-1]) / w
+    z = jnp.zeros_like(d[..., :1])
+    return (jnp.concatenate([d[..., :1], d1, d[..., -1:]], axis=-1),
+            jnp.concatenate([z, d2, z], axis=-1))
+
+
 def _log_profile_nodes(A: _Arrays, ln_a, part):
-    """Node values log R̃ (per mfp², per entering photon), (…, n_ρ − 1):
-    annulus averages corrected to their geometric centres."""
+    """Node values log R̃ (per mfp², per entering photon) and their log-log
+    slopes, each (…, n_ρ − 1): annulus averages corrected to their geometric
+    centres."""
     L = _log_bin_probability(A, ln_a, part)[..., :-1] - A.log_area
     x = A.log_node
-    # local log-log slope from the neighbours (one-sided at the ends)
-    Lp = jnp.concatenate([L[..., 1:2], L[..., 2:], L[..., -1:]], axis=-1)
-    Lm = jnp.concatenate([L[..., :1], L[..., :-2], L[..., -2:-1]], axis=-1)
-    xp = jnp.concatenate([x[1:2], x[2:], x[-1:]])
-    xm = jnp.concatenate([x[:1], x[:-2], x[-2:-1]])
-    p = jnp.clip((Lp - Lm) / (xp - xm), *_SLOPE_CLIP)
+    p, c = _derivatives(x, L)
+    p = jnp.clip(p, *_SLOPE_CLIP)
+    c = jnp.clip(c, -_CURV_CLIP, _CURV_CLIP)
     t = A.log_width
     q = p + 2
-    # log of the annulus-mean / centre-value ratio 2 sinh(qt/2)/(q sinh t)
-    log_ratio = jnp.log(_sinhc(q * t / 2)) - jnp.log(_sinhc(t))
+    # log of annulus mean / centre value for L = L_c + p u + c u²/2 on
+    # u ∈ [−t/2, t/2] with area weight e^{2u}: 2 sinh(qt/2)/(q sinh t)
+    # (power law) + c t²/24 (curvature, to second order)
+    log_ratio = jnp.log(_sinhc(q * t / 2)) - jnp.log(_sinhc(t)) + c * t * t / 24
     corr = jnp.where(t > 0, log_ratio, jnp.zeros_like(log_ratio))
-    return L - corr
+    Lc = L - corr
+    slope, _ = _derivatives(x, Lc)
+    return Lc, jnp.clip(slope, *_SLOPE_CLIP)
 
 
-def _log_profile_at(A: _Arrays, nodes, rho):
-    """log R̃ at ρ̃ (same leading shape as ``nodes[..., 0]``) by linear
-    interpolation in log ρ̃; constant below the first node, log-linear decay
-    in ρ̃ beyond the last."""
+def _log_profile_at(A: _Arrays, nodes, slopes, rho):
+    """log R̃ at ρ̃ (leading shape broadcast with ``nodes[..., 0]``) by cubic
+    Hermite interpolation in (log ρ̃, log R̃) with the node slopes;
+    constant below the first node, log-linear decay in ρ̃ beyond the last."""
     x = A.log_node
-    x_lo, x_hi = x[0], x[-1]
-    rho_lo = jnp.exp(x_lo)
-    rho_hi = jnp.exp(x_hi)
-    rho_c = jnp.clip(rho, rho_lo, rho_hi)
-    xq = jnp.log(rho_c)
-    val = jnp.vectorize(lambda q, f: jnp.interp(q, x, f), signature="(),(n)->()")(xq, nodes)
-    slope = jnp.minimum((nodes[..., -1] - nodes[..., -2]) / (jnp.exp(x[-1]) - jnp.exp(x[-2])), 0)
+    n = x.shape[0]
+    rho_lo, rho_hi = math.exp(float(x[0])), math.exp(float(x[-1]))
+    xq = jnp.log(jnp.clip(rho, rho_lo, rho_hi))
+    i = jnp.clip(jnp.searchsorted(jnp.asarray(x), xq, side="right") - 1, 0, n - 2)
+    xj = jnp.asarray(x)
+    h = xj[i + 1] - xj[i]
+    t = (xq - xj[i]) / h
+    nodes, slopes = jnp.broadcast_arrays(nodes, slopes)
+    shape = jnp.broadcast_shapes(xq.shape, nodes.shape[:-1])
+    take = lambda f, k: jnp.take_along_axis(jnp.broadcast_to(f, shape + (n,)), jnp.broadcast_to(k, shape)[..., None], axis=-1)[..., 0]
+    L0, L1 = take(nodes, i), take(nodes, i + 1)
+    m0, m1 = take(slopes, i) * h, take(slopes, i + 1) * h
+    t2, t3 = t * t, t * t * t
+    val = (2 * t3 - 3 * t2 + 1) * L0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * L1 + (t3 - t2) * m1
+    slope = jnp.minimum((nodes[..., -1] - nodes[..., -2]) / (math.exp(float(x[-1])) - math.exp(float(x[-2]))), 0)
     beyond = jnp.where(rho > rho_hi, rho - rho_hi, jnp.zeros_like(rho))
     return val + slope * beyond
 
@@ -424,15 +447,18 @@ def _ln_albedo(sigma_a, sigma_s):
 
 
 def _profile_one(A, grid, r, sigma_a, sigma_s_prime, eta, g, part):
-    """Scalar (σa, σs′, η, g), r of any shape → R(r), mm⁻²."""
+    """Scalar (σa, σs′, η, g), r of any shape → R(r), mm⁻². The total is
+    single + multiple, each interpolated on its own (so the parts add up)."""
+    if part == "total":
+        return sum(_profile_one(A, grid, r, sigma_a, sigma_s_prime, eta, g, p) for p in ("single", "multiple"))
     idx, gc, w = _corners(grid, A, g, eta)
     sub = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if x.ndim == 3 else x, A)
     sigma_s = sigma_s_prime / (1 - gc)  # (4,)
     st = sigma_a + sigma_s
     ln_a = _ln_albedo(sigma_a, sigma_s)
-    nodes = _log_profile_nodes(sub, ln_a, part)  # (4, n)
+    nodes, slopes = _log_profile_nodes(sub, ln_a, part)  # (4, n)
     rho = st[:, None] * jnp.reshape(r, (1, -1))  # (4, m)
-    logR = _log_profile_at(sub, nodes[:, None, :], rho) + 2 * jnp.log(st)[:, None]
+    logR = _log_profile_at(sub, nodes[:, None, :], slopes[:, None, :], rho) + 2 * jnp.log(st)[:, None]
     return jnp.exp(jnp.sum(w[:, None] * logR, axis=0)).reshape(jnp.shape(r))
 
 

@@ -238,3 +238,53 @@ def test_calcite_walkoff_spot(key):
     # each spot holds about half of the light (o/e split ≈ ½ at normal incidence)
     assert 0.35 < col[ie] / spots < 0.65
     assert abs(float(r.energy_balance) - 1) < 1e-5
+
+
+# ------------------------------------------------------------------ (radius, k) tally
+TALLY_R = np.array([0.0, 0.1, 0.5, 2.0, 1e30])
+TALLY_K = np.array([1, 2, 3, 5, 9, 17, 1 << 20])
+
+
+def test_tally_off_path_unchanged_and_sums_match(key):
+    """With a K_max no photon reaches, the tally run is the plain walk (same
+    key → the same R, T, A to rounding: the tally draws no random numbers),
+    its bins sum to R, and its k = 1 column is the single-scattering tally."""
+    kw = dict(sigma_a=0.2, sigma_s=2.0, g=0.5, eta=1.4, thickness=3.0)
+    plain = run(key, 4_000, **kw)
+    tal = run(key, 4_000, **kw, tally_r_edges=TALLY_R, tally_k_edges=TALLY_K)
+    assert float(tal.truncated) == 0.0
+    for name in ("total_reflectance", "total_transmittance", "absorbed", "single_reflectance"):
+        assert float(getattr(tal, name)) == pytest.approx(float(getattr(plain, name)), rel=1e-6, abs=1e-9), name
+    h = tal.interaction_tally
+    assert h.shape == (4, 6, 4)
+    assert h[..., 0].sum() / 4_000 == pytest.approx(float(tal.total_reflectance), rel=1e-5)
+    assert h[:, 0, 0].sum() / 4_000 == pytest.approx(float(tal.single_reflectance), rel=1e-5)
+    # offsets k − k_lo lie inside each bin: 0 ≤ mean ≤ width − 1
+    width = np.diff(TALLY_K)[None, :]
+    with np.errstate(invalid="ignore"):
+        mean = np.where(h[..., 0] > 0, h[..., 2] / h[..., 0], 0)
+    assert np.all(mean >= -1e-6) and np.all(mean <= width - 1 + 1e-6)
+
+
+def test_truncation_booked_in_energy_identity(key):
+    """σa = 0 half-space, K_max = 16: every photon either leaves through the
+    lit face (with k < 16, at its entering weight) or is stopped and booked as
+    truncated; specular + R + truncated = 1 (energy identity), no roulette."""
+    r = run(key, 4_000, sigma_a=0.0, sigma_s=1.0, g=0.0, eta=1.3, thickness=math.inf,
+            tally_r_edges=TALLY_R, tally_k_edges=TALLY_K, k_max=16)
+    assert float(r.truncated) > 0.05
+    assert float(r.roulette_net) == 0.0
+    assert abs(float(r.energy_balance) - 1.0) < 1e-5
+    h = r.interaction_tally
+    assert h[:, 5:, 0].sum() == 0.0  # no exit with k ≥ 17 > K_max
+    assert h[..., 0].sum() / 4_000 == pytest.approx(float(r.total_reflectance), rel=1e-5)
+
+
+def test_tally_bad_inputs(key):
+    kw = dict(n_photons=10, sigma_a=0.0, sigma_s=1.0, g=0.0, eta=1.0, thickness=1.0, r_edges=R_EDGES)
+    with pytest.raises(ValueError, match="both"):
+        simulate_slab(key, **kw, tally_r_edges=TALLY_R)
+    with pytest.raises(ValueError, match="integers"):
+        simulate_slab(key, **kw, tally_r_edges=TALLY_R, tally_k_edges=[0, 1, 2])
+    with pytest.raises(ValueError, match="k_max"):
+        simulate_slab(key, **kw, tally_r_edges=TALLY_R, tally_k_edges=TALLY_K, k_max=1 << 21)
