@@ -38,12 +38,26 @@ class TablesSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class CheckSection:
+    """Validation against independent slab Monte Carlo runs (after the build):
+    every albedo′ × (g, η) case whose tables are in the folder."""
+
+    n_photons: int = param(0, doc="photons per independent MC case (0: no check)", ge=0)
+    albedo_prime: tuple[float, ...] = param((0.3, 0.9, 0.99), doc="reduced albedos σs′/σt′ of the cases", nonempty=True)
+    g_eta: tuple[tuple[float, float], ...] = param(((0.0, 1.0), (0.5, 1.4), (0.85, 1.33), (0.9, 1.55)), doc="(g, η) of the cases (between grid points too)", nonempty=True)
+    n_annuli: int = param(8, doc="log-spaced annuli of r σt′ in [0.05, 20]", ge=1)
+    batch: int = param(1024, doc="photon lanes per stream of the check runs", ge=1)
+
+
+@dataclasses.dataclass(frozen=True)
 class Config(ExperimentConfig):
     tables: TablesSection = section(TablesSection)
+    check: CheckSection = section(CheckSection)
 
 
 SMOKE = {"tables.g_values": [0.0, 0.5], "tables.eta_values": [1.0, 1.4], "tables.n_photons": 2048,
-         "tables.batch": 256, "tables.folder": ""}
+         "tables.batch": 256, "tables.folder": "", "check.n_photons": 1024, "check.albedo_prime": [0.9],
+         "check.g_eta": [[0.25, 1.2]], "check.n_annuli": 3, "check.batch": 256}
 HOST_DEVICES = True
 
 
@@ -70,7 +84,11 @@ def _same_settings(path, n_photons, seed, k_max):
 
 
 def run(cfg, ctx):
-    from birefjax.montecarlo import build_profile_table, default_k_max, save_profile_table
+    from birefjax.montecarlo import (
+        build_profile_table,
+        default_k_max,
+        save_profile_table,
+    )
     from birefjax.scatter.tabulated import table_filename
 
     t = cfg.tables
@@ -103,6 +121,81 @@ def run(cfg, ctx):
                 f"truncated {tab.truncated_fraction:.4f}, {rows[-1]['bytes'] / 1024:.0f} KiB")
     out = {"folder": str(shown), "tables": rows, "total_bytes": sum(r["bytes"] for r in rows),
            "n_built": sum(not r["skipped"] for r in rows)}
+    if cfg.check.n_photons > 0:
+        out["check"] = _check(cfg, ctx, folder)
     ctx.write_json("profile_tables.json", out)
     print(f"profile tables: {len(rows)} in {shown} ({out['n_built']} built), {out['total_bytes'] / 1e6:.2f} MB")
+    return out
+
+
+def _annulus_mean(f, lo, hi, n=64):
+    import numpy as np
+
+    x = np.geomspace(lo, hi, n + 1)
+    m = 0.5 * (x[1:] + x[:-1])
+    return float(np.sum(np.asarray(f(m)) * 2 * np.pi * m * np.diff(x)) / (np.pi * (hi * hi - lo * lo)))
+
+
+def _check(cfg, ctx, folder):
+    """Independent slab MC (absorbing, its own seed) against the tables and
+    the diffusion profiles: annulus averages over 0.05 ≤ r σt′ ≤ 20 and R_d,
+    both per entering photon; σt′ = 1 mm⁻¹."""
+    import math
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax import scatter
+    from birefjax.errors import InputError
+    from birefjax.montecarlo import simulate_slab
+    from birefjax.scatter.tabulated import (
+        check_table_range,
+        tabulated_profile,
+        tabulated_total,
+    )
+
+    c = cfg.check
+    edges = np.geomspace(0.05, 20.0, c.n_annuli + 1)
+    models = ("dipole", "better_dipole", "pbd")
+    rows = []
+    cases = [(a, g, e) for g, e in c.g_eta for a in c.albedo_prime]
+    for i, (alb, g, eta) in enumerate(ctx.progress(cases, desc="check", total=len(cases))):
+        try:
+            check_table_range(g, eta, folder=folder)
+        except InputError as err:
+            rows.append({"albedo_prime": alb, "g": g, "eta": eta, "skipped": str(err)})
+            continue
+        sa, sp = 1.0 - alb, alb
+        t0 = time.perf_counter()
+        res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 1), i), n_photons=c.n_photons,
+                            sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta, thickness=math.inf,
+                            r_edges=edges, map_pixels=1, batch=c.batch, progress=False)
+        mc_s = time.perf_counter() - t0
+        w = 1 - float(res.specular)
+        ref, err = res.profile_values / w, res.profile_errors / w
+        Rd, Rd_e = float(res.total_reflectance) / w, float(res.total_reflectance_stderr) / w
+        tab = jax.jit(lambda r, sa=sa, sp=sp, g=g, eta=eta: tabulated_profile(r, sa, sp, eta, g=g, folder=str(folder)))
+        row = {"albedo_prime": alb, "g": g, "eta": eta, "n_photons": c.n_photons, "mc_s": mc_s,
+               "mc_total": Rd, "mc_total_stderr": Rd_e, "mc_rel_stderr_max": float(np.max(err / ref))}
+        evals = {"mc_table": lambda r, tab=tab: tab(jnp.asarray(r))}
+        for name in models:
+            f = scatter.profile(name)
+            evals[name] = lambda r, f=f, sa=sa, sp=sp, eta=eta: f(jnp.asarray(r), sa, sp, eta)
+        for name, f in evals.items():
+            vals = np.array([_annulus_mean(f, lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)])
+            rel = vals / ref - 1
+            if name == "mc_table":
+                tot = float(tabulated_total(alb, eta, g=g, folder=str(folder)))
+            else:
+                tot = float(scatter.profile_total(name, sa, sp, eta))
+            row[name] = {"annulus_rel_err": rel.tolist(), "max_abs_rel_err": float(np.max(np.abs(rel))),
+                         "max_abs_z": float(np.max(np.abs(vals - ref) / err)),
+                         "total": tot, "total_rel_err": tot / Rd - 1, "total_z": (tot - Rd) / Rd_e}
+        rows.append(row)
+        ctx.log(f"check a'={alb} g={g} eta={eta}: table max |dR/R| {row['mc_table']['max_abs_rel_err']:.3f} "
+                f"(MC rel. error up to {row['mc_rel_stderr_max']:.3f}), Rd {row['mc_table']['total_rel_err']:+.4f} "
+                f"(z {row['mc_table']['total_z']:+.1f}); dipole {row['dipole']['max_abs_rel_err']:.2f}")
+    out = {"annulus_edges_r_sigma_t_prime": edges.tolist(), "cases": rows}
+    ctx.write_json("profile_tables_check.json", out)
     return out

@@ -18,7 +18,13 @@ from scipy import integrate
 from birefjax.errors import InputError
 from birefjax.montecarlo import default_k_edges, default_rho_edges, simulate_slab
 from birefjax.scatter import tabulated as T
-from birefjax.scatter.tabulated import ProfileTable, check_table_range, load_grid, tabulated_profile, tabulated_total
+from birefjax.scatter.tabulated import (
+    ProfileTable,
+    check_table_range,
+    load_grid,
+    tabulated_profile,
+    tabulated_total,
+)
 
 F64 = jnp.zeros(()).dtype == jnp.float64
 
