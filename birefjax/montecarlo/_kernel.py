@@ -19,6 +19,12 @@ Layout and loop structure (chosen by measurement on the 2-core CPU):
   seeded once from the JAX key with threefry; threefry per step cost more
   than the whole transport step here.
 
+Optional (radius, interaction-count) tally of lit-face exits
+(``Static.tally_radial``/``tally_k`` > 0, :func:`_tally_interactions`): a
+static switch, so the plain walk is unchanged without it; with it a photon
+reaching ``Params.k_max`` interactions stops (status ``TRUNCATED``) and its
+weight is booked apart. Uniaxial optics are called in (n_o, Δn).
+
 Geometry: the slab fills ``0 < z < thickness`` (``thickness`` may be
 ``inf``); light arrives from ``z < 0`` and enters at the origin.
 """
