@@ -192,3 +192,30 @@ def get_model(model) -> ForwardModel:
         else:
             _REGISTRY[model] = _scatter_profile_model(model)
     return _REGISTRY[model]
+
+
+# ---------------------------------------------------------------- tabulated Monte Carlo (issue 14, H4)
+def _mc_table_model(part: str, name: str) -> ForwardModel:
+    """Transport-exact profile from the shipped Monte Carlo tables
+    (``birefjax.scatter.tabulated_profile``, Kienle & Patterson 1996 scaled
+    Monte Carlo), parameters (σa, σs′, g, η); g (default 0) and η (default
+    1.3) are fixed by default and must lie on the table grid: fix them, or
+    bound them to the grid when freeing them (traced values are clamped).
+    ``part``: ``"multiple"`` (``"mc_table"``) or ``"total"``
+    (``"mc_table_total"``, single + multiple: what a measurement sees)."""
+
+    def fn(p, r):
+        from birefjax.scatter import tabulated_profile
+
+        return tabulated_profile(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p["g"], part=part)
+
+    def initial(r, R, fixed):
+        from birefjax.scatter import coefficients_from_total
+
+        return diffusion_start(r, R, fixed["eta"], coefficients_from_total)
+
+    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "g", "eta"), {"eta": DEFAULT_ETA, "g": 0.0}, initial, name=name)
+
+
+register_model("mc_table", _mc_table_model("multiple", "mc_table"))
+register_model("mc_table_total", _mc_table_model("total", "mc_table_total"))

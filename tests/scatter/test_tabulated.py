@@ -251,3 +251,22 @@ def test_rebuilt_table_matches_shipped_within_noise(key):
             se = math.sqrt(p1 * (1 - p1) / shipped.n_photons + p2 * (1 - p2) / new.n_photons)
             if p1 + p2 > 0:
                 assert abs(p1 - p2) < 4 * se + 1e-12, (rl, kl, p1, p2)
+
+
+def test_fit_models_recover_parameters_from_independent_monte_carlo(key):
+    """fit_profile with "mc_table_total" (g, η fixed) on a direct slab walk's
+    R(r) (other seed, 40 000 photons, its standard errors as σ) recovers σa
+    and σs′ within 3 standard errors + 3 % (the table's own noise)."""
+    from birefjax.fit import fit_profile
+
+    sa, sp, g, eta = 0.02, 1.0, G_SHIPPED[0], 1.4
+    edges = np.geomspace(0.1, 15.0, 13)
+    res = simulate_slab(key, n_photons=40_000, sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta,
+                        thickness=math.inf, r_edges=edges, map_pixels=1, batch=1024)
+    w = 1 - float(res.specular)
+    r = np.sqrt(edges[1:] * edges[:-1])
+    fit = fit_profile(r, res.profile_values / w, res.profile_errors / w, model="mc_table_total",
+                      fixed={"g": g, "eta": eta})
+    for name, true in (("sigma_a", sa), ("sigma_s_prime", sp)):
+        got, se = float(fit.params[name]), float(fit.stderr[name])
+        assert abs(got - true) < 3 * se + 0.03 * true, (name, got, se)
