@@ -531,3 +531,19 @@ def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):
 def _promote(*xs):
     dtype = jnp.result_type(*[as_float(x) for x in xs])
     return tuple(jnp.asarray(x, dtype) for x in xs)
+
+
+# ---------------------------------------------------------------- registry adapters
+def mc_table_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, folder=None):
+    """The multiple-scattering part of :func:`tabulated_profile` (k ≥ 2), with
+    the profile registry's signature ``f(r, σa, σs′, η, *, g, **knobs)``: the
+    entry ``"mc_table"`` (the renderer's gather adds its own single
+    scattering). Static knob: ``folder``."""
+    return tabulated_profile(r, sigma_a, sigma_s_prime, eta, g=g, part="multiple", folder=folder)
+
+
+def mc_table_total(sigma_a, sigma_s_prime, eta, *, g=0.0, folder=None):
+    """Plane integral of :func:`mc_table_profile` (multiple part of
+    :func:`tabulated_total`) for the registry's ``total`` slot."""
+    sigma_a, sigma_s_prime = _promote(sigma_a, sigma_s_prime)
+    return tabulated_total(sigma_s_prime / (sigma_a + sigma_s_prime), eta, g=g, part="multiple", folder=folder)
