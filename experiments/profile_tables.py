@@ -139,7 +139,9 @@ def _annulus_mean(f, lo, hi, n=64):
 def _check(cfg, ctx, folder):
     """Independent slab MC (absorbing, its own seed) against the tables and
     the diffusion profiles: annulus averages over 0.05 ≤ r σt′ ≤ 20 and R_d,
-    both per entering photon; σt′ = 1 mm⁻¹."""
+    both per entering photon; σt′ = 1 mm⁻¹. Every model is compared with the
+    MC's total R(r) (what a measurement sees): the diffusion profiles are
+    their registered (multiple-scattering) entries."""
     import math
 
     import jax
@@ -182,19 +184,26 @@ def _check(cfg, ctx, folder):
         for name in models:
             f = scatter.profile(name)
             evals[name] = lambda r, f=f, sa=sa, sp=sp, eta=eta: f(jnp.asarray(r), sa, sp, eta)
+        # annuli the reference resolves (relative standard error ≤ 0.1)
+        resolved = err <= 0.1 * ref
+        row["resolved_annuli"] = resolved.tolist()
         for name, f in evals.items():
             vals = np.array([_annulus_mean(f, lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)])
             rel = vals / ref - 1
+            z = (vals - ref) / err
             if name == "mc_table":
                 tot = float(tabulated_total(alb, eta, g=g, folder=str(folder)))
             else:
                 tot = float(scatter.profile_total(name, sa, sp, eta))
             row[name] = {"annulus_rel_err": rel.tolist(), "max_abs_rel_err": float(np.max(np.abs(rel))),
-                         "max_abs_z": float(np.max(np.abs(vals - ref) / err)),
+                         "max_abs_z": float(np.max(np.abs(z))),
+                         "resolved_max_abs_rel_err": float(np.max(np.abs(rel[resolved]), initial=0.0)),
+                         "resolved_rms_z": float(np.sqrt(np.mean(z[resolved] ** 2))) if resolved.any() else None,
                          "total": tot, "total_rel_err": tot / Rd - 1, "total_z": (tot - Rd) / Rd_e}
         rows.append(row)
-        ctx.log(f"check a'={alb} g={g} eta={eta}: table max |dR/R| {row['mc_table']['max_abs_rel_err']:.3f} "
-                f"(MC rel. error up to {row['mc_rel_stderr_max']:.3f}), Rd {row['mc_table']['total_rel_err']:+.4f} "
+        ctx.log(f"check a'={alb} g={g} eta={eta}: table max |dR/R| {row['mc_table']['resolved_max_abs_rel_err']:.3f} "
+                f"on resolved annuli (all: {row['mc_table']['max_abs_rel_err']:.3f}, MC rel. error up to "
+                f"{row['mc_rel_stderr_max']:.3f}), Rd {row['mc_table']['total_rel_err']:+.4f} "
                 f"(z {row['mc_table']['total_z']:+.1f}); dipole {row['dipole']['max_abs_rel_err']:.2f}")
     out = {"annulus_edges_r_sigma_t_prime": edges.tolist(), "cases": rows}
     ctx.write_json("profile_tables_check.json", out)

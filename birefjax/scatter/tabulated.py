@@ -389,17 +389,16 @@ def check_table_range(g, eta, *, folder=None):
     (under ``jit`` the evaluators clamp traced g and η to the grid instead;
     call this check outside ``jit``)."""
     grid = load_grid(folder)
-    g_np = np.atleast_1d(np.asarray(g, np.float64)).ravel()
-    e_np = np.atleast_1d(np.asarray(eta, np.float64)).ravel()
+    g_np = np.asarray(g, np.float64)
+    e_np = np.asarray(eta, np.float64)
     tol = 1e-6
-    for name, vals, grid_vals in (("g", g_np, grid.g_values), ("eta", e_np, grid.eta_values)):
+    for name, vals, grid_vals in (("g", g_np.ravel(), grid.g_values), ("eta", e_np.ravel(), grid.eta_values)):
         bad = vals[(vals < grid_vals[0] - tol) | (vals > grid_vals[-1] + tol) | ~np.isfinite(vals)]
         if bad.size:
             raise InputError(
                 f"{float(bad[0])} is outside the profile table grid [{grid_vals[0]}, {grid_vals[-1]}] "
                 "(no extrapolation)", key=name)
-    gb, eb = np.broadcast_arrays(g_np, e_np) if g_np.size == e_np.size or 1 in (g_np.size, e_np.size) else (g_np, e_np)
-    for gv, ev in zip(np.ravel(gb), np.ravel(eb), strict=False):
+    for gv, ev in sorted({(float(a), float(b)) for a, b in np.broadcast(g_np, e_np)}):
         for i in _needed(grid.g_values, gv):
             for j in _needed(grid.eta_values, ev):
                 if not grid.present[i, j]:
@@ -420,8 +419,10 @@ def _needed(values, x, tol=1e-6):
 def _check_static(part, g, eta, folder):
     if part not in PARTS:
         raise InputError(f"part must be one of {', '.join(PARTS)}, got {part!r}", key="part")
-    if _is_concrete(g) and _is_concrete(eta):
-        check_table_range(g, eta, folder=folder)
+    # a concrete value is checked even when the other one is traced
+    grid = load_grid(folder)
+    check_table_range(g if _is_concrete(g) else grid.g_values[0],
+                      eta if _is_concrete(eta) else grid.eta_values[0], folder=folder)
 
 
 def _corners(grid, A, g, eta):
