@@ -40,3 +40,5 @@ from .profiles import profile_total as profile_total
 from .single import planar_entry_distance as planar_entry_distance
 from .single import single_scattering as single_scattering
 from .single import single_scattering_birefringent as single_scattering_birefringent
+from .tabulated import tabulated_profile as tabulated_profile
+from .tabulated import tabulated_total as tabulated_total
