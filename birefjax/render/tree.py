@@ -1,0 +1,422 @@
+r"""Hierarchical point gather (Jensen & Buhler 2002, §4), fixed shapes under jit.
+
+The same sum as :func:`birefjax.render.gather`,
+
+    M(x_i) = Σ_j w_j Rd(|x_i − x_j|; a_j),
+
+but samples far from a shading point are taken a cluster at a time. Jensen &
+Buhler (*A Rapid Hierarchical Rendering Technique for Translucent
+Materials*, SIGGRAPH 2002, §4) store the sample points in an octree and
+treat a node as one point at its irradiance-weighted centroid P with the
+summed weight when its solid angle seen from x is small,
+ΔΩ = A/|x − P|² < ε; otherwise they descend.
+
+**Our tree** (built once per sample set by :func:`build_sample_tree`; it
+holds geometry only, no weights): the samples are sorted along a 3-D Morton
+curve and cut into leaves of ``leaf_size`` consecutive samples; the number
+of leaves is padded to a power of two, and level ℓ ≥ 1 merges pairs of
+level-(ℓ − 1) nodes, so a node is a run of ``leaf_size · 2^ℓ`` consecutive
+Morton-ordered samples. Each node stores its bounding sphere (centre c,
+radius ρ) around its own samples.
+
+**Per call** (:func:`gather_tree`): node weights W = Σ w_j, centroids
+P = Σ|w_j| x_j / Σ|w_j| and per-sample arguments ā = Σ|w_j| a_j / Σ|w_j|
+(e.g. the boundary's η_j) are summed level by level from ``weights``: O(M)
+work, no rebuild and no recompilation for new light or material.
+
+**Criterion** (conservative form of J&B's): a node is far from x when
+
+    ΔΩ = ρ² / d_min² < ε,   d_min = |x − c| − ρ > 0,
+
+where d_min is the nearest any of its samples can be (J&B use the area A
+and the centroid distance; for a flat disc A = πρ², and d_min ≤ |x − P|).
+A far node contributes W · Rd(|x − P|; ā). Every node that is not far is
+opened; the leaves that are still not far are summed exactly, sample by
+sample (the near field). ``accuracy`` is ε.
+
+**Error of one far node** (Taylor expansion about the weighted centroid,
+w_j ≥ 0, so the first-order term cancels): with δ_j = x_j − P, |δ_j| ≤ 2ρ,
+
+    |Σ_j w_j Rd(|x − x_j|) − W Rd(|x − P|)| ≤ ½ W · 4ρ² · max|∇²Rd| ≈ 2 W κ ΔΩ Rd(d_min),
+
+with κ = d²|∇²Rd|/Rd of the profile (κ = 12 for a d⁻³ tail, larger when it
+also decays exponentially: κ ≈ (σ_tr d)² then, but then Rd(d_min) is small).
+The per-sample argument adds ½ W ∂²Rd/∂a² var_w(a) + the mixed term; it is
+zero when a is uniform within the node. So the error is first order in ε;
+the tests measure it against the dense gather and its decrease with ε.
+
+**Fixed shapes:** each query walks the levels top-down with at most
+``capacity`` open nodes per level (``jnp.nonzero(size=capacity)``): a level
+costs 2·capacity cluster evaluations and the near field capacity ·
+``leaf_size`` pair evaluations, so one query costs
+O(capacity · (log₂(M/leaf_size) + leaf_size)), independent of M apart from
+the logarithm. A node that would open beyond the capacity is taken as a far
+node instead (counted: ``return_overflow=True``); the default capacity is
+sized from ε so that does not happen on surfaces sampled evenly. With
+ε → 0 and capacity ≥ the number of leaves, every leaf is near and the sum
+is the dense one.
+
+Differentiable in ``weights`` and in anything ``profile_fn`` closes over
+(material): the tree walk only selects indices (from geometry), the sums are
+ordinary JAX arithmetic.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._numerics import default_float
+from ..errors import InputError
+
+DEFAULT_ACCURACY = 0.01
+DEFAULT_LEAF_SIZE = 16
+
+
+def _morton_codes(points: np.ndarray) -> np.ndarray:
+    """3-D Morton codes with 21 bits per axis (uint64)."""
+    lo, hi = points.min(0), points.max(0)
+    q = ((points - lo) / np.maximum(hi - lo, 1e-300) * (2**21 - 1)).astype(np.uint64)
+    code = np.zeros(points.shape[0], dtype=np.uint64)
+    for bit in range(21):
+        for ax in range(3):
+            code |= ((q[:, ax] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + ax)
+    return code
+
+
+def points_fingerprint(points) -> str:
+    """SHA-1 of the points as float64 (identifies the sample set a tree was built for)."""
+    p = np.ascontiguousarray(np.asarray(points, dtype=np.float64))
+    return hashlib.sha1(p.tobytes()).hexdigest()[:16]
+
+
+class SampleTree(eqx.Module):
+    """Geometry of a Morton-ordered binary cluster tree over a sample set.
+
+    Built by :func:`build_sample_tree`; independent of weights, light and
+    material. **Attributes:**
+
+    - ``order``: ``(L·B,)`` int32 sample index of each slot in Morton order
+      (padding slots repeat index 0); ``slot_mask``: ``(L·B,)`` 1 for a real
+      sample, 0 for padding.
+    - ``leaf_points``: ``(L, B, 3)`` sample positions per leaf, mm.
+    - ``centers``, ``radii``: per level ℓ = 0 … ``n_levels`` − 1, the
+      bounding spheres ``(L/2^ℓ, 3)`` and ``(L/2^ℓ,)`` (radius −1: empty).
+    - static: ``n_samples`` M, ``leaf_size`` B, ``n_leaves`` L, ``n_levels``,
+      ``fingerprint`` of the points (:func:`points_fingerprint`).
+    """
+
+    order: jax.Array
+    slot_mask: jax.Array
+    leaf_points: jax.Array
+    centers: tuple
+    radii: tuple
+    n_samples: int = eqx.field(static=True)
+    leaf_size: int = eqx.field(static=True)
+    n_leaves: int = eqx.field(static=True)
+    n_levels: int = eqx.field(static=True)
+    fingerprint: str = eqx.field(static=True)
+
+
+def build_sample_tree(sample_points, *, leaf_size: int = DEFAULT_LEAF_SIZE, dtype=None) -> SampleTree:
+    """Build the cluster tree of ``sample_points`` ``(M, 3)`` (NumPy, once per sample set).
+
+    ``leaf_size`` samples per leaf (static); ``dtype`` of the stored geometry
+    defaults to the points' float dtype (or the default float). Cost
+    O(M log M) on the host. See the module docstring for the layout.
+    """
+    pts = np.asarray(sample_points)
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 1:
+        raise InputError(f"build_sample_tree: sample_points must be (M, 3) with M >= 1, got shape {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise InputError("build_sample_tree: sample_points contain NaN or inf")
+    leaf_size = int(leaf_size)
+    if leaf_size < 1:
+        raise InputError(f"build_sample_tree: leaf_size must be >= 1, got {leaf_size}")
+    if dtype is None:
+        dtype = pts.dtype if np.issubdtype(pts.dtype, np.floating) else default_float()
+    dtype = jnp.dtype(dtype)
+    m = pts.shape[0]
+    p64 = pts.astype(np.float64)
+    perm = np.argsort(_morton_codes(p64), kind="stable")
+    n_leaves = 1 << max(0, math.ceil(math.log2(math.ceil(m / leaf_size))))
+    slots = n_leaves * leaf_size
+    order = np.zeros(slots, dtype=np.int32)
+    order[:m] = perm
+    mask = np.zeros(slots, dtype=bool)
+    mask[:m] = True
+    sp = np.full((slots, 3), np.nan)
+    sp[:m] = p64[perm]
+    leaf_points = np.where(mask[:, None], sp, p64[perm[-1]][None, :]).reshape(n_leaves, leaf_size, 3)
+    centers, radii = [], []
+    n_levels = int(math.log2(n_leaves)) + 1
+    for lev in range(n_levels):
+        nodes = n_leaves >> lev
+        blk = sp.reshape(nodes, -1, 3)
+        has = mask.reshape(nodes, -1).any(1)
+        with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
+            sup.filter(RuntimeWarning)
+            lo, hi = np.nanmin(blk, axis=1), np.nanmax(blk, axis=1)
+            c = np.where(has[:, None], 0.5 * (lo + hi), 0.0)
+            rad = np.nanmax(np.sqrt(((blk - c[:, None, :]) ** 2).sum(-1)), axis=1)
+        # Round the radius up so the bounding sphere holds in the stored dtype too.
+        rad = np.where(has, rad * (1 + 8 * np.finfo(dtype).eps) + 8 * np.finfo(dtype).tiny, -1.0)
+        centers.append(jnp.asarray(c, dtype))
+        radii.append(jnp.asarray(rad, dtype))
+    return SampleTree(
+        order=jnp.asarray(order),
+        slot_mask=jnp.asarray(mask.astype(np.float64), dtype),
+        leaf_points=jnp.asarray(leaf_points, dtype),
+        centers=tuple(centers),
+        radii=tuple(radii),
+        n_samples=m,
+        leaf_size=leaf_size,
+        n_leaves=n_leaves,
+        n_levels=n_levels,
+        fingerprint=points_fingerprint(pts),
+    )
+
+
+def default_capacity(tree: SampleTree, accuracy: float) -> int:
+    """Open nodes kept per level and query: enough for the nodes within
+    ρ/√ε + ρ of a point on an evenly sampled surface: 16·(1 + 1/√ε)²
+    (the most open nodes of any level, measured on a sphere with 2^15–2^18
+    samples and ε = 0.1–0.5, was 8.5–11 × (1 + 1/√ε)²), at least 8, at most
+    the number of leaves."""
+    eps = float(accuracy)
+    if eps <= 0:
+        return tree.n_leaves
+    k = int(math.ceil(16.0 * (1.0 + 1.0 / math.sqrt(eps)) ** 2))
+    return int(min(tree.n_leaves, max(8, k)))
+
+
+def _aggregate(tree: SampleTree, w, args):
+    """Per-level node sums: W, centroid P (|w|-weighted), argument means ā and
+    the centred moments D = Σ w δ (3) and S = Σ w δδᵀ (6: xx yy zz xy xz yz),
+    δ = x_j − P. Raw moments are taken about the root centre (less cancellation)."""
+    origin = tree.centers[-1][0]
+    ws = w[tree.order] * tree.slot_mask
+    aw = jnp.abs(ws)
+    u = tree.leaf_points.reshape(-1, 3) - origin
+    uu = jnp.stack([u[:, 0] * u[:, 0], u[:, 1] * u[:, 1], u[:, 2] * u[:, 2], u[:, 0] * u[:, 1], u[:, 0] * u[:, 2], u[:, 1] * u[:, 2]], 1)
+    # columns: W, |W|, |w|u (3), w u (3), w uu (6), |w| a_k
+    cols = [ws[:, None], aw[:, None], aw[:, None] * u, ws[:, None] * u, ws[:, None] * uu] + [(aw * a[tree.order])[:, None] for a in args]
+    x = jnp.concatenate(cols, axis=1).reshape(tree.n_leaves, tree.leaf_size, -1).sum(1)
+    sums = [x]
+    for _ in range(1, tree.n_levels):
+        x = x.reshape(x.shape[0] // 2, 2, -1).sum(1)
+        sums.append(x)
+    out = []
+    for lev, x in enumerate(sums):
+        W, A = x[:, 0], x[:, 1]
+        pos = A > 0
+        safe = jnp.where(pos, A, jnp.ones_like(A))
+        p = jnp.where(pos[:, None], x[:, 2:5] / safe[:, None], tree.centers[lev] - origin)
+        m1, m2 = x[:, 5:8], x[:, 8:14]
+        D = m1 - W[:, None] * p
+        pp = jnp.stack([p[:, 0] * p[:, 0], p[:, 1] * p[:, 1], p[:, 2] * p[:, 2], p[:, 0] * p[:, 1], p[:, 0] * p[:, 2], p[:, 1] * p[:, 2]], 1)
+        mp = jnp.stack(
+            [
+                2 * m1[:, 0] * p[:, 0], 2 * m1[:, 1] * p[:, 1], 2 * m1[:, 2] * p[:, 2],
+                m1[:, 0] * p[:, 1] + p[:, 0] * m1[:, 1], m1[:, 0] * p[:, 2] + p[:, 0] * m1[:, 2], m1[:, 1] * p[:, 2] + p[:, 1] * m1[:, 2],
+            ],
+            1,
+        )  # fmt: skip
+        S = m2 - mp + W[:, None] * pp
+        abar = tuple(jnp.where(pos, x[:, 14 + k] / safe, jnp.zeros_like(A)) for k in range(len(args)))
+        out.append((W, p + origin, D, S, abar))
+    return out
+
+
+def _far_terms(y, W, D, S, abar, profile_fn, quadrupole, use_quad):
+    """W f(r) − f′ ŷ·D + ½[f″ ŷᵀSŷ + (f′/r)(tr S − ŷᵀSŷ)], y = x − P (second-order
+    Taylor); the correction only where ``use_quad`` (a node taken as far only
+    because the capacity was full may be close: the monopole stays bounded)."""
+    r2 = jnp.sum(y * y, axis=-1)
+    pos = r2 > 0
+    r = jnp.sqrt(jnp.where(pos, r2, jnp.ones_like(r2)))
+    g = lambda rr: profile_fn(rr, *abar)
+    if not quadrupole:
+        return W * g(jnp.where(pos, r, jnp.zeros_like(r)))
+    one = jnp.ones_like(r)
+    g1 = lambda rr: jax.jvp(g, (rr,), (one,))
+    (f, f1), (_, f2) = jax.jvp(g1, (r,), (one,))
+    yh = y / r[:, None]
+    ySy = (
+        S[:, 0] * yh[:, 0] ** 2 + S[:, 1] * yh[:, 1] ** 2 + S[:, 2] * yh[:, 2] ** 2
+        + 2 * (S[:, 3] * yh[:, 0] * yh[:, 1] + S[:, 4] * yh[:, 0] * yh[:, 2] + S[:, 5] * yh[:, 1] * yh[:, 2])
+    )  # fmt: skip
+    trS = S[:, 0] + S[:, 1] + S[:, 2]
+    yD = jnp.sum(yh * D, axis=-1)
+    corr = -f1 * yD + 0.5 * (f2 * ySy + (f1 / r) * (trS - ySy))
+    return W * f + jnp.where(pos & use_quad, corr, jnp.zeros_like(corr))
+
+
+def _walk(x, flat, offsets, leaf_points, w_leaf, a_leaf, eps, profile_fn, capacity, start, n_start, quadrupole):
+    """M(x) for one query point (the tree walk of the module docstring).
+
+    ``flat``: the node arrays of all levels concatenated (level ℓ at
+    ``offsets[ℓ]``); the inner levels start … 1 run as one ``lax.scan`` over
+    2·capacity candidates, so the compiled program does not grow with depth."""
+    centers, radii, W, P, D, S, abar = flat
+    dt = x.dtype
+    k2 = 2 * capacity
+
+    def visit(cand, valid, lev):
+        g = offsets[lev] + cand
+        c, rad = centers[g], radii[g]
+        dc = x[None, :] - c
+        dmin = jnp.sqrt(jnp.sum(dc * dc, axis=-1)) - rad
+        far = (rad < 0) | ((dmin > 0) & (rad * rad < eps * dmin * dmin))
+        opened = valid & ~far
+        rank = jnp.cumsum(opened.astype(jnp.int32)) - 1
+        overflow = opened & (rank >= capacity)
+        take_far = valid & (far | overflow) & (rad >= 0)
+        val = _far_terms(x[None, :] - P[g], W[g], D[g], S[g], tuple(a[g] for a in abar), profile_fn, quadrupole, far)
+        acc = jnp.sum(jnp.where(take_far, val, jnp.zeros_like(val)))
+        keep = opened & ~overflow
+        (idx,) = jnp.nonzero(keep, size=capacity, fill_value=0)
+        ok = jnp.arange(capacity) < jnp.sum(keep.astype(jnp.int32))
+        return acc, jnp.sum(overflow.astype(jnp.int32)), cand[idx], ok
+
+    cand = jnp.minimum(jnp.arange(k2, dtype=jnp.int32), n_start - 1)
+    valid = jnp.arange(k2) < n_start
+
+    def step(carry, lev):
+        acc, over, cand, valid = carry
+        a, o, node, ok = visit(cand, valid, lev)
+        cand = jnp.stack([2 * node, 2 * node + 1], axis=1).reshape(-1)
+        return (acc + a, over + o, cand, jnp.repeat(ok, 2)), None
+
+    carry = (jnp.zeros((), dt), jnp.zeros((), jnp.int32), cand, valid)
+    if start > 0:
+        carry, _ = jax.lax.scan(step, carry, jnp.arange(start, 0, -1))
+    acc, over, cand, valid = carry
+    a, o, node, ok = visit(cand, valid, 0)
+    pts = leaf_points[node]  # (K, B, 3): the near field, sample by sample
+    d = x[None, None, :] - pts
+    r = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    rd = profile_fn(r, *(al[node] for al in a_leaf))
+    wl = jnp.where(ok[:, None], w_leaf[node], jnp.zeros_like(rd))
+    return acc + a + jnp.sum(wl * rd), over + o
+
+
+@functools.partial(jax.jit, static_argnames=("profile_fn", "capacity", "chunk_queries", "quadrupole"))
+def _gather_tree_kernel(query_points, tree, weights, sample_args, eps, profile_fn, capacity, chunk_queries, quadrupole):
+    stats = _aggregate(tree, weights, sample_args)
+    slots_w = (weights[tree.order] * tree.slot_mask).reshape(tree.n_leaves, tree.leaf_size)
+    a_leaf = tuple(a[tree.order].reshape(tree.n_leaves, tree.leaf_size) for a in sample_args)
+    start = 0
+    while (tree.n_leaves >> start) > 2 * capacity:  # the first level visited has ≤ 2·capacity nodes
+        start += 1
+    n = query_points.shape[0]
+    cq = max(1, min(chunk_queries, n))
+    pad = (-n) % cq
+    q = query_points
+    if pad:
+        q = jnp.concatenate([q, jnp.repeat(q[-1:], pad, axis=0)], axis=0)
+    n_start = tree.n_leaves >> start
+    sizes = [tree.n_leaves >> lev for lev in range(tree.n_levels)]
+    offsets = jnp.asarray(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32))
+    cat = lambda xs: jnp.concatenate(xs, axis=0)
+    flat = (
+        cat(tree.centers), cat(tree.radii),
+        cat([st[0] for st in stats]), cat([st[1] for st in stats]), cat([st[2] for st in stats]), cat([st[3] for st in stats]),
+        tuple(cat([st[4][k] for st in stats]) for k in range(len(sample_args))),
+    )  # fmt: skip
+    one = lambda x: _walk(x, flat, offsets, tree.leaf_points, slots_w, a_leaf, eps, profile_fn, capacity, start, n_start, quadrupole)
+    out, over = jax.lax.map(jax.vmap(one), q.reshape(-1, cq, 3))
+    return out.reshape(-1)[:n], over.reshape(-1)[:n]
+
+
+def gather_tree(
+    query_points,
+    tree: SampleTree,
+    weights,
+    profile_fn,
+    *,
+    sample_args: tuple = (),
+    accuracy: float = DEFAULT_ACCURACY,
+    capacity: int | None = None,
+    chunk_queries: int = 256,
+    expansion: str = "quadrupole",
+    sample_points=None,
+    return_overflow: bool = False,
+):
+    r"""$M_i \approx \sum_j w_j R_d(\lVert x_i - x_j\rVert; a_j)$ through the cluster tree.
+
+    **Arguments:**
+
+    - ``query_points``: ``(N, 3)`` shading points, mm.
+    - ``tree``: :func:`build_sample_tree` of the M sample points.
+    - ``weights``: ``(M,)`` sample weights w_j, or ``(M, C)`` (channels
+      share ``profile_fn``; for a per-channel profile ``jax.vmap`` over
+      channels yourself).
+    - ``profile_fn``: ``profile_fn(r, *per_sample)`` elementwise, mm⁻², as in
+      :func:`birefjax.render.gather`; finite for every r ≥ 0. Static (hashed
+      by identity: pass the same function object to avoid recompiles) —
+      material values are best passed through ``sample_args`` or closed
+      over inside a jitted caller.
+    - ``sample_args``: tuple of ``(M,)`` per-sample profile arguments
+      (e.g. η_j); far nodes use their |w|-weighted mean.
+    - ``accuracy``: ε of the criterion ρ²/d_min² < ε (module docstring);
+      traced (a new value does not recompile when ``capacity`` is given).
+      ε ≤ 0 makes every leaf near: the dense sum.
+    - ``capacity`` (static): open nodes per level and query; default
+      :func:`default_capacity` (from ε).
+    - ``chunk_queries`` (static): queries per ``lax.map`` step (memory).
+    - ``sample_points``: optional ``(M, 3)`` points to check that ``tree``
+      was built for them (fingerprint; skipped when traced).
+    - ``return_overflow``: also return the ``(N,)`` int32 count of nodes
+      taken as far only because the capacity was full (0: the criterion
+      held everywhere).
+
+    **Returns:** ``(N,)`` (or ``(N, C)``) gathered exitance, dtype of the
+    inputs; with ``return_overflow`` a pair ``(M, overflow)``.
+    """
+    if not isinstance(tree, SampleTree):
+        raise InputError(f"gather_tree: tree must be a SampleTree (build_sample_tree), got {type(tree).__name__}")
+    q = jnp.asarray(query_points)
+    if q.ndim != 2 or q.shape[1] != 3:
+        raise InputError(f"gather_tree: query_points must be (N, 3), got shape {q.shape}")
+    w = jnp.asarray(weights)
+    if w.ndim not in (1, 2) or w.shape[0] != tree.n_samples:
+        raise InputError(
+            f"gather_tree: weights must be (M,) or (M, C) with M = {tree.n_samples} (the tree's sample count), got shape {w.shape}"
+        )
+    args = tuple(jnp.asarray(a) for a in sample_args)
+    for k, a in enumerate(args):
+        if a.shape != (tree.n_samples,):
+            raise InputError(f"gather_tree: sample_args[{k}] must be ({tree.n_samples},), got shape {a.shape}")
+    if sample_points is not None and not isinstance(sample_points, jax.core.Tracer):
+        sp = np.asarray(sample_points)
+        if sp.shape != (tree.n_samples, 3) or points_fingerprint(sp) != tree.fingerprint:
+            raise InputError(
+                f"gather_tree: tree was built for other sample points ({tree.n_samples} points, fingerprint "
+                f"{tree.fingerprint}; got {sp.shape[0] if sp.ndim else 0} points, fingerprint {points_fingerprint(sp) if sp.ndim == 2 else '-'})"
+            )
+    if expansion not in ("monopole", "quadrupole"):
+        raise InputError(f"gather_tree: expansion must be 'monopole' or 'quadrupole', got {expansion!r}")
+    if capacity is None:
+        if isinstance(accuracy, jax.core.Tracer):
+            raise InputError("gather_tree: a traced accuracy needs an explicit capacity")
+        capacity = default_capacity(tree, accuracy)
+    capacity = int(min(max(1, int(capacity)), tree.n_leaves))
+    dt = jnp.result_type(q, w, tree.leaf_points)
+    q = q.astype(dt)
+    t = jax.tree_util.tree_map(lambda a: a.astype(dt) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+    eps = jnp.asarray(accuracy, dt)
+    eps = jnp.where(eps > 0, eps, jnp.zeros_like(eps))
+    run = lambda wc: _gather_tree_kernel(q, t, wc.astype(dt), args, eps, profile_fn, capacity, int(chunk_queries), expansion == "quadrupole")
+    if w.ndim == 2:
+        out, over = jax.vmap(run, in_axes=1, out_axes=(1, 0))(w)
+        over = over[0]
+    else:
+        out, over = run(w)
+    return (out, over) if return_overflow else out
