@@ -66,6 +66,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
+import warnings
 
 import equinox as eqx
 import jax
@@ -75,7 +76,7 @@ import numpy as np
 from .._numerics import default_float
 from ..errors import InputError
 
-DEFAULT_ACCURACY = 0.01
+DEFAULT_ACCURACY = 0.2
 DEFAULT_LEAF_SIZE = 16
 
 
@@ -160,8 +161,8 @@ def build_sample_tree(sample_points, *, leaf_size: int = DEFAULT_LEAF_SIZE, dtyp
         nodes = n_leaves >> lev
         blk = sp.reshape(nodes, -1, 3)
         has = mask.reshape(nodes, -1).any(1)
-        with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
-            sup.filter(RuntimeWarning)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN (empty) nodes
             lo, hi = np.nanmin(blk, axis=1), np.nanmax(blk, axis=1)
             c = np.where(has[:, None], 0.5 * (lo + hi), 0.0)
             rad = np.nanmax(np.sqrt(((blk - c[:, None, :]) ** 2).sum(-1)), axis=1)
@@ -258,19 +259,20 @@ def _far_terms(y, W, D, S, abar, profile_fn, quadrupole, use_quad):
     return W * f + jnp.where(pos & use_quad, corr, jnp.zeros_like(corr))
 
 
-def _walk(x, flat, offsets, leaf_points, w_leaf, a_leaf, eps, profile_fn, capacity, start, n_start, quadrupole):
+def _walk(x, nodes, offsets, leaves, n_args, eps, profile_fn, capacity, start, n_start, quadrupole):
     """M(x) for one query point (the tree walk of the module docstring).
 
-    ``flat``: the node arrays of all levels concatenated (level ℓ at
-    ``offsets[ℓ]``); the inner levels start … 1 run as one ``lax.scan`` over
-    2·capacity candidates, so the compiled program does not grow with depth."""
-    centers, radii, W, P, D, S, abar = flat
+    ``nodes``: one row per node of every level (level ℓ from ``offsets[ℓ]``):
+    centre (3), radius, W, P (3), D (3), S (6), ā (n_args) — one gather per
+    candidate. ``leaves``: ``(L, B, 4 + n_args)`` positions, weight, arguments.
+    The inner levels start … 1 run as one ``lax.scan`` over 2·capacity
+    candidates, so the compiled program does not grow with depth."""
     dt = x.dtype
     k2 = 2 * capacity
 
     def visit(cand, valid, lev):
-        g = offsets[lev] + cand
-        c, rad = centers[g], radii[g]
+        row = nodes[offsets[lev] + cand]  # (2K, F)
+        c, rad = row[:, 0:3], row[:, 3]
         dc = x[None, :] - c
         dmin = jnp.sqrt(jnp.sum(dc * dc, axis=-1)) - rad
         far = (rad < 0) | ((dmin > 0) & (rad * rad < eps * dmin * dmin))
@@ -278,12 +280,13 @@ def _walk(x, flat, offsets, leaf_points, w_leaf, a_leaf, eps, profile_fn, capaci
         rank = jnp.cumsum(opened.astype(jnp.int32)) - 1
         overflow = opened & (rank >= capacity)
         take_far = valid & (far | overflow) & (rad >= 0)
-        val = _far_terms(x[None, :] - P[g], W[g], D[g], S[g], tuple(a[g] for a in abar), profile_fn, quadrupole, far)
+        abar = tuple(row[:, 17 + k] for k in range(n_args))
+        val = _far_terms(x[None, :] - row[:, 5:8], row[:, 4], row[:, 8:11], row[:, 11:17], abar, profile_fn, quadrupole, far)
         acc = jnp.sum(jnp.where(take_far, val, jnp.zeros_like(val)))
         keep = opened & ~overflow
         (idx,) = jnp.nonzero(keep, size=capacity, fill_value=0)
-        ok = jnp.arange(capacity) < jnp.sum(keep.astype(jnp.int32))
-        return acc, jnp.sum(overflow.astype(jnp.int32)), cand[idx], ok
+        ok = jnp.arange(capacity, dtype=jnp.int32) < jnp.sum(keep, dtype=jnp.int32)
+        return acc, jnp.sum(overflow, dtype=jnp.int32), cand[idx], ok
 
     cand = jnp.minimum(jnp.arange(k2, dtype=jnp.int32), n_start - 1)
     valid = jnp.arange(k2) < n_start
@@ -296,41 +299,45 @@ def _walk(x, flat, offsets, leaf_points, w_leaf, a_leaf, eps, profile_fn, capaci
 
     carry = (jnp.zeros((), dt), jnp.zeros((), jnp.int32), cand, valid)
     if start > 0:
-        carry, _ = jax.lax.scan(step, carry, jnp.arange(start, 0, -1))
+        carry, _ = jax.lax.scan(step, carry, jnp.arange(start, 0, -1, dtype=jnp.int32))
     acc, over, cand, valid = carry
     a, o, node, ok = visit(cand, valid, 0)
-    pts = leaf_points[node]  # (K, B, 3): the near field, sample by sample
-    d = x[None, None, :] - pts
+    leaf = leaves[node]  # (K, B, 4 + n_args): the near field, sample by sample
+    d = x[None, None, :] - leaf[..., 0:3]
     r = jnp.sqrt(jnp.sum(d * d, axis=-1))
-    rd = profile_fn(r, *(al[node] for al in a_leaf))
-    wl = jnp.where(ok[:, None], w_leaf[node], jnp.zeros_like(rd))
+    rd = profile_fn(r, *(leaf[..., 4 + k] for k in range(n_args)))
+    wl = jnp.where(ok[:, None], leaf[..., 3], jnp.zeros_like(rd))
     return acc + a + jnp.sum(wl * rd), over + o
 
 
 @functools.partial(jax.jit, static_argnames=("profile_fn", "capacity", "chunk_queries", "quadrupole"))
 def _gather_tree_kernel(query_points, tree, weights, sample_args, eps, profile_fn, capacity, chunk_queries, quadrupole):
     stats = _aggregate(tree, weights, sample_args)
-    slots_w = (weights[tree.order] * tree.slot_mask).reshape(tree.n_leaves, tree.leaf_size)
-    a_leaf = tuple(a[tree.order].reshape(tree.n_leaves, tree.leaf_size) for a in sample_args)
+    n_args = len(sample_args)
+    nodes = jnp.concatenate(
+        [
+            jnp.concatenate([tree.centers[lev], tree.radii[lev][:, None], W[:, None], P, D, S] + [a[:, None] for a in abar], axis=1)
+            for lev, (W, P, D, S, abar) in enumerate(stats)
+        ],
+        axis=0,
+    )
+    ws = weights[tree.order] * tree.slot_mask
+    leaves = jnp.concatenate(
+        [tree.leaf_points.reshape(-1, 3), ws[:, None]] + [a[tree.order][:, None] for a in sample_args], axis=1
+    ).reshape(tree.n_leaves, tree.leaf_size, -1)
     start = 0
     while (tree.n_leaves >> start) > 2 * capacity:  # the first level visited has ≤ 2·capacity nodes
         start += 1
+    n_start = tree.n_leaves >> start
+    sizes = [tree.n_leaves >> lev for lev in range(tree.n_levels)]
+    offsets = jnp.asarray(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32))
     n = query_points.shape[0]
     cq = max(1, min(chunk_queries, n))
     pad = (-n) % cq
     q = query_points
     if pad:
         q = jnp.concatenate([q, jnp.repeat(q[-1:], pad, axis=0)], axis=0)
-    n_start = tree.n_leaves >> start
-    sizes = [tree.n_leaves >> lev for lev in range(tree.n_levels)]
-    offsets = jnp.asarray(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32))
-    cat = lambda xs: jnp.concatenate(xs, axis=0)
-    flat = (
-        cat(tree.centers), cat(tree.radii),
-        cat([st[0] for st in stats]), cat([st[1] for st in stats]), cat([st[2] for st in stats]), cat([st[3] for st in stats]),
-        tuple(cat([st[4][k] for st in stats]) for k in range(len(sample_args))),
-    )  # fmt: skip
-    one = lambda x: _walk(x, flat, offsets, tree.leaf_points, slots_w, a_leaf, eps, profile_fn, capacity, start, n_start, quadrupole)
+    one = lambda x: _walk(x, nodes, offsets, leaves, n_args, eps, profile_fn, capacity, start, n_start, quadrupole)
     out, over = jax.lax.map(jax.vmap(one), q.reshape(-1, cq, 3))
     return out.reshape(-1)[:n], over.reshape(-1)[:n]
 

@@ -1,0 +1,188 @@
+"""Benchmark: the hierarchical gather (``render.gather_tree``) against the dense one.
+
+Run: ``birefjax run configs/bench_tree.toml`` (``--smoke`` for CI).
+
+Points: ``n_queries`` shading points and M = 2^15 … 2^20 sample points,
+uniform on a sphere of ``radius`` mm; weights = area per sample × a uniform
+random irradiance in [0.5, 1.5); the seed material's classical dipole
+(Jensen et al. 2001; σa = 0.014, σs′ = 0.7 mm⁻¹, η = 1.61). In one run, per M:
+
+- ``tree``: ``gather_tree`` at the default accuracy (Jensen & Buhler 2002
+  §4 criterion, quadrupole far field), compile (AOT) apart from the
+  best-of-``repeat`` run; ``build_s`` is the host-side tree build.
+- ``dense``: ``gather_dipole`` as the renderer compiles it
+  (``gather_compiler_options()``), the fastest dense path. Where
+  M > ``dense_max_samples`` it is timed on the first ``error_queries``
+  queries only and its time for all queries is extrapolated from that
+  measured pairs/s at the same M (``dense_extrapolated: true``).
+- error: relative L2 of tree vs dense over the first ``error_queries``
+  queries (all queries where dense ran on all).
+
+Then the slope of log(run time) against log(M) (least squares; dense is
+1.0), and at M = ``knob_samples`` the error/time curve of the accuracy knob
+ε. The machine is shared: the load average is recorded before and after, and
+only ratios from this run should be compared.
+"""
+
+import dataclasses
+import math
+import os
+import time
+
+from birefjax.config import ExperimentConfig, param, section
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchSection:
+    """Sizes, accuracy knob and repetitions."""
+
+    n_queries: int = param(4096, doc="shading points N (fixed while M grows)", ge=1)
+    sample_counts: tuple[int, ...] = param(
+        (32768, 65536, 131072, 262144, 524288, 1048576), doc="sample counts M", ge=16, nonempty=True
+    )
+    radius: float = param(20.0, doc="sphere radius, mm", gt=0)
+    dense_max_samples: int = param(131072, doc="largest M where the dense gather runs on all queries", ge=1)
+    error_queries: int = param(512, doc="queries for the error (and the dense extrapolation)", ge=1)
+    accuracies: tuple[float, ...] = param((0.5, 0.3, 0.2, 0.1, 0.05), doc="ε values of the knob curve", gt=0, nonempty=True)
+    knob_samples: int = param(131072, doc="M of the knob curve", ge=16)
+    leaf_size: int = param(16, doc="samples per leaf", ge=1)
+    repeat: int = param(2, doc="timed runs per row (best kept)", ge=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config(ExperimentConfig):
+    bench: BenchSection = section(BenchSection)
+
+
+SMOKE = {
+    "bench.n_queries": 128,
+    "bench.sample_counts": [1024, 4096],
+    "bench.dense_max_samples": 1024,
+    "bench.error_queries": 64,
+    "bench.accuracies": [0.2],
+    "bench.knob_samples": 1024,
+    "bench.repeat": 1,
+}
+
+SIGMA_A, SIGMA_SP, ETA = 0.014, 0.7, 1.61  # seed Table II
+
+
+def _sphere(n, radius, rng, np):
+    v = rng.normal(size=(n, 3))
+    return radius * v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _slope(ms, ts):
+    x, y = [math.log(m) for m in ms], [math.log(t) for t in ts]
+    mx, my = sum(x) / len(x), sum(y) / len(y)
+    den = sum((a - mx) ** 2 for a in x)
+    return sum((a - mx) * (b - my) for a, b in zip(x, y, strict=True)) / den if den > 0 else float("nan")
+
+
+def run(cfg, ctx):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.render import (
+        build_sample_tree,
+        gather_compiler_options,
+        gather_dipole,
+        gather_tree,
+    )
+    from birefjax.render.tree import DEFAULT_ACCURACY, default_capacity
+    from birefjax.scatter import dipole_profile
+
+    b = cfg.bench
+    rng = np.random.default_rng(cfg.seed)
+    dt = jnp.zeros(()).dtype
+    load0 = os.getloadavg()
+    qn = _sphere(b.n_queries, b.radius, rng, np)
+    q = jnp.asarray(qn, dt)
+    ne = min(b.error_queries, b.n_queries)
+    qe = q[:ne]
+    sa, ss, eta = (jnp.asarray(v, dt) for v in (SIGMA_A, SIGMA_SP, ETA))
+    prof = lambda r: dipole_profile(r, sa, ss, eta)
+    fast = gather_compiler_options()
+
+    def timed(fn, args, opts=None):
+        t0 = time.perf_counter()
+        c = jax.jit(fn).lower(*args).compile(compiler_options=opts or None)
+        compile_s = time.perf_counter() - t0
+        out = jax.block_until_ready(c(*args))
+        best = math.inf
+        for _ in range(b.repeat):
+            t1 = time.perf_counter()
+            out = jax.block_until_ready(c(*args))
+            best = min(best, time.perf_counter() - t1)
+        return np.asarray(out), compile_s, best
+
+    def rel_l2(a, ref):
+        a, ref = np.asarray(a, np.float64), np.asarray(ref, np.float64)
+        return float(np.linalg.norm(a - ref) / np.linalg.norm(ref))
+
+    dense_fn = lambda q, s, w: gather_dipole(q, s, w, sa, ss, eta)
+    sizes = []
+    trees = {}
+    for m in ctx.progress(list(b.sample_counts), desc="sample counts"):
+        sn = _sphere(m, b.radius, rng, np)
+        wn = rng.uniform(0.5, 1.5, m) * (4 * math.pi * b.radius**2 / m)
+        s, w = jnp.asarray(sn, dt), jnp.asarray(wn, dt)
+        t0 = time.perf_counter()
+        tree = jax.block_until_ready(build_sample_tree(sn, leaf_size=b.leaf_size, dtype=dt))
+        build_s = time.perf_counter() - t0
+        cap = default_capacity(tree, DEFAULT_ACCURACY)
+        tree_fn = lambda q, tree, w: gather_tree(q, tree, w, prof, return_overflow=True)
+        (out_t, over), tc, tt = timed(tree_fn, (q, tree, w))
+        full = m <= b.dense_max_samples
+        out_d, dc, dtm = timed(dense_fn, (q if full else qe, s, w), fast)
+        dense_s = dtm if full else dtm * b.n_queries / ne
+        err = rel_l2(out_t if full else out_t[:ne], out_d)
+        rec = dict(
+            n_samples=m, n_leaves=tree.n_leaves, capacity=cap, build_s=build_s,
+            tree_compile_s=tc, tree_run_s=tt, tree_queries_per_s=b.n_queries / tt,
+            dense_compile_s=dc, dense_run_s=dense_s, dense_extrapolated=not full,
+            dense_pairs_per_s=(b.n_queries if full else ne) * m / dtm,
+            speedup=dense_s / tt, rel_l2=err, error_queries=b.n_queries if full else ne,
+            overflow_max=int(np.max(over)),
+        )  # fmt: skip
+        sizes.append(rec)
+        trees[m] = (tree, s, w)
+        ctx.timings.add(f"tree.M{m}.compile_s", tc)
+        ctx.timings.add(f"tree.M{m}.run_s", tt)
+        ctx.log(
+            f"M={m}: tree {tt:.3f} s (compile {tc:.1f} s, build {build_s:.2f} s, capacity {cap}), dense "
+            f"{dense_s:.3f} s{' (extrapolated)' if not full else ''} → ×{dense_s / tt:.1f}, rel L2 {err:.2e}, "
+            f"overflow {rec['overflow_max']}"
+        )
+    out = {"dtype": str(dt), "n_queries": b.n_queries, "radius_mm": b.radius, "leaf_size": b.leaf_size,
+           "default_accuracy": DEFAULT_ACCURACY, "sizes": sizes}  # fmt: skip
+    if len(sizes) >= 2:
+        ms = [r["n_samples"] for r in sizes]
+        out["slope_tree"] = _slope(ms, [r["tree_run_s"] for r in sizes])
+        out["slope_dense"] = _slope(ms, [r["dense_run_s"] for r in sizes])
+        ctx.log(f"log–log slope of run time vs M: tree {out['slope_tree']:.2f}, dense {out['slope_dense']:.2f}")
+
+    # The accuracy knob at one M.
+    km = b.knob_samples
+    if km not in trees:
+        sn = _sphere(km, b.radius, rng, np)
+        wn = rng.uniform(0.5, 1.5, km) * (4 * math.pi * b.radius**2 / km)
+        trees[km] = (build_sample_tree(sn, leaf_size=b.leaf_size, dtype=dt), jnp.asarray(sn, dt), jnp.asarray(wn, dt))
+    tree, s, w = trees[km]
+    ref, _, _ = timed(dense_fn, (qe, s, w), fast)
+    knob = []
+    for eps in b.accuracies:
+        fn = lambda q, tree, w, eps=eps: gather_tree(q, tree, w, prof, accuracy=eps, return_overflow=True)
+        (o, over), tc, tt = timed(fn, (q, tree, w))
+        err = rel_l2(o[:ne], ref)
+        knob.append(dict(accuracy=eps, capacity=default_capacity(tree, eps), run_s=tt, compile_s=tc, rel_l2=err,
+                         overflow_max=int(np.max(over))))  # fmt: skip
+        ctx.log(f"knob M={km} ε={eps}: {tt:.3f} s (compile {tc:.1f} s), rel L2 {err:.2e}")
+    out["knob"] = {"n_samples": km, "rows": knob}
+    out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
+    ctx.write_json("bench_tree.json", out)
+    summary = {k: out[k] for k in ("slope_tree", "slope_dense") if k in out}
+    summary["speedup_by_M"] = {r["n_samples"]: round(r["speedup"], 2) for r in sizes}
+    summary["rel_l2_by_M"] = {r["n_samples"]: r["rel_l2"] for r in sizes}
+    return {"summary": summary, "loadavg_before": load0}

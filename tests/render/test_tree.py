@@ -1,0 +1,163 @@
+"""Hierarchical gather (render.tree) against the dense sum.
+
+Reference: the dense gather ``render.gather`` (the flat sum of Jensen & Buhler
+2002 over every sample, itself checked against a NumPy double loop in
+test_gather.py), on random points on a sphere with the classical dipole
+(Jensen et al. 2001, ``scatter.dipole_profile``). The tree's far field is an
+approximation, so the tests hold the stated error, its decrease with ε, the
+exact limit ε → 0 and gradients against the dense gather's.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from birefjax.errors import InputError
+from birefjax.render import build_sample_tree, gather, gather_tree
+from birefjax.scatter import dipole_profile
+
+RADIUS = 10.0  # mm
+M_SAMPLES = 4096
+N_QUERIES = 96
+LEAF = 8  # 512 leaves: the walk visits 3 inner levels before the leaves
+
+
+def _sphere_points(n, seed):
+    v = np.random.default_rng(seed).normal(size=(n, 3))
+    return RADIUS * v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    s = _sphere_points(M_SAMPLES, 0)
+    q = _sphere_points(N_QUERIES, 1)
+    area = 4 * np.pi * RADIUS**2 / M_SAMPLES
+    w = np.random.default_rng(2).uniform(0.5, 1.5, M_SAMPLES) * area  # irradiance × area
+    return s, q, w
+
+
+def _prof(sigma_a=0.02, sigma_s=1.0, eta=1.3):
+    return lambda r, *eta_j: dipole_profile(r, sigma_a, sigma_s, eta_j[0] if eta_j else eta)
+
+
+PROF = _prof()  # one profile object: gather_tree's kernel is cached on its identity
+
+
+def _rel_l2(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def test_default_accuracy_matches_dense(dtype, setup):
+    """Relative L2 error ≤ 1e-3 at the default accuracy, no capacity overflow."""
+    s, q, w = (jnp.asarray(x, dtype) for x in setup)
+    prof = PROF
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    assert tree.n_leaves == 512 and tree.n_levels == 10
+    out, over = gather_tree(q, tree, w, prof, return_overflow=True, sample_points=s)
+    ref = gather(q, s, w, prof)
+    assert out.dtype == dtype and out.shape == (N_QUERIES,)
+    assert int(over.max()) == 0
+    assert _rel_l2(out, ref) <= 1e-3
+
+
+def test_exact_when_accuracy_zero(dtype, setup):
+    """ε = 0: every leaf is near, the sum is the dense one to rounding."""
+    s, q, w = (jnp.asarray(x, dtype) for x in setup)
+    prof = PROF
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    out = gather_tree(q, tree, w, prof, accuracy=0.0)
+    ref = gather(q, s, w, prof)
+    np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=2e-5 if dtype == jnp.float32 else 1e-12)
+
+
+def test_per_sample_eta_and_error_decreases(setup):
+    """Per-sample η_j (weighted mean per cluster): ≤ 1e-3 at the default; the
+    error falls as ε tightens, and the quadrupole beats the monopole."""
+    s, q, w = (jnp.asarray(x) for x in setup)
+    eta = jnp.asarray(1.3 + 0.15 * setup[0][:, 2] / RADIUS)  # smooth over the surface
+    prof = PROF
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    ref = gather(q, s, w, prof, sample_args=(eta,))
+    # One capacity for all ε (no overflow at the smallest): ε is traced, one compile each expansion.
+    f = {e: jax.jit(lambda eps, e=e: gather_tree(q, tree, w, prof, sample_args=(eta,), accuracy=eps, capacity=512, expansion=e)) for e in ("quadrupole", "monopole")}
+    err = {e: [_rel_l2(f[e](eps), ref) for eps in (0.5, 0.2, 0.05)] for e in f}
+    assert _rel_l2(gather_tree(q, tree, w, prof, sample_args=(eta,)), ref) <= 1e-3
+    for e in f:
+        assert err[e][0] > err[e][1] > err[e][2], (e, err[e])
+    assert all(a < b for a, b in zip(err["quadrupole"], err["monopole"], strict=True)), err
+
+
+def test_channel_axis(setup):
+    """(M, C) weights equal C separate calls."""
+    s, q, w = (jnp.asarray(x) for x in setup)
+    prof = PROF
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    wc = jnp.stack([w, 2.0 * w[::-1]], axis=1)
+    out = gather_tree(q, tree, wc, prof)
+    assert out.shape == (N_QUERIES, 2)
+    for c in range(2):
+        np.testing.assert_allclose(np.asarray(out[:, c]), np.asarray(gather_tree(q, tree, wc[:, c], prof)), rtol=1e-5)
+
+
+def test_no_recompile_for_new_weights_or_material(setup):
+    """New light (weights) and new material (σa, σs′, η traced): one trace only."""
+    s, q, w = (jnp.asarray(x) for x in setup)
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    traces = []
+
+    @jax.jit
+    def render(w, sigma_a, sigma_s, eta):
+        traces.append(1)
+        return gather_tree(q, tree, w, lambda r: dipole_profile(r, sigma_a, sigma_s, eta))
+
+    one = jnp.ones((), s.dtype)
+    a = render(w, 0.02 * one, 1.0 * one, 1.3 * one)
+    b = render(w[::-1], 0.05 * one, 0.8 * one, 1.4 * one)
+    assert len(traces) == 1
+    assert not np.allclose(np.asarray(a), np.asarray(b))
+    ref = gather(q, s, w[::-1], lambda r: dipole_profile(r, 0.05, 0.8, 1.4))
+    assert _rel_l2(b, ref) <= 1e-3
+
+
+def test_grad_matches_dense_and_finite_differences(x64, setup):
+    """∂/∂(σa, σs′) and ∂/∂w of Σ_i M_i: the tree's gradient equals central
+    differences of the tree (float64) and the dense gather's gradient within
+    the stated error."""
+    from tests.helpers import check_grad
+
+    s, q, w = (jnp.asarray(x, jnp.float64) for x in setup)
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    f_tree = jax.jit(lambda p: jnp.sum(gather_tree(q, tree, w * p[2], lambda r: dipole_profile(r, p[0], p[1], 1.3))))
+    f_dense = jax.jit(lambda p: jnp.sum(gather(q, s, w * p[2], lambda r: dipole_profile(r, p[0], p[1], 1.3))))
+    p0 = np.array([0.02, 1.0, 1.0])
+    g = check_grad(f_tree, p0, rtol=1e-6, atol=0.0)
+    assert np.all(np.isfinite(g))
+    np.testing.assert_allclose(g, np.asarray(jax.grad(f_dense)(jnp.asarray(p0))), rtol=1e-3)
+    gw = jax.grad(lambda w: jnp.sum(gather_tree(q, tree, w, PROF)))(w)
+    gw_dense = jax.grad(lambda w: jnp.sum(gather(q, s, w, PROF)))(w)
+    assert np.all(np.isfinite(np.asarray(gw)))
+    assert _rel_l2(gw, gw_dense) <= 1e-3
+
+
+def test_bad_input(setup):
+    s, q, w = (jnp.asarray(x) for x in setup)
+    prof = PROF
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    with pytest.raises(InputError, match="other sample points"):
+        gather_tree(q, tree, w, prof, sample_points=s.at[5, 0].add(1e-3))
+    with pytest.raises(InputError, match="other sample points"):
+        gather_tree(q, tree, w, prof, sample_points=s[:-1])
+    with pytest.raises(InputError, match="weights must be"):
+        gather_tree(q, tree, w[:-1], prof)
+    with pytest.raises(InputError, match=r"sample_args\[0\]"):
+        gather_tree(q, tree, w, prof, sample_args=(w[:10],))
+    with pytest.raises(InputError, match="query_points"):
+        gather_tree(q[:, :2], tree, w, prof)
+    with pytest.raises(InputError, match="expansion"):
+        gather_tree(q, tree, w, prof, expansion="octupole")
+    with pytest.raises(InputError, match="sample_points must be"):
+        build_sample_tree(np.zeros((5, 2)))
+    with pytest.raises(InputError, match="NaN"):
+        build_sample_tree(np.full((5, 3), np.nan))
