@@ -5,7 +5,8 @@ Run: ``birefjax run configs/bench_tree.toml`` (``--smoke`` for CI).
 Points: ``n_queries`` shading points and M = 2^15 … 2^20 sample points,
 uniform on a sphere of ``radius`` mm; weights = area per sample × a uniform
 random irradiance in [0.5, 1.5); the seed material's classical dipole
-(Jensen et al. 2001; σa = 0.014, σs′ = 0.7 mm⁻¹, η = 1.61). In one run, per M:
+(Jensen et al. 2001; σa = 0.014, σs′ = 0.7 mm⁻¹, η = 1.61), its material
+constants hoisted out of the pair loop for both paths. In one run, per M:
 
 - ``tree``: ``gather_tree`` at the default accuracy (Jensen & Buhler 2002
   §4 criterion, quadrupole far field), compile (AOT) apart from the
@@ -36,14 +37,14 @@ from birefjax.config import ExperimentConfig, param, section
 class BenchSection:
     """Sizes, accuracy knob and repetitions."""
 
-    n_queries: int = param(4096, doc="shading points N (fixed while M grows)", ge=1)
+    n_queries: int = param(2048, doc="shading points N (fixed while M grows)", ge=1)
     sample_counts: tuple[int, ...] = param(
         (32768, 65536, 131072, 262144, 524288, 1048576), doc="sample counts M", ge=16, nonempty=True
     )
     radius: float = param(20.0, doc="sphere radius, mm", gt=0)
     dense_max_samples: int = param(131072, doc="largest M where the dense gather runs on all queries", ge=1)
     error_queries: int = param(512, doc="queries for the error (and the dense extrapolation)", ge=1)
-    accuracies: tuple[float, ...] = param((0.5, 0.3, 0.2, 0.1, 0.05), doc="ε values of the knob curve", gt=0, nonempty=True)
+    accuracies: tuple[float, ...] = param((0.5, 0.2, 0.1, 0.05), doc="ε values of the knob curve", gt=0, nonempty=True)
     knob_samples: int = param(131072, doc="M of the knob curve", ge=16)
     leaf_size: int = param(16, doc="samples per leaf", ge=1)
     repeat: int = param(2, doc="timed runs per row (best kept)", ge=1)
@@ -91,7 +92,7 @@ def run(cfg, ctx):
         gather_tree,
     )
     from birefjax.render.tree import DEFAULT_ACCURACY, default_capacity
-    from birefjax.scatter import dipole_profile
+    from birefjax.scatter import dipole_optical, dipole_optical_constants
 
     b = cfg.bench
     rng = np.random.default_rng(cfg.seed)
@@ -102,7 +103,10 @@ def run(cfg, ctx):
     ne = min(b.error_queries, b.n_queries)
     qe = q[:ne]
     sa, ss, eta = (jnp.asarray(v, dt) for v in (SIGMA_A, SIGMA_SP, ETA))
-    prof = lambda r: dipole_profile(r, sa, ss, eta)
+    # The dipole with its material constants hoisted out of the pair loop, as
+    # gather_dipole does for the dense path (the same Rd(r), Jensen et al. 2001).
+    scale, st, mu, zv = dipole_optical_constants(sa, ss, eta)
+    prof = lambda r: scale * dipole_optical((r * st) ** 2, mu, zv)
     fast = gather_compiler_options()
 
     def timed(fn, args, opts=None):
