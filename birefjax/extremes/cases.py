@@ -224,32 +224,29 @@ def scatter_cases(ax: Axes) -> list[Case]:
             continue
         fn = S.profile(pname)
         cases.append(Case(f"scatter.profile[{pname}]", "scatter", lambda p, fn=fn: fn(p["r"], p["sigma_a"], p["sigma_s_prime"], p["eta"]), inp, labels, ("r",) + dd + ("eta",)))
-    if hasattr(S, "pbd_single_profile"):
-        # Single-scattering profile: needs σs and g (σs′ = σs (1 − g)).
-        pts, labels_g = product_grid(sigma_t=list(ax.sigma_t), albedo=list(ax.albedo), r=list(ax.r), g=list(ax.g))
-        inp_g = _stack(pts, {"r": lambda p: p["r"], "sigma_a": lambda p: (1 - p["albedo"]) * p["sigma_t"],
-                             "sigma_s": lambda p: p["albedo"] * p["sigma_t"], "g": lambda p: p["g"], "eta": lambda p: ax.n_o})
-        cases.append(Case("scatter.pbd_single_profile", "scatter", lambda p: S.pbd_single_profile(p["r"], p["sigma_a"], p["sigma_s"], p["g"], p["eta"], n_samples=16),
-                          inp_g, labels_g, ("r", "sigma_a", "sigma_s", "g", "eta")))
-    if hasattr(S, "profile_total"):
-        pts, labels_t = _medium_grid(ax, with_r=False)
-        inp_t = _stack(pts, {"sigma_a": lambda p: coeffs(p)["sigma_a"], "sigma_s_prime": lambda p: coeffs(p)["sigma_s_prime"], "eta": lambda p: p["eta"]})
-        for pname in profile_names():
-            cases.append(Case(f"scatter.profile_total[{pname}]", "scatter", lambda p, pname=pname: S.profile_total(pname, p["sigma_a"], p["sigma_s_prime"], p["eta"]), inp_t, labels_t, dd + ("eta",)))
-    if hasattr(S, "bssrdf"):
-        # Diffusion BSSRDF at grazing in/out directions and r extremes.
-        pts, labels_b = product_grid(incidence_deg=list(ax.incidence_deg), r=list(ax.r), sigma_t=[ax.sigma_t[0], 1.0, ax.sigma_t[-1]])
-        def w(p):
-            t = math.radians(p["incidence_deg"])
-            return np.array([math.sin(t), 0.0, math.cos(t)])
-        inp_b = _stack(pts, {"x_o": lambda p: np.array([p["r"], 0.0, 0.0]), "w": w, "sigma_a": lambda p: 0.1 * p["sigma_t"],
-                             "sigma_s_prime": lambda p: 0.9 * p["sigma_t"], "eta": lambda p: ax.n_o})
-        for pname in profile_names():
-            def bfn(p, pname=pname):
-                z = jnp_zeros3(p["x_o"])
-                nrm = z.at[2].set(1.0)
-                return S.bssrdf(z, p["w"], nrm, p["x_o"], p["w"], nrm, p["sigma_a"], p["sigma_s_prime"], p["eta"], profile_name=pname)
-            cases.append(Case(f"scatter.bssrdf[{pname}]", "scatter", bfn, inp_b, labels_b, ("x_o", "w", "sigma_a", "sigma_s_prime", "eta")))
+    # Single-scattering profile: needs σs and g (σs′ = σs (1 − g)).
+    pts, labels_g = product_grid(sigma_t=list(ax.sigma_t), albedo=list(ax.albedo), r=list(ax.r), g=list(ax.g))
+    inp_g = _stack(pts, {"r": lambda p: p["r"], "sigma_a": lambda p: (1 - p["albedo"]) * p["sigma_t"],
+                         "sigma_s": lambda p: p["albedo"] * p["sigma_t"], "g": lambda p: p["g"], "eta": lambda p: ax.n_o})
+    cases.append(Case("scatter.pbd_single_profile", "scatter", lambda p: S.pbd_single_profile(p["r"], p["sigma_a"], p["sigma_s"], p["g"], p["eta"], n_samples=16),
+                      inp_g, labels_g, ("r", "sigma_a", "sigma_s", "g", "eta")))
+    pts, labels_t = _medium_grid(ax, with_r=False)
+    inp_t = _stack(pts, {"sigma_a": lambda p: coeffs(p)["sigma_a"], "sigma_s_prime": lambda p: coeffs(p)["sigma_s_prime"], "eta": lambda p: p["eta"]})
+    for pname in profile_names():
+        cases.append(Case(f"scatter.profile_total[{pname}]", "scatter", lambda p, pname=pname: S.profile_total(pname, p["sigma_a"], p["sigma_s_prime"], p["eta"]), inp_t, labels_t, dd + ("eta",)))
+    # Diffusion BSSRDF at grazing in/out directions and r extremes.
+    pts, labels_b = product_grid(incidence_deg=list(ax.incidence_deg), r=list(ax.r), sigma_t=[ax.sigma_t[0], 1.0, ax.sigma_t[-1]])
+    def w(p):
+        t = math.radians(p["incidence_deg"])
+        return np.array([math.sin(t), 0.0, math.cos(t)])
+    inp_b = _stack(pts, {"x_o": lambda p: np.array([p["r"], 0.0, 0.0]), "w": w, "sigma_a": lambda p: 0.1 * p["sigma_t"],
+                         "sigma_s_prime": lambda p: 0.9 * p["sigma_t"], "eta": lambda p: ax.n_o})
+    for pname in profile_names():
+        def bfn(p, pname=pname):
+            z = jnp_zeros3(p["x_o"])
+            nrm = z.at[2].set(1.0)
+            return S.bssrdf(z, p["w"], nrm, p["x_o"], p["w"], nrm, p["sigma_a"], p["sigma_s_prime"], p["eta"], profile_name=pname)
+        cases.append(Case(f"scatter.bssrdf[{pname}]", "scatter", bfn, inp_b, labels_b, ("x_o", "w", "sigma_a", "sigma_s_prime", "eta")))
     cases.extend(_single_scattering_cases(ax, S))
     return cases
 
@@ -258,8 +255,6 @@ def _single_scattering_cases(ax: Axes, S) -> list[Case]:
     """Single scattering (isotropic and o/e) and the birefringent diffusion
     profile on Δn × view angle × axis, and on medium extremes."""
     cases = []
-    if not hasattr(S, "single_scattering_birefringent"):
-        return cases
     n_o = ax.n_o
     pts, labels = product_grid(delta_n=list(ax.delta_n), incidence_deg=list(ax.incidence_deg), axis=["normal", "in_plane", "perp", "oblique"])
 
@@ -290,22 +285,21 @@ def _single_scattering_cases(ax: Axes, S) -> list[Case]:
         return S.single_scattering(z, p["w_o"], z.at[2].set(1.0), p["w_i"], p["sigma_a"], p["sigma_s"], p["g"], p["eta"], n_samples=8)
 
     cases.append(Case("scatter.single_scattering", "scatter", ss, inp2, labels2, ("w_o", "w_i", "sigma_a", "sigma_s", "g", "eta")))
-    if hasattr(S, "birefringent_profile"):
-        pts, labels3 = product_grid(delta_n=list(ax.delta_n), r=list(ax.r), axis=["normal", "in_plane", "oblique"])
-        inp3 = _stack(pts, {"r": lambda p: p["r"], "delta_n": lambda p: p["delta_n"], "optic_axis": lambda p: axis_vector(p["axis"], 45.0, n_o),
-                            "n_o": lambda p: n_o, "sigma_a": lambda p: 0.014, "sigma_s_prime": lambda p: 0.7})
+    pts, labels3 = product_grid(delta_n=list(ax.delta_n), r=list(ax.r), axis=["normal", "in_plane", "oblique"])
+    inp3 = _stack(pts, {"r": lambda p: p["r"], "delta_n": lambda p: p["delta_n"], "optic_axis": lambda p: axis_vector(p["axis"], 45.0, n_o),
+                        "n_o": lambda p: n_o, "sigma_a": lambda p: 0.014, "sigma_s_prime": lambda p: 0.7})
 
-        def bp(p):
-            nrm = jnp_zeros3(p["r"]).at[2].set(1.0)
-            return S.birefringent_profile(p["r"], p["sigma_a"], p["sigma_s_prime"], p["n_o"], p["delta_n"], p["optic_axis"], nrm)
+    def bp(p):
+        nrm = jnp_zeros3(p["r"]).at[2].set(1.0)
+        return S.birefringent_profile(p["r"], p["sigma_a"], p["sigma_s_prime"], p["n_o"], p["delta_n"], p["optic_axis"], nrm)
 
-        def bt(p):
-            nrm = jnp_zeros3(p["r"]).at[2].set(1.0)
-            return S.birefringent_total(p["sigma_a"], p["sigma_s_prime"], p["n_o"], p["delta_n"], p["optic_axis"], nrm)
+    def bt(p):
+        nrm = jnp_zeros3(p["r"]).at[2].set(1.0)
+        return S.birefringent_total(p["sigma_a"], p["sigma_s_prime"], p["n_o"], p["delta_n"], p["optic_axis"], nrm)
 
-        dd = ("r", "delta_n", "optic_axis", "n_o", "sigma_a", "sigma_s_prime")
-        cases.append(Case("scatter.birefringent_profile", "scatter", bp, inp3, labels3, dd))
-        cases.append(Case("scatter.birefringent_total", "scatter", bt, inp3, labels3, dd[1:]))
+    dd = ("r", "delta_n", "optic_axis", "n_o", "sigma_a", "sigma_s_prime")
+    cases.append(Case("scatter.birefringent_profile", "scatter", bp, inp3, labels3, dd))
+    cases.append(Case("scatter.birefringent_total", "scatter", bt, inp3, labels3, dd[1:]))
     return cases
 
 

@@ -31,7 +31,6 @@ from .phase import hg_pdf_direction as hg_pdf_direction
 from .phase import hg_phase as hg_phase
 from .phase import sample_hg_cos as sample_hg_cos
 from .phase import sample_hg_direction as sample_hg_direction
-from .profiles import PROFILE_NAMES as PROFILE_NAMES
 from .profiles import RegisteredProfile as RegisteredProfile
 from .profiles import better_dipole_profile as better_dipole_profile
 from .profiles import better_dipole_total as better_dipole_total
@@ -52,3 +51,7 @@ from .single import single_scattering as single_scattering
 from .single import single_scattering_birefringent as single_scattering_birefringent
 from .tabulated import tabulated_profile as tabulated_profile
 from .tabulated import tabulated_total as tabulated_total
+
+# The built-in profile names, "mc_table" (the tabulated Monte Carlo, multiple
+# part) included; the registry may grow later: :func:`profile_names`.
+PROFILE_NAMES = profile_names()

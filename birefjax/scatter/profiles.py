@@ -53,7 +53,6 @@ __all__ = [
     "pbd_profile",
     "profile",
     "profile_total",
-    "PROFILE_NAMES",
     "RegisteredProfile",
     "register_profile",
     "profile_names",
@@ -307,13 +306,12 @@ def _albedo_total(fn):
 register_profile("dipole", _diffusion(dipole_profile), total=_albedo_total(dipole_total), static_knobs=("exact_fdr",))
 register_profile("better_dipole", _diffusion(better_dipole_profile), total=_albedo_total(better_dipole_total), static_knobs=("n_nodes",))
 register_profile("pbd", _diffusion(pbd_ms_profile), static_knobs=("n_samples", "n_nodes"))
-# The built-in names (the registry may grow: :func:`profile_names`).
-PROFILE_NAMES = profile_names()
 
 
 def profile(name):
     """The profile function registered under ``name`` (built in: ``"dipole"``,
-    ``"better_dipole"``, ``"pbd"``; more via :func:`register_profile`).
+    ``"better_dipole"``, ``"pbd"``, ``"mc_table"`` (:mod:`.tabulated`); more via
+    :func:`register_profile`).
 
     Signature ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs)`` → mm⁻²
     (module docstring lists the knobs). Unknown names raise :class:`birefjax.errors.InputError`.

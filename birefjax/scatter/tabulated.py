@@ -59,6 +59,7 @@ import numpy as np
 
 from .._numerics import as_float
 from ..errors import InputError
+from .profiles import register_profile
 
 FORMAT = "birefjax-profile-table/1"
 PARTS = ("total", "multiple", "single")
@@ -548,3 +549,6 @@ def mc_table_total(sigma_a, sigma_s_prime, eta, *, g=0.0, folder=None):
     :func:`tabulated_total`) for the registry's ``total`` slot."""
     sigma_a, sigma_s_prime = _promote(sigma_a, sigma_s_prime)
     return tabulated_total(sigma_s_prime / (sigma_a + sigma_s_prime), eta, g=g, part="multiple", folder=folder)
+
+
+register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",))

@@ -97,7 +97,7 @@ def test_pbd_ms_total_and_convergence(x64):
 
 def test_registry_and_properties():
     """Registry names, unknown name error, positivity and monotone decay of each profile."""
-    assert set(PROFILE_NAMES) == {"dipole", "better_dipole", "pbd"}
+    assert set(PROFILE_NAMES) == {"dipole", "better_dipole", "pbd", "mc_table"}
     rr = jnp.asarray([0.3, 2.0])
     # the registry adapter calls the classical dipole (Jensen 2001) and ignores g (diffusion sees g only via σs′)
     np.testing.assert_array_equal(np.asarray(profile("dipole")(rr, 0.032, 0.74, 1.3, g=0.7)), np.asarray(dipole_profile(rr, 0.032, 0.74, 1.3)))
