@@ -62,29 +62,6 @@ FLOORS = {
     "geometry": {"optics", "medium", "io", "runs", "_numerics", "errors"},
 }
 
-# Checks that fail today only because of files other helpers of issue 13 are
-# rewriting in parallel (H1: the boundary model and fit registry; H2: the scene
-# pipeline). Marked xfail(strict=False) per file so the rule itself is live for
-# every other file; remove an entry once its file is fixed.
-PENDING = {
-    ("probe", "birefjax/fit/models.py"): "H1 removes the hasattr/ImportError probe for birefjax.scatter",
-    ("probe", "birefjax/render/image.py"): "H1: resolve_profile's getattr(scatter, 'profile', None) probe",
-    ("probe", "birefjax/geometry/irradiance.py"): "H1 moves Fresnel entry (and its ImportError probe) out of geometry",
-    ("probe", "experiments/_extremes_cases.py"): "H2: hasattr/ImportError probes in the extremes cases",
-    ("probe", "experiments/speed_accuracy.py"): "H2: getattr(scatter, 'PROFILE_NAMES', ...) probe",
-    ("probe", "experiments/delta_n_sweep.py"): "H2: except ImportError around weighting_comparison",
-    ("probe", "experiments/extremes.py"): "H2: except ImportError around birefjax.montecarlo",
-    # files the parallel branches add, seen with this test before the merge:
-    ("probe", "birefjax/extremes/cases.py"): "H2's move of _extremes_cases.py keeps its hasattr(S, ...) probes",
-    ("probe", "experiments/boundary_models.py"): "H1's new experiment probes hasattr(scatter, ...)",
-    ("experiment", "experiments/_research.py"): "H2 moves the scene pipeline to birefjax/scene/",
-    ("experiment", "experiments/beam_spot.py"): "H2 moves the scene pipeline to birefjax/scene/",
-    ("experiment", "experiments/delta_n_sweep.py"): "H2 moves the scene pipeline to birefjax/scene/",
-    ("experiment", "experiments/extremes.py"): "H2 moves the scene pipeline to birefjax/scene/",
-    ("experiment", "experiments/model_requirements.py"): "H2 moves the scene pipeline to birefjax/scene/",
-    ("experiment", "experiments/paper_cup.py"): "H2 moves the scene pipeline to birefjax/scene/",
-    ("experiment", "experiments/speed_accuracy.py"): "H2 moves the scene pipeline to birefjax/scene/",
-}
 
 
 def _library_files():
@@ -253,12 +230,7 @@ def _probes(path: Path) -> list[str]:
 
 
 def _params(kind, files):
-    out = []
-    for f in files:
-        reason = PENDING.get((kind, _rel(f)))
-        marks = [pytest.mark.xfail(reason=f"{_rel(f)}: {reason}", strict=False)] if reason else []
-        out.append(pytest.param(f, id=_rel(f), marks=marks))
-    return out
+    return [pytest.param(f, id=_rel(f)) for f in files]
 
 
 @pytest.mark.parametrize("path", _params("probe", LIB + _experiment_files()))
