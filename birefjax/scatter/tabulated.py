@@ -209,43 +209,108 @@ class ProfileTable(eqx.Module):
 # ---------------------------------------------------------------- evaluation of one table
 class _Arrays(eqx.Module):
     """One table (or a stack of them, leading axis) in evaluation form
-    (numpy arrays of the evaluation dtype)."""
+    (numpy arrays of the evaluation dtype), for the k columns of one part.
+    Each table has its own (pooled) radius bins, padded at the centre to a
+    common count: ``n_pad`` leading entries are placeholders that repeat the
+    first real node (the profile is constant below it anyway)."""
 
     log_counts: jnp.ndarray  # (..., n_ρ, n_k) log c − log N (−inf if empty)
     k_lo: jnp.ndarray  # (n_k,)
     mean: jnp.ndarray  # (..., n_ρ, n_k)
     var: jnp.ndarray  # (..., n_ρ, n_k)
-    log_area: jnp.ndarray  # (n_ρ − 1,) log annulus area (mfp²) of the finite bins
-    log_node: jnp.ndarray  # (n_ρ − 1,) log ρ̃ of the nodes (disc: ρ̃₁/2, annuli: geometric centres)
-    log_width: jnp.ndarray  # (n_ρ − 1,) t = ln(ρ̃_hi/ρ̃_lo) (disc: 0, unused)
+    log_area: jnp.ndarray  # (..., n_ρ − 1) log annulus area (mfp²) of the finite bins
+    log_node: jnp.ndarray  # (..., n_ρ − 1) log ρ̃ of the nodes (disc: ρ̃₁/2, annuli: geometric centres)
+    log_width: jnp.ndarray  # (..., n_ρ − 1) t = ln(ρ̃_hi/ρ̃_lo) (disc and placeholders: 0)
+    n_pad: jnp.ndarray  # (...,) placeholders in front of the first real node
 
 
-def _arrays(tables, dtype) -> _Arrays:
-    """Evaluation arrays of tables that share their bins (stacked in order)."""
-    t0 = tables[0]
-    rho = np.asarray(t0.rho_edges, np.float64)
-    fin = rho[:-1]  # lower edges of the finite bins and the outer one
-    hi = rho[1:-1]
-    lo = fin[:-1]
-    area = np.pi * (hi**2 - lo**2)
-    node = np.concatenate([[hi[0] / 2], np.sqrt(lo[1:] * hi[1:])])
-    width = np.concatenate([[0.0], np.log(hi[1:] / lo[1:])])
-    with np.errstate(divide="ignore"):
-        lc = np.stack([np.where(t.counts > 0, np.log(np.maximum(t.counts, 1)) - math.log(t.n_photons), -np.inf)
-                       for t in tables])
-    # numpy (cached across calls; jnp ops take them as constants)
-    f = lambda x: np.asarray(x, dtype)
+_COLUMNS = {"total": slice(None), "single": slice(0, 1), "multiple": slice(1, None)}
+# Fewest exits a radius bin of a profile part may rest on (relative noise
+# ≤ 1/√400 = 5 %): sparser neighbouring bins of that table are pooled. A part
+# with few exits in all (single scattering at large g) pools to at least 16 bins.
+MIN_BIN_COUNT = 400
+
+
+def _pooled_starts(counts, min_count):
+    """First bins of groups of consecutive finite ρ̃ bins (``counts``: (n_ρ,)
+    exits per bin, the last bin the outer one to ∞, never pooled) such that
+    every group holds ≥ ``min_count`` exits: a well-filled bin stays alone,
+    sparse ones (the centre, the far tail) pool with their neighbours
+    outwards; a short last group joins the one before."""
+    n_fin = counts.size - 1
+    starts, acc = [0], 0.0
+    for i in range(n_fin):
+        acc += counts[i]
+        if acc >= min_count and i + 1 < n_fin:
+            starts.append(i + 1)
+            acc = 0.0
+    if len(starts) > 1 and acc < min_count:
+        starts.pop()
+    return np.asarray(starts)
+
+
+def _one_table(t, cols, min_count):
+    """(counts, mean, var, ρ̃ edges) of one table's part, sparse bins pooled
+    (counts add; k moments combine exactly: mean of means, var = E[v + m²] − mean²)."""
+    rho = np.asarray(t.rho_edges, np.float64)
+    C = np.asarray(t.counts, np.float64)[:, cols]
+    M = np.asarray(t.k_offset_mean, np.float64)[:, cols]
+    V = np.asarray(t.k_offset_var, np.float64)[:, cols]
+    if min_count <= 0:
+        return C, M, V, rho
+    n_fin = rho.size - 2
+    need = min(min_count, max(25.0, C.sum() / 16))
+    st = _pooled_starts(C.sum(-1), need)
+    pool = lambda x: np.concatenate([np.add.reduceat(x[:n_fin], st, axis=0), x[n_fin:]], axis=0)
+    s1, s2, C = pool(C * M), pool(C * (V + M * M)), pool(C)
+    safe = np.maximum(C, 1)
+    M = np.where(C > 0, s1 / safe, 0)
+    V = np.where(C > 0, np.maximum(s2 / safe - M * M, 0), 0)
+    return C, M, V, np.concatenate([rho[st], rho[-2:]])
+
+
+def _arrays(tables, dtype, part="total", min_count=0) -> _Arrays:
+    """Evaluation arrays of ``tables`` (stacked in order) for the k columns of
+    ``part``; ``min_count`` > 0 pools each table's sparse ρ̃ bins
+    (:func:`_one_table`), then pads them to a common count at the centre."""
+    cols = _COLUMNS[part]
+    per = [_one_table(t, cols, min_count) for t in tables]
+    n = max(c.shape[0] for c, *_ in per)
+    out = {k: [] for k in ("lc", "m", "v", "area", "node", "width", "pad")}
+    for (C, M, V, rho), t in zip(per, tables, strict=True):
+        pad = n - C.shape[0]
+        hi, lo = rho[1:-1], rho[:-2]
+        node = np.log(np.concatenate([[hi[0] / 2], np.sqrt(lo[1:] * hi[1:])]))
+        width = np.concatenate([[0.0], np.log(hi[1:] / lo[1:])])
+        area = np.log(np.pi * (hi**2 - lo**2))
+        with np.errstate(divide="ignore"):
+            lc = np.where(C > 0, np.log(np.maximum(C, 1)) - math.log(t.n_photons), -np.inf)
+        front = lambda x, v, pad=pad: np.concatenate([np.full((pad,) + x.shape[1:], v), x])
+        out["lc"].append(front(lc, -np.inf))
+        out["m"].append(front(M, 0.0))
+        out["v"].append(front(V, 0.0))
+        out["area"].append(front(area, 0.0))
+        out["node"].append(np.concatenate([node[0] - np.arange(pad, 0, -1.0), node]))  # placeholders e⁻¹ apart
+        out["width"].append(front(width, 0.0))
+        out["pad"].append(pad)
+    f = lambda k: np.asarray(np.stack(out[k]), dtype)
     return _Arrays(
-        log_counts=f(lc), k_lo=f(t0.k_edges[:-1]),
-        mean=f(np.stack([t.k_offset_mean for t in tables])), var=f(np.stack([t.k_offset_var for t in tables])),
-        log_area=f(np.log(area)), log_node=f(np.log(node)), log_width=f(width),
+        log_counts=f("lc"), k_lo=np.asarray(np.asarray(tables[0].k_edges[:-1])[cols], dtype), mean=f("m"), var=f("v"),
+        log_area=f("area"), log_node=f("node"), log_width=f("width"), n_pad=np.asarray(out["pad"], np.int32),
     )
 
 
-def _log_bin_probability(A: _Arrays, ln_a, part):
+def _take_tables(A: _Arrays, idx) -> _Arrays:
+    """The stacked tables ``idx`` (any int array shape) of ``A``."""
+    pick = lambda x: jnp.asarray(x)[idx]
+    return _Arrays(log_counts=pick(A.log_counts), k_lo=A.k_lo, mean=pick(A.mean), var=pick(A.var),
+                   log_area=pick(A.log_area), log_node=pick(A.log_node), log_width=pick(A.log_width),
+                   n_pad=pick(A.n_pad))
+
+
+def _log_bin_probability(A: _Arrays, ln_a):
     """log of Σ_k (exit probability in the bin) a^k per ρ̃ bin, (…, n_ρ)."""
-    sl = {"total": slice(None), "single": slice(0, 1), "multiple": slice(1, None)}[part]
-    lc, klo, m, v = A.log_counts[..., sl], A.k_lo[sl], A.mean[..., sl], A.var[..., sl]
+    lc, klo, m, v = A.log_counts, A.k_lo, A.mean, A.var
     ln_a = ln_a[..., None, None]
     spread = jnp.minimum(m * ln_a + 0.5 * v * ln_a * ln_a, 0)
     terms = lc + klo * ln_a + spread
@@ -260,22 +325,28 @@ def _sinhc(x):
 
 
 def _derivatives(x, L):
-    """First and second derivative of L(x) at the nodes by (non-uniform)
-    central differences; one-sided first / zero second derivative at the ends."""
-    d = (L[..., 1:] - L[..., :-1]) / (x[1:] - x[:-1])  # interval slopes
-    w = x[2:] - x[:-2]
-    d1 = (d[..., 1:] * (x[1:-1] - x[:-2]) + d[..., :-1] * (x[2:] - x[1:-1])) / w
+    """First and second derivative of L(x) at the nodes (x, L: (…, n)) by
+    (non-uniform) central differences; one-sided first / zero second
+    derivative at the ends."""
+    dx = x[..., 1:] - x[..., :-1]
+    d = (L[..., 1:] - L[..., :-1]) / dx  # interval slopes
+    w = x[..., 2:] - x[..., :-2]
+    d1 = (d[..., 1:] * dx[..., :-1] + d[..., :-1] * dx[..., 1:]) / w
     d2 = 2 * (d[..., 1:] - d[..., :-1]) / w
     z = jnp.zeros_like(d[..., :1])
     return (jnp.concatenate([d[..., :1], d1, d[..., -1:]], axis=-1),
             jnp.concatenate([z, d2, z], axis=-1))
 
 
-def _log_profile_nodes(A: _Arrays, ln_a, part):
+def _log_profile_nodes(A: _Arrays, ln_a):
     """Node values log R̃ (per mfp², per entering photon) and their log-log
     slopes, each (…, n_ρ − 1): annulus averages corrected to their geometric
-    centres."""
-    L = _log_bin_probability(A, ln_a, part)[..., :-1] - A.log_area
+    centres; placeholders repeat the first real node."""
+    L = _log_bin_probability(A, ln_a)[..., :-1] - A.log_area
+    n = L.shape[-1]
+    n_pad = jnp.asarray(A.n_pad)[..., None]
+    first = jnp.take_along_axis(L, n_pad, axis=-1)
+    L = jnp.where(jnp.arange(n, dtype=n_pad.dtype) < n_pad, first, L)
     x = A.log_node
     p, c = _derivatives(x, L)
     p = jnp.clip(p, *_SLOPE_CLIP)
@@ -292,26 +363,27 @@ def _log_profile_nodes(A: _Arrays, ln_a, part):
     return Lc, jnp.clip(slope, *_SLOPE_CLIP)
 
 
-def _log_profile_at(A: _Arrays, nodes, slopes, rho):
-    """log R̃ at ρ̃ (leading shape broadcast with ``nodes[..., 0]``) by cubic
-    Hermite interpolation in (log ρ̃, log R̃) with the node slopes;
-    constant below the first node, log-linear decay in ρ̃ beyond the last."""
-    x = A.log_node
-    n = x.shape[0]
-    rho_lo, rho_hi = math.exp(float(x[0])), math.exp(float(x[-1]))
-    xq = jnp.log(jnp.clip(rho, rho_lo, rho_hi))
-    i = jnp.clip(jnp.searchsorted(jnp.asarray(x), xq, side="right") - 1, 0, n - 2)
-    xj = jnp.asarray(x)
-    h = xj[i + 1] - xj[i]
-    t = (xq - xj[i]) / h
-    nodes, slopes = jnp.broadcast_arrays(nodes, slopes)
-    shape = jnp.broadcast_shapes(xq.shape, nodes.shape[:-1])
-    take = lambda f, k: jnp.take_along_axis(jnp.broadcast_to(f, shape + (n,)), jnp.broadcast_to(k, shape)[..., None], axis=-1)[..., 0]
+def _log_profile_at(x, nodes, slopes, rho):
+    """log R̃ at ρ̃ by cubic Hermite interpolation in (log ρ̃, log R̃) with the
+    node slopes (x, nodes, slopes: (…, n) broadcasting with ``rho``'s shape
+    plus the node axis); constant below the first node, log-linear decay in
+    ρ̃ beyond the last."""
+    x, nodes, slopes = jnp.broadcast_arrays(x, nodes, slopes)
+    shape = jnp.broadcast_shapes(jnp.shape(rho), x.shape[:-1])
+    x, nodes, slopes = (jnp.broadcast_to(a, shape + a.shape[-1:]) for a in (x, nodes, slopes))
+    n = x.shape[-1]
+    xq = jnp.clip(jnp.log(jnp.maximum(rho, jnp.finfo(x.dtype).tiny)), x[..., 0], x[..., -1])
+    i = jnp.clip(jnp.sum(x <= xq[..., None], axis=-1) - 1, 0, n - 2)
+    take = lambda f, k: jnp.take_along_axis(f, k[..., None], axis=-1)[..., 0]
+    x0, x1 = take(x, i), take(x, i + 1)
+    h = x1 - x0
+    t = (xq - x0) / h
     L0, L1 = take(nodes, i), take(nodes, i + 1)
     m0, m1 = take(slopes, i) * h, take(slopes, i + 1) * h
     t2, t3 = t * t, t * t * t
     val = (2 * t3 - 3 * t2 + 1) * L0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * L1 + (t3 - t2) * m1
-    slope = jnp.minimum((nodes[..., -1] - nodes[..., -2]) / (math.exp(float(x[-1])) - math.exp(float(x[-2]))), 0)
+    rho_hi, rho_prev = jnp.exp(x[..., -1]), jnp.exp(x[..., -2])
+    slope = jnp.minimum((nodes[..., -1] - nodes[..., -2]) / (rho_hi - rho_prev), 0)
     beyond = jnp.where(rho > rho_hi, rho - rho_hi, jnp.zeros_like(rho))
     return val + slope * beyond
 
@@ -363,10 +435,12 @@ def load_grid(folder=None) -> TableGrid:
     return TableGrid(g_values=gs, eta_values=es, present=present, tables=ordered, folder=str(folder))
 
 
-@functools.lru_cache(maxsize=8)
-def _grid_arrays(folder, dtype_name):
+@functools.lru_cache(maxsize=16)
+def _grid_arrays(folder, dtype_name, part="total", pooled=False):
+    """The grid and its evaluation arrays for ``part``: pooled radius bins for
+    profiles (``pooled``), the raw bins for totals (pooling moves no count)."""
     grid = load_grid(folder)
-    A = _arrays(grid.tables, jnp.dtype(dtype_name))
+    A = _arrays(grid.tables, jnp.dtype(dtype_name), part, MIN_BIN_COUNT if pooled else 0)
     return grid, A
 
 
@@ -448,19 +522,22 @@ def _ln_albedo(sigma_a, sigma_s):
     return jnp.log1p(-jnp.minimum(ratio, 1 - eps))
 
 
-def _profile_one(A, grid, r, sigma_a, sigma_s_prime, eta, g, part):
-    """Scalar (σa, σs′, η, g), r of any shape → R(r), mm⁻². The total is
-    single + multiple, each interpolated on its own (so the parts add up)."""
-    if part == "total":
-        return sum(_profile_one(A, grid, r, sigma_a, sigma_s_prime, eta, g, p) for p in ("single", "multiple"))
+def _profile_one(arrays, grid, r, sigma_a, sigma_s_prime, eta, g):
+    """Scalar (σa, σs′, η, g), r of any shape → R(r), mm⁻², summed over the
+    parts in ``arrays`` (part → its pooled arrays): the total is single +
+    multiple, each interpolated on its own bins (so the parts add up)."""
+    return sum(_part_profile(A, grid, r, sigma_a, sigma_s_prime, eta, g) for A in arrays)
+
+
+def _part_profile(A, grid, r, sigma_a, sigma_s_prime, eta, g):
     idx, gc, w = _corners(grid, A, g, eta)
-    sub = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if x.ndim == 3 else x, A)
+    sub = _take_tables(A, idx)
     sigma_s = sigma_s_prime / (1 - gc)  # (4,)
     st = sigma_a + sigma_s
     ln_a = _ln_albedo(sigma_a, sigma_s)
-    nodes, slopes = _log_profile_nodes(sub, ln_a, part)  # (4, n)
+    nodes, slopes = _log_profile_nodes(sub, ln_a)  # (4, n)
     rho = st[:, None] * jnp.reshape(r, (1, -1))  # (4, m)
-    logR = _log_profile_at(sub, nodes[:, None, :], slopes[:, None, :], rho) + 2 * jnp.log(st)[:, None]
+    logR = _log_profile_at(sub.log_node[:, None, :], nodes[:, None, :], slopes[:, None, :], rho) + 2 * jnp.log(st)[:, None]
     return jnp.exp(jnp.sum(w[:, None] * logR, axis=0)).reshape(jnp.shape(r))
 
 
@@ -490,13 +567,15 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
     """
     _check_static(part, g, eta, folder)
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
-    grid, A = _grid_arrays(folder, jnp.dtype(r.dtype).name)
+    parts = ("single", "multiple") if part == "total" else (part,)
+    pooled = [_grid_arrays(folder, jnp.dtype(r.dtype).name, p, pooled=True) for p in parts]
+    grid, arrays = pooled[0][0], tuple(A for _, A in pooled)
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, g.shape)
     if pshape == ():
-        return _profile_one(A, grid, r, sigma_a, sigma_s_prime, eta, g, part)
+        return _profile_one(arrays, grid, r, sigma_a, sigma_s_prime, eta, g)
     shape = jnp.broadcast_shapes(r.shape, pshape)
     args = [jnp.broadcast_to(x, shape).ravel() for x in (r, sigma_a, sigma_s_prime, eta, g)]
-    f = lambda rr, sa, sp, e, gg: _profile_one(A, grid, rr, sa, sp, e, gg, part)
+    f = lambda rr, sa, sp, e, gg: _profile_one(arrays, grid, rr, sa, sp, e, gg)
     return jax.vmap(f)(*args).reshape(shape)
 
 
@@ -515,14 +594,14 @@ def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):
     """
     _check_static(part, g, eta, folder)
     albedo_prime, eta, g = _promote(albedo_prime, eta, g)
-    grid, A = _grid_arrays(folder, jnp.dtype(albedo_prime.dtype).name)
+    grid, A = _grid_arrays(folder, jnp.dtype(albedo_prime.dtype).name, part)
 
     def one(al, e, gg):
         idx, gc, w = _corners(grid, A, gg, e)
-        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx] if x.ndim == 3 else x, A)
+        sub = _take_tables(A, idx)
         sigma_s = al / (1 - gc)
         ln_a = _ln_albedo(1 - al, sigma_s)
-        tot = jnp.exp(jax.nn.logsumexp(_log_bin_probability(sub, ln_a, part), axis=-1))
+        tot = jnp.exp(jax.nn.logsumexp(_log_bin_probability(sub, ln_a), axis=-1))
         return jnp.sum(w * tot)
 
     shape = jnp.broadcast_shapes(albedo_prime.shape, eta.shape, g.shape)

@@ -260,7 +260,10 @@ def test_fit_models_recover_parameters_from_independent_monte_carlo(key):
     from birefjax.fit import fit_profile
 
     sa, sp, g, eta = 0.02, 1.0, G_SHIPPED[0], 1.4
-    edges = np.geomspace(0.1, 15.0, 13)
+    # narrow annuli (width ×1.13): the model's point value at the geometric
+    # centre stands for the annulus average within 0.1 % (×1.5-wide annuli
+    # biased σa by +6 %, ≈ 4 σ, measured)
+    edges = np.geomspace(0.1, 15.0, 41)
     res = simulate_slab(key, n_photons=40_000, sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta,
                         thickness=math.inf, r_edges=edges, map_pixels=1, batch=1024)
     w = 1 - float(res.specular)
