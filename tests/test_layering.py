@@ -51,15 +51,16 @@ PKG = ROOT / "birefjax"
 EXPERIMENTS = ROOT / "experiments"
 
 ALLOWED_THIRD_PARTY = {"jax", "jaxlib", "numpy", "equinox", "optimistix", "lineax", "jaxtyping"}
-BOTTOM_ROOMS = {"_numerics", "errors", "optics", "medium", "scatter", "materials"}
+BOTTOM_ROOMS = {"_numerics", "_npz", "errors", "optics", "medium", "scatter", "materials"}
 FLOORS = {
     "_numerics": set(),
     "errors": set(),
+    "_npz": {"errors"},
     "optics": {"_numerics", "errors"},
     "medium": {"_numerics", "errors"},
-    "scatter": {"optics", "medium", "data", "_numerics", "errors"},
+    "scatter": {"optics", "medium", "data", "_numerics", "_npz", "errors"},
     "materials": {"medium", "_numerics", "errors"},
-    "geometry": {"optics", "medium", "io", "runs", "_numerics", "errors"},
+    "geometry": {"optics", "medium", "io", "runs", "_numerics", "_npz", "errors"},
 }
 
 

@@ -29,7 +29,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._numerics import norm, safe_div, safe_normalize
+from .._numerics import as_float, norm, safe_div, safe_normalize
 from .bvh import BVH
 from .raycast import occluded, occluded_many, offset_origin
 from .samples import MeshSamples
@@ -53,9 +53,7 @@ class DirectionalLight(eqx.Module):
     irradiance: jax.Array
 
     def __init__(self, to_light, irradiance):
-        self.irradiance = jnp.asarray(irradiance)
-        if not jnp.issubdtype(self.irradiance.dtype, jnp.inexact):
-            self.irradiance = self.irradiance.astype(jnp.zeros(()).dtype)
+        self.irradiance = as_float(irradiance)
         self.to_light = safe_normalize(jnp.asarray(to_light, self.irradiance.dtype))
 
     def incident(self, x):
@@ -71,9 +69,7 @@ class PointLight(eqx.Module):
     intensity: jax.Array
 
     def __init__(self, position, intensity):
-        self.intensity = jnp.asarray(intensity)
-        if not jnp.issubdtype(self.intensity.dtype, jnp.inexact):
-            self.intensity = self.intensity.astype(jnp.zeros(()).dtype)
+        self.intensity = as_float(intensity)
         self.position = jnp.asarray(position, self.intensity.dtype)
 
     def incident(self, x):

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._npz import read_npz
 from .._numerics import default_float
 from ..errors import InputError
 from .mesh import Mesh
@@ -212,13 +213,7 @@ def load_samples(path, *, dtype=None, with_meta: bool = False):
     missing arrays, inconsistent shapes or non-finite values.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError("sample file not found", path=path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except Exception as exc:
-        raise InputError(f"cannot read sample file ({type(exc).__name__})", path=path) from exc
+    data = read_npz(path, "sample file")
     for k in ("points", "normals", "areas", "triangle"):
         if k not in data:
             raise InputError(f"missing array {k!r}", path=path)

@@ -360,9 +360,8 @@ def _step(static: Static, p: Params, L: Lanes, u) -> Lanes:
         # follows from the sampled wave normal, ŝ ∝ n_o² k̂ + Δ(k̂·ĉ)ĉ
         is_e = jnp.where(interact, u_mode < 0.5, is_e)
         k3 = jnp.stack([kx, ky, kz])
-        s_e = jax.vmap(ray_direction, in_axes=(1, None, None, None), out_axes=1)(
-            k3, p.optic_axis, p.n_o, delta_n=p.delta_n
-        )
+        # (vmap would map a keyword argument over its axis 0: close over the medium)
+        s_e = jax.vmap(lambda k: ray_direction(k, p.optic_axis, p.n_o, delta_n=p.delta_n), in_axes=1, out_axes=1)(k3)
         s_new = jnp.where(is_e[None], s_e, k3)
         sx = jnp.where(interact, s_new[0], sx)
         sy = jnp.where(interact, s_new[1], sy)

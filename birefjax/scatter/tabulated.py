@@ -57,6 +57,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._npz import read_npz
 from .._numerics import as_float
 from ..errors import InputError
 from .profiles import register_profile
@@ -96,14 +97,14 @@ class ProfileTable(eqx.Module):
 
     g: float = eqx.field(static=True)
     eta: float = eqx.field(static=True)
+    n_photons: int = eqx.field(static=True)
+    truncated: int = eqx.field(static=True)
+    k_max: int = eqx.field(static=True)
     rho_edges: np.ndarray
     k_edges: np.ndarray
     counts: np.ndarray
     k_offset_mean: np.ndarray
     k_offset_var: np.ndarray
-    n_photons: int = eqx.field(static=True)
-    truncated: int = eqx.field(static=True)
-    k_max: int = eqx.field(static=True)
     provenance: str = eqx.field(static=True, default="{}")
 
     # ------------------------------------------------------------ summaries
@@ -160,13 +161,7 @@ class ProfileTable(eqx.Module):
         for them. A missing, unreadable or inconsistent file, or one built
         for other settings, raises a one-line :class:`InputError` naming it."""
         path = Path(path)
-        if not path.is_file():
-            raise InputError("profile table file not found", path=path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
-        except Exception as e:  # zip/npy format errors of every kind
-            raise InputError(f"not a readable .npz profile table ({type(e).__name__})", path=path) from None
+        d = read_npz(path, "profile table file")
         need = ("format", "g", "eta", "rho_edges", "k_edges", "counts", "k_offset_mean", "k_offset_var",
                 "n_photons", "truncated", "k_max", "provenance")
         missing = [k for k in need if k not in d]

@@ -23,13 +23,19 @@ __all__ = [
 ]
 
 
-def rel_l2(a, ref, mask=None) -> float:
-    """‖a − ref‖₂ / ‖ref‖₂ over the (masked) map; 0 when both are 0."""
+def _masked(a, ref, mask):
+    """(a, ref) as float64, restricted to ``mask`` (broadcast over trailing channel axes)."""
     a = np.asarray(a, np.float64)
     ref = np.asarray(ref, np.float64)
     if mask is not None:
         m = np.broadcast_to(np.asarray(mask, bool).reshape(np.shape(mask) + (1,) * (a.ndim - np.ndim(mask))), a.shape)
         a, ref = a[m], ref[m]
+    return a, ref
+
+
+def rel_l2(a, ref, mask=None) -> float:
+    """‖a − ref‖₂ / ‖ref‖₂ over the (masked) map; 0 when both are 0."""
+    a, ref = _masked(a, ref, mask)
     den = math.sqrt(float(np.sum(ref * ref)))
     num = math.sqrt(float(np.sum((a - ref) ** 2)))
     if den == 0:
@@ -39,11 +45,7 @@ def rel_l2(a, ref, mask=None) -> float:
 
 def rel_max(a, ref, mask=None) -> float:
     """max |a − ref| / max |ref| over the (masked) map."""
-    a = np.asarray(a, np.float64)
-    ref = np.asarray(ref, np.float64)
-    if mask is not None:
-        m = np.broadcast_to(np.asarray(mask, bool).reshape(np.shape(mask) + (1,) * (a.ndim - np.ndim(mask))), a.shape)
-        a, ref = a[m], ref[m]
+    a, ref = _masked(a, ref, mask)
     den = float(np.max(np.abs(ref), initial=0.0))
     num = float(np.max(np.abs(a - ref), initial=0.0))
     if den == 0:

@@ -213,9 +213,10 @@ def test_zero_birefringence_equals_isotropic(key):
     assert abs(float(bi.energy_balance) - 1) < 1e-5
 
 
-@pytest.mark.slow
 def test_calcite_walkoff_spot(key):
-    """Calcite, optic axis at 45° in the x–z plane, normal beam, 1 mm slab of
+    """(Fast, in every CI run: it is the suite's one run of the birefringent
+    walk's o/e re-emission, which broke unseen while only slow tests ran it.)
+    Calcite, optic axis at 45° in the x–z plane, normal beam, 1 mm slab of
     weakly scattering crystal: the unscattered e-ray crosses along its
     Poynting vector and leaves the far face displaced by d·tan ρ
     (|ρ| = 6.23° at θ = 45°, Born & Wolf §15.3; ≈ −0.109 mm), the o-ray at
@@ -223,7 +224,7 @@ def test_calcite_walkoff_spot(key):
     the e-spot carries the e share of the entering light."""
     ax = (math.sqrt(0.5), 0.0, math.sqrt(0.5))
     d = 1.0
-    r = run(key, 10_000, sigma_a=0.0, sigma_s=0.02, g=0.0, eta=1.658, thickness=d, map_half_width=0.4, optic_axis=ax, **CALCITE)
+    r = run(key, 2048, sigma_a=0.0, sigma_s=0.02, g=0.0, eta=1.658, thickness=d, map_half_width=0.4, optic_axis=ax, **CALCITE)
     e = refract_extraordinary(jnp.asarray([0.0, 0.0, 1.0]), jnp.asarray([0.0, 0.0, 1.0]), jnp.asarray(ax), 1.0, CALCITE["n_o"], CALCITE["n_e"])
     x_pred = d * float(e.ray[0] / e.ray[2])
     rho = math.atan2(float(e.ray[0]), float(e.ray[2]))
