@@ -15,6 +15,7 @@ Subpackages are imported lazily so that ``import birefjax`` (and the CLI's
 - ``birefjax.fit``        parameter fitting with optimistix
 - ``birefjax.color``      spectral bands → CIE XYZ → sRGB
 - ``birefjax.cache``      persistent compilation cache (``birefjax.enable_cache()``)
+- ``birefjax.export``     a material TOML → pbrt-v4 / Mitsuba 3 scene fragments
 """
 
 import importlib
@@ -36,6 +37,7 @@ _SUBMODULES = {
     "io",
     "viz",
     "cache",
+    "export",
 }
 
 

@@ -38,6 +38,8 @@ examples:
   birefjax schema paper_cup                        list a config's keys, units, defaults
   birefjax info                                    versions, JAX backend and devices, cache
   birefjax cache clear                             delete the compiled programs (only those)
+  birefjax export runs/fit/fitted_medium.toml --to mitsuba --scene-unit m
+                                                   a fitted material as a Mitsuba 3 (or pbrt-v4) fragment
 
 Units: mm for lengths, mm^-1 for coefficients, nm for wavelengths, degrees
 where a key ends in _deg. Outputs go to runs/<config>-<hash>/ with run.json
@@ -103,6 +105,24 @@ def _parser() -> argparse.ArgumentParser:
     )
     k.add_argument("action", choices=["info", "clear"], help="info or clear")
     k.add_argument("--dir", type=Path, default=None, help="cache folder (default: the one runs use)")
+
+    e = sub.add_parser(
+        "export", help="write a material TOML as a pbrt-v4 or Mitsuba 3 scene fragment",
+        description="Convert the [medium] table of MATERIAL (the fitted_medium.toml that fit_profile "
+        "writes, or any config with a [medium] table) into a pbrt-v4 subsurface material + homogeneous "
+        "medium, or a Mitsuba 3 homogeneous medium + dielectric boundary. Coefficients are birefjax's "
+        "mm^-1 with the renderer's `scale` set for --scene-unit; sigma_s = sigma_s'/(1-g) with the "
+        "file's g. Neither format has a uniaxial medium: delta_n and the optic axis are dropped (said "
+        "in the output and on stderr). A fit marked `adequate = false` is exported with a warning.",
+    )
+    e.add_argument("material", type=Path, help="material TOML with a [medium] table")
+    e.add_argument("--to", required=True, choices=["pbrt", "mitsuba"], help="target renderer's format")
+    e.add_argument("--out", default=None, metavar="PATH",
+                   help="output file (default: MATERIAL with .pbrt or .xml); '-' prints to stdout")
+    e.add_argument("--scene-unit", default="mm", choices=["mm", "cm", "m"],
+                   help="length unit of the target scene (sets the format's `scale`; default mm)")
+    e.add_argument("--name", default=None, help="prefix of the exported ids (default: MATERIAL's file stem)")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing output file")
 
     s = sub.add_parser("schema", help="list an experiment's config keys with units and defaults")
     s.add_argument("experiment", help="experiment name or config path")
@@ -385,6 +405,20 @@ def cmd_cache(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from .export import export_material
+
+    text, path, warnings = export_material(args.material, args.to, out=args.out, scene_unit=args.scene_unit,
+                                           name=args.name, overwrite=args.overwrite)
+    for w in warnings:
+        print(f"birefjax: warning: {w}", file=sys.stderr)
+    if path is None:
+        sys.stdout.write(text)
+    else:
+        print(f"birefjax: wrote {path} ({args.to}, scene unit {args.scene_unit})")
+    return 0
+
+
 def cmd_schema(args) -> int:
     from . import config as C
 
@@ -431,7 +465,7 @@ def main(argv=None) -> int:
     try:
         return {
             "run": cmd_run, "fit": cmd_run, "check": cmd_check, "cache": cmd_cache,
-            "schema": cmd_schema, "info": cmd_info, "list": cmd_list,
+            "schema": cmd_schema, "info": cmd_info, "export": cmd_export, "list": cmd_list,
         }[args.command](args)
     except InputError as e:
         # one line, whatever the message holds (a quoted key may contain a newline)
