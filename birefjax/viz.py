@@ -4,6 +4,7 @@ Figures are saved atomically with the run's provenance in the PNG metadata.
 """
 
 import json
+import math
 
 from .runs import atomic_path
 
@@ -30,3 +31,30 @@ def savefig(fig, path, *, metadata: dict | None = None, dpi: int = 120):
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight", metadata=meta, format=str(path).rsplit(".", 1)[-1])
     plt.close(fig)
     return path
+
+
+def plain_log_ticks(ax, axis: str = "x"):
+    """Label a log axis with plain numbers (``0.3``, ``1``, ``20``) that never
+    overlap: decades only when the axis spans more than two decades, 1, 2 and
+    5 × 10^k up to two, 1, 2, 3, 5 × 10^k up to 1.2, every integer multiple
+    below half a decade;
+    unlabelled minor ticks at the other multiples. Call after plotting (the
+    span is read from the axis limits)."""
+    import numpy as np
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    lo, hi = sorted(ax.get_xlim() if axis == "x" else ax.get_ylim())
+    span = math.log10(hi / lo) if lo > 0 and hi > 0 else 10.0
+    if span > 2:
+        subs = (1.0,)
+    elif span > 1.2:
+        subs = (1.0, 2.0, 5.0)
+    elif span >= 0.5:
+        subs = (1.0, 2.0, 3.0, 5.0)
+    else:
+        subs = tuple(np.arange(1.0, 10.0))
+    a = ax.xaxis if axis == "x" else ax.yaxis
+    a.set_major_locator(LogLocator(base=10, subs=subs))
+    a.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    a.set_minor_locator(LogLocator(base=10, subs=tuple(np.arange(2.0, 10.0))))
+    a.set_minor_formatter(NullFormatter())

@@ -147,6 +147,8 @@ def run(cfg, ctx):
 
 
 def figure_maps(ctx, cfg, maps_all):
+    """One row per material: log10 maps (one shared colour scale and bar per
+    row; the Monte Carlo map only when it ran) and the line profile y = 0."""
     import numpy as np
 
     from birefjax.render import line_profile
@@ -154,25 +156,43 @@ def figure_maps(ctx, cfg, maps_all):
 
     h = cfg.beam.half_width
     names = list(maps_all)
-    cols = ["single_o", "single_e", "multiple", "total", "mc_total"]
-    fig, ax = figure(len(names), len(cols) + 1, figsize=(4 * (len(cols) + 1), 3.6 * len(names)), squeeze=False)
+    cols = [k for k in ("single_o", "single_e", "multiple", "total", "mc_total") if any(k in m[0] for m in maps_all.values())]
+    materials = {"seed": cfg.seed_material, "calcite": cfg.calcite}
+    fig, ax = figure(len(names), len(cols) + 1, figsize=(2.7 * len(cols) + 4.6, 2.9 * len(names) + 0.5), squeeze=False,
+                     layout="constrained", gridspec_kw={"width_ratios": [1.0] * len(cols) + [1.6]})
     for i, name in enumerate(names):
         maps, cx, cy = maps_all[name]
+        mc = materials[name]
         vmax = float(np.percentile(maps["total"], 99.5))
         for j, k in enumerate(cols):
             a = ax[i, j]
             if k in maps:
                 im = a.imshow(np.log10(np.maximum(maps[k], 1e-8)), extent=(-h, h, -h, h), origin="lower", vmin=np.log10(vmax) - 4, vmax=np.log10(vmax), cmap="magma")
-                a.set_title(f"{name}: log10 {k}", fontsize=9)
-            a.set_xlabel("x (mm)")
-        fig.colorbar(im, ax=ax[i, len(cols) - 1], fraction=0.046)
+            else:
+                a.set_axis_off()
+            a.set_title(k, fontsize=8)
+            a.set_xticks([-h / 2, 0.0, h / 2])  # no labels at the panel edges, where neighbours meet
+            a.tick_params(labelsize=7)
+            if i == len(names) - 1:
+                a.set_xlabel("x (mm)", fontsize=8)
+            if j == 0:
+                a.set_ylabel(f"{name}\ny (mm)", fontsize=8)
+            else:
+                a.set_yticklabels([])
+        cb = fig.colorbar(im, ax=list(ax[i, : len(cols)]), shrink=0.85, pad=0.01)
+        cb.set_label("log10 R (mm⁻²)", fontsize=7)
+        cb.ax.tick_params(labelsize=7)
         a = ax[i, -1]
         for k, style in (("total", "-"), ("single_o", "--"), ("single_e", ":"), ("multiple", "-."), ("mc_total", "o")):
             if k in maps:
                 x, v = line_profile(maps[k], cx, cy, axis="x", at=0.0)
                 a.semilogy(x, np.maximum(v, 1e-10), style, ms=3, label=k)
-        a.set_title(f"{name}: line y = 0", fontsize=9)
-        a.set_xlabel("x (mm)")
-        a.set_ylabel("R (mm⁻²)")
+        a.set_title(f"{name}: n_o = {mc.n_o:g}, Δn = {mc.delta_n:+g}; line y = 0", fontsize=8)
+        a.set_xlabel("x (mm)", fontsize=8)
+        a.set_ylabel("R (mm⁻²)", fontsize=8)
+        a.tick_params(labelsize=7)
         a.legend(fontsize=7)
+    b = cfg.beam
+    fig.suptitle(f"Beam spot on a semi-infinite slab, {b.incidence_deg:g}° incidence, {b.profile} profile, {b.pixels}² pixels"
+                 + ("" if "mc_total" in cols else " (Monte Carlo off)"), fontsize=9)
     savefig(fig, ctx.path("beam_spot.png"))

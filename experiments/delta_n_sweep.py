@@ -157,25 +157,55 @@ def spot_row(cfg, medium, xs, label, st, **extra):
     return row, maps
 
 
-def _maps_figure(ctx, results, xs, title, fname):
+def _values(v) -> str:
+    """``0.014`` or ``(0.01, 0.02, 0.03)``: a per-band config value for a title."""
+    return f"{v[0]:g}" if len(set(v)) == 1 else "(" + ", ".join(f"{x:g}" for x in v) + ")"
+
+
+def _band_sum(img):
+    """A map summed over its bands (maps are (ny, nx) or (ny, nx, bands))."""
+    img = np.asarray(img)
+    return img.sum(-1) if img.ndim == 3 else img
+
+
+def _maps_figure(ctx, results, xs, title, fname, reference=None):
+    """Rows of maps, one column per entry of ``results``: log10 single (o+e)
+    and log10 multiple exitance, and, when ``reference = (label, total map)``
+    is given, total − reference on a linear diverging scale. Each row shares
+    one colour scale and one colour bar; titles on the top row only."""
     from birefjax.viz import figure, savefig
 
     n = len(results)
-    fig, axes = figure(2, n, figsize=(2.6 * n, 5.4), squeeze=False)
+    rows = [("single o+e", lambda m: m["single_o"] + m["single_e"]), ("multiple", lambda m: m["multiple"])]
+    if reference is not None:
+        ref_label, ref_total = reference
+        ref_total = _band_sum(ref_total)
+        rows.append((f"total − ({ref_label})", lambda m: _band_sum(m["total"]) - ref_total))
+    fig, axes = figure(len(rows), n, figsize=(2.3 * n + 1.4, 2.3 * len(rows) + 0.5), squeeze=False,
+                       sharex=True, sharey=True, layout="constrained")
     ext = [float(xs[0]), float(xs[-1]), float(xs[0]), float(xs[-1])]
-    for j, (lab, maps) in enumerate(results):
-        single = np.asarray(maps["single_o"] + maps["single_e"]).sum(-1) if np.ndim(maps["single_o"]) == 3 else maps["single_o"] + maps["single_e"]
-        multi = np.asarray(maps["multiple"]).sum(-1) if np.ndim(maps["multiple"]) == 3 else maps["multiple"]
-        for i, (img, nm) in enumerate(((single, "single o+e"), (multi, "multiple"))):
+    for i, (name, get) in enumerate(rows):
+        imgs = [_band_sum(get(maps)) for _, maps in results]
+        if i < 2:
+            imgs = [np.log10(np.maximum(im, 1e-8)) for im in imgs]
+            lo, hi = min(float(im.min()) for im in imgs), max(float(im.max()) for im in imgs)
+            kw, cb_label = dict(cmap="inferno", vmin=lo, vmax=hi), "log10 exitance (mm⁻²)"
+        else:
+            d = max(float(np.max(np.abs(im))) for im in imgs) or 1.0
+            kw, cb_label = dict(cmap="RdBu_r", vmin=-d, vmax=d), "exitance difference (mm⁻²)"
+        for j, im in enumerate(imgs):
             ax = axes[i][j]
-            im = ax.imshow(np.log10(np.maximum(img, 1e-8)), origin="lower", extent=ext, cmap="inferno")
-            ax.set_title(f"{lab}\n{nm}", fontsize=8)
-            ax.set_xlabel("x (mm)", fontsize=7)
-            ax.set_ylabel("y (mm)", fontsize=7)
+            h = ax.imshow(im, origin="lower", extent=ext, **kw)
+            if i == 0:
+                ax.set_title(results[j][0], fontsize=8)
+            if j == 0:
+                ax.set_ylabel(f"{name}\ny (mm)", fontsize=7)
+            if i == len(rows) - 1:
+                ax.set_xlabel("x (mm)", fontsize=7)
             ax.tick_params(labelsize=6)
-            cb = fig.colorbar(im, ax=ax, fraction=0.046)
-            cb.set_label("log10 exitance (mm⁻²)", fontsize=6)
-            cb.ax.tick_params(labelsize=6)
+        cb = fig.colorbar(h, ax=list(axes[i]), shrink=0.9)
+        cb.set_label(cb_label, fontsize=7)
+        cb.ax.tick_params(labelsize=6)
     fig.suptitle(title, fontsize=9)
     return savefig(fig, ctx.path(fname), metadata={"experiment": "delta_n_sweep"}).name
 
@@ -234,7 +264,8 @@ def beam_sweeps(cfg, ctx, dtype):
         mat_rows.append(row)
         mat_maps.append((row["label"], maps))
     files.append(_maps_figure(ctx, mat_maps, xs, f"Beam spots, {cfg.beam.incidence_deg:g}° incidence, axis tilt {cfg.sweep.axis_tilt_deg:g}°, λ = {cfg.sweep.wavelength_nm:g} nm", "maps_materials.png"))
-    files.append(_profiles_figure(ctx, mat_maps, xs, "profiles_materials.png", "Crystal presets with the seed's scattering coefficients"))
+    files.append(_profiles_figure(ctx, mat_maps, xs, "profiles_materials.png",
+                                  f"Crystal presets with σa = {_values(cfg.medium.sigma_a)}, σs = {_values(cfg.medium.sigma_s)} mm⁻¹"))
     # Δn through 0.
     dn_rows, dn_maps = [], []
     ref0 = None
@@ -251,7 +282,10 @@ def beam_sweeps(cfg, ctx, dtype):
         row["rel_l2_vs_dn0"] = rel_l2(maps["total"], ref0)
         row["rel_max_vs_dn0"] = rel_max(maps["total"], ref0)
     sel = [dn_maps[i] for i in sorted({0, len(dn_maps) // 2, len(dn_maps) - 1, max(0, len(dn_maps) // 4), min(len(dn_maps) - 1, 3 * len(dn_maps) // 4)})]
-    files.append(_maps_figure(ctx, sel, xs, "Beam spot through Δn = 0 (seed n_o, σ's)", "maps_delta_n.png"))
+    mc = cfg.medium
+    files.append(_maps_figure(ctx, sel, xs, f"Beam spot through Δn = 0 (n_o = {mc.n_o:g}, σa = {_values(mc.sigma_a)}, "
+                              f"σs = {_values(mc.sigma_s)} mm⁻¹, g = {mc.g:g}, {cfg.beam.incidence_deg:g}° incidence)",
+                              "maps_delta_n.png", reference=("Δn = 0", ref0)))
     files.append(_profiles_figure(ctx, sel, xs, "profiles_delta_n.png", "Δn through zero"))
     files.append(_separation_figure(ctx, dn_rows, "delta_n", "Δn = n_e − n_o", "separation_vs_delta_n.png", "o/e spot separation vs Δn"))
     # Axis tilt.

@@ -107,9 +107,11 @@ def _medium_table(params: dict, cfg) -> dict:
 
 
 def _plot(path, r, y, s, f, title, meta):
+    import textwrap
+
     import numpy as np
 
-    from birefjax.viz import figure, savefig
+    from birefjax.viz import figure, plain_log_ticks, savefig
 
     fig, (a0, a1) = figure(2, 1, figsize=(6, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     if s is not None:
@@ -120,7 +122,7 @@ def _plot(path, r, y, s, f, title, meta):
     a0.set_xscale("log")
     a0.set_yscale("log")
     a0.set_ylabel("R(r)  [mm⁻²]")
-    a0.set_title(title, fontsize=9)
+    a0.set_title(textwrap.fill(title, 90), fontsize=8)
     a0.legend()
     res = (y - f) / (s if s is not None else np.abs(f))
     a1.axhline(0, color="k", lw=0.5)
@@ -128,6 +130,7 @@ def _plot(path, r, y, s, f, title, meta):
     a1.set_xscale("log")
     a1.set_xlabel("r  [mm]")
     a1.set_ylabel("(data − model)/σ" if s is not None else "(data − model)/model")
+    plain_log_ticks(a1, "x")
     savefig(fig, path, metadata=meta)
 
 
@@ -193,7 +196,7 @@ def run(cfg, ctx):
               f"chi2_red={res.reduced_chi2:.4g}; model={fc.model}\n"
               + "".join(f"# {k} = {res.params[k]:.6g} +- {res.stderr[k]:.3g}\n" for k in res.free))
     ctx.write_text("fitted_medium.toml", header + tomli_w.dumps({"medium": medium}))
-    _plot(ctx.path("fit.png"), prof.r_mm, prof.R, sigma, res.model_values, f"{fc.model}: {res!r}"[:120], {"source": source})
+    _plot(ctx.path("fit.png"), prof.r_mm, prof.R, sigma, res.model_values, f"{fc.model}: {res!r}", {"source": source})
     ctx.log(f"fit_profile: {res!r}")
     return {"success": res.success, "params": report["params"], "stderr": report["stderr"],
             "reduced_chi2": res.reduced_chi2, "message": res.message, "steps": res.steps}
