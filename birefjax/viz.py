@@ -33,6 +33,17 @@ def savefig(fig, path, *, metadata: dict | None = None, dpi: int = 120):
     return path
 
 
+def values_label(values) -> str:
+    """A per-band value for a title: ``0.014`` when all bands agree, ``(0.01,
+    0.02, 0.03)`` for up to three, ``0.01–0.05 (12 bands)`` beyond."""
+    v = [float(x) for x in values]
+    if len(set(v)) == 1:
+        return f"{v[0]:g}"
+    if len(v) <= 3:
+        return "(" + ", ".join(f"{x:g}" for x in v) + ")"
+    return f"{min(v):g}–{max(v):g} ({len(v)} bands)"
+
+
 def plain_log_ticks(ax, axis: str = "x"):
     """Label a log axis with plain numbers (``0.3``, ``1``, ``20``) that never
     overlap: decades only when the axis spans more than two decades, 1, 2 and

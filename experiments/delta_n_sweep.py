@@ -157,11 +157,6 @@ def spot_row(cfg, medium, xs, label, st, **extra):
     return row, maps
 
 
-def _values(v) -> str:
-    """``0.014`` or ``(0.01, 0.02, 0.03)``: a per-band config value for a title."""
-    return f"{v[0]:g}" if len(set(v)) == 1 else "(" + ", ".join(f"{x:g}" for x in v) + ")"
-
-
 def _band_sum(img):
     """A map summed over its bands (maps are (ny, nx) or (ny, nx, bands))."""
     img = np.asarray(img)
@@ -249,6 +244,7 @@ def _separation_figure(ctx, rows, key, xlabel, fname, title):
 
 def beam_sweeps(cfg, ctx, dtype):
     from birefjax.materials import birefringence
+    from birefjax.viz import values_label
 
     xs = np.asarray(pixel_centres(cfg.beam.half_width_mm, cfg.beam.pixels, dtype))
     st = _settings(cfg)
@@ -265,7 +261,7 @@ def beam_sweeps(cfg, ctx, dtype):
         mat_maps.append((row["label"], maps))
     files.append(_maps_figure(ctx, mat_maps, xs, f"Beam spots, {cfg.beam.incidence_deg:g}° incidence, axis tilt {cfg.sweep.axis_tilt_deg:g}°, λ = {cfg.sweep.wavelength_nm:g} nm", "maps_materials.png"))
     files.append(_profiles_figure(ctx, mat_maps, xs, "profiles_materials.png",
-                                  f"Crystal presets with σa = {_values(cfg.medium.sigma_a)}, σs = {_values(cfg.medium.sigma_s)} mm⁻¹"))
+                                  f"Crystal presets with σa = {values_label(cfg.medium.sigma_a)}, σs = {values_label(cfg.medium.sigma_s)} mm⁻¹"))
     # Δn through 0.
     dn_rows, dn_maps = [], []
     ref0 = None
@@ -283,8 +279,8 @@ def beam_sweeps(cfg, ctx, dtype):
         row["rel_max_vs_dn0"] = rel_max(maps["total"], ref0)
     sel = [dn_maps[i] for i in sorted({0, len(dn_maps) // 2, len(dn_maps) - 1, max(0, len(dn_maps) // 4), min(len(dn_maps) - 1, 3 * len(dn_maps) // 4)})]
     mc = cfg.medium
-    files.append(_maps_figure(ctx, sel, xs, f"Beam spot through Δn = 0 (n_o = {mc.n_o:g}, σa = {_values(mc.sigma_a)}, "
-                              f"σs = {_values(mc.sigma_s)} mm⁻¹, g = {mc.g:g}, {cfg.beam.incidence_deg:g}° incidence)",
+    files.append(_maps_figure(ctx, sel, xs, f"Beam spot through Δn = 0 (n_o = {mc.n_o:g}, σa = {values_label(mc.sigma_a)}, "
+                              f"σs = {values_label(mc.sigma_s)} mm⁻¹, g = {mc.g:g}, {cfg.beam.incidence_deg:g}° incidence)",
                               "maps_delta_n.png", reference=("Δn = 0", ref0)))
     files.append(_profiles_figure(ctx, sel, xs, "profiles_delta_n.png", "Δn through zero"))
     files.append(_separation_figure(ctx, dn_rows, "delta_n", "Δn = n_e − n_o", "separation_vs_delta_n.png", "o/e spot separation vs Δn"))

@@ -177,6 +177,24 @@ def _auto_crop(diff, mask, size):
     return r0, c0
 
 
+def _medium_title(cfg) -> str:
+    """What the run renders, from its own config: the shape and the medium."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from birefjax.viz import values_label
+
+    m, sc = cfg.medium, cfg.scene
+    shape = (f"mesh {Path(sc.mesh).name}" if sc.mesh else
+             f"procedural cup (height {sc.cup_height:g}, radius {sc.cup_radius:g}, wall {sc.cup_wall:g} mm)")
+    sigma_t = np.add(m.sigma_a, m.sigma_s)  # one band broadcasts
+    axis = ", ".join(f"{x:.3g}" for x in m.optic_axis)
+    return (f"{shape}; n_o = {m.n_o:g}, n_e = {m.n_e:g} (Δn = {m.delta_n:+g}), optic axis ({axis}), "
+            f"n_outside = {m.n_outside:g}\nσa = {values_label(m.sigma_a)}, σs = {values_label(m.sigma_s)}, "
+            f"σt = {values_label(sigma_t)} mm⁻¹, g = {m.g:g}")
+
+
 def comparison_figure(ctx, cfg, variants, exposure, s_exp):
     """Side by side (with / without double refraction), |difference| × gain
     (total and single scattering), detail crops of the single-scattering
@@ -220,7 +238,7 @@ def comparison_figure(ctx, cfg, variants, exposure, s_exp):
         a.set_yticks([])
     for a in (ax[1, 0], ax[1, 1], ax[1, 2]):
         a.add_patch(__import__("matplotlib").patches.Rectangle((c0 - 0.5, r0 - 0.5), size, size, fill=False, ec="y", lw=1))
-    title = "Seed Table II material (n_o = 1.61, n_e = 1.64, σs = 0.7, σt = 0.714 mm⁻¹): with vs without double refraction"
+    title = _medium_title(cfg) + ": with vs without double refraction"
     r = cfg.render
     if r.color == "spectral":
         disp = "no dispersion" if r.dispersion == "none" else f"{r.dispersion} dispersion ({r.dispersion_mode})"
