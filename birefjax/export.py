@@ -209,6 +209,8 @@ def to_pbrt(m: ExportMaterial, *, scene_unit: str = "mm", name: str = "birefjax"
     def rgb(v):
         return "[ " + " ".join(map(_num, v)) + " ]"
 
+    coefficients = (f'    "rgb sigma_a" {rgb(m.sigma_a)}\n    "rgb sigma_s" {rgb(m.sigma_s)}\n'
+                    f'    "float scale" [ {_num(scale)} ]\n    "float g" [ {_num(m.g)} ]')
     head = "\n".join("# " + s for s in _summary(m, scene_unit, "pbrt-v4"))
     return f"""{head}
 # pbrt-v4 takes one relative index per interface: eta = n_o / n_outside = {_num(m.eta)}
@@ -217,18 +219,12 @@ def to_pbrt(m: ExportMaterial, *, scene_unit: str = "mm", name: str = "birefjax"
 
 MakeNamedMaterial "{name}_subsurface"
     "string type" [ "subsurface" ]
-    "rgb sigma_a" {rgb(m.sigma_a)}
-    "rgb sigma_s" {rgb(m.sigma_s)}
-    "float scale" [ {_num(scale)} ]
-    "float g" [ {_num(m.g)} ]
+{coefficients}
     "float eta" [ {_num(m.eta)} ]
 
 MakeNamedMedium "{name}_medium"
     "string type" [ "homogeneous" ]
-    "rgb sigma_a" {rgb(m.sigma_a)}
-    "rgb sigma_s" {rgb(m.sigma_s)}
-    "float scale" [ {_num(scale)} ]
-    "float g" [ {_num(m.g)} ]
+{coefficients}
 
 MakeNamedMaterial "{name}_boundary"
     "string type" [ "dielectric" ]
