@@ -297,7 +297,7 @@ def beam_sweeps(cfg, ctx, dtype):
 
 
 def cup_difference(cfg, ctx, dtype):
-    from birefjax.viz import figure, savefig
+    from birefjax.viz import figure, savefig, values_label
 
     c = cfg.cup
     ccfg = load_scene_config(ctx.resolve(c.config), {
@@ -325,21 +325,27 @@ def cup_difference(cfg, ctx, dtype):
                      "compile_s": cost["compile_s"], "run_s": cost["run_s"]})
         imgs.append((dn, out["total"]))
     n = len(imgs)
-    fig, axes = figure(2, n, figsize=(2.3 * n, 4.8), squeeze=False)
+    fig, axes = figure(2, n, figsize=(2.1 * n + 1.2, 4.9), squeeze=False, layout="constrained")
     r0 = np.asarray(ref["total"]).mean(-1)
     vmax = float(np.percentile(r0[mask], 99.5)) if mask.any() else 1.0
     dmax = max(float(np.max(np.abs(np.asarray(im).mean(-1) - r0))) for _, im in imgs) or 1.0
     for j, (dn, im) in enumerate(imgs):
         a = np.asarray(im).mean(-1)
-        axes[0][j].imshow(a, cmap="gray", vmin=0, vmax=vmax)
+        g = axes[0][j].imshow(a, cmap="gray", vmin=0, vmax=vmax)
         axes[0][j].set_title(f"Δn = {dn:+g}", fontsize=8)
         h = axes[1][j].imshow(a - r0, cmap="RdBu_r", vmin=-dmax, vmax=dmax)
-        axes[1][j].set_title("difference vs Δn = 0", fontsize=7)
         for a_ in (axes[0][j], axes[1][j]):
             a_.set_xticks([])
             a_.set_yticks([])
-    cb = fig.colorbar(h, ax=list(axes[1]), fraction=0.02)
-    cb.set_label("radiance difference (per unit irradiance)", fontsize=7)
+    axes[0][0].set_ylabel("radiance", fontsize=8)
+    axes[1][0].set_ylabel("difference to Δn = 0", fontsize=8)
+    for row, im_, label in ((0, g, "radiance (per unit irradiance)"), (1, h, "radiance difference (per unit irradiance)")):
+        cb = fig.colorbar(im_, ax=list(axes[row]), shrink=0.9)
+        cb.set_label(label, fontsize=7)
+        cb.ax.tick_params(labelsize=7)
+    m = ccfg.medium
+    fig.suptitle(f"Cup {c.width}×{c.height} px, n_o = {m.n_o:g}, σa = {values_label(m.sigma_a)}, "
+                 f"σs = {values_label(m.sigma_s)} mm⁻¹, g = {m.g:g}: Δn against Δn = 0", fontsize=9)
     f = savefig(fig, ctx.path("cup_difference.png"), metadata={"experiment": "delta_n_sweep"}).name
     return {"rows": rows, "resolution": [c.width, c.height], "reference_cost": cost0}, [f]
 
@@ -392,7 +398,7 @@ def colour_shift(cfg, ctx, dtype):
     out["delta_E76_mean"] = float(dE[bright].mean())
     out["bands"] = band_rows
     rgb = {k: np.asarray(spectral_to_srgb(np.asarray(v / norm, np.float32), np.asarray(M_rgb, np.float32))) for k, v in S.items()}
-    fig, axs = figure(1, 4, figsize=(15, 3.8))
+    fig, axs = figure(1, 4, figsize=(16, 4.0), layout="constrained")
     ext = [float(xs[0]), float(xs[-1]), float(xs[0]), float(xs[-1])]
     for a, k in zip(axs[:2], ("constant", "dispersive"), strict=True):
         a.imshow(np.clip(rgb[k], 0, 1), origin="lower", extent=ext)
@@ -408,10 +414,13 @@ def colour_shift(cfg, ctx, dtype):
     axs[3].set_xlabel("wavelength (nm)")
     axs[3].set_ylabel("spot separation (mm)")
     ax2 = axs[3].twinx()
-    ax2.plot(wl, [r["delta_n"] for r in band_rows], "r--", label="Δn(λ)")
+    ax2.plot(wl, [r["delta_n"] for r in band_rows], "r--", label="Δn(λ) (right axis)")
     ax2.set_ylabel("Δn(λ)", color="r")
-    axs[3].legend(fontsize=7, loc="upper left")
+    handles = axs[3].get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+    axs[3].legend(handles=handles, fontsize=7, loc="center right")
     axs[3].set_title("dispersion of the walk-off", fontsize=8)
+    fig.suptitle(f"{cc.material}: beam spot in {len(wl)} bands, {cfg.beam.incidence_deg:g}° incidence, "
+                 f"axis tilt {cfg.sweep.axis_tilt_deg:g}°", fontsize=9)
     f = savefig(fig, ctx.path("colour_shift.png"), metadata={"experiment": "delta_n_sweep"}).name
     return out, [f]
 
