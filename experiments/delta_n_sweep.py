@@ -157,25 +157,50 @@ def spot_row(cfg, medium, xs, label, st, **extra):
     return row, maps
 
 
-def _maps_figure(ctx, results, xs, title, fname):
+def _band_sum(img):
+    """A map summed over its bands (maps are (ny, nx) or (ny, nx, bands))."""
+    img = np.asarray(img)
+    return img.sum(-1) if img.ndim == 3 else img
+
+
+def _maps_figure(ctx, results, xs, title, fname, reference=None):
+    """Rows of maps, one column per entry of ``results``: log10 single (o+e)
+    and log10 multiple exitance, and, when ``reference = (label, total map)``
+    is given, total − reference on a linear diverging scale. Each row shares
+    one colour scale and one colour bar; titles on the top row only."""
     from birefjax.viz import figure, savefig
 
     n = len(results)
-    fig, axes = figure(2, n, figsize=(2.6 * n, 5.4), squeeze=False)
+    rows = [("single o+e", lambda m: m["single_o"] + m["single_e"]), ("multiple", lambda m: m["multiple"])]
+    if reference is not None:
+        ref_label, ref_total = reference
+        ref_total = _band_sum(ref_total)
+        rows.append((f"total − ({ref_label})", lambda m: _band_sum(m["total"]) - ref_total))
+    fig, axes = figure(len(rows), n, figsize=(2.3 * n + 1.4, 2.3 * len(rows) + 0.5), squeeze=False,
+                       sharex=True, sharey=True, layout="constrained")
     ext = [float(xs[0]), float(xs[-1]), float(xs[0]), float(xs[-1])]
-    for j, (lab, maps) in enumerate(results):
-        single = np.asarray(maps["single_o"] + maps["single_e"]).sum(-1) if np.ndim(maps["single_o"]) == 3 else maps["single_o"] + maps["single_e"]
-        multi = np.asarray(maps["multiple"]).sum(-1) if np.ndim(maps["multiple"]) == 3 else maps["multiple"]
-        for i, (img, nm) in enumerate(((single, "single o+e"), (multi, "multiple"))):
+    for i, (name, get) in enumerate(rows):
+        imgs = [_band_sum(get(maps)) for _, maps in results]
+        if i < 2:
+            imgs = [np.log10(np.maximum(im, 1e-8)) for im in imgs]
+            lo, hi = min(float(im.min()) for im in imgs), max(float(im.max()) for im in imgs)
+            kw, cb_label = dict(cmap="inferno", vmin=lo, vmax=hi), "log10 exitance (mm⁻²)"
+        else:
+            d = max(float(np.max(np.abs(im))) for im in imgs) or 1.0
+            kw, cb_label = dict(cmap="RdBu_r", vmin=-d, vmax=d), "exitance difference (mm⁻²)"
+        for j, im in enumerate(imgs):
             ax = axes[i][j]
-            im = ax.imshow(np.log10(np.maximum(img, 1e-8)), origin="lower", extent=ext, cmap="inferno")
-            ax.set_title(f"{lab}\n{nm}", fontsize=8)
-            ax.set_xlabel("x (mm)", fontsize=7)
-            ax.set_ylabel("y (mm)", fontsize=7)
+            h = ax.imshow(im, origin="lower", extent=ext, **kw)
+            if i == 0:
+                ax.set_title(results[j][0], fontsize=8)
+            if j == 0:
+                ax.set_ylabel(f"{name}\ny (mm)", fontsize=7)
+            if i == len(rows) - 1:
+                ax.set_xlabel("x (mm)", fontsize=7)
             ax.tick_params(labelsize=6)
-            cb = fig.colorbar(im, ax=ax, fraction=0.046)
-            cb.set_label("log10 exitance (mm⁻²)", fontsize=6)
-            cb.ax.tick_params(labelsize=6)
+        cb = fig.colorbar(h, ax=list(axes[i]), shrink=0.9)
+        cb.set_label(cb_label, fontsize=7)
+        cb.ax.tick_params(labelsize=6)
     fig.suptitle(title, fontsize=9)
     return savefig(fig, ctx.path(fname), metadata={"experiment": "delta_n_sweep"}).name
 
@@ -219,6 +244,7 @@ def _separation_figure(ctx, rows, key, xlabel, fname, title):
 
 def beam_sweeps(cfg, ctx, dtype):
     from birefjax.materials import birefringence
+    from birefjax.viz import values_label
 
     xs = np.asarray(pixel_centres(cfg.beam.half_width_mm, cfg.beam.pixels, dtype))
     st = _settings(cfg)
@@ -234,7 +260,8 @@ def beam_sweeps(cfg, ctx, dtype):
         mat_rows.append(row)
         mat_maps.append((row["label"], maps))
     files.append(_maps_figure(ctx, mat_maps, xs, f"Beam spots, {cfg.beam.incidence_deg:g}° incidence, axis tilt {cfg.sweep.axis_tilt_deg:g}°, λ = {cfg.sweep.wavelength_nm:g} nm", "maps_materials.png"))
-    files.append(_profiles_figure(ctx, mat_maps, xs, "profiles_materials.png", "Crystal presets with the seed's scattering coefficients"))
+    files.append(_profiles_figure(ctx, mat_maps, xs, "profiles_materials.png",
+                                  f"Crystal presets with σa = {values_label(cfg.medium.sigma_a)}, σs = {values_label(cfg.medium.sigma_s)} mm⁻¹"))
     # Δn through 0.
     dn_rows, dn_maps = [], []
     ref0 = None
@@ -251,7 +278,10 @@ def beam_sweeps(cfg, ctx, dtype):
         row["rel_l2_vs_dn0"] = rel_l2(maps["total"], ref0)
         row["rel_max_vs_dn0"] = rel_max(maps["total"], ref0)
     sel = [dn_maps[i] for i in sorted({0, len(dn_maps) // 2, len(dn_maps) - 1, max(0, len(dn_maps) // 4), min(len(dn_maps) - 1, 3 * len(dn_maps) // 4)})]
-    files.append(_maps_figure(ctx, sel, xs, "Beam spot through Δn = 0 (seed n_o, σ's)", "maps_delta_n.png"))
+    mc = cfg.medium
+    files.append(_maps_figure(ctx, sel, xs, f"Beam spot through Δn = 0 (n_o = {mc.n_o:g}, σa = {values_label(mc.sigma_a)}, "
+                              f"σs = {values_label(mc.sigma_s)} mm⁻¹, g = {mc.g:g}, {cfg.beam.incidence_deg:g}° incidence)",
+                              "maps_delta_n.png", reference=("Δn = 0", ref0)))
     files.append(_profiles_figure(ctx, sel, xs, "profiles_delta_n.png", "Δn through zero"))
     files.append(_separation_figure(ctx, dn_rows, "delta_n", "Δn = n_e − n_o", "separation_vs_delta_n.png", "o/e spot separation vs Δn"))
     # Axis tilt.
@@ -267,7 +297,7 @@ def beam_sweeps(cfg, ctx, dtype):
 
 
 def cup_difference(cfg, ctx, dtype):
-    from birefjax.viz import figure, savefig
+    from birefjax.viz import figure, savefig, values_label
 
     c = cfg.cup
     ccfg = load_scene_config(ctx.resolve(c.config), {
@@ -295,21 +325,27 @@ def cup_difference(cfg, ctx, dtype):
                      "compile_s": cost["compile_s"], "run_s": cost["run_s"]})
         imgs.append((dn, out["total"]))
     n = len(imgs)
-    fig, axes = figure(2, n, figsize=(2.3 * n, 4.8), squeeze=False)
+    fig, axes = figure(2, n, figsize=(2.1 * n + 1.2, 4.9), squeeze=False, layout="constrained")
     r0 = np.asarray(ref["total"]).mean(-1)
     vmax = float(np.percentile(r0[mask], 99.5)) if mask.any() else 1.0
     dmax = max(float(np.max(np.abs(np.asarray(im).mean(-1) - r0))) for _, im in imgs) or 1.0
     for j, (dn, im) in enumerate(imgs):
         a = np.asarray(im).mean(-1)
-        axes[0][j].imshow(a, cmap="gray", vmin=0, vmax=vmax)
+        g = axes[0][j].imshow(a, cmap="gray", vmin=0, vmax=vmax)
         axes[0][j].set_title(f"Δn = {dn:+g}", fontsize=8)
         h = axes[1][j].imshow(a - r0, cmap="RdBu_r", vmin=-dmax, vmax=dmax)
-        axes[1][j].set_title("difference vs Δn = 0", fontsize=7)
         for a_ in (axes[0][j], axes[1][j]):
             a_.set_xticks([])
             a_.set_yticks([])
-    cb = fig.colorbar(h, ax=list(axes[1]), fraction=0.02)
-    cb.set_label("radiance difference (per unit irradiance)", fontsize=7)
+    axes[0][0].set_ylabel("radiance", fontsize=8)
+    axes[1][0].set_ylabel("difference to Δn = 0", fontsize=8)
+    for row, im_, label in ((0, g, "radiance (per unit irradiance)"), (1, h, "radiance difference (per unit irradiance)")):
+        cb = fig.colorbar(im_, ax=list(axes[row]), shrink=0.9)
+        cb.set_label(label, fontsize=7)
+        cb.ax.tick_params(labelsize=7)
+    m = ccfg.medium
+    fig.suptitle(f"Cup {c.width}×{c.height} px, n_o = {m.n_o:g}, σa = {values_label(m.sigma_a)}, "
+                 f"σs = {values_label(m.sigma_s)} mm⁻¹, g = {m.g:g}: Δn against Δn = 0", fontsize=9)
     f = savefig(fig, ctx.path("cup_difference.png"), metadata={"experiment": "delta_n_sweep"}).name
     return {"rows": rows, "resolution": [c.width, c.height], "reference_cost": cost0}, [f]
 
@@ -362,7 +398,7 @@ def colour_shift(cfg, ctx, dtype):
     out["delta_E76_mean"] = float(dE[bright].mean())
     out["bands"] = band_rows
     rgb = {k: np.asarray(spectral_to_srgb(np.asarray(v / norm, np.float32), np.asarray(M_rgb, np.float32))) for k, v in S.items()}
-    fig, axs = figure(1, 4, figsize=(15, 3.8))
+    fig, axs = figure(1, 4, figsize=(16, 4.0), layout="constrained")
     ext = [float(xs[0]), float(xs[-1]), float(xs[0]), float(xs[-1])]
     for a, k in zip(axs[:2], ("constant", "dispersive"), strict=True):
         a.imshow(np.clip(rgb[k], 0, 1), origin="lower", extent=ext)
@@ -378,10 +414,13 @@ def colour_shift(cfg, ctx, dtype):
     axs[3].set_xlabel("wavelength (nm)")
     axs[3].set_ylabel("spot separation (mm)")
     ax2 = axs[3].twinx()
-    ax2.plot(wl, [r["delta_n"] for r in band_rows], "r--", label="Δn(λ)")
+    ax2.plot(wl, [r["delta_n"] for r in band_rows], "r--", label="Δn(λ) (right axis)")
     ax2.set_ylabel("Δn(λ)", color="r")
-    axs[3].legend(fontsize=7, loc="upper left")
+    handles = axs[3].get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+    axs[3].legend(handles=handles, fontsize=7, loc="center right")
     axs[3].set_title("dispersion of the walk-off", fontsize=8)
+    fig.suptitle(f"{cc.material}: beam spot in {len(wl)} bands, {cfg.beam.incidence_deg:g}° incidence, "
+                 f"axis tilt {cfg.sweep.axis_tilt_deg:g}°", fontsize=9)
     f = savefig(fig, ctx.path("colour_shift.png"), metadata={"experiment": "delta_n_sweep"}).name
     return out, [f]
 
