@@ -180,7 +180,7 @@ def test_no_private_cross_package_imports():
         room = _room(_module_name(path))
         for mod, name, line in _imports(path):
             other = _room(mod)
-            if other is None or other == room or other == "_numerics":
+            if other is None or other == room or other in ("_numerics", "_npz"):  # the package's shared helpers
                 continue
             private_name = name is not None and name.startswith("_") and not name.startswith("__")
             private_mod = any(p.startswith("_") for p in mod.split(".")[1:])
