@@ -8,10 +8,21 @@ spaced 180°/n, the opposite sign of Δn), the distinct local minima with their
 noise draws (one batched compile, ``birefjax.fit.batch.fit_batch``) and a
 χ²(θ) scan with Δn minimised on a grid (forward maps only).
 
+Measured data: ``[data] path = "spot.exr"`` (an EXR channel, 8/16-bit PNG
+or TIFF; ``birefjax.fit.spot_image``) replaces the two synthetic materials by
+the image: pixel size, beam-entry point (given or the intensity centroid),
+dark frame, saturation mask, noise model (Poisson from a gain, or a given σ),
+crop and binning come from ``[data]``; the known scattering, indices and the
+Δn start from ``[known]``; ``[grid]`` then gives only the forward-model
+resolution and the incidence. Masked (saturated) pixels are left out of the
+fit. ``birefjax check`` reads and calibrates the image before anything compiles.
+
 Outputs: ``fit_beam_spot.json`` (true vs fitted ± σ, correlation, χ²_red,
-result code, steps, time, minima, warnings, coverage) and
-``fit_beam_spot.png`` (data map, model map, normalised residuals, χ²(θ); axes
-in mm).
+result code, steps, time, minima, warnings, coverage; for an image its
+calibration) and ``fit_beam_spot.png`` (data map, model map, normalised
+residuals, χ²(θ); axes in mm), and the fitted material as a ``[medium]``
+table: ``fitted_medium.toml`` for an image, ``fitted_medium_<material>.toml``
+for the synthetic maps.
 
 Run: ``birefjax run configs/fit_beam_spot.toml`` (``--smoke`` for CI).
 """
@@ -20,6 +31,7 @@ import dataclasses
 import math
 
 from birefjax.config import ExperimentConfig, param, section
+from birefjax.fit.spot_image import SpotImageConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +97,28 @@ class ScanSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class KnownSection:
+    """Known values for a measured map (data.path set): fixed unless named in fit.free, then the start."""
+
+    sigma_a: float = param(0.014, doc="absorption coefficient", unit="mm^-1", gt=0)
+    sigma_s_prime: float = param(0.7, doc="reduced scattering coefficient", unit="mm^-1", gt=0)
+    g: float = param(0.0, doc="HG mean cosine (for sigma_s = sigma_s_prime/(1 - g) in the written material)", abs_lt=1)
+    n_o: float = param(1.61, doc="ordinary index", ge=1)
+    n_outside: float = param(1.0, doc="outside index", ge=1)
+    axis_phi_deg: float = param(0.0, doc="optic-axis azimuth from the plane of incidence", unit="deg", gt=-180, le=180)
+    start_delta_n: float = param(0.03, doc="start Δn (the expected sign; the opposite sign is tried too)", gt=-1, lt=1)
+    power: float = param(0.0, doc="map scale in data units·mm² per unit model map (0: the linear least-squares value at the start; needs power in fit.free)", ge=0)
+
+    def validate(self):
+        if self.start_delta_n == 0:
+            return "start_delta_n", "must be nonzero (Δn = 0 carries no information on the axis)"
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
 class Config(ExperimentConfig):
+    data: SpotImageConfig = section(SpotImageConfig)
+    known: KnownSection = section(KnownSection)
     grid: GridSection = section(GridSection)
     truth: TruthSection = section(TruthSection)
     noise: NoiseSection = section(NoiseSection)
@@ -113,6 +146,91 @@ def materials(cfg):
     return {"calcite": calcite, "seed": seed}
 
 
+def check_inputs(cfg, config_path):
+    """Read and calibrate the measured image (if any) before anything compiles."""
+    from birefjax.errors import InputError
+    from birefjax.fit import load_spot_image
+    from birefjax.io import IMAGE_SUFFIXES, is_image_path
+
+    d = cfg.data
+    if not d.path:
+        return None
+    if not is_image_path(d.path):
+        raise InputError(f"a beam-spot map must be an image ({', '.join(IMAGE_SUFFIXES)}), got {d.path!r}",
+                         path=config_path, key="data.path")
+    if "power" not in cfg.fit.free and not cfg.known.power > 0:
+        raise InputError("a measured map needs power in fit.free or a calibrated known.power > 0",
+                         path=config_path, key="known.power")
+    return load_spot_image(d, config_path)
+
+
+def measured_case(cfg, ctx, model, dtype):
+    """The image of ``[data]`` as one fitting case (known values from ``[known]``)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.fit.beam_spot import synthetic_beam_spot
+
+    spot = check_inputs(cfg, ctx.config_path)
+    k = cfg.known
+    fixed = {"sigma_a": k.sigma_a, "sigma_s_prime": k.sigma_s_prime, "g": k.g, "n_o": k.n_o, "n_outside": k.n_outside,
+             "axis_phi": math.radians(k.axis_phi_deg), "delta_n": k.start_delta_n,
+             "axis_theta": math.radians(cfg.fit.start_theta_deg), "incidence": math.radians(cfg.grid.incidence_deg),
+             "power": k.power or 1.0}
+    xs, ys = jnp.asarray(spot.x_mm, dtype), jnp.asarray(spot.y_mm, dtype)
+    ok = spot.usable
+    y = np.where(ok, spot.image, 0.0)
+    s = np.where(ok, spot.sigma, 1.0) if spot.sigma is not None else None
+    if not k.power:
+        # the map is linear in power: its least-squares value at the start parameters
+        f = np.asarray(synthetic_beam_spot(jax.random.key(0), dict(fixed, power=1.0), xs, ys, noise="none", model=model)[0])
+        w2 = np.where(ok, 1.0 if s is None else 1.0 / s**2, 0.0)
+        fixed["power"] = float((w2 * y * f).sum() / max((w2 * f * f).sum(), 1e-300))
+        ctx.log(f"measured: start power = {fixed['power']:.5g} (linear least squares at the start values)")
+    init = {n: fixed[n] for n in cfg.fit.free}
+    ctx.log(f"measured: {spot.source}: {spot.meta['shape'][1]}x{spot.meta['shape'][0]} px of {spot.meta['pixel_size_mm']:g} mm "
+            f"(binning {spot.meta['binning']}), entry point ({spot.meta['entry_px'][0]:.2f}, {spot.meta['entry_px'][1]:.2f}) px "
+            f"({spot.meta['entry_from']}), {spot.meta['masked_pixels']} masked, noise {spot.meta['noise']}")
+    return {"name": "measured", "y": jnp.asarray(y, dtype), "s": None if s is None else jnp.asarray(s, dtype), "xs": xs,
+            "ys": ys, "mask": None if spot.mask is None else ok, "fixed": fixed, "init": init, "truth": None, "image": spot.meta}
+
+
+def synthetic_cases(cfg, model, dtype, key, noise):
+    """One Poisson/Gaussian map per material from known parameters."""
+    import jax
+    import jax.numpy as jnp
+
+    from birefjax.fit.beam_spot import synthetic_beam_spot
+
+    cj = jnp.asarray(_grid(cfg), dtype)
+    free = tuple(cfg.fit.free)
+    out = []
+    for i, (name, truth) in enumerate(materials(cfg).items()):
+        y, s = synthetic_beam_spot(jax.random.fold_in(key, i), truth, cj, cj, model=model, **noise)
+        # Starts: Δn = factor × truth, the configured tilt, others 1.25 × truth (φ: +0.2 rad).
+        init = {n: 1.25 * float(truth[n]) for n in free}
+        init.update({n: v for n, v in (("delta_n", cfg.fit.start_delta_n_factor * truth["delta_n"]),
+                                       ("axis_theta", math.radians(cfg.fit.start_theta_deg)),
+                                       ("axis_phi", truth["axis_phi"] + 0.2)) if n in free})
+        out.append({"name": name, "y": y, "s": s, "xs": cj, "ys": cj, "mask": None, "fixed": truth, "init": init, "truth": truth})
+    return out
+
+
+def _material_toml(cfg, fit, r, name):
+    from birefjax.fit import fitted_medium_toml, medium_table
+    from birefjax.fit.beam_spot import optic_axis_from_angles
+
+    p = fit.params
+    axis = [float(v) for v in optic_axis_from_angles(p["axis_theta"], p["axis_phi"])]
+    med = medium_table(sigma_a=p["sigma_a"], sigma_s_prime=p["sigma_s_prime"], g=p["g"], n_o=p["n_o"],
+                       delta_n=p["delta_n"], optic_axis=axis, n_outside=p["n_outside"])
+    notes = [f"{name}: reliable={r.reliable}, ambiguous={r.ambiguous}; axis_theta = {math.degrees(p['axis_theta']):.4g} deg, "
+             f"axis_phi = {math.degrees(p['axis_phi']):.4g} deg from the plane of incidence (optic_axis in the slab frame: "
+             "+z the outward normal, beam towards +x)"] + [f"WARNING {w}" for w in r.warnings]
+    return fitted_medium_toml(med, fit, experiment="fit_beam_spot", model="beam_spot_total", notes=notes)
+
+
 def _grid(cfg):
     import numpy as np
 
@@ -126,51 +244,44 @@ def run(cfg, ctx):
     import jax.numpy as jnp
     import numpy as np
 
-    from birefjax.fit.beam_spot import (
-        beam_spot_model,
-        fit_beam_spot,
-        synthetic_beam_spot,
-    )
+    from birefjax.fit.beam_spot import beam_spot_model, fit_beam_spot
     from birefjax.render import RenderSettings
 
     g = cfg.grid
     st = RenderSettings(samples_per_ray=g.samples)
     model = beam_spot_model(st, supersample=g.supersample)
-    c = _grid(cfg)
     dtype = jnp.zeros(()).dtype
-    cj = jnp.asarray(c, dtype)
     key = jax.random.key(cfg.seed)
     free = tuple(cfg.fit.free)
     noise = dict(noise=cfg.noise.model, photons=cfg.noise.photons, rel_sigma=cfg.noise.rel_sigma, floor=cfg.noise.floor)
     report = {"grid": dataclasses.asdict(g), "noise": dataclasses.asdict(cfg.noise), "free": list(free), "materials": {}}
+    cases = [measured_case(cfg, ctx, model, dtype)] if cfg.data.path else synthetic_cases(cfg, model, dtype, key, noise)
     panels = {}
-    for i, (name, truth) in enumerate(materials(cfg).items()):
+    for i, case in enumerate(cases):
+        name, truth, y, s, xs, ys = case["name"], case["truth"], case["y"], case["s"], case["xs"], case["ys"]
         k = jax.random.fold_in(key, i)
-        y, s = synthetic_beam_spot(k, truth, cj, cj, model=model, **noise)
-        # Starts: Δn = factor × truth, the configured tilt, others 1.25 × truth (φ: +0.2 rad).
-        init = {n: 1.25 * float(truth[n]) for n in free}
-        init.update({n: v for n, v in (("delta_n", cfg.fit.start_delta_n_factor * truth["delta_n"]),
-                                       ("axis_theta", math.radians(cfg.fit.start_theta_deg)),
-                                       ("axis_phi", truth["axis_phi"] + 0.2)) if n in free})
         # the first material's fit includes the one compile; the second reuses it
         with ctx.timings.timed(f"{name}.fit_{'incl_compile' if i == 0 else 'run'}_s"):
-            r = fit_beam_spot(y, cj, cj, s, incidence_deg=g.incidence_deg, free=free, fixed=truth, init=init, settings=st,
-                              supersample=g.supersample, n_tilt_starts=cfg.fit.tilt_starts,
-                              ambiguity_dchi2=cfg.fit.ambiguity_dchi2)
+            r = fit_beam_spot(y, xs, ys, s, incidence_deg=g.incidence_deg, free=free, fixed=case["fixed"], init=case["init"],
+                              settings=st, supersample=g.supersample, n_tilt_starts=cfg.fit.tilt_starts,
+                              ambiguity_dchi2=cfg.fit.ambiguity_dchi2, mask=case["mask"])
         fit = r.fit
         rec = {
-            "true": {n: truth[n] for n in free},
             "fitted": {n: fit.params[n] for n in free},
             "stderr": {n: fit.stderr[n] for n in free},
-            "pull": {n: (fit.params[n] - truth[n]) / fit.stderr[n] if fit.stderr[n] > 0 else None for n in free},
-            "degrees": {n: {"true": math.degrees(truth[n]), "fitted": math.degrees(fit.params[n]), "stderr": math.degrees(fit.stderr[n])}
-                        for n in free if n.startswith("axis_")},
             "correlation": np.asarray(fit.correlation).tolist(), "reduced_chi2": fit.reduced_chi2, "chi2": fit.chi2,
             "dof": fit.dof, "success": fit.success, "reliable": r.reliable, "result": fit.result, "message": fit.message, "steps": fit.steps,
             "time_s": fit.time_s, "minima": r.minima, "ambiguous": r.ambiguous, "warnings": r.warnings, "branches": r.branches,
-            "n_o": truth["n_o"], "delta_n_true": truth["delta_n"],
+            "n_o": fit.params["n_o"],
+            "degrees": {n: {"fitted": math.degrees(fit.params[n]), "stderr": math.degrees(fit.stderr[n]),
+                            **({"true": math.degrees(truth[n])} if truth else {})} for n in free if n.startswith("axis_")},
         }
-        line = ", ".join(f"{n} = {fit.params[n]:.5g} ± {fit.stderr[n]:.2g} (true {truth[n]:.5g})" for n in free)
+        if truth:
+            rec.update({"true": {n: truth[n] for n in free}, "delta_n_true": truth["delta_n"],
+                        "pull": {n: (fit.params[n] - truth[n]) / fit.stderr[n] if fit.stderr[n] > 0 else None for n in free}})
+        else:
+            rec["image"] = case["image"]
+        line = ", ".join(f"{n} = {fit.params[n]:.5g} ± {fit.stderr[n]:.2g}" + (f" (true {truth[n]:.5g})" if truth else "") for n in free)
         ctx.log(f"{name}: {line}; χ²_red = {fit.reduced_chi2:.3f}; {fit.message}; {len(r.minima)} minima")
         if not fit.success:
             ctx.log(f"WARNING {name}: fit not successful ({fit.message}); values are reported but marked")
@@ -178,20 +289,24 @@ def run(cfg, ctx):
             ctx.log(f"WARNING {name}: fit converged but is not reliable (see warnings); values are reported but marked")
         for w in r.warnings:
             ctx.log(f"WARNING {name}: {w}")
+        ctx.write_text("fitted_medium.toml" if truth is None else f"fitted_medium_{name}.toml", _material_toml(cfg, fit, r, name))
         model_map = np.asarray(fit.model_values, np.float64).reshape(y.shape)
-        panels[name] = {"data": np.asarray(y, np.float64), "model": model_map, "sigma": np.asarray(s, np.float64)}
+        usable = np.ones(y.shape, bool) if case["mask"] is None else np.asarray(case["mask"])
+        sig = np.asarray(s, np.float64) if s is not None else np.abs(model_map)
+        panels[name] = {"data": np.asarray(y, np.float64), "model": model_map, "sigma": sig, "usable": usable,
+                        "extent": _extent(np.asarray(xs), np.asarray(ys)), "truth": truth}
         if cfg.scan.theta_points:
             with ctx.timings.timed(f"{name}.scan_s"):
-                rec["theta_scan"] = theta_scan(cfg, model, truth, cj, y, s, fit)
+                rec["theta_scan"] = theta_scan(cfg, model, truth or fit.params, (xs, ys), y, s, fit, usable)
             panels[name]["scan"] = rec["theta_scan"]
-        if cfg.coverage.draws:
+        if cfg.coverage.draws and truth:
             with ctx.timings.timed(f"{name}.coverage_s"):
-                rec["coverage"] = coverage(cfg, model, truth, cj, jax.random.fold_in(k, 1), free, noise, init_from=fit.params)
+                rec["coverage"] = coverage(cfg, model, truth, xs, jax.random.fold_in(k, 1), free, noise, init_from=fit.params)
             cv = rec["coverage"]
             ctx.log(f"{name}: coverage over {cv['n_ok']}/{cv['draws']} draws: "
                     + ", ".join(f"{n} {cv['within_1sigma'][n]:.0%} within 1σ (pull sd {cv['pull_sd'][n]:.2f})" for n in free))
         report["materials"][name] = rec
-    figure(ctx, cfg, c, panels)
+    figure(ctx, cfg, panels)
     report["timings_s"] = dict(ctx.timings.values)
     ctx.write_json("fit_beam_spot.json", report)
     return {name: {"fitted": m["fitted"], "stderr": m["stderr"], "success": m["success"], "reliable": m["reliable"],
@@ -200,27 +315,39 @@ def run(cfg, ctx):
             for name, m in report["materials"].items()}
 
 
-def theta_scan(cfg, model, truth, cj, y, s, fit):
-    """χ²(θ) minimised over a Δn grid (other parameters at their fitted/fixed values)."""
+def _extent(xs, ys):
+    """imshow extent (pixel edges, mm) of a map on pixel centres xs, ys."""
+    hx, hy = 0.5 * abs(xs[1] - xs[0]), 0.5 * abs(ys[1] - ys[0])
+    return (float(xs[0] - hx), float(xs[-1] + hx), float(ys[0] - hy), float(ys[-1] + hy))
+
+
+def theta_scan(cfg, model, ref, x, y, s, fit, usable):
+    """χ²(θ) minimised over a Δn grid of ±2|Δn| of ``ref`` (the truth, or the fit
+    for measured data; other parameters at their fitted/fixed values; masked
+    pixels left out; without σ, weights 1/|model|)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    dn = abs(truth["delta_n"])
+    dt = x[0].dtype
+    dn = abs(ref["delta_n"])
     dns = np.linspace(-2 * dn, 2 * dn, cfg.scan.delta_n_points)
     ths = np.linspace(-math.pi / 2, math.pi / 2, cfg.scan.theta_points + 1)[1:]
-    base = {k: jnp.asarray(v, cj.dtype) for k, v in fit.params.items()}
-    yv, sv = jnp.ravel(y), jnp.ravel(s)
+    base = {k: jnp.asarray(v, dt) for k, v in fit.params.items()}
+    yv = jnp.ravel(y)
+    sv = jnp.ravel(s) if s is not None else jnp.maximum(jnp.abs(jnp.asarray(fit.model_values, dt)), 1e-30)
+    wv = jnp.asarray(np.ravel(usable), dt) / sv
 
     def chi2(d, t):
         p = dict(base, delta_n=d, axis_theta=t)
-        return jnp.sum(((model.fn(p, (cj, cj)) - yv) / sv) ** 2)
+        return jnp.sum(((model.fn(p, x) - yv) * wv) ** 2)
 
     f = jax.jit(jax.vmap(jax.vmap(chi2, (None, 0)), (0, None)))
-    grid = np.asarray(f(jnp.asarray(dns, cj.dtype), jnp.asarray(ths, cj.dtype)), np.float64)
+    grid = np.asarray(f(jnp.asarray(dns, dt), jnp.asarray(ths, dt)), np.float64)
     prof = grid.min(0)
     return {"theta_deg": np.degrees(ths).tolist(), "chi2_min_over_delta_n": prof.tolist(),
-            "delta_n_at_min": dns[grid.argmin(0)].tolist(), "chi2_best_fit": fit.chi2}
+            "delta_n_at_min": dns[grid.argmin(0)].tolist(), "chi2_best_fit": fit.chi2,
+            "theta_fit": fit.params["axis_theta"]}
 
 
 def coverage(cfg, model, truth, cj, key, free, noise, *, init_from):
@@ -260,26 +387,25 @@ def coverage(cfg, model, truth, cj, key, free, noise, *, init_from):
     return out
 
 
-def figure(ctx, cfg, c, panels):
+def figure(ctx, cfg, panels):
     import numpy as np
 
     from birefjax.viz import figure as make_figure
     from birefjax.viz import savefig
 
-    h = cfg.grid.half_width
     names = list(panels)
     has_scan = any("scan" in p for p in panels.values())
     ncol = 4 if has_scan else 3
     fig, ax = make_figure(len(names), ncol, figsize=(5.0 * ncol, 4.2 * len(names)), squeeze=False, layout="constrained")
-    ext = (-h, h, -h, h)
     for i, name in enumerate(names):
         p = panels[name]
+        ext = p["extent"]
         lo = np.log10(max(p["data"].max(), 1e-30)) - 4
         for j, (key, title) in enumerate((("data", "data"), ("model", "fitted model"))):
             im = ax[i, j].imshow(np.log10(np.maximum(p[key], 1e-30)), extent=ext, origin="lower", cmap="magma", vmin=lo)
             ax[i, j].set_title(f"{name}: log10 {title} (mm⁻²)", fontsize=9)
             fig.colorbar(im, ax=ax[i, j], fraction=0.046)
-        z = (p["data"] - p["model"]) / p["sigma"]
+        z = np.where(p["usable"], (p["data"] - p["model"]) / p["sigma"], np.nan)  # masked pixels blank
         im = ax[i, 2].imshow(z, extent=ext, origin="lower", cmap="RdBu_r", vmin=-4, vmax=4)
         ax[i, 2].set_title(f"{name}: (data − model)/σ", fontsize=9)
         fig.colorbar(im, ax=ax[i, 2], fraction=0.046)
@@ -290,7 +416,10 @@ def figure(ctx, cfg, c, panels):
             sc = p["scan"]
             a = ax[i, 3]
             a.semilogy(sc["theta_deg"], np.maximum(np.asarray(sc["chi2_min_over_delta_n"]) - sc["chi2_best_fit"], 1e-2) + 1, "o-", ms=3)
-            a.axvline(cfg.truth.axis_theta_deg, color="k", ls=":", label="true tilt")
+            if p["truth"]:
+                a.axvline(cfg.truth.axis_theta_deg, color="k", ls=":", label="true tilt")
+            else:
+                a.axvline(math.degrees(sc["theta_fit"]), color="k", ls=":", label="fitted tilt")
             a.set_xlabel("axis tilt θ (deg)")
             a.set_ylabel("1 + χ²(θ) − χ²_fit")
             a.set_title(f"{name}: tilt scan (Δn minimised on a grid)", fontsize=9)

@@ -1,8 +1,13 @@
 """Fit a radial reflectance profile (file or synthetic) → material TOML, report, plots.
 
 Data: ``[data].path`` (CSV ``r_mm, R_per_mm2[, sigma_per_mm2]`` or ``.npz``;
-relative to the config file), or, when it is empty, a synthetic profile from
-``[synthetic]`` (any registered model, Gaussian or Poisson noise).
+relative to the config file), a beam-spot image (``.exr`` channel, 8/16-bit
+``.png``, ``.tif``) averaged over annuli around the beam-entry point (the
+other ``[data]`` keys: pixel size, entry point or centroid, dark frame,
+saturation mask, noise model, ``scale`` to mm⁻²; ``birefjax.fit.spot_image``),
+or, when it is empty, a synthetic profile from ``[synthetic]`` (any
+registered model, Gaussian or Poisson noise). ``birefjax check`` reads and
+validates the data file (``check_inputs``) before anything compiles.
 
 Outputs in the run directory:
 
@@ -22,13 +27,17 @@ written, marked, so they can be inspected.
 import dataclasses
 
 from birefjax.config import ExperimentConfig, param, section
+from birefjax.fit.spot_image import SpotImageConfig
 
 
 @dataclasses.dataclass(frozen=True)
-class DataSection:
-    """Where the profile comes from."""
+class DataSection(SpotImageConfig):
+    """Where the profile comes from: a profile file, a beam-spot image (with its calibration), or nothing (synthetic)."""
 
-    path: str = param("", doc="profile file (.csv/.npz, relative to the config); empty → synthetic")
+    path: str = param("", doc="profile (.csv/.npz) or beam-spot image (.exr/.png/.tif/.tiff), relative to the config; empty → synthetic")
+    r_min_mm: float = param(0.0, doc="image: inner edge of the first annulus (0: one pixel)", unit="mm", ge=0)
+    r_max_mm: float = param(0.0, doc="image: outer edge of the last annulus (0: the largest circle inside the map)", unit="mm", ge=0)
+    annuli: int = param(24, doc="image: number of annuli, log-spaced edges (annuli with < 2 pixels are dropped)", ge=2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +100,35 @@ class Config(ExperimentConfig):
 SMOKE = {"synthetic.n_points": 24, "fit.profile_param": ""}
 
 
+def load_data(cfg, config_path):
+    """``(Profile, BeamSpot or None)`` of ``[data].path``: a profile file as it
+    is, or an image's radial average (:func:`birefjax.fit.radial_average`)."""
+    import numpy as np
+
+    from birefjax import fit as F
+    from birefjax.errors import InputError
+    from birefjax.io import is_image_path
+
+    d = cfg.data
+    path = F.spot_image.resolve_path(d.path, config_path)
+    if not is_image_path(path):
+        return F.load_profile(path), None
+    spot = F.load_spot_image(d, config_path)
+    pitch = min(abs(spot.x_mm[1] - spot.x_mm[0]), abs(spot.y_mm[1] - spot.y_mm[0]))
+    r_max = d.r_max_mm or min(abs(spot.x_mm[0]), abs(spot.x_mm[-1]), abs(spot.y_mm[0]), abs(spot.y_mm[-1]))
+    r_min = d.r_min_mm or pitch
+    if not r_max > r_min:
+        raise InputError(f"annuli from {r_min:g} to {r_max:g} mm: r_max must exceed r_min (the map reaches "
+                         f"{r_max:g} mm from the entry point)", path=config_path, key="data.r_max_mm")
+    return F.radial_average(spot, np.geomspace(r_min, r_max, d.annuli + 1)), spot
+
+
+def check_inputs(cfg, config_path):
+    """Read and validate the data file (profile or image) before anything compiles."""
+    if cfg.data.path:
+        load_data(cfg, config_path)
+
+
 def _medium_table(params: dict, cfg) -> dict:
     m = cfg.material
     eta = float(params.get("eta", 1.3))
@@ -135,16 +173,15 @@ def run(cfg, ctx):
     import jax
     import jax.numpy as jnp
     import numpy as np
-    import tomli_w
 
     from birefjax import fit as F
     from birefjax.errors import InputError
 
     fc = cfg.fit
+    spot = None
     if cfg.data.path:
-        path = ctx.resolve(cfg.data.path)
-        prof = F.load_profile(path)
-        source = str(path)
+        prof, spot = load_data(cfg, ctx.config_path)
+        source = prof.source
         truth = None
     else:
         sc = cfg.synthetic
@@ -170,6 +207,8 @@ def run(cfg, ctx):
     report = res.summary()
     report["source"] = source
     report["truth"] = truth
+    if spot is not None:
+        report["image"] = spot.meta
     if not res.success:
         why = res.message if not res.converged else "stopped at a bound: " + ", ".join(k for k, v in res.at_bound.items() if v)
         ctx.log(f"fit_profile: WARNING fit not successful ({why}); values are written but marked success=false")
@@ -189,10 +228,7 @@ def run(cfg, ctx):
                                         "lo": pl["lo"], "best": pl["best"], "hi": pl["hi"]}
     ctx.write_json("fit_report.json", report)
     medium = _medium_table(res.params, cfg)
-    header = (f"# fitted by birefjax fit_profile: success={res.success} ({res.message}); "
-              f"chi2_red={res.reduced_chi2:.4g}; model={fc.model}\n"
-              + "".join(f"# {k} = {res.params[k]:.6g} +- {res.stderr[k]:.3g}\n" for k in res.free))
-    ctx.write_text("fitted_medium.toml", header + tomli_w.dumps({"medium": medium}))
+    ctx.write_text("fitted_medium.toml", F.fitted_medium_toml(medium, res, experiment="fit_profile", model=fc.model))
     _plot(ctx.path("fit.png"), prof.r_mm, prof.R, sigma, res.model_values, f"{fc.model}: {res!r}"[:120], {"source": source})
     ctx.log(f"fit_profile: {res!r}")
     return {"success": res.success, "params": report["params"], "stderr": report["stderr"],

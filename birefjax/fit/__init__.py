@@ -12,7 +12,10 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
 - :func:`fit_bands` per-band or joint fits with σs′(λ) = a (λ/λ0)^−b.
 - :func:`bootstrap`, :func:`profile_likelihood` for one parameter.
 - data: :func:`load_profile`, :func:`validate_profile`, :func:`synthetic_profile`,
-  :func:`load_beam_spot`, :func:`radial_average`.
+  :func:`load_beam_spot` (EXR/PNG/TIFF image, dark frame, saturation mask,
+  noise model, entry point), :func:`radial_average`, :func:`load_spot_image`
+  with a :class:`SpotImageConfig` ``[data]`` section.
+- output: :func:`fitted_medium_toml`, :func:`medium_table` (the ``[medium]`` TOML).
 - models: :class:`ForwardModel`, :func:`get_model`, :func:`register_model`.
 """
 
@@ -24,14 +27,13 @@ from .api import fit_profiles as fit_profiles
 from .api import profile_likelihood as profile_likelihood
 from .batch import BatchFitResult as BatchFitResult
 from .beam_spot import fit_beam_spot as fit_beam_spot
-from .data import BeamSpot as BeamSpot
 from .data import Profile as Profile
-from .data import load_beam_spot as load_beam_spot
 from .data import load_profile as load_profile
-from .data import radial_average as radial_average
 from .data import save_profile_csv as save_profile_csv
 from .data import synthetic_profile as synthetic_profile
 from .data import validate_profile as validate_profile
+from .material import fitted_medium_toml as fitted_medium_toml
+from .material import medium_table as medium_table
 from .models import ForwardModel as ForwardModel
 from .models import get_model as get_model
 from .models import register_model as register_model
@@ -43,11 +45,18 @@ from .solve import SOLVERS as SOLVERS
 from .solve import FitResult as FitResult
 from .solve import fit as fit
 from .solve import result_name as result_name
+from .spot_image import BeamSpot as BeamSpot
+from .spot_image import SpotImageConfig as SpotImageConfig
+from .spot_image import intensity_centroid as intensity_centroid
+from .spot_image import load_beam_spot as load_beam_spot
+from .spot_image import load_spot_image as load_spot_image
+from .spot_image import radial_average as radial_average
 
 __all__ = [
     "fit_profile", "fit_model", "fit_profiles", "fit_bands", "bootstrap", "profile_likelihood", "fit",
     "FitResult", "BatchFitResult", "Profile", "BeamSpot", "load_profile", "validate_profile",
     "save_profile_csv", "synthetic_profile", "load_beam_spot", "radial_average", "ForwardModel",
     "get_model", "register_model", "ParamSpec", "Transform", "make_spec", "power_law", "SOLVERS",
-    "result_name",
+    "result_name", "SpotImageConfig", "load_spot_image", "intensity_centroid",
+    "fitted_medium_toml", "medium_table",
 ]

@@ -301,7 +301,7 @@ def _starts(free, init: dict, n_tilt: int, flip_delta_n: bool) -> list[dict]:
 def fit_beam_spot(data, xs, ys, sigma=None, *, incidence_deg: float, free=("delta_n", "axis_theta"), fixed=None,
                   init=None, settings=None, term: str = "total", supersample: int = 1, n_tilt_starts: int = 4,
                   flip_delta_n: bool = True, ambiguity_dchi2: float = 9.0, bounds=None, priors=None, solver: str = "lm",
-                  max_steps: int = 256) -> BeamSpotFit:
+                  max_steps: int = 256, mask=None) -> BeamSpotFit:
     """Fit a beam-spot map (ny, nx) (mm⁻² per unit power, pixel centres
     ``xs``, ``ys`` in mm) for Δn and the optic axis (and any other of :data:`PARAMS`).
 
@@ -323,6 +323,9 @@ def fit_beam_spot(data, xs, ys, sigma=None, *, incidence_deg: float, free=("delt
     - ``ambiguity_dchi2``: another distinct minimum with χ² − χ²_best below
       this (×χ²_red without σ) marks the result ``ambiguous`` (9 ≈ 3σ for one
       parameter).
+    - ``mask``: optional bool (ny, nx), False leaves a pixel out (weight 0,
+      e.g. a saturated pixel of a measured image, :class:`~birefjax.fit.BeamSpot`
+      ``.mask``); the values of masked pixels need only be finite.
 
     **Returns:** :class:`BeamSpotFit` (``.params``, ``.stderr``, ``.success``,
     ``.reliable``, ``.warnings``, ``.minima``). Nothing is raised for a failed fit.
@@ -343,9 +346,12 @@ def fit_beam_spot(data, xs, ys, sigma=None, *, incidence_deg: float, free=("delt
     xs, ys = jnp.asarray(xs, y.dtype), jnp.asarray(ys, y.dtype)
     if y.shape != (ys.shape[0], xs.shape[0]):
         raise InputError(f"map shape {y.shape} does not match (len(ys), len(xs)) = {(ys.shape[0], xs.shape[0])}", key="data")
+    if mask is not None and np.shape(mask) != y.shape:
+        raise InputError(f"mask shape {np.shape(mask)} does not match the map {y.shape}", key="mask")
     model = beam_spot_model(settings, term=term, supersample=supersample)
     run = lambda s: _wrapped(fit_model(model, (xs, ys), y, sigma, free=free, fixed=fx, init=s, bounds=bounds,
-                                       priors=priors, solver=solver, max_steps=max_steps))
+                                       priors=priors, solver=solver, max_steps=max_steps,
+                                       mask=None if mask is None else np.asarray(mask, bool).reshape(-1)))
     branches, fits = [], []
     for s in _starts(free, init, int(n_tilt_starts), flip_delta_n):
         r = run(s)

@@ -6,7 +6,8 @@ refused rather than guessed):
 - CSV with a header line ``r_mm, R_per_mm2[, sigma_per_mm2]`` (``sigma`` is
   accepted for the last one); ``#`` lines are comments.
 - ``.npz`` with arrays ``r_mm``, ``R_per_mm2`` and optionally ``sigma_per_mm2``.
-- a beam-spot EXR (:func:`load_beam_spot`) with its pixel size in mm.
+- a beam-spot image (EXR, PNG, TIFF) through its radial average
+  (:mod:`birefjax.fit.spot_image`: ``load_beam_spot``, ``radial_average``).
 
 Every defect raises :class:`~birefjax.errors.InputError` naming the file and
 the problem (the CLI prints it as one line and exits with code 2).
@@ -149,71 +150,6 @@ def save_profile_csv(path, profile: Profile):
     from birefjax.runs import atomic_write_text
 
     atomic_write_text(path, head + "\n" + body + "\n")
-
-
-@dataclasses.dataclass(frozen=True)
-class BeamSpot:
-    """A 2D reflectance map (H, W) in mm⁻² with pixel centres x_mm (W,), y_mm (H,)."""
-
-    image: np.ndarray
-    x_mm: np.ndarray
-    y_mm: np.ndarray
-    sigma: np.ndarray | None = None
-    source: str | None = None
-
-
-def load_beam_spot(path, *, channel: str | None = None, pixel_size_mm: float | None = None,
-                   center_px=None) -> BeamSpot:
-    """Read a beam-spot EXR: one channel (default the only one, or ``Y``/``R``)
-    with its pixel size in mm from ``pixel_size_mm`` or the EXR attribute
-    ``pixel_size_mm``; an optional ``sigma`` channel gives per-pixel errors.
-    The origin is the image centre unless ``center_px = (col, row)``."""
-    from birefjax.io import read_exr
-
-    path = Path(path)
-    chans, attrs = read_exr(path, decode_json=True)
-    if pixel_size_mm is None:
-        pixel_size_mm = attrs.get("pixel_size_mm")
-    try:
-        px = float(pixel_size_mm)
-    except (TypeError, ValueError):
-        raise InputError("missing pixel size: give pixel_size_mm or store the EXR attribute 'pixel_size_mm'", path=path) from None
-    if not px > 0:
-        raise InputError(f"pixel_size_mm must be > 0, got {px}", path=path)
-    names = [n for n in chans if n != "sigma"]
-    if channel is None:
-        channel = names[0] if len(names) == 1 else next((c for c in ("Y", "R") if c in chans), None)
-    if channel not in chans:
-        raise InputError(f"channel {channel!r} not found; channels: {sorted(chans)}", path=path)
-    img = np.asarray(chans[channel], np.float64)
-    if not np.all(np.isfinite(img)):
-        raise InputError(f"channel {channel!r} has non-finite pixels", path=path)
-    sig = chans.get("sigma")
-    if sig is not None:
-        sig = np.asarray(sig, np.float64)
-        if not np.all(np.isfinite(sig) & (sig > 0)):
-            raise InputError("channel 'sigma' must be finite and > 0", path=path)
-    h, w = img.shape
-    cx, cy = ((w - 1) / 2, (h - 1) / 2) if center_px is None else center_px
-    return BeamSpot(img, (np.arange(w) - cx) * px, (np.arange(h) - cy) * px, sig, str(path))
-
-
-def radial_average(spot: BeamSpot, r_edges) -> Profile:
-    """Azimuthal average of a beam-spot map into annuli ``r_edges`` (mm): R(r)
-    at the annulus mean radius with the standard error of the mean as σ
-    (annuli with < 2 pixels are dropped)."""
-    xx, yy = np.meshgrid(spot.x_mm, spot.y_mm)
-    rr = np.hypot(xx, yy).ravel()
-    v = spot.image.ravel()
-    idx = np.digitize(rr, r_edges) - 1
-    rs, ys, ss = [], [], []
-    for k in range(len(r_edges) - 1):
-        m = idx == k
-        if m.sum() >= 2:
-            rs.append(rr[m].mean())
-            ys.append(v[m].mean())
-            ss.append(max(v[m].std(ddof=1) / np.sqrt(m.sum()), 1e-12 * abs(v[m].mean()) + 1e-30))
-    return validate_profile(rs, ys, ss, path=spot.source)
 
 
 def synthetic_profile(key, model, params: dict, r_mm, *, noise: str = "gaussian",

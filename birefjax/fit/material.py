@@ -1,0 +1,34 @@
+"""The fitted material as TOML: a ``[medium]`` table (:class:`birefjax.scene.MediumConfig`
+keys, so a render config can include it as it is) under comment lines that say
+how well the fit went and what its errors are.
+
+σs is written from the fitted σs′ with the stated HG g: σs = σs′/(1 − g)
+(the definition σs′ = σs (1 − g), Jensen et al. 2001 §2).
+"""
+
+import tomli_w
+
+
+def medium_table(*, sigma_a, sigma_s_prime, g, n_o, delta_n, optic_axis, n_outside) -> dict:
+    """A ``[medium]`` table (floats; σa and σs as one-band lists) from fitted values."""
+    g = float(g)
+    return {
+        "sigma_a": [float(sigma_a)],
+        "sigma_s": [float(sigma_s_prime) / (1.0 - g)],
+        "g": g,
+        "n_o": float(n_o),
+        "delta_n": float(delta_n),
+        "optic_axis": [float(v) for v in optic_axis],
+        "n_outside": float(n_outside),
+    }
+
+
+def fitted_medium_toml(medium: dict, fit, *, experiment: str, model: str, notes=()) -> str:
+    """The text of ``fitted_medium.toml``: a header naming the experiment, the
+    fit's success, χ²_red and model, one ``# name = value +- stderr`` line per
+    free parameter and any ``notes`` lines (warnings), then ``[medium]``."""
+    header = (f"# fitted by birefjax {experiment}: success={fit.success} ({fit.message}); "
+              f"chi2_red={fit.reduced_chi2:.4g}; model={model}\n"
+              + "".join(f"# {k} = {fit.params[k]:.6g} +- {fit.stderr[k]:.3g}\n" for k in fit.free)
+              + "".join(f"# {' '.join(str(n).splitlines())}\n" for n in notes))
+    return header + tomli_w.dumps({"medium": medium})
