@@ -107,7 +107,7 @@ class KnownSection:
     n_outside: float = param(1.0, doc="outside index", ge=1)
     axis_phi_deg: float = param(0.0, doc="optic-axis azimuth from the plane of incidence", unit="deg", gt=-180, le=180)
     start_delta_n: float = param(0.03, doc="start Δn (the expected sign; the opposite sign is tried too)", gt=-1, lt=1)
-    power: float = param(0.0, doc="map scale in data units·mm² per unit model map (0: the linear least-squares value at the start; needs power in fit.free)", ge=0)
+    power: float = param(0.0, doc="map scale P: data = P × model map (data units·mm² per unit power); the fit runs in units of P, so a fitted power is relative to it (0: P from linear least squares at the start; then power must be in fit.free)", ge=0)
 
     def validate(self):
         if self.start_delta_n == 0:
@@ -158,7 +158,7 @@ def check_inputs(cfg, config_path):
     if not is_image_path(d.path):
         raise InputError(f"a beam-spot map must be an image ({', '.join(IMAGE_SUFFIXES)}), got {d.path!r}",
                          path=config_path, key="data.path")
-    if "power" not in cfg.fit.free and not cfg.known.power > 0:
+    if "power" not in cfg.fit.free and not cfg.known.power > 0:  # an uncalibrated image has an unknown scale
         raise InputError("a measured map needs power in fit.free or a calibrated known.power > 0",
                          path=config_path, key="known.power")
     return load_spot_image(d, config_path)
@@ -170,6 +170,7 @@ def measured_case(cfg, ctx, model, dtype):
     import jax.numpy as jnp
     import numpy as np
 
+    from birefjax.errors import InputError
     from birefjax.fit.beam_spot import synthetic_beam_spot
 
     spot = check_inputs(cfg, ctx.config_path)
@@ -182,18 +183,27 @@ def measured_case(cfg, ctx, model, dtype):
     ok = spot.usable
     y = np.where(ok, spot.image, 0.0)
     s = np.where(ok, spot.sigma, 1.0) if spot.sigma is not None else None
-    if not k.power:
+    unit = k.power
+    if not unit:
         # the map is linear in power: its least-squares value at the start parameters
         f = np.asarray(synthetic_beam_spot(jax.random.key(0), dict(fixed, power=1.0), xs, ys, noise="none", model=model)[0])
         w2 = np.where(ok, 1.0 if s is None else 1.0 / s**2, 0.0)
-        fixed["power"] = float((w2 * y * f).sum() / max((w2 * f * f).sum(), 1e-300))
-        ctx.log(f"measured: start power = {fixed['power']:.5g} (linear least squares at the start values)")
+        unit = float((w2 * y * f).sum() / max((w2 * f * f).sum(), 1e-300))
+        if not unit > 0:
+            raise InputError(f"the image does not look like the model at the start values (least-squares power {unit:.3g})",
+                             path=spot.source)
+        ctx.log(f"measured: start power = {unit:.5g} data units·mm² (linear least squares at the start values)")
+    # fit the map in units of that power (power ≈ 1: a well-scaled Jacobian in float32)
+    y = y / unit
+    s = None if s is None else s / unit
+    fixed["power"] = 1.0
     init = {n: fixed[n] for n in cfg.fit.free}
     ctx.log(f"measured: {spot.source}: {spot.meta['shape'][1]}x{spot.meta['shape'][0]} px of {spot.meta['pixel_size_mm']:g} mm "
             f"(binning {spot.meta['binning']}), entry point ({spot.meta['entry_px'][0]:.2f}, {spot.meta['entry_px'][1]:.2f}) px "
             f"({spot.meta['entry_from']}), {spot.meta['masked_pixels']} masked, noise {spot.meta['noise']}")
     return {"name": "measured", "y": jnp.asarray(y, dtype), "s": None if s is None else jnp.asarray(s, dtype), "xs": xs,
-            "ys": ys, "mask": None if spot.mask is None else ok, "fixed": fixed, "init": init, "truth": None, "image": spot.meta}
+            "ys": ys, "mask": None if spot.mask is None else ok, "fixed": fixed, "init": init, "truth": None,
+            "image": dict(spot.meta, power_unit=unit)}
 
 
 def synthetic_cases(cfg, model, dtype, key, noise):
@@ -281,6 +291,8 @@ def run(cfg, ctx):
                         "pull": {n: (fit.params[n] - truth[n]) / fit.stderr[n] if fit.stderr[n] > 0 else None for n in free}})
         else:
             rec["image"] = case["image"]
+            rec["power_data_units"] = {"value": fit.params["power"] * case["image"]["power_unit"],
+                                       "stderr": fit.stderr.get("power", 0.0) * case["image"]["power_unit"]}
         line = ", ".join(f"{n} = {fit.params[n]:.5g} ± {fit.stderr[n]:.2g}" + (f" (true {truth[n]:.5g})" if truth else "") for n in free)
         ctx.log(f"{name}: {line}; χ²_red = {fit.reduced_chi2:.3f}; {fit.message}; {len(r.minima)} minima")
         if not fit.success:
