@@ -412,10 +412,12 @@ def figure(ctx, cfg, panels):
     for i, name in enumerate(names):
         p = panels[name]
         ext = p["extent"]
-        lo = np.log10(max(p["data"].max(), 1e-30)) - 4
+        shown = {"data": np.where(p["usable"], p["data"], np.nan), "model": p["model"]}  # masked pixels blank
+        lo = np.log10(max(np.nanmax(shown["data"]), 1e-30)) - 4
+        unit = "mm⁻²" if p["truth"] else "units of the start power"
         for j, (key, title) in enumerate((("data", "data"), ("model", "fitted model"))):
-            im = ax[i, j].imshow(np.log10(np.maximum(p[key], 1e-30)), extent=ext, origin="lower", cmap="magma", vmin=lo)
-            ax[i, j].set_title(f"{name}: log10 {title} (mm⁻²)", fontsize=9)
+            im = ax[i, j].imshow(np.log10(np.maximum(shown[key], 1e-30)), extent=ext, origin="lower", cmap="magma", vmin=lo)
+            ax[i, j].set_title(f"{name}: log10 {title} ({unit})", fontsize=9)
             fig.colorbar(im, ax=ax[i, j], fraction=0.046)
         z = np.where(p["usable"], (p["data"] - p["model"]) / p["sigma"], np.nan)  # masked pixels blank
         im = ax[i, 2].imshow(z, extent=ext, origin="lower", cmap="RdBu_r", vmin=-4, vmax=4)
