@@ -1,5 +1,6 @@
 """Recover Δn and the optic-axis tilt from synthetic beam-spot maps of calcite
-(Δn < 0, Ghosh 1999 at 589.3 nm) and of the seed material (Table II, Δn = +0.03).
+(Δn < 0, Ghosh 1999 at 589.3 nm) and of the seed material (Table II, Δn = +0.03),
+or from a measured beam-spot image (`[data]`, below).
 
 For each material: a Poisson (or Gaussian) map from known parameters on a
 small grid, a multi-start fit (``birefjax.fit.fit_beam_spot``: tilt branches
