@@ -207,7 +207,10 @@ def load_beam_spot(path, *, channel: str | None = None, pixel_size_mm: float | N
     elif isinstance(center_px, str):
         if center_px != "centroid":
             raise InputError(f"center_px must be (column, row), None or 'centroid', got {center_px!r}", path=path)
-        c0, r0 = intensity_centroid(signal, usable, threshold=centroid_threshold)
+        try:
+            c0, r0 = intensity_centroid(signal, usable, threshold=centroid_threshold)
+        except InputError as e:
+            raise InputError(str(e), path=path) from None
         how = f"intensity centroid (pixels >= {centroid_threshold:g} max)"
     else:
         c0, r0 = (float(v) for v in center_px)
@@ -234,7 +237,7 @@ def load_beam_spot(path, *, channel: str | None = None, pixel_size_mm: float | N
         err = None if err is None else _bin(err, k, "quadrature")
         x, y = x[: (x.size // k) * k].reshape(-1, k).mean(1), y[: (y.size // k) * k].reshape(-1, k).mean(1)
     if usable.sum() < 3:
-        raise InputError(f"only {int(usable.sum())} usable pixels (saturation level {sat:g})", path=path)
+        raise InputError(f"only {int(usable.sum())} usable pixels (saturation level {sat})", path=path)
     sc = float(scale)
     meta = {
         "file": str(path), "format": img.format, "channel": name, "pixel_size_mm": px, "entry_px": [c0, r0],

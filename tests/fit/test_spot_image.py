@@ -129,6 +129,8 @@ def test_saturated_pixels_are_masked_and_left_out(tmp_path):
     lower = load_beam_spot(tmp_path / "sat.png", pixel_size_mm=0.1, saturation=40000)
     assert np.array_equal(~lower.mask, stored >= 40000)
     assert load_beam_spot(tmp_path / "sat.png", pixel_size_mm=0.1, saturation=math.inf).mask is None
+    with pytest.raises(InputError, match="sat.png: only 0 usable pixels"):
+        load_beam_spot(tmp_path / "sat.png", pixel_size_mm=0.1, saturation=1)
 
 
 def test_poisson_sigma_matches_counting_statistics(tmp_path):
@@ -174,3 +176,5 @@ def test_entry_point_centroid_crop_and_binning(tmp_path):
     np.testing.assert_allclose(b.x_mm, spot.x_mm.reshape(15, 2).mean(1), atol=1e-6)
     with pytest.raises(InputError, match="outside the 48x40 image"):
         load_beam_spot(p, center_px=(60, 3), sigma=1.0)
+    with pytest.raises(InputError, match="blob.exr: no pixel above the dark level"):
+        load_beam_spot(p, center_px="centroid", dark_level=1e6, sigma=1.0)
