@@ -178,3 +178,28 @@ def test_entry_point_centroid_crop_and_binning(tmp_path):
         load_beam_spot(p, center_px=(60, 3), sigma=1.0)
     with pytest.raises(InputError, match="blob.exr: no pixel above the dark level"):
         load_beam_spot(p, center_px="centroid", dark_level=1e6, sigma=1.0)
+
+
+def test_other_layouts_and_refusals(tmp_path):
+    """8-bit RGB PNG → R, G, B (full scale 255); a float TIFF with tifffile's
+    JSON metadata → its pixel size, no full scale (no saturation masking); a
+    16-bit colour PNG (IHDR colour type 2) is refused, not truncated to 8 bits."""
+    import tifffile
+    from PIL import Image
+
+    rgb = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3)
+    Image.fromarray(rgb).save(tmp_path / "rgb.png")
+    img = read_image(tmp_path / "rgb.png")
+    assert set(img.channels) == {"R", "G", "B"} and img.full_scale == 255.0
+    np.testing.assert_array_equal(img.channels["G"], rgb[..., 1])
+    f = np.linspace(0, 1, 20, dtype=np.float32).reshape(4, 5)
+    tifffile.imwrite(tmp_path / "f.tif", f, metadata={"pixel_size_mm": 0.025})
+    spot = load_beam_spot(tmp_path / "f.tif", sigma=0.1)
+    assert spot.meta["pixel_size_mm"] == 0.025 and spot.meta["saturation"] is None and spot.mask is None
+    np.testing.assert_array_equal(spot.image, f)
+    p16 = png16(tmp_path / "c16.png", np.zeros((3, 3)))
+    raw = bytearray(p16.read_bytes())
+    raw[25] = 2  # colour type RGB in IHDR (crc no longer matters: refused from the header)
+    p16.write_bytes(bytes(raw))
+    with pytest.raises(InputError, match="c16.png: 16-bit colour PNG is not supported"):
+        read_image(p16)

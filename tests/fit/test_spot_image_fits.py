@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from birefjax.cli import main
 from birefjax.io import write_exr
@@ -184,3 +186,20 @@ def test_fit_beam_spot_from_exr_and_png_images(tmp_path):
         th = m["fitted"]["axis_theta"]
         assert med["delta_n"] == pytest.approx(m["fitted"]["delta_n"])
         np.testing.assert_allclose(med["optic_axis"], [math.sin(th), 0.0, math.cos(th)], atol=1e-6)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(experiment=st.sampled_from(["fit_profile", "fit_beam_spot"]),
+       suffix=st.sampled_from(["png", "exr", "tif"]), tail=st.binary(max_size=300))
+def test_random_image_bytes_through_check(tmp_path, experiment, suffix, tail):
+    """Random bytes behind a valid image signature as [data] path: `check`
+    answers exit 0 or one line naming the file, never a traceback."""
+    sig = {"png": b"\x89PNG\r\n\x1a\n", "exr": b"\x76\x2f\x31\x01", "tif": b"II*\x00"}[suffix]
+    name = f"r.{suffix}"
+    (tmp_path / name).write_bytes(sig + tail)
+    cfg = tmp_path / f"{experiment}.toml"
+    cfg.write_text(f'experiment = "{experiment}"\n[data]\npath = "{name}"\ngain = 1.0\npixel_size_mm = 0.1\n'
+                   + ('[fit]\nfree = ["delta_n", "axis_theta", "power"]\n' if experiment == "fit_beam_spot" else ""))
+    rc, out, err = _call(["check", str(cfg)])
+    if rc != 0:
+        assert rc == 2 and len(err.splitlines()) == 1 and name in err and "Traceback" not in err, err
