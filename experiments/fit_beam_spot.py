@@ -290,6 +290,10 @@ def run(cfg, ctx):
         if truth:
             rec.update({"true": {n: truth[n] for n in free}, "delta_n_true": truth["delta_n"],
                         "pull": {n: (fit.params[n] - truth[n]) / fit.stderr[n] if fit.stderr[n] > 0 else None for n in free}})
+            # how far an intensity centroid (what [data] uses without entry_px) lies from the true entry point
+            rec["centroid_offset_mm"] = _centroid_offset(cfg, np.asarray(y, np.float64), np.asarray(xs, np.float64))
+            ctx.log(f"{name}: intensity centroid of the map (pixels >= {cfg.data.centroid_threshold:g} max) at "
+                    f"x = {rec['centroid_offset_mm'][0]:+.3f} mm, y = {rec['centroid_offset_mm'][1]:+.3f} mm from the entry point")
         else:
             rec["image"] = case["image"]
             rec["power_data_units"] = {"value": fit.params["power"] * case["image"]["power_unit"],
@@ -326,6 +330,15 @@ def run(cfg, ctx):
                    "ambiguous": m["ambiguous"],
                    **({"coverage": m["coverage"]["within_1sigma"]} if "coverage" in m else {})}
             for name, m in report["materials"].items()}
+
+
+def _centroid_offset(cfg, y, c):
+    """(x, y) in mm of the map's intensity centroid (square grid ``c``) relative to the entry point."""
+    from birefjax.fit import intensity_centroid
+
+    col, row = intensity_centroid(y, threshold=cfg.data.centroid_threshold)
+    step = c[1] - c[0]
+    return [float(c[0] + col * step), float(c[0] + row * step)]
 
 
 def _extent(xs, ys):
