@@ -5,10 +5,19 @@
   (``.ci/run`` runs both); accuracy tests that need float64 enable it via the
   ``x64`` fixture.
 - Markers: ``slow`` (long), ``gpu`` (skipped without an accelerator).
+- The CLI runs that tests make in-process use the persistent compilation
+  cache; unless ``JAX_COMPILATION_CACHE_DIR`` names one (CI does), it goes to
+  a private temporary folder, never the user's ``~/.cache/birefjax``.
 """
+
+import os
+import tempfile
 
 import jax
 import pytest
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="birefjax-test-cache-")
 
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
