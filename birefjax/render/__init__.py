@@ -5,7 +5,10 @@
 - :func:`gather` — Σ_j w_j Rd(|x_i − x_j|), chunked, memory bounded;
   :func:`gather_dipole` — the classical-dipole case at full speed.
 - :func:`beam_spot_maps` — pencil-beam surface maps R(x, y) on a slab.
-- :class:`Scene`, :func:`render_image` — the cup image pass.
+- :class:`Scene`, :func:`render_image` — the cup image pass;
+  :func:`with_sample_tree` attaches the cluster tree for ``gather="tree"``.
+- :func:`build_sample_tree`, :func:`gather_tree` — the hierarchical gather
+  (Jensen & Buhler 2002 §4, ``render.tree``).
 - :func:`band_wavelengths`, :func:`dispersive_medium`, :func:`light_spectrum`,
   :func:`bands_to_srgb` — spectral bands with dispersion (``render.spectral``).
 """
@@ -20,6 +23,7 @@ from .gather import gather_numpy as gather_numpy
 from .image import Scene as Scene
 from .image import render_image as render_image
 from .image import resolve_profile as resolve_profile
+from .image import with_sample_tree as with_sample_tree
 from .settings import RenderSettings as RenderSettings
 from .slices import beam_entry as beam_entry
 from .slices import beam_spot_maps as beam_spot_maps

@@ -88,6 +88,10 @@ class Scene(eqx.Module):
       specular reflection.
     - ``background``: ``(ch,)`` radiance of the environment (seen directly and
       in the specular reflection).
+    - ``sample_tree``: :class:`birefjax.render.SampleTree` of
+      ``samples.points`` for ``RenderSettings(gather="tree")`` (geometry
+      only: a new medium or light keeps it; :func:`with_sample_tree`), or
+      None (:func:`render_image` then builds it for that call).
     """
 
     medium: object
@@ -97,6 +101,21 @@ class Scene(eqx.Module):
     light: object
     light_angular_radius: jnp.ndarray
     background: jnp.ndarray
+    sample_tree: object = None
+
+
+def with_sample_tree(scene: Scene, *, leaf_size: int | None = None) -> Scene:
+    """``scene`` with the cluster tree of its sample points attached
+    (:func:`birefjax.render.build_sample_tree`, host work, once per sample
+    set); kept when it already holds the tree of these points."""
+    from .tree import DEFAULT_LEAF_SIZE, build_sample_tree, points_fingerprint
+
+    pts = np.asarray(scene.samples.points)
+    t = scene.sample_tree
+    if t is not None and t.n_samples == pts.shape[0] and t.fingerprint == points_fingerprint(pts) and leaf_size in (None, t.leaf_size):
+        return scene
+    tree = build_sample_tree(pts, leaf_size=DEFAULT_LEAF_SIZE if leaf_size is None else leaf_size, dtype=scene.samples.points.dtype)
+    return eqx.tree_at(lambda s: s.sample_tree, scene, tree, is_leaf=lambda x: x is None)
 
 
 class Visibility(NamedTuple):
@@ -304,6 +323,11 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     no ``profile_fn``) goes through :func:`birefjax.render.gather_dipole`
     (constants per material and per sample hoisted out of the pair loop);
     other profiles through the generic :func:`birefjax.render.gather`.
+    With ``settings.gather == "tree"`` the same sums go through
+    :func:`birefjax.render.gather_tree` over ``scene.sample_tree`` at
+    ε = ``settings.gather_accuracy`` (the dipole with the same hoisted
+    constants, z_v(η_j) as the per-sample argument; other profiles with
+    η_j), the per-call cluster moments taken from these weights.
     ``profile_fn``: registry signature ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0)``.
     """
     from .gather import gather_dipole
@@ -321,13 +345,17 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
         wk = jnp.moveaxis(modes.weight, -1, 0).transpose(0, 2, 1)  # (K, M, ch)
         eta_axis = 0
     kw = dict(chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples)
-    if profile_fn is None and settings.profile == "dipole" and not settings.footprint:
-        f = lambda wc, a, sp, g, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
-    else:
+    dipole = profile_fn is None and settings.profile == "dipole" and not settings.footprint
+    if not dipole:
         if profile_fn is None:
             profile_fn = resolve_profile(settings.profile)
         if settings.footprint:
             profile_fn = footprint_profile(profile_fn, jnp.sqrt(jnp.mean(s.areas) / (2 * jnp.pi)))
+    if settings.gather == "tree":
+        f = _tree_gather_fn(scene, settings, x, profile_fn if not dipole else None)
+    elif dipole:
+        f = lambda wc, a, sp, g, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
+    else:
         f = lambda wc, a, sp, g, et: gather(
             x, s.points, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(et,), **kw,
         )
@@ -336,6 +364,35 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
         w = (E_lit * T * wk[k] * s.areas[:, None]).T  # (ch, M)
         M = M + jax.vmap(f, in_axes=(0, 0, 0, 0, eta_axis))(w, med.sigma_a, med.sigma_s_prime, med.g, modes.eta[..., k]).T  # (K, ch)
     return T_view * (M * scene.light.irradiance) / jnp.pi
+
+
+def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn):
+    """``f(w, σa, σs′, g, η) -> (K,)`` of :func:`multiple_scattering` through
+    :func:`birefjax.render.gather_tree`; ``profile_fn`` None: the classical
+    dipole with its constants hoisted (as :func:`birefjax.render.gather_dipole`)."""
+    from ..errors import InputError
+    from .tree import SampleTree, gather_tree
+
+    tree = scene.sample_tree
+    if not isinstance(tree, SampleTree) or tree.n_samples != scene.samples.n:
+        raise InputError("render: settings.gather = 'tree' needs scene.sample_tree built for scene.samples "
+                         "(render.image.with_sample_tree, or render_image builds it)")
+    m = tree.n_samples
+    acc = settings.gather_accuracy
+    if profile_fn is None:
+        from .._numerics import promote_floats
+        from ..scatter import dipole_optical, dipole_optical_constants
+
+        def f(wc, a, sp, g, et):
+            a, sp, et = promote_floats(a, sp, et)
+            scale, st, mu, zv = dipole_optical_constants(a, sp, et)
+            prof = lambda r, zj: dipole_optical((r * st) ** 2, mu, zj)
+            return gather_tree(x, tree, wc * scale, prof, sample_args=(jnp.broadcast_to(zv, (m,)),), accuracy=acc)
+
+        return f
+    return lambda wc, a, sp, g, et: gather_tree(
+        x, tree, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), accuracy=acc,
+    )
 
 
 def scatter_to_image(values, idx, n_valid, n_pixels, fill=0.0):
@@ -431,6 +488,13 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
     if settings.multiple:
+        if settings.gather == "tree" and scene.sample_tree is None:
+            import time
+
+            t0 = time.perf_counter()
+            scene = with_sample_tree(scene)
+            if timings is not None:
+                timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
         multiple = _timed(timings, f"{prefix}gather", multiple_scattering, scene, settings, x, sh.T_view, irradiance, compiler_options=gather_compiler_options())

@@ -44,6 +44,15 @@ class RenderSettings:
     - ``footprint``: spread each sample's profile over its area, energy
       kept (:func:`birefjax.render.image.footprint_profile`); off = the
       plain point sum.
+    - ``gather``: ``"dense"`` (every shading point sums every sample,
+      :func:`birefjax.render.gather_dipole` / :func:`birefjax.render.gather`)
+      or ``"tree"`` (:func:`birefjax.render.gather_tree`, Jensen & Buhler
+      2002 §4: far clusters as one point, over the scene's
+      ``sample_tree``, built once per sample set). Default ``"dense"``:
+      on the 256² cup with 31k samples the tree was slower on this CPU
+      (papers/jensen-buhler-2002.md, "In the renderer").
+    - ``gather_accuracy``: ε of the tree's far-field criterion ρ²/d_min² < ε
+      (:mod:`birefjax.render.tree`); unused by the dense gather.
     - ``chunk_queries``, ``chunk_samples``: gather block sizes (memory bound).
       The renderer compiles its gather with YNNPACK fusion off
       (:func:`birefjax.render.gather_compiler_options`); on that path few
@@ -63,6 +72,8 @@ class RenderSettings:
     n_mesh_samples: int = 8192
     fresnel: Literal["exact", "projected"] = "exact"
     footprint: bool = False
+    gather: Literal["dense", "tree"] = "dense"
+    gather_accuracy: float = 0.2
     chunk_queries: int = 16
     chunk_samples: int = 65536
 
@@ -71,6 +82,10 @@ class RenderSettings:
             raise ValueError(f"entry_distance must be 'planar' or 'mesh', got {self.entry_distance!r}")
         if self.fresnel not in ("exact", "projected"):
             raise ValueError(f"fresnel must be 'exact' or 'projected', got {self.fresnel!r}")
+        if self.gather not in ("dense", "tree"):
+            raise ValueError(f"gather must be 'dense' or 'tree', got {self.gather!r}")
+        if not self.gather_accuracy > 0:
+            raise ValueError(f"gather_accuracy must be > 0, got {self.gather_accuracy!r}")
         if self.samples_per_ray < 1 or self.n_mesh_samples < 1:
             raise ValueError("samples_per_ray and n_mesh_samples must be >= 1")
         from ..scatter import profile

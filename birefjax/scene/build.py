@@ -110,8 +110,9 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
     """A :class:`~birefjax.render.Scene` from a config with ``medium``,
     ``scene``, ``camera``, ``render`` and ``seed`` (e.g.
     :class:`~birefjax.scene.SceneSections`): mesh → BVH, sample set, light,
-    camera, background (host work; timed as ``mesh.build_s``, ``bvh.build_s``,
-    ``samples.build_s`` in ``timings``). In spectral mode the medium, the
+    camera, background and, with ``render.gather = "tree"``, the samples'
+    cluster tree (host work; timed as ``mesh.build_s``, ``bvh.build_s``,
+    ``samples.build_s``, ``sample_tree.build_s`` in ``timings``). In spectral mode the medium, the
     light (``light_irradiance[0]`` × ``render.light_spectrum``) and the
     background (Mallett–Yuksel basis under D65) are per band. Returns
     ``(scene, info)`` with ``info = {n_faces, n_samples, surface_area_mm2}``."""
@@ -150,6 +151,11 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         light_angular_radius=jnp.asarray(math.radians(sc.light_angular_radius_deg), dtype),
         background=background,
     )
+    if cfg.render.multiple and cfg.render.gather == "tree":
+        from ..render.image import with_sample_tree
+
+        with _timed(timings, "sample_tree.build_s"):
+            scene = with_sample_tree(scene)
     info = {"n_faces": mesh.n_faces, "n_samples": samples.n, "surface_area_mm2": float(samples.total_area)}
     return scene, info
 
@@ -171,6 +177,8 @@ def render_settings(render, delta_n, *, birefringent: bool = True):
         entry_distance=r.entry_distance,
         n_mesh_samples=r.n_mesh_samples,
         fresnel=r.fresnel,
+        gather=r.gather,
+        gather_accuracy=r.gather_accuracy,
     )
     return s.for_medium(delta_n if birefringent else 0.0)
 
@@ -230,4 +238,14 @@ def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None =
     if settings.multiple:
         stages.setdefault("irradiance", cache.get("irradiance.run_s", 0.0))
     compile_s = sum(v for k, v in tv.items() if k.endswith(".compile_s"))
-    return out, {"compile_s": compile_s, "run_s": float(sum(stages.values())), "stages": stages}
+    return out, {"compile_s": compile_s, "run_s": float(sum(stages.values())), "stages": stages,
+                 "gather": gather_record(settings)}
+
+
+def gather_record(settings) -> dict:
+    """Which multiple-scattering gather ``settings`` run, for timings.json:
+    ``{"method": "dense" | "tree", "accuracy": ε or None}`` (None when
+    multiple scattering is off: ``method`` None)."""
+    if not settings.multiple:
+        return {"method": None, "accuracy": None}
+    return {"method": settings.gather, "accuracy": settings.gather_accuracy if settings.gather == "tree" else None}

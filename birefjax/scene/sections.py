@@ -142,6 +142,8 @@ class RenderConfig:
     entry_distance: str = param("planar", doc="light entry distance: 'planar' (tangent plane) or 'mesh' (ray cast)")
     n_mesh_samples: int = param(32768, doc="mesh sample points for the multiple-scattering gather", ge=16)
     sample_set: str = param("centroids", doc="'centroids' (each face cut into k² sub-triangles, their centroids: deterministic, F·k² points with k = max(1, round(√(n_mesh_samples/F))), so at least one per face: smaller requests give F points) or 'stratified' (random, birefjax.geometry.sample_mesh)")
+    gather: str = param("dense", doc="multiple-scattering gather: 'dense' (every pixel sums every sample) or 'tree' (hierarchical, Jensen & Buhler 2002 §4: far sample clusters as one point; birefjax.render.gather_tree)")
+    gather_accuracy: float = param(0.2, doc="tree gather: ε of the far-cluster criterion ρ²/d_min² < ε (smaller: more accurate, slower)", gt=0)
     fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
     single: bool = param(True, doc="render single scattering")
     multiple: bool = param(True, doc="render multiple scattering")
@@ -164,6 +166,8 @@ class RenderConfig:
             return "sample_set", "must be 'centroids' or 'stratified'"
         if self.fresnel not in ("exact", "projected"):
             return "fresnel", "must be 'exact' or 'projected'"
+        if self.gather not in ("dense", "tree"):
+            return "gather", "must be 'dense' or 'tree'"
         if self.color == "rgb":
             if self.dispersion != "none":
                 return "dispersion", "needs render.color = 'spectral' (RGB channels have no wavelengths)"

@@ -28,7 +28,8 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
 
     Returns ``{"variants": {name: images}, "band_totals": {name: (H, W, bands)},
     "gather_pairs": {name: visible pixels × samples × channels gathered},
-    "rerender": {"compile_s", "run_s"} or None, "wavelengths_nm": array or None}``.
+    "rerender": {"compile_s", "run_s"} or None, "wavelengths_nm": array or None,
+    "gather": {"method", "accuracy"}}`` (which multiple-scattering gather ran).
     """
     import jax.numpy as jnp
 
@@ -43,6 +44,10 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
     dn = np.asarray(scene.medium.delta_n)
     variants, band_totals, gather_pairs = {}, {}, {}
     vis = irr = None
+    if render.multiple and render.gather == "tree":
+        from ..render.image import with_sample_tree
+
+        scene = with_sample_tree(scene)  # once for both variants and the re-render (geometry only)
     for name, bire in zip(VARIANTS, (True, False), strict=True):
         st = render_settings(render, dn, birefringent=bire)
         sc = scene if bire else dataclasses.replace(scene, medium=dataclasses.replace(scene.medium, delta_n=jnp.zeros_like(scene.medium.delta_n)))
@@ -64,7 +69,10 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
                      visibility=vis, irradiance=irr, block=render.block, fast_compile=render.fast_compile)
         rerender = {"compile_s": t2.total(".compile_s"), "run_s": t2.total(".run_s")}
         log(f"re-render with new material values: compile {rerender['compile_s']:.3f} s, run {rerender['run_s']:.2f} s")
-    return {"variants": variants, "band_totals": band_totals, "gather_pairs": gather_pairs, "rerender": rerender, "wavelengths_nm": wl}
+    from .build import gather_record
+
+    return {"variants": variants, "band_totals": band_totals, "gather_pairs": gather_pairs, "rerender": rerender,
+            "wavelengths_nm": wl, "gather": gather_record(render_settings(render, dn))}
 
 
 def pair_timings(stages: dict, pair: dict) -> dict:
@@ -72,7 +80,8 @@ def pair_timings(stages: dict, pair: dict) -> dict:
     timings ``stages`` (``Timings.values``): run and compile seconds per
     variant, the with/without cost ratio (the shared visibility and
     irradiance passes, timed under the first variant, are added to the
-    second), the shading-stage ratio, the re-render cost, and
+    second), the shading-stage ratio, the re-render cost, which gather ran
+    (``gather``: method and accuracy), and
     ``gather_pairs`` / ``gather_pairs_per_s`` per variant."""
     tv = stages
 
@@ -92,6 +101,7 @@ def pair_timings(stages: dict, pair: dict) -> dict:
         "birefringent_compile_s": stage_sum("birefringent.", ".compile_s"),
         "isotropic_compile_s": stage_sum("isotropic.", ".compile_s"),
         "rerender_new_material": pair["rerender"],
+        "gather": pair.get("gather"),
         # gather_pairs = visible pixels × mesh samples × channels gathered.
         "gather_pairs": gp,
         "gather_pairs_per_s": {k: (v / tv[f"{k}.gather.run_s"]) if v and tv.get(f"{k}.gather.run_s") else None for k, v in gp.items()},

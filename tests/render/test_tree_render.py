@@ -1,0 +1,76 @@
+"""The renderer with the hierarchical gather (``RenderSettings(gather="tree")``).
+
+Reference: the same scene rendered with the dense gather (every pixel sums
+every sample, ``render.gather_dipole``; itself checked against a NumPy loop in
+test_gather.py). The tree is an approximation (Jensen & Buhler 2002 §4), so
+the multiple-scattering images must agree within the stated error,
+relative L2 ≤ 1e-3 over the visible pixels at the default ε = 0.2
+(papers/jensen-buhler-2002.md). The tree is geometry only: a re-render with
+new material values compiles nothing.
+"""
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+
+from birefjax.config import build
+from birefjax.errors import ConfigError
+from birefjax.render import RenderSettings, render_image, with_sample_tree
+from birefjax.runs import Timings
+from birefjax.scene import (
+    RenderConfig,
+    SceneSections,
+    build_scene,
+    rel_l2,
+    render_settings,
+    render_with_cost,
+)
+from tests.render.conftest import make_scene
+
+# Multiple scattering only: the dense and tree renders differ in nothing else.
+SETTINGS = RenderSettings(single_o=False, single_e=True, specular=False, samples_per_ray=2, fresnel="projected")
+
+
+@pytest.fixture(scope="module")
+def cup():
+    """24² cup (336 visible pixels) with 3888 centroid samples; leaves of 8 → 512 leaves, 10 levels."""
+    scene, _ = make_scene(size=24, n_samples=3000)
+    return with_sample_tree(scene, leaf_size=8)
+
+
+def test_tree_render_matches_dense_and_does_not_recompile(cup):
+    scene = cup
+    assert scene.sample_tree.n_leaves == 512
+    dense, dcost = render_with_cost(scene, SETTINGS)
+    cache = {}
+    tree, tcost = render_with_cost(scene, SETTINGS.replace(gather="tree"), cache=cache)
+    mask = dense["mask"] > 0
+    assert mask.sum() > 100 and float(dense["multiple"][mask].min()) > 0
+    assert rel_l2(tree["multiple"][mask], dense["multiple"][mask]) <= 1e-3
+    assert (dcost["gather"], tcost["gather"]) == ({"method": "dense", "accuracy": None}, {"method": "tree", "accuracy": 0.2})
+    # New material values: the tree and the compiled gather are reused.
+    med2 = dc.replace(scene.medium, sigma_s=scene.medium.sigma_s * 0.8, sigma_a=scene.medium.sigma_a * 1.5)
+    t = Timings()
+    out2 = render_image(dc.replace(scene, medium=med2), SETTINGS.replace(gather="tree"), timings=t,
+                        visibility=cache["visibility"], irradiance=cache["irradiance"])
+    assert t.values["gather.compile_s"] == 0.0 and "sample_tree.build_s" not in t.values
+    assert not np.allclose(out2["multiple"][mask], tree["multiple"][mask])
+
+
+def test_config_selects_the_tree_gather():
+    """``render.gather = "tree"`` reaches RenderSettings and build_scene
+    attaches the tree of the sample set; a bad name names the key."""
+    raw = {"experiment": "x", "scene": {"cup_segments": 8, "cup_rings": 1}, "camera": {"width": 8, "height": 8},
+           "render": {"n_mesh_samples": 64, "gather": "tree", "gather_accuracy": 0.1}}
+    cfg = build(SceneSections, raw)
+    st = render_settings(cfg.render, 0.03)
+    assert (st.gather, st.gather_accuracy) == ("tree", 0.1)
+    scene, info = build_scene(cfg)
+    assert scene.sample_tree.n_samples == info["n_samples"]
+    assert build_scene(build(SceneSections, {**raw, "render": {"n_mesh_samples": 64}}))[0].sample_tree is None
+    with pytest.raises(ConfigError, match="render.gather"):
+        build(SceneSections, {**raw, "render": {"gather": "octree"}})
+    with pytest.raises(ValueError, match="gather"):
+        RenderSettings(gather="octree")
+    assert RenderConfig().gather == RenderSettings().gather == "dense"
