@@ -36,9 +36,12 @@ class RenderSettings:
       2001); an unknown name raises :class:`birefjax.errors.InputError`.
     - ``entry_distance``: ``"planar"`` (Jensen's refracted planar estimate)
       or ``"mesh"`` (ray cast from each sample towards the light).
-    - ``n_mesh_samples``: size of the mesh sample set for the gather (the
-      ``centroid_samples`` set has a floor of one centroid per face and steps
-      in k² per face, so requests below 4F all give F points).
+    - ``n_mesh_samples``: the sample count the config asked for (0 = derived
+      from the medium), a record only: the renderer never reads it. The
+      gather runs over ``Scene.samples``, whose size is decided where the set
+      is built (:func:`birefjax.scene.build_samples`, spacing from ℓ′ = 1/σt′:
+      :mod:`birefjax.scene.density`). Being static, a different value splits
+      the compile cache.
     - ``fresnel``: o/e energy split, ``"exact"`` boundary solve or the cheap
       ``"projected"`` model (``birefjax.optics.fresnel_split`` methods).
     - ``footprint``: spread each sample's profile over its area, energy
@@ -86,8 +89,8 @@ class RenderSettings:
             raise ValueError(f"gather must be 'dense' or 'tree', got {self.gather!r}")
         if not self.gather_accuracy > 0:
             raise ValueError(f"gather_accuracy must be > 0, got {self.gather_accuracy!r}")
-        if self.samples_per_ray < 1 or self.n_mesh_samples < 1:
-            raise ValueError("samples_per_ray and n_mesh_samples must be >= 1")
+        if self.samples_per_ray < 1 or self.n_mesh_samples < 0:
+            raise ValueError("samples_per_ray must be >= 1 and n_mesh_samples >= 0")
         from ..scatter import profile
 
         profile(self.profile)  # the scatter registry is the one list of names

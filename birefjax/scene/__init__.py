@@ -9,6 +9,8 @@ render settings, sample set and beam, and the comparisons the studies make.
   :func:`spectral_medium`, :func:`build_camera`, :func:`build_mesh`,
   :func:`build_samples`, :func:`build_scene`, :func:`render_settings`,
   :func:`render_with_cost`, :func:`load_scene_config`.
+- Sample density (:mod:`birefjax.scene.density`, numpy): spacing ≤ f·ℓ′
+  from the medium, :class:`CoarseSamplesWarning`.
 - With/without double refraction (:mod:`birefjax.scene.variants`):
   :func:`render_birefringence_pair`, :func:`pair_timings`.
 - Beam (:mod:`birefjax.scene.beam`): :func:`beam_direction`,
@@ -48,6 +50,7 @@ from .compare import recommendations as recommendations
 from .compare import rel_l2 as rel_l2
 from .compare import rel_max as rel_max
 from .compare import term_report as term_report
+from .density import CoarseSamplesWarning as CoarseSamplesWarning
 from .sections import RGB_NM as RGB_NM
 from .sections import BeamConfig as BeamConfig
 from .sections import CameraConfig as CameraConfig

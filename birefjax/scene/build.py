@@ -83,22 +83,63 @@ def build_mesh(scene, resolve=None):
                                   scene.cup_segments, scene.cup_rings))
 
 
-def build_samples(mesh, render, *, seed: int = 0, dtype=None):
+def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None):
     """The mesh sample set of the multiple-scattering gather, from
-    ``render.sample_set`` and ``render.n_mesh_samples``: ``"centroids"``
-    (deterministic, :func:`birefjax.render.image.centroid_samples`) or
-    ``"stratified"`` (:func:`birefjax.geometry.sample_mesh` with the key
-    ``fold_in(key(seed), 1)``). Returns ``birefjax.geometry.MeshSamples``."""
+    ``render.sample_set``: ``"centroids"`` (deterministic,
+    :func:`birefjax.render.image.centroid_samples`) or ``"stratified"``
+    (:func:`birefjax.geometry.sample_mesh` with the key
+    ``fold_in(key(seed), 1)``). Returns ``birefjax.geometry.MeshSamples``.
+
+    The size follows the medium (:mod:`birefjax.scene.density`, Jensen &
+    Buhler 2002 §3): with ``render.n_mesh_samples = 0`` the spacing
+    h = ``render.sample_spacing`` · ℓ′_min (ℓ′ = 1/σt′, smallest over the
+    channels of ``medium``, a :class:`~birefjax.medium.Medium` or
+    :class:`~birefjax.scene.MediumConfig`) gives N = ⌈A/h²⌉ stratified
+    points, or k = ⌈√(max face area)/h⌉ parts per face edge for the
+    centroids, capped at ``render.max_mesh_samples`` (warns). A forced count
+    (``n_mesh_samples > 0``) is used as given and warns
+    (:class:`~birefjax.scene.density.CoarseSamplesWarning`) when ``medium``
+    is given and the set is coarser than the target. ``medium`` None: the
+    count must be forced."""
+    import warnings
+
     import jax
 
+    from ..errors import InputError
+    from .density import (
+        CoarseSamplesWarning,
+        centroid_subdivision,
+        check_spacing,
+        spacing_target,
+    )
+
+    n = int(render.n_mesh_samples)
+    target = None if medium is None else spacing_target(medium, render.sample_spacing)
+    if n == 0:
+        if target is None:
+            raise InputError("render.n_mesh_samples = 0 (derive from the medium) needs the medium")
+        if render.sample_set == "centroids":
+            k = centroid_subdivision(mesh.face_areas(), target)
+            n = mesh.n_faces * k * k
+        else:
+            from ..geometry.samples import n_samples_for_spacing
+
+            n = n_samples_for_spacing(mesh, target) if math.isfinite(target) else mesh.n_faces
+        if n > render.max_mesh_samples:
+            warnings.warn(f"render.max_mesh_samples: the medium asks for {n} gather samples (spacing {target:.3g} mm); "
+                          f"capped at {render.max_mesh_samples}", CoarseSamplesWarning, stacklevel=2)
+            n = render.max_mesh_samples
+            target = None  # the cap was warned about; no second warning
     if render.sample_set == "centroids":
         from ..render.image import centroid_samples
 
-        samples = centroid_samples(mesh, render.n_mesh_samples, dtype=dtype)
+        samples = centroid_samples(mesh, n, dtype=dtype)
     else:
         from ..geometry import sample_mesh
 
-        samples = sample_mesh(jax.random.fold_in(jax.random.key(seed), 1), mesh, render.n_mesh_samples, dtype=dtype)
+        samples = sample_mesh(jax.random.fold_in(jax.random.key(seed), 1), mesh, n, dtype=dtype)
+    if target is not None:
+        check_spacing(samples.areas, target)
     return jax.block_until_ready(samples)
 
 
@@ -128,8 +169,6 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         mesh = build_mesh(sc, resolve)
     with _timed(timings, "bvh.build_s"):
         bvh = build_bvh(mesh, dtype=dtype)
-    with _timed(timings, "samples.build_s"):
-        samples = build_samples(mesh, cfg.render, seed=cfg.seed, dtype=dtype)
     background = jnp.asarray(sc.background, dtype)
     if cfg.render.color == "spectral":
         from ..render.spectral import light_spectrum, rgb_to_bands_radiance
@@ -142,6 +181,8 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         # One light value is a grey light: spread over the RGB background's
         # channels (a (1,) light with the 3-valued background cannot broadcast).
         irradiance = jnp.broadcast_to(jnp.asarray(sc.light_irradiance, dtype), (max(len(sc.light_irradiance), len(sc.background)),))
+    with _timed(timings, "samples.build_s"):
+        samples = build_samples(mesh, cfg.render, seed=cfg.seed, dtype=dtype, medium=medium)
     scene = Scene(
         medium=medium,
         camera=build_camera(cfg.camera, dtype),
@@ -156,7 +197,11 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
 
         with _timed(timings, "sample_tree.build_s"):
             scene = with_sample_tree(scene)
-    info = {"n_faces": mesh.n_faces, "n_samples": samples.n, "surface_area_mm2": float(samples.total_area)}
+    from .density import spacing_target
+
+    info = {"n_faces": mesh.n_faces, "n_samples": samples.n, "surface_area_mm2": float(samples.total_area),
+            "sample_spacing_mm": math.sqrt(float(jnp.max(samples.areas))),
+            "spacing_target_mm": spacing_target(medium, cfg.render.sample_spacing)}
     return scene, info
 
 

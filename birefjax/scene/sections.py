@@ -140,8 +140,10 @@ class RenderConfig:
     samples_per_ray: int = param(8, doc="quadrature samples along each refracted view ray (no effect with planar entry: the σtc quadrature is exact there; converges at O(1/N) with mesh entry)", ge=1)
     profile: str = param("dipole", doc="diffusion profile name (birefjax.scatter registry)", nonempty=True)
     entry_distance: str = param("planar", doc="light entry distance: 'planar' (tangent plane) or 'mesh' (ray cast)")
-    n_mesh_samples: int = param(32768, doc="mesh sample points for the multiple-scattering gather", ge=16)
-    sample_set: str = param("centroids", doc="'centroids' (each face cut into k² sub-triangles, their centroids: deterministic, F·k² points with k = max(1, round(√(n_mesh_samples/F))), so at least one per face: smaller requests give F points) or 'stratified' (random, birefjax.geometry.sample_mesh)")
+    n_mesh_samples: int = param(0, doc="mesh sample points for the multiple-scattering gather; 0 = derived from the medium (spacing ≤ sample_spacing × ℓ′, ℓ′ = 1/σt′ smallest over channels; birefjax.scene.density); a forced count coarser than that warns", ge=0)
+    sample_spacing: float = param(0.5, doc="derived sample set: spacing √(area per sample) as a fraction of the reduced mean free path ℓ′ = 1/σt′ (Jensen & Buhler 2002 keep it below ℓ′)", gt=0)
+    max_mesh_samples: int = param(1048576, doc="cap on the derived sample count (warns when the medium asks for more)", ge=16)
+    sample_set: str = param("centroids", doc="'centroids' (each face cut into k² sub-triangles, their centroids: deterministic, F·k² points; forced count: k = max(1, round(√(n_mesh_samples/F))), so at least one per face: smaller requests give F points; derived: k = ⌈√(largest face area)/spacing⌉) or 'stratified' (random, birefjax.geometry.sample_mesh)")
     gather: str = param("dense", doc="multiple-scattering gather: 'dense' (every pixel sums every sample) or 'tree' (hierarchical, Jensen & Buhler 2002 §4: far sample clusters as one point; birefjax.render.gather_tree)")
     gather_accuracy: float = param(0.2, doc="tree gather: ε of the far-cluster criterion ρ²/d_min² < ε (smaller: more accurate, slower)", gt=0)
     fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
@@ -166,6 +168,8 @@ class RenderConfig:
             return "sample_set", "must be 'centroids' or 'stratified'"
         if self.fresnel not in ("exact", "projected"):
             return "fresnel", "must be 'exact' or 'projected'"
+        if 0 < self.n_mesh_samples < 16:
+            return "n_mesh_samples", f"must be 0 (derived from the medium) or >= 16, got {self.n_mesh_samples}"
         if self.gather not in ("dense", "tree"):
             return "gather", "must be 'dense' or 'tree'"
         if self.color == "rgb":
