@@ -9,15 +9,24 @@ random irradiance in [0.5, 1.5); the seed material's classical dipole
 constants hoisted out of the pair loop for both paths. In one run, per M:
 
 - ``tree``: ``gather_tree`` at the default accuracy (Jensen & Buhler 2002
-  §4 criterion, quadrupole far field), compile (AOT) apart from the
-  best-of-``repeat`` run; ``build_s`` is the host-side tree build.
-- ``dense``: ``gather_dipole`` as the renderer compiles it
-  (``gather_compiler_options()``), the fastest dense path. Where
+  §4 criterion, quadrupole far field), compiled like the dense path with
+  ``gather_compiler_options()`` (YNNPACK fusion off: 3.4× faster for the
+  tree walk here, 0.19 vs 0.65 s at M = 2^16, 1024 queries), compile (AOT)
+  apart from the best-of-``repeat`` run; ``build_s`` is the host-side tree build.
+- ``dense``: ``gather_dipole`` compiled as the renderer compiles it
+  (``gather_compiler_options()``), on whole sample rows (``chunk_samples``
+  = M: the fastest dense path on this CPU; the scanned 65536-blocks the
+  renderer uses above 65536 samples ran ~10× slower here). Where
   M > ``dense_max_samples`` it is timed on the first ``error_queries``
   queries only and its time for all queries is extrapolated from that
   measured pairs/s at the same M (``dense_extrapolated: true``).
 - error: relative L2 of tree vs dense over the first ``error_queries``
   queries (all queries where dense ran on all).
+- ``cup`` (``cup_width`` > 0): the multiple-scattering stage of the default
+  cup scene (seed material, ``birefjax.scene.build_scene``) rendered with
+  ``render.gather = "dense"`` and ``"tree"`` for each of ``cup_samples``
+  (0 = the count derived from the medium): gather compile and run time,
+  relative L2 of the two images over the visible pixels.
 
 Then the slope of log(run time) against log(M) (least squares; dense is
 1.0), and at M = ``knob_samples`` the error/time curve of the accuracy knob
@@ -48,6 +57,8 @@ class BenchSection:
     knob_samples: int = param(131072, doc="M of the knob curve", ge=16)
     leaf_size: int = param(16, doc="samples per leaf", ge=1)
     repeat: int = param(2, doc="timed runs per row (best kept)", ge=1)
+    cup_width: int = param(128, doc="cup image side for the renderer comparison (0: skip it)", ge=0)
+    cup_samples: tuple[int, ...] = param((32768, 0), doc="cup sample counts (render.n_mesh_samples; 0 = derived from the medium)", ge=0, nonempty=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +74,8 @@ SMOKE = {
     "bench.accuracies": [0.2],
     "bench.knob_samples": 1024,
     "bench.repeat": 1,
+    "bench.cup_width": 16,
+    "bench.cup_samples": [2048],
 }
 
 SIGMA_A, SIGMA_SP, ETA = 0.014, 0.7, 1.61  # seed Table II
@@ -125,7 +138,7 @@ def run(cfg, ctx):
         a, ref = np.asarray(a, np.float64), np.asarray(ref, np.float64)
         return float(np.linalg.norm(a - ref) / np.linalg.norm(ref))
 
-    dense_fn = lambda q, s, w: gather_dipole(q, s, w, sa, ss, eta)
+    dense_fn = lambda q, s, w: gather_dipole(q, s, w, sa, ss, eta, chunk_samples=s.shape[0])
     sizes = []
     trees = {}
     for m in ctx.progress(list(b.sample_counts), desc="sample counts"):
@@ -137,7 +150,7 @@ def run(cfg, ctx):
         build_s = time.perf_counter() - t0
         cap = default_capacity(tree, DEFAULT_ACCURACY)
         tree_fn = lambda q, tree, w: gather_tree(q, tree, w, prof, return_overflow=True)
-        (out_t, over), tc, tt = timed(tree_fn, (q, tree, w))
+        (out_t, over), tc, tt = timed(tree_fn, (q, tree, w), fast)
         full = m <= b.dense_max_samples
         out_d, dc, dtm = timed(dense_fn, (q if full else qe, s, w), fast)
         dense_s = dtm if full else dtm * b.n_queries / ne
@@ -178,15 +191,59 @@ def run(cfg, ctx):
     knob = []
     for eps in b.accuracies:
         fn = lambda q, tree, w, eps=eps: gather_tree(q, tree, w, prof, accuracy=eps, return_overflow=True)
-        (o, over), tc, tt = timed(fn, (q, tree, w))
+        (o, over), tc, tt = timed(fn, (q, tree, w), fast)
         err = rel_l2(o[:ne], ref)
         knob.append(dict(accuracy=eps, capacity=default_capacity(tree, eps), run_s=tt, compile_s=tc, rel_l2=err,
                          overflow_max=int(np.max(over))))  # fmt: skip
         ctx.log(f"knob M={km} ε={eps}: {tt:.3f} s (compile {tc:.1f} s), rel L2 {err:.2e}")
     out["knob"] = {"n_samples": km, "rows": knob}
+    if b.cup_width:
+        out["cup"] = _cup_rows(b, ctx, rel_l2)
     out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
     ctx.write_json("bench_tree.json", out)
     summary = {k: out[k] for k in ("slope_tree", "slope_dense") if k in out}
     summary["speedup_by_M"] = {r["n_samples"]: round(r["speedup"], 2) for r in sizes}
     summary["rel_l2_by_M"] = {r["n_samples"]: r["rel_l2"] for r in sizes}
+    if "cup" in out:
+        summary["cup_speedup_by_samples"] = {r["n_samples"]: round(r["speedup"], 2) for r in out["cup"]}
     return {"summary": summary, "loadavg_before": load0}
+
+
+def _cup_rows(b, ctx, rel_l2):
+    """Gather stage of the default cup, dense vs tree, per sample count."""
+    import warnings
+
+    from birefjax.config import build
+    from birefjax.scene import (
+        CoarseSamplesWarning,
+        SceneSections,
+        build_scene,
+        render_settings,
+        render_with_cost,
+    )
+
+    rows = []
+    for n in b.cup_samples:
+        raw = {"experiment": "bench_tree", "camera": {"width": b.cup_width, "height": b.cup_width},
+               "render": {"n_mesh_samples": n, "gather": "tree", "single": False, "specular": False, "check_recompile": False}}
+        cfg = build(SceneSections, raw)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", CoarseSamplesWarning)
+            scene, info = build_scene(cfg)
+        st = render_settings(cfg.render, cfg.medium.delta_n)
+        cache, img, cost = {}, {}, {}
+        for method in ("dense", "tree"):
+            img[method], cost[method] = render_with_cost(scene, st.replace(gather=method), cache=cache, repeat=b.repeat)
+        t = cost["tree"]["stages"]["gather"]
+        d = cost["dense"]["stages"]["gather"]
+        mask = img["dense"]["mask"] > 0
+        err = rel_l2(img["tree"]["multiple"][mask], img["dense"]["multiple"][mask])
+        row = dict(n_mesh_samples=n, n_samples=info["n_samples"], sample_spacing_mm=info["sample_spacing_mm"],
+                   spacing_target_mm=info["spacing_target_mm"], coarse_warning=bool(caught), width=b.cup_width,
+                   n_visible=int(img["dense"]["n_visible"]), dense_gather_run_s=d, tree_gather_run_s=t,
+                   dense_gather_compile_s=cost["dense"]["compile_s"], tree_gather_compile_s=cost["tree"]["compile_s"],
+                   speedup=d / t, rel_l2=err)  # fmt: skip
+        rows.append(row)
+        ctx.log(f"cup {b.cup_width}² with {info['n_samples']} samples ({row['n_visible']} visible px): gather dense "
+                f"{d:.2f} s, tree {t:.2f} s → ×{d / t:.2f}, rel L2 {err:.2e}")
+    return rows

@@ -91,7 +91,8 @@ class Scene(eqx.Module):
     - ``sample_tree``: :class:`birefjax.render.SampleTree` of
       ``samples.points`` for ``RenderSettings(gather="tree")`` (geometry
       only: a new medium or light keeps it; :func:`with_sample_tree`), or
-      None (:func:`render_image` then builds it for that call).
+      None. :func:`render_image` checks it against the points (fingerprint)
+      and builds it for that call when it is missing or stale.
     """
 
     medium: object
@@ -488,12 +489,13 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
     if settings.multiple:
-        if settings.gather == "tree" and scene.sample_tree is None:
+        if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
             import time
 
             t0 = time.perf_counter()
+            tree0 = scene.sample_tree
             scene = with_sample_tree(scene)
-            if timings is not None:
+            if timings is not None and scene.sample_tree is not tree0:
                 timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)

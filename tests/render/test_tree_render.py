@@ -68,6 +68,9 @@ def test_config_selects_the_tree_gather():
     assert (st.gather, st.gather_accuracy) == ("tree", 0.1)
     scene, info = build_scene(cfg)
     assert scene.sample_tree.n_samples == info["n_samples"]
+    assert with_sample_tree(scene) is scene  # the tree of these points: kept
+    moved = dc.replace(scene, samples=dc.replace(scene.samples, points=scene.samples.points + 1.0))
+    assert with_sample_tree(moved).sample_tree.fingerprint != scene.sample_tree.fingerprint  # stale: rebuilt
     assert build_scene(build(SceneSections, {**raw, "render": {"n_mesh_samples": 64}}))[0].sample_tree is None
     with pytest.raises(ConfigError, match="render.gather"):
         build(SceneSections, {**raw, "render": {"gather": "octree"}})
