@@ -245,7 +245,8 @@ def load_scene_config(path, overrides: dict | None = None, cls=None):
     return C.build(cls, raw, path=path)
 
 
-def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None = None, repeat: int = 1):
+def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None = None, repeat: int = 1,
+                     fast_compile: bool = False):
     """Render ``scene`` with ``settings`` (:func:`birefjax.render.render_image`)
     and return ``(images, cost)`` with ``cost = {"compile_s", "run_s", "stages"}``.
 
@@ -254,7 +255,8 @@ def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None =
     measured once, is charged to every render that needs them (visibility
     always, irradiance when ``settings.multiple``), so costs compare whole
     renders. With ``repeat`` > 1 the render is repeated and the best run
-    time per stage is kept (the first call's compile time)."""
+    time per stage is kept (the first call's compile time). ``fast_compile``
+    as in :func:`birefjax.render.render_image`."""
     from ..render import render_image
     from ..runs import Timings
 
@@ -263,7 +265,7 @@ def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None =
     for _ in range(max(1, repeat)):
         t = Timings()
         out = render_image(scene, settings, timings=t, prefix="", visibility=cache.get("visibility"),
-                           irradiance=cache.get("irradiance"), block=block)
+                           irradiance=cache.get("irradiance"), block=block, fast_compile=fast_compile)
         if tv is None:
             tv = dict(t.values)
         else:

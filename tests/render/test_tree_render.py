@@ -42,9 +42,9 @@ def cup():
 def test_tree_render_matches_dense_and_does_not_recompile(cup):
     scene = cup
     assert scene.sample_tree.n_leaves == 512
-    dense, dcost = render_with_cost(scene, SETTINGS)
     cache = {}
-    tree, tcost = render_with_cost(scene, SETTINGS.replace(gather="tree"), cache=cache)
+    dense, dcost = render_with_cost(scene, SETTINGS, cache=cache, fast_compile=True)
+    tree, tcost = render_with_cost(scene, SETTINGS.replace(gather="tree"), cache=cache, fast_compile=True)
     mask = dense["mask"] > 0
     assert mask.sum() > 100 and float(dense["multiple"][mask].min()) > 0
     assert rel_l2(tree["multiple"][mask], dense["multiple"][mask]) <= 1e-3
@@ -53,7 +53,7 @@ def test_tree_render_matches_dense_and_does_not_recompile(cup):
     med2 = dc.replace(scene.medium, sigma_s=scene.medium.sigma_s * 0.8, sigma_a=scene.medium.sigma_a * 1.5)
     t = Timings()
     out2 = render_image(dc.replace(scene, medium=med2), SETTINGS.replace(gather="tree"), timings=t,
-                        visibility=cache["visibility"], irradiance=cache["irradiance"])
+                        visibility=cache["visibility"], irradiance=cache["irradiance"], fast_compile=True)
     assert t.values["gather.compile_s"] == 0.0 and "sample_tree.build_s" not in t.values
     assert not np.allclose(out2["multiple"][mask], tree["multiple"][mask])
 
