@@ -58,6 +58,26 @@ def test_tree_render_matches_dense_and_does_not_recompile(cup):
     assert not np.allclose(out2["multiple"][mask], tree["multiple"][mask])
 
 
+def test_tree_gather_with_a_registry_profile(cup):
+    """The generic path (registry profile called with the per-sample η_j of
+    the birefringent boundary): the better dipole (d'Eon 2012) through the
+    tree against the dense ``gather``, on 200 surface points of the cup."""
+    import jax
+    import jax.numpy as jnp
+
+    from birefjax.render.image import irradiance_stage, multiple_scattering
+
+    scene = cup
+    x = scene.samples.points[::17][:200] + 0.01 * scene.samples.normals[::17][:200]
+    t_view = jnp.ones((x.shape[0], 1), x.dtype)
+    st = SETTINGS.replace(profile="better_dipole")
+    e_lit = irradiance_stage(scene)
+    ms = jax.jit(lambda sc, st: multiple_scattering(sc, st, x, t_view, e_lit), static_argnums=1)
+    dense, tree = ms(scene, st), ms(scene, st.replace(gather="tree"))
+    assert float(jnp.min(dense)) >= 0 and float(jnp.max(dense)) > 0
+    assert rel_l2(np.asarray(tree), np.asarray(dense)) <= 1e-3
+
+
 def test_config_selects_the_tree_gather():
     """``render.gather = "tree"`` reaches RenderSettings and build_scene
     attaches the tree of the sample set; a bad name names the key."""
