@@ -54,8 +54,8 @@ class RenderSettings:
       ``sample_tree``, built once per sample set). Default ``"dense"``:
       at the shipped configs' 8k–31k samples the tree was not reliably
       faster on this CPU (×0.63–1.15 on the 96² cup); at the 126k samples
-      the medium asks for on the cup it was 1.7–1.8× faster, rel. L2
-      3.4e-4 (papers/jensen-buhler-2002.md, "Measured: tree vs dense").
+      the medium asks for on the cup it was 1.7–2.1× faster (96²–256²),
+      rel. L2 3.4e-4 (papers/jensen-buhler-2002.md, "Measured: tree vs dense").
     - ``gather_accuracy``: ε of the tree's far-field criterion ρ²/d_min² < ε
       (:mod:`birefjax.render.tree`); unused by the dense gather.
     - ``chunk_queries``, ``chunk_samples``: gather block sizes (memory bound).
