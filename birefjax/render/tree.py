@@ -59,6 +59,12 @@ is the dense one.
 Differentiable in ``weights`` and in anything ``profile_fn`` closes over
 (material): the tree walk only selects indices (from geometry), the sums are
 ordinary JAX arithmetic.
+
+**Speed on CPU:** compile the enclosing program with
+:func:`birefjax.render.gather_compiler_options` (YNNPACK fusion off), as the
+renderer does for its gather stage: the walk ran 3.4× faster that way
+(0.19 vs 0.65 s for 1024 queries on 2^16 sphere samples,
+experiments/bench_tree.py).
 """
 
 from __future__ import annotations
