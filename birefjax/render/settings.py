@@ -36,14 +36,28 @@ class RenderSettings:
       2001); an unknown name raises :class:`birefjax.errors.InputError`.
     - ``entry_distance``: ``"planar"`` (Jensen's refracted planar estimate)
       or ``"mesh"`` (ray cast from each sample towards the light).
-    - ``n_mesh_samples``: size of the mesh sample set for the gather (the
-      ``centroid_samples`` set has a floor of one centroid per face and steps
-      in k² per face, so requests below 4F all give F points).
+    - ``n_mesh_samples``: the sample count the config asked for (0 = derived
+      from the medium), a record only: the renderer never reads it. The
+      gather runs over ``Scene.samples``, whose size is decided where the set
+      is built (:func:`birefjax.scene.build_samples`, spacing from ℓ′ = 1/σt′:
+      :mod:`birefjax.scene.density`). Being static, a different value splits
+      the compile cache.
     - ``fresnel``: o/e energy split, ``"exact"`` boundary solve or the cheap
       ``"projected"`` model (``birefjax.optics.fresnel_split`` methods).
     - ``footprint``: spread each sample's profile over its area, energy
       kept (:func:`birefjax.render.image.footprint_profile`); off = the
       plain point sum.
+    - ``gather``: ``"dense"`` (every shading point sums every sample,
+      :func:`birefjax.render.gather_dipole` / :func:`birefjax.render.gather`)
+      or ``"tree"`` (:func:`birefjax.render.gather_tree`, Jensen & Buhler
+      2002 §4: far clusters as one point, over the scene's
+      ``sample_tree``, built once per sample set). Default ``"dense"``:
+      at the shipped configs' 8k–31k samples the tree was not reliably
+      faster on this CPU (×0.63–1.15 on the 96² cup); at the 126k samples
+      the medium asks for on the cup it was 1.7–2.1× faster (96²–256²),
+      rel. L2 3.4e-4 (papers/jensen-buhler-2002.md, "Measured: tree vs dense").
+    - ``gather_accuracy``: ε of the tree's far-field criterion ρ²/d_min² < ε
+      (:mod:`birefjax.render.tree`); unused by the dense gather.
     - ``chunk_queries``, ``chunk_samples``: gather block sizes (memory bound).
       The renderer compiles its gather with YNNPACK fusion off
       (:func:`birefjax.render.gather_compiler_options`); on that path few
@@ -63,6 +77,8 @@ class RenderSettings:
     n_mesh_samples: int = 8192
     fresnel: Literal["exact", "projected"] = "exact"
     footprint: bool = False
+    gather: Literal["dense", "tree"] = "dense"
+    gather_accuracy: float = 0.2
     chunk_queries: int = 16
     chunk_samples: int = 65536
 
@@ -71,8 +87,12 @@ class RenderSettings:
             raise ValueError(f"entry_distance must be 'planar' or 'mesh', got {self.entry_distance!r}")
         if self.fresnel not in ("exact", "projected"):
             raise ValueError(f"fresnel must be 'exact' or 'projected', got {self.fresnel!r}")
-        if self.samples_per_ray < 1 or self.n_mesh_samples < 1:
-            raise ValueError("samples_per_ray and n_mesh_samples must be >= 1")
+        if self.gather not in ("dense", "tree"):
+            raise ValueError(f"gather must be 'dense' or 'tree', got {self.gather!r}")
+        if not self.gather_accuracy > 0:
+            raise ValueError(f"gather_accuracy must be > 0, got {self.gather_accuracy!r}")
+        if self.samples_per_ray < 1 or self.n_mesh_samples < 0:
+            raise ValueError("samples_per_ray must be >= 1 and n_mesh_samples >= 0")
         from ..scatter import profile
 
         profile(self.profile)  # the scatter registry is the one list of names

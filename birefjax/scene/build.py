@@ -83,22 +83,63 @@ def build_mesh(scene, resolve=None):
                                   scene.cup_segments, scene.cup_rings))
 
 
-def build_samples(mesh, render, *, seed: int = 0, dtype=None):
+def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None):
     """The mesh sample set of the multiple-scattering gather, from
-    ``render.sample_set`` and ``render.n_mesh_samples``: ``"centroids"``
-    (deterministic, :func:`birefjax.render.image.centroid_samples`) or
-    ``"stratified"`` (:func:`birefjax.geometry.sample_mesh` with the key
-    ``fold_in(key(seed), 1)``). Returns ``birefjax.geometry.MeshSamples``."""
+    ``render.sample_set``: ``"centroids"`` (deterministic,
+    :func:`birefjax.render.image.centroid_samples`) or ``"stratified"``
+    (:func:`birefjax.geometry.sample_mesh` with the key
+    ``fold_in(key(seed), 1)``). Returns ``birefjax.geometry.MeshSamples``.
+
+    The size follows the medium (:mod:`birefjax.scene.density`, Jensen &
+    Buhler 2002 §3): with ``render.n_mesh_samples = 0`` the spacing
+    h = ``render.sample_spacing`` · ℓ′_min (ℓ′ = 1/σt′, smallest over the
+    channels of ``medium``, a :class:`~birefjax.medium.Medium` or
+    :class:`~birefjax.scene.MediumConfig`) gives N = ⌈A/h²⌉ stratified
+    points, or k = ⌈√(max face area)/h⌉ parts per face edge for the
+    centroids, capped at ``render.max_mesh_samples`` (warns). A forced count
+    (``n_mesh_samples > 0``) is used as given and warns
+    (:class:`~birefjax.scene.density.CoarseSamplesWarning`) when ``medium``
+    is given and the set is coarser than the target. ``medium`` None: the
+    count must be forced."""
+    import warnings
+
     import jax
 
+    from ..errors import InputError
+    from .density import (
+        CoarseSamplesWarning,
+        centroid_subdivision,
+        check_spacing,
+        spacing_target,
+    )
+
+    n = int(render.n_mesh_samples)
+    target = None if medium is None else spacing_target(medium, render.sample_spacing)
+    if n == 0:
+        if target is None:
+            raise InputError("render.n_mesh_samples = 0 (derive from the medium) needs the medium")
+        if render.sample_set == "centroids":
+            k = centroid_subdivision(mesh.face_areas(), target)
+            n = mesh.n_faces * k * k
+        else:
+            from ..geometry.samples import n_samples_for_spacing
+
+            n = n_samples_for_spacing(mesh, target) if math.isfinite(target) else mesh.n_faces
+        if n > render.max_mesh_samples:
+            warnings.warn(f"render.max_mesh_samples: the medium asks for {n} gather samples (spacing {target:.3g} mm); "
+                          f"capped at {render.max_mesh_samples}", CoarseSamplesWarning, stacklevel=2)
+            n = render.max_mesh_samples
+            target = None  # the cap was warned about; no second warning
     if render.sample_set == "centroids":
         from ..render.image import centroid_samples
 
-        samples = centroid_samples(mesh, render.n_mesh_samples, dtype=dtype)
+        samples = centroid_samples(mesh, n, dtype=dtype)
     else:
         from ..geometry import sample_mesh
 
-        samples = sample_mesh(jax.random.fold_in(jax.random.key(seed), 1), mesh, render.n_mesh_samples, dtype=dtype)
+        samples = sample_mesh(jax.random.fold_in(jax.random.key(seed), 1), mesh, n, dtype=dtype)
+    if target is not None:
+        check_spacing(samples.areas, target)
     return jax.block_until_ready(samples)
 
 
@@ -110,8 +151,9 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
     """A :class:`~birefjax.render.Scene` from a config with ``medium``,
     ``scene``, ``camera``, ``render`` and ``seed`` (e.g.
     :class:`~birefjax.scene.SceneSections`): mesh → BVH, sample set, light,
-    camera, background (host work; timed as ``mesh.build_s``, ``bvh.build_s``,
-    ``samples.build_s`` in ``timings``). In spectral mode the medium, the
+    camera, background and, with ``render.gather = "tree"``, the samples'
+    cluster tree (host work; timed as ``mesh.build_s``, ``bvh.build_s``,
+    ``samples.build_s``, ``sample_tree.build_s`` in ``timings``). In spectral mode the medium, the
     light (``light_irradiance[0]`` × ``render.light_spectrum``) and the
     background (Mallett–Yuksel basis under D65) are per band. Returns
     ``(scene, info)`` with ``info = {n_faces, n_samples, surface_area_mm2}``."""
@@ -127,8 +169,6 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         mesh = build_mesh(sc, resolve)
     with _timed(timings, "bvh.build_s"):
         bvh = build_bvh(mesh, dtype=dtype)
-    with _timed(timings, "samples.build_s"):
-        samples = build_samples(mesh, cfg.render, seed=cfg.seed, dtype=dtype)
     background = jnp.asarray(sc.background, dtype)
     if cfg.render.color == "spectral":
         from ..render.spectral import light_spectrum, rgb_to_bands_radiance
@@ -141,6 +181,8 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         # One light value is a grey light: spread over the RGB background's
         # channels (a (1,) light with the 3-valued background cannot broadcast).
         irradiance = jnp.broadcast_to(jnp.asarray(sc.light_irradiance, dtype), (max(len(sc.light_irradiance), len(sc.background)),))
+    with _timed(timings, "samples.build_s"):
+        samples = build_samples(mesh, cfg.render, seed=cfg.seed, dtype=dtype, medium=medium)
     scene = Scene(
         medium=medium,
         camera=build_camera(cfg.camera, dtype),
@@ -150,7 +192,16 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         light_angular_radius=jnp.asarray(math.radians(sc.light_angular_radius_deg), dtype),
         background=background,
     )
-    info = {"n_faces": mesh.n_faces, "n_samples": samples.n, "surface_area_mm2": float(samples.total_area)}
+    if cfg.render.multiple and cfg.render.gather == "tree":
+        from ..render.image import with_sample_tree
+
+        with _timed(timings, "sample_tree.build_s"):
+            scene = with_sample_tree(scene)
+    from .density import spacing_target
+
+    info = {"n_faces": mesh.n_faces, "n_samples": samples.n, "surface_area_mm2": float(samples.total_area),
+            "sample_spacing_mm": math.sqrt(float(jnp.max(samples.areas))),
+            "spacing_target_mm": spacing_target(medium, cfg.render.sample_spacing)}
     return scene, info
 
 
@@ -171,6 +222,8 @@ def render_settings(render, delta_n, *, birefringent: bool = True):
         entry_distance=r.entry_distance,
         n_mesh_samples=r.n_mesh_samples,
         fresnel=r.fresnel,
+        gather=r.gather,
+        gather_accuracy=r.gather_accuracy,
     )
     return s.for_medium(delta_n if birefringent else 0.0)
 
@@ -192,7 +245,8 @@ def load_scene_config(path, overrides: dict | None = None, cls=None):
     return C.build(cls, raw, path=path)
 
 
-def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None = None, repeat: int = 1):
+def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None = None, repeat: int = 1,
+                     fast_compile: bool = False):
     """Render ``scene`` with ``settings`` (:func:`birefjax.render.render_image`)
     and return ``(images, cost)`` with ``cost = {"compile_s", "run_s", "stages"}``.
 
@@ -201,7 +255,8 @@ def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None =
     measured once, is charged to every render that needs them (visibility
     always, irradiance when ``settings.multiple``), so costs compare whole
     renders. With ``repeat`` > 1 the render is repeated and the best run
-    time per stage is kept (the first call's compile time)."""
+    time per stage is kept (the first call's compile time). ``fast_compile``
+    as in :func:`birefjax.render.render_image`."""
     from ..render import render_image
     from ..runs import Timings
 
@@ -210,7 +265,7 @@ def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None =
     for _ in range(max(1, repeat)):
         t = Timings()
         out = render_image(scene, settings, timings=t, prefix="", visibility=cache.get("visibility"),
-                           irradiance=cache.get("irradiance"), block=block)
+                           irradiance=cache.get("irradiance"), block=block, fast_compile=fast_compile)
         if tv is None:
             tv = dict(t.values)
         else:
@@ -230,4 +285,14 @@ def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None =
     if settings.multiple:
         stages.setdefault("irradiance", cache.get("irradiance.run_s", 0.0))
     compile_s = sum(v for k, v in tv.items() if k.endswith(".compile_s"))
-    return out, {"compile_s": compile_s, "run_s": float(sum(stages.values())), "stages": stages}
+    return out, {"compile_s": compile_s, "run_s": float(sum(stages.values())), "stages": stages,
+                 "gather": gather_record(settings)}
+
+
+def gather_record(settings) -> dict:
+    """Which multiple-scattering gather ``settings`` run, for timings.json:
+    ``{"method": "dense" | "tree", "accuracy": ε or None}`` (None when
+    multiple scattering is off: ``method`` None)."""
+    if not settings.multiple:
+        return {"method": None, "accuracy": None}
+    return {"method": settings.gather, "accuracy": settings.gather_accuracy if settings.gather == "tree" else None}

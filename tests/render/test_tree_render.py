@@ -1,0 +1,99 @@
+"""The renderer with the hierarchical gather (``RenderSettings(gather="tree")``).
+
+Reference: the same scene rendered with the dense gather (every pixel sums
+every sample, ``render.gather_dipole``; itself checked against a NumPy loop in
+test_gather.py). The tree is an approximation (Jensen & Buhler 2002 §4), so
+the multiple-scattering images must agree within the stated error,
+relative L2 ≤ 1e-3 over the visible pixels at the default ε = 0.2
+(papers/jensen-buhler-2002.md). The tree is geometry only: a re-render with
+new material values compiles nothing.
+"""
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+
+from birefjax.config import build
+from birefjax.errors import ConfigError
+from birefjax.render import RenderSettings, render_image, with_sample_tree
+from birefjax.runs import Timings
+from birefjax.scene import (
+    RenderConfig,
+    SceneSections,
+    build_scene,
+    rel_l2,
+    render_settings,
+    render_with_cost,
+)
+from tests.render.conftest import make_scene
+
+# Multiple scattering only: the dense and tree renders differ in nothing else.
+SETTINGS = RenderSettings(single_o=False, single_e=True, specular=False, samples_per_ray=2, fresnel="projected")
+
+
+@pytest.fixture(scope="module")
+def cup():
+    """24² cup (336 visible pixels) with 3888 centroid samples; leaves of 8 → 512 leaves, 10 levels."""
+    scene, _ = make_scene(size=24, n_samples=3000)
+    return with_sample_tree(scene, leaf_size=8)
+
+
+def test_tree_render_matches_dense_and_does_not_recompile(cup):
+    scene = cup
+    assert scene.sample_tree.n_leaves == 512
+    cache = {}
+    dense, dcost = render_with_cost(scene, SETTINGS, cache=cache, fast_compile=True)
+    tree, tcost = render_with_cost(scene, SETTINGS.replace(gather="tree"), cache=cache, fast_compile=True)
+    mask = dense["mask"] > 0
+    assert mask.sum() > 100 and float(dense["multiple"][mask].min()) > 0
+    assert rel_l2(tree["multiple"][mask], dense["multiple"][mask]) <= 1e-3
+    assert (dcost["gather"], tcost["gather"]) == ({"method": "dense", "accuracy": None}, {"method": "tree", "accuracy": 0.2})
+    # New material values: the tree and the compiled gather are reused.
+    med2 = dc.replace(scene.medium, sigma_s=scene.medium.sigma_s * 0.8, sigma_a=scene.medium.sigma_a * 1.5)
+    t = Timings()
+    out2 = render_image(dc.replace(scene, medium=med2), SETTINGS.replace(gather="tree"), timings=t,
+                        visibility=cache["visibility"], irradiance=cache["irradiance"], fast_compile=True)
+    assert t.values["gather.compile_s"] == 0.0 and "sample_tree.build_s" not in t.values
+    assert not np.allclose(out2["multiple"][mask], tree["multiple"][mask])
+
+
+def test_tree_gather_with_a_registry_profile(cup):
+    """The generic path (registry profile called with the per-sample η_j of
+    the birefringent boundary): the better dipole (d'Eon 2012) through the
+    tree against the dense ``gather``, on 200 surface points of the cup."""
+    import jax
+    import jax.numpy as jnp
+
+    from birefjax.render.image import irradiance_stage, multiple_scattering
+
+    scene = cup
+    x = scene.samples.points[::17][:200] + 0.01 * scene.samples.normals[::17][:200]
+    t_view = jnp.ones((x.shape[0], 1), x.dtype)
+    st = SETTINGS.replace(profile="better_dipole")
+    e_lit = irradiance_stage(scene)
+    ms = jax.jit(lambda sc, st: multiple_scattering(sc, st, x, t_view, e_lit), static_argnums=1)
+    dense, tree = ms(scene, st), ms(scene, st.replace(gather="tree"))
+    assert float(jnp.min(dense)) >= 0 and float(jnp.max(dense)) > 0
+    assert rel_l2(np.asarray(tree), np.asarray(dense)) <= 1e-3
+
+
+def test_config_selects_the_tree_gather():
+    """``render.gather = "tree"`` reaches RenderSettings and build_scene
+    attaches the tree of the sample set; a bad name names the key."""
+    raw = {"experiment": "x", "scene": {"cup_segments": 8, "cup_rings": 1}, "camera": {"width": 8, "height": 8},
+           "render": {"n_mesh_samples": 64, "gather": "tree", "gather_accuracy": 0.1}}
+    cfg = build(SceneSections, raw)
+    st = render_settings(cfg.render, 0.03)
+    assert (st.gather, st.gather_accuracy) == ("tree", 0.1)
+    scene, info = build_scene(cfg)
+    assert scene.sample_tree.n_samples == info["n_samples"]
+    assert with_sample_tree(scene) is scene  # the tree of these points: kept
+    moved = dc.replace(scene, samples=dc.replace(scene.samples, points=scene.samples.points + 1.0))
+    assert with_sample_tree(moved).sample_tree.fingerprint != scene.sample_tree.fingerprint  # stale: rebuilt
+    assert build_scene(build(SceneSections, {**raw, "render": {"n_mesh_samples": 64}}))[0].sample_tree is None
+    with pytest.raises(ConfigError, match="render.gather"):
+        build(SceneSections, {**raw, "render": {"gather": "octree"}})
+    with pytest.raises(ValueError, match="gather"):
+        RenderSettings(gather="octree")
+    assert RenderConfig().gather == RenderSettings().gather == "dense"
