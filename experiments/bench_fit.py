@@ -40,6 +40,7 @@ class BenchSection:
     fast_steps: int = param(8, doc="Gauss–Newton step cap of the fast pass", ge=1)
     scipy_subset: int = param(200, doc="profiles fitted by the scipy loop (then extrapolated)", ge=1)
     modes: tuple[str, ...] = param(("vmap_lm", "chunked_lm", "fast"), doc="which JAX variants to time (vmap_lm, chunked_lm, fast)", nonempty=True)
+    models: tuple[str, ...] = param(("mc_table_total",), doc="other fit models timed against the dipole on the same data (chunked_lm, g = 0 fixed); empty: none")
 
     def validate(self):
         bad = [m for m in self.modes if m not in ("vmap_lm", "chunked_lm", "fast")]
@@ -51,7 +52,8 @@ class Config(ExperimentConfig):
     bench: BenchSection = section(BenchSection)
 
 
-SMOKE = {"bench.n_profiles": 64, "bench.scipy_subset": 8, "bench.chunk_size": 32, "bench.modes": ["fast"], "bench.fast_steps": 20}
+SMOKE = {"bench.n_profiles": 64, "bench.scipy_subset": 8, "bench.chunk_size": 32, "bench.modes": ["fast"], "bench.fast_steps": 20,
+         "bench.models": []}  # the table model alone compiles for ~60 s: full runs only
 
 
 def _numpy_dipole(r, sigma_a, sigma_s_prime, eta):
@@ -130,6 +132,26 @@ def run(cfg, ctx):
         out["modes"][name] = m
         ctx.log(f"{name:11s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s, {m['fits_per_s']:.0f} fits/s, "
                 f"success {m['success_fraction']:.4f}, steps med/max {m['steps_median']:.0f}/{m['steps_max']}")
+
+    # Other models (e.g. the Monte Carlo table) on the same data, same mode,
+    # as a ratio to the dipole's fits/s measured above in this run.
+    base = out["modes"].get("chunked_lm") or next(iter(out["modes"].values()))
+    out["models"] = {}
+    for model in b.models:
+        kw = dict(modes.get("chunked_lm", next(iter(modes.values()))))
+        fixed = {"eta": b.eta, "g": 0.0} if model.startswith("mc_table") else {"eta": b.eta}
+        t0 = time.perf_counter()
+        fit_profiles(rj, Y, S, fixed=fixed, model=model, **kw)
+        first = time.perf_counter() - t0
+        res = fit_profiles(rj, Y, S, fixed=fixed, model=model, **kw)
+        m = {"compile_s": max(first - res.time_s, 0.0), "run_s": res.time_s, "fits_per_s": B / res.time_s,
+             "ratio_to_dipole": (B / res.time_s) / base["fits_per_s"], "success_fraction": float(res.success.mean()),
+             "steps_median": float(np.median(res.steps))}
+        out["models"][model] = m
+        ctx.timings.add(f"{model}.compile_s", m["compile_s"])
+        ctx.timings.add(f"{model}.run_s", m["run_s"])
+        ctx.log(f"{model:15s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s, {m['fits_per_s']:.0f} fits/s "
+                f"= {m['ratio_to_dipole']:.2f}× the dipole's, success {m['success_fraction']:.4f}")
 
     # scipy baseline on a subset, same data and starts.
     n_sp = min(b.scipy_subset, B)
