@@ -166,7 +166,8 @@ def run(cfg, ctx):
             "degrees": {n: {"true": math.degrees(truth[n]), "fitted": math.degrees(fit.params[n]), "stderr": math.degrees(fit.stderr[n])}
                         for n in free if n.startswith("axis_")},
             "correlation": np.asarray(fit.correlation).tolist(), "reduced_chi2": fit.reduced_chi2, "chi2": fit.chi2,
-            "dof": fit.dof, "success": fit.success, "reliable": r.reliable, "result": fit.result, "message": fit.message, "steps": fit.steps,
+            "dof": fit.dof, "adequate": fit.adequate, "chi2_p_value": fit.p_value, "adequacy_note": fit.adequacy_note,
+            "success": fit.success, "reliable": r.reliable, "result": fit.result, "message": fit.message, "steps": fit.steps,
             "time_s": fit.time_s, "minima": r.minima, "ambiguous": r.ambiguous, "warnings": r.warnings, "branches": r.branches,
             "n_o": truth["n_o"], "delta_n_true": truth["delta_n"],
         }
@@ -178,6 +179,8 @@ def run(cfg, ctx):
             ctx.log(f"WARNING {name}: fit converged but is not reliable (see warnings); values are reported but marked")
         for w in r.warnings:
             ctx.log(f"WARNING {name}: {w}")
+        if fit.adequate is False:
+            ctx.log(f"WARNING {name}: {fit.adequacy_note}")
         model_map = np.asarray(fit.model_values, np.float64).reshape(y.shape)
         panels[name] = {"data": np.asarray(y, np.float64), "model": model_map, "sigma": np.asarray(s, np.float64)}
         if cfg.scan.theta_points:

@@ -37,7 +37,7 @@ class BiasSection:
     r_min: float = param(0.05, doc="inner edge of the first annulus", unit="mm", gt=0)
     r_max: float = param(10.0, doc="outer edge of the last annulus", unit="mm", gt=0)
     fit_ranges: tuple[tuple[float, float], ...] = param(((0.0, 10.0), (1.0, 10.0)), doc="[r_lo, r_hi] windows of annulus centres fitted", unit="mm", ge=0, nonempty=True)
-    models: tuple[str, ...] = param(("dipole", "better_dipole", "pbd", "pbd_total"), doc="profile models (dipole, better_dipole, pbd, pbd_total)", nonempty=True)
+    models: tuple[str, ...] = param(("dipole", "better_dipole", "pbd", "pbd_total"), doc="profile models (dipole, better_dipole, pbd, pbd_total, mc_table, mc_table_total; g and eta fixed to the setup)", nonempty=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,10 +88,10 @@ def run(cfg, ctx):
         for (r_lo, r_hi), (data_name, (y, s)), model in itertools.product(
             b.fit_ranges, (("MC total", tot), ("MC multiple", multi)), b.models
         ):
-            if model == "pbd_total" and data_name != "MC total":
+            if model in ("pbd_total", "mc_table_total") and data_name != "MC total":
                 continue  # it models the single-scattering part too
             keep = (centres >= r_lo) & (centres <= r_hi) & (y > 0) & (s > 0)
-            fixed = {"eta": b.eta, "g": b.g} if model == "pbd_total" else {"eta": b.eta}
+            fixed = {"eta": b.eta, "g": b.g} if model in ("pbd_total", "mc_table", "mc_table_total") else {"eta": b.eta}
             # a mask (not a slice) keeps one array shape: one compile per model
             f = fit_profile(centres, np.where(keep, y, 0.0), np.where(keep, s, 1.0), model=model, fixed=fixed, mask=keep)
             ctx.timings.add("fit.wall_s", f.time_s)
@@ -102,9 +102,11 @@ def run(cfg, ctx):
                 "rel_stderr_sigma_a": f.stderr["sigma_a"] / sa, "rel_stderr_sigma_s_prime": f.stderr["sigma_s_prime"] / ssp,
                 "reduced_chi2": f.reduced_chi2, "success": f.success, "message": f.message,
                 "stopped_at_bound": f.stopped_at_bound, "steps": f.steps,
+                "adequate": f.adequate, "chi2_p_value": f.p_value,
             })
             ctx.log(f"α′={alpha:.3g} r∈[{r_lo:g},{r_hi:g}] {data_name:11s} {model}: σa {100 * rows[-1]['bias_sigma_a']:+.1f} %, "
-                    f"σs′ {100 * rows[-1]['bias_sigma_s_prime']:+.1f} %, χ²_red {f.reduced_chi2:.3g}")
+                    f"σs′ {100 * rows[-1]['bias_sigma_s_prime']:+.1f} %, χ²_red {f.reduced_chi2:.3g}"
+                    + ("" if f.adequate is not False else " (model does not describe the data: errors are not the uncertainty)"))
     setup = {k: getattr(b, k) for k in ("sigma_t_prime", "g", "eta", "n_photons")}
     md = (f"Fit bias vs Monte Carlo (semi-infinite slab, normal pencil beam; {setup}).\n"
           "bias = fit/truth − 1; ±stat = the fit's standard error from the MC noise.\n\n" + _table(rows))

@@ -16,7 +16,11 @@ Outputs in the run directory:
 
 A fit that failed or stopped at a bound is written as such (``success =
 false`` in the report, a warning line in the log); the values are still
-written, marked, so they can be inspected.
+written, marked, so they can be inspected. A fit whose χ² is improbable for
+its degrees of freedom (``adequate = false``: χ² p-value < 1e-3, with σ) is
+marked in the log line, the report and the TOML header: the model does not
+describe the data and its standard errors are not the parameters'
+uncertainty (try the tabulated transport model, ``model = "mc_table_total"``).
 """
 
 import dataclasses
@@ -58,7 +62,7 @@ class SyntheticSection:
 class FitSection:
     """What is fitted and how."""
 
-    model: str = param("dipole", doc="forward model fitted (dipole or a birefjax.scatter.profile name)")
+    model: str = param("dipole", doc="forward model fitted (dipole, a birefjax.scatter.profile name, pbd_total, or the transport-exact tables mc_table_total / mc_table with g, eta in fixed)")
     free: tuple[str, ...] = param(("sigma_a", "sigma_s_prime"), doc="free parameters", nonempty=True)
     fixed: dict[str, float] = param(factory=lambda: {"eta": 1.3}, doc="known parameter values, e.g. {eta = 1.3}")
     init: dict[str, float] = param(factory=dict, doc="start values (default: closed-form inversion)")
@@ -95,10 +99,11 @@ def _medium_table(params: dict, cfg) -> dict:
     m = cfg.material
     eta = float(params.get("eta", 1.3))
     ssp = float(params["sigma_s_prime"])
+    g = float(params.get("g", m.g))  # the model's g (fitted or fixed) when it has one
     return {
         "sigma_a": [float(params["sigma_a"])],
-        "sigma_s": [ssp / (1 - m.g)],
-        "g": m.g,
+        "sigma_s": [ssp / (1 - g)],
+        "g": g,
         "n_o": eta * m.n_outside,
         "delta_n": m.delta_n,
         "optic_axis": [0.0, 0.0, 1.0],
@@ -173,6 +178,8 @@ def run(cfg, ctx):
     if not res.success:
         why = res.message if not res.converged else "stopped at a bound: " + ", ".join(k for k, v in res.at_bound.items() if v)
         ctx.log(f"fit_profile: WARNING fit not successful ({why}); values are written but marked success=false")
+    if res.adequate is False:
+        ctx.log(f"fit_profile: WARNING {res.adequacy_note}; values are written but marked adequate=false")
     if fc.bootstrap:
         report["bootstrap"] = F.bootstrap(prof.r_mm, prof.R, sigma, key=jax.random.key(cfg.seed + 1), n_boot=fc.bootstrap,
                                           model=fc.model, free=fc.free, fixed=fc.fixed, solver=fc.solver)
@@ -190,10 +197,13 @@ def run(cfg, ctx):
     ctx.write_json("fit_report.json", report)
     medium = _medium_table(res.params, cfg)
     header = (f"# fitted by birefjax fit_profile: success={res.success} ({res.message}); "
-              f"chi2_red={res.reduced_chi2:.4g}; model={fc.model}\n"
+              f"chi2_red={res.reduced_chi2:.4g}; adequate={res.adequate}; model={fc.model}\n"
+              + (f"# WARNING: {res.adequacy_note}\n" if res.adequate is False else "")
               + "".join(f"# {k} = {res.params[k]:.6g} +- {res.stderr[k]:.3g}\n" for k in res.free))
     ctx.write_text("fitted_medium.toml", header + tomli_w.dumps({"medium": medium}))
+    if sigma is not None and res.model_noise is not None:  # σ as fitted: the model's own noise added
+        sigma = np.sqrt(np.asarray(sigma, np.float64) ** 2 + (res.model_noise * np.abs(prof.R)) ** 2)
     _plot(ctx.path("fit.png"), prof.r_mm, prof.R, sigma, res.model_values, f"{fc.model}: {res!r}"[:120], {"source": source})
     ctx.log(f"fit_profile: {res!r}")
-    return {"success": res.success, "params": report["params"], "stderr": report["stderr"],
+    return {"success": res.success, "adequate": res.adequate, "params": report["params"], "stderr": report["stderr"],
             "reduced_chi2": res.reduced_chi2, "message": res.message, "steps": res.steps}

@@ -1,5 +1,8 @@
 """User-facing fitting functions for radial profiles (mm, mm⁻¹, mm⁻²)."""
 
+import dataclasses
+import math
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -25,8 +28,38 @@ def _spec_and_fixed(model: ForwardModel, free, fixed, bounds, priors) -> tuple[P
     for n in model.names:
         if n not in fixed and n not in free and n in model.defaults:
             fixed[n] = model.defaults[n]
+    bounds = _model_bounds(model, free, fixed, bounds)
     spec = make_spec(model.names, free, fixed, bounds=bounds, priors=priors)
     return spec, fixed
+
+
+def _model_bounds(model: ForwardModel, free, fixed: dict, bounds) -> dict | None:
+    """The user's bounds, with the model's domain (``model.bounds``) for free
+    parameters that have none; user bounds and fixed values must lie inside
+    the model's domain (``InputError`` naming the parameter otherwise)."""
+    out = dict(bounds or {})
+    tol = 1e-9
+    for n, (lo, hi) in model.bounds.items():
+        where = f"the domain of model {model.name!r} ([{lo:g}, {hi:g}], e.g. its table grid; no extrapolation)"
+        if n in fixed:
+            v = np.asarray(fixed[n], np.float64)
+            bad = v[~((v >= lo - tol) & (v <= hi + tol))]
+            if bad.size:
+                raise InputError(f"fixed value {float(bad.ravel()[0]):g} is outside {where}", key=f"fixed.{n}")
+        elif n in free:
+            if n not in out or out[n] is None:
+                out[n] = (lo, hi)
+                continue
+            try:
+                ulo, uhi = out[n]
+            except (TypeError, ValueError):
+                continue  # make_spec names the malformed bounds
+            ulo = lo if ulo is None or math.isinf(float(ulo)) else float(ulo)
+            uhi = hi if uhi is None or math.isinf(float(uhi)) else float(uhi)
+            if ulo < lo - tol or uhi > hi + tol:
+                raise InputError(f"bounds [{ulo:g}, {uhi:g}] reach outside {where}", key=f"bounds.{n}")
+            out[n] = (ulo, uhi)
+    return out or None
 
 
 def _dtype_of(R):
@@ -86,7 +119,7 @@ def _flat(m: ForwardModel) -> ForwardModel:
     key = id(m)
     hit = _FLAT.get(key)
     if hit is None or hit[0] is not m:
-        flat = ForwardModel(lambda p, x: jnp.ravel(m.fn(p, x)), m.names, m.defaults, m.initial, name=m.name)
+        flat = dataclasses.replace(m, fn=lambda p, x: jnp.ravel(m.fn(p, x)))
         _FLAT[key] = hit = (m, flat)
     return hit[1]
 

@@ -17,9 +17,17 @@ import numpy as np
 
 from birefjax.errors import InputError
 
+from .adequacy import adequacy
 from .models import ForwardModel
 from .params import ParamSpec
-from .solve import SolveSettings, converged_from, data_weights, solve_one, start_values
+from .solve import (
+    SolveSettings,
+    converged_from,
+    data_weights,
+    solve_one,
+    start_values,
+    with_model_noise,
+)
 
 
 @dataclasses.dataclass
@@ -32,6 +40,12 @@ class BatchFitResult:
     (B,) bool; ``time_s`` wall time of the call (compile included on the first
     call with these shapes); ``start`` dict name → (B,); ``n_fallback``
     lanes refitted by the robust solver after the fast pass.
+    ``adequate`` (B,) bool: the χ² survival probability ``p_value`` (B,) is
+    ≥ 1e-3 (see :class:`~birefjax.fit.FitResult`; False: the model does not
+    describe that lane's data and its standard errors are not the
+    uncertainty); both ``None`` without σ. A lane with ν ≤ 0 has ``None``
+    (then ``adequate`` is an object array). A model with its own noise
+    (``"mc_table"``, ``"mc_table_total"``) has it added to σ.
     """
 
     params: dict
@@ -51,6 +65,9 @@ class BatchFitResult:
     n_fallback: int = 0
     singular: np.ndarray | None = None
     optimality: np.ndarray | None = None
+    adequate: np.ndarray | None = None
+    p_value: np.ndarray | None = None
+    model: str = "custom"
 
     def __len__(self):
         return int(self.steps.shape[0])
@@ -78,6 +95,7 @@ def _batched(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, chun
             xs = jax.tree_util.tree_map(c, x)
             out = jax.lax.map(lambda a: vm(a[0], a[1], a[2], a[3], a[4]), (c(u0), jax.tree_util.tree_map(c, fixed), xs, c(y), c(w)))
         out.pop("model")
+        out.pop("rel_noise")
         return jax.tree_util.tree_map(lambda a: a.reshape((b,) + a.shape[2:]), out)
 
     return jax.jit(run)
@@ -118,6 +136,7 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
     B, n = Y.shape
     x = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=dtype), x)
     W, relative = data_weights(Y, sigma, dtype)
+    settings = with_model_noise(settings, model, relative)
     fixed_b = {k: jnp.broadcast_to(jnp.asarray(v, dtype=dtype), (B,)) for k, v in fixed.items()}
     start = start_values(model, spec, init, lambda: _batched_start(spec, model, x_shared)(x, Y, fixed_b))
     start = {k: jnp.broadcast_to(jnp.asarray(v, dtype=dtype), (B,)) for k, v in start.items()}
@@ -147,6 +166,7 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
     elapsed = time.perf_counter() - t0
     res = _finalize_batch(out, spec, {k: np.asarray(v) for k, v in start.items()}, relative, elapsed)
     res.n_fallback = n_fallback
+    res.model = model.name
     return res
 
 
@@ -196,7 +216,10 @@ def _finalize_batch(out, spec: ParamSpec, start: dict, relative: bool, elapsed: 
     any_b = np.any(np.stack(list(at_bound.values())), axis=0)
     finite = np.all(np.isfinite(theta), axis=1) & np.all(np.isfinite(sd), axis=1)
     singular = ~(out["cond"] <= 1.0 / np.sqrt(np.finfo(out["cond"].dtype).eps))
+    p_value, adequate = adequacy(chi2, dof, relative)
     return BatchFitResult(
+        adequate=adequate,
+        p_value=p_value,
         params={n: theta[:, i] for i, n in enumerate(spec.free)},
         stderr={n: sd[:, i] for i, n in enumerate(spec.free)},
         covariance=cov,

@@ -17,6 +17,10 @@ Registered by name (built on first use):
   (diffusion ignores it).
 - ``"pbd_total"``: photon beam diffusion multiple + single scattering
   (``birefjax.scatter.pbd_profile``), parameters (σa, σs′, g, η).
+- ``"mc_table"`` / ``"mc_table_total"``: the transport-exact Monte Carlo
+  tables (``birefjax.scatter.tabulated_profile``, multiple / single +
+  multiple), parameters (σa, σs′, g, η), g and η bounded to the table grid,
+  the tables' own noise added to σ (``relative_noise``).
 - ``"birefringent_<profile>"``: the uniaxial radial profile
   (``birefjax.scatter.birefringent_profile``), parameters (σa, σs′, n_o, Δn,
   axis_theta, axis_phi).
@@ -42,8 +46,16 @@ class ForwardModel:
     - ``names``: every parameter ``fn`` reads.
     - ``defaults``: values used for parameters neither free nor fixed.
     - ``initial(x, y, fixed) -> dict``: optional jnp-traceable closed-form
-      start for the free parameters (vmappable over data sets).
+      start for the free parameters (vmappable over data sets); ``fixed``
+      holds only the fixed parameters.
     - ``name``: for reports.
+    - ``bounds``: ``name → (lo, hi)``, the domain of a parameter where the
+      model is defined (e.g. a table grid): a free one gets this as its
+      bounded transform unless the user gives narrower bounds, a fixed one
+      must lie inside it (``InputError`` otherwise).
+    - ``relative_noise(params, x) -> (n,)``: optional relative standard error
+      of the model's own prediction (a Monte Carlo table's noise); with σ
+      given the fit adds ``relative_noise · |y|`` to σ in quadrature.
     """
 
     fn: Callable
@@ -51,6 +63,8 @@ class ForwardModel:
     defaults: dict = dataclasses.field(default_factory=dict)
     initial: Callable | None = None
     name: str = "custom"
+    bounds: dict = dataclasses.field(default_factory=dict)
+    relative_noise: Callable | None = None
 
     def __call__(self, params, x):
         return self.fn(params, x)
@@ -119,7 +133,7 @@ def _scatter_profile_model(name: str) -> ForwardModel:
     try:
         prof = scatter.profile(name)
     except InputError:
-        raise InputError(f"unknown model {name!r}; registered models: {sorted(_REGISTRY)}, profiles: {list(scatter.profile_names())}", key="model") from None
+        raise InputError(f"unknown model {name!r}; registered models: {sorted(set(_REGISTRY) | set(MC_TABLE_MODELS))}, profiles: {list(scatter.profile_names())}", key="model") from None
 
     def fn(p, r):
         return prof(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p.get("g", 0.0))
@@ -177,7 +191,9 @@ def get_model(model) -> ForwardModel:
     if not isinstance(model, str):
         raise InputError(f"model must be a name or a ForwardModel, got {type(model).__name__}", key="model")
     if model not in _REGISTRY:
-        if model == "pbd_total":
+        if model in MC_TABLE_MODELS:
+            _REGISTRY[model] = _mc_table_model(MC_TABLE_MODELS[model], model)
+        elif model == "pbd_total":
             _REGISTRY[model] = _pbd_total_model()
         elif model.startswith("birefringent_"):
             _REGISTRY[model] = _birefringent_model(model.removeprefix("birefringent_"))
@@ -186,28 +202,49 @@ def get_model(model) -> ForwardModel:
     return _REGISTRY[model]
 
 
-# ---------------------------------------------------------------- tabulated Monte Carlo (issue 14, H4)
+# ---------------------------------------------------------------- tabulated Monte Carlo (issue 14)
+MC_TABLE_MODELS = {"mc_table": "multiple", "mc_table_total": "total"}
+
+
 def _mc_table_model(part: str, name: str) -> ForwardModel:
     """Transport-exact profile from the shipped Monte Carlo tables
     (``birefjax.scatter.tabulated_profile``, Kienle & Patterson 1996 scaled
     Monte Carlo), parameters (σa, σs′, g, η); g (default 0) and η (default
-    1.3) are fixed by default and must lie on the table grid: fix them, or
-    bound them to the grid when freeing them (traced values are clamped).
-    ``part``: ``"multiple"`` (``"mc_table"``) or ``"total"``
-    (``"mc_table_total"``, single + multiple: what a measurement sees)."""
+    1.3) are fixed by default. Fixed g and η must lie on the table grid; a
+    freed one is bounded to the grid by its transform (tanh on
+    [grid min, grid max], narrower user bounds allowed) and starts at the
+    grid's middle. ``part``: ``"multiple"`` (``"mc_table"``) or ``"total"``
+    (``"mc_table_total"``, single + multiple: what a measurement sees).
+
+    Start (``initial``): :func:`birefjax.scatter.coefficients_from_total_tabulated`
+    on the data's trapezoid total and tail σtr. Model noise
+    (``relative_noise``): :func:`birefjax.scatter.tabulated_profile_noise`,
+    ≈ 1 % per annulus near the peak for the shipped tables."""
+    from birefjax.scatter import (
+        coefficients_from_total_tabulated,
+        tabulated_profile,
+        tabulated_profile_noise,
+    )
+    from birefjax.scatter.tabulated import load_grid
+
+    grid = load_grid()
+    gs = [float(v) for v, ok in zip(grid.g_values, grid.present.any(axis=1), strict=True) if ok]
+    es = [float(v) for v, ok in zip(grid.eta_values, grid.present.any(axis=0), strict=True) if ok]
+    bounds = {"g": (gs[0], gs[-1]), "eta": (es[0], es[-1])}
+    middle = {k: 0.5 * (lo + hi) for k, (lo, hi) in bounds.items()}
 
     def fn(p, r):
-        from birefjax.scatter import tabulated_profile
-
         return tabulated_profile(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p["g"], part=part)
 
+    def relative_noise(p, r):
+        return tabulated_profile_noise(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p["g"], part=part)
+
     def initial(r, R, fixed):
-        from birefjax.scatter import coefficients_from_total
+        eta = fixed["eta"] if "eta" in fixed else jnp.asarray(middle["eta"], R.dtype)
+        g = fixed["g"] if "g" in fixed else jnp.asarray(middle["g"], R.dtype)
+        total = jnp.maximum(trapezoid_total(r, R), 1e-4)
+        sa, ssp = coefficients_from_total_tabulated(total, 1.0 / tail_sigma_tr(r, R), eta, g=g, part=part)
+        return {"sigma_a": sa, "sigma_s_prime": ssp, "g": g, "eta": eta}
 
-        return diffusion_start(r, R, fixed["eta"], coefficients_from_total)
-
-    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "g", "eta"), {"eta": DEFAULT_ETA, "g": 0.0}, initial, name=name)
-
-
-register_model("mc_table", _mc_table_model("multiple", "mc_table"))
-register_model("mc_table_total", _mc_table_model("total", "mc_table_total"))
+    return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "g", "eta"), {"eta": DEFAULT_ETA, "g": 0.0}, initial,
+                        name=name, bounds=bounds, relative_noise=relative_noise)

@@ -19,6 +19,11 @@ gives finite numbers and a ``singular`` flag rather than NaN). Standard errors
 are √diag Cov, correlations Cov_ij/(σ_i σ_j), χ²_red = χ²/(n − p).
 (Press et al., Numerical Recipes, §15.5-15.6.)
 
+Model noise: a model with ``relative_noise`` (a Monte Carlo table) has its own
+relative standard error ε_i; with σ given the residuals use
+σ_eff,i = √(σ_i² + (ε_i |y_i|)²), ε evaluated once at the start values.
+Goodness of fit (``adequate``, χ² p-value): :mod:`birefjax.fit.adequacy`.
+
 Everything here is written for one data set; :mod:`birefjax.fit.batch` vmaps it.
 """
 
@@ -34,6 +39,7 @@ import optimistix as optx
 
 from birefjax.errors import InputError
 
+from .adequacy import adequacy, adequacy_note
 from .models import ForwardModel
 from .params import ParamSpec
 
@@ -102,6 +108,8 @@ class SolveSettings:
     rtol: float = 1e-8
     atol: float = 1e-8
     linear_solver: str = "qr"
+    # add the model's own relative noise (``ForwardModel.relative_noise``) to σ
+    model_noise: bool = False
 
 
 def _weighted_residual(spec: ParamSpec, model: ForwardModel, params: dict, x, y, w):
@@ -119,9 +127,17 @@ def solve_one(u0, fixed: dict, x, y, w, *, spec: ParamSpec, model: ForwardModel,
     **Returns:** dict with ``u``, ``theta`` (p,) physical values, ``cov`` (p, p)
     = (JᵀJ)⁻¹ (unscaled), ``chi2``, ``n_used``, ``result`` (int code),
     ``steps``, ``cond`` (condition number of J), ``gn_step_sigma`` (the
-    remaining Gauss–Newton step, max_i |δ_i|/σ_i), ``model`` (n,) prediction.
+    remaining Gauss–Newton step, max_i |δ_i|/σ_i), ``model`` (n,) prediction,
+    ``rel_noise`` (n,) the model's relative noise added to σ (0 when none).
+    With ``settings.model_noise`` the weights become
+    w/√(1 + (w ε |y|)²), ε = ``model.relative_noise`` at the start ``u0``.
     """
     solver = make_solver(settings.solver, settings.rtol, settings.atol, settings.linear_solver)
+    if settings.model_noise and model.relative_noise is not None:
+        eps = jax.lax.stop_gradient(jnp.ravel(model.relative_noise(spec.unpack(u0, fixed), x))).astype(w.dtype)
+        w = w / jnp.sqrt(1 + (w * eps * jnp.abs(y)) ** 2)
+    else:
+        eps = jnp.zeros_like(w)
 
     def resid(u, args):
         fx, xx, yy, ww = args
@@ -169,6 +185,7 @@ def solve_one(u0, fixed: dict, x, y, w, *, spec: ParamSpec, model: ForwardModel,
         "cond": cond,
         "gn_step_sigma": jnp.max(jnp.abs(delta) / sd),
         "model": model.fn(spec.unpack(u, fixed), x),
+        "rel_noise": eps,
     }
 
 
@@ -193,6 +210,14 @@ class FitResult:
       parameters are not determined and ``success`` is False.
     - ``steps``, ``time_s``, ``weights`` ("sigma" or "relative"),
       ``model_values`` (prediction at the data), ``start`` (start values).
+    - ``adequate``: whether the model describes the data: False when the
+      χ² survival probability ``p_value`` (ν = ``dof``) is below 1e-3, i.e.
+      χ²_red is improbable for its degrees of freedom; then the standard
+      errors are *not* the parameters' uncertainty (``adequacy_note`` says
+      so in words). ``None`` without σ (relative weights: nothing to test).
+      With a model that has its own noise (``"mc_table"``,
+      ``"mc_table_total"``) that noise is part of σ (``model_noise``: the
+      relative standard error per point, else None).
     """
 
     params: dict
@@ -218,6 +243,16 @@ class FitResult:
     model: str = "custom"
     solver: str = "lm"
     optimality: float = float("nan")
+    adequate: bool | None = None
+    p_value: float | None = None
+    model_noise: np.ndarray | None = None
+
+    @property
+    def adequacy_note(self) -> str | None:
+        """One line for reports when the fit is inadequate (else None)."""
+        if self.adequate is not False:
+            return None
+        return adequacy_note(self.model, self.reduced_chi2, self.dof, self.p_value)
 
     def summary(self) -> dict:
         """JSON-able report: values, errors, correlations, χ², code, steps, time."""
@@ -244,11 +279,17 @@ class FitResult:
             "time_s": self.time_s,
             "weights": self.weights,
             "start": {k: float(v) for k, v in self.start.items()},
+            "adequate": self.adequate,
+            "chi2_p_value": self.p_value,
+            "adequacy_note": self.adequacy_note,
+            "model_noise_added": self.model_noise is not None,
         }
 
     def __repr__(self):
         vals = ", ".join(f"{n}={self.params[n]:.5g}±{self.stderr[n]:.2g}" for n in self.free)
         flag = "ok" if self.success else f"NOT OK ({self.message}{', at bound' if self.stopped_at_bound else ''})"
+        if self.adequate is False:
+            flag += f", INADEQUATE MODEL (χ² p={self.p_value:.2g}: errors are not the uncertainty)"
         return f"FitResult({vals}; χ²_red={self.reduced_chi2:.3g}, steps={self.steps}, {flag})"
 
 
@@ -277,7 +318,12 @@ def finalize(out: dict, spec: ParamSpec, fixed: dict, start: dict, *, relative: 
     singular = bool(float(out["cond"]) > 1.0 / np.sqrt(np.finfo(dt).eps)) or not np.isfinite(float(out["cond"]))
     params = {k: float(v) for k, v in fixed.items()}
     params.update({name: float(theta[i]) for i, name in enumerate(spec.free)})
+    p_value, adequate = adequacy(chi2, dof, relative)
+    noise = np.asarray(out["rel_noise"], np.float64) if "rel_noise" in out else None
     return FitResult(
+        adequate=adequate,
+        p_value=p_value,
+        model_noise=noise if noise is not None and np.any(noise > 0) else None,
         params=params,
         stderr={name: float(sd[i]) for i, name in enumerate(spec.free)},
         covariance=cov,
@@ -302,6 +348,12 @@ def finalize(out: dict, spec: ParamSpec, fixed: dict, start: dict, *, relative: 
         model=model_name,
         solver=solver,
     )
+
+
+def with_model_noise(settings: SolveSettings, model: ForwardModel, relative: bool) -> SolveSettings:
+    """``settings`` with ``model_noise`` on when the model has its own noise
+    and σ is given (relative weights have no absolute σ to add it to)."""
+    return dataclasses.replace(settings, model_noise=bool(model.relative_noise is not None and not relative))
 
 
 @functools.lru_cache(maxsize=64)
@@ -369,6 +421,7 @@ def fit(model, x, y, sigma=None, *, spec: ParamSpec, fixed: dict, init=None, set
     w, relative = data_weights(y, sigma, dtype)
     if mask is not None:
         w = jnp.where(mask, w, jnp.zeros_like(w))
+    settings = with_model_noise(settings, model, relative)
     fixed_arr = {k: jnp.asarray(v, dtype=dtype) for k, v in fixed.items()}
     if int(jnp.sum(w > 0)) + len(spec.priors) < spec.n_free:
         raise InputError(f"{int(jnp.sum(w > 0))} usable points for {spec.n_free} free parameters", path=path)

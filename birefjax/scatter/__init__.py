@@ -51,6 +51,13 @@ from .single import single_scattering as single_scattering
 from .single import single_scattering_birefringent as single_scattering_birefringent
 from .tabulated import tabulated_profile as tabulated_profile
 from .tabulated import tabulated_total as tabulated_total
+from .tabulated_inverse import (
+    albedo_from_total_tabulated as albedo_from_total_tabulated,
+)
+from .tabulated_inverse import (
+    coefficients_from_total_tabulated as coefficients_from_total_tabulated,
+)
+from .tabulated_noise import tabulated_profile_noise as tabulated_profile_noise
 
 # The built-in profile names, "mc_table" (the tabulated Monte Carlo, multiple
 # part) included; the registry may grow later: :func:`profile_names`.

@@ -1,0 +1,118 @@
+r"""Relative standard error of the tabulated profile: the tables' own Monte Carlo noise.
+
+A table value is a per-photon mean: in ρ̃ bin i the profile is
+$\tilde R_i \propto S_1/N$ with $S_1 = \sum_{p \in i} a^{k_p}$ over the
+baseline photons that exit there after $k_p$ interactions (scaled Monte
+Carlo, Kienle & Patterson 1996). Its variance is that of a mean of N
+independent per-photon scores $X_p = a^{k_p}\,[p \in i]$:
+
+$$\left(\frac{\delta \tilde R_i}{\tilde R_i}\right)^2
+= \frac{1}{N}\left(\frac{N S_2}{S_1^2} - 1\right),\qquad
+S_2 = \sum_{p \in i} a^{2k_p},$$
+
+(the binomial $(1-p)/(Np)$ when a = 1). $S_1$ and $S_2$ come from the stored
+counts and k moments per (ρ̃, k) bin with the same cumulant expansion as the
+evaluation, $\langle a^{jk}\rangle \approx a^{j k_{lo}}\exp(\min(j m \ln a +
+\tfrac12 j^2 v \ln^2 a, 0))$, j = 1, 2. Between annulus nodes the log
+variance is interpolated linearly in log ρ̃ (constant beyond the end nodes);
+between grid tables R is log-bilinear, $\log R = \sum_c w_c \log R_c$, so
+$\mathrm{rel}^2 = \sum_c w_c^2\,\mathrm{rel}_c^2$ (independent tables).
+Capped at 1 (an empty annulus). Raw annuli: where the evaluator pools sparse
+annuli (``papers/profile-tables.md``) this is an upper bound.
+
+Used by the fit models ``"mc_table"``/``"mc_table_total"`` to add the
+model's noise to the data's σ in quadrature (``birefjax.fit``).
+"""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._numerics import safe_sqrt
+from .tabulated import _cell, _check_static, _ln_albedo, _promote, load_grid
+
+_COLUMNS = {"total": slice(None), "single": slice(0, 1), "multiple": slice(1, None)}
+
+
+@functools.lru_cache(maxsize=16)
+def _noise_arrays(folder, dtype_name, part):
+    """(grid, log c/N (T, n_ρ−1, n_k), k_lo, mean, var, log ρ̃ nodes, log N (T,))
+    of the finite annuli of every grid table, for the k columns of ``part``."""
+    grid = load_grid(folder)
+    cols = _COLUMNS[part]
+    t0 = grid.tables[0]
+    rho = np.asarray(t0.rho_edges, np.float64)
+    hi, lo = rho[1:-1], rho[:-2]
+    node = np.log(np.concatenate([[hi[0] / 2], np.sqrt(lo[1:] * hi[1:])]))
+    dt = np.dtype(dtype_name)
+    with np.errstate(divide="ignore"):
+        lc = np.stack([np.where(t.counts[:-1, cols] > 0, np.log(np.maximum(t.counts[:-1, cols], 1)) - math.log(t.n_photons),
+                                -np.inf) for t in grid.tables])
+    mean = np.stack([np.asarray(t.k_offset_mean, np.float64)[:-1, cols] for t in grid.tables])
+    var = np.stack([np.asarray(t.k_offset_var, np.float64)[:-1, cols] for t in grid.tables])
+    log_n = np.array([math.log(t.n_photons) for t in grid.tables])
+    k_lo = np.asarray(t0.k_edges[:-1], np.float64)[cols]
+    f = lambda x: np.asarray(x, dt)
+    return grid, f(lc), f(k_lo), f(mean), f(var), f(node), f(log_n)
+
+
+def _log_moment(lc, k_lo, mean, var, ln_a, j):
+    """log Σ_k (c/N) ⟨a^{jk}⟩ per annulus (…, n_ρ−1); −inf for an empty one."""
+    la = j * ln_a[..., None, None]
+    terms = lc + k_lo * la + jnp.minimum(mean * la + 0.5 * var * la * la, 0)
+    big_neg = jnp.asarray(-1e30, terms.dtype)
+    terms = jnp.where(jnp.isfinite(terms), terms, big_neg)
+    return jax.nn.logsumexp(terms, axis=-1)
+
+
+def _rel_var_one(arrs, r, sigma_a, sigma_s_prime, eta, g):
+    grid, lc, k_lo, mean, var, node, log_n = arrs
+    ig, tg = _cell(grid.g_values, g)
+    ie, te = _cell(grid.eta_values, eta)
+    ne = grid.eta_values.size
+    ig1 = jnp.minimum(ig + 1, grid.g_values.size - 1)
+    ie1 = jnp.minimum(ie + 1, ne - 1)
+    idx = jnp.stack([ig * ne + ie, ig * ne + ie1, ig1 * ne + ie, ig1 * ne + ie1])
+    w = jnp.stack([(1 - tg) * (1 - te), (1 - tg) * te, tg * (1 - te), tg * te])
+    gv = jnp.asarray(grid.g_values, g.dtype)
+    gc = jnp.stack([gv[ig], gv[ig], gv[ig1], gv[ig1]])
+    sigma_s = sigma_s_prime / (1 - gc)
+    st = sigma_a + sigma_s
+    ln_a = _ln_albedo(sigma_a, sigma_s)  # (4,)
+    sub = lambda x: jnp.asarray(x)[idx]
+    l1 = _log_moment(sub(lc), k_lo, sub(mean), sub(var), ln_a, 1)
+    l2 = _log_moment(sub(lc), k_lo, sub(mean), sub(var), ln_a, 2)
+    n = jnp.exp(sub(log_n))[:, None]
+    empty = l1 < -1e29
+    ratio = jnp.exp(jnp.where(empty, 0.0, l2 - 2 * l1))  # N S2 / S1²
+    rel2 = jnp.where(empty, 1.0, jnp.clip((ratio - 1) / n, 0.0, 1.0))  # (4, n_ρ−1)
+    log_rel2 = jnp.log(jnp.maximum(rel2, jnp.finfo(rel2.dtype).tiny))
+    xq = jnp.log(jnp.maximum(st[:, None] * jnp.reshape(r, (1, -1)), jnp.finfo(st.dtype).tiny))  # (4, m)
+    at = jax.vmap(jnp.interp, in_axes=(0, None, 0))(xq, jnp.asarray(node), log_rel2)
+    return jnp.sum(w[:, None] ** 2 * jnp.exp(at), axis=0).reshape(jnp.shape(r))
+
+
+def tabulated_profile_noise(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", folder=None):
+    r"""Relative standard error (unitless, ≥ 0, ≤ 1) of
+    :func:`birefjax.scatter.tabulated_profile` at the same arguments: the Monte
+    Carlo noise of the tables it interpolates (module docstring for the
+    equation). About 1 % near the peak of R(r) for the shipped 200 000-photon
+    tables, more in the far tail and at the centre. Same arguments, grid
+    checks and broadcasting as ``tabulated_profile``; finite for r ≥ 0.
+    """
+    _check_static(part, g, eta, folder)
+    r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
+    arrs = _noise_arrays(folder, jnp.dtype(r.dtype).name, part)
+    pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, g.shape)
+    if pshape == ():
+        return safe_sqrt(_rel_var_one(arrs, r, sigma_a, sigma_s_prime, eta, g))
+    shape = jnp.broadcast_shapes(r.shape, pshape)
+    args = [jnp.broadcast_to(x, shape).ravel() for x in (r, sigma_a, sigma_s_prime, eta, g)]
+    f = lambda rr, sa, sp, e, gg: _rel_var_one(arrs, rr, sa, sp, e, gg)
+    return safe_sqrt(jax.vmap(f)(*args)).reshape(shape)
+
+
+__all__ = ["tabulated_profile_noise"]
