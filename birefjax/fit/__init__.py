@@ -14,8 +14,13 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
 - data: :func:`load_profile`, :func:`validate_profile`, :func:`synthetic_profile`,
   :func:`load_beam_spot`, :func:`radial_average`.
 - models: :class:`ForwardModel`, :func:`get_model`, :func:`register_model`.
+- goodness of fit: ``FitResult.adequate`` (:func:`chi2_p_value`,
+  :func:`adequacy`, :data:`ADEQUACY_P_VALUE`).
 """
 
+from .adequacy import ADEQUACY_P_VALUE as ADEQUACY_P_VALUE
+from .adequacy import adequacy as adequacy
+from .adequacy import chi2_p_value as chi2_p_value
 from .api import bootstrap as bootstrap
 from .api import fit_bands as fit_bands
 from .api import fit_model as fit_model
@@ -49,5 +54,5 @@ __all__ = [
     "FitResult", "BatchFitResult", "Profile", "BeamSpot", "load_profile", "validate_profile",
     "save_profile_csv", "synthetic_profile", "load_beam_spot", "radial_average", "ForwardModel",
     "get_model", "register_model", "ParamSpec", "Transform", "make_spec", "power_law", "SOLVERS",
-    "result_name",
+    "result_name", "ADEQUACY_P_VALUE", "adequacy", "chi2_p_value",
 ]

@@ -226,7 +226,8 @@ def synthetic_profile(key, model, params: dict, r_mm, *, noise: str = "gaussian"
       (Δr from the grid spacing), y = counts/(A·N), σ = √max(counts, 1)/(A·N).
     - ``noise="none"``: y = f, σ = rel_sigma·f.
 
-    **Returns:** ``(y, sigma)``.
+    Parameters missing from ``params`` take the model's defaults (e.g. g = 0,
+    η = 1.3). **Returns:** ``(y, sigma)``.
     """
     import jax
     import jax.numpy as jnp
@@ -235,7 +236,7 @@ def synthetic_profile(key, model, params: dict, r_mm, *, noise: str = "gaussian"
 
     model = get_model(model)
     r = jnp.asarray(r_mm)
-    f = model.fn(params, r)
+    f = model.fn({**model.defaults, **params}, r)  # parameters not given take the model's defaults
     if noise == "none":
         return f, rel_sigma * f
     if noise == "gaussian":

@@ -16,13 +16,15 @@ import pytest
 import scipy.stats
 
 from birefjax.fit import (
+    ADEQUACY_P_VALUE,
     FitResult,
     ForwardModel,
+    adequacy,
+    chi2_p_value,
     fit_profile,
     fit_profiles,
     synthetic_profile,
 )
-from birefjax.fit.adequacy import ADEQUACY_P_VALUE, adequacy, chi2_p_value
 
 from ._models import START, TOY, TRUE
 

@@ -59,3 +59,25 @@ def test_fit_from_csv_round_trip(tmp_path, monkeypatch):
     med = build(MediumConfig, raw["medium"])
     np.testing.assert_allclose(med.sigma_a[0], rep["params"]["sigma_a"])
     assert (tmp_path / "run" / "fit.png").stat().st_size > 0
+
+
+def test_inadequate_fit_is_reported(tmp_path, capsys, monkeypatch):
+    """The dipole fitted to a transport profile (the tables, η = 1.4, g = 0,
+    r 0.3–8 mm, 0.5 % errors): the CLI line, fit_report.json and the TOML
+    header say that the model does not describe the data and suggest the
+    tabulated model; the [medium] table is still written (marked)."""
+    monkeypatch.setenv("BIREFJAX_EXPERIMENTS", str(ROOT / "experiments"))
+    cfg = tmp_path / "fit.toml"
+    cfg.write_text('experiment = "fit_profile"\n[synthetic]\nmodel = "mc_table_total"\nsigma_a = 0.02\nsigma_s_prime = 1.0\n'
+                   'eta = 1.4\nr_min = 0.3\nr_max = 8.0\nn_points = 24\nrel_sigma = 0.005\n'
+                   '[fit]\nmodel = "dipole"\nfixed = { eta = 1.4 }\nprofile_param = ""\n')
+    rc = cli.main(["run", str(cfg), "--out", str(tmp_path / "run")])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert any("WARNING" in ln and "does not describe the data" in ln and "mc_table_total" in ln for ln in err.splitlines())
+    rep = json.loads((tmp_path / "run" / "fit_report.json").read_text())
+    assert rep["adequate"] is False and rep["chi2_p_value"] < 1e-3
+    assert "not the parameters' uncertainty" in rep["adequacy_note"]
+    text = (tmp_path / "run" / "fitted_medium.toml").read_text()
+    assert "adequate=False" in text and "# WARNING: the model 'dipole' does not describe the data" in text
+    assert "sigma_a" in tomllib.loads(text)["medium"]
