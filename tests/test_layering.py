@@ -51,15 +51,16 @@ PKG = ROOT / "birefjax"
 EXPERIMENTS = ROOT / "experiments"
 
 ALLOWED_THIRD_PARTY = {"jax", "jaxlib", "numpy", "equinox", "optimistix", "lineax", "jaxtyping"}
-BOTTOM_ROOMS = {"_numerics", "errors", "optics", "medium", "scatter", "materials"}
+BOTTOM_ROOMS = {"_numerics", "_npz", "errors", "optics", "medium", "scatter", "materials"}
 FLOORS = {
     "_numerics": set(),
     "errors": set(),
+    "_npz": {"errors"},
     "optics": {"_numerics", "errors"},
     "medium": {"_numerics", "errors"},
-    "scatter": {"optics", "medium", "data", "_numerics", "errors"},
+    "scatter": {"optics", "medium", "data", "_numerics", "_npz", "errors"},
     "materials": {"medium", "_numerics", "errors"},
-    "geometry": {"optics", "medium", "io", "runs", "_numerics", "errors"},
+    "geometry": {"optics", "medium", "io", "runs", "_numerics", "_npz", "errors"},
 }
 
 
@@ -179,7 +180,7 @@ def test_no_private_cross_package_imports():
         room = _room(_module_name(path))
         for mod, name, line in _imports(path):
             other = _room(mod)
-            if other is None or other == room or other == "_numerics":
+            if other is None or other == room or other in ("_numerics", "_npz"):  # the package's shared helpers
                 continue
             private_name = name is not None and name.startswith("_") and not name.startswith("__")
             private_mod = any(p.startswith("_") for p in mod.split(".")[1:])
