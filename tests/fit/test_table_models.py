@@ -52,7 +52,7 @@ def test_free_g_recovered_inside_and_bounded_at_the_grid_edge():
     flagged at_bound, success False."""
     sa, sp, eta = 0.02, 1.0, 1.4
     free = ("sigma_a", "sigma_s_prime", "g")
-    g_mid = 0.5 * (float(GRID.g_values[-2]) + G_HI)
+    g_mid = 0.5 * (float(GRID.g_values[-3]) + float(GRID.g_values[-2]))  # 0.85 on the shipped grid
     y = np.asarray(tabulated_profile(jnp.asarray(R), sa, sp, eta, g=g_mid), np.float64)
     res = fit_profile(R, y, 0.005 * y, model="mc_table_total", free=free, fixed={"eta": eta}, init={"g": g_mid - 0.03})
     assert res.success, res
@@ -60,6 +60,6 @@ def test_free_g_recovered_inside_and_bounded_at_the_grid_edge():
     for k, v in (("sigma_a", sa), ("sigma_s_prime", sp)):
         assert abs(res.params[k] - v) < 3 * res.stderr[k] + 1e-3 * v, res
     y = np.asarray(tabulated_profile(jnp.asarray(R), sa, sp, eta, g=G_HI), np.float64)
-    edge = fit_profile(R, y, 0.005 * y, model="mc_table_total", free=free, fixed={"eta": eta}, init={"g": g_mid})
-    assert edge.params["g"] <= G_HI and edge.params["g"] > g_mid
+    edge = fit_profile(R, y, 0.005 * y, model="mc_table_total", free=free, fixed={"eta": eta}, init={"g": G_HI - 0.03})
+    assert edge.params["g"] <= G_HI and edge.params["g"] > G_HI - 0.03
     assert edge.at_bound["g"] and not edge.success, edge
