@@ -134,7 +134,8 @@ def test_dipole_on_transport_profile_is_inadequate(key):
     from birefjax.scatter import tabulated_profile
     from birefjax.scatter.tabulated import load_grid
 
-    g = float(load_grid().g_values[-1])  # 0.9 on the shipped grid
+    g = 0.9  # the scenario, a shipped grid row
+    assert np.any(np.isclose(load_grid().g_values, g))
     r = np.geomspace(0.3, 8.0, 30)
     truth = {"sigma_a": 0.02, "sigma_s_prime": 1.0}
     y0 = np.asarray(tabulated_profile(jnp.asarray(r), truth["sigma_a"], truth["sigma_s_prime"], 1.4, g=g), np.float64)
