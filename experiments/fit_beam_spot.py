@@ -281,7 +281,8 @@ def run(cfg, ctx):
             "fitted": {n: fit.params[n] for n in free},
             "stderr": {n: fit.stderr[n] for n in free},
             "correlation": np.asarray(fit.correlation).tolist(), "reduced_chi2": fit.reduced_chi2, "chi2": fit.chi2,
-            "dof": fit.dof, "success": fit.success, "reliable": r.reliable, "result": fit.result, "message": fit.message, "steps": fit.steps,
+            "dof": fit.dof, "adequate": fit.adequate, "chi2_p_value": fit.p_value, "adequacy_note": fit.adequacy_note,
+            "success": fit.success, "reliable": r.reliable, "result": fit.result, "message": fit.message, "steps": fit.steps,
             "time_s": fit.time_s, "minima": r.minima, "ambiguous": r.ambiguous, "warnings": r.warnings, "branches": r.branches,
             "n_o": fit.params["n_o"],
             "degrees": {n: {"fitted": math.degrees(fit.params[n]), "stderr": math.degrees(fit.stderr[n]),
@@ -306,6 +307,8 @@ def run(cfg, ctx):
             ctx.log(f"WARNING {name}: fit converged but is not reliable (see warnings); values are reported but marked")
         for w in r.warnings:
             ctx.log(f"WARNING {name}: {w}")
+        if fit.adequate is False:
+            ctx.log(f"WARNING {name}: {fit.adequacy_note}")
         ctx.write_text("fitted_medium.toml" if truth is None else f"fitted_medium_{name}.toml", _material_toml(cfg, fit, r, name))
         model_map = np.asarray(fit.model_values, np.float64).reshape(y.shape)
         usable = np.ones(y.shape, bool) if case["mask"] is None else np.asarray(case["mask"])

@@ -17,8 +17,13 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
   with a :class:`SpotImageConfig` ``[data]`` section.
 - output: :func:`fitted_medium_toml`, :func:`medium_table` (the ``[medium]`` TOML).
 - models: :class:`ForwardModel`, :func:`get_model`, :func:`register_model`.
+- goodness of fit: ``FitResult.adequate`` (:func:`chi2_p_value`,
+  :func:`adequacy`, :data:`ADEQUACY_P_VALUE`).
 """
 
+from .adequacy import ADEQUACY_P_VALUE as ADEQUACY_P_VALUE
+from .adequacy import adequacy as adequacy
+from .adequacy import chi2_p_value as chi2_p_value
 from .api import bootstrap as bootstrap
 from .api import fit_bands as fit_bands
 from .api import fit_model as fit_model
@@ -58,5 +63,5 @@ __all__ = [
     "save_profile_csv", "synthetic_profile", "load_beam_spot", "radial_average", "ForwardModel",
     "get_model", "register_model", "ParamSpec", "Transform", "make_spec", "power_law", "SOLVERS",
     "result_name", "SpotImageConfig", "load_spot_image", "intensity_centroid",
-    "fitted_medium_toml", "medium_table",
+    "fitted_medium_toml", "medium_table", "ADEQUACY_P_VALUE", "adequacy", "chi2_p_value",
 ]

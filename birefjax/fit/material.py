@@ -25,10 +25,14 @@ def medium_table(*, sigma_a, sigma_s_prime, g, n_o, delta_n, optic_axis, n_outsi
 
 def fitted_medium_toml(medium: dict, fit, *, experiment: str, model: str, notes=()) -> str:
     """The text of ``fitted_medium.toml``: a header naming the experiment, the
-    fit's success, χ²_red and model, one ``# name = value +- stderr`` line per
-    free parameter and any ``notes`` lines (warnings), then ``[medium]``."""
+    fit's success, χ²_red, goodness of fit (``adequate``) and model, a
+    ``# WARNING:`` line when the model does not describe the data
+    (:attr:`~birefjax.fit.FitResult.adequacy_note`), one
+    ``# name = value +- stderr`` line per free parameter and any ``notes``
+    lines (warnings), then ``[medium]``."""
     header = (f"# fitted by birefjax {experiment}: success={fit.success} ({fit.message}); "
-              f"chi2_red={fit.reduced_chi2:.4g}; model={model}\n"
+              f"chi2_red={fit.reduced_chi2:.4g}; adequate={fit.adequate}; model={model}\n"
+              + (f"# WARNING: {fit.adequacy_note}\n" if fit.adequate is False else "")
               + "".join(f"# {k} = {fit.params[k]:.6g} +- {fit.stderr[k]:.3g}\n" for k in fit.free)
               + "".join(f"# {' '.join(str(n).splitlines())}\n" for n in notes))
     return header + tomli_w.dumps({"medium": medium})
