@@ -36,6 +36,17 @@ def key():
     return jax.random.key(20261213)
 
 
+@pytest.fixture(autouse=True)
+def _restore_x64():
+    """A CLI run in-process sets jax's x64 flag from its config's precision
+    (float32 by default): restore the session's flag after every test, so a
+    ``JAX_ENABLE_X64=1`` run stays in float64 for the tests that follow."""
+    old = jax.config.jax_enable_x64
+    yield
+    if jax.config.jax_enable_x64 != old:
+        jax.config.update("jax_enable_x64", old)
+
+
 @pytest.fixture
 def x64():
     """Run a test in float64 and restore the previous flag afterwards."""

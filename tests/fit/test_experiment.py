@@ -14,18 +14,6 @@ from birefjax.config import build
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(autouse=True)
-def _restore_x64():
-    """A CLI run sets jax's x64 flag from the config's precision (float32 by
-    default): restore the session's flag, so later tests (JAX_ENABLE_X64=1
-    runs) keep their dtype."""
-    import jax
-
-    old = jax.config.jax_enable_x64
-    yield
-    jax.config.update("jax_enable_x64", old)
-
-
 def _config(tmp_path, data_path, extra=""):
     cfg = tmp_path / "fit.toml"
     cfg.write_text(f'experiment = "fit_profile"\n[data]\npath = "{data_path}"\n[fit]\nfixed = {{ eta = 1.3 }}\n{extra}')
