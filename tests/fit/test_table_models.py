@@ -44,6 +44,7 @@ def test_domain_is_the_table_grid():
                      fixed={"g": np.array([0.5, -0.1]), "eta": 1.4})
 
 
+@pytest.mark.slow  # 17-38 s a dtype: CI time (run with -m slow)
 def test_free_g_recovered_inside_and_bounded_at_the_grid_edge():
     """g free (η fixed): from noise-free table data between grid points
     (g = 0.85) the fit recovers g within 3 standard errors; from data at the

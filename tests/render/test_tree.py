@@ -121,6 +121,7 @@ def test_no_recompile_for_new_weights_or_material(setup):
     assert _rel_l2(b, ref) <= 1e-3
 
 
+@pytest.mark.slow  # 17-38 s a dtype: CI time (run with -m slow)
 def test_grad_matches_dense_and_finite_differences(x64, setup):
     """∂/∂(σa, σs′, weight scale) of Σ_i M_i: the tree's reverse-mode gradient
     equals central differences of the tree (float64) and the dense gather's

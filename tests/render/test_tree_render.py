@@ -58,6 +58,7 @@ def test_tree_render_matches_dense_and_does_not_recompile(cup):
     assert not np.allclose(out2["multiple"][mask], tree["multiple"][mask])
 
 
+@pytest.mark.slow  # 17-38 s a dtype: CI time (run with -m slow)
 def test_tree_gather_with_a_registry_profile(cup):
     """The generic path (registry profile called with the per-sample η_j of
     the birefringent boundary): the better dipole (d'Eon 2012) through the

@@ -14,12 +14,14 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from birefjax.montecarlo import build_profile_table
 from birefjax.scatter import tabulated_profile, tabulated_profile_noise
 from birefjax.scatter.tabulated import load_grid, table_filename
 
 
+@pytest.mark.slow  # 17-38 s a dtype: CI time (run with -m slow)
 def test_noise_matches_scatter_between_independent_tables(tmp_path, key):
     shipped = load_grid().tables[0]
     assert (shipped.g, shipped.eta) == (0.0, 1.0)
