@@ -99,12 +99,13 @@ def run(cfg, ctx):
     import numpy as np
 
     from birefjax.render import (
+        DEFAULT_ACCURACY,
         build_sample_tree,
+        default_capacity,
         gather_compiler_options,
         gather_dipole,
         gather_tree,
     )
-    from birefjax.render.tree import DEFAULT_ACCURACY, default_capacity
     from birefjax.scatter import dipole_optical, dipole_optical_constants
 
     b = cfg.bench

@@ -32,7 +32,7 @@ import dataclasses
 import math
 
 from birefjax.config import ExperimentConfig, param, section
-from birefjax.fit.spot_image import SpotImageConfig
+from birefjax.fit import SpotImageConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -31,7 +31,7 @@ uncertainty (try the tabulated transport model, ``model = "mc_table_total"``).
 import dataclasses
 
 from birefjax.config import ExperimentConfig, param, section
-from birefjax.fit.spot_image import SpotImageConfig
+from birefjax.fit import SpotImageConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -34,6 +34,8 @@ from .spectral import bands_to_srgb as bands_to_srgb
 from .spectral import bands_to_srgb_matrix as bands_to_srgb_matrix
 from .spectral import dispersive_medium as dispersive_medium
 from .spectral import light_spectrum as light_spectrum
+from .tree import DEFAULT_ACCURACY as DEFAULT_ACCURACY
 from .tree import SampleTree as SampleTree
 from .tree import build_sample_tree as build_sample_tree
+from .tree import default_capacity as default_capacity
 from .tree import gather_tree as gather_tree
