@@ -304,6 +304,27 @@ def use_host_devices(mod):
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
+def start_devices(cfg):
+    """``[run]``: ``jax.distributed.initialize`` for a multi-host run
+    (config or BIREFJAX_COORDINATOR/…; before JAX starts its backend), and
+    the device count ``devices=None`` means in the batched stages."""
+    from . import parallel
+
+    parallel.initialize_distributed(parallel.distributed_settings(cfg.run))
+    parallel.set_default_devices(cfg.run.devices)
+    parallel.devices_used(reset=True)
+
+
+def devices_record() -> dict:
+    """run.json's ``devices``: what was present and what each stage used."""
+    import jax
+
+    from . import parallel
+
+    return {"available": len(jax.local_devices()), "processes": jax.process_count(),
+            "global": jax.device_count(), "stages": parallel.devices_used()}
+
+
 def set_precision(precision: str):
     import jax
 
@@ -323,6 +344,7 @@ def cmd_run(args) -> int:
     ok = False
     try:
         use_host_devices(mod)
+        start_devices(cfg)
         set_precision(cfg.precision)
         cache_before = setup_cache(cfg)
         ctx = runs.RunContext(
@@ -345,6 +367,7 @@ def cmd_run(args) -> int:
         record["compile_s"] = ctx.timings.total(".compile_s")
         record["run_s"] = ctx.timings.total(".run_s")
         record.update(ctx.extra)
+        record["devices"] = devices_record()
         record["compilation_cache"] = cache_record(cache_before, f"{args.config}{' --smoke' if args.smoke else ''}")
         ctx.write_json("run.json", record)
         runs.commit_run_dir(tmp, Path(final))

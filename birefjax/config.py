@@ -223,6 +223,22 @@ def _similar(a: str, b: str) -> bool:
 
 
 @dataclasses.dataclass(frozen=True)
+class RunSection:
+    """Devices and hosts of a run (birefjax.parallel; README "Devices and hosts")."""
+
+    devices: int = param(0, doc="devices the batched stages split their batch over (0: all local devices of the default backend)", ge=0)
+    distributed: bool = param(False, doc="multi-host run: call jax.distributed.initialize before JAX starts (also on when BIREFJAX_COORDINATOR is set)")
+    coordinator: str = param("", doc="host:port of process 0 (empty: BIREFJAX_COORDINATOR, or found by jax on a known cluster)")
+    num_processes: int = param(0, doc="processes in the run (0: BIREFJAX_NUM_PROCESSES, or found by jax)", ge=0)
+    process_id: int = param(-1, doc="this process's index (-1: BIREFJAX_PROCESS_ID, or found by jax)", ge=-1)
+
+
+# [run] keys that do not change results (left out of config_hash); the whole
+# section is left out while ``devices`` is 0, so older run folders keep their names.
+RUN_NOT_HASHED = ("distributed", "coordinator", "num_processes", "process_id")
+
+
+@dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
     """Top-level keys every config has; experiments subclass this."""
 
@@ -237,6 +253,7 @@ class ExperimentConfig:
         doc="reuse compiled XLA programs across runs (persistent compilation cache, "
         "see `birefjax cache info`); false = compile afresh. Not part of the config hash",
     )
+    run: RunSection = section(RunSection)
 
 
 # Top-level keys that do not change a run's results: left out of config_hash.
@@ -319,6 +336,9 @@ def config_hash(cfg) -> str:
     """sha256 of the resolved config's canonical JSON (without the
     :data:`NOT_HASHED` keys, which do not change results)."""
     d = {k: v for k, v in to_dict(cfg).items() if k not in NOT_HASHED}
+    run = {k: v for k, v in d.pop("run", {}).items() if k not in RUN_NOT_HASHED}
+    if run.get("devices", 0):
+        d["run"] = run
     blob = json.dumps(d, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
 

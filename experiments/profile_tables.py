@@ -26,7 +26,7 @@ class TablesSection:
     eta_values: tuple[float, ...] = param((1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8), doc="relative indices n_medium/n_outside of the grid", nonempty=True)
     n_photons: int = param(200_000, doc="photons per table", ge=1)
     batch: int = param(1024, doc="photon lanes per stream", ge=1)
-    streams: int = param(2, doc="concurrent lane sets (one XLA device each)", ge=1)
+    streams: int = param(0, doc="lane sets of the walk (0: one per device; else a multiple of the device count, see [run] devices)", ge=0)
     folder: str = param("../runs/profile_tables", doc="output folder of the tables, relative to the config file (empty: the run folder)")
 
     def validate(self):
@@ -106,7 +106,7 @@ def run(cfg, ctx):
         skipped = tab is not None
         if not skipped:
             tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
-                                      k_max=k_max, batch=t.batch, streams=t.streams, progress=False, seed=cfg.seed)
+                                      k_max=k_max, batch=t.batch, streams=t.streams or None, progress=False, seed=cfg.seed)
             save_profile_table(tab, path)
         dt = time.perf_counter() - t0
         ctx.timings.add("tables.build_s", dt)

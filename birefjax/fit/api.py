@@ -151,7 +151,7 @@ def fit_model(model, x, y, sigma=None, *, free, fixed=None, init=None, bounds=No
 def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma_s_prime"), fixed=None,
                  init=None, bounds=None, priors=None, solver: str = "lm", max_steps: int = 256,
                  rtol: float | None = None, atol: float | None = None, chunk_size: int = 32,
-                 linear_solver: str = "qr", fast_steps: int | None = None) -> BatchFitResult:
+                 linear_solver: str = "qr", fast_steps: int | None = None, devices=None) -> BatchFitResult:
     """Fit B profiles ``R`` (B, n) on a shared grid ``r_mm`` (n,) (or (B, n)) in one compile.
 
     Chunks of ``chunk_size`` lanes run as one vmapped solve each (``lax.map``
@@ -160,7 +160,12 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
     shared grid). ``fixed``/``init`` values may be (B,) arrays.
     ``fast_steps=k``: try undamped Gauss–Newton for at most k steps first and
     refit only the lanes it failed with ``solver`` (fewer model evaluations;
-    same final acceptance test).
+    same final acceptance test). ``devices`` (default: all local devices of
+    the default backend; an int n: the first n; see
+    :func:`birefjax.parallel.resolve_devices`): the chunks are split over a
+    device mesh (``NamedSharding``); every count > 1 gives the same fits
+    bitwise, one device the same to rounding (papers/devices.md);
+    ``BatchFitResult.n_devices`` says how many were used.
     """
     Rb = jnp.asarray(R)
     dtype = _dtype_of(R)
@@ -185,7 +190,7 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
     spec, fixed = _spec_and_fixed(m, tuple(free), fixed, bounds, priors)
     return fit_batch(m, jnp.asarray(r, dtype=dtype), Rb, sigma, spec=spec, fixed=fixed, init=init,
                      settings=_settings(dtype, solver, max_steps, rtol, atol, linear_solver),
-                     chunk_size=chunk_size, x_shared=r.ndim == 1, fast_steps=fast_steps)
+                     chunk_size=chunk_size, x_shared=r.ndim == 1, fast_steps=fast_steps, devices=devices)
 
 
 def bootstrap(r_mm, R, sigma=None, *, key, n_boot: int = 200, model="dipole", free=("sigma_a", "sigma_s_prime"),

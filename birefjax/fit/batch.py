@@ -16,6 +16,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from birefjax.errors import InputError
+from birefjax.parallel import (
+    note_devices,
+    padded_length,
+    resolve_devices,
+    split_batch_auto,
+    to_host,
+)
 
 from .adequacy import adequacy
 from .models import ForwardModel
@@ -43,7 +50,8 @@ class BatchFitResult:
     ``adequate`` (B,) bool: the χ² survival probability ``p_value`` (B,) is
     ≥ 1e-3 (see :class:`~birefjax.fit.FitResult`; False: the model does not
     describe that lane's data and its standard errors are not the
-    uncertainty); both ``None`` without σ. A lane with ν ≤ 0 has ``None``
+    uncertainty); both ``None`` without σ. ``n_devices``: devices the
+    batch was split over (:mod:`birefjax.parallel`). A lane with ν ≤ 0 has ``None``
     (then ``adequate`` is an object array). A model with its own noise
     (``"mc_table"``, ``"mc_table_total"``) has it added to σ.
     """
@@ -68,6 +76,7 @@ class BatchFitResult:
     adequate: np.ndarray | None = None
     p_value: np.ndarray | None = None
     model: str = "custom"
+    n_devices: int = 1
 
     def __len__(self):
         return int(self.steps.shape[0])
@@ -79,7 +88,10 @@ class BatchFitResult:
 
 
 @functools.lru_cache(maxsize=32)
-def _batched(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, chunk: int, x_shared: bool):
+def _batched(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, chunk: int, x_shared: bool,
+             devices: tuple = ()):
+    """The jitted batch solve; with several ``devices`` each runs ``lax.map``
+    over its own chunks (``shard_map`` over the problem axis)."""
     def one(u0, fixed, x, y, w):
         return solve_one(u0, fixed, x, y, w, spec=spec, model=model, settings=settings)
 
@@ -98,6 +110,8 @@ def _batched(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, chun
         out.pop("rel_noise")
         return jax.tree_util.tree_map(lambda a: a.reshape((b,) + a.shape[2:]), out)
 
+    if len(devices) > 1:
+        run = split_batch_auto(run, devices, (True, True, not x_shared, True, True))
     return jax.jit(run)
 
 
@@ -120,7 +134,7 @@ def _pad(a, b_pad):
 
 def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: dict, init=None,
               settings: SolveSettings, chunk_size: int = 32, x_shared: bool = True,
-              fast_steps: int | None = None) -> BatchFitResult:
+              fast_steps: int | None = None, devices=None) -> BatchFitResult:
     """Fit B data sets ``Y`` (B, n) with one compile.
 
     ``x`` is shared (``x_shared``) or has a leading B axis; ``sigma`` is
@@ -128,7 +142,13 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
     ``fixed`` and ``init`` values are scalars or (B,) arrays. With
     ``fast_steps`` a first Gauss–Newton pass (at most that many steps) is
     tried and only the lanes it did not fit are refitted with ``settings``.
+    ``devices`` (:func:`birefjax.parallel.resolve_devices`; default all
+    local devices): the problems are split over them in whole chunks
+    (:func:`birefjax.parallel.split_batch_auto`). Any count > 1 gives the
+    same numbers bitwise; against one device they agree to rounding
+    (papers/devices.md: ≤ 1e-4 relative in float32, ≤ 1e-10 in float64).
     """
+    devs = resolve_devices(devices)
     Y = jnp.asarray(Y)
     dtype = Y.dtype
     if Y.ndim != 2:
@@ -148,25 +168,27 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
         # evaluations from a good start); pass 2: the robust solver on the lanes
         # that did not succeed, from their original start.
         gn = dataclasses.replace(settings, solver="gauss_newton", max_steps=int(fast_steps))
-        out = _run_chunks(spec, model, gn, chunk_size, x_shared, U0, fixed_b, x, Y, W)
+        out = _run_chunks(spec, model, gn, chunk_size, x_shared, U0, fixed_b, x, Y, W, devs)
         redo = np.flatnonzero(~_lane_ok(out, spec, {k: np.asarray(v) for k, v in start.items()}))
         if redo.size:
             sel = jnp.asarray(redo)
             take = lambda a: a[sel]
             out2 = _run_chunks(
                 spec, model, settings, chunk_size, x_shared, U0[sel], {k: v[sel] for k, v in fixed_b.items()},
-                x if x_shared else jax.tree_util.tree_map(take, x), Y[sel], W[sel],
+                x if x_shared else jax.tree_util.tree_map(take, x), Y[sel], W[sel], devs,
             )
             for k in out:
                 out[k][redo] = out2[k]
         n_fallback = int(redo.size)
     else:
-        out = _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, W)
+        out = _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, W, devs)
         n_fallback = 0
     elapsed = time.perf_counter() - t0
     res = _finalize_batch(out, spec, {k: np.asarray(v) for k, v in start.items()}, relative, elapsed)
     res.n_fallback = n_fallback
     res.model = model.name
+    res.n_devices = _devices_for(B, chunk_size, devs)[1]
+    note_devices("fit.fit_profiles", res.n_devices)
     return res
 
 
@@ -177,15 +199,24 @@ def _bucket(n: int, chunk: int) -> int:
     return chunk * (1 << (nc - 1).bit_length())
 
 
-def _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, W) -> dict:
-    B = Y.shape[0]
+def _devices_for(B: int, chunk_size: int, devices: tuple):
+    """(chunk, devices used): no more devices than chunks."""
     chunk = max(1, min(int(chunk_size), B))
+    nc = -(-B // chunk)
+    return chunk, len(devices[:nc])
+
+
+def _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, W, devices=()) -> dict:
+    B = Y.shape[0]
+    chunk, n_dev = _devices_for(B, chunk_size, devices or (None,))
+    devices = tuple(devices[:n_dev]) if n_dev > 1 else ()
     b_pad = _bucket(B, chunk) if settings.solver == "lm" and B < 4 * chunk else -(-B // chunk) * chunk
+    b_pad = padded_length(b_pad, chunk * max(n_dev, 1))  # whole chunks on every device
     args = [_pad(U0, b_pad), {k: _pad(v, b_pad) for k, v in fixed_b.items()}]
     args.append(x if x_shared else jax.tree_util.tree_map(lambda a: _pad(a, b_pad), x))
     args += [_pad(Y, b_pad), _pad(W, b_pad)]
-    out = _batched(spec, model, settings, chunk, x_shared)(*args)
-    return jax.tree_util.tree_map(lambda a: np.array(a)[:B], jax.block_until_ready(out))
+    out = _batched(spec, model, settings, chunk, x_shared, devices)(*args)
+    return jax.tree_util.tree_map(lambda a: np.array(to_host(a))[:B], jax.block_until_ready(out))
 
 
 def _lane_ok(out, spec, start) -> np.ndarray:

@@ -19,9 +19,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._numerics import as_float
+from ..errors import InputError
 from ..optics import fresnel_dielectric, refract_ordinary
 from ..optics.fresnel import fresnel_split
 from ..optics.uniaxial import refract_extraordinary
+from ..parallel import (
+    AXIS,
+    batch_mesh,
+    note_devices,
+    resolve_devices,
+    split_batch,
+    to_host,
+)
 from . import _kernel as K
 
 
@@ -68,7 +77,8 @@ class SlabResult(eqx.Module):
     per incident photon of photons stopped at K_max = ``tally_k_edges[-1]``
     interactions (kept in ``energy_balance``; 0 without the tally).
 
-    ``n_photons``: incident photons; ``iterations``: loop iterations run.
+    ``n_photons``: incident photons; ``iterations``: loop iterations run
+    (summed over the lane sets); ``n_streams`` lane sets on ``n_devices`` devices.
     """
 
     n_photons: int = eqx.field(static=True)
@@ -105,6 +115,8 @@ class SlabResult(eqx.Module):
     k_max: int | None = eqx.field(static=True, default=None)
     truncated: np.ndarray = eqx.field(default_factory=lambda: np.float64(0.0))
     truncated_stderr: np.ndarray = eqx.field(default_factory=lambda: np.float64(0.0))
+    n_streams: int = eqx.field(static=True, default=1)
+    n_devices: int = eqx.field(static=True, default=1)
 
     @property
     def energy_balance(self):
@@ -121,9 +133,6 @@ def _mean_and_stderr(s1, s2, n):
     mean = s1 / n
     var = np.maximum(s2 / n - mean * mean, 0.0) * n / max(n - 1, 1)
     return mean, np.sqrt(var / n)
-
-
-_chunk_jit = jax.jit(K.run_chunk, static_argnums=0)
 
 
 def simulate_slab(
@@ -150,7 +159,8 @@ def simulate_slab(
     max_iterations=2_000_000,
     flush_every=32,
     fresnel_method="exact",
-    streams=2,
+    streams=None,
+    devices=None,
     progress=None,
     dtype=None,
     tally_r_edges=None,
@@ -188,8 +198,14 @@ def simulate_slab(
       map covers ``[-h, h]²`` on a ``map_pixels²`` grid.
     - ``batch``: photon lanes run in lock-step; ``chunk_photons``: photons
       launched per jitted call (default ``16 * batch``); ``streams``: lane
-      sets run concurrently on their own threads (one per core; each has its
-      own key ``fold_in(key, i)``); ``flush_every``: transport steps between
+      sets (each its own key ``fold_in(key, i)``; one set: ``key`` itself),
+      default one per device, a multiple of the device count;
+      ``devices`` (default: all local devices of the default backend, or the
+      run's ``[run] devices``; an int n: the first n): the sets are split
+      over a device mesh (``jax.shard_map``, :mod:`birefjax.parallel`), each
+      device running its sets in lock-step (``vmap``). The result is fixed by
+      the key and the number of sets; the same sets on another device count
+      give the same tallies (papers/devices.md). ``flush_every``: transport steps between
       tally flushes; ``max_iterations``: step cap per jitted call (photons
       still in flight then are reported as ``lost``); ``progress``: tqdm bar
       on stderr (default: only for runs of ≥ 500 000 photons).
@@ -293,7 +309,11 @@ def simulate_slab(
         k_max=jnp.asarray(k_max, jnp.int32) if tally else None,
     )
 
-    n_streams = max(1, min(int(streams), n_photons // static.batch or 1))
+    devs = resolve_devices(devices)
+    n_dev = len(devs)
+    n_streams = n_dev if streams is None else int(streams)
+    if n_streams < 1 or n_streams % n_dev:
+        raise InputError(f"must be a positive multiple of the {n_dev} devices, got {streams}", key="streams")
     show = progress if progress is not None else n_photons >= 500_000
     bar = None
     if show:
@@ -303,32 +323,17 @@ def simulate_slab(
     shares = [n_photons // n_streams + (i < n_photons % n_streams) for i in range(n_streams)]
     keys = [key] if n_streams == 1 else [jax.random.fold_in(key, i) for i in range(n_streams)]
     try:
-        if n_streams == 1:
-            outs = [_run_stream(static, params, keys[0], shares[0], chunk_photons, dtype, bar)]
-        else:
-            # independent lane sets on their own threads, merged in fixed
-            # order. Executions on one XLA device run one after another, so
-            # each stream goes to its own device when there are several
-            # (e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2, which
-            # the CLI sets for experiments that ask for it); the result does
-            # not depend on the placement.
-            from concurrent.futures import ThreadPoolExecutor
-
-            devices = jax.local_devices()
-            with ThreadPoolExecutor(n_streams) as pool:
-                futs = [
-                    pool.submit(_run_stream_on, devices[i % len(devices)], static, params, k, m, chunk_photons, dtype, bar)
-                    for i, (k, m) in enumerate(zip(keys, shares, strict=True))
-                ]
-                outs = [f.result() for f in futs]
+        outs = _run_streams(static, params, keys, shares, chunk_photons, dtype, bar, devs)
     finally:
         if bar is not None:
             bar.close()
+    note_devices("montecarlo.simulate_slab", n_dev)
     lane_sums = sum(o[0] for o in outs)
     bins = sum(o[1] for o in outs)
     lost = sum(o[2] for o in outs) / n_photons
     iterations = sum(o[3] for o in outs)
     res = _assemble(static, n_photons, lane_sums, bins, r_edges_np, h, specular, lost, iterations)
+    res = dataclasses.replace(res, n_streams=n_streams, n_devices=n_dev)
     if not tally:
         return res
     hist = sum(o[4] for o in outs)[:-1].reshape(static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
@@ -339,42 +344,64 @@ def simulate_slab(
     )
 
 
-def _run_stream_on(device, static, params, key, *rest):
-    """:func:`_run_stream` with its inputs committed to ``device``."""
-    with jax.default_device(device):
-        params = jax.device_put(params, device)
-        key = jax.device_put(key, device)
-        return _run_stream(static, params, key, *rest)
+def _streams_chunk(static, devices):
+    """One jitted chunk of every stream: ``vmap`` of :func:`_kernel.run_chunk`
+    over the streams of a device, ``shard_map`` over the devices (each runs
+    its streams alone; no communication)."""
+    key = (static, devices)
+    fn = _STREAMS_CHUNK.get(key)
+    if fn is None:
+        walk = jax.vmap(lambda p, lanes, quota: K.run_chunk(static, p, lanes, quota), in_axes=(None, 0, 0))
+        if len(devices) > 1:
+            walk = split_batch(walk, devices, (False, True, True))
+        fn = _STREAMS_CHUNK[key] = jax.jit(walk)
+    return fn
 
 
-def _run_stream(static, params, key, n_photons, chunk_photons, dtype, bar):
-    """Stream ``n_photons`` through one lane set in chunks of
-    ``chunk_photons`` launches (lanes carry over between chunks; the last
-    call, quota 0, drains them). Returns float64 sums, lost weight, steps and
-    the interaction tally (None when off)."""
-    lanes = K.init_lanes(static, key, dtype)
-    lane_sums = np.zeros(K.n_lane_sums(static))
-    bins = np.zeros((K.n_bins(static), 2))
-    hist = np.zeros((K.n_hist(static), K.N_HIST_COLUMNS)) if static.tally else None
-    iterations = 0
-    remaining = n_photons
-    while True:
-        quota = min(chunk_photons, remaining)
-        lanes, t = _chunk_jit(static, params, lanes, jnp.int32(quota))
-        lane_sums += np.asarray(t.lane_sums, np.float64).sum(axis=0)
-        bins += np.asarray(t.bins, np.float64)
+_STREAMS_CHUNK: dict = {}
+
+
+def _run_streams(static, params, keys, shares, chunk_photons, dtype, bar, devices):
+    """Stream ``shares[i]`` photons through lane set i (key ``keys[i]``), all
+    sets in lock-step, in chunks of ``chunk_photons`` launches per set
+    (lanes carry over between chunks; a set's first call with quota 0
+    drains it, later ones are empty). The sets are laid out over
+    ``devices`` (``len(keys)`` a multiple of their count). Returns per set:
+    float64 sums, lost weight, steps and the interaction tally (None when
+    off); a set's numbers do not depend on the others."""
+    s = len(keys)
+    lanes = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[K.init_lanes(static, k, dtype) for k in keys])
+    if len(devices) > 1:
+        from jax.sharding import NamedSharding
+        from jax.sharding import PartitionSpec as P
+
+        mesh = batch_mesh(devices)
+        lanes = jax.device_put(lanes, NamedSharding(mesh, P(AXIS)))
+        params = jax.device_put(params, NamedSharding(mesh, P()))
+    chunk = _streams_chunk(static, devices)
+    lane_sums = np.zeros((s, K.n_lane_sums(static)))
+    bins = np.zeros((s, K.n_bins(static), 2))
+    hist = np.zeros((s, K.n_hist(static), K.N_HIST_COLUMNS)) if static.tally else None
+    iterations = np.zeros(s, np.int64)
+    remaining = np.asarray(shares, np.int64)
+    drained = np.zeros(s, bool)
+    while not drained.all():
+        quota = np.where(drained, 0, np.minimum(chunk_photons, remaining)).astype(np.int32)
+        lanes, t = chunk(params, lanes, jnp.asarray(quota))
+        lane_sums += to_host(t.lane_sums).astype(np.float64).sum(axis=1)
+        bins += to_host(t.bins).astype(np.float64)
         if hist is not None:
-            hist += np.asarray(t.hist, np.float64)
-        iterations += int(t.iterations)
-        launched = int(t.launched)
+            hist += to_host(t.hist).astype(np.float64)
+        iterations += to_host(t.iterations)
+        launched = to_host(t.launched).astype(np.int64)
         remaining -= launched
+        drained |= quota == 0
         if bar is not None:
-            bar.update(launched)
-        if quota == 0:
-            break
-    busy = np.asarray(lanes.status) != K.IDLE
-    lost = float(np.sum(np.asarray(lanes.w, np.float64)[busy]))
-    return lane_sums, bins, lost, iterations, hist
+            bar.update(int(launched.sum()))
+    busy = to_host(lanes.status) != K.IDLE
+    w = to_host(lanes.w).astype(np.float64)
+    lost = [float(np.sum(w[i][busy[i]])) for i in range(s)]
+    return [(lane_sums[i], bins[i], lost[i], int(iterations[i]), None if hist is None else hist[i]) for i in range(s)]
 
 
 def _assemble(static, n, lane_sums, bins, r_edges, h, specular, lost, iterations) -> SlabResult:

@@ -61,7 +61,8 @@ def build_profile_table(
     rho_edges=None,
     k_edges=None,
     batch=1024,
-    streams=2,
+    streams=None,
+    devices=None,
     progress=None,
     dtype=None,
     seed=None,
@@ -72,8 +73,10 @@ def build_profile_table(
     relative index n_slab/n_outside; ``n_photons`` photons (all enter, with
     weight 1 − R_sp); ``k_max`` truncation (default :func:`default_k_max`);
     ``rho_edges`` (mfp, 0 … ∞) and ``k_edges`` (integers from 1, 2) override
-    the default bins; ``batch``, ``streams``, ``progress``, ``dtype`` are
-    passed to :func:`simulate_slab`; ``seed`` (an int) is recorded in the
+    the default bins; ``batch``, ``streams``, ``devices``, ``progress``,
+    ``dtype`` are passed to :func:`simulate_slab` (``devices``: the walk's
+    lane sets split over a device mesh; the table is fixed by the key and the
+    number of sets, by default one per device); ``seed`` (an int) is recorded in the
     provenance.
 
     **Returns:** :class:`birefjax.scatter.tabulated.ProfileTable`.
@@ -89,7 +92,7 @@ def build_profile_table(
     t0 = time.time()
     res = simulate_slab(
         key, n_photons=n_photons, sigma_a=0.0, sigma_s=1.0, g=g, eta=eta, thickness=math.inf,
-        r_edges=[0.0, 1.0], map_pixels=1, batch=batch, streams=streams, progress=progress,
+        r_edges=[0.0, 1.0], map_pixels=1, batch=batch, streams=streams, devices=devices, progress=progress,
         dtype=dtype, tally_r_edges=walk_rho, tally_k_edges=ks, k_max=k_max,
     )
     w0 = 1.0 - float(res.specular)
@@ -103,7 +106,7 @@ def build_profile_table(
 
     provenance = {
         "n_photons": int(n_photons), "seed": seed, "key_data": np.asarray(jax.random.key_data(key)).tolist(),
-        "g": float(g), "eta": float(eta), "k_max": k_max, "batch": batch, "streams": streams,
+        "g": float(g), "eta": float(eta), "k_max": k_max, "batch": batch, "streams": res.n_streams, "devices": res.n_devices,
         "walk_dtype": str(jax.numpy.dtype(dtype) if dtype is not None else jax.numpy.zeros(()).dtype),
         "git": git_revision(), "versions": package_versions(),
         "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "build_s": round(time.time() - t0, 1),

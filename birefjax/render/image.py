@@ -24,6 +24,7 @@ Stages (each a jitted function; the experiment times them separately):
 Radiance units: per unit light irradiance (the light's colour multiplies).
 """
 
+import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -462,7 +463,26 @@ def irradiance_stage(scene: Scene):
     return inc.cos[0][:, None] * jnp.ones(scene.medium.channel_shape, inc.cos.dtype)
 
 
-def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix: str = "", visibility=None, irradiance=None, block: int = 2048, fast_compile: bool = False) -> dict:
+@functools.lru_cache(maxsize=64)
+def _split_points(fn, devices: tuple, batched: tuple):
+    """``fn(scene, settings, *args, **kw)`` with the per-point ``args``
+    (``batched``) split over ``devices`` (:func:`birefjax.parallel.split_batch`);
+    ``scene``, ``settings`` and the other args replicated. Cached, so the
+    compiled stage is reused."""
+    from ..parallel import split_batch
+
+    def stage(scene, settings, *args, **kw):
+        return split_batch(lambda *a: fn(scene, settings, *a, **kw), devices, batched)(*args)
+
+    stage.__name__ = f"{fn.__name__}_split"
+    return stage
+
+
+def _on_devices(fn, devices: tuple, batched: tuple):
+    return fn if len(devices) < 2 else _split_points(fn, devices, batched)
+
+
+def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix: str = "", visibility=None, irradiance=None, block: int = 2048, fast_compile: bool = False, devices=None) -> dict:
     """Render all terms of ``scene``. Returns numpy images ``(H, W, ch)``:
     ``total``, ``single_o``, ``single_e``, ``multiple``, ``specular``,
     ``background`` and ``(H, W)`` ``depth``, ``mask``; plus ``visibility``
@@ -474,7 +494,19 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     the shading stage with :data:`FAST_COMPILE_OPTIONS` (for small images,
     where compile dominates; the BVH passes and the gather keep full
     optimisation).
+
+    ``devices`` (:func:`birefjax.parallel.resolve_devices`; default all local
+    devices of the default backend): the shading and the gather split the
+    visible pixels (query points) over a device mesh (``jax.shard_map``,
+    scene and samples replicated); each pixel's value is the one-device
+    value (papers/devices.md). The visibility and irradiance passes (BVH
+    traversal) run on one device. ``n_devices`` in the result.
     """
+    import math
+
+    from ..parallel import note_devices, resolve_devices
+
+    devs = resolve_devices(devices)
     fc = FAST_COMPILE_OPTIONS if fast_compile else None
     cam = scene.camera
     H, W = cam.height, cam.width
@@ -482,10 +514,12 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     if visibility is None:
         visibility = _timed(timings, f"{prefix}visibility", primary_visibility, scene.bvh, cam, scene.light.to_light, block=block)
     vis = visibility
-    idx, n_valid = compact_indices(vis.mask, block)
+    idx, n_valid = compact_indices(vis.mask, math.lcm(block, len(devs)))
     j = jnp.asarray(idx)
     x, n, d, lit = vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j]
-    sh = _timed(timings, f"{prefix}shade", shade_surface, scene, settings, x, n, d, lit, compiler_options=fc)
+    shade = _on_devices(shade_surface, devs, (True, True, True, True))
+    sh = _timed(timings, f"{prefix}shade", shade, scene, settings, x, n, d, lit, compiler_options=fc)
+    note_devices("render.shade", len(devs))
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
     if settings.multiple:
@@ -499,7 +533,9 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
                 timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
-        multiple = _timed(timings, f"{prefix}gather", multiple_scattering, scene, settings, x, sh.T_view, irradiance, compiler_options=gather_compiler_options())
+        ms = _on_devices(multiple_scattering, devs, (True, True, False))
+        multiple = _timed(timings, f"{prefix}gather", ms, scene, settings, x, sh.T_view, irradiance, compiler_options=gather_compiler_options())
+        note_devices("render.gather", len(devs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {
         "specular": img(sh.specular),
@@ -516,4 +552,5 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     out["visibility"] = vis
     out["irradiance"] = irradiance
     out["n_visible"] = n_valid
+    out["n_devices"] = len(devs)
     return out

@@ -1,0 +1,121 @@
+"""Checks of the device split, run by test_split.py in a subprocess under
+XLA_FLAGS=--xla_force_host_platform_device_count=4 (the device count is
+fixed when JAX starts, so they cannot run inside the main pytest process).
+Default: Monte Carlo, fits, bad input; ``--full`` adds the renderer and the
+profile-table builder (slow test).
+
+Reference everywhere: the same call on one device (the brief of issue 16:
+the split must not change the numbers). Prints one JSON object of
+measured differences; test_split.py holds the thresholds."""
+
+import json
+import math
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+T0 = time.perf_counter()
+out = {"devices": jax.device_count(), "x64": bool(jax.config.jax_enable_x64)}
+
+
+def same(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+               for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+
+
+# ---- Monte Carlo: 4 lane sets on 1 and 4 devices; the default, one set per device
+from birefjax.montecarlo import build_profile_table, simulate_slab  # noqa: E402
+
+kw = dict(n_photons=4000, sigma_a=0.1, sigma_s=1.0, g=0.5, eta=1.4, thickness=2.0, r_edges=np.linspace(0, 4, 5),
+          map_pixels=4, batch=256, progress=False)
+mc = {d: simulate_slab(jax.random.key(3), streams=4, devices=d, **kw) for d in (1, 4)}
+fields = ("total_reflectance", "total_transmittance", "absorbed", "profile_values", "surface_map", "transmission_map")
+out["mc_streams4_equal"] = same([getattr(mc[1], f) for f in fields], [getattr(mc[4], f) for f in fields]) and \
+    mc[1].iterations == mc[4].iterations
+out["mc_n_devices"] = [mc[d].n_devices for d in (1, 4)]
+own = {1: simulate_slab(jax.random.key(3), devices=1, **kw), 4: mc[4]}  # default: one lane set per device
+out["mc_default_streams"] = [own[1].n_streams, simulate_slab(jax.random.key(3), devices=4, **kw).n_streams]
+out["mc_default_differs"] = float(own[1].total_reflectance) != float(own[4].total_reflectance)
+zs = [(float(getattr(own[1], f)) - float(getattr(own[4], f)))
+      / math.hypot(float(getattr(own[1], f + "_stderr")), float(getattr(own[4], f + "_stderr")))
+      for f in ("total_reflectance", "total_transmittance", "absorbed")]
+out["mc_default_z"] = zs
+if "--full" in sys.argv:
+    tab = {d: build_profile_table(jax.random.key(5), g=0.5, eta=1.3, n_photons=600, k_max=256, batch=64, streams=2,
+                                  devices=d, rho_edges=np.array([0.0, 0.3, 1.0, 3.0, np.inf]),
+                                  k_edges=np.array([1, 2, 4, 16, 256])) for d in (1, 2)}
+    out["table_equal"] = same((tab[1].counts, tab[1].k_offset_mean, tab[1].k_offset_var),
+                              (tab[2].counts, tab[2].k_offset_mean, tab[2].k_offset_var))
+    out["table_devices"] = [json.loads(tab[d].provenance)["devices"] for d in (1, 2)]
+out["t_mc"] = time.perf_counter() - T0
+
+# ---- fits: 12 dipole profiles, chunks of 3, on 1 and 2 devices
+from birefjax import scatter  # noqa: E402
+from birefjax.fit import fit_profiles  # noqa: E402
+
+t = time.perf_counter()
+r = np.geomspace(0.2, 8.0, 12)
+rng = np.random.default_rng(0)
+sa, sp = rng.uniform(0.01, 0.05, 12), rng.uniform(0.6, 1.6, 12)
+prof = scatter.profile("dipole")
+R = np.stack([np.asarray(prof(jnp.asarray(r), a, s, 1.4)) for a, s in zip(sa, sp, strict=True)])
+R = R * (1 + 0.01 * rng.standard_normal(R.shape))
+fits = {d: fit_profiles(r, R, 0.01 * R, fixed={"eta": 1.4}, chunk_size=3, devices=d) for d in (1, 2)}
+out["fit_n_devices"] = [fits[d].n_devices for d in (1, 2)]
+ok = fits[1].success & fits[2].success
+out["fit_success"] = [int(fits[d].success.sum()) for d in (1, 2)]
+out["fit_1v2_rel"] = max(float(np.max(np.abs(fits[2].params[k][ok] / fits[1].params[k][ok] - 1))) for k in fits[1].params)
+out["fit_1v2_sigma"] = max(float(np.max(np.abs(fits[2].params[k][ok] - fits[1].params[k][ok]) / fits[1].stderr[k][ok]))
+                           for k in fits[1].params)
+out["t_fit"] = time.perf_counter() - t
+
+# ---- bad input
+from birefjax.errors import InputError  # noqa: E402
+from birefjax.parallel import resolve_devices  # noqa: E402
+
+
+class OtherBackend:
+    platform, id = "gpu", 0
+
+    def __str__(self):
+        return "cuda:0"
+
+
+msgs = {}
+for name, bad in (("empty", []), ("other_backend", [OtherBackend()]), ("too_many", 9), ("repeat", [jax.devices()[0]] * 2)):
+    try:
+        fit_profiles(r, R[:2], 0.01 * R[:2], fixed={"eta": 1.4}, devices=bad) if name == "other_backend" else resolve_devices(bad)
+        msgs[name] = None
+    except InputError as e:
+        msgs[name] = str(e)
+try:
+    simulate_slab(jax.random.key(0), streams=3, devices=2, **kw)
+    msgs["streams"] = None
+except InputError as e:
+    msgs["streams"] = str(e)
+out["errors"] = msgs
+# ---- renderer (--full only: its stages compile for ~20 s): shading and dense gather
+if "--full" in sys.argv:
+    t = time.perf_counter()
+    sys.path.insert(0, ".")
+    from birefjax.render import RenderSettings, render_image  # noqa: E402
+    from tests.render.conftest import make_scene  # noqa: E402
+
+    scene, _ = make_scene(size=12, n_samples=300)
+    st = RenderSettings(samples_per_ray=2, fresnel="projected")
+    img = {1: render_image(scene, st, block=64, devices=1, fast_compile=True)}
+    img[2] = render_image(scene, st, block=64, devices=2, fast_compile=True, visibility=img[1]["visibility"],
+                          irradiance=img[1]["irradiance"])
+    terms = ("specular", "single_o", "single_e", "multiple")
+    out["render_n_devices"] = [img[d]["n_devices"] for d in (1, 2)]
+    out["render_equal"] = {k: bool(np.array_equal(img[1][k], img[2][k])) for k in terms}
+    out["render_rel"] = {k: float(np.max(np.abs(img[2][k] - img[1][k])) / max(float(np.max(np.abs(img[1][k]))), 1e-30))
+                         for k in terms}
+    out["render_visible"] = int(img[1]["n_visible"])
+    out["t_render"] = time.perf_counter() - t
+
+out["t_total"] = time.perf_counter() - T0
+print(json.dumps(out))
