@@ -115,6 +115,7 @@ def run(cfg, ctx):
             "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
             "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
             "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
+            "streams": prov.get("streams"), "devices": prov.get("devices"),
             "loadavg": os.getloadavg()[0],
         })
         ctx.log(f"table g={g:.2f} eta={eta:.2f}: {'kept' if skipped else f'built in {dt:.0f} s'}, "

@@ -48,6 +48,8 @@ def test_run_writes_record_and_refuses_overwrite(tmp_path, capsys):
         assert field in rec, field
     assert rec["git"].keys() >= {"commit", "dirty"}
     assert rec["jax"]["backend"] and rec["jax"]["devices"]
+    assert rec["devices"]["available"] == len(rec["jax"]["devices"]) and rec["devices"]["processes"] == 1
+    assert rec["devices"]["stages"] == {}  # hello runs no batched stage
     # config.resolved.toml reloads to the same hash
     mod = load_experiment("hello")
     raw = tomllib.loads((out / "config.resolved.toml").read_text())

@@ -199,7 +199,8 @@ def simulate_slab(
     - ``batch``: photon lanes run in lock-step; ``chunk_photons``: photons
       launched per jitted call (default ``16 * batch``); ``streams``: lane
       sets (each its own key ``fold_in(key, i)``; one set: ``key`` itself),
-      default one per device, a multiple of the device count;
+      default one per device, else a multiple of the device count (with
+      ``devices=None``: as many devices as divide ``streams``);
       ``devices`` (default: all local devices of the default backend, or the
       run's ``[run] devices``; an int n: the first n): the sets are split
       over a device mesh (``jax.shard_map``, :mod:`birefjax.parallel`), each
@@ -310,6 +311,10 @@ def simulate_slab(
     )
 
     devs = resolve_devices(devices)
+    if devices is None and streams is not None and int(streams) >= 1:
+        # the default devices, as many as divide the lane sets (the tallies
+        # do not depend on the device count at a fixed number of sets)
+        devs = devs[:math.gcd(int(streams), len(devs))]
     n_dev = len(devs)
     n_streams = n_dev if streams is None else int(streams)
     if n_streams < 1 or n_streams % n_dev:

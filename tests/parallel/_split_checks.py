@@ -71,6 +71,9 @@ out["fit_1v2_rel"] = max(float(np.max(np.abs(fits[2].params[k][ok] / fits[1].par
 out["fit_1v2_sigma"] = max(float(np.max(np.abs(fits[2].params[k][ok] - fits[1].params[k][ok]) / fits[1].stderr[k][ok]))
                            for k in fits[1].params)
 out["t_fit"] = time.perf_counter() - t
+from birefjax.parallel import devices_used  # noqa: E402
+
+out["stages"] = devices_used()  # what run.json's devices.stages reports
 
 # ---- bad input
 from birefjax.errors import InputError  # noqa: E402

@@ -55,6 +55,7 @@ def test_fit_split(quick):
     assert quick["fit_n_devices"] == [1, 2] and quick["fit_success"] == [12, 12]
     assert quick["fit_1v2_rel"] <= (1e-9 if quick["x64"] else 1e-4)
     assert quick["fit_1v2_sigma"] <= 0.01
+    assert quick["stages"] == {"montecarlo.simulate_slab": 4, "fit.fit_profiles": 2}
 
 
 def test_bad_devices(quick):
