@@ -115,37 +115,48 @@ def split_batch(fn, devices, in_batched, out_batched=True):
                          out_specs=out, check_vma=False)
 
 
-def split_batch_auto(fn, devices, in_batched):
-    """As :func:`split_batch` (outputs batched), for bodies that
-    ``jax.shard_map`` cannot trace: the batch is reshaped to ``(devices,
-    block, …)``, ``fn`` is ``vmap``-ed over the device axis and that axis is
-    laid out over the mesh with ``NamedSharding`` (the XLA SPMD partitioner
-    gives each device its block). A ``while_loop`` in ``fn`` then runs in
-    lock-step over the devices (its stop test is reduced over them), so a row's
-    numbers are those of any other device count > 1 (bitwise; one device
-    runs the unwrapped program, equal to rounding) and the wall time follows
-    the slowest block. Needed for optimistix/lineax solves: lineax compares pytree
-    structures by ``jax.eval_shape``, which inside a ``shard_map`` body
-    carries the manual mesh's sharding on one side only ("pytree does not
-    match out_structure", jax 0.10.2, lineax 0.1.1)."""
+def run_per_device(fn, devices, args, in_batched):
+    """Run the one-device program ``fn`` (jitted) on every device's block, no
+    collective: the batch-axis arguments (``in_batched`` True; length a
+    multiple of the device count) are laid out with
+    ``NamedSharding(batch_mesh(devices), P(AXIS))``, each device's shard is
+    handed to ``fn`` (committed there, so the call runs there; the calls are
+    dispatched asynchronously and run concurrently), the replicated
+    arguments are copied to every device, and the outputs are assembled
+    into global arrays with the same sharding
+    (``jax.make_array_from_single_device_arrays``). Each device runs
+    exactly the one-device program on whole rows of the batch, so a row's
+    numbers are the one-device numbers.
+
+    For bodies ``jax.shard_map`` cannot trace: optimistix/lineax solves
+    compare pytree structures by ``jax.eval_shape``, which inside a
+    ``shard_map`` body carries the manual mesh's sharding on one side only
+    ("pytree does not match out_structure", jax 0.10.2, lineax 0.1.1); and
+    the partitioner route (``vmap`` over a device axis under ``NamedSharding``)
+    puts a cross-device reduction in every ``while_loop`` step (measured 2.6×
+    slower than one device for the fits)."""
     import jax
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
 
-    n = len(devices)
-    mesh = batch_mesh(devices)
-    split = NamedSharding(mesh, P(AXIS))
+    split = NamedSharding(batch_mesh(devices), P(AXIS))
+    per_device = [[] for _ in devices]
+    for arg, batched in zip(args, in_batched, strict=True):
+        if batched:
+            leaves, treedef = jax.tree_util.tree_flatten(arg)
+            shards = [{s.device: s.data for s in jax.device_put(x, split).addressable_shards} for x in leaves]
+            for i, d in enumerate(devices):
+                per_device[i].append(jax.tree_util.tree_unflatten(treedef, [sh[d] for sh in shards]))
+        else:
+            for i, d in enumerate(devices):
+                per_device[i].append(jax.device_put(arg, d))
+    outs = [fn(*a) for a in per_device]
 
-    def wrapped(*args):
-        blocks = [jax.tree_util.tree_map(lambda a: jax.lax.with_sharding_constraint(
-            a.reshape((n, a.shape[0] // n) + a.shape[1:]), split), x) if b else x
-            for x, b in zip(args, in_batched, strict=True)]
-        axes = tuple(0 if b else None for b in in_batched)
-        out = jax.vmap(fn, in_axes=axes)(*blocks)
-        out = jax.tree_util.tree_map(lambda a: jax.lax.with_sharding_constraint(a, split), out)
-        return jax.tree_util.tree_map(lambda a: a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]), out)
+    def assemble(*blocks):
+        shape = (sum(x.shape[0] for x in blocks),) + blocks[0].shape[1:]
+        return jax.make_array_from_single_device_arrays(shape, split, list(blocks))
 
-    return wrapped
+    return jax.tree_util.tree_map(assemble, *outs)
 
 
 def padded_length(n: int, multiple: int) -> int:

@@ -32,10 +32,10 @@ HOST_DEVICES = True
 class BenchSection:
     """Workload sizes."""
 
-    n_profiles: int = param(4096, doc="dipole profiles fitted per call", ge=1)
+    n_profiles: int = param(1024, doc="dipole profiles fitted per call", ge=1)
     n_points: int = param(32, doc="radial samples per profile", ge=4)
-    chunk_size: int = param(256, doc="lanes per vmapped chunk of the fit", ge=1)
-    n_photons: int = param(400_000, doc="photons per Monte Carlo call", ge=1)
+    chunk_size: int = param(128, doc="lanes per vmapped chunk of the fit", ge=1)
+    n_photons: int = param(100_000, doc="photons per Monte Carlo call", ge=1)
     batch: int = param(2048, doc="photon lanes per lane set", ge=1)
     streams: int = param(2, doc="Monte Carlo lane sets (a multiple of both device counts)", ge=1)
     repeat: int = param(2, doc="timed calls per case (best kept)", ge=1)
@@ -48,6 +48,7 @@ class Config(ExperimentConfig):
 
 
 SMOKE = {"bench.n_profiles": 64, "bench.chunk_size": 16, "bench.n_photons": 4096, "bench.batch": 256, "bench.repeat": 1}
+# out["loadavg"]: the 1-minute load average before and after (the machine is shared)
 
 
 def _timed(call, repeat):
@@ -86,7 +87,9 @@ def run(cfg, ctx):
     R = clean * (1 + 0.02 * rng.standard_normal(clean.shape))
     sigma = 0.02 * clean
 
-    out = {"devices_present": present, "device_counts": counts, "fits": {}, "montecarlo": {}}
+    import os
+
+    out = {"loadavg_before": os.getloadavg()[0], "devices_present": present, "device_counts": counts, "fits": {}, "montecarlo": {}}
     fits = {}
     for d in counts:
         call = lambda d=d: fit_profiles(r, R, sigma, fixed={"eta": 1.3}, chunk_size=b.chunk_size, devices=d)
@@ -96,6 +99,7 @@ def run(cfg, ctx):
         ctx.timings.add(f"fit.d{d}.run_s", best)
         out["fits"][str(d)] = {"n_devices": res.n_devices, "compile_s": max(first - best, 0.0), "run_s": best,
                                "fits_per_s": b.n_profiles / best, "success": int(res.success.sum())}
+        ctx.log(f"fits on {d} device(s): {b.n_profiles / best:.0f} fits/s, first call {first:.1f} s")
     mc = {}
     kw = dict(sigma_a=0.01, sigma_s=1.0, g=0.8, eta=1.4, thickness=math.inf, r_edges=np.geomspace(0.01, 20, 21),
               map_pixels=8, batch=b.batch, streams=b.streams, progress=False)
@@ -115,6 +119,7 @@ def run(cfg, ctx):
         ctx.timings.add(f"montecarlo.d{d}.run_s", best)
         out["montecarlo"][str(d)] = {"n_devices": res.n_devices, "n_streams": res.n_streams, "compile_and_warm_s": first,
                                      "run_s": best, "photons_per_s": b.n_photons / best}
+        ctx.log(f"Monte Carlo on {d} device(s): {b.n_photons / best:.0f} photons/s, compile + warm-up {first:.1f} s")
     if len(counts) >= 2:
         lo, hi = counts[0], counts[-1]
         a, c = fits[lo], fits[hi]
@@ -128,6 +133,7 @@ def run(cfg, ctx):
         out["montecarlo"]["speedup"] = out["montecarlo"][str(hi)]["photons_per_s"] / out["montecarlo"][str(lo)]["photons_per_s"]
         out["montecarlo"]["bitwise_equal"] = bool(
             all(np.array_equal(getattr(m0, f), getattr(m1, f)) for f in ("profile_values", "surface_map", "total_reflectance", "absorbed")))
+    out["loadavg_after"] = os.getloadavg()[0]
     ctx.write_json("bench_devices.json", out)
     for d in counts:
         f, m = out["fits"][str(d)], out["montecarlo"][str(d)]

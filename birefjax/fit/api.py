@@ -162,10 +162,11 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
     refit only the lanes it failed with ``solver`` (fewer model evaluations;
     same final acceptance test). ``devices`` (default: all local devices of
     the default backend; an int n: the first n; see
-    :func:`birefjax.parallel.resolve_devices`): the chunks are split over a
-    device mesh (``NamedSharding``); every count > 1 gives the same fits
-    bitwise, one device the same to rounding (papers/devices.md);
-    ``BatchFitResult.n_devices`` says how many were used.
+    :func:`birefjax.parallel.resolve_devices`): the chunks are laid out
+    over a device mesh (``NamedSharding``) and every device runs the
+    one-device program on its own chunks, so the fits equal the one-device
+    fits (papers/devices.md); ``BatchFitResult.n_devices`` says how many
+    were used.
     """
     Rb = jnp.asarray(R)
     dtype = _dtype_of(R)

@@ -20,7 +20,7 @@ from birefjax.parallel import (
     note_devices,
     padded_length,
     resolve_devices,
-    split_batch_auto,
+    run_per_device,
     to_host,
 )
 
@@ -88,10 +88,7 @@ class BatchFitResult:
 
 
 @functools.lru_cache(maxsize=32)
-def _batched(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, chunk: int, x_shared: bool,
-             devices: tuple = ()):
-    """The jitted batch solve; with several ``devices`` each runs ``lax.map``
-    over its own chunks (``shard_map`` over the problem axis)."""
+def _batched(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, chunk: int, x_shared: bool):
     def one(u0, fixed, x, y, w):
         return solve_one(u0, fixed, x, y, w, spec=spec, model=model, settings=settings)
 
@@ -110,8 +107,6 @@ def _batched(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, chun
         out.pop("rel_noise")
         return jax.tree_util.tree_map(lambda a: a.reshape((b,) + a.shape[2:]), out)
 
-    if len(devices) > 1:
-        run = split_batch_auto(run, devices, (True, True, not x_shared, True, True))
     return jax.jit(run)
 
 
@@ -143,10 +138,10 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
     ``fast_steps`` a first Gauss–Newton pass (at most that many steps) is
     tried and only the lanes it did not fit are refitted with ``settings``.
     ``devices`` (:func:`birefjax.parallel.resolve_devices`; default all
-    local devices): the problems are split over them in whole chunks
-    (:func:`birefjax.parallel.split_batch_auto`). Any count > 1 gives the
-    same numbers bitwise; against one device they agree to rounding
-    (papers/devices.md: ≤ 1e-4 relative in float32, ≤ 1e-10 in float64).
+    local devices): the problems are split over them in whole chunks, each
+    device running the one-device program on its chunks
+    (:func:`birefjax.parallel.run_per_device`), so every lane's fit is the
+    one-device fit.
     """
     devs = resolve_devices(devices)
     Y = jnp.asarray(Y)
@@ -215,7 +210,11 @@ def _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, 
     args = [_pad(U0, b_pad), {k: _pad(v, b_pad) for k, v in fixed_b.items()}]
     args.append(x if x_shared else jax.tree_util.tree_map(lambda a: _pad(a, b_pad), x))
     args += [_pad(Y, b_pad), _pad(W, b_pad)]
-    out = _batched(spec, model, settings, chunk, x_shared, devices)(*args)
+    solve = _batched(spec, model, settings, chunk, x_shared)
+    if devices:  # each device runs the same program on its own whole chunks
+        out = run_per_device(solve, devices, args, (True, True, not x_shared, True, True))
+    else:
+        out = solve(*args)
     return jax.tree_util.tree_map(lambda a: np.array(to_host(a))[:B], jax.block_until_ready(out))
 
 

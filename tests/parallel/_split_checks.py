@@ -52,7 +52,7 @@ if "--full" in sys.argv:
     out["table_devices"] = [json.loads(tab[d].provenance)["devices"] for d in (1, 2)]
 out["t_mc"] = time.perf_counter() - T0
 
-# ---- fits: 12 dipole profiles, chunks of 3, on 1 and 2 devices
+# ---- fits: 12 dipole profiles, chunks of 3, on 2 devices and on 1
 from birefjax import scatter  # noqa: E402
 from birefjax.fit import fit_profiles  # noqa: E402
 
@@ -63,13 +63,17 @@ sa, sp = rng.uniform(0.01, 0.05, 12), rng.uniform(0.6, 1.6, 12)
 prof = scatter.profile("dipole")
 R = np.stack([np.asarray(prof(jnp.asarray(r), a, s, 1.4)) for a, s in zip(sa, sp, strict=True)])
 R = R * (1 + 0.01 * rng.standard_normal(R.shape))
-fits = {d: fit_profiles(r, R, 0.01 * R, fixed={"eta": 1.4}, chunk_size=3, devices=d) for d in (1, 2)}
-out["fit_n_devices"] = [fits[d].n_devices for d in (1, 2)]
-ok = fits[1].success & fits[2].success
-out["fit_success"] = [int(fits[d].success.sum()) for d in (1, 2)]
-out["fit_1v2_rel"] = max(float(np.max(np.abs(fits[2].params[k][ok] / fits[1].params[k][ok] - 1))) for k in fits[1].params)
-out["fit_1v2_sigma"] = max(float(np.max(np.abs(fits[2].params[k][ok] - fits[1].params[k][ok]) / fits[1].stderr[k][ok]))
-                           for k in fits[1].params)
+# the reference: each device's block (6 lanes, 2 chunks) fitted alone on one
+# device (the same chunks as in the split call; same shapes, so one compile)
+fit = lambda Y, d: fit_profiles(r, Y, 0.01 * Y, fixed={"eta": 1.4}, chunk_size=3, devices=d)
+split = fit(R, 2)
+halves = [fit(R[:6], 1), fit(R[6:], 1)]
+cat = lambda f: np.concatenate([getattr(h, f) for h in halves])
+out["fit_n_devices"] = [halves[0].n_devices, split.n_devices]
+out["fit_success"] = int(split.success.sum())
+out["fit_equal"] = same(([np.concatenate([h.params[k] for h in halves]) for k in split.params], cat("covariance"),
+                         cat("steps"), cat("chi2")),
+                        ([split.params[k] for k in split.params], split.covariance, split.steps, split.chi2))
 out["t_fit"] = time.perf_counter() - t
 from birefjax.parallel import devices_used  # noqa: E402
 
@@ -90,7 +94,7 @@ class OtherBackend:
 msgs = {}
 for name, bad in (("empty", []), ("other_backend", [OtherBackend()]), ("too_many", 9), ("repeat", [jax.devices()[0]] * 2)):
     try:
-        fit_profiles(r, R[:2], 0.01 * R[:2], fixed={"eta": 1.4}, devices=bad) if name == "other_backend" else resolve_devices(bad)
+        fit(R[:2], bad) if name == "other_backend" else resolve_devices(bad)
         msgs[name] = None
     except InputError as e:
         msgs[name] = str(e)
