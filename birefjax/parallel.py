@@ -6,10 +6,13 @@ The batched entry points (:func:`birefjax.fit.fit_profiles`,
 ``devices=None`` and split their batch axis (problems, photon streams,
 shading points) over a one-axis device mesh (``jax.sharding.Mesh`` with the
 axis :data:`AXIS`): :func:`split_batch` is ``jax.shard_map`` with the
-batch-axis arrays in ``PartitionSpec(AXIS)`` and everything else replicated.
-Each device runs the one-device program on its block, with no
-communication, so the results are those of one device (papers/devices.md
-states what is bitwise and what is statistical).
+batch-axis arrays in ``PartitionSpec(AXIS)`` and everything else replicated
+(Monte Carlo lane sets, renderer); :func:`run_per_device` lays the batch out
+with ``NamedSharding`` and runs the one-device program on every device's
+shard (fits: optimistix cannot be traced under ``shard_map``). Either way
+each device works on its block alone, with no communication, so the results
+are those of one device (papers/devices.md states what is bitwise and what
+is statistical).
 
 - :func:`resolve_devices` ``devices`` → a tuple of devices (``None``: the
   run's default, :func:`set_default_devices`, else every local device of the
