@@ -311,6 +311,8 @@ def start_devices(cfg):
     from . import parallel
 
     parallel.initialize_distributed(parallel.distributed_settings(cfg.run))
+    if cfg.run.devices:
+        parallel.resolve_devices(cfg.run.devices, key="run.devices")  # too many: one line, exit 2
     parallel.set_default_devices(cfg.run.devices)
     parallel.devices_used(reset=True)
 

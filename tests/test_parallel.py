@@ -72,3 +72,13 @@ def test_cli_start_devices_initializes_from_config(monkeypatch, tmp_path):
     # the multi-host keys do not change the config hash; devices does
     assert config_hash(cfg) == config_hash(build(ExperimentConfig, {"experiment": "hello"}))
     assert config_hash(build(ExperimentConfig, {"experiment": "hello", "run": {"devices": 2}})) != config_hash(cfg)
+
+
+def test_run_with_more_devices_than_present_is_refused(tmp_path, capsys):
+    from birefjax.cli import main
+
+    hello = __import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "hello.toml"
+    n = len(jax.local_devices())
+    assert main(["run", str(hello), "--set", f"run.devices={n + 1}", "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert f"run.devices: asks for {n + 1} devices" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

@@ -122,6 +122,13 @@ if "--full" in sys.argv:
     out["render_rel"] = {k: float(np.max(np.abs(img[2][k] - img[1][k])) / max(float(np.max(np.abs(img[1][k]))), 1e-30))
                          for k in terms}
     out["render_visible"] = int(img[1]["n_visible"])
+    from birefjax.render import with_sample_tree  # noqa: E402
+
+    ts = with_sample_tree(scene, leaf_size=8)
+    tt = st.replace(gather="tree", single_o=False, single_e=False, specular=False)
+    tree = {d: render_image(ts, tt, block=64, devices=d, fast_compile=True, visibility=img[1]["visibility"],
+                            irradiance=img[1]["irradiance"])["multiple"] for d in (1, 2)}
+    out["tree_rel"] = float(np.max(np.abs(tree[2] - tree[1])) / float(np.max(np.abs(tree[1]))))
     out["t_render"] = time.perf_counter() - t
 
 out["t_total"] = time.perf_counter() - T0

@@ -8,8 +8,9 @@ Reference (the issue's requirement): the same call on one device.
   differ and agree statistically (|z| < 4 on R, T, A).
 - Fits: 12 profiles on 2 devices vs each device's 6 fitted on one device
   (the same chunks): bitwise (each device runs the one-device program).
-- Renderer (slow): shading and gather over 2 devices equal to 1 within 1e-5
-  relative (float32 single-scattering quadrature; measured 0 to 2e-7).
+- Renderer (slow): shading and gather (dense and tree) over 2 devices equal
+  to 1 within 1e-5 relative (float32 single-scattering quadrature; measured
+  0 to 2e-7).
 - Bad input: an empty list, another backend's device, too many, a repeat,
   lane sets not a multiple of the devices → InputError naming the field.
 
@@ -73,3 +74,4 @@ def test_render_and_table_split():
     assert full["render_n_devices"] == [1, 2] and full["render_visible"] > 50
     assert full["render_equal"]["multiple"] and full["render_equal"]["specular"]
     assert all(v <= 1e-5 for v in full["render_rel"].values())
+    assert full["tree_rel"] <= 1e-5  # the tree gather over 2 devices' query points
