@@ -4,7 +4,11 @@
 - ``JAX_ENABLE_X64=1`` in the environment runs the suite in float64
   (``.ci/run`` runs both); accuracy tests that need float64 enable it via the
   ``x64`` fixture.
-- Markers: ``slow`` (long), ``gpu`` (skipped without an accelerator).
+- Markers: ``slow`` (long), ``gpu`` (skipped without an accelerator),
+  ``precision_pinned`` (computes the same whatever ``JAX_ENABLE_X64`` says:
+  added here to every test that takes the ``x64`` or ``dtype`` fixture, and
+  set by hand on in-process CLI runs, which take x64 from their config;
+  ``.ci/run``'s float64 pass leaves these out, its float32 pass runs them).
 - The CLI runs that tests make in-process use the persistent compilation
   cache; unless ``JAX_COMPILATION_CACHE_DIR`` names one (CI does), it goes to
   a private temporary folder, never the user's ``~/.cache/birefjax``.
@@ -25,9 +29,14 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 def pytest_collection_modifyitems(config, items):
     has_gpu = any(d.platform != "cpu" for d in jax.devices())
     skip_gpu = pytest.mark.skip(reason="needs an accelerator")
+    pinned = pytest.mark.precision_pinned
     for item in items:
         if "gpu" in item.keywords and not has_gpu:
             item.add_marker(skip_gpu)
+        # A test that sets its own precision (the x64 or dtype fixture)
+        # computes the same in the float32 and the float64 pass.
+        if {"x64", "dtype"} & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pinned)
 
 
 @pytest.fixture

@@ -107,6 +107,7 @@ def test_import_birefjax_does_not_import_jax():
     subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
+@pytest.mark.precision_pinned
 def test_cli_second_run_reuses_programs(tmp_path):
     """`birefjax run` twice in fresh processes: the second run's run.json
     records hits and no misses, in the folder `cache info` reports."""

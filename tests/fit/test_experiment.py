@@ -61,6 +61,7 @@ def test_fit_from_csv_round_trip(tmp_path, monkeypatch):
     assert (tmp_path / "run" / "fit.png").stat().st_size > 0
 
 
+@pytest.mark.precision_pinned
 def test_inadequate_fit_is_reported(tmp_path, capsys, monkeypatch):
     """The dipole fitted to a transport profile (the tables, η = 1.4, g = 0,
     r 0.3–8 mm, 0.5 % errors): the CLI line, fit_report.json and the TOML
