@@ -54,11 +54,41 @@ class BoundarySection:
     incidence_deg: tuple[float, ...] = param((0.0, 45.0), doc="beam polar angles (x-z plane)", nonempty=True)
     sigma_a: float = param(0.014, doc="absorption (seed Table II)", unit="mm^-1", ge=0)
     sigma_s: float = param(0.7, doc="scattering (seed Table II)", unit="mm^-1", gt=0)
+    enabled: bool = param(True, doc="run the candidate comparison (false: only [transport])")
+
+
+@dataclasses.dataclass(frozen=True)
+class TransportSection:
+    """The library's boundary model with each profile (the Monte Carlo tables
+    "mc_table" among them) against the birefringent slab Monte Carlo: R(r)
+    and the surface map, for the materials, axes and beams of [boundary]."""
+
+    n_photons: int = param(0, doc="photons per case of the birefringent slab walk (0: off)", ge=0)
+    profiles: tuple[str, ...] = param(("mc_table", "dipole"), doc="registered profiles put through the boundary model", nonempty=True)
+    mixings: tuple[str, ...] = param(("depolarized", "independent"), doc="boundary-model mixings for R(r) (the map uses the library default, depolarized)", nonempty=True)
+    r_max: float = param(10.0, doc="outer radius of R(r)", unit="mm", gt=0)
+    n_radial: int = param(20, doc="annuli of R(r) (uniform in r)", ge=2)
+    half_width: float = param(5.0, doc="the surface map covers [-h, h]²", unit="mm", gt=0)
+    map_pixels: int = param(40, doc="map pixels per side", ge=2)
+    supersample: int = param(2, doc="model sub-pixel points per side", ge=1)
+    samples: int = param(16, doc="quadrature samples along each refracted beam (single scattering)", ge=1)
+    resolved_rel: float = param(0.05, doc="annuli / pixels whose MC relative error is at most this enter the max and rms errors", gt=0)
+    rel_tol: float = param(0.02, doc="an annulus passes when |model − MC| <= max(rel_tol·MC, 2σ_MC)", gt=0)
+    batch: int = param(1024, doc="photon lanes per stream of the walk", ge=1)
+
+    def validate(self):
+        from birefjax.scatter import MIXINGS
+
+        bad = [m for m in self.mixings if m not in MIXINGS]
+        if bad:
+            return "mixings", f"unknown mixing(s) {bad}; known: {list(MIXINGS)}"
+        return None
 
 
 @dataclasses.dataclass(frozen=True)
 class Config(ExperimentConfig):
     boundary: BoundarySection = section(BoundarySection)
+    transport: TransportSection = section(TransportSection)
 
     def validate(self):
         bad = [a for a in self.boundary.axes if a not in AXES]
@@ -67,7 +97,9 @@ class Config(ExperimentConfig):
         return None
 
 
-SMOKE = {"boundary.n_photons": 2000, "boundary.n_batches": 2, "boundary.n_radial": 6, "boundary.materials": ["seed_table2"], "boundary.axes": ["tilt45"], "boundary.incidence_deg": [45.0]}
+SMOKE = {"transport.n_photons": 1000, "transport.profiles": ["dipole"], "transport.n_radial": 6, "transport.map_pixels": 4,
+         "transport.supersample": 1, "transport.samples": 4,
+         "boundary.n_photons": 2000, "boundary.n_batches": 2, "boundary.n_radial": 6, "boundary.materials": ["seed_table2"], "boundary.axes": ["tilt45"], "boundary.incidence_deg": [45.0]}
 HOST_DEVICES = True
 
 AXES = {"normal": (0.0, 0.0, 1.0), "tilt45": (math.sqrt(0.5), 0.0, math.sqrt(0.5)), "surface": (1.0, 0.0, 0.0)}
@@ -149,6 +181,18 @@ def _annulus_mean(f, r_edges):
 
 
 def run(cfg, ctx):
+    b = cfg.boundary
+    out = {}
+    if b.enabled:
+        out = _candidates(cfg, ctx)
+    if cfg.transport.n_photons > 0:
+        out["transport"] = _transport(cfg, ctx)
+        ctx.write_json("boundary_models_transport.json", out["transport"])
+    return out
+
+
+def _candidates(cfg, ctx):
+    """The candidate boundaries' birefringent change against the MC (module docstring)."""
     import time
 
     import jax
@@ -252,3 +296,183 @@ def run(cfg, ctx):
     out = {"cases": results, "summary": summary, "profile": b.profile, "n_photons": b.n_photons}
     ctx.write_json("boundary_models.json", out)
     return out
+
+
+def _rel_l2(model, ref):
+    import numpy as np
+
+    return float(np.linalg.norm(model - ref) / max(np.linalg.norm(ref), 1e-300))
+
+
+def _transport(cfg, ctx):
+    """The library's boundary model (``scatter.boundary_modes``) with each
+    registered profile against the birefringent slab walk (one run per
+    case, its own key): R(r) of the multiple-scattering part (MC: total −
+    once scattered; model: (T_o + T_e)·Σ_k w_k R(r; η_k), annulus means) and
+    its total R_d, for every mixing; the surface map (total and multiple,
+    ``render.beam_spot_maps`` with the profile, depolarised model, the exact
+    birefringent single scattering) as rel. L2 and as max |rel. err| over the
+    pixels the MC resolves. MC frame: z into the slab (the map model's
+    optic axis is (c_x, c_y, −c_z))."""
+    import time
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax import optics, scatter
+    from birefjax.materials import birefringence
+    from birefjax.medium import Medium
+    from birefjax.montecarlo import simulate_slab
+    from birefjax.render import RenderSettings, beam_spot_maps
+
+    b, t = cfg.boundary, cfg.transport
+    sa, ss = b.sigma_a, b.sigma_s
+    r_edges = np.linspace(0.0, t.r_max, t.n_radial + 1)
+    rc = 0.5 * (r_edges[1:] + r_edges[:-1])
+    px = np.linspace(-t.half_width, t.half_width, t.map_pixels + 1)
+    pc = jnp.asarray(0.5 * (px[1:] + px[:-1]))
+    nz = jnp.asarray([0.0, 0.0, 1.0])
+    key = jax.random.fold_in(jax.random.key(cfg.seed), 7)
+    cases, panels = {}, {}
+    for im, mat in enumerate(b.materials):
+        n_o, dn = (float(v) for v in birefringence(mat, b.wavelength_nm))
+        for ib, inc in enumerate(b.incidence_deg):
+            th = math.radians(inc)
+            d_mc = jnp.asarray([math.sin(th), 0.0, math.cos(th)])
+            for ia, axis_name in enumerate(b.axes):
+                axis = AXES[axis_name]
+                case = f"{mat}/{axis_name}/{inc:g}deg"
+                t0 = time.perf_counter()
+                mc = simulate_slab(jax.random.fold_in(key, 1000 * im + 100 * ib + ia), n_photons=t.n_photons, sigma_a=sa, sigma_s=ss,
+                                   g=0.0, eta=n_o, thickness=math.inf, r_edges=r_edges, incidence_deg=inc, n_o=n_o, n_e=n_o + dn,
+                                   optic_axis=axis, map_half_width=t.half_width, map_pixels=t.map_pixels, batch=t.batch, progress=False)
+                ctx.timings.add("transport.mc_s", time.perf_counter() - t0)
+                ms = mc.profile_values - mc.single_profile_values
+                ms_e = np.hypot(mc.profile_errors, mc.single_profile_errors)  # bound (the parts are correlated)
+                ms_tot = float(mc.total_reflectance - mc.single_reflectance)
+                ms_tot_e = float(np.hypot(mc.total_reflectance_stderr, mc.single_reflectance_stderr))
+                res = ms_e <= t.resolved_rel * np.abs(ms)
+                maps_mc = {"total": mc.surface_map, "multiple": mc.surface_map - mc.single_surface_map}
+                maps_e = {"total": mc.surface_map_errors, "multiple": np.hypot(mc.surface_map_errors, mc.single_surface_map_errors)}
+                sp = optics.fresnel_split(d_mc, nz, jnp.asarray(axis), 1.0, n_o, delta_n=dn)
+                T = float(sp.T_o + sp.T_e)
+                row = {"n_o": n_o, "delta_n": dn, "T_entry": T, "n_photons": t.n_photons, "mc_ms_total": ms_tot,
+                       "mc_ms_total_stderr": ms_tot_e, "mc_resolved_annuli": int(res.sum()),
+                       "mc_map_noise_rel_l2": {k: float(np.linalg.norm(maps_e[k]) / np.linalg.norm(maps_mc[k])) for k in maps_mc},
+                       "profiles": {}}
+                ax_model = jnp.asarray([axis[0], axis[1], -axis[2]])
+                med = Medium.from_reduced(sa, ss, 0.0, n_o=n_o, delta_n=dn, optic_axis=ax_model, n_outside=1.0)
+                d_model = jnp.asarray([math.sin(th), 0.0, -math.cos(th)])
+                for prof_name in t.profiles:
+                    f = scatter.profile(prof_name)
+                    prow = {}
+                    for mixing in t.mixings:
+                        modes = scatter.boundary_modes(n_o, dn, jnp.asarray(axis), nz, 1.0, T_o=sp.T_o, T_e=sp.T_e, mixing=mixing)
+                        fm = lambda r, modes=modes, f=f: scatter.modes_profile(f, jnp.asarray(r), sa, ss, modes)
+                        model = T * _annulus_mean(fm, r_edges)
+                        tot = T * float(scatter.modes_total(prof_name, sa, ss, modes))
+                        rel = model / ms - 1
+                        ok = np.abs(model - ms) <= np.maximum(t.rel_tol * np.abs(ms), 2 * ms_e)
+                        prow[mixing] = {"etas": np.asarray(modes.eta).tolist(), "weights": np.asarray(modes.weight).tolist(),
+                                        "profile_rel_err": rel.tolist(),
+                                        "max_abs_rel_err_resolved": float(np.max(np.abs(rel[res]), initial=0.0)),
+                                        "rms_rel_err_resolved": float(np.sqrt(np.mean(rel[res] ** 2))) if res.any() else None,
+                                        "rms_z_resolved": float(np.sqrt(np.mean(((model - ms) / ms_e)[res] ** 2))) if res.any() else None,
+                                        "annuli_passed": int(ok.sum()), "annuli": int(ok.size),
+                                        "ms_total": tot, "ms_total_rel_err": tot / ms_tot - 1, "ms_total_z": (tot - ms_tot) / ms_tot_e}
+                        if mixing == t.mixings[0]:
+                            prow[mixing]["profile"] = model.tolist()
+                    st = RenderSettings(samples_per_ray=t.samples, profile=prof_name)
+                    t1 = time.perf_counter()
+                    maps = beam_spot_maps(d_model, med, pc, pc, st, supersample=t.supersample)
+                    ctx.timings.add(f"transport.map_{prof_name}_s", time.perf_counter() - t1)
+                    mrow = {}
+                    for k in ("total", "multiple"):
+                        mod = np.asarray(maps[k], np.float64)
+                        good = maps_e[k] <= t.resolved_rel * np.abs(maps_mc[k])
+                        mrel = mod / np.where(good, maps_mc[k], 1.0) - 1
+                        mrow[k] = {"rel_l2": _rel_l2(mod, maps_mc[k]), "resolved_pixels": int(good.sum()),
+                                   "max_abs_rel_err_resolved": float(np.max(np.abs(mrel[good]), initial=0.0)),
+                                   "rms_rel_err_resolved": float(np.sqrt(np.mean(mrel[good] ** 2))) if good.any() else None}
+                    prow["map"] = mrow
+                    row["profiles"][prof_name] = prow
+                    if axis_name == b.axes[-1 if len(b.axes) < 2 else 1] and ib == len(b.incidence_deg) - 1:
+                        panels.setdefault(case, {"mc": maps_mc["total"], "err": maps_e["total"]})[prof_name] = np.asarray(maps["total"], np.float64)
+                row["mc_ms_profile"], row["mc_ms_profile_err"] = ms.tolist(), ms_e.tolist()
+                cases[case] = row
+                m0 = t.mixings[0]
+                ctx.log(f"transport {case}: R(r) ms max|rel err| on {int(res.sum())} resolved annuli / map total rel L2 (MC noise "
+                        f"{row['mc_map_noise_rel_l2']['total']:.3f}): " + "; ".join(
+                            f"{p} {row['profiles'][p][m0]['max_abs_rel_err_resolved']:.3f} / {row['profiles'][p]['map']['total']['rel_l2']:.3f}"
+                            f" (R_d ms {row['profiles'][p][m0]['ms_total_rel_err']:+.4f})" for p in t.profiles))
+                ctx.write_json("boundary_models_transport_partial.json", {"cases": cases})
+    summary = {}
+    for p in t.profiles:
+        for mixing in t.mixings:
+            v = [c["profiles"][p][mixing] for c in cases.values()]
+            summary[f"{p}/{mixing}"] = {
+                "max_abs_rel_err_resolved": max(x["max_abs_rel_err_resolved"] for x in v),
+                "mean_rms_rel_err_resolved": float(np.mean([x["rms_rel_err_resolved"] or 0.0 for x in v])),
+                "annuli_passed": sum(x["annuli_passed"] for x in v), "annuli": sum(x["annuli"] for x in v),
+                "max_abs_ms_total_rel_err": max(abs(x["ms_total_rel_err"]) for x in v)}
+        mp = [c["profiles"][p]["map"] for c in cases.values()]
+        summary[f"{p}/map"] = {k: {"mean_rel_l2": float(np.mean([x[k]["rel_l2"] for x in mp])),
+                                   "max_rel_l2": max(x[k]["rel_l2"] for x in mp)} for k in ("total", "multiple")}
+    summary["mc_map_noise_rel_l2_mean"] = {k: float(np.mean([c["mc_map_noise_rel_l2"][k] for c in cases.values()])) for k in ("total", "multiple")}
+    for k, v in summary.items():
+        ctx.log(f"transport summary {k}: {v}")
+    _transport_figure(ctx, cfg, cases, panels, rc, px)
+    return {"cases": cases, "summary": summary, "r_edges_mm": r_edges.tolist(), "map_edges_mm": px.tolist(),
+            "sigma_a": sa, "sigma_s": ss, "g": 0.0}
+
+
+def _transport_figure(ctx, cfg, cases, panels, rc, px):
+    """Row per material: R(r) multiple part model/MC − 1 for every case; MC
+    total map; (model − MC)/MC maps per profile."""
+    import numpy as np
+
+    from birefjax.viz import figure, savefig
+
+    t = cfg.transport
+    mats = cfg.boundary.materials
+    ncol = 2 + len(t.profiles)
+    fig, axs = figure(len(mats), ncol, figsize=(4.6 * ncol, 3.9 * len(mats)), squeeze=False, layout="constrained")
+    ext = (px[0], px[-1], px[0], px[-1])
+    m0 = t.mixings[0]
+    for i, mat in enumerate(mats):
+        a = axs[i, 0]
+        for case, row in cases.items():
+            if not case.startswith(mat + "/"):
+                continue
+            ms, e = np.asarray(row["mc_ms_profile"]), np.asarray(row["mc_ms_profile_err"])
+            for j, p in enumerate(t.profiles):
+                rel = np.asarray(row["profiles"][p][m0]["profile_rel_err"])
+                a.plot(rc, rel, ["-", "--", ":", "-."][j % 4], label=f"{p} {case.split('/', 1)[1]}")
+            a.fill_between(rc, -2 * e / np.abs(ms), 2 * e / np.abs(ms), color="0.9")
+        a.axhline(0, color="k", lw=0.5)
+        a.set_ylim(-0.6, 0.6)
+        a.set_xlabel("r (mm)")
+        a.set_ylabel(f"R_ms(r) model / MC − 1 ({m0}; grey: 2σ MC)")
+        a.set_title(f"{mat}: multiple scattering R(r)", fontsize=9)
+        a.legend(fontsize=5, ncol=2)
+        case = next((c for c in panels if c.startswith(mat + "/")), None)
+        if case is None:
+            continue
+        pan = panels[case]
+        mc = pan["mc"]
+        im = axs[i, 1].imshow(np.log10(np.maximum(mc, 1e-12)), extent=ext, origin="lower", cmap="magma",
+                              vmin=np.log10(max(mc.max(), 1e-12)) - 4)
+        fig.colorbar(im, ax=axs[i, 1], fraction=0.046)
+        axs[i, 1].set_title(f"{case}: MC log10 R(x, y) (mm⁻²)", fontsize=8)
+        for j, p in enumerate(t.profiles):
+            if p not in pan:
+                continue
+            rel = np.where(pan["err"] <= 0.2 * np.abs(mc), pan[p] / np.where(mc > 0, mc, 1.0) - 1, np.nan)
+            im = axs[i, 2 + j].imshow(rel, extent=ext, origin="lower", cmap="RdBu_r", vmin=-0.5, vmax=0.5)
+            fig.colorbar(im, ax=axs[i, 2 + j], fraction=0.046)
+            axs[i, 2 + j].set_title(f"{case}: {p} total map / MC − 1", fontsize=8)
+        for j in range(1, ncol):
+            axs[i, j].set_xlabel("x (mm), beam towards +x")
+            axs[i, j].set_ylabel("y (mm)")
+    savefig(fig, ctx.path("boundary_models_transport.png"), metadata={"experiment": "boundary_models", "part": "transport"})

@@ -98,6 +98,18 @@ class ScanSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class TransportSection:
+    """Fit a transport spot: the birefringent slab Monte Carlo's surface map
+    (same grid, beam, truth and starts as the synthetic maps) with each profile."""
+
+    n_photons: int = param(0, doc="photons of the birefringent slab walk per material (0: off)", ge=0)
+    profiles: tuple[str, ...] = param(("dipole", "mc_table"), doc="multiple-scattering profiles of the fitted model (registry names)", nonempty=True)
+    tilt_starts: int = param(2, doc="tilt starts spaced 180°/n (the Δn sign is flipped too)", ge=1)
+    batch: int = param(1024, doc="photon lanes per stream of the walk", ge=1)
+    sigma_floor: float = param(1e-6, doc="σ floor of a pixel as a fraction of the map maximum (pixels no photon reached)", gt=0)
+
+
+@dataclasses.dataclass(frozen=True)
 class KnownSection:
     """Known values for a measured map (data.path set): fixed unless named in fit.free, then the start."""
 
@@ -126,10 +138,12 @@ class Config(ExperimentConfig):
     fit: FitSection = section(FitSection)
     coverage: CoverageSection = section(CoverageSection)
     scan: ScanSection = section(ScanSection)
+    transport: TransportSection = section(TransportSection)
 
 
 SMOKE = {"grid.pixels": 12, "grid.supersample": 1, "grid.samples": 8, "fit.tilt_starts": 2, "coverage.draws": 0,
-         "scan.theta_points": 0}
+         "scan.theta_points": 0, "transport.n_photons": 0}
+HOST_DEVICES = True
 
 
 def materials(cfg):
@@ -327,12 +341,95 @@ def run(cfg, ctx):
                     + ", ".join(f"{n} {cv['within_1sigma'][n]:.0%} within 1σ (pull sd {cv['pull_sd'][n]:.2f})" for n in free))
         report["materials"][name] = rec
     figure(ctx, cfg, panels)
+    if cfg.transport.n_photons > 0 and not cfg.data.path:
+        report["transport"] = transport_fits(cfg, ctx, dtype, key)
     report["timings_s"] = dict(ctx.timings.values)
     ctx.write_json("fit_beam_spot.json", report)
     return {name: {"fitted": m["fitted"], "stderr": m["stderr"], "success": m["success"], "reliable": m["reliable"],
                    "ambiguous": m["ambiguous"],
                    **({"coverage": m["coverage"]["within_1sigma"]} if "coverage" in m else {})}
             for name, m in report["materials"].items()}
+
+
+def transport_fits(cfg, ctx, dtype, key):
+    """Δn and the tilt from the birefringent slab Monte Carlo's surface map
+    (``montecarlo.simulate_slab``, per incident photon, σ its standard errors)
+    fitted with the model of each ``transport.profiles`` entry (single
+    scattering o + e, multiple scattering through the boundary model). The
+    walk's frame has z into the slab: its optic axis is (c_x, c_y, −c_z) of
+    the model's c(θ, φ)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.fit.beam_spot import fit_beam_spot, optic_axis_from_angles
+    from birefjax.montecarlo import simulate_slab
+    from birefjax.render import RenderSettings
+    from birefjax.viz import figure as make_figure
+    from birefjax.viz import savefig
+
+    g, t = cfg.grid, cfg.transport
+    free = tuple(cfg.fit.free)
+    cj = jnp.asarray(_grid(cfg), dtype)
+    out = {"n_photons": t.n_photons, "profiles": list(t.profiles), "materials": {}}
+    mats = materials(cfg)
+    fig, ax = make_figure(len(mats), 1 + len(t.profiles), figsize=(4.6 * (1 + len(t.profiles)), 3.9 * len(mats)),
+                          squeeze=False, layout="constrained")
+    for i, (name, truth) in enumerate(mats.items()):
+        c = np.asarray(optic_axis_from_angles(truth["axis_theta"], truth["axis_phi"]), np.float64)
+        with ctx.timings.timed(f"transport.{name}.mc_s"):
+            mc = simulate_slab(jax.random.fold_in(key, 100 + i), n_photons=t.n_photons, sigma_a=truth["sigma_a"],
+                               sigma_s=truth["sigma_s_prime"] / (1 - truth["g"]), g=truth["g"], eta=truth["n_o"],
+                               thickness=math.inf, r_edges=np.linspace(0.0, g.half_width, 9), incidence_deg=g.incidence_deg,
+                               eta_out=truth["n_outside"], n_o=truth["n_o"], n_e=truth["n_o"] + truth["delta_n"],
+                               optic_axis=(c[0], c[1], -c[2]), map_half_width=g.half_width, map_pixels=g.pixels,
+                               batch=t.batch, progress=False)
+        y = np.asarray(mc.surface_map, np.float64)
+        s = np.maximum(np.asarray(mc.surface_map_errors, np.float64), t.sigma_floor * y.max())
+        init = {n: 1.25 * float(truth[n]) for n in free}
+        init.update({n: v for n, v in (("delta_n", cfg.fit.start_delta_n_factor * truth["delta_n"]),
+                                       ("axis_theta", math.radians(cfg.fit.start_theta_deg)),
+                                       ("axis_phi", truth["axis_phi"] + 0.2)) if n in free})
+        rec = {"mc_total_reflectance": float(mc.total_reflectance), "mc_map_rel_noise_l2": float(np.linalg.norm(s) / np.linalg.norm(y)),
+               "truth": {n: truth[n] for n in free}, "fits": {}}
+        ext = _extent(np.asarray(cj), np.asarray(cj))
+        im = ax[i, 0].imshow(np.log10(np.maximum(y, 1e-30)), extent=ext, origin="lower", cmap="magma", vmin=np.log10(y.max()) - 4)
+        fig.colorbar(im, ax=ax[i, 0], fraction=0.046)
+        ax[i, 0].set_title(f"{name}: MC log10 R(x, y) (mm⁻²), {t.n_photons:.0e} photons", fontsize=8)
+        for j, prof in enumerate(t.profiles):
+            st = RenderSettings(samples_per_ray=g.samples, profile=prof)
+            with ctx.timings.timed(f"transport.{name}.fit_{prof}_s"):
+                r = fit_beam_spot(jnp.asarray(y, dtype), cj, cj, jnp.asarray(s, dtype), incidence_deg=g.incidence_deg, free=free,
+                                  fixed=truth, init=init, settings=st, supersample=g.supersample, n_tilt_starts=t.tilt_starts,
+                                  ambiguity_dchi2=cfg.fit.ambiguity_dchi2)
+            fit = r.fit
+            f = {"fitted": {n: fit.params[n] for n in free}, "stderr": {n: fit.stderr[n] for n in free},
+                 "error": {n: fit.params[n] - truth[n] for n in free},
+                 "pull": {n: (fit.params[n] - truth[n]) / fit.stderr[n] if fit.stderr[n] > 0 else None for n in free},
+                 "reduced_chi2": fit.reduced_chi2, "dof": fit.dof, "adequate": fit.adequate, "chi2_p_value": fit.p_value,
+                 "adequacy_note": fit.adequacy_note, "success": fit.success, "reliable": r.reliable, "ambiguous": r.ambiguous,
+                 "warnings": r.warnings, "minima": r.minima, "time_s": fit.time_s,
+                 "degrees": {n: {"fitted": math.degrees(fit.params[n]), "stderr": math.degrees(fit.stderr[n]),
+                                 "true": math.degrees(truth[n])} for n in free if n.startswith("axis_")}}
+            if "delta_n" in free:
+                f["delta_n_rel_err"] = fit.params["delta_n"] / truth["delta_n"] - 1
+            rec["fits"][prof] = f
+            ctx.log(f"transport {name} / {prof}: " + ", ".join(
+                f"{n} = {fit.params[n]:.5g} ± {fit.stderr[n]:.2g} (true {truth[n]:.5g})" for n in free)
+                + f"; χ²_red = {fit.reduced_chi2:.3g}, adequate = {fit.adequate}, reliable = {r.reliable}")
+            mod = np.asarray(fit.model_values, np.float64).reshape(y.shape)
+            im = ax[i, 1 + j].imshow((y - mod) / s, extent=ext, origin="lower", cmap="RdBu_r", vmin=-10, vmax=10)
+            fig.colorbar(im, ax=ax[i, 1 + j], fraction=0.046)
+            th = math.degrees(fit.params.get("axis_theta", truth["axis_theta"]))
+            ax[i, 1 + j].set_title(f"{name}: (MC − {prof} fit)/σ; Δn {fit.params.get('delta_n', truth['delta_n']):+.4f}, "
+                                   f"θ {th:.1f}°, χ²_red {fit.reduced_chi2:.3g}", fontsize=7)
+        for j in range(1 + len(t.profiles)):
+            ax[i, j].set_xlabel("x (mm), beam towards +x")
+            ax[i, j].set_ylabel("y (mm)")
+        out["materials"][name] = rec
+    savefig(fig, ctx.path("fit_beam_spot_transport.png"), metadata={"experiment": "fit_beam_spot", "part": "transport"})
+    ctx.write_json("fit_beam_spot_transport.json", out)
+    return out
 
 
 def _centroid_offset(cfg, y, c):

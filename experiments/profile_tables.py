@@ -28,6 +28,7 @@ class TablesSection:
     batch: int = param(1024, doc="photon lanes per stream", ge=1)
     streams: int = param(2, doc="concurrent lane sets (one XLA device each)", ge=1)
     folder: str = param("../runs/profile_tables", doc="output folder of the tables, relative to the config file (empty: the run folder)")
+    build: bool = param(True, doc="build (or keep) the grid's tables; false: build nothing, only run [check]")
 
     def validate(self):
         if any(not (0.0 <= g < 1.0) for g in self.g_values):
@@ -47,6 +48,10 @@ class CheckSection:
     g_eta: tuple[tuple[float, float], ...] = param(((0.0, 1.0), (0.5, 1.4), (0.85, 1.33), (0.9, 1.55)), doc="(g, η) of the cases (between grid points too)", nonempty=True)
     n_annuli: int = param(8, doc="log-spaced annuli of r σt′ in [0.05, 20]", ge=1)
     batch: int = param(1024, doc="photon lanes per stream of the check runs", ge=1)
+    folder: str = param("", doc="tables the check reads: empty = tables.folder, \"shipped\" = the package's tables")
+    rel_tol: float = param(0.02, doc="an annulus passes when |model − MC| <= max(rel_tol·MC, z_tol·σ_MC)", gt=0)
+    z_tol: float = param(2.0, doc="see rel_tol", gt=0)
+    total_rel_tol: float = param(0.005, doc="R_d passes when |model/MC − 1| <= total_rel_tol", gt=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,9 +98,10 @@ def run(cfg, ctx):
 
     t = cfg.tables
     folder = ctx.resolve(t.folder) if t.folder else ctx.out_dir
-    folder.mkdir(parents=True, exist_ok=True)
+    if t.build:
+        folder.mkdir(parents=True, exist_ok=True)
     shown = folder if t.folder else ctx.final_dir  # where the files end up
-    grid = [(g, e) for g in sorted(t.g_values) for e in sorted(t.eta_values)]
+    grid = [(g, e) for g in sorted(t.g_values) for e in sorted(t.eta_values)] if t.build else []
     rows = []
     bar = ctx.progress(grid, desc="tables", total=len(grid))
     for g, eta in bar:
@@ -122,7 +128,8 @@ def run(cfg, ctx):
     out = {"folder": str(shown), "tables": rows, "total_bytes": sum(r["bytes"] for r in rows),
            "n_built": sum(not r["skipped"] for r in rows)}
     if cfg.check.n_photons > 0:
-        out["check"] = _check(cfg, ctx, folder)
+        out["check"] = _check(cfg, ctx, folder if cfg.check.folder == "" else
+                              (None if cfg.check.folder == "shipped" else ctx.resolve(cfg.check.folder)))
     ctx.write_json("profile_tables.json", out)
     print(f"profile tables: {len(rows)} in {shown} ({out['n_built']} built), {out['total_bytes'] / 1e6:.2f} MB")
     return out
@@ -141,7 +148,17 @@ def _check(cfg, ctx, folder):
     the diffusion profiles: annulus averages over 0.05 ≤ r σt′ ≤ 20 and R_d,
     both per entering photon; σt′ = 1 mm⁻¹. Every model is compared with the
     MC's total R(r) (what a measurement sees): the diffusion profiles are
-    their registered (multiple-scattering) entries."""
+    their registered (multiple-scattering) entries. ``folder`` None: the
+    shipped tables.
+
+    Pass criteria (the issue's): an annulus passes when |model − MC| ≤
+    max(rel_tol·MC, z_tol·σ_MC); R_d passes when |model/MC − 1| ≤
+    total_rel_tol. How much quieter the reference is than the tables:
+    ``photon_ratio`` (reference photons / table photons) and, per annulus,
+    ``noise_ratio`` = (table relative noise at the annulus' geometric centre,
+    ``scatter.tabulated_profile_noise`` / reference relative error)², an
+    upper bound on the reference's advantage in photons per bin (the
+    annulus mean of the table is quieter than its value at one point)."""
     import math
 
     import jax
@@ -153,18 +170,22 @@ def _check(cfg, ctx, folder):
     from birefjax.montecarlo import simulate_slab
     from birefjax.scatter.tabulated import (
         check_table_range,
+        load_grid,
         tabulated_profile,
         tabulated_total,
     )
 
     c = cfg.check
+    fold = None if folder is None else str(folder)
     edges = np.geomspace(0.05, 20.0, c.n_annuli + 1)
+    centres = np.sqrt(edges[1:] * edges[:-1])
     models = ("dipole", "better_dipole", "pbd")
     rows = []
     cases = [(a, g, e) for g, e in c.g_eta for a in c.albedo_prime]
+    table_photons = int(load_grid(fold).tables[0].n_photons)
     for i, (alb, g, eta) in enumerate(ctx.progress(cases, desc="check", total=len(cases))):
         try:
-            check_table_range(g, eta, folder=folder)
+            check_table_range(g, eta, folder=fold)
         except InputError as err:
             rows.append({"albedo_prime": alb, "g": g, "eta": eta, "skipped": str(err)})
             continue
@@ -174,12 +195,20 @@ def _check(cfg, ctx, folder):
                             sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta, thickness=math.inf,
                             r_edges=edges, map_pixels=1, batch=c.batch, progress=False)
         mc_s = time.perf_counter() - t0
+        ctx.timings.add("check.mc_s", mc_s)
         w = 1 - float(res.specular)
         ref, err = res.profile_values / w, res.profile_errors / w
         Rd, Rd_e = float(res.total_reflectance) / w, float(res.total_reflectance_stderr) / w
-        tab = jax.jit(lambda r, sa=sa, sp=sp, g=g, eta=eta: tabulated_profile(r, sa, sp, eta, g=g, folder=str(folder)))
+        tab = jax.jit(lambda r, sa=sa, sp=sp, g=g, eta=eta: tabulated_profile(r, sa, sp, eta, g=g, folder=fold))
+        tab_noise = np.asarray(scatter.tabulated_profile_noise(jnp.asarray(centres), sa, sp, eta, g=g, folder=fold), np.float64)
+        ref_rel = np.where(ref > 0, err / np.maximum(ref, 1e-300), np.inf)
         row = {"albedo_prime": alb, "g": g, "eta": eta, "n_photons": c.n_photons, "mc_s": mc_s,
-               "mc_total": Rd, "mc_total_stderr": Rd_e, "mc_rel_stderr_max": float(np.max(err / ref))}
+               "mc_total": Rd, "mc_total_stderr": Rd_e, "mc_rel_stderr_max": float(np.max(err / ref)),
+               "mc_annulus_rel_stderr": ref_rel.tolist(), "table_photons": table_photons,
+               "photon_ratio": c.n_photons / table_photons, "table_annulus_rel_noise": tab_noise.tolist(),
+               "noise_ratio": (tab_noise / ref_rel) ** 2, "min_noise_ratio": None}
+        row["min_noise_ratio"] = float(np.min(row["noise_ratio"]))
+        row["noise_ratio"] = row["noise_ratio"].tolist()
         evals = {"mc_table": lambda r, tab=tab: tab(jnp.asarray(r))}
         for name in models:
             f = scatter.profile(name)
@@ -191,20 +220,76 @@ def _check(cfg, ctx, folder):
             vals = np.array([_annulus_mean(f, lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)])
             rel = vals / ref - 1
             z = (vals - ref) / err
+            passed = np.abs(vals - ref) <= np.maximum(c.rel_tol * ref, c.z_tol * err)
             if name == "mc_table":
-                tot = float(tabulated_total(alb, eta, g=g, folder=str(folder)))
+                tot = float(tabulated_total(alb, eta, g=g, folder=fold))
             else:
                 tot = float(scatter.profile_total(name, sa, sp, eta))
             row[name] = {"annulus_rel_err": rel.tolist(), "max_abs_rel_err": float(np.max(np.abs(rel))),
                          "max_abs_z": float(np.max(np.abs(z))),
                          "resolved_max_abs_rel_err": float(np.max(np.abs(rel[resolved]), initial=0.0)),
                          "resolved_rms_z": float(np.sqrt(np.mean(z[resolved] ** 2))) if resolved.any() else None,
-                         "total": tot, "total_rel_err": tot / Rd - 1, "total_z": (tot - Rd) / Rd_e}
+                         "annulus_pass": passed.tolist(), "annuli_passed": int(passed.sum()),
+                         "total": tot, "total_rel_err": tot / Rd - 1, "total_z": (tot - Rd) / Rd_e,
+                         "total_pass": bool(abs(tot / Rd - 1) <= c.total_rel_tol)}
         rows.append(row)
-        ctx.log(f"check a'={alb} g={g} eta={eta}: table max |dR/R| {row['mc_table']['resolved_max_abs_rel_err']:.3f} "
-                f"on resolved annuli (all: {row['mc_table']['max_abs_rel_err']:.3f}, MC rel. error up to "
-                f"{row['mc_rel_stderr_max']:.3f}), Rd {row['mc_table']['total_rel_err']:+.4f} "
-                f"(z {row['mc_table']['total_z']:+.1f}); dipole {row['dipole']['max_abs_rel_err']:.2f}")
-    out = {"annulus_edges_r_sigma_t_prime": edges.tolist(), "cases": rows}
+        t_ = row["mc_table"]
+        ctx.log(f"check a'={alb} g={g} eta={eta} ({c.n_photons} photons = {row['photon_ratio']:.2g}x the table's; "
+                f"noise ratio >= {row['min_noise_ratio']:.2g}): table {t_['annuli_passed']}/{c.n_annuli} annuli within "
+                f"{c.rel_tol:.0%} or {c.z_tol:g} sigma, max |dR/R| {t_['resolved_max_abs_rel_err']:.3f} resolved "
+                f"(all {t_['max_abs_rel_err']:.3f}; MC rel. error up to {row['mc_rel_stderr_max']:.3f}), "
+                f"Rd {t_['total_rel_err']:+.4f} ± {Rd_e / Rd:.4f} ({'pass' if t_['total_pass'] else 'FAIL'}) | "
+                + " ".join(f"{m} {row[m]['annuli_passed']}/{c.n_annuli}, Rd {row[m]['total_rel_err']:+.3f};" for m in models))
+    out = {"annulus_edges_r_sigma_t_prime": edges.tolist(), "criteria": {"rel_tol": c.rel_tol, "z_tol": c.z_tol,
+           "total_rel_tol": c.total_rel_tol}, "cases": rows}
+    done = [r for r in rows if "skipped" not in r]
+    out["summary"] = {m: {"annuli_passed": sum(r[m]["annuli_passed"] for r in done), "annuli": c.n_annuli * len(done),
+                          "totals_passed": sum(r[m]["total_pass"] for r in done), "cases": len(done),
+                          "max_abs_total_rel_err": max((abs(r[m]["total_rel_err"]) for r in done), default=None)}
+                      for m in ("mc_table", *models)}
+    for m, v in out["summary"].items():
+        ctx.log(f"check summary {m}: {v['annuli_passed']}/{v['annuli']} annuli and {v['totals_passed']}/{v['cases']} "
+                f"R_d pass; max |R_d err| {v['max_abs_total_rel_err']}")
+    _check_figure(ctx, out, centres, models)
     ctx.write_json("profile_tables_check.json", out)
     return out
+
+
+def _check_figure(ctx, out, centres, models):
+    """Per (g, η): the table's R(r) relative error per albedo′ with the
+    reference's 2σ band; last panel: R_d errors of every model."""
+    import numpy as np
+
+    from birefjax.viz import figure, savefig
+
+    rows = [r for r in out["cases"] if "skipped" not in r]
+    if not rows:
+        return
+    ge = sorted({(r["g"], r["eta"]) for r in rows})
+    fig, axs = figure(1, len(ge) + 1, figsize=(4.5 * (len(ge) + 1), 3.8), squeeze=False)
+    tol = out["criteria"]["rel_tol"]
+    for j, (g, eta) in enumerate(ge):
+        a = axs[0, j]
+        for r in (r for r in rows if (r["g"], r["eta"]) == (g, eta)):
+            rel = np.asarray(r["mc_table"]["annulus_rel_err"])
+            e = np.minimum(out["criteria"]["z_tol"] * np.asarray(r["mc_annulus_rel_stderr"]), 1.0)
+            a.errorbar(centres, rel, e, fmt="o-", ms=3, capsize=2, label=f"α′ = {r['albedo_prime']:g}")
+        a.axhspan(-tol, tol, color="0.85", label=f"±{tol:.0%}")
+        a.set_xscale("log")
+        a.set_ylim(-0.3, 0.3)
+        a.set_xlabel("r σt′ (annulus centre)")
+        a.set_ylabel("table R(r) / MC − 1 (bars: 2σ of MC)")
+        a.set_title(f"g = {g:g}, η = {eta:g}", fontsize=9)
+        a.legend(fontsize=6)
+    a = axs[0, -1]
+    x = np.arange(len(rows))
+    for k, m in enumerate(("mc_table", *models)):
+        a.plot(x + 0.1 * k, [abs(r[m]["total_rel_err"]) for r in rows], "o", ms=4, label=m)
+    a.errorbar(x, [r["mc_total_stderr"] / r["mc_total"] for r in rows], fmt="k_", ms=8, label="MC σ(R_d)/R_d")
+    a.axhline(out["criteria"]["total_rel_tol"], color="k", ls=":", label="0.5 %")
+    a.set_yscale("log")
+    a.set_xticks(x, [f"{r['albedo_prime']:g}\n{r['g']:g}/{r['eta']:g}" for r in rows], fontsize=6)
+    a.set_xlabel("case: α′ / (g/η)")
+    a.set_ylabel("|R_d model / MC − 1|")
+    a.legend(fontsize=6)
+    savefig(fig, ctx.path("profile_tables_check.png"), metadata={"experiment": "profile_tables", "part": "check"})
