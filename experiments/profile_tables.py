@@ -266,7 +266,7 @@ def _check_figure(ctx, out, centres, models):
     if not rows:
         return
     ge = sorted({(r["g"], r["eta"]) for r in rows})
-    fig, axs = figure(1, len(ge) + 1, figsize=(4.5 * (len(ge) + 1), 3.8), squeeze=False)
+    fig, axs = figure(1, len(ge) + 1, figsize=(4.8 * (len(ge) + 1), 3.9), squeeze=False, layout="constrained")
     tol = out["criteria"]["rel_tol"]
     for j, (g, eta) in enumerate(ge):
         a = axs[0, j]
