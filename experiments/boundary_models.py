@@ -30,6 +30,13 @@ w_b = T_b/(T_o + T_e) of the actual beam):
 The library's one model (``scatter.boundary_modes``, default mixing) is
 reported as ``library`` (it equals ``mix``). Results:
 ``papers/birefringent-multiple-scattering.md``.
+
+``[transport]`` (``transport.n_photons > 0``): the library's boundary model
+with each registered profile (the Monte Carlo tables ``"mc_table"`` and the
+dipole by default) against one birefringent walk per case: R(r) of the
+multiple-scattering part and its R_d for each mixing, and the surface map
+(``render.beam_spot_maps``, total and multiple) → ``boundary_models_transport.json``,
+``boundary_models_transport.png``. ``boundary.enabled = false`` runs only it.
 """
 
 import dataclasses

@@ -25,6 +25,11 @@ residuals, χ²(θ); axes in mm), and the fitted material as a ``[medium]``
 table: ``fitted_medium.toml`` for an image, ``fitted_medium_<material>.toml``
 for the synthetic maps.
 
+A transport spot (``[transport] n_photons > 0``, synthetic cases only): the
+birefringent slab Monte Carlo's surface map on the same grid, fitted with
+the model of each ``transport.profiles`` entry (dipole, the Monte Carlo
+tables) → ``fit_beam_spot_transport.json``, ``fit_beam_spot_transport.png``.
+
 Run: ``birefjax run configs/fit_beam_spot.toml`` (``--smoke`` for CI).
 """
 

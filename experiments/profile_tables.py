@@ -8,7 +8,11 @@ built with the same settings (photons, seed, K_max, bins) is kept, not
 rebuilt. Tables are built g-major in increasing cost (cost per photon grows
 like 1/(1 − g)). The shipped tables are copied from the folder into
 ``birefjax/data/profile_tables/``; formats and errors:
-``papers/profile-tables.md``.
+``papers/profile-tables.md``. ``[check]``: independent slab walks against the
+tables and the diffusion profiles with the issue's pass criteria
+(``profile_tables_check.json``, ``profile_tables_check.png``);
+``tables.build = false`` with ``check.folder = "shipped"`` checks the shipped
+tables without building any.
 """
 
 import dataclasses
