@@ -25,8 +25,14 @@ static switch, so the plain walk is unchanged without it; with it a photon
 reaching ``Params.k_max`` interactions stops (status ``TRUNCATED``) and its
 weight is booked apart. Uniaxial optics are called in (n_o, Δn).
 
-Geometry: the slab fills ``0 < z < thickness`` (``thickness`` may be
-``inf``); light arrives from ``z < 0`` and enters at the origin.
+Boundary kinds: everything above is shared; what depends on the shape of
+the medium is one object, ``Static.boundary``, with the hooks ``flight``
+(free flight up to the boundary, in the step), ``resolve`` (boundary events
+of parked lanes, at the flush), ``bin_values``/``extra_columns`` (resolved
+tallies), ``launch`` and ``after_launch``. :data:`PLANES` (the default) is
+the slab: it fills ``0 < z < thickness`` (``thickness`` may be ``inf``);
+light arrives from ``z < 0`` and enters at the origin. The closed triangle
+mesh is :class:`birefjax.montecarlo._mesh_boundary.MeshBoundary`.
 """
 
 import math
@@ -36,14 +42,17 @@ import jax
 import jax.numpy as jnp
 
 from .._numerics import safe_div
-from ..optics import fresnel_dielectric
-from ..optics.exit import reflect_internal
+from ..optics import fresnel_dielectric, refract_ordinary
+from ..optics.exit import exit_direction, reflect_internal
 from ..optics.fresnel import fresnel_exit
 from ..optics.uniaxial import ray_direction
 from ..scatter.phase import sample_hg_cos
 
 # lane status codes
 IDLE, ALIVE, LEFT_TOP, LEFT_BOTTOM, KILLED, AT_FACE, TRUNCATED = 0, 1, 2, 3, 4, 5, 6
+# used by the mesh boundary only: waiting for a BVH query, travelling outside
+# the medium, never hit the medium, left the medium by rounding (booked apart)
+NEED_QUERY, OUTSIDE, MISSED, LEAKED = 7, 8, 9, 10
 N_LANE_SUMS = 11  # R, R², T, T², A, A², R1, R1², T1, T1², roulette net gain
 # with the interaction tally on: + truncated weight and its square
 N_TALLY_LANE_SUMS = 2
@@ -66,6 +75,12 @@ class Static(NamedTuple):
     # and k bins; 0 = off (the walk is then exactly the plain one)
     tally_radial: int = 0
     tally_k: int = 0
+    # the boundary kind (hashable; None = PLANES, the slab)
+    boundary: object = None
+
+    @property
+    def geometry(self):
+        return PLANES if self.boundary is None else self.boundary
 
     @property
     def tally(self) -> bool:
@@ -98,6 +113,8 @@ class Params(NamedTuple):
     tally_r_edges: jnp.ndarray | None = None
     tally_k_edges: jnp.ndarray | None = None
     k_max: jnp.ndarray | None = None  # () int32
+    # traced arrays of a non-slab boundary kind (the mesh: BVH, source)
+    boundary: object = None
 
 
 class Lanes(NamedTuple):
@@ -114,6 +131,7 @@ class Lanes(NamedTuple):
     absorbed: jnp.ndarray  # (B,) weight absorbed by the current photon
     gain: jnp.ndarray  # (B,) roulette net gain since the last flush
     rng: jnp.ndarray  # (4, n_u·B) uint32 xoshiro128+ states
+    extra: object = None  # per-lane state of the boundary kind (None: slab)
 
 
 class Tallies(NamedTuple):
@@ -135,11 +153,11 @@ class Tallies(NamedTuple):
 
 
 def n_bins(static: Static) -> int:
-    return 2 * static.n_radial + 3 * static.map_pixels**2 + 1
+    return static.geometry.n_bins(static)
 
 
 def n_lane_sums(static: Static) -> int:
-    return N_LANE_SUMS + (N_TALLY_LANE_SUMS if static.tally else 0)
+    return N_LANE_SUMS + (N_TALLY_LANE_SUMS if static.tally else 0) + static.geometry.n_extra_sums
 
 
 def n_hist(static: Static) -> int:
@@ -270,6 +288,7 @@ def init_lanes(static: Static, key, dtype) -> Lanes:
         status=jnp.zeros((b,), jnp.int32), n_scatter=jnp.zeros((b,), jnp.int32),
         absorbed=jnp.zeros((b,), dtype), gain=jnp.zeros((b,), dtype),
         rng=seed_rng(key, n_uniforms(static) * b),
+        extra=static.geometry.init_extra(static, dtype),
     )
 
 
@@ -310,38 +329,25 @@ def draw_block(static: Static, p: Params, rng, dtype):
 
 def _step(static: Static, p: Params, L: Lanes, u) -> Lanes:
     """One free flight + interaction for every alive lane (element-wise);
-    ``u`` holds this step's uniforms ``(n_u, B)``."""
-    dtype = L.w.dtype
-    one = jnp.ones((), dtype)
+    ``u`` holds this step's variates (see :func:`draw_block`). The flight
+    up to the boundary is the boundary kind's; the interaction is shared."""
+    L, interact = static.geometry.flight(static, p, L, u[0])
+    return _interact(static, p, L, interact, u)
+
+
+def _interact(static: Static, p: Params, L: Lanes, interact, u) -> Lanes:
+    """Absorption by weight and scattering at the lanes ``interact`` (the
+    photon has flown its free path and is still inside the medium)."""
     sigma_t = p.sigma_a + p.sigma_s
     albedo = safe_div(p.sigma_s, sigma_t, 0.0)
-    step, cos_t, sin_t, cos_p, sin_p = u[:5]
+    _, cos_t, sin_t, cos_p, sin_p = u[:5]
     if static.birefringent:
         u_mode = u[5]
-    rng = L.rng
-    alive = L.status == ALIVE
-
-    # free path s ~ σt exp(−σt s) (from draw_block) along the ray ŝ
-    x, y, z = L.pos[0], L.pos[1], L.pos[2]
     sx, sy, sz = L.s[0], L.s[1], L.s[2]
-    up = sz < 0
-    down = sz > 0
-    sz_safe = jnp.where(up | down, sz, one)
-    dist = jnp.where(up, -z / sz_safe, jnp.where(down, (p.thickness - z) / sz_safe, jnp.inf))
-    hit = alive & (step >= dist)
-    move = jnp.where(alive, jnp.where(hit, dist, step), 0)
-    x = x + move * sx
-    y = y + move * sy
-    z_face = jnp.where(up, jnp.zeros_like(z), jnp.broadcast_to(p.thickness, z.shape))
-    z = jnp.where(hit, z_face, z + move * sz)
+    kx, ky, kz = L.k[0], L.k[1], L.k[2]
     status = L.status
 
-    kx, ky, kz = L.k[0], L.k[1], L.k[2]
-    # face events are resolved in the flush (rare: keeps the step cheap)
-    status = jnp.where(hit, AT_FACE, status)
-
     # interaction: absorption by weight, HG scattering of the wave normal
-    interact = alive & ~hit
     w = L.w
     w_new = w * albedo
     absorbed = L.absorbed + jnp.where(interact, w - w_new, 0)
@@ -371,7 +377,7 @@ def _step(static: Static, p: Params, L: Lanes, u) -> Lanes:
         sy = jnp.where(interact, ky, sy)
         sz = jnp.where(interact, kz, sz)
 
-    return Lanes((x, y, z), (kx, ky, kz), (sx, sy, sz), is_e, w, status, n_sc, absorbed, L.gain, rng)
+    return L._replace(k=(kx, ky, kz), s=(sx, sy, sz), is_e=is_e, w=w, status=status, n_scatter=n_sc, absorbed=absorbed)
 
 
 def _roulette(static: Static, L: Lanes) -> Lanes:
@@ -395,32 +401,31 @@ def _roulette(static: Static, L: Lanes) -> Lanes:
 
 
 # ---------------------------------------------------------------- flush
-def _resolve_faces(static: Static, p: Params, L: Lanes) -> Lanes:
-    """Birefringent face events of parked lanes (status AT_FACE).
+def face_event(static: Static, p: Params, s, is_e, n_out, u):
+    """An internal ray ``s`` (3, B) of mode ``is_e`` meets a face of outward
+    unit normal ``n_out`` (3, B); ``u`` (B,) uniforms decide its fate.
 
-    The internal o/e wave is transmitted with probability T and reflected into
-    the internal o or e wave with probabilities R_o, R_e
+    Isotropic face: reflected (mirror) with the unpolarised Fresnel
+    probability (TIR included), otherwise transmitted with the whole weight.
+    Birefringent face: the internal o/e wave is transmitted with probability T
+    and reflected into the internal o or e wave with probabilities R_o, R_e
     (:func:`birefjax.optics.fresnel.fresnel_exit`, T + R_o + R_e = 1); the
     reflected wave keeps the tangential index vector
     (:func:`birefjax.optics.exit.reflect_internal`).
+
+    Returns ``(transmit, k_reflected, s_reflected, is_e_reflected, d_out)``,
+    ``d_out`` the refracted direction outside (unit; used by boundaries that
+    trace light on outside, dead code otherwise).
     """
-    dtype = L.w.dtype
-    at_face = L.status == AT_FACE
-    top = L.s[2] < 0
-    rng, u = uniform(L.rng, dtype)
-    u = u[: L.w.shape[0]]
+    dtype = s.dtype
+    one = jnp.ones((), dtype)
+    cos_n = jnp.sum(s * n_out, axis=0)
     if not static.birefringent:
-        # isotropic face: reflect (mirror) with the unpolarised Fresnel
-        # probability, TIR included; otherwise leave with the whole weight
-        fr = fresnel_dielectric(jnp.abs(L.s[2]), p.eta, jnp.ones((), dtype)).R
-        reflect = at_face & (u < fr)
-        status = jnp.where(at_face & ~reflect, jnp.where(top, LEFT_TOP, LEFT_BOTTOM), L.status)
-        status = jnp.where(reflect, ALIVE, status)
-        s = L.s.at[2].set(jnp.where(reflect, -L.s[2], L.s[2]))
-        return L._replace(k=s, s=s, status=status, rng=rng)
-    zero = jnp.zeros_like(L.w)
-    n_out = jnp.stack([zero, zero, jnp.where(top, -1.0, 1.0).astype(dtype)])
-    s = L.s
+        fr = fresnel_dielectric(jnp.abs(cos_n), p.eta, one).R
+        transmit = ~(u < fr)
+        mirror = s - 2 * cos_n[None] * n_out
+        d_out = jax.vmap(lambda r, n: refract_ordinary(r, n, p.eta, one).direction, in_axes=(1, 1), out_axes=1)(s, n_out)
+        return transmit, mirror, mirror, is_e, d_out
     c, n_o, dn = p.optic_axis, p.n_o, p.delta_n
 
     def fx(mode):
@@ -428,8 +433,8 @@ def _resolve_faces(static: Static, p: Params, L: Lanes) -> Lanes:
         return jax.vmap(f, in_axes=(1, 1))(s, n_out)
 
     fo, fe = fx("o"), fx("e")
-    T = jnp.where(L.is_e, fe.T, fo.T)
-    R_o = jnp.where(L.is_e, fe.R_o, fo.R_o)
+    T = jnp.where(is_e, fe.T, fo.T)
+    R_o = jnp.where(is_e, fe.R_o, fo.R_o)
     transmit = u < T
     to_o = ~transmit & (u < T + R_o)
 
@@ -438,40 +443,35 @@ def _resolve_faces(static: Static, p: Params, L: Lanes) -> Lanes:
         out = jax.vmap(f, in_axes=(1, 1))(s, n_out)
         return out.wave_normal.T, out.ray.T
 
-    k_in_o = jnp.where(L.is_e[None], refl("e", "o")[0], refl("o", "o")[0])
+    k_in_o = jnp.where(is_e[None], refl("e", "o")[0], refl("o", "o")[0])
     k_in_e, s_in_e = (
-        jnp.where(L.is_e[None], a, b) for a, b in zip(refl("e", "e"), refl("o", "e"), strict=True)
+        jnp.where(is_e[None], a, b) for a, b in zip(refl("e", "e"), refl("o", "e"), strict=True)
     )
     k_new = jnp.where(to_o[None], k_in_o, k_in_e)
     s_new = jnp.where(to_o[None], k_in_o, s_in_e)
-    reflect = at_face & ~transmit
-    status = jnp.where(at_face & transmit, jnp.where(top, LEFT_TOP, LEFT_BOTTOM), L.status)
-    status = jnp.where(reflect, ALIVE, status)
-    return L._replace(
-        k=jnp.where(reflect[None], k_new, L.k),
-        s=jnp.where(reflect[None], s_new, L.s),
-        is_e=jnp.where(reflect, ~to_o, L.is_e),
-        status=status,
-        rng=rng,
-    )
+
+    def out_dir(mode):
+        f = lambda r, n: exit_direction(r, n, c, n_o, None, p.n_out, mode, delta_n=dn).direction
+        return jax.vmap(f, in_axes=(1, 1), out_axes=1)(s, n_out)
+
+    d_out = jnp.where(is_e[None], out_dir("e"), out_dir("o"))
+    return transmit, k_new, s_new, ~to_o, d_out
 
 
 def _flush(static: Static, p: Params, L: Lanes, t: Tallies, quota) -> tuple[Lanes, Tallies]:
     """Resolve parked lanes, add them to the tallies, launch new photons."""
-    dtype = L.w.dtype
+    geo = static.geometry
     # the step keeps vectors as 3 separate (B,) arrays (XLA:CPU emits
     # scalar code for fused (3, B) concatenations); stack them here, and
     # renormalise the directions against rounding drift of the steps
     unit = lambda v: v / jnp.sqrt(jnp.sum(v * v, axis=0, keepdims=True))
     L = L._replace(pos=jnp.stack(L.pos), k=unit(jnp.stack(L.k)), s=unit(jnp.stack(L.s)))
-    nr, npx = static.n_radial, static.map_pixels
-    dump = n_bins(static) - 1
-    L = _roulette(static, _resolve_faces(static, p, L))
+    L = _roulette(static, geo.resolve(static, p, L))
     st = L.status
     top = st == LEFT_TOP
     bot = st == LEFT_BOTTOM
     truncated = st == TRUNCATED
-    ended = top | bot | (st == KILLED) | truncated
+    ended = top | bot | (st == KILLED) | truncated | (st == MISSED) | (st == LEAKED)
     once = L.n_scatter == 1
     r_w = jnp.where(top, L.w, 0)
     t_w = jnp.where(bot, L.w, 0)
@@ -484,47 +484,121 @@ def _flush(static: Static, p: Params, L: Lanes, t: Tallies, quota) -> tuple[Lane
         tr_w = jnp.where(truncated, L.w, 0)
         cols += [tr_w, tr_w * tr_w]
         hist = _tally_interactions(static, p, L, top, r_w, hist)
+    cols += geo.extra_columns(static, p, L)
     lane_sums = t.lane_sums + jnp.stack(cols, axis=1)
-    ir, im = _bin_index(static, p, L.pos[0], L.pos[1])
-    ir = jnp.where(top, ir, dump)
-    im = jnp.where(top, im, dump)
-    ir1 = jnp.where(once & (ir != dump), ir + nr, dump)
-    im1 = jnp.where(once & (im != dump), im + npx * npx, dump)
-    _, it = _bin_index(static, p, L.pos[0], L.pos[1])
-    it = jnp.where(bot & (it != dump), it + 2 * npx * npx, dump)
-    idx = jnp.concatenate([ir, ir1, im, im1, it])
-    wv = jnp.concatenate([r_w, r_w, r_w, r_w, t_w])
+    idx, wv = geo.bin_values(static, p, L, top, bot, once, r_w, t_w)
     bins = t.bins.at[idx].add(jnp.stack([wv, wv * wv], axis=1), mode="drop")
 
     # launch new photons into free lanes while the quota lasts
     free = ended | (st == IDLE)
     rank = jnp.cumsum(free, dtype=jnp.int32) - 1
     launch = free & (rank < quota - t.launched)
-    rng = L.rng
-    if static.birefringent:
-        rng, u = uniform(rng, dtype)
-        enter_e = u[: st.shape[0]] < p.launch_p_e
-    else:
-        enter_e = jnp.zeros_like(launch)
-    mode = enter_e.astype(jnp.int32)
-    k0 = p.launch_k[mode].T
-    s0 = p.launch_s[mode].T
-    lw = launch[None]
-    status = jnp.where(launch, ALIVE, jnp.where(ended, IDLE, st))
-    L = Lanes(
-        pos=_unstack(jnp.where(lw, jnp.zeros_like(L.pos), L.pos)),
-        k=_unstack(jnp.where(lw, k0, L.k)),
-        s=_unstack(jnp.where(lw, s0, L.s)),
-        is_e=jnp.where(launch, enter_e, L.is_e),
+    L = L._replace(
         w=jnp.where(launch, p.launch_weight, jnp.where(ended, 0, L.w)),
-        status=status,
+        status=jnp.where(launch, ALIVE, jnp.where(ended, IDLE, st)),
         n_scatter=jnp.where(launch, 0, L.n_scatter),
         absorbed=jnp.where(launch | ended, 0, L.absorbed),
         gain=jnp.zeros_like(L.gain),
-        rng=rng,
     )
+    L = geo.launch(static, p, L, launch)
+    L = L._replace(pos=_unstack(L.pos), k=_unstack(L.k), s=_unstack(L.s))
     t = Tallies(lane_sums, bins, t.launched + jnp.sum(launch, dtype=jnp.int32), t.iterations, hist)
     return L, t
+
+
+class _Planes:
+    """The slab's boundary: the planes ``z = 0`` (lit face) and
+    ``z = thickness``; exits through them are LEFT_TOP / LEFT_BOTTOM.
+
+    Bins: [profile | single profile | map | single map | far-face map | dump]."""
+
+    n_extra_sums = 0
+
+    def n_bins(self, static: Static) -> int:
+        return 2 * static.n_radial + 3 * static.map_pixels**2 + 1
+
+    def init_extra(self, static: Static, dtype):
+        return None
+
+    def flight(self, static: Static, p: Params, L: Lanes, step):
+        """Free path ``step`` along the ray ŝ, stopped at a face (parked
+        AT_FACE: face events are resolved in the flush, rare, which keeps the
+        step cheap). Returns the lanes and the mask of lanes that interact."""
+        one = jnp.ones((), L.w.dtype)
+        alive = L.status == ALIVE
+        x, y, z = L.pos
+        sx, sy, sz = L.s
+        up = sz < 0
+        down = sz > 0
+        sz_safe = jnp.where(up | down, sz, one)
+        dist = jnp.where(up, -z / sz_safe, jnp.where(down, (p.thickness - z) / sz_safe, jnp.inf))
+        hit = alive & (step >= dist)
+        move = jnp.where(alive, jnp.where(hit, dist, step), 0)
+        x = x + move * sx
+        y = y + move * sy
+        z_face = jnp.where(up, jnp.zeros_like(z), jnp.broadcast_to(p.thickness, z.shape))
+        z = jnp.where(hit, z_face, z + move * sz)
+        status = jnp.where(hit, AT_FACE, L.status)
+        return L._replace(pos=(x, y, z), status=status), alive & ~hit
+
+    def resolve(self, static: Static, p: Params, L: Lanes) -> Lanes:
+        """Face events of parked lanes (status AT_FACE): :func:`face_event`
+        with the outward normal ∓ẑ of the lit / far face."""
+        at_face = L.status == AT_FACE
+        top = L.s[2] < 0
+        rng, u = uniform(L.rng, L.w.dtype)
+        u = u[: L.w.shape[0]]
+        zero = jnp.zeros_like(L.w)
+        n_out = jnp.stack([zero, zero, jnp.where(top, -1.0, 1.0).astype(zero.dtype)])
+        transmit, k_new, s_new, is_e_new, _ = face_event(static, p, L.s, L.is_e, n_out, u)
+        reflect = at_face & ~transmit
+        status = jnp.where(at_face & transmit, jnp.where(top, LEFT_TOP, LEFT_BOTTOM), L.status)
+        status = jnp.where(reflect, ALIVE, status)
+        return L._replace(
+            k=jnp.where(reflect[None], k_new, L.k),
+            s=jnp.where(reflect[None], s_new, L.s),
+            is_e=jnp.where(reflect, is_e_new, L.is_e),
+            status=status,
+            rng=rng,
+        )
+
+    def extra_columns(self, static: Static, p: Params, L: Lanes) -> list:
+        return []
+
+    def bin_values(self, static: Static, p: Params, L: Lanes, top, bot, once, r_w, t_w):
+        """Flat bin indices and weights of this flush's exits."""
+        nr, npx = static.n_radial, static.map_pixels
+        dump = n_bins(static) - 1
+        ir, im = _bin_index(static, p, L.pos[0], L.pos[1])
+        ir = jnp.where(top, ir, dump)
+        im = jnp.where(top, im, dump)
+        ir1 = jnp.where(once & (ir != dump), ir + nr, dump)
+        im1 = jnp.where(once & (im != dump), im + npx * npx, dump)
+        _, it = _bin_index(static, p, L.pos[0], L.pos[1])
+        it = jnp.where(bot & (it != dump), it + 2 * npx * npx, dump)
+        return jnp.concatenate([ir, ir1, im, im1, it]), jnp.concatenate([r_w, r_w, r_w, r_w, t_w])
+
+    def launch(self, static: Static, p: Params, L: Lanes, launch) -> Lanes:
+        """New photons at the origin, refracted into mode o or e (the
+        deterministic specular reflection is booked by the caller)."""
+        rng = L.rng
+        if static.birefringent:
+            rng, u = uniform(rng, L.w.dtype)
+            enter_e = u[: launch.shape[0]] < p.launch_p_e
+        else:
+            enter_e = jnp.zeros_like(launch)
+        mode = enter_e.astype(jnp.int32)
+        lw = launch[None]
+        return L._replace(
+            pos=jnp.where(lw, jnp.zeros_like(L.pos), L.pos),
+            k=jnp.where(lw, p.launch_k[mode].T, L.k),
+            s=jnp.where(lw, p.launch_s[mode].T, L.s),
+            is_e=jnp.where(launch, enter_e, L.is_e),
+            rng=rng,
+        )
+
+
+PLANES = _Planes()
 
 
 def _tally_interactions(static: Static, p: Params, L: Lanes, top, r_w, hist):

@@ -293,6 +293,28 @@ def simulate_slab(
         k_max=jnp.asarray(k_max, jnp.int32) if tally else None,
     )
 
+    outs = run_streams(static, params, key, n_photons, chunk_photons, dtype, streams, progress)
+    lane_sums = sum(o[0] for o in outs)
+    bins = sum(o[1] for o in outs)
+    lost = sum(o[2] for o in outs) / n_photons
+    iterations = sum(o[3] for o in outs)
+    res = _assemble(static, n_photons, lane_sums, bins, r_edges_np, h, specular, lost, iterations)
+    if not tally:
+        return res
+    hist = sum(o[4] for o in outs)[:-1].reshape(static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
+    trunc, trunc_e = _mean_and_stderr(lane_sums[K.N_LANE_SUMS], lane_sums[K.N_LANE_SUMS + 1], n_photons)
+    return dataclasses.replace(
+        res, tally_r_edges=tr, tally_k_edges=tk.astype(np.int64), interaction_tally=hist,
+        k_max=k_max, truncated=np.float64(trunc), truncated_stderr=np.float64(trunc_e),
+    )
+
+
+def run_streams(static, params, key, n_photons, chunk_photons, dtype, streams, progress):
+    """Run ``n_photons`` through ``streams`` concurrent lane sets (each with
+    its own key ``fold_in(key, i)``), with an optional tqdm bar on stderr
+    (default: only for runs of ≥ 500 000 photons). Returns the per-stream
+    outputs of :func:`_run_stream`, in stream order. Shared by every boundary
+    kind (:func:`simulate_slab`, :func:`birefjax.montecarlo.simulate_mesh`)."""
     n_streams = max(1, min(int(streams), n_photons // static.batch or 1))
     show = progress if progress is not None else n_photons >= 500_000
     bar = None
@@ -324,19 +346,7 @@ def simulate_slab(
     finally:
         if bar is not None:
             bar.close()
-    lane_sums = sum(o[0] for o in outs)
-    bins = sum(o[1] for o in outs)
-    lost = sum(o[2] for o in outs) / n_photons
-    iterations = sum(o[3] for o in outs)
-    res = _assemble(static, n_photons, lane_sums, bins, r_edges_np, h, specular, lost, iterations)
-    if not tally:
-        return res
-    hist = sum(o[4] for o in outs)[:-1].reshape(static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
-    trunc, trunc_e = _mean_and_stderr(lane_sums[K.N_LANE_SUMS], lane_sums[K.N_LANE_SUMS + 1], n_photons)
-    return dataclasses.replace(
-        res, tally_r_edges=tr, tally_k_edges=tk.astype(np.int64), interaction_tally=hist,
-        k_max=k_max, truncated=np.float64(trunc), truncated_stderr=np.float64(trunc_e),
-    )
+    return outs
 
 
 def _run_stream_on(device, static, params, key, *rest):
