@@ -23,6 +23,7 @@ from .mesh import slab_mesh as slab_mesh
 from .mesh import sphere_mesh as sphere_mesh
 from .mesh import validate_mesh as validate_mesh
 from .mesh import weld_vertices as weld_vertices
+from .nearest import nearest_surface_distance as nearest_surface_distance
 from .raycast import Hit as Hit
 from .raycast import distance_to_surface as distance_to_surface
 from .raycast import intersect as intersect

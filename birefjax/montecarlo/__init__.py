@@ -1,13 +1,19 @@
-"""Monte Carlo ground truth: photon-packet random walk in a slab.
+"""Monte Carlo ground truth: photon-packet random walk in a slab or a mesh.
 
 Public entries: :func:`simulate_slab` → :class:`SlabResult`;
+:func:`simulate_mesh` (a closed triangle mesh; source :class:`PencilBeam` or
+:class:`birefjax.geometry.DirectionalLight`) → :class:`MeshResult`;
 :func:`build_profile_table` → :class:`ProfileTable` (the tabulated baseline
 run behind :func:`birefjax.scatter.tabulated_profile`) and
 :func:`save_profile_table`. Notes, model choices and validation:
-``papers/montecarlo.md``, ``papers/profile-tables.md``.
+``papers/montecarlo.md``, ``papers/mesh-monte-carlo.md``,
+``papers/profile-tables.md``.
 """
 
 from ..scatter.tabulated import ProfileTable as ProfileTable
+from .mesh import MeshResult as MeshResult
+from .mesh import PencilBeam as PencilBeam
+from .mesh import simulate_mesh as simulate_mesh
 from .slab import SlabResult as SlabResult
 from .slab import simulate_slab as simulate_slab
 from .tables import build_profile_table as build_profile_table
@@ -17,6 +23,6 @@ from .tables import default_rho_edges as default_rho_edges
 from .tables import save_profile_table as save_profile_table
 
 __all__ = [
-    "ProfileTable", "SlabResult", "build_profile_table", "default_k_edges", "default_k_max",
-    "default_rho_edges", "save_profile_table", "simulate_slab",
+    "MeshResult", "PencilBeam", "ProfileTable", "SlabResult", "build_profile_table", "default_k_edges", "default_k_max",
+    "default_rho_edges", "save_profile_table", "simulate_mesh", "simulate_slab",
 ]

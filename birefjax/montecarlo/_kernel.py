@@ -29,7 +29,8 @@ Boundary kinds: everything above is shared; what depends on the shape of
 the medium is one object, ``Static.boundary``, with the hooks ``flight``
 (free flight up to the boundary, in the step), ``resolve`` (boundary events
 of parked lanes, at the flush), ``bin_values``/``extra_columns`` (resolved
-tallies), ``launch`` and ``after_launch``. :data:`PLANES` (the default) is
+tallies) and ``launch`` (new photons; a boundary may resolve its own
+events there). :data:`PLANES` (the default) is
 the slab: it fills ``0 < z < thickness`` (``thickness`` may be ``inf``);
 light arrives from ``z < 0`` and enters at the origin. The closed triangle
 mesh is :class:`birefjax.montecarlo._mesh_boundary.MeshBoundary`.

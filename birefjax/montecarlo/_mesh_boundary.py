@@ -1,0 +1,297 @@
+"""The closed-triangle-mesh boundary kind of the photon walk (internal).
+
+:func:`birefjax.montecarlo.simulate_mesh` is the public entry. This module
+plugs into the shared transport kernel (:mod:`birefjax.montecarlo._kernel`:
+scattering, absorption, roulette, tallies, lane refilling) through the hooks
+of a boundary kind, ``Static.boundary``:
+
+- **flight** (every step, element-wise, no ray cast): a lane knows either the
+  exact distance ``ray_t`` to the surface along its current ray (right after a
+  BVH query) or a *safe ball* (centre, radius) that no triangle enters
+  (:func:`birefjax.geometry.nearest_surface_distance`). A free path shorter
+  than the bound is flown and the photon interacts; with ``ray_t`` known and
+  the path longer, the photon moves to the hit and parks (AT_FACE); otherwise
+  it moves to the ball's rim and parks for a query (NEED_QUERY). Moving to
+  the rim without interacting and drawing a fresh free path later is exact:
+  the exponential free path is memoryless. (Fang, "Mesh-based Monte Carlo
+  method using fast ray-tracing in Plücker coordinates", Biomed. Opt.
+  Express 1, 165 (2010) steps element to element; here the BVH of
+  :mod:`birefjax.geometry` replaces the tetrahedra.)
+- **resolve** (flush, before the tallies): a parked AT_FACE photon meets
+  the face with its *geometric* normal, :func:`birefjax.montecarlo._kernel.face_event`
+  (the slab's rule: Fresnel reflection / refraction / TIR, exact o/e solve
+  when birefringent). Reflected → NEED_QUERY; transmitted → OUTSIDE along the
+  refracted direction, and the crossing is tallied on its face.
+- **launch** (flush, after the tallies): new photons start OUTSIDE, on the
+  source's ray; then all OUTSIDE photons (new ones, ones
+  that just left, and external reflections) are cast against the mesh from
+  outside: a miss escapes (LEFT_TOP if the photon had entered: diffuse;
+  LEFT_BOTTOM if not: specular; MISSED if it never touched the mesh); a hit
+  is an entry, split by Fresnel (isotropic) or by the exact uniaxial split
+  ``(T_o, T_e, R)`` of :func:`birefjax.optics.fresnel_split`: the photon
+  enters as o or e or is reflected outside and traced on. So light leaving
+  one wall that hits another re-enters there. Then NEED_QUERY lanes get their
+  nearest-surface distance and their ray cast.
+
+A query that finds the photon outside the solid (the ray leaves through a
+face from outside, or hits nothing: only by rounding) books its weight as
+LEAKED (reported, counted in the energy balance).
+"""
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..geometry import nearest_surface_distance
+from ..geometry.bvh import BVH, traverse
+from ..optics import (
+    fresnel_dielectric,
+    fresnel_split,
+    refract_extraordinary,
+    refract_ordinary,
+)
+from . import _kernel as K
+
+PENCIL, DIRECTIONAL = "pencil", "directional"
+SAFE_SHRINK = 1e-3  # the safe radius is shrunk by this fraction …
+OFFSET_ULPS = 64.0  # … and by this many ulps of the scene scale (as the offsets)
+
+
+class MeshParams(NamedTuple):
+    """Traced arrays of the mesh boundary (``Params.boundary``)."""
+
+    bvh: BVH
+    face_normals: jnp.ndarray  # (F, 3) outward unit normals
+    delta: jnp.ndarray  # () offset off a face, mm
+    # pencil: origin and direction; directional: disk centre (outside the
+    # mesh's bounding sphere, towards the light), travel direction, the disk's
+    # two unit tangents and its radius
+    origin: jnp.ndarray  # (3,)
+    direction: jnp.ndarray  # (3,)
+    tangent_u: jnp.ndarray  # (3,)
+    tangent_v: jnp.ndarray  # (3,)
+    disk_radius: jnp.ndarray  # ()
+
+
+class MeshLanes(NamedTuple):
+    """Per-lane state of the mesh walk (``Lanes.extra``)."""
+
+    safe_c: tuple  # 3 × (B,) centre of the safe ball, mm
+    safe_r: jnp.ndarray  # (B,) its radius, mm
+    ray_t: jnp.ndarray  # (B,) distance to the surface along ŝ (< 0: unknown)
+    ray_face: jnp.ndarray  # (B,) int32 face of that hit
+    face: jnp.ndarray  # (B,) int32 face of the last surface event (-1: none yet)
+    crossed: jnp.ndarray  # (B,) bool: left the medium through ``face`` in this flush
+    entered: jnp.ndarray  # (B,) bool: has been inside the medium
+    entry: jnp.ndarray  # (3, B) first entry point, mm
+
+
+@dataclasses.dataclass(frozen=True)
+class MeshBoundary:
+    """Boundary kind: a closed, outward-wound triangle mesh (hashable, static).
+
+    Bins: [profile | single profile | face | single face | dump]; extra lane
+    sums: missed weight, its square, leaked weight, its square."""
+
+    n_faces: int
+    source: str  # PENCIL or DIRECTIONAL
+    n_extra_sums: int = 4
+
+    def n_bins(self, static) -> int:
+        return 2 * static.n_radial + 2 * self.n_faces + 1
+
+    def init_extra(self, static, dtype):
+        b = static.batch
+        z = jnp.zeros((b,), dtype)
+        return MeshLanes(
+            safe_c=(z, z, z), safe_r=z, ray_t=-jnp.ones((b,), dtype),
+            ray_face=jnp.zeros((b,), jnp.int32), face=-jnp.ones((b,), jnp.int32),
+            crossed=jnp.zeros((b,), bool), entered=jnp.zeros((b,), bool),
+            entry=jnp.zeros((3, b), dtype),
+        )
+
+    # ---------------------------------------------------------------- step
+    def flight(self, static, p, L, step):
+        ex = L.extra
+        alive = L.status == K.ALIVE
+        x, y, z = L.pos
+        sx, sy, sz = L.s
+        dx, dy, dz = x - ex.safe_c[0], y - ex.safe_c[1], z - ex.safe_c[2]
+        bound = ex.safe_r - jnp.sqrt(dx * dx + dy * dy + dz * dz)
+        known = ex.ray_t >= 0
+        hit = alive & known & (step >= ex.ray_t)
+        stop = alive & ~known & (step >= bound)
+        move = jnp.where(hit, ex.ray_t, jnp.where(stop, jnp.maximum(bound, 0), step))
+        move = jnp.where(alive, move, 0)
+        status = jnp.where(hit, K.AT_FACE, jnp.where(stop, K.NEED_QUERY, L.status))
+        ex = ex._replace(
+            ray_t=jnp.where(alive, -jnp.ones_like(ex.ray_t), ex.ray_t),
+            face=jnp.where(hit, ex.ray_face, ex.face),
+        )
+        L = L._replace(pos=(x + move * sx, y + move * sy, z + move * sz), status=status, extra=ex)
+        return L, alive & ~hit & ~stop
+
+    # ---------------------------------------------------------------- flush
+    def resolve(self, static, p, L):
+        """Face events of AT_FACE lanes with the face's geometric normal."""
+        mp = p.boundary
+        ex = L.extra
+        at_face = L.status == K.AT_FACE
+        rng, u = K.uniform(L.rng, L.w.dtype)
+        u = u[: L.w.shape[0]]
+        n_out = mp.face_normals[jnp.clip(ex.face, 0, self.n_faces - 1)].T
+        transmit, k_new, s_new, is_e_new, d_out = K.face_event(static, p, L.s, L.is_e, n_out, u)
+        reflect = at_face & ~transmit
+        leave = at_face & transmit
+        rw, lw = reflect[None], leave[None]
+        return L._replace(
+            pos=jnp.where(rw, L.pos - mp.delta * n_out, L.pos),
+            k=jnp.where(rw, k_new, jnp.where(lw, d_out, L.k)),
+            s=jnp.where(rw, s_new, jnp.where(lw, d_out, L.s)),
+            is_e=jnp.where(reflect, is_e_new, L.is_e),
+            status=jnp.where(reflect, K.NEED_QUERY, jnp.where(leave, K.OUTSIDE, L.status)),
+            rng=rng,
+            extra=ex._replace(crossed=leave),
+        )
+
+    def extra_columns(self, static, p, L):
+        missed = jnp.where(L.status == K.MISSED, L.w, 0)
+        leaked = jnp.where(L.status == K.LEAKED, L.w, 0)
+        return [missed, missed * missed, leaked, leaked * leaked]
+
+    def bin_values(self, static, p, L, top, bot, once, r_w, t_w):
+        """Outward crossings of this flush: annulus of the distance from the
+        photon's entry point, and face."""
+        ex = L.extra
+        nr, F = static.n_radial, self.n_faces
+        dump = self.n_bins(static) - 1
+        cw = jnp.where(ex.crossed, L.w, 0)
+        d = L.pos - ex.entry
+        r = jnp.sqrt(jnp.sum(d * d, axis=0))
+        ir = jnp.searchsorted(p.r_edges, r, side="right").astype(jnp.int32) - 1
+        ir = jnp.where(ex.crossed & (ir >= 0) & (ir < nr), ir, dump)
+        jf = jnp.where(ex.crossed, 2 * nr + ex.face, dump)
+        ir1 = jnp.where(once & (ir != dump), ir + nr, dump)
+        jf1 = jnp.where(once & (jf != dump), jf + F, dump)
+        return jnp.concatenate([ir, ir1, jf, jf1]), jnp.concatenate([cw, cw, cw, cw])
+
+    def launch(self, static, p, L, launch):
+        """New photons start outside the mesh, travelling towards it."""
+        mp = p.boundary
+        ex = L.extra
+        rng = L.rng
+        b = launch.shape[0]
+        d = jnp.broadcast_to(mp.direction[:, None], (3, b))
+        if self.source == DIRECTIONAL:
+            # uniform on the disk that covers the mesh's projection
+            rng, u1 = K.uniform(rng, L.w.dtype)
+            rng, u2 = K.uniform(rng, L.w.dtype)
+            rad = mp.disk_radius * jnp.sqrt(u1[:b])
+            cos_p, sin_p = K.cos_sin_2pi(u2[:b])
+            o = mp.origin[:, None] + rad * (cos_p * mp.tangent_u[:, None] + sin_p * mp.tangent_v[:, None])
+        else:
+            o = jnp.broadcast_to(mp.origin[:, None], (3, b))
+        lw = launch[None]
+        L = L._replace(
+            pos=jnp.where(lw, o, L.pos), k=jnp.where(lw, d, L.k), s=jnp.where(lw, d, L.s),
+            is_e=jnp.where(launch, False, L.is_e),
+            status=jnp.where(launch, K.OUTSIDE, L.status),
+            rng=rng,
+            extra=ex._replace(
+                face=jnp.where(launch, -1, ex.face),
+                entered=jnp.where(launch, False, ex.entered),
+                crossed=jnp.zeros_like(ex.crossed),
+            ),
+        )
+        return self._query(static, p, self._outside(static, p, L))
+
+    # ---------------------------------------------------------------- helpers
+    def _cast(self, p, origin, direction, mask):
+        """Closest hit ``(t, face)`` along each lane's ray (lanes not in
+        ``mask`` cast a zero-length segment)."""
+        t_max = jnp.where(mask, jnp.inf, 0).astype(origin.dtype)
+        f = lambda o, d, tm: traverse(p.boundary.bvh, o, d, 0.0, tm)
+        return jax.vmap(f, in_axes=(1, 1, 0))(origin, direction, t_max)
+
+    def _outside(self, static, p, L):
+        """One outside event per OUTSIDE lane: escape, or hit and enter /
+        reflect (Fresnel entry split at the hit face)."""
+        mp = p.boundary
+        ex = L.extra
+        dtype = L.w.dtype
+        one = jnp.ones((), dtype)
+        out = L.status == K.OUTSIDE
+        d = L.s
+        # leave the last face on the side the ray goes (no self-hit)
+        n_last = jnp.where(ex.face >= 0, mp.face_normals[jnp.clip(ex.face, 0, self.n_faces - 1)].T, 0)
+        side = jnp.where(jnp.sum(n_last * d, axis=0) >= 0, one, -one)
+        origin = L.pos + side * mp.delta * n_last
+        t, f = self._cast(p, origin, d, out)
+        hit = out & (f >= 0)
+        escape = out & (f < 0)
+        n = mp.face_normals[jnp.clip(f, 0, self.n_faces - 1)].T
+        cos_n = jnp.sum(d * n, axis=0)
+        leak = hit & (cos_n >= 0)  # a ray from outside meets a face from inside: rounding
+        hit = hit & ~leak
+        point = origin + jnp.where(hit, t, 0) * d
+        rng, u = K.uniform(L.rng, dtype)
+        u = u[: L.w.shape[0]]
+        n_in = -n
+        if static.birefringent:
+            c, n_o, dn = p.optic_axis, p.n_o, p.delta_n
+            split = jax.vmap(lambda a, m: fresnel_split(a, m, c, p.n_out, n_o, delta_n=dn), in_axes=(1, 1))(d, n_in)
+            k_o = jax.vmap(lambda a, m: refract_ordinary(a, m, p.n_out, n_o).direction, in_axes=(1, 1), out_axes=1)(d, n_in)
+            ext = jax.vmap(lambda a, m: refract_extraordinary(a, m, c, p.n_out, n_o, delta_n=dn), in_axes=(1, 1))(d, n_in)
+            as_o = u < split.T_o
+            as_e = ~as_o & (u < split.T_o + split.T_e)
+            enter = hit & (as_o | as_e)
+            k_in = jnp.where(as_e[None], ext.wave_normal.T, k_o)
+            s_in = jnp.where(as_e[None], ext.ray.T, k_o)
+        else:
+            fr = fresnel_dielectric(jnp.abs(cos_n), one, p.eta).R
+            as_e = jnp.zeros_like(out)
+            enter = hit & ~(u < fr)
+            k_in = s_in = jax.vmap(lambda a, m: refract_ordinary(a, m, one, p.eta).direction, in_axes=(1, 1), out_axes=1)(d, n_in)
+        bounce = hit & ~enter
+        mirror = d - 2 * cos_n[None] * n
+        first = enter & ~ex.entered
+        ew, bw = enter[None], bounce[None]
+        status = jnp.where(enter, K.NEED_QUERY, L.status)
+        status = jnp.where(escape, jnp.where(ex.entered, K.LEFT_TOP, jnp.where(ex.face >= 0, K.LEFT_BOTTOM, K.MISSED)), status)
+        status = jnp.where(leak, K.LEAKED, status)
+        return L._replace(
+            pos=jnp.where(ew, point + mp.delta * n_in, jnp.where(bw, point, L.pos)),
+            k=jnp.where(ew, k_in, jnp.where(bw, mirror, L.k)),
+            s=jnp.where(ew, s_in, jnp.where(bw, mirror, L.s)),
+            is_e=jnp.where(enter, as_e, L.is_e),
+            status=status,
+            rng=rng,
+            extra=ex._replace(
+                face=jnp.where(hit, f, ex.face),
+                entered=ex.entered | enter,
+                entry=jnp.where(first[None], point, ex.entry),
+            ),
+        )
+
+    def _query(self, static, p, L):
+        """Safe ball and exact ray distance for NEED_QUERY lanes."""
+        mp = p.boundary
+        ex = L.extra
+        dtype = L.w.dtype
+        q = L.status == K.NEED_QUERY
+        dist = jax.vmap(lambda x: nearest_surface_distance(mp.bvh, x), in_axes=1)(L.pos)
+        t, f = self._cast(p, L.pos, L.s, q)
+        n = mp.face_normals[jnp.clip(f, 0, self.n_faces - 1)].T
+        inside = (f >= 0) & (jnp.sum(n * L.s, axis=0) > 0)
+        r = jnp.maximum(dist * (1 - jnp.asarray(SAFE_SHRINK, dtype)) - mp.delta, 0)
+        return L._replace(
+            status=jnp.where(q, jnp.where(inside, K.ALIVE, K.LEAKED), L.status),
+            extra=ex._replace(
+                safe_c=tuple(jnp.where(q, L.pos[i], ex.safe_c[i]) for i in range(3)),
+                safe_r=jnp.where(q, r, ex.safe_r),
+                ray_t=jnp.where(q & inside, t, ex.ray_t),
+                ray_face=jnp.where(q & inside, f, ex.ray_face),
+            ),
+        )

@@ -1,0 +1,332 @@
+"""Monte Carlo ground truth inside a closed triangle mesh: :func:`simulate_mesh`.
+
+The slab walk (:func:`birefjax.montecarlo.simulate_slab`) with another
+boundary kind: the medium fills a closed, outward-wound triangle mesh whose
+BVH (:mod:`birefjax.geometry`) the photons are cast against. Transport,
+roulette, tallies, lane refilling and streaming are the slab's
+(:mod:`birefjax.montecarlo._kernel`, :func:`birefjax.montecarlo.slab.run_streams`);
+the boundary is :mod:`birefjax.montecarlo._mesh_boundary`. Notes and
+validation: ``papers/mesh-monte-carlo.md``.
+"""
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._numerics import default_float
+from ..errors import InputError
+from ..geometry import (
+    DirectionalLight,
+    Mesh,
+    build_bvh,
+    intersect,
+    load_mesh,
+    validate_mesh,
+)
+from ..medium import Medium
+from . import _kernel as K
+from ._mesh_boundary import DIRECTIONAL, OFFSET_ULPS, PENCIL, MeshBoundary, MeshParams
+from .slab import _mean_and_stderr, run_streams
+
+
+class PencilBeam(eqx.Module):
+    """A thin beam: the ray ``origin + t·direction`` (mm), which must start
+    outside the mesh and hit it. Tallies are per incident photon."""
+
+    origin: np.ndarray
+    direction: np.ndarray
+
+    def __init__(self, origin, direction):
+        self.origin = np.asarray(origin, np.float64)
+        d = np.asarray(direction, np.float64)
+        if self.origin.shape != (3,) or d.shape != (3,) or not np.all(np.isfinite(self.origin)):
+            raise InputError("source: PencilBeam origin and direction must be finite 3-vectors")
+        nd = float(np.linalg.norm(d))
+        if not (nd > 0 and np.isfinite(nd)):
+            raise InputError("source: PencilBeam direction must be a nonzero 3-vector")
+        self.direction = d / nd
+
+
+class MeshResult(eqx.Module):
+    """Tallies of :func:`simulate_mesh` (numpy float64).
+
+    Normalisation (``normalisation``): a :class:`PencilBeam` gives values per
+    incident photon (totals dimensionless; densities in mm⁻²); a
+    :class:`birefjax.geometry.DirectionalLight` gives values per unit
+    irradiance of the light (totals in mm², i.e. power / E⊥; densities
+    dimensionless, exitance / E⊥). ``incident``: incident power in those units
+    (1 for a pencil beam; the mesh's projected area, estimated, for a
+    directional light) with ``incident_stderr``.
+
+    Totals with ``*_stderr`` (one standard deviation of the mean over photons):
+
+    - ``total_reflectance``: diffuse power that leaves the mesh for good
+      (entered, then escaped: after any re-entries); specular excluded.
+    - ``specular``: power reflected at the surface without ever entering
+      (stochastic here: entry is decided per photon, so it has a stderr).
+    - ``absorbed``: power absorbed in the medium.
+    - ``single_reflectance``: the part of ``total_reflectance`` carried by
+      photons that scattered exactly once.
+    - ``lost`` (photons still flying at ``max_iterations``), ``leaked``
+      (weight found outside the solid by a query: rounding), ``roulette_net``;
+      :attr:`energy_balance` = (specular + R + A + lost + leaked −
+      roulette_net) / incident = 1 to rounding.
+
+    Surface tallies, of *every outward crossing* of the surface (so light that
+    later re-enters elsewhere is counted where it left; for a convex mesh this
+    is exactly the escaping light):
+
+    - ``r_edges`` (mm), ``profile_values`` / ``profile_errors``: exitance
+      averaged over annuli ``r_edges[i] ≤ |x − x_entry| < r_edges[i+1]`` of the
+      Euclidean distance from the photon's first entry point (the beam's entry
+      point for a pencil beam), divided by the annulus area π(r₁² − r₀²); on a
+      flat face this is the slab's R(r). ``single_profile_*``: single part.
+    - ``face_areas`` (F,) mm²; ``face_exitance`` / ``face_exitance_errors``
+      (F,): power leaving each face per unit area; ``single_face_exitance*``.
+
+    Standard errors of surface tallies take each crossing as a separate
+    sample (exact when a photon crosses once, as in a convex mesh).
+    ``entry_point``: the pencil beam's entry point (mm) or None.
+    """
+
+    n_photons: int = eqx.field(static=True)
+    source: str = eqx.field(static=True)
+    normalisation: str = eqx.field(static=True)
+    incident: np.ndarray
+    incident_stderr: np.ndarray
+    total_reflectance: np.ndarray
+    total_reflectance_stderr: np.ndarray
+    specular: np.ndarray
+    specular_stderr: np.ndarray
+    absorbed: np.ndarray
+    absorbed_stderr: np.ndarray
+    single_reflectance: np.ndarray
+    single_reflectance_stderr: np.ndarray
+    lost: np.ndarray
+    leaked: np.ndarray
+    roulette_net: np.ndarray
+    r_edges: np.ndarray
+    profile_values: np.ndarray
+    profile_errors: np.ndarray
+    single_profile_values: np.ndarray
+    single_profile_errors: np.ndarray
+    face_areas: np.ndarray
+    face_exitance: np.ndarray
+    face_exitance_errors: np.ndarray
+    single_face_exitance: np.ndarray
+    single_face_exitance_errors: np.ndarray
+    entry_point: np.ndarray | None
+    iterations: int = eqx.field(static=True)
+
+    @property
+    def energy_balance(self):
+        """(specular + R + A + lost + leaked − roulette_net) / incident (= 1)."""
+        total = self.specular + self.total_reflectance + self.absorbed + self.lost + self.leaked - self.roulette_net
+        return total / self.incident
+
+
+def _grey(medium: Medium, name):
+    v = np.asarray(getattr(medium, name), np.float64)
+    if v.size != 1:
+        raise InputError(f"medium.{name}: simulate_mesh runs one channel; pass a grey medium (medium.channels / one band)")
+    return float(v.reshape(()))
+
+
+def _check_source(source, mesh: Mesh, bvh):
+    """Source ray checks → ``(kind, origin, direction, entry_point)``."""
+    if isinstance(source, PencilBeam):
+        o = jnp.asarray(source.origin, bvh.node_lo.dtype)
+        d = jnp.asarray(source.direction, bvh.node_lo.dtype)
+        hit = jax.jit(intersect)(bvh, o, d)
+        if not bool(hit.hit):
+            raise InputError("source: the pencil beam misses the mesh")
+        if float(jnp.dot(hit.normal_geometric, d)) >= 0:
+            raise InputError("source: the pencil beam starts inside the mesh (it must hit the surface from outside)")
+        return PENCIL, source.origin, source.direction, np.asarray(hit.point, np.float64)
+    if isinstance(source, DirectionalLight):
+        to_light = np.asarray(source.to_light, np.float64)
+        if to_light.shape != (3,) or not np.all(np.isfinite(to_light)) or not np.linalg.norm(to_light) > 0:
+            raise InputError("source: DirectionalLight.to_light must be a finite nonzero 3-vector")
+        return DIRECTIONAL, None, -to_light / np.linalg.norm(to_light), None
+    raise InputError(f"source: expected montecarlo.PencilBeam or geometry.DirectionalLight, got {type(source).__name__}")
+
+
+def _tangents(d):
+    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(d, a)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+def simulate_mesh(
+    key,
+    mesh,
+    medium: Medium,
+    *,
+    n_photons,
+    source,
+    r_edges=None,
+    batch=2048,
+    chunk_photons=None,
+    weight_threshold=1e-4,
+    roulette_chance=0.1,
+    max_iterations=2_000_000,
+    flush_every=8,
+    fresnel_method="exact",
+    streams=2,
+    progress=None,
+    dtype=None,
+    leaf_size=4,
+) -> MeshResult:
+    r"""Photon-packet Monte Carlo inside a closed triangle mesh.
+
+    Transport as in :func:`birefjax.montecarlo.simulate_slab` (Wang, Jacques
+    & Zheng, *Comput. Methods Programs Biomed.* 47, 131 (1995), "MCML"): free
+    paths $s = -\ln\xi/\sigma_t$ along the current mode's ray, absorption by
+    weight $w \leftarrow w\sigma_s/\sigma_t$, Henyey–Greenstein scattering of
+    the wave normal, o/e with probability ½ each at a scattering event when
+    birefringent, Russian roulette. The boundary is the mesh (closed surface
+    between the medium and an isotropic outside of index
+    ``medium.n_outside``): at each surface hit the geometric normal of the
+    triangle sets the Fresnel split — on entry the unpolarised Fresnel
+    reflectance (isotropic) or the exact uniaxial split $(T_o, T_e, R)$
+    (:func:`birefjax.optics.fresnel_split`); on exit reflection, refraction
+    and TIR (:func:`birefjax.optics.fresnel_exit`, exact o/e solve), all or
+    nothing per packet. Light that leaves (and light reflected at entry) is
+    traced on outside and re-enters where it hits the mesh again. A
+    nearest-surface distance from the BVH gives each photon a safe ball in
+    which free flights need no ray cast (the cast is done only when a path
+    would leave the ball). Mesh Monte Carlo: Fang, *Biomed. Opt. Express* 1,
+    165 (2010) (tetrahedral MMC); Shen & Wang, *Phys. Med. Biol.* 55, 947
+    (2010) (TIM-OS).
+
+    **Arguments:**
+
+    - ``key``: JAX PRNG key; same key and settings → same result.
+    - ``mesh``: a :class:`birefjax.geometry.Mesh` or a mesh file path; it must
+      be closed and outward-wound (:func:`birefjax.geometry.validate_mesh`,
+      :class:`birefjax.errors.InputError` otherwise). mm.
+    - ``medium``: a grey :class:`birefjax.medium.Medium` (σa, σs in mm⁻¹, g,
+      n_o, Δn, optic axis, n_outside); Δn ≠ 0 makes the boundary birefringent.
+    - ``n_photons``: photons launched.
+    - ``source``: :class:`PencilBeam` (must hit the mesh from outside; tallies
+      per incident photon) or :class:`birefjax.geometry.DirectionalLight`
+      (uniform over a disk covering the mesh's projection, so uniform over the
+      projected area, self-shadowing included; tallies per unit irradiance,
+      the light's ``irradiance`` value is not used).
+    - ``r_edges``: annuli (mm) of the exitance profile about the entry point;
+      default 40 annuli out to 10 transport lengths 1/(σa + σs(1 − g)).
+    - ``batch``, ``chunk_photons``, ``streams``, ``progress``,
+      ``weight_threshold``, ``roulette_chance``, ``max_iterations``,
+      ``fresnel_method``, ``dtype``: as :func:`simulate_slab`.
+    - ``flush_every``: transport steps between flushes (a flush resolves
+      surface events and BVH queries; lanes waiting for one idle until then).
+    - ``leaf_size``: BVH leaf size.
+
+    **Returns:** :class:`MeshResult`.
+    """
+    n_photons = int(n_photons)
+    if n_photons < 1:
+        raise ValueError(f"n_photons must be >= 1, got {n_photons}")
+    if not isinstance(mesh, Mesh):
+        mesh = load_mesh(mesh)
+    validate_mesh(mesh)
+    if not isinstance(medium, Medium):
+        raise InputError(f"medium: expected a birefjax.medium.Medium, got {type(medium).__name__}")
+    sa, ss, g = _grey(medium, "sigma_a"), _grey(medium, "sigma_s"), _grey(medium, "g")
+    n_o, dn, n_out = _grey(medium, "n_o"), _grey(medium, "delta_n"), _grey(medium, "n_outside")
+    if not (sa >= 0 and ss >= 0 and sa + ss > 0 and abs(g) < 1 and n_o > 0 and n_out > 0 and n_o + dn > 0):
+        raise InputError("medium: need sigma_a, sigma_s >= 0 (not both 0), |g| < 1 and positive indices")
+    if fresnel_method not in ("exact", "isotropic"):
+        raise ValueError(f"fresnel_method must be 'exact' or 'isotropic', got {fresnel_method!r}")
+    birefringent = dn != 0.0
+    dtype = jnp.dtype(dtype) if dtype is not None else default_float()
+    if r_edges is None:
+        r_edges = np.linspace(0.0, 10.0 / (sa + ss * (1 - g)), 41)
+    r_edges_np = np.asarray(r_edges, np.float64)
+    if r_edges_np.ndim != 1 or r_edges_np.size < 2 or np.any(np.diff(r_edges_np) <= 0) or r_edges_np[0] < 0:
+        raise ValueError("r_edges must be a 1-D increasing array of >= 2 radii >= 0 (mm)")
+    bvh = build_bvh(mesh, leaf_size=leaf_size, dtype=dtype)
+    kind, origin, direction, entry = _check_source(source, mesh, bvh)
+    lo, hi = mesh.bounds
+    scale = float(np.max(np.abs(mesh.vertices)))
+    if kind == DIRECTIONAL:
+        centre = 0.5 * (lo + hi)
+        radius = 0.5 * float(np.linalg.norm(hi - lo)) * (1 + 1e-3) + 1e-6 * max(scale, 1.0)
+        origin = centre - (radius + 1.0) * direction
+        disk_area = math.pi * radius**2
+    else:
+        radius, disk_area = 0.0, 1.0
+    tu, tv = _tangents(direction)
+    batch = int(min(batch, n_photons))
+    chunk_photons = int(chunk_photons or 16 * batch)
+    F = mesh.n_faces
+    static = K.Static(
+        batch=batch, n_radial=r_edges_np.size - 1, map_pixels=0, birefringent=birefringent,
+        weight_threshold=float(weight_threshold), roulette_chance=float(roulette_chance),
+        max_iterations=int(max_iterations), flush_every=int(flush_every), fresnel_method=fresnel_method,
+        boundary=MeshBoundary(n_faces=F, source=kind),
+    )
+    f = lambda x: jnp.asarray(x, dtype)
+    mp = MeshParams(
+        bvh=bvh, face_normals=f(mesh.face_normals()),
+        delta=f(OFFSET_ULPS * float(jnp.finfo(dtype).eps) * max(scale, 1.0)),
+        origin=f(origin), direction=f(direction), tangent_u=f(tu), tangent_v=f(tv), disk_radius=f(radius),
+    )
+    axis = np.asarray(medium.optic_axis, np.float64)
+    params = K.Params(
+        sigma_a=f(sa), sigma_s=f(ss), g=f(g), eta=f(n_o / n_out), thickness=f(math.inf),
+        r_edges=f(r_edges_np), map_half_width=f(0.0),
+        launch_k=jnp.zeros((2, 3), dtype), launch_s=jnp.zeros((2, 3), dtype),
+        launch_weight=f(1.0), launch_p_e=f(0.0),
+        n_o=f(n_o), delta_n=f(dn), n_out=f(n_out), optic_axis=f(axis / np.linalg.norm(axis)),
+        boundary=mp,
+    )
+    outs = run_streams(static, params, key, n_photons, chunk_photons, dtype, streams, progress)
+    lane_sums = sum(o[0] for o in outs)
+    bins = sum(o[1] for o in outs)
+    lost = sum(o[2] for o in outs) / n_photons
+    iterations = sum(o[3] for o in outs)
+    return _assemble(static, kind, n_photons, lane_sums, bins, r_edges_np, mesh.face_areas(), disk_area, lost, iterations, entry)
+
+
+def _assemble(static, kind, n, lane_sums, bins, r_edges, face_areas, scale, lost, iterations, entry) -> MeshResult:
+    """Per-photon sums → per incident photon (pencil) or per unit irradiance
+    (directional: each photon carries ``scale`` = the launch disk's area)."""
+    ms = lambda i: tuple(scale * v for v in _mean_and_stderr(lane_sums[i], lane_sums[i + 1], n))
+    R, R_e = ms(0)
+    S, S_e = ms(2)
+    A, A_e = ms(4)
+    R1, R1_e = ms(6)
+    miss, miss_e = ms(K.N_LANE_SUMS)
+    leak, _ = ms(K.N_LANE_SUMS + 2)
+    nr, F = static.n_radial, static.boundary.n_faces
+    area_r = np.pi * (r_edges[1:] ** 2 - r_edges[:-1] ** 2)
+
+    def resolved(lo, size, area):
+        m, e = _mean_and_stderr(bins[lo:lo + size, 0], bins[lo:lo + size, 1], n)
+        return scale * m / area, scale * e / area
+
+    prof, prof_e = resolved(0, nr, area_r)
+    prof1, prof1_e = resolved(nr, nr, area_r)
+    fe, fe_e = resolved(2 * nr, F, face_areas)
+    fe1, fe1_e = resolved(2 * nr + F, F, face_areas)
+    f64 = np.float64
+    return MeshResult(
+        n_photons=n, source=kind,
+        normalisation="per incident photon" if kind == PENCIL else "per unit irradiance",
+        incident=f64(scale - miss), incident_stderr=f64(miss_e),
+        total_reflectance=f64(R), total_reflectance_stderr=f64(R_e),
+        specular=f64(S), specular_stderr=f64(S_e), absorbed=f64(A), absorbed_stderr=f64(A_e),
+        single_reflectance=f64(R1), single_reflectance_stderr=f64(R1_e),
+        lost=f64(scale * lost), leaked=f64(leak), roulette_net=f64(scale * lane_sums[10] / n),
+        r_edges=r_edges, profile_values=prof, profile_errors=prof_e,
+        single_profile_values=prof1, single_profile_errors=prof1_e,
+        face_areas=np.asarray(face_areas, np.float64),
+        face_exitance=fe, face_exitance_errors=fe_e,
+        single_face_exitance=fe1, single_face_exitance_errors=fe1_e,
+        entry_point=entry, iterations=int(iterations),
+    )
