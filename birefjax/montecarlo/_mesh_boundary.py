@@ -73,6 +73,11 @@ class MeshParams(NamedTuple):
     tangent_u: jnp.ndarray  # (3,)
     tangent_v: jnp.ndarray  # (3,)
     disk_radius: jnp.ndarray  # ()
+    # convex meshes with few distinct face planes (MeshBoundary.n_planes > 0):
+    # the planes n·x = d (outward n) and each plane's faces (-1 padded)
+    plane_n: jnp.ndarray | None = None  # (P, 3)
+    plane_d: jnp.ndarray | None = None  # (P,)
+    plane_faces: jnp.ndarray | None = None  # (P, M) int32
 
 
 class MeshLanes(NamedTuple):
@@ -97,6 +102,9 @@ class MeshBoundary:
 
     n_faces: int
     source: str  # PENCIL or DIRECTIONAL
+    # > 0: the mesh is convex with this many distinct face planes, and the
+    # flight is the exact exit distance through them (no BVH query at all)
+    n_planes: int = 0
     n_extra_sums: int = 4
 
     def n_bins(self, static) -> int:
@@ -114,6 +122,8 @@ class MeshBoundary:
 
     # ---------------------------------------------------------------- step
     def flight(self, static, p, L, step):
+        if self.n_planes:
+            return self._flight_planes(static, p, L, step)
         ex = L.extra
         alive = L.status == K.ALIVE
         x, y, z = L.pos
@@ -133,12 +143,61 @@ class MeshBoundary:
         L = L._replace(pos=(x + move * sx, y + move * sy, z + move * sz), status=status, extra=ex)
         return L, alive & ~hit & ~stop
 
+    def _flight_planes(self, static, p, L, step):
+        """Convex mesh: the exit distance along ŝ is the nearest of the face
+        planes the ray approaches, min over n·ŝ > 0 of (d − n·x)/(n·ŝ) (the
+        slab's rule with P planes); the plane is kept in ``ray_face``."""
+        mp = p.boundary
+        ex = L.extra
+        alive = L.status == K.ALIVE
+        x, y, z = L.pos
+        sx, sy, sz = L.s
+        dist = jnp.full_like(x, jnp.inf)
+        plane = jnp.zeros_like(ex.ray_face)
+        for i in range(self.n_planes):
+            nx, ny, nz = mp.plane_n[i, 0], mp.plane_n[i, 1], mp.plane_n[i, 2]
+            ns = nx * sx + ny * sy + nz * sz
+            ahead = ns > 0
+            di = (mp.plane_d[i] - (nx * x + ny * y + nz * z)) / jnp.where(ahead, ns, 1)
+            di = jnp.where(ahead, jnp.maximum(di, 0), jnp.inf)
+            nearer = di < dist
+            dist = jnp.where(nearer, di, dist)
+            plane = jnp.where(nearer, i, plane)
+        hit = alive & (step >= dist)
+        move = jnp.where(alive, jnp.where(hit, dist, step), 0)
+        status = jnp.where(hit, K.AT_FACE, L.status)
+        L = L._replace(
+            pos=(x + move * sx, y + move * sy, z + move * sz), status=status,
+            extra=ex._replace(ray_face=jnp.where(hit, plane, ex.ray_face)),
+        )
+        return L, alive & ~hit
+
+    def _face_on_plane(self, p, plane, pos):
+        """The face of ``plane`` (B,) that contains the point ``pos`` (3, B):
+        the candidate with the largest smallest edge function (robust on
+        shared edges)."""
+        mp = p.boundary
+        cand = mp.plane_faces[plane]  # (B, M)
+        v = mp.bvh.tri_verts[jnp.clip(cand, 0, self.n_faces - 1)]  # (B, M, 3, 3)
+        n = mp.plane_n[plane][:, None, :]
+        x = pos.T[:, None, :]
+        score = None
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            e = jnp.sum(jnp.cross(v[..., b, :] - v[..., a, :], x - v[..., a, :]) * n, axis=-1)
+            score = e if score is None else jnp.minimum(score, e)
+        score = jnp.where(cand >= 0, score, -jnp.inf)
+        j = jnp.argmax(score, axis=1)
+        return jnp.take_along_axis(cand, j[:, None], axis=1)[:, 0]
+
     # ---------------------------------------------------------------- flush
     def resolve(self, static, p, L):
         """Face events of AT_FACE lanes with the face's geometric normal."""
         mp = p.boundary
         ex = L.extra
         at_face = L.status == K.AT_FACE
+        if self.n_planes:
+            face = self._face_on_plane(p, jnp.clip(ex.ray_face, 0, self.n_planes - 1), L.pos)
+            ex = ex._replace(face=jnp.where(at_face, face, ex.face))
         rng, u = K.uniform(L.rng, L.w.dtype)
         u = u[: L.w.shape[0]]
         n_out = mp.face_normals[jnp.clip(ex.face, 0, self.n_faces - 1)].T
@@ -151,7 +210,7 @@ class MeshBoundary:
             k=jnp.where(rw, k_new, jnp.where(lw, d_out, L.k)),
             s=jnp.where(rw, s_new, jnp.where(lw, d_out, L.s)),
             is_e=jnp.where(reflect, is_e_new, L.is_e),
-            status=jnp.where(reflect, K.NEED_QUERY, jnp.where(leave, K.OUTSIDE, L.status)),
+            status=jnp.where(reflect, K.ALIVE if self.n_planes else K.NEED_QUERY, jnp.where(leave, K.OUTSIDE, L.status)),
             rng=rng,
             extra=ex._replace(crossed=leave),
         )
@@ -205,6 +264,8 @@ class MeshBoundary:
                 crossed=jnp.zeros_like(ex.crossed),
             ),
         )
+        if self.n_planes:
+            return self._outside_convex(static, p, L)
         return self._query(static, p, self._outside(static, p, L))
 
     # ---------------------------------------------------------------- helpers
@@ -237,23 +298,9 @@ class MeshBoundary:
         hit = hit & ~leak
         point = origin + jnp.where(hit, t, 0) * d
         rng, u = K.uniform(L.rng, dtype)
-        u = u[: L.w.shape[0]]
+        enter, as_e, k_in, s_in = _entry_split(static, p, d, n, u[: L.w.shape[0]])
+        enter = hit & enter
         n_in = -n
-        if static.birefringent:
-            c, n_o, dn = p.optic_axis, p.n_o, p.delta_n
-            split = jax.vmap(lambda a, m: fresnel_split(a, m, c, p.n_out, n_o, delta_n=dn), in_axes=(1, 1))(d, n_in)
-            k_o = jax.vmap(lambda a, m: refract_ordinary(a, m, p.n_out, n_o).direction, in_axes=(1, 1), out_axes=1)(d, n_in)
-            ext = jax.vmap(lambda a, m: refract_extraordinary(a, m, c, p.n_out, n_o, delta_n=dn), in_axes=(1, 1))(d, n_in)
-            as_o = u < split.T_o
-            as_e = ~as_o & (u < split.T_o + split.T_e)
-            enter = hit & (as_o | as_e)
-            k_in = jnp.where(as_e[None], ext.wave_normal.T, k_o)
-            s_in = jnp.where(as_e[None], ext.ray.T, k_o)
-        else:
-            fr = fresnel_dielectric(jnp.abs(cos_n), one, p.eta).R
-            as_e = jnp.zeros_like(out)
-            enter = hit & ~(u < fr)
-            k_in = s_in = jax.vmap(lambda a, m: refract_ordinary(a, m, one, p.eta).direction, in_axes=(1, 1), out_axes=1)(d, n_in)
         bounce = hit & ~enter
         mirror = d - 2 * cos_n[None] * n
         first = enter & ~ex.entered
@@ -272,6 +319,49 @@ class MeshBoundary:
                 face=jnp.where(hit, f, ex.face),
                 entered=ex.entered | enter,
                 entry=jnp.where(first[None], point, ex.entry),
+            ),
+        )
+
+    def _outside_convex(self, static, p, L):
+        """OUTSIDE lanes of a convex mesh: light that touched the mesh
+        (left it, or was reflected at entry) never meets it again and
+        escapes; a new photon enters where its ray meets the polytope,
+        t = max over the planes it approaches from outside (n·d < 0) of
+        (d − n·o)/(n·d), if that is ≤ the min over the others (a hit)."""
+        mp = p.boundary
+        ex = L.extra
+        dtype = L.w.dtype
+        out = L.status == K.OUTSIDE
+        touched = ex.face >= 0
+        o, d = L.pos, L.s
+        nd = mp.plane_n @ d  # (P, B)
+        t_p = (mp.plane_d[:, None] - mp.plane_n @ o) / jnp.where(nd != 0, nd, 1)
+        t_in = jnp.max(jnp.where(nd < 0, t_p, -jnp.inf), axis=0)
+        t_out = jnp.min(jnp.where(nd > 0, t_p, jnp.inf), axis=0)
+        plane = jnp.argmax(jnp.where(nd < 0, t_p, -jnp.inf), axis=0).astype(jnp.int32)
+        # a plane the ray runs parallel to: no hit if the ray is on its outer side
+        apart = jnp.any((nd == 0) & (mp.plane_n @ o > mp.plane_d[:, None]), axis=0)
+        hit = out & ~touched & ~apart & (t_in <= t_out) & (t_in >= 0)
+        point = o + jnp.where(hit, t_in, 0) * d
+        f = self._face_on_plane(p, plane, point)
+        n = mp.face_normals[jnp.clip(f, 0, self.n_faces - 1)].T
+        rng, u = K.uniform(L.rng, dtype)
+        enter, as_e, k_in, s_in = _entry_split(static, p, d, n, u[: L.w.shape[0]])
+        enter = hit & enter
+        bounce = hit & ~enter
+        escape = out & ~hit
+        status = jnp.where(enter, K.ALIVE, L.status)
+        status = jnp.where(escape, jnp.where(ex.entered, K.LEFT_TOP, jnp.where(touched, K.LEFT_BOTTOM, K.MISSED)), status)
+        status = jnp.where(bounce, K.LEFT_BOTTOM, status)
+        ew = enter[None]
+        return L._replace(
+            pos=jnp.where(ew, point - mp.delta * n, L.pos),
+            k=jnp.where(ew, k_in, L.k), s=jnp.where(ew, s_in, L.s),
+            is_e=jnp.where(enter, as_e, L.is_e),
+            status=status, rng=rng,
+            extra=ex._replace(
+                face=jnp.where(hit, f, ex.face), entered=ex.entered | enter,
+                entry=jnp.where(enter[None], point, ex.entry),
             ),
         )
 
@@ -295,3 +385,24 @@ class MeshBoundary:
                 ray_face=jnp.where(q & inside, f, ex.ray_face),
             ),
         )
+
+
+def _entry_split(static, p, d, n, u):
+    """Light outside along ``d`` (3, B) meets a face of outward normal ``n``:
+    it enters (isotropic: with probability 1 − R, unpolarised Fresnel; uniaxial:
+    as o with T_o, as e with T_e of the exact split
+    :func:`birefjax.optics.fresnel_split`) or is reflected. Returns
+    ``(enter, as_e, k_in, s_in)``: wave normal and ray of the entering wave."""
+    one = jnp.ones((), d.dtype)
+    n_in = -n
+    if static.birefringent:
+        c, n_o, dn = p.optic_axis, p.n_o, p.delta_n
+        split = jax.vmap(lambda a, m: fresnel_split(a, m, c, p.n_out, n_o, delta_n=dn), in_axes=(1, 1))(d, n_in)
+        k_o = jax.vmap(lambda a, m: refract_ordinary(a, m, p.n_out, n_o).direction, in_axes=(1, 1), out_axes=1)(d, n_in)
+        ext = jax.vmap(lambda a, m: refract_extraordinary(a, m, c, p.n_out, n_o, delta_n=dn), in_axes=(1, 1))(d, n_in)
+        as_o = u < split.T_o
+        as_e = ~as_o & (u < split.T_o + split.T_e)
+        return as_o | as_e, as_e, jnp.where(as_e[None], ext.wave_normal.T, k_o), jnp.where(as_e[None], ext.ray.T, k_o)
+    fr = fresnel_dielectric(jnp.abs(jnp.sum(d * n, axis=0)), one, p.eta).R
+    k_in = jax.vmap(lambda a, m: refract_ordinary(a, m, one, p.eta).direction, in_axes=(1, 1), out_axes=1)(d, n_in)
+    return ~(u < fr), jnp.zeros_like(u, dtype=bool), k_in, k_in

@@ -154,6 +154,36 @@ def _check_source(source, mesh: Mesh, bvh):
     raise InputError(f"source: expected montecarlo.PencilBeam or geometry.DirectionalLight, got {type(source).__name__}")
 
 
+def convex_planes(mesh: Mesh, max_planes: int):
+    """The distinct face planes ``(n, d, faces)`` of a convex mesh (n·x = d,
+    outward n; faces: (P, M) face ids per plane, -1 padded), or None when the
+    mesh is not convex or has more than ``max_planes`` planes."""
+    if max_planes <= 0:
+        return None
+    fn = mesh.face_normals()
+    fd = np.einsum("ij,ij->i", fn, mesh.vertices[mesh.faces[:, 0]])
+    tol = 1e-9 * max(float(np.max(np.abs(mesh.vertices))), 1.0)
+    planes, members = [], []
+    for i in range(mesh.n_faces):
+        for j, (n, d) in enumerate(planes):
+            if np.max(np.abs(fn[i] - n)) < 1e-9 and abs(fd[i] - d) < tol:
+                members[j].append(i)
+                break
+        else:
+            if len(planes) == max_planes:
+                return None
+            planes.append((fn[i], fd[i]))
+            members.append([i])
+    pn = np.array([n for n, _ in planes])
+    pd = np.array([d for _, d in planes])
+    if np.any(mesh.vertices @ pn.T - pd > tol):
+        return None
+    faces = np.full((len(planes), max(len(m) for m in members)), -1, np.int32)
+    for j, m in enumerate(members):
+        faces[j, : len(m)] = m
+    return pn, pd, faces
+
+
 def _tangents(d):
     a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = np.cross(d, a)
@@ -180,6 +210,7 @@ def simulate_mesh(
     progress=None,
     dtype=None,
     leaf_size=4,
+    max_planes=32,
 ) -> MeshResult:
     r"""Photon-packet Monte Carlo inside a closed triangle mesh.
 
@@ -225,6 +256,10 @@ def simulate_mesh(
     - ``flush_every``: transport steps between flushes (a flush resolves
       surface events and BVH queries; lanes waiting for one idle until then).
     - ``leaf_size``: BVH leaf size.
+    - ``max_planes``: a convex mesh with at most this many distinct face
+      planes (a box, a plate) takes the exact plane-set flight (the slab's
+      rule with P planes: no BVH query, no safe ball); 0 forces the BVH path.
+      Both are exact; they differ in speed only.
 
     **Returns:** :class:`MeshResult`.
     """
@@ -264,17 +299,20 @@ def simulate_mesh(
     batch = int(min(batch, n_photons))
     chunk_photons = int(chunk_photons or 16 * batch)
     F = mesh.n_faces
+    planes = convex_planes(mesh, int(max_planes))
     static = K.Static(
         batch=batch, n_radial=r_edges_np.size - 1, map_pixels=0, birefringent=birefringent,
         weight_threshold=float(weight_threshold), roulette_chance=float(roulette_chance),
         max_iterations=int(max_iterations), flush_every=int(flush_every), fresnel_method=fresnel_method,
-        boundary=MeshBoundary(n_faces=F, source=kind),
+        boundary=MeshBoundary(n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1])),
     )
     f = lambda x: jnp.asarray(x, dtype)
     mp = MeshParams(
         bvh=bvh, face_normals=f(mesh.face_normals()),
         delta=f(OFFSET_ULPS * float(jnp.finfo(dtype).eps) * max(scale, 1.0)),
         origin=f(origin), direction=f(direction), tangent_u=f(tu), tangent_v=f(tv), disk_radius=f(radius),
+        plane_n=None if planes is None else f(planes[0]), plane_d=None if planes is None else f(planes[1]),
+        plane_faces=None if planes is None else jnp.asarray(planes[2]),
     )
     axis = np.asarray(medium.optic_axis, np.float64)
     params = K.Params(

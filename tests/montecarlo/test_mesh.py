@@ -87,6 +87,18 @@ def test_face_exitance_integrates_to_total(cube_and_slab):
     assert np.all(m.face_exitance_errors >= 0)
 
 
+def test_bvh_path_matches_plane_path(cube_and_slab):
+    """The general walk (safe ball from the BVH nearest-surface query, ray
+    casts; ``max_planes=0``) on the same cube agrees with the convex
+    plane-set walk and the slab: totals within noise, nothing leaked."""
+    m, s = cube_and_slab
+    b = mesh_run(jax.random.key(9), 4_000, max_planes=0)
+    assert abs(zdiff(b.total_reflectance, b.total_reflectance_stderr, s.total_reflectance, s.total_reflectance_stderr)) < Z_MAX
+    assert abs(zdiff(b.total_reflectance, b.total_reflectance_stderr, m.total_reflectance, m.total_reflectance_stderr)) < Z_MAX
+    assert abs(zdiff(b.absorbed, b.absorbed_stderr, s.absorbed, s.absorbed_stderr)) < Z_MAX
+    assert float(b.leaked) == 0.0 and float(b.lost) == 0.0
+
+
 def test_energy_balance_per_batch(key):
     """One batch (1024 photons): specular + R + A + lost + leaked − roulette_net
     = 1 to the walk's rounding (every weight change is booked); nothing lost
@@ -192,7 +204,7 @@ def test_directional_light_projected_area_and_shadowing(key):
     b = box_mesh((1.0, 1.0, 1.0), center=(0.0, 0.0, 0.0))
     two = Mesh(np.concatenate([a.vertices, b.vertices]), np.concatenate([a.faces, b.faces + a.n_vertices]))
     light = DirectionalLight((0.0, 0.0, 1.0), 1.0)
-    r = simulate_mesh(key, two, Medium(0.5, 2.0, 0.0, n_o=ETA), n_photons=8_000, source=light, r_edges=R_EDGES, batch=1024)
+    r = simulate_mesh(key, two, Medium(0.5, 2.0, 0.0, n_o=ETA), n_photons=20_000, source=light, r_edges=R_EDGES, batch=1024)
     assert r.normalisation == "per unit irradiance"
     assert abs((float(r.incident) - 1.0) / float(r.incident_stderr)) < Z_MAX
     r_sp = ((ETA - 1) / (ETA + 1)) ** 2
@@ -201,3 +213,16 @@ def test_directional_light_projected_area_and_shadowing(key):
     assert abs(float(r.energy_balance) - 1.0) < tol
     lower = r.face_exitance[a.n_faces:] * r.face_areas[a.n_faces:]
     assert lower.sum() > 0  # light reached the shadowed cube by re-entry only
+
+
+@pytest.mark.slow
+def test_directional_light_on_cube_diagonal(key):
+    """Unit cube lit along its body diagonal: the projected area of a convex
+    body is ½ Σ_f |n_f·ω| A_f = √3 mm² (Cauchy), sampled uniformly over a disk
+    that covers it."""
+    light = DirectionalLight((1.0, 1.0, 1.0), 1.0)
+    r = simulate_mesh(key, box_mesh((1.0, 1.0, 1.0)), Medium(0.5, 2.0, 0.0, n_o=ETA), n_photons=8_000, source=light,
+                      r_edges=R_EDGES, batch=1024)
+    assert abs((float(r.incident) - math.sqrt(3)) / float(r.incident_stderr)) < Z_MAX
+    tol = 1e-5 if jnp.zeros(()).dtype == jnp.float32 else 1e-10
+    assert abs(float(r.energy_balance) - 1.0) < tol

@@ -1,0 +1,141 @@
+"""Benchmark: photons per second of the mesh Monte Carlo against the slab walk.
+
+Case (issue #15): the MCML case of ``bench_montecarlo`` (n = 1.4, μa = 0.01,
+μs = 10 mm⁻¹, g = 0.9, normal pencil beam) in a cube of side ``cube_mm``
+(far larger than the transport length, 1 mm) with ``simulate_mesh``, and the
+semi-infinite slab with ``simulate_slab`` on the same knobs in the same run.
+Reported apart for each: ``compile_s`` (a first call on ``batch × streams``
+photons minus an identical second call) and ``run_s`` / ``photons_per_s``
+(a call on ``n_photons`` photons). ``ratio`` = mesh photons/s over slab
+photons/s (issue target ≥ 0.2). The physics cross-check: both diffuse
+reflectances with their standard errors. Optionally (``cup_photons`` > 0)
+the seed's cup (``geometry.cup_mesh``) under a pencil beam on its outer wall.
+
+The machine is shared: the load average is recorded; the ratio measured in
+one run is what counts.
+"""
+
+import dataclasses
+import os
+import time
+
+from birefjax.config import ExperimentConfig, param, section
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchSection:
+    """Photon counts and the walks' knobs."""
+
+    n_photons: int = param(40_000, doc="photons of each timed run", ge=1)
+    batch: int = param(2048, doc="photon lanes per stream", ge=1)
+    streams: int = param(2, doc="concurrent lane sets (threads)", ge=1)
+    slab_flush_every: int = param(32, doc="slab: transport steps between flushes", ge=1)
+    mesh_flush_every: int = param(8, doc="mesh: transport steps between flushes (surface events, BVH queries)", ge=1)
+    cube_mm: float = param(100.0, doc="cube side, mm", gt=0)
+    cup_photons: int = param(0, doc="photons of the cup run (0 = skip)", ge=0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config(ExperimentConfig):
+    bench: BenchSection = section(BenchSection)
+
+
+SMOKE = {"bench.n_photons": 1024, "bench.batch": 256}
+# one XLA CPU device per core, so the walks' two streams run concurrently
+HOST_DEVICES = True
+TARGET_RATIO = 0.2
+
+
+def _timed(fn, n_warm, n, key):
+    import jax
+
+    t0 = time.perf_counter()
+    fn(key, n_warm)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fn(key, n_warm)
+    compile_s = max(first - (time.perf_counter() - t0), 0.0)
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = fn(jax.random.fold_in(key, 1), n)
+    run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    return res, {
+        "compile_s": compile_s, "run_s": run_s, "photons_per_s": n / run_s, "photons_per_cpu_s": n / cpu_s,
+        "total_reflectance": float(res.total_reflectance),
+        "total_reflectance_stderr": float(res.total_reflectance_stderr),
+        "energy_balance": float(res.energy_balance),
+    }
+
+
+def run(cfg, ctx):
+    import math
+
+    import jax
+    import numpy as np
+
+    from birefjax.geometry import box_mesh, cup_mesh
+    from birefjax.medium import Medium
+    from birefjax.montecarlo import PencilBeam, simulate_mesh, simulate_slab
+
+    b = cfg.bench
+    mat = dict(sigma_a=0.01, sigma_s=10.0, g=0.9)
+    r_edges = np.linspace(0.0, 5.0, 51)
+    knobs = dict(batch=b.batch, streams=b.streams)
+    key = jax.random.key(cfg.seed)
+    n_warm = min(b.batch * b.streams, b.n_photons)
+    load0 = os.getloadavg()
+
+    slab = lambda k, n: simulate_slab(
+        k, n_photons=n, **mat, eta=1.4, thickness=math.inf, r_edges=r_edges, flush_every=b.slab_flush_every, **knobs
+    )
+    cube = box_mesh((b.cube_mm,) * 3, center=(0.0, 0.0, b.cube_mm / 2))
+    medium = Medium(**mat, n_o=1.4)
+    beam = PencilBeam((0.0, 0.0, -1.0), (0.0, 0.0, 1.0))
+    mesh = lambda k, n: simulate_mesh(
+        k, cube, medium, n_photons=n, source=beam, r_edges=r_edges, flush_every=b.mesh_flush_every, **knobs
+    )
+    _, s = _timed(slab, n_warm, b.n_photons, key)
+    ctx.timings.add("slab.compile_s", s["compile_s"])
+    ctx.timings.add("slab.run_s", s["run_s"])
+    m_res, m = _timed(mesh, n_warm, b.n_photons, key)
+    ctx.timings.add("mesh.compile_s", m["compile_s"])
+    ctx.timings.add("mesh.run_s", m["run_s"])
+    ratio = m["photons_per_s"] / s["photons_per_s"]
+    cup = None
+    if b.cup_photons > 0:
+        cm = cup_mesh()
+        z = 0.5 * float(cm.bounds[0, 2] + cm.bounds[1, 2])
+        x_out = float(cm.bounds[1, 0])
+        cup_beam = PencilBeam((x_out + 5.0, 0.0, z), (-1.0, 0.0, 0.0))
+        cup_fn = lambda k, n: simulate_mesh(k, cm, medium, n_photons=n, source=cup_beam, r_edges=r_edges,
+                                            flush_every=b.mesh_flush_every, **knobs)
+        _, cup = _timed(cup_fn, n_warm, b.cup_photons, key)
+        cup["n_faces"] = cm.n_faces
+        ctx.timings.add("cup.compile_s", cup["compile_s"])
+        ctx.timings.add("cup.run_s", cup["run_s"])
+    out = {
+        "case": f"n=1.4, mu_a=0.01, mu_s=10 /mm, g=0.9, normal pencil beam; cube {b.cube_mm} mm vs semi-infinite slab",
+        "dtype": str(jax.numpy.zeros(()).dtype),
+        "n_photons": b.n_photons,
+        **knobs,
+        "slab": {**s, "flush_every": b.slab_flush_every},
+        "mesh": {**m, "flush_every": b.mesh_flush_every, "leaked": float(m_res.leaked)},
+        "ratio_mesh_over_slab": ratio,
+        "target_ratio": TARGET_RATIO,
+        "meets_target": ratio >= TARGET_RATIO,
+        "reflectance_z": (m["total_reflectance"] - s["total_reflectance"])
+        / math.hypot(m["total_reflectance_stderr"], s["total_reflectance_stderr"]),
+        "cup": cup,
+        "cpu_count": os.cpu_count(),
+        "loadavg_before": load0,
+        "loadavg_after": os.getloadavg(),
+    }
+    ctx.write_json("bench_mesh.json", out)
+    print(
+        f"mesh MC: {m['photons_per_s']:.0f} photons/s (compile {m['compile_s']:.1f} s), slab "
+        f"{s['photons_per_s']:.0f} photons/s (compile {s['compile_s']:.1f} s): ratio {ratio:.3f} "
+        f"(target {TARGET_RATIO}); R mesh {m['total_reflectance']:.4f} ± {m['total_reflectance_stderr']:.4f}, "
+        f"slab {s['total_reflectance']:.4f} ± {s['total_reflectance_stderr']:.4f}"
+        + (f"; cup {cup['photons_per_s']:.0f} photons/s" if cup else "")
+        + f"; load {load0[0]:.1f}"
+    )
+    return out
