@@ -2,7 +2,9 @@
 
 Case (issue #15): the MCML case of ``bench_montecarlo`` (n = 1.4, μa = 0.01,
 μs = 10 mm⁻¹, g = 0.9, normal pencil beam) in a cube of side ``cube_mm``
-(far larger than the transport length, 1 mm) with ``simulate_mesh``, and the
+(far larger than the transport length, 1 mm) with ``simulate_mesh`` (the
+convex plane-set path; with ``bvh_photons`` > 0 also the general BVH path,
+``max_planes=0``: safe ball + ray casts), and the
 semi-infinite slab with ``simulate_slab`` on the same knobs in the same run.
 Reported apart for each: ``compile_s`` (a first call on ``batch × streams``
 photons minus an identical second call) and ``run_s`` / ``photons_per_s``
@@ -30,7 +32,8 @@ class BenchSection:
     batch: int = param(2048, doc="photon lanes per stream", ge=1)
     streams: int = param(2, doc="concurrent lane sets (threads)", ge=1)
     slab_flush_every: int = param(32, doc="slab: transport steps between flushes", ge=1)
-    mesh_flush_every: int = param(8, doc="mesh: transport steps between flushes (surface events, BVH queries)", ge=1)
+    mesh_flush_every: int = param(0, doc="mesh: transport steps between flushes (0 = simulate_mesh's default)", ge=0)
+    bvh_photons: int = param(4000, doc="photons of the cube run on the general BVH path, max_planes=0 (0 = skip)", ge=0)
     cube_mm: float = param(100.0, doc="cube side, mm", gt=0)
     cup_photons: int = param(0, doc="photons of the cup run (0 = skip)", ge=0)
 
@@ -40,7 +43,7 @@ class Config(ExperimentConfig):
     bench: BenchSection = section(BenchSection)
 
 
-SMOKE = {"bench.n_photons": 1024, "bench.batch": 256}
+SMOKE = {"bench.n_photons": 1024, "bench.batch": 256, "bench.bvh_photons": 0}  # two compiles (slab, mesh)
 # one XLA CPU device per core, so the walks' two streams run concurrently
 HOST_DEVICES = True
 TARGET_RATIO = 0.2
@@ -90,8 +93,9 @@ def run(cfg, ctx):
     cube = box_mesh((b.cube_mm,) * 3, center=(0.0, 0.0, b.cube_mm / 2))
     medium = Medium(**mat, n_o=1.4)
     beam = PencilBeam((0.0, 0.0, -1.0), (0.0, 0.0, 1.0))
-    mesh = lambda k, n: simulate_mesh(
-        k, cube, medium, n_photons=n, source=beam, r_edges=r_edges, flush_every=b.mesh_flush_every, **knobs
+    fe = b.mesh_flush_every or None
+    mesh = lambda k, n, **kw: simulate_mesh(
+        k, cube, medium, n_photons=n, source=beam, r_edges=r_edges, flush_every=fe, **knobs, **kw
     )
     _, s = _timed(slab, n_warm, b.n_photons, key)
     ctx.timings.add("slab.compile_s", s["compile_s"])
@@ -100,6 +104,12 @@ def run(cfg, ctx):
     ctx.timings.add("mesh.compile_s", m["compile_s"])
     ctx.timings.add("mesh.run_s", m["run_s"])
     ratio = m["photons_per_s"] / s["photons_per_s"]
+    bvh = None
+    if b.bvh_photons > 0:
+        _, bvh = _timed(lambda k, n: mesh(k, n, max_planes=0), n_warm, b.bvh_photons, key)
+        bvh["ratio_over_slab"] = bvh["photons_per_s"] / s["photons_per_s"]
+        ctx.timings.add("mesh_bvh.compile_s", bvh["compile_s"])
+        ctx.timings.add("mesh_bvh.run_s", bvh["run_s"])
     cup = None
     if b.cup_photons > 0:
         cm = cup_mesh()
@@ -107,7 +117,7 @@ def run(cfg, ctx):
         x_out = float(cm.bounds[1, 0])
         cup_beam = PencilBeam((x_out + 5.0, 0.0, z), (-1.0, 0.0, 0.0))
         cup_fn = lambda k, n: simulate_mesh(k, cm, medium, n_photons=n, source=cup_beam, r_edges=r_edges,
-                                            flush_every=b.mesh_flush_every, **knobs)
+                                            flush_every=fe, **knobs)
         _, cup = _timed(cup_fn, n_warm, b.cup_photons, key)
         cup["n_faces"] = cm.n_faces
         ctx.timings.add("cup.compile_s", cup["compile_s"])
@@ -118,7 +128,8 @@ def run(cfg, ctx):
         "n_photons": b.n_photons,
         **knobs,
         "slab": {**s, "flush_every": b.slab_flush_every},
-        "mesh": {**m, "flush_every": b.mesh_flush_every, "leaked": float(m_res.leaked)},
+        "mesh": {**m, "path": "convex plane set", "leaked": float(m_res.leaked)},
+        "mesh_bvh": bvh,
         "ratio_mesh_over_slab": ratio,
         "target_ratio": TARGET_RATIO,
         "meets_target": ratio >= TARGET_RATIO,
@@ -135,6 +146,7 @@ def run(cfg, ctx):
         f"{s['photons_per_s']:.0f} photons/s (compile {s['compile_s']:.1f} s): ratio {ratio:.3f} "
         f"(target {TARGET_RATIO}); R mesh {m['total_reflectance']:.4f} ± {m['total_reflectance_stderr']:.4f}, "
         f"slab {s['total_reflectance']:.4f} ± {s['total_reflectance_stderr']:.4f}"
+        + (f"; BVH path {bvh['photons_per_s']:.0f} photons/s (ratio {bvh['ratio_over_slab']:.3f})" if bvh else "")
         + (f"; cup {cup['photons_per_s']:.0f} photons/s" if cup else "")
         + f"; load {load0[0]:.1f}"
     )

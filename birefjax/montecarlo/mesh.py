@@ -204,7 +204,7 @@ def simulate_mesh(
     weight_threshold=1e-4,
     roulette_chance=0.1,
     max_iterations=2_000_000,
-    flush_every=8,
+    flush_every=None,
     fresnel_method="exact",
     streams=2,
     progress=None,
@@ -254,7 +254,8 @@ def simulate_mesh(
       ``weight_threshold``, ``roulette_chance``, ``max_iterations``,
       ``fresnel_method``, ``dtype``: as :func:`simulate_slab`.
     - ``flush_every``: transport steps between flushes (a flush resolves
-      surface events and BVH queries; lanes waiting for one idle until then).
+      surface events and BVH queries; lanes waiting for one idle until then);
+      default 32 on the plane-set path (as the slab), 8 on the BVH path.
     - ``leaf_size``: BVH leaf size.
     - ``max_planes``: a convex mesh with at most this many distinct face
       planes (a box, a plate) takes the exact plane-set flight (the slab's
@@ -303,7 +304,8 @@ def simulate_mesh(
     static = K.Static(
         batch=batch, n_radial=r_edges_np.size - 1, map_pixels=0, birefringent=birefringent,
         weight_threshold=float(weight_threshold), roulette_chance=float(roulette_chance),
-        max_iterations=int(max_iterations), flush_every=int(flush_every), fresnel_method=fresnel_method,
+        max_iterations=int(max_iterations), fresnel_method=fresnel_method,
+        flush_every=int(flush_every or (32 if planes is not None else 8)),
         boundary=MeshBoundary(n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1])),
     )
     f = lambda x: jnp.asarray(x, dtype)

@@ -226,3 +226,40 @@ def test_directional_light_on_cube_diagonal(key):
     assert abs((float(r.incident) - math.sqrt(3)) / float(r.incident_stderr)) < Z_MAX
     tol = 1e-5 if jnp.zeros(()).dtype == jnp.float32 else 1e-10
     assert abs(float(r.energy_balance) - 1.0) < tol
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_transport", [1.0, 3.0])
+def test_thin_plate_against_slab_and_adding_doubling(key, n_transport):
+    """A 40 mm wide plate of 1 and 3 transport lengths (l* = 1/(σa + σs(1−g))):
+    diffuse exitance of the lit face and of the far face (transmission,
+    unscattered beam included) against the slab Monte Carlo of the same
+    thickness and against iadpython adding-doubling (Prahl; 16 quadrature
+    points) totals. The face sums' stderr adds the faces' errors in
+    quadrature (conservative: exits through two faces are exclusive)."""
+    import iadpython
+
+    l_star = 1.0 / (ISO["sigma_a"] + ISO["sigma_s"] * (1 - ISO["g"]))
+    t = n_transport * l_star
+    plate = box_mesh((40.0, 40.0, t), center=(0.0, 0.0, t / 2))
+    m = mesh_run(key, 10_000, mesh=plate)
+    s = simulate_slab(jax.random.fold_in(key, 1), n_photons=10_000, **ISO, eta=ETA, thickness=t, r_edges=R_EDGES,
+                      **SLAB_STATIC)
+    nz = plate.face_normals()[:, 2]
+    per_face = m.face_exitance * m.face_areas
+    err_face = m.face_exitance_errors * m.face_areas
+
+    def part(sel):
+        return per_face[sel].sum(), math.sqrt(float(np.sum(err_face[sel] ** 2)))
+
+    R, R_e = part(nz < -0.5)
+    T, T_e = part(nz > 0.5)
+    assert abs(zdiff(R, R_e, s.total_reflectance, s.total_reflectance_stderr)) < Z_MAX
+    assert abs(zdiff(T, T_e, s.total_transmittance, s.total_transmittance_stderr)) < Z_MAX
+    albedo = ISO["sigma_s"] / (ISO["sigma_a"] + ISO["sigma_s"])
+    tau = t * (ISO["sigma_a"] + ISO["sigma_s"])
+    sample = iadpython.Sample(a=albedo, b=tau, g=ISO["g"], n=ETA, n_above=1.0, n_below=1.0, quad_pts=16)
+    ur1, ut1, _, _ = sample.rt()
+    r_sp = ((ETA - 1) / (ETA + 1)) ** 2
+    assert abs((R - (float(ur1) - r_sp)) / R_e) < Z_MAX
+    assert abs((T - float(ut1)) / T_e) < Z_MAX
