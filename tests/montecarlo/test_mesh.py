@@ -229,9 +229,9 @@ def test_directional_light_on_cube_diagonal(key):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n_transport", [1.0, 3.0])
+@pytest.mark.parametrize("n_transport", [1.0, 3.0, 10.0])
 def test_thin_plate_against_slab_and_adding_doubling(key, n_transport):
-    """A 40 mm wide plate of 1 and 3 transport lengths (l* = 1/(σa + σs(1−g))):
+    """A 40 mm wide plate of 1, 3 and 10 transport lengths (l* = 1/(σa + σs(1−g))):
     diffuse exitance of the lit face and of the far face (transmission,
     unscattered beam included) against the slab Monte Carlo of the same
     thickness and against iadpython adding-doubling (Prahl; 16 quadrature
