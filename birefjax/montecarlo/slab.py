@@ -310,6 +310,35 @@ def simulate_slab(
         k_max=jnp.asarray(k_max, jnp.int32) if tally else None,
     )
 
+    outs, n_streams, n_dev = run_streams(
+        static, params, key, n_photons, chunk_photons, dtype, streams, progress, devices, "montecarlo.simulate_slab"
+    )
+    lane_sums = sum(o[0] for o in outs)
+    bins = sum(o[1] for o in outs)
+    lost = sum(o[2] for o in outs) / n_photons
+    iterations = sum(o[3] for o in outs)
+    res = _assemble(static, n_photons, lane_sums, bins, r_edges_np, h, specular, lost, iterations)
+    res = dataclasses.replace(res, n_streams=n_streams, n_devices=n_dev)
+    if not tally:
+        return res
+    hist = sum(o[4] for o in outs)[:-1].reshape(static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
+    trunc, trunc_e = _mean_and_stderr(lane_sums[K.N_LANE_SUMS], lane_sums[K.N_LANE_SUMS + 1], n_photons)
+    return dataclasses.replace(
+        res, tally_r_edges=tr, tally_k_edges=tk.astype(np.int64), interaction_tally=hist,
+        k_max=k_max, truncated=np.float64(trunc), truncated_stderr=np.float64(trunc_e),
+    )
+
+
+def run_streams(static, params, key, n_photons, chunk_photons, dtype, streams, progress, devices, stage):
+    """Run ``n_photons`` through ``streams`` lane sets (each with its own key
+    ``fold_in(key, i)``; one set: ``key`` itself) split over ``devices``
+    (:func:`birefjax.parallel.resolve_devices`; with ``devices=None`` as many
+    of the default devices as divide ``streams``; ``streams=None``: one set
+    per device), with an optional tqdm bar on stderr (default: only for runs
+    of ≥ 500 000 photons). Records the device count under ``stage``. Returns
+    ``(per-set outputs of _run_streams in set order, n_streams, n_devices)``.
+    Shared by every boundary kind (:func:`simulate_slab`,
+    :func:`birefjax.montecarlo.simulate_mesh`)."""
     devs = resolve_devices(devices)
     if devices is None and streams is not None and int(streams) >= 1:
         # the default devices, as many as divide the lane sets (the tallies
@@ -332,21 +361,8 @@ def simulate_slab(
     finally:
         if bar is not None:
             bar.close()
-    note_devices("montecarlo.simulate_slab", n_dev)
-    lane_sums = sum(o[0] for o in outs)
-    bins = sum(o[1] for o in outs)
-    lost = sum(o[2] for o in outs) / n_photons
-    iterations = sum(o[3] for o in outs)
-    res = _assemble(static, n_photons, lane_sums, bins, r_edges_np, h, specular, lost, iterations)
-    res = dataclasses.replace(res, n_streams=n_streams, n_devices=n_dev)
-    if not tally:
-        return res
-    hist = sum(o[4] for o in outs)[:-1].reshape(static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
-    trunc, trunc_e = _mean_and_stderr(lane_sums[K.N_LANE_SUMS], lane_sums[K.N_LANE_SUMS + 1], n_photons)
-    return dataclasses.replace(
-        res, tally_r_edges=tr, tally_k_edges=tk.astype(np.int64), interaction_tally=hist,
-        k_max=k_max, truncated=np.float64(trunc), truncated_stderr=np.float64(trunc_e),
-    )
+    note_devices(stage, n_dev)
+    return outs, n_streams, n_dev
 
 
 def _streams_chunk(static, devices):
