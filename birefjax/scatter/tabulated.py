@@ -543,6 +543,67 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
 
     $R(r) = \sigma_t^2\,\tilde R(\sigma_t r;\,a)$, $\sigma_t = \sigma_a + \sigma_s$,
     $\sigma_s = \sigma_s'/(1-g)$, $a = \sigma_s/\sigma_t$ (discrete scaled
+    Monte Carlo; Kienle & Patterson 1996, Martinelli et al. 2011). Evaluated
+    from log R̃ precomputed per table on a (ln ρ̃, ln(σa/σs)) grid by the exact
+    bin sum (:func:`tabulated_profile_exact`) and interpolated bicubically
+    (:mod:`birefjax.scatter.tabulated_grid`; its error against the exact sum
+    is in ``papers/profile-tables.md``, far below the tables' noise).
+
+    **Arguments:** ``r`` mm (≥ 0, any shape); ``sigma_a``, ``sigma_s_prime``
+    mm⁻¹ (σs′ ≥ 0, σa + σs′ > 0); ``eta`` relative index n_medium/n_outside;
+    ``g`` HG mean cosine (the tables' phase function); ``part`` (static):
+    ``"total"``, ``"multiple"`` (k ≥ 2 interactions) or ``"single"`` (k = 1);
+    ``folder`` (static) another table folder (default: the shipped tables).
+    ``r`` broadcasts against the (broadcast) material parameters.
+
+    g and η must lie on the table grid (bilinear interpolation between grid
+    tables, never extrapolation): concrete values outside it, or next to a
+    table that is not built, raise :class:`InputError`; traced values (under
+    ``jit``/``vmap``) are clamped to the grid — check them with
+    :func:`check_table_range` first. Finite, with finite gradients, for all
+    r ≥ 0 (r = 0 gives the inner disc's value) and albedo′ in [0, 1).
+    """
+    from .tabulated_grid import interp_grid, log_profile
+
+    _check_static(part, g, eta, folder)
+    r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
+    parts = ("single", "multiple") if part == "total" else (part,)
+    grid, dtype = load_grid(folder), jnp.dtype(r.dtype).name
+    return sum(jnp.exp(log_profile(interp_grid(folder, dtype, p), grid, r, sigma_a, sigma_s_prime, eta, g)) for p in parts)
+
+
+def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):
+    r"""Total diffuse reflectance $R_d = \int_0^\infty 2\pi r R(r)\,dr$ from the
+    tables: the **total (single + multiple)** part by default, per unit
+    entering power, unitless. $R_d = \sum_{\tilde\rho,k} P(\tilde\rho,k)\,a^k$
+    over every bin (the outer annulus to ∞ included), with
+    $a = \alpha'/(\alpha' + (1-\alpha')(1-g))$ for σt′ = 1; precomputed per
+    table on the ln(σa/σs) nodes by that sum (:func:`tabulated_total_exact`)
+    and interpolated (cubic in log R_d, :mod:`birefjax.scatter.tabulated_grid`).
+
+    Photons stopped at ``k_max`` are missing: at most
+    ``truncated_fraction · a^k_max`` (≤ 2·10⁻⁴ for albedo′ ≤ 0.999 on the
+    shipped tables, see ``papers/profile-tables.md``). ``part`` as in
+    :func:`tabulated_profile`; g and η as there (bilinear in (g, η) of R_d).
+    Broadcasts.
+    """
+    from .tabulated_grid import interp_grid, total_from_grid
+
+    _check_static(part, g, eta, folder)
+    albedo_prime, eta, g = _promote(albedo_prime, eta, g)
+    G = interp_grid(folder, jnp.dtype(albedo_prime.dtype).name, part, kind="total")
+    return total_from_grid(G, load_grid(folder), albedo_prime, eta, g)
+
+
+def tabulated_profile_exact(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", folder=None):
+    r"""The exact table evaluation behind :func:`tabulated_profile`: every
+    (ρ̃, k) bin summed per (σa, σs′) (4 corner tables × 65 × 159 terms per
+    part), then the ρ̃ interpolation of the module docstring. Same arguments
+    and result (mm⁻², per entering power); slow: the reference that builds
+    and checks the precomputed grid.
+
+    $R(r) = \sigma_t^2\,\tilde R(\sigma_t r;\,a)$, $\sigma_t = \sigma_a + \sigma_s$,
+    $\sigma_s = \sigma_s'/(1-g)$, $a = \sigma_s/\sigma_t$ (discrete scaled
     Monte Carlo; Kienle & Patterson 1996, Martinelli et al. 2011); see the
     module docstring for bins, the a^k evaluation and the interpolation.
 
@@ -574,8 +635,8 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
     return jax.vmap(f)(*args).reshape(shape)
 
 
-def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):
-    r"""Total diffuse reflectance $R_d = \int_0^\infty 2\pi r R(r)\,dr$ from the
+def tabulated_total_exact(albedo_prime, eta, *, g=0.0, part="total", folder=None):
+    r"""The exact sum behind :func:`tabulated_total`. Total diffuse reflectance $R_d = \int_0^\infty 2\pi r R(r)\,dr$ from the
     tables: the **total (single + multiple)** part by default, per unit
     entering power, unitless. $R_d = \sum_{\tilde\rho,k} P(\tilde\rho,k)\,a^k$
     over every bin (the outer annulus to ∞ included), with

@@ -32,7 +32,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._numerics import safe_sqrt
-from .tabulated import _cell, _check_static, _ln_albedo, _promote, load_grid
+from .tabulated import _check_static, _promote, load_grid
+from .tabulated_grid import (
+    _corner_tables,
+    _ln_a_of_v,
+    _v_cubic,
+    _v_of,
+    _windows,
+    v_nodes,
+)
 
 _COLUMNS = {"total": slice(None), "single": slice(0, 1), "multiple": slice(1, None)}
 
@@ -68,31 +76,53 @@ def _log_moment(lc, k_lo, mean, var, ln_a, j):
     return jax.nn.logsumexp(terms, axis=-1)
 
 
-def _rel_var_one(arrs, r, sigma_a, sigma_s_prime, eta, g):
-    grid, lc, k_lo, mean, var, node, log_n = arrs
-    ig, tg = _cell(grid.g_values, g)
-    ie, te = _cell(grid.eta_values, eta)
-    ne = grid.eta_values.size
-    ig1 = jnp.minimum(ig + 1, grid.g_values.size - 1)
-    ie1 = jnp.minimum(ie + 1, ne - 1)
-    idx = jnp.stack([ig * ne + ie, ig * ne + ie1, ig1 * ne + ie, ig1 * ne + ie1])
-    w = jnp.stack([(1 - tg) * (1 - te), (1 - tg) * te, tg * (1 - te), tg * te])
-    gv = jnp.asarray(grid.g_values, g.dtype)
-    gc = jnp.stack([gv[ig], gv[ig], gv[ig1], gv[ig1]])
-    sigma_s = sigma_s_prime / (1 - gc)
-    st = sigma_a + sigma_s
-    ln_a = _ln_albedo(sigma_a, sigma_s)  # (4,)
-    sub = lambda x: jnp.asarray(x)[idx]
-    l1 = _log_moment(sub(lc), k_lo, sub(mean), sub(var), ln_a, 1)
-    l2 = _log_moment(sub(lc), k_lo, sub(mean), sub(var), ln_a, 2)
-    n = jnp.exp(sub(log_n))[:, None]
+def _log_rel2_at(arrs, ln_a):
+    """log of the squared relative error per annulus (…, n_ρ−1) of the tables
+    ``arrs`` (leading axis) at ln a (…,): the equation of the module docstring."""
+    lc, k_lo, mean, var, log_n = arrs
+    l1 = _log_moment(lc, k_lo, mean, var, ln_a, 1)
+    l2 = _log_moment(lc, k_lo, mean, var, ln_a, 2)
+    n = jnp.exp(log_n)[..., None]
     empty = l1 < -1e29
     ratio = jnp.exp(jnp.where(empty, 0.0, l2 - 2 * l1))  # N S2 / S1²
-    rel2 = jnp.where(empty, 1.0, jnp.clip((ratio - 1) / n, 0.0, 1.0))  # (4, n_ρ−1)
-    log_rel2 = jnp.log(jnp.maximum(rel2, jnp.finfo(rel2.dtype).tiny))
-    xq = jnp.log(jnp.maximum(st[:, None] * jnp.reshape(r, (1, -1)), jnp.finfo(st.dtype).tiny))  # (4, m)
-    at = jax.vmap(jnp.interp, in_axes=(0, None, 0))(xq, jnp.asarray(node), log_rel2)
-    return jnp.sum(w[:, None] ** 2 * jnp.exp(at), axis=0).reshape(jnp.shape(r))
+    rel2 = jnp.where(empty, 1.0, jnp.clip((ratio - 1) / n, 0.0, 1.0))
+    return jnp.log(jnp.maximum(rel2, jnp.finfo(rel2.dtype).tiny))
+
+
+_GRID_CACHE: dict = {}
+
+
+def _noise_grid(folder, dtype_name, part):
+    """log rel² of every table (T·n_v, n_ρ−1) at the v = ln(σa/σs) nodes of
+    :func:`birefjax.scatter.tabulated_grid.v_nodes`, computed once per loaded
+    table grid (the evaluation then interpolates it cubically in v)."""
+    arrs = _noise_arrays(folder, dtype_name, part)
+    key = (folder, dtype_name, part)
+    hit = _GRID_CACHE.get(key)
+    if hit is not None and hit[0] is arrs[0]:
+        return hit[1]
+    grid, lc, k_lo, mean, var, node, log_n = arrs
+    with jax.ensure_compile_time_eval():
+        ln_a = jnp.asarray(_ln_a_of_v(v_nodes()), np.dtype(dtype_name))
+        one = lambda f: jax.vmap(lambda la: _log_rel2_at((f[0], k_lo, f[1], f[2], f[3]), la))(ln_a)
+        vals = np.asarray(jax.lax.map(one, tuple(jnp.asarray(x) for x in (lc, mean, var, log_n))))
+    out = vals.reshape(-1, vals.shape[-1])
+    _GRID_CACHE[key] = (grid, out)
+    return out
+
+
+def _rel_var_one(arrs, rows_all, r, sigma_a, sigma_s_prime, eta, g):
+    grid, node = arrs[0], arrs[5]
+    n_v = rows_all.shape[0] // len(grid.tables)
+    total = jnp.zeros(jnp.shape(r), r.dtype)
+    for t, gc, w in _corner_tables(grid, g, eta):
+        sigma_s = sigma_s_prime / (1 - gc)
+        st = sigma_a + sigma_s
+        jv, wv, dwv_ex = _v_cubic(n_v, _v_of(sigma_a, sigma_s))
+        log_rel2 = jnp.einsum("k,kx->x", wv + dwv_ex, _windows(jnp.asarray(rows_all), t * n_v + jv - 1, jv, (4, rows_all.shape[1])))
+        xq = jnp.log(jnp.maximum(st * r, jnp.finfo(st.dtype).tiny))
+        total = total + w**2 * jnp.exp(jnp.interp(xq, jnp.asarray(node), log_rel2))
+    return total
 
 
 def tabulated_profile_noise(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", folder=None):
@@ -106,12 +136,13 @@ def tabulated_profile_noise(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="tota
     _check_static(part, g, eta, folder)
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
     arrs = _noise_arrays(folder, jnp.dtype(r.dtype).name, part)
+    rows_all = _noise_grid(folder, jnp.dtype(r.dtype).name, part)
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, g.shape)
     if pshape == ():
-        return safe_sqrt(_rel_var_one(arrs, r, sigma_a, sigma_s_prime, eta, g))
+        return safe_sqrt(_rel_var_one(arrs, rows_all, r, sigma_a, sigma_s_prime, eta, g))
     shape = jnp.broadcast_shapes(r.shape, pshape)
     args = [jnp.broadcast_to(x, shape).ravel() for x in (r, sigma_a, sigma_s_prime, eta, g)]
-    f = lambda rr, sa, sp, e, gg: _rel_var_one(arrs, rr, sa, sp, e, gg)
+    f = lambda rr, sa, sp, e, gg: _rel_var_one(arrs, rows_all, rr, sa, sp, e, gg)
     return safe_sqrt(jax.vmap(f)(*args)).reshape(shape)
 
 
