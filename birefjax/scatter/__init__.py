@@ -50,7 +50,9 @@ from .single import planar_entry_distance as planar_entry_distance
 from .single import single_scattering as single_scattering
 from .single import single_scattering_birefringent as single_scattering_birefringent
 from .tabulated import tabulated_profile as tabulated_profile
+from .tabulated import tabulated_profile_exact as tabulated_profile_exact
 from .tabulated import tabulated_total as tabulated_total
+from .tabulated import tabulated_total_exact as tabulated_total_exact
 from .tabulated_inverse import (
     albedo_from_total_tabulated as albedo_from_total_tabulated,
 )

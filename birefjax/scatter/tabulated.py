@@ -567,9 +567,8 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
 
     _check_static(part, g, eta, folder)
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
-    parts = ("single", "multiple") if part == "total" else (part,)
-    grid, dtype = load_grid(folder), jnp.dtype(r.dtype).name
-    return sum(jnp.exp(log_profile(interp_grid(folder, dtype, p), grid, r, sigma_a, sigma_s_prime, eta, g)) for p in parts)
+    G = interp_grid(folder, jnp.dtype(r.dtype).name, part)  # "total": single and multiple stacked
+    return jnp.sum(jnp.exp(log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g)), axis=0)
 
 
 def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):

@@ -53,8 +53,8 @@ V_MIN, V_MAX, V_STEP = -21.0, 7.0, 0.25  # v = ln(σa/σs) nodes
 
 class InterpGrid(eqx.Module):
     """log R̃ of one part (profiles) or log R_d (totals) of every grid table
-    sampled on uniform (v, x) nodes: ``rows`` (T·n_v, n_x + 1), row t·n_v + j
-    the x nodes of table t (grid order) at v node j, then in the last column
+    sampled on uniform (v, x) nodes: ``rows`` (n_parts·T·n_v, n_x + 1), row
+    (part·T + t)·n_v + j the x nodes of table t (grid order) at v node j, then in the last column
     the tail slope d log R̃/dρ̃ (≤ 0) beyond the last node (n_x = 1 and no
     slope column for totals). Node 0 of each axis is a ghost below the range,
     node n − 1 one above. Each table's x nodes span its own first to last
@@ -63,12 +63,12 @@ class InterpGrid(eqx.Module):
     cell."""
 
     rows: jnp.ndarray
-    x0: jnp.ndarray  # (T,) first (ghost) x node
-    hx: jnp.ndarray  # (T,)
+    x0: jnp.ndarray  # (n_parts·T,) first (ghost) x node
+    hx: jnp.ndarray  # (n_parts·T,)
     n_v: int = eqx.field(static=True)
     n_x: int = eqx.field(static=True)
-    v0: float = eqx.field(static=True)
-    hv: float = eqx.field(static=True)
+    n_parts: int = eqx.field(static=True)  # parts stacked (row blocks of T·n_v)
+    n_tables: int = eqx.field(static=True)
 
 
 def v_nodes():
@@ -113,10 +113,13 @@ _CACHE: dict = {}
 
 
 def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
-    """The precomputed grid of ``part`` ("single", "multiple"; for totals also
-    "total") for the tables of ``folder`` (default: shipped), built once per
-    loaded table grid and dtype (computed in the evaluation dtype, outside any
-    trace); ``kind`` "profile" or "total"."""
+    """The precomputed grid of ``part`` for the tables of ``folder`` (default:
+    shipped), built once per loaded table grid and dtype (computed in the
+    evaluation dtype, outside any trace); ``kind`` "profile" or "total". A
+    profile grid of ``part="total"`` stacks the single and the multiple part
+    (``n_parts`` = 2: each keeps its own bins and radius range, and
+    :func:`log_profile` returns both, to be added after the (g, η)
+    interpolation as the exact evaluator does)."""
     grid = load_grid(folder)
     key = (folder, dtype_name, part, kind)
     hit = _CACHE.get(key)
@@ -130,27 +133,32 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
         if kind == "total":
             _, A = _grid_arrays(folder, dtype_name, part)
             vals = np.asarray(_exact_total_grid(A, ln_a), np.float64)[..., None]
-            x0, hx, rows = np.zeros(T), np.ones(T), vals.reshape(-1, 1)
+            x0, hx, rows, n_parts = np.zeros(T), np.ones(T), vals.reshape(-1, 1), 1
         else:
-            _, A = _grid_arrays(folder, dtype_name, part, pooled=True)
-            node = np.asarray(A.log_node, np.float64)
+            parts = ("single", "multiple") if part == "total" else (part,)
+            As = [_grid_arrays(folder, dtype_name, p, pooled=True)[1] for p in parts]
             # the exact evaluator is constant below the last-but-one placeholder node
             # (placeholders repeat the first real node; zero slopes there)
-            first, last = node[np.arange(T), np.maximum(np.asarray(A.n_pad) - 2, 0)], node[:, -1]
-            n_x = int(math.ceil(np.max(last - first) / (math.log(10.0) / X_PER_DECADE))) + 3
-            hx = (last - first) / (n_x - 3)
-            x0 = first - hx
-            x = x0[:, None] + hx[:, None] * np.arange(n_x)
-            vals = np.asarray(_exact_part_grid(A, ln_a, jnp.asarray(x, dtype)), np.float64)
-            # ghosts continue the inside linearly (the exact ends are kinks)
-            vals[..., 0] = 2 * vals[..., 1] - vals[..., 2]
-            vals[..., -1] = 2 * vals[..., -2] - vals[..., -3]
-            rho_hi = np.exp(last)
-            far = np.asarray(_exact_part_grid(A, ln_a, jnp.asarray(np.log(2 * rho_hi)[:, None], dtype)), np.float64)[..., 0]
-            tail = np.minimum((far - vals[..., -2]) / rho_hi[:, None], 0)
-            rows = np.concatenate([vals, tail[..., None]], axis=-1).reshape(T * v.size, -1)
+            ends = [(np.asarray(A.log_node, np.float64)[np.arange(T), np.maximum(np.asarray(A.n_pad) - 2, 0)],
+                     np.asarray(A.log_node, np.float64)[:, -1]) for A in As]
+            n_x = int(math.ceil(max(np.max(hi - lo) for lo, hi in ends) / (math.log(10.0) / X_PER_DECADE))) + 3
+            rows, x0, hx = [], [], []
+            for A, (first, last) in zip(As, ends, strict=True):
+                h = (last - first) / (n_x - 3)
+                x = (first - h)[:, None] + h[:, None] * np.arange(n_x)
+                vals = np.asarray(_exact_part_grid(A, ln_a, jnp.asarray(x, dtype)), np.float64)
+                # ghosts continue the inside linearly (the exact ends are kinks)
+                vals[..., 0] = 2 * vals[..., 1] - vals[..., 2]
+                vals[..., -1] = 2 * vals[..., -2] - vals[..., -3]
+                rho_hi = np.exp(last)
+                far = np.asarray(_exact_part_grid(A, ln_a, jnp.asarray(np.log(2 * rho_hi)[:, None], dtype)), np.float64)[..., 0]
+                tail = np.minimum((far - vals[..., -2]) / rho_hi[:, None], 0)
+                rows.append(np.concatenate([vals, tail[..., None]], axis=-1).reshape(T * v.size, -1))
+                x0.append(first - h)
+                hx.append(h)
+            rows, x0, hx, n_parts = np.concatenate(rows), np.concatenate(x0), np.concatenate(hx), len(parts)
     out = InterpGrid(rows=np.asarray(rows, dtype), x0=np.asarray(x0, dtype), hx=np.asarray(hx, dtype),
-                     n_v=v.size, n_x=vals.shape[-1], v0=float(v[0]), hv=V_STEP)
+                     n_v=v.size, n_x=rows.shape[-1] - (kind != "total"), n_parts=n_parts, n_tables=T)
     _CACHE[key] = (grid, out)
     return out
 
@@ -220,11 +228,12 @@ def _v_cubic(n_v, v):
 
 
 def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g):
-    """log R(r) (mm⁻²) of one part from its precomputed grid, log-bilinear in
-    (g, η) over the 4 corner tables, each at its own σs = σs′/(1 − g_corner);
-    ``r`` broadcasts against the (broadcast) material parameters.
+    """log R(r) (mm⁻²) of each stacked part, shape ``(G.n_parts,) + shape``,
+    from the precomputed grid: log-bilinear in (g, η) over the 4 corner
+    tables, each at its own σs = σs′/(1 − g_corner); ``r`` broadcasts against
+    the (broadcast) material parameters.
 
-    When many radii share a parameter set (a fit's profile, an image of one
+    When radii share a parameter set (a fit's profile, an image of one
     material) each corner's x row is first interpolated in v once per
     parameter set, then read with one 4-wide window per radius; otherwise
     (parameters that vary per radius) a 4×4 window per radius."""
@@ -234,27 +243,31 @@ def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g):
     n_p, n_el = math.prod(pshape), math.prod(shape)
     if 4 * n_p > n_el:  # fewer than 4 radii per parameter set
         return _log_profile_elementwise(G, grid, *jnp.broadcast_arrays(r, sigma_a, sigma_s_prime, eta, g))
+    q = G.n_parts
     r = jnp.broadcast_to(r, shape)
     rows_all = jnp.asarray(G.rows)
     x0, hx = jnp.asarray(G.x0), jnp.asarray(G.hx)
-    pidx = jnp.broadcast_to(jnp.arange(n_p, dtype=jnp.int32).reshape(pshape), shape)
+    part_off = (G.n_tables * jnp.arange(q, dtype=jnp.int32))[:, None]
+    pidx = jnp.arange(q * n_p, dtype=jnp.int32).reshape((q,) + pshape)
+    pidx = jnp.broadcast_to(pidx.reshape((q,) + (1,) * (len(shape) - len(pshape)) + pshape), (q,) + shape)
     bc = lambda a: jnp.reshape(a, pshape)  # per-parameter values broadcast against r
-    out = jnp.zeros(shape, r.dtype)
+    bq = lambda a: jnp.reshape(a, (q,) + (1,) * (len(shape) - len(pshape)) + pshape)  # (parts, per parameter)
+    out = jnp.zeros((q,) + shape, r.dtype)
     for t, gc, w in _corner_tables(grid, g.ravel(), eta.ravel()):
+        tp = t[None, :] + part_off  # (q, n_p) stacked table index
         sigma_s = sigma_s_prime.ravel() / (1 - gc)
         st = sigma_a.ravel() + sigma_s
         jv, wv, dwv_ex = _v_cubic(G.n_v, _v_of(sigma_a.ravel(), sigma_s))
-        rows = _windows(rows_all, t * G.n_v + jv - 1, jnp.zeros_like(jv), (4, G.n_x + 1))  # (n_p, 4, n_x + 1)
-        # (n_p, n_x), linear above V_MAX; einsum (a dot): a broadcast-multiply-reduce here is ~40× slower on CPU
-        line = jnp.einsum("pk,pkx->px", wv + dwv_ex, rows[..., :-1])
-        S = jnp.minimum(jnp.einsum("pk,pk->p", wv, rows[..., -1]), 0)
-        line, S = jax.lax.optimization_barrier((line, S))  # computed once per parameter set, not fused into each radius
+        rows = _windows(rows_all, tp * G.n_v + jv - 1, jnp.zeros_like(tp), (4, G.n_x + 1))  # (q, n_p, 4, n_x + 1)
+        # (q, n_p, n_x), linear above V_MAX; einsum (a dot): a broadcast-multiply-reduce is many times slower on CPU
+        line = jnp.einsum("pk,qpkx->qpx", wv + dwv_ex, rows[..., :-1])
+        S = jnp.minimum(jnp.einsum("pk,qpk->qp", wv, rows[..., -1]), 0)
         rho = bc(st) * r
-        jx, tx, _ = _locate(_safe_log(rho), bc(x0[t]), bc(hx[t]), G.n_x)
+        jx, tx, _ = _locate(_safe_log(rho), bq(x0[tp]), bq(hx[tp]), G.n_x)
         wx, _ = _catmull_rom(tx)
-        L = jnp.sum(wx * _windows(line, pidx, jx - 1, (1, 4))[..., 0, :], axis=-1)
-        rho_hi = jnp.exp(x0[t] + (G.n_x - 2) * hx[t])
-        L = L + jnp.maximum(rho - bc(rho_hi), 0) * bc(S)  # tail linear in ρ̃ beyond the last node
+        L = jnp.sum(wx * _windows(line.reshape(q * n_p, G.n_x), pidx, jx - 1, (1, 4))[..., 0, :], axis=-1)
+        rho_hi = jnp.exp(x0[tp] + (G.n_x - 2) * hx[tp])
+        L = L + jnp.maximum(rho - bq(rho_hi), 0) * bq(S)  # tail linear in ρ̃ beyond the last node
         out = out + bc(w) * (L + 2 * bc(_safe_log(st)))
     return out
 
@@ -263,19 +276,21 @@ def _log_profile_elementwise(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta
     """:func:`log_profile` for parameters of the shape of ``r`` (4×4 window per element)."""
     rows_all = jnp.asarray(G.rows)
     x0, hx = jnp.asarray(G.x0), jnp.asarray(G.hx)
-    out = jnp.zeros_like(r)
+    part_off = (G.n_tables * jnp.arange(G.n_parts, dtype=jnp.int32)).reshape((-1,) + (1,) * r.ndim)
+    out = jnp.zeros((G.n_parts,) + r.shape, r.dtype)
     for t, gc, w in _corner_tables(grid, g, eta):
+        tp = t[None] + part_off
         sigma_s = sigma_s_prime / (1 - gc)
         st = sigma_a + sigma_s
         rho = st * r
-        jx, tx, _ = _locate(_safe_log(rho), x0[t], hx[t], G.n_x)
+        jx, tx, _ = _locate(_safe_log(rho), x0[tp], hx[tp], G.n_x)
         jv, wv, dwv_ex = _v_cubic(G.n_v, _v_of(sigma_a, sigma_s))
-        row = t * G.n_v + jv - 1
+        row = tp * G.n_v + jv - 1
         P = _windows(rows_all, row, jx - 1, (4, 4))
         wx, _ = _catmull_rom(tx)
         L = jnp.sum((wv + dwv_ex) * jnp.sum(P * wx[..., None, :], axis=-1), axis=-1)  # linear above V_MAX
         S = jnp.minimum(jnp.sum(wv * _windows(rows_all, row, jnp.full_like(row, G.n_x), (4, 1))[..., 0], axis=-1), 0)
-        rho_hi = jnp.exp(x0[t] + (G.n_x - 2) * hx[t])
+        rho_hi = jnp.exp(x0[tp] + (G.n_x - 2) * hx[tp])
         L = L + jnp.maximum(rho - rho_hi, 0) * S  # tail linear in ρ̃ beyond the last node
         out = out + w * (L + 2 * _safe_log(st))
     return out

@@ -23,7 +23,9 @@ from birefjax.scatter.tabulated import (
     check_table_range,
     load_grid,
     tabulated_profile,
+    tabulated_profile_exact,
     tabulated_total,
+    tabulated_total_exact,
 )
 
 F64 = jnp.zeros(()).dtype == jnp.float64
@@ -181,6 +183,29 @@ def test_finite_values_and_gradients_at_extremes():
     tot = jax.jit(jax.grad(lambda a: tabulated_total(a, 1.4, g=G_SHIPPED[0])))
     for a in (0.0, 0.5, 0.999):
         assert np.isfinite(float(tot(a)))
+
+
+@pytest.mark.parametrize("part", ["single", "multiple"])
+def test_precomputed_grid_matches_exact_table_sum(part):
+    """The fast evaluation (log R̃ precomputed on a (ln ρ̃, ln σa/σs) grid,
+    bicubic) against the exact per-call sum over every (ρ̃, k) bin (a different
+    computation: tabulated_profile_exact): within 2·10⁻³ relative for
+    0.05 ≤ r σt′ ≤ 20 wherever R > 10⁻⁶ of its peak, albedo′ 0.3 … 0.999, g
+    and η on and between grid points (the tables' own noise is ≥ 1 %,
+    papers/profile-tables.md); totals within 10⁻⁴."""
+    g_mid = 0.5 * (G_SHIPPED[0] + G_SHIPPED[1])
+    r = jnp.geomspace(0.05, 20.0, 41)  # σt′ = 1
+    cases = [(0.3, 0.0, 1.3), (0.9, G_SHIPPED[-1], 1.8), (0.99, g_mid, 1.35), (0.999, G_SHIPPED[1], 1.0)]
+    exact = jax.jit(lambda sa, sp, e, g: tabulated_profile_exact(r, sa, sp, e, g=g, part=part))
+    for ap, g, eta in cases:
+        want = np.asarray(exact(1 - ap, ap, eta, g), np.float64)
+        got = np.asarray(tabulated_profile(r, 1 - ap, ap, eta, g=g, part=part), np.float64)
+        m = want > 1e-6 * want.max()
+        err = np.max(np.abs(got[m] / want[m] - 1))
+        print(part, ap, g, eta, "max rel", err)
+        assert err < 2e-3, (ap, g, eta, err)
+        t_want = float(tabulated_total_exact(ap, eta, g=g, part=part))
+        assert float(tabulated_total(ap, eta, g=g, part=part)) == pytest.approx(t_want, rel=1e-4)
 
 
 def iad_halfspace_total(albedo_prime, g, eta):
