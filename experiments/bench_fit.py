@@ -40,7 +40,7 @@ class BenchSection:
     fast_steps: int = param(8, doc="Gauss–Newton step cap of the fast pass", ge=1)
     scipy_subset: int = param(200, doc="profiles fitted by the scipy loop (then extrapolated)", ge=1)
     modes: tuple[str, ...] = param(("vmap_lm", "chunked_lm", "fast"), doc="which JAX variants to time (vmap_lm, chunked_lm, fast)", nonempty=True)
-    models: tuple[str, ...] = param((), doc="other fit models timed against the dipole on the same data (chunked_lm, g = 0 fixed), e.g. [\"mc_table_total\"] (≈ 18 fits/s: use n_profiles ≈ 1024)")
+    models: tuple[str, ...] = param((), doc="other fit models timed against the dipole on the same data (chunked_lm, g = 0 fixed), e.g. [\"mc_table_total\"] (≈ 15–35 fits/s: use n_profiles ≈ 1024)")
 
     def validate(self):
         bad = [m for m in self.modes if m not in ("vmap_lm", "chunked_lm", "fast")]
