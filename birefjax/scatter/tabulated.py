@@ -598,27 +598,10 @@ def tabulated_profile_exact(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="tota
     r"""The exact table evaluation behind :func:`tabulated_profile`: every
     (ρ̃, k) bin summed per (σa, σs′) (4 corner tables × 65 × 159 terms per
     part), then the ρ̃ interpolation of the module docstring. Same arguments
-    and result (mm⁻², per entering power); slow: the reference that builds
-    and checks the precomputed grid.
-
-    $R(r) = \sigma_t^2\,\tilde R(\sigma_t r;\,a)$, $\sigma_t = \sigma_a + \sigma_s$,
-    $\sigma_s = \sigma_s'/(1-g)$, $a = \sigma_s/\sigma_t$ (discrete scaled
-    Monte Carlo; Kienle & Patterson 1996, Martinelli et al. 2011); see the
-    module docstring for bins, the a^k evaluation and the interpolation.
-
-    **Arguments:** ``r`` mm (≥ 0, any shape); ``sigma_a``, ``sigma_s_prime``
-    mm⁻¹ (σs′ ≥ 0, σa + σs′ > 0); ``eta`` relative index n_medium/n_outside;
-    ``g`` HG mean cosine (the tables' phase function); ``part`` (static):
-    ``"total"``, ``"multiple"`` (k ≥ 2 interactions) or ``"single"`` (k = 1);
-    ``folder`` (static) another table folder (default: the shipped tables).
-    ``r`` broadcasts against the (broadcast) material parameters.
-
-    g and η must lie on the table grid (bilinear interpolation between grid
-    tables, never extrapolation): concrete values outside it, or next to a
-    table that is not built, raise :class:`InputError`; traced values (under
-    ``jit``/``vmap``) are clamped to the grid — check them with
-    :func:`check_table_range` first. Finite, with finite gradients, for all
-    r ≥ 0 (r = 0 gives the inner disc's average) and albedo′ in [0, 1).
+    and result (mm⁻², per entering power; r = 0 gives the inner disc's
+    average); see the module docstring for bins, the a^k evaluation and the
+    interpolation. Slow: the reference that builds and checks the
+    precomputed grid.
     """
     _check_static(part, g, eta, folder)
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
@@ -635,17 +618,10 @@ def tabulated_profile_exact(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="tota
 
 
 def tabulated_total_exact(albedo_prime, eta, *, g=0.0, part="total", folder=None):
-    r"""The exact sum behind :func:`tabulated_total`. Total diffuse reflectance $R_d = \int_0^\infty 2\pi r R(r)\,dr$ from the
-    tables: the **total (single + multiple)** part by default, per unit
-    entering power, unitless. $R_d = \sum_{\tilde\rho,k} P(\tilde\rho,k)\,a^k$
-    over every bin (the outer annulus to ∞ included), with
-    $a = \alpha'/(\alpha' + (1-\alpha')(1-g))$ for σt′ = 1.
-
-    Photons stopped at ``k_max`` are missing: at most
-    ``truncated_fraction · a^k_max`` (≤ 2·10⁻⁴ for albedo′ ≤ 0.999 on the
-    shipped tables, see ``papers/profile-tables.md``). ``part`` as in
-    :func:`tabulated_profile`; g and η as there (bilinear in (g, η) of R_d).
-    Broadcasts.
+    r"""The exact sum behind :func:`tabulated_total` (same arguments and
+    result): $R_d = \sum_{\tilde\rho,k} P(\tilde\rho,k)\,a^k$ over every bin
+    of the 4 corner tables per call. Slow: the reference that builds and
+    checks the precomputed totals.
     """
     _check_static(part, g, eta, folder)
     albedo_prime, eta, g = _promote(albedo_prime, eta, g)

@@ -146,7 +146,7 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
             for A, (first, last) in zip(As, ends, strict=True):
                 h = (last - first) / (n_x - 3)
                 x = (first - h)[:, None] + h[:, None] * np.arange(n_x)
-                vals = np.asarray(_exact_part_grid(A, ln_a, jnp.asarray(x, dtype)), np.float64)
+                vals = np.array(_exact_part_grid(A, ln_a, jnp.asarray(x, dtype)), np.float64)  # a writable copy
                 # ghosts continue the inside linearly (the exact ends are kinks)
                 vals[..., 0] = 2 * vals[..., 1] - vals[..., 2]
                 vals[..., -1] = 2 * vals[..., -2] - vals[..., -3]
