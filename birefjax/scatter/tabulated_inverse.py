@@ -42,8 +42,10 @@ def _bisect_x(total, eta, g, part, folder):
         below = rd(mid) < total  # root at larger x
         return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
 
-    lo, hi = jax.lax.fori_loop(0, n_iter, body, (jnp.zeros_like(total), jnp.full_like(total, _X_MAX)))
-    return 0.5 * (lo + hi)
+    zero = jnp.zeros_like(total)
+    lo, hi = jax.lax.fori_loop(0, n_iter, body, (zero, jnp.full_like(total, _X_MAX)))
+    # R_d is smallest at α′ = 0 (0 for the precomputed totals): a total at or below it is α′ = 0
+    return jnp.where(total <= rd(zero), zero, 0.5 * (lo + hi))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4))
