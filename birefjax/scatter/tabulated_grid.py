@@ -6,9 +6,9 @@ sums every (ρ̃, k) bin per (σa, σs′): $\tilde R(\tilde\rho; a) = \sum_k H(
 smooth function of two variables only, so it is sampled once per table at
 load time and interpolated afterwards:
 
-- $x = \ln\tilde\rho$ on uniform nodes, :data:`X_PER_DECADE` per decade, from
-  the tables' first node (the inner disc, 5·10⁻⁴ mfp) to their last annulus
-  centre (≈ 1.8·10³ mfp), plus one ghost node on each side;
+- $x = \ln\tilde\rho$ on uniform nodes, at least :data:`X_PER_DECADE` per
+  decade, spanning each table's own first to last radius node (so the exact
+  evaluator's ends fall on nodes), plus one ghost node on each side;
 - $v = \ln(\sigma_a/\sigma_s) = \ln((1-a)/a)$ on uniform nodes of step
   :data:`V_STEP` over [:data:`V_MIN`, :data:`V_MAX`] (+ ghosts). v ≈ ln(1 − a)
   as a → 1, where the tables' aᵏ sums flatten out (below V_MIN: 1 − a <
@@ -18,16 +18,15 @@ load time and interpolated afterwards:
 
 $\log\tilde R$ is interpolated by bicubic Catmull–Rom (cubic convolution,
 Keys, IEEE Trans. ASSP 29, 1153 (1981)) on that grid; beyond the last x node
-it decays linearly in ρ̃ with the end slope (as the exact evaluator does), below
-the first node it is constant. Then $R(r) = \sigma_t^2 \tilde R(\sigma_t r; a)$
-and the (g, η) interpolation is bilinear in log R (the two η neighbours share
-σt and a, so their 4×4 patches are blended before the contraction).
-Totals $R_d(v)$ are sampled on the same v nodes (1-D Catmull–Rom in log R_d,
-bilinear in R_d between grid tables), as the exact evaluator combines them.
+it decays linearly in ρ̃ with the exact evaluator's slope, below the first
+node it is constant. Then $R(r) = \sigma_t^2 \tilde R(\sigma_t r; a)$; the
+(g, η) interpolation (log-bilinear per part over the 4 corner tables, each
+at its own g) and the part sums are those of the exact evaluator. Totals
+$R_d(v)$ are sampled on the same v nodes (1-D Catmull–Rom in log R_d,
+bilinear in R_d between grid tables).
 
-Cost per radius: two gathers of 2×16 values, one log, one exp and ~150 flops,
-against 2 parts × 4 tables × 65 × 159 terms per (σa, σs′) for the exact sum.
-Measured interpolation error against the exact sum: ``papers/profile-tables.md``.
+Measured interpolation error against the exact sum and speed:
+``papers/profile-tables.md``.
 """
 
 import math
