@@ -102,6 +102,7 @@ def run(cfg, ctx):
         DEFAULT_ACCURACY,
         build_sample_tree,
         default_capacity,
+        default_query_block,
         gather_compiler_options,
         gather_dipole,
         gather_tree,
@@ -150,14 +151,15 @@ def run(cfg, ctx):
         tree = jax.block_until_ready(build_sample_tree(sn, leaf_size=b.leaf_size, dtype=dt))
         build_s = time.perf_counter() - t0
         cap = default_capacity(tree, DEFAULT_ACCURACY)
-        tree_fn = lambda q, tree, w: gather_tree(q, tree, w, prof, return_overflow=True)
+        qb = default_query_block(qn, tree)  # host: the block size gather_tree picks for these concrete points
+        tree_fn = lambda q, tree, w, qb=qb: gather_tree(q, tree, w, prof, return_overflow=True, query_block=qb)
         (out_t, over), tc, tt = timed(tree_fn, (q, tree, w), fast)
         full = m <= b.dense_max_samples
         out_d, dc, dtm = timed(dense_fn, (q if full else qe, s, w), fast)
         dense_s = dtm if full else dtm * b.n_queries / ne
         err = rel_l2(out_t if full else out_t[:ne], out_d)
         rec = dict(
-            n_samples=m, n_leaves=tree.n_leaves, capacity=cap, build_s=build_s,
+            n_samples=m, n_leaves=tree.n_leaves, capacity=cap, query_block=qb, build_s=build_s,
             tree_compile_s=tc, tree_run_s=tt, tree_queries_per_s=b.n_queries / tt,
             dense_compile_s=dc, dense_run_s=dense_s, dense_extrapolated=not full,
             dense_pairs_per_s=(b.n_queries if full else ne) * m / dtm,
@@ -169,7 +171,7 @@ def run(cfg, ctx):
         ctx.timings.add(f"tree.M{m}.compile_s", tc)
         ctx.timings.add(f"tree.M{m}.run_s", tt)
         ctx.log(
-            f"M={m}: tree {tt:.3f} s (compile {tc:.1f} s, build {build_s:.2f} s, capacity {cap}), dense "
+            f"M={m}: tree {tt:.3f} s (compile {tc:.1f} s, build {build_s:.2f} s, capacity {cap}, query block {qb}), dense "
             f"{dense_s:.3f} s{' (extrapolated)' if not full else ''} → ×{dense_s / tt:.1f}, rel L2 {err:.2e}, "
             f"overflow {rec['overflow_max']}"
         )
@@ -191,7 +193,8 @@ def run(cfg, ctx):
     ref, _, _ = timed(dense_fn, (qe, s, w), fast)
     knob = []
     for eps in b.accuracies:
-        fn = lambda q, tree, w, eps=eps: gather_tree(q, tree, w, prof, accuracy=eps, return_overflow=True)
+        qb = default_query_block(qn, tree)
+        fn = lambda q, tree, w, eps=eps, qb=qb: gather_tree(q, tree, w, prof, accuracy=eps, return_overflow=True, query_block=qb)
         (o, over), tc, tt = timed(fn, (q, tree, w), fast)
         err = rel_l2(o[:ne], ref)
         knob.append(dict(accuracy=eps, capacity=default_capacity(tree, eps), run_s=tt, compile_s=tc, rel_l2=err,

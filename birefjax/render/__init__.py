@@ -38,4 +38,5 @@ from .tree import DEFAULT_ACCURACY as DEFAULT_ACCURACY
 from .tree import SampleTree as SampleTree
 from .tree import build_sample_tree as build_sample_tree
 from .tree import default_capacity as default_capacity
+from .tree import default_query_block as default_query_block
 from .tree import gather_tree as gather_tree

@@ -379,7 +379,7 @@ def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn):
         raise InputError("render: settings.gather = 'tree' needs scene.sample_tree built for scene.samples "
                          "(render.image.with_sample_tree, or render_image builds it)")
     m = tree.n_samples
-    acc = settings.gather_accuracy
+    acc, qb = settings.gather_accuracy, (settings.gather_query_block or None)
     if profile_fn is None:
         from .._numerics import promote_floats
         from ..scatter import dipole_optical, dipole_optical_constants
@@ -388,11 +388,11 @@ def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn):
             a, sp, et = promote_floats(a, sp, et)
             scale, st, mu, zv = dipole_optical_constants(a, sp, et)
             prof = lambda r, zj: dipole_optical((r * st) ** 2, mu, zj)
-            return gather_tree(x, tree, wc * scale, prof, sample_args=(jnp.broadcast_to(zv, (m,)),), accuracy=acc)
+            return gather_tree(x, tree, wc * scale, prof, sample_args=(jnp.broadcast_to(zv, (m,)),), accuracy=acc, query_block=qb)
 
         return f
     return lambda wc, a, sp, g, et: gather_tree(
-        x, tree, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), accuracy=acc,
+        x, tree, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), accuracy=acc, query_block=qb,
     )
 
 
@@ -497,6 +497,10 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
             scene = with_sample_tree(scene)
             if timings is not None and scene.sample_tree is not tree0:
                 timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
+        if settings.gather == "tree" and settings.gather_query_block == 0:  # host: static block size from these points
+            from .tree import default_query_block
+
+            settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], scene.sample_tree))
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
         multiple = _timed(timings, f"{prefix}gather", multiple_scattering, scene, settings, x, sh.T_view, irradiance, compiler_options=gather_compiler_options())

@@ -52,12 +52,17 @@ class RenderSettings:
       or ``"tree"`` (:func:`birefjax.render.gather_tree`, Jensen & Buhler
       2002 §4: far clusters as one point, over the scene's
       ``sample_tree``, built once per sample set). Default ``"dense"``:
-      at the shipped configs' 8k–31k samples the tree was not reliably
-      faster on this CPU (×0.63–1.15 on the 96² cup); at the 126k samples
-      the medium asks for on the cup it was 1.7–2.1× faster (96²–256²),
-      rel. L2 3.4e-4 (papers/jensen-buhler-2002.md, "Measured: tree vs dense").
+      at the shipped configs' 8k–31k samples the tree gather was ×2.09
+      faster on the 96² cup in the last run (×0.63–1.15 before query
+      blocks), but its stage compiles in 25–55 s under load against < 2 s,
+      and the runs were too noisy to settle the 256² case
+      (papers/jensen-buhler-2002.md, "Measured: tree vs dense").
     - ``gather_accuracy``: ε of the tree's far-field criterion ρ²/d_min² < ε
       (:mod:`birefjax.render.tree`); unused by the dense gather.
+    - ``gather_query_block``: shading points per tree walk (Morton-ordered
+      blocks; ``gather_tree(query_block=)``); 0: chosen by
+      :func:`birefjax.render.default_query_block` from the visible points
+      and the tree (host, before the gather compiles). Unused by the dense gather.
     - ``chunk_queries``, ``chunk_samples``: gather block sizes (memory bound).
       The renderer compiles its gather with YNNPACK fusion off
       (:func:`birefjax.render.gather_compiler_options`); on that path few
@@ -79,6 +84,7 @@ class RenderSettings:
     footprint: bool = False
     gather: Literal["dense", "tree"] = "dense"
     gather_accuracy: float = 0.2
+    gather_query_block: int = 0
     chunk_queries: int = 16
     chunk_samples: int = 65536
 
@@ -91,6 +97,8 @@ class RenderSettings:
             raise ValueError(f"gather must be 'dense' or 'tree', got {self.gather!r}")
         if not self.gather_accuracy > 0:
             raise ValueError(f"gather_accuracy must be > 0, got {self.gather_accuracy!r}")
+        if self.gather_query_block < 0:
+            raise ValueError(f"gather_query_block must be >= 0 (0: automatic), got {self.gather_query_block!r}")
         if self.samples_per_ray < 1 or self.n_mesh_samples < 0:
             raise ValueError("samples_per_ray must be >= 1 and n_mesh_samples >= 0")
         from ..scatter import profile

@@ -45,16 +45,35 @@ The per-sample argument adds ½ W ∂²Rd/∂a² var_w(a) + the mixed term; it i
 zero when a is uniform within the node. So the error is first order in ε;
 the tests measure it against the dense gather and its decrease with ε.
 
-**Fixed shapes:** each query walks the levels top-down with at most
+**Query blocks:** the shading points are sorted along a 3-D Morton curve
+(in JAX, so traced points work) and cut into blocks of Q consecutive
+points; each block walks the tree once. A node is far for the block when
+it is far for every one of its queries (the criterion above, tested per
+query as |x − c|² > ρ²(1 + 1/√ε)², no square root); otherwise it is opened
+for all of them, so each query sees a partition at least as fine as its own
+walk would give (the error bound holds per query). The far nodes are
+evaluated for each query of the block, the near leaves as one dense
+``(Q, capacity · B)`` block of pairs. Q = 1 is the per-query walk. The walk
+reads only the geometry (centres, radii), never the weights: under
+``vmap`` over channels or new weights it stays unbatched, so the channels
+share one walk. :func:`default_query_block` picks Q from concrete points
+(blocks about a leaf across); traced points default to Q = 1.
+
+**Fixed shapes:** each block walks the levels top-down with at most
 ``capacity`` open nodes per level (``jnp.nonzero(size=capacity)``): a level
-costs 2·capacity cluster evaluations and the near field capacity ·
+costs 2·capacity cluster evaluations per query and the near field capacity ·
 ``leaf_size`` pair evaluations, so one query costs
 O(capacity · (log₂(M/leaf_size) + leaf_size)), independent of M apart from
 the logarithm. A node that would open beyond the capacity is taken as a far
 node instead (counted: ``return_overflow=True``); the default capacity is
 sized from ε so that does not happen on surfaces sampled evenly. With
 ε → 0 and capacity ≥ the number of leaves, every leaf is near and the sum
-is the dense one.
+is the dense one. **Where the time goes** (cup 256², 31k samples,
+papers/jensen-buhler-2002.md): the quadrupole far field (f, f′, f″ by
+nested forward-mode autodiff on every one of the 2·capacity slots of every
+level) — the monopole ran 2.5–4× faster at the same capacity — and the run
+time grows in proportion to ``capacity``, which is sized for the worst
+query, not the typical one.
 
 Differentiable in ``weights`` and in anything ``profile_fn`` closes over
 (material): the tree walk only selects indices (from geometry), the sums are
@@ -84,6 +103,7 @@ from ..errors import InputError
 
 DEFAULT_ACCURACY = 0.2
 DEFAULT_LEAF_SIZE = 16
+DEFAULT_QUERY_BLOCK = 1  # traced query points (no spacing to measure): one query per walk; see default_query_block
 
 
 def _morton_codes(points: np.ndarray) -> np.ndarray:
@@ -203,6 +223,33 @@ def default_capacity(tree: SampleTree, accuracy: float) -> int:
     return int(min(tree.n_leaves, max(8, k)))
 
 
+def default_query_block(query_points, tree: SampleTree) -> int:
+    """Queries per walk (host, from concrete points): the largest Q in
+    32, 16, …, 2 for which the median block of Q Morton-consecutive query
+    points fits in a ball of 1.5 × the median leaf radius, else 1.
+    A block then spans about a leaf, so the union of its queries' open nodes
+    stays near one query's and the capacity holds (measured on the cup at
+    256² with 31k samples: Q = 32 ran 1.6× faster than Q = 16, Q = 64
+    slower and less accurate, papers/jensen-buhler-2002.md); sparse queries
+    (spacing ≫ leaves) walk one at a time."""
+    q = np.asarray(query_points, dtype=np.float64).reshape(-1, 3)
+    rad = np.asarray(tree.radii[0], dtype=np.float64)
+    rad = rad[rad > 0]
+    if q.shape[0] < 2 or rad.size == 0:
+        return 1
+    q = q[np.argsort(_morton_codes(q), kind="stable")]
+    leaf = float(np.median(rad))
+    for qb in (32, 16, 8, 4, 2):
+        nb = q.shape[0] // qb
+        if nb == 0:
+            continue
+        blk = q[: nb * qb].reshape(nb, qb, 3)
+        r = np.sqrt(((blk - blk.mean(1, keepdims=True)) ** 2).sum(-1)).max(1)
+        if np.median(r) <= 1.5 * leaf:
+            return qb
+    return 1
+
+
 def _aggregate(tree: SampleTree, w, args):
     """Per-level node sums: W, centroid P (|w|-weighted), argument means ā and
     the centred moments D = Σ w δ (3) and S = Σ w δδᵀ (6: xx yy zz xy xz yz),
@@ -244,7 +291,8 @@ def _aggregate(tree: SampleTree, w, args):
 def _far_terms(y, W, D, S, abar, profile_fn, quadrupole, use_quad):
     """W f(r) − f′ ŷ·D + ½[f″ ŷᵀSŷ + (f′/r)(tr S − ŷᵀSŷ)], y = x − P (second-order
     Taylor); the correction only where ``use_quad`` (a node taken as far only
-    because the capacity was full may be close: the monopole stays bounded)."""
+    because the capacity was full may be close: the monopole stays bounded).
+    ``y`` ``(..., 3)``; the node moments broadcast against ``y[..., 0]``."""
     r2 = jnp.sum(y * y, axis=-1)
     pos = r2 > 0
     r = jnp.sqrt(jnp.where(pos, r2, jnp.ones_like(r2)))
@@ -254,41 +302,71 @@ def _far_terms(y, W, D, S, abar, profile_fn, quadrupole, use_quad):
     one = jnp.ones_like(r)
     g1 = lambda rr: jax.jvp(g, (rr,), (one,))
     (f, f1), (_, f2) = jax.jvp(g1, (r,), (one,))
-    yh = y / r[:, None]
+    yh = y / r[..., None]
+    hx, hy, hz = yh[..., 0], yh[..., 1], yh[..., 2]
     ySy = (
-        S[:, 0] * yh[:, 0] ** 2 + S[:, 1] * yh[:, 1] ** 2 + S[:, 2] * yh[:, 2] ** 2
-        + 2 * (S[:, 3] * yh[:, 0] * yh[:, 1] + S[:, 4] * yh[:, 0] * yh[:, 2] + S[:, 5] * yh[:, 1] * yh[:, 2])
+        S[..., 0] * hx * hx + S[..., 1] * hy * hy + S[..., 2] * hz * hz
+        + 2 * (S[..., 3] * hx * hy + S[..., 4] * hx * hz + S[..., 5] * hy * hz)
     )  # fmt: skip
-    trS = S[:, 0] + S[:, 1] + S[:, 2]
-    yD = jnp.sum(yh * D, axis=-1)
+    trS = S[..., 0] + S[..., 1] + S[..., 2]
+    yD = hx * D[..., 0] + hy * D[..., 1] + hz * D[..., 2]
     corr = -f1 * yD + 0.5 * (f2 * ySy + (f1 / r) * (trS - ySy))
     return W * f + jnp.where(pos & use_quad, corr, jnp.zeros_like(corr))
 
 
-def _walk(x, nodes, offsets, leaves, n_args, eps, profile_fn, capacity, start, n_start, quadrupole):
-    """M(x) for one query point (the tree walk of the module docstring).
+def _spread_bits(v):
+    """10-bit integers → every third bit (3-D Morton interleave), uint32."""
+    v = v.astype(jnp.uint32)
+    v = (v | (v << 16)) & jnp.uint32(0x030000FF)
+    v = (v | (v << 8)) & jnp.uint32(0x0300F00F)
+    v = (v | (v << 4)) & jnp.uint32(0x030C30C3)
+    return (v | (v << 2)) & jnp.uint32(0x09249249)
 
-    ``nodes``: one row per node of every level (level ℓ from ``offsets[ℓ]``):
-    centre (3), radius, W, P (3), D (3), S (6), ā (n_args) — one gather per
-    candidate. ``leaves``: ``(L, B, 4 + n_args)`` positions, weight, arguments.
-    The inner levels start … 1 run as one ``lax.scan`` over 2·capacity
-    candidates, so the compiled program does not grow with depth."""
-    dt = x.dtype
+
+def _query_order(q):
+    """Permutation of the query points along a 3-D Morton curve (10 bits per
+    axis), so that consecutive queries are close: the walk's query blocks."""
+    q = jax.lax.stop_gradient(q)
+    lo, hi = jnp.min(q, axis=0), jnp.max(q, axis=0)
+    span = jnp.where(hi > lo, hi - lo, jnp.ones_like(hi))
+    u = jnp.clip(jnp.floor((q - lo) / span * 1023.0), 0, 1023).astype(jnp.int32)
+    code = _spread_bits(u[:, 0]) | (_spread_bits(u[:, 1]) << 1) | (_spread_bits(u[:, 2]) << 2)
+    return jnp.argsort(code)
+
+
+def _walk(xb, geom, stats, offsets, leaves, n_args, eps, profile_fn, capacity, start, n_start, quadrupole):
+    """M(x) for the queries ``xb`` ``(Q, 3)`` of one block (Q = 1: one query,
+    the walk of the module docstring).
+
+    A node is far for the block when it is far for each of its queries
+    (ρ²/d_min² < ε); otherwise it is opened for all of them. ``geom``: one row per node of every level (level ℓ from
+    ``offsets[ℓ]``): centre (3), radius — the walk reads nothing else, so it
+    does not depend on the weights and channels share it (under ``vmap`` it
+    stays unbatched). ``stats``: the same rows' W, P (3), D (3), S (6),
+    ā (n_args). ``leaves``: ``(L, B, 4 + n_args)`` positions, weight,
+    arguments. The inner levels start … 1 run as one ``lax.scan`` over
+    2·capacity candidates, so the compiled program does not grow with depth;
+    the near leaves are summed as one dense ``(Q, capacity · B)`` block."""
+    dt = xb.dtype
     k2 = 2 * capacity
+    xq = jax.lax.stop_gradient(xb)
+    reach = jnp.where(eps > 0, (1 + jax.lax.rsqrt(jnp.where(eps > 0, eps, jnp.ones_like(eps)))) ** 2, jnp.full_like(eps, jnp.inf))
 
     def visit(cand, valid, lev):
-        row = nodes[offsets[lev] + cand]  # (2K, F)
-        c, rad = row[:, 0:3], row[:, 3]
-        dc = x[None, :] - c
-        dmin = jnp.sqrt(jnp.sum(dc * dc, axis=-1)) - rad
-        far = (rad < 0) | ((dmin > 0) & (rad * rad < eps * dmin * dmin))
+        rows = offsets[lev] + cand
+        g = geom[rows]  # (2K, 4)
+        rad = g[:, 3]
+        dc = xq[:, None, :] - g[None, :, 0:3]  # (Q, 2K, 3)
+        # ρ²/(|x − c| − ρ)² < ε with |x − c| > ρ  ⇔  |x − c|² > ρ²(1 + 1/√ε)²: no square root
+        far = (rad < 0) | jnp.all(jnp.sum(dc * dc, axis=-1) > rad * rad * reach, axis=0)
         opened = valid & ~far
         rank = jnp.cumsum(opened.astype(jnp.int32)) - 1
         overflow = opened & (rank >= capacity)
-        take_far = valid & (far | overflow) & (rad >= 0)
-        abar = tuple(row[:, 17 + k] for k in range(n_args))
-        val = _far_terms(x[None, :] - row[:, 5:8], row[:, 4], row[:, 8:11], row[:, 11:17], abar, profile_fn, quadrupole, far)
-        acc = jnp.sum(jnp.where(take_far, val, jnp.zeros_like(val)))
+        take = valid & (far | overflow) & (rad >= 0)
+        r = stats[rows]  # (2K, 13 + n_args)
+        abar = tuple(r[:, 13 + k] for k in range(n_args))
+        val = _far_terms(xb[:, None, :] - r[None, :, 1:4], r[:, 0], r[:, 4:7], r[:, 7:13], abar, profile_fn, quadrupole, far)
+        acc = jnp.sum(jnp.where(take[None, :], val, jnp.zeros_like(val)), axis=1)
         keep = opened & ~overflow
         (idx,) = jnp.nonzero(keep, size=capacity, fill_value=0)
         ok = jnp.arange(capacity, dtype=jnp.int32) < jnp.sum(keep, dtype=jnp.int32)
@@ -303,29 +381,25 @@ def _walk(x, nodes, offsets, leaves, n_args, eps, profile_fn, capacity, start, n
         cand = jnp.stack([2 * node, 2 * node + 1], axis=1).reshape(-1)
         return (acc + a, over + o, cand, jnp.repeat(ok, 2)), None
 
-    carry = (jnp.zeros((), dt), jnp.zeros((), jnp.int32), cand, valid)
+    carry = (jnp.zeros(xb.shape[:1], dt), jnp.zeros((), jnp.int32), cand, valid)
     if start > 0:
         carry, _ = jax.lax.scan(step, carry, jnp.arange(start, 0, -1, dtype=jnp.int32))
     acc, over, cand, valid = carry
-    a, o, node, ok = visit(cand, valid, 0)
-    leaf = leaves[node]  # (K, B, 4 + n_args): the near field, sample by sample
-    d = x[None, None, :] - leaf[..., 0:3]
-    r = jnp.sqrt(jnp.sum(d * d, axis=-1))
-    rd = profile_fn(r, *(leaf[..., 4 + k] for k in range(n_args)))
-    wl = jnp.where(ok[:, None], leaf[..., 3], jnp.zeros_like(rd))
-    return acc + a + jnp.sum(wl * rd), over + o
+    a, o, near, ok = visit(cand, valid, 0)
+    leaf = leaves[near].reshape(-1, leaves.shape[-1])  # (K·B, 4 + n_args): the near field, sample by sample
+    d = xb[:, None, :] - leaf[None, :, 0:3]
+    rd = profile_fn(jnp.sqrt(jnp.sum(d * d, axis=-1)), *(leaf[:, 4 + k] for k in range(n_args)))
+    wl = jnp.where(jnp.repeat(ok, leaves.shape[1]), leaf[:, 3], jnp.zeros_like(leaf[:, 3]))
+    return acc + a + jnp.sum(wl * rd, axis=1), over + o
 
 
-@functools.partial(jax.jit, static_argnames=("profile_fn", "capacity", "chunk_queries", "quadrupole"))
-def _gather_tree_kernel(query_points, tree, weights, sample_args, eps, profile_fn, capacity, chunk_queries, quadrupole):
+@functools.partial(jax.jit, static_argnames=("profile_fn", "capacity", "chunk_queries", "quadrupole", "query_block"))
+def _gather_tree_kernel(query_points, tree, weights, sample_args, eps, profile_fn, capacity, chunk_queries, quadrupole, query_block):
     stats = _aggregate(tree, weights, sample_args)
     n_args = len(sample_args)
-    nodes = jnp.concatenate(
-        [
-            jnp.concatenate([tree.centers[lev], tree.radii[lev][:, None], W[:, None], P, D, S] + [a[:, None] for a in abar], axis=1)
-            for lev, (W, P, D, S, abar) in enumerate(stats)
-        ],
-        axis=0,
+    geom = jnp.concatenate([jnp.concatenate([tree.centers[lev], tree.radii[lev][:, None]], axis=1) for lev in range(tree.n_levels)], axis=0)
+    node_stats = jnp.concatenate(
+        [jnp.concatenate([W[:, None], P, D, S] + [a[:, None] for a in abar], axis=1) for (W, P, D, S, abar) in stats], axis=0
     )
     ws = weights[tree.order] * tree.slot_mask
     leaves = jnp.concatenate(
@@ -338,14 +412,25 @@ def _gather_tree_kernel(query_points, tree, weights, sample_args, eps, profile_f
     sizes = [tree.n_leaves >> lev for lev in range(tree.n_levels)]
     offsets = jnp.asarray(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32))
     n = query_points.shape[0]
-    cq = max(1, min(chunk_queries, n))
-    pad = (-n) % cq
-    q = query_points
+    qb = max(1, min(query_block, n))
+    nb = -(-n // qb)
+    cb = max(1, min(chunk_queries // qb, nb))  # blocks per lax.map step
+    nb = -(-nb // cb) * cb
+    perm = _query_order(query_points)
+    q = query_points[perm]
+    pad = nb * qb - n
     if pad:
         q = jnp.concatenate([q, jnp.repeat(q[-1:], pad, axis=0)], axis=0)
-    one = lambda x: _walk(x, nodes, offsets, leaves, n_args, eps, profile_fn, capacity, start, n_start, quadrupole)
-    out, over = jax.lax.map(jax.vmap(one), q.reshape(-1, cq, 3))
-    return out.reshape(-1)[:n], over.reshape(-1)[:n]
+    blocks = q.reshape(nb, qb, 3)
+
+    def one(xb):
+        m, over = _walk(xb, geom, node_stats, offsets, leaves, n_args, eps, profile_fn, capacity, start, n_start, quadrupole)
+        return m, jnp.broadcast_to(over, (qb,))
+
+    shape = lambda a: a.reshape((nb // cb, cb) + a.shape[1:])
+    out, over = jax.lax.map(jax.vmap(one), shape(blocks))
+    inv = jnp.zeros((n,), jnp.int32).at[perm].set(jnp.arange(n, dtype=jnp.int32))
+    return out.reshape(-1)[inv], over.reshape(-1)[inv]
 
 
 def gather_tree(
@@ -359,6 +444,7 @@ def gather_tree(
     capacity: int | None = None,
     chunk_queries: int = 256,
     expansion: str = "quadrupole",
+    query_block: int | None = None,
     sample_points=None,
     return_overflow: bool = False,
 ):
@@ -384,6 +470,8 @@ def gather_tree(
     - ``capacity`` (static): open nodes per level and query; default
       :func:`default_capacity` (from ε).
     - ``chunk_queries`` (static): queries per ``lax.map`` step (memory).
+    - ``query_block`` (static): queries per walk (module docstring); None:
+      :func:`default_query_block` for concrete points, 1 for traced ones.
     - ``sample_points``: optional ``(M, 3)`` points to check that ``tree``
       was built for them (fingerprint; skipped when traced).
     - ``return_overflow``: also return the ``(N,)`` int32 count of nodes
@@ -426,7 +514,10 @@ def gather_tree(
     t = jax.tree_util.tree_map(lambda a: a.astype(dt) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
     eps = jnp.asarray(accuracy, dt)
     eps = jnp.where(eps > 0, eps, jnp.zeros_like(eps))
-    run = lambda wc: _gather_tree_kernel(q, t, wc.astype(dt), args, eps, profile_fn, capacity, int(chunk_queries), expansion == "quadrupole")
+    if query_block is None:
+        concrete = not any(isinstance(a, jax.core.Tracer) for a in (query_points, tree.radii[0]))
+        query_block = default_query_block(query_points, tree) if concrete else DEFAULT_QUERY_BLOCK
+    run = lambda wc: _gather_tree_kernel(q, t, wc.astype(dt), args, eps, profile_fn, capacity, int(chunk_queries), expansion == "quadrupole", int(query_block))
     if w.ndim == 2:
         out, over = jax.vmap(run, in_axes=1, out_axes=(1, 0))(w)
         over = over[0]

@@ -44,6 +44,7 @@ from .compare import block_mean as block_mean
 from .compare import centroid as centroid
 from .compare import cheapest_within as cheapest_within
 from .compare import greedy_minimal_model as greedy_minimal_model
+from .compare import high_frequency_energy as high_frequency_energy
 from .compare import pareto_front as pareto_front
 from .compare import predicted_separation as predicted_separation
 from .compare import recommendations as recommendations

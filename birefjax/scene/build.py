@@ -224,6 +224,7 @@ def render_settings(render, delta_n, *, birefringent: bool = True):
         fresnel=r.fresnel,
         gather=r.gather,
         gather_accuracy=r.gather_accuracy,
+        gather_query_block=r.gather_query_block,
     )
     return s.for_medium(delta_n if birefringent else 0.0)
 

@@ -14,6 +14,7 @@ __all__ = [
     "centroid",
     "cheapest_within",
     "greedy_minimal_model",
+    "high_frequency_energy",
     "pareto_front",
     "predicted_separation",
     "recommendations",
@@ -186,3 +187,35 @@ def recommendations(rows, targets, *, error_key="rel_l2_total", cost_key="run_s"
         i = cheapest_within(cost, err, t)
         out[f"{t:g}"] = None if i is None else {"variant": rows[i]["variant"], "error": err[i], cost_key: cost[i]}
     return out
+
+
+def high_frequency_energy(image, mask) -> float:
+    """Relative RMS of what a small blur removes: ‖I − B(I)‖ / ‖I‖ over the
+    visible pixels whose whole 3×3 neighbourhood is visible (no silhouette),
+    B the 3×3 binomial blur [1 2 1]ᵀ[1 2 1]/16 normalised over ``mask``.
+
+    Measures sample-set ripple in a multiple-scattering image ``(H, W)``
+    (or ``(H, W, C)``, channels pooled): a sample set coarser than the
+    profile's width adds a lattice of spots on top of the image's own
+    (geometric) detail; a converged set leaves only the latter (issue 16,
+    Jensen & Buhler 2002 §3 keep the spacing below ℓ′)."""
+    img = np.asarray(image, np.float64)
+    if img.ndim == 2:
+        img = img[..., None]
+    m = np.asarray(mask, bool).astype(np.float64)
+    k = np.array([0.25, 0.5, 0.25])
+
+    def blur(a):
+        p = np.pad(a, ((1, 1), (0, 0)) + ((0, 0),) * (a.ndim - 2))
+        a = k[0] * p[:-2] + k[1] * p[1:-1] + k[2] * p[2:]
+        p = np.pad(a, ((0, 0), (1, 1)) + ((0, 0),) * (a.ndim - 2))
+        return k[0] * p[:, :-2] + k[1] * p[:, 1:-1] + k[2] * p[:, 2:]
+
+    wm = blur(m)
+    inner = wm > 1 - 1e-9
+    if not inner.any():
+        raise ValueError("high_frequency_energy: no pixel has a fully visible 3×3 neighbourhood")
+    smooth = blur(img * m[..., None]) / np.maximum(wm, 1e-300)[..., None]
+    res, ref = (img - smooth)[inner], img[inner]
+    den = float(np.sqrt(np.sum(ref**2)))
+    return float(np.sqrt(np.sum(res**2))) / den if den > 0 else 0.0
