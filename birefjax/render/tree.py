@@ -386,11 +386,11 @@ def _walk(xb, geom, stats, offsets, leaves, n_args, eps, profile_fn, capacity, s
         carry, _ = jax.lax.scan(step, carry, jnp.arange(start, 0, -1, dtype=jnp.int32))
     acc, over, cand, valid = carry
     a, o, near, ok = visit(cand, valid, 0)
-    leaf = leaves[near].reshape(-1, leaves.shape[-1])  # (K·B, 4 + n_args): the near field, sample by sample
-    d = xb[:, None, :] - leaf[None, :, 0:3]
-    rd = profile_fn(jnp.sqrt(jnp.sum(d * d, axis=-1)), *(leaf[:, 4 + k] for k in range(n_args)))
-    wl = jnp.where(jnp.repeat(ok, leaves.shape[1]), leaf[:, 3], jnp.zeros_like(leaf[:, 3]))
-    return acc + a + jnp.sum(wl * rd, axis=1), over + o
+    leaf = leaves[near]  # (K, B, 4 + n_args): the near field, sample by sample
+    d = xb[:, None, None, :] - leaf[None, :, :, 0:3]  # (Q, K, B, 3)
+    rd = profile_fn(jnp.sqrt(jnp.sum(d * d, axis=-1)), *(leaf[:, :, 4 + k] for k in range(n_args)))
+    wl = jnp.where(ok[:, None], leaf[:, :, 3], jnp.zeros_like(leaf[:, :, 3]))
+    return acc + a + jnp.sum(wl * rd, axis=(1, 2)), over + o
 
 
 @functools.partial(jax.jit, static_argnames=("profile_fn", "capacity", "chunk_queries", "quadrupole", "query_block"))
@@ -514,6 +514,8 @@ def gather_tree(
     t = jax.tree_util.tree_map(lambda a: a.astype(dt) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
     eps = jnp.asarray(accuracy, dt)
     eps = jnp.where(eps > 0, eps, jnp.zeros_like(eps))
+    if query_block is not None and int(query_block) < 1:
+        raise InputError(f"gather_tree: query_block must be >= 1 (or None: automatic), got {query_block!r}")
     if query_block is None:
         concrete = not any(isinstance(a, jax.core.Tracer) for a in (query_points, tree.radii[0]))
         query_block = default_query_block(query_points, tree) if concrete else DEFAULT_QUERY_BLOCK

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from birefjax.errors import InputError
-from birefjax.render import build_sample_tree, gather, gather_tree
+from birefjax.render import build_sample_tree, default_query_block, gather, gather_tree
 from birefjax.scatter import dipole_profile
 
 RADIUS = 10.0  # mm
@@ -70,6 +70,23 @@ def test_exact_when_accuracy_zero(dtype, setup):
     out = gather_tree(q, tree, w, prof, accuracy=0.0)
     ref = gather(q, s, w, prof)
     np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=2e-5 if dtype == jnp.float32 else 1e-12)
+
+
+def test_query_blocks_match_dense(setup):
+    """Shading points packed in a polar cap (0.3 mm apart, leaves ~1 mm): Morton blocks of
+    Q points share one walk; each still within 1e-3 of the dense sum, no overflow."""
+    s, _, w = (jnp.asarray(x) for x in setup)
+    v = np.random.default_rng(3).normal(size=(256, 3)) * np.array([0.25, 0.25, 0.0]) + np.array([0.0, 0.0, 1.0])
+    q = jnp.asarray(RADIUS * v / np.linalg.norm(v, axis=1, keepdims=True), s.dtype)
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    ref = gather(q, s, w, PROF)
+    assert default_query_block(q, tree) > 1
+    for qb in (4, 16):
+        out, over = gather_tree(q, tree, w, PROF, query_block=qb, return_overflow=True)
+        assert int(over.max()) == 0
+        assert _rel_l2(out, ref) <= 1e-3, qb
+    with pytest.raises(InputError, match="query_block"):
+        gather_tree(q, tree, w, PROF, query_block=0)
 
 
 def test_per_sample_eta_and_error_decreases(setup):
