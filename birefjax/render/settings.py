@@ -52,10 +52,9 @@ class RenderSettings:
       or ``"tree"`` (:func:`birefjax.render.gather_tree`, Jensen & Buhler
       2002 §4: far clusters as one point, over the scene's
       ``sample_tree``, built once per sample set). Default ``"dense"``:
-      at the shipped configs' 8k–31k samples the tree gather was ×2.09
-      faster on the 96² cup in the last run (×0.63–1.15 before query
-      blocks), but its stage compiles in 25–55 s under load against < 2 s,
-      and the runs were too noisy to settle the 256² case
+      at the shipped configs' 8k–31k samples the tree gather was not
+      reliably faster (×1.08–2.09 on the 96² cup, ×0.82–1.52 at 256²),
+      and its stage compiles in 19–55 s under load against < 2 s
       (papers/jensen-buhler-2002.md, "Measured: tree vs dense").
     - ``gather_accuracy``: ε of the tree's far-field criterion ρ²/d_min² < ε
       (:mod:`birefjax.render.tree`); unused by the dense gather.

@@ -53,7 +53,7 @@ query as |x − c|² > ρ²(1 + 1/√ε)², no square root); otherwise it is ope
 for all of them, so each query sees a partition at least as fine as its own
 walk would give (the error bound holds per query). The far nodes are
 evaluated for each query of the block, the near leaves as one dense
-``(Q, capacity · B)`` block of pairs. Q = 1 is the per-query walk. The walk
+``(Q, capacity, B)`` block of pairs. Q = 1 is the per-query walk. The walk
 reads only the geometry (centres, radii), never the weights: under
 ``vmap`` over channels or new weights it stays unbatched, so the channels
 share one walk. :func:`default_query_block` picks Q from concrete points
@@ -346,7 +346,8 @@ def _walk(xb, geom, stats, offsets, leaves, n_args, eps, profile_fn, capacity, s
     ā (n_args). ``leaves``: ``(L, B, 4 + n_args)`` positions, weight,
     arguments. The inner levels start … 1 run as one ``lax.scan`` over
     2·capacity candidates, so the compiled program does not grow with depth;
-    the near leaves are summed as one dense ``(Q, capacity · B)`` block."""
+    the near leaves are summed as one dense ``(Q, capacity, B)`` block
+    (flattened to ``(Q, capacity · B)`` the walk ran 2.4–9× slower)."""
     dt = xb.dtype
     k2 = 2 * capacity
     xq = jax.lax.stop_gradient(xb)
