@@ -6,7 +6,12 @@ against van de Hulst's tables, MCML and iadpython adding-doubling in
 Fresnel equations for the specular part; exact projected areas for the
 directional light. Statistical checks are z-tests with both runs' standard
 errors (|z| < 3) at a fixed key. The slab runs share ``test_slab.py``'s
-static settings (one compile per precision for the module pair).
+static settings (one compile per precision for the module pair). The cube
+comparisons run in float32 whatever ``JAX_ENABLE_X64`` says (marker
+``precision_pinned``: CI runs them once): their tolerance is the Monte Carlo
+noise, far above float32 rounding (tallies are summed in float64 on the
+host); the float64 walk is checked by the energy balance here and by
+``test_slab.py``.
 """
 
 import math
@@ -43,13 +48,15 @@ def zdiff(a, ea, b, eb):
 @pytest.fixture(scope="module")
 def cube_and_slab():
     key = jax.random.key(20261219)
-    m = mesh_run(key, 10_000)
+    m = mesh_run(key, 10_000, dtype=jnp.float32)
     s = simulate_slab(
-        jax.random.fold_in(key, 1), n_photons=10_000, **ISO, eta=ETA, thickness=math.inf, r_edges=R_EDGES, **SLAB_STATIC
+        jax.random.fold_in(key, 1), n_photons=10_000, **ISO, eta=ETA, thickness=math.inf, r_edges=R_EDGES,
+        dtype=jnp.float32, **SLAB_STATIC,
     )
     return m, s
 
 
+@pytest.mark.precision_pinned
 def test_cube_reproduces_slab_totals(cube_and_slab):
     """Large cube under a normal pencil beam = semi-infinite slab: diffuse
     total, its single-scattering part and the absorbed part within noise; the
@@ -63,6 +70,7 @@ def test_cube_reproduces_slab_totals(cube_and_slab):
     assert abs((float(m.specular) - r_sp) / float(m.specular_stderr)) < Z_MAX
 
 
+@pytest.mark.precision_pinned
 def test_cube_reproduces_slab_profile(cube_and_slab):
     """R(r) and its single part over the first 10 annuli (0–1 mm): χ² of the
     bin differences against 10 degrees of freedom (p > 0.001); exitance on
@@ -76,6 +84,7 @@ def test_cube_reproduces_slab_profile(cube_and_slab):
         assert stats.chi2.sf(float(np.sum(zz**2)), 10) > 1e-3, zz
 
 
+@pytest.mark.precision_pinned
 def test_face_exitance_integrates_to_total(cube_and_slab):
     """Σ face_exitance × area = total diffuse reflectance (convex mesh: every
     crossing escapes), and the lit face carries almost all of it."""
@@ -87,12 +96,13 @@ def test_face_exitance_integrates_to_total(cube_and_slab):
     assert np.all(m.face_exitance_errors >= 0)
 
 
+@pytest.mark.precision_pinned
 def test_bvh_path_matches_plane_path(cube_and_slab):
     """The general walk (safe ball from the BVH nearest-surface query, ray
     casts; ``max_planes=0``) on the same cube agrees with the convex
     plane-set walk and the slab: totals within noise, nothing leaked."""
     m, s = cube_and_slab
-    b = mesh_run(jax.random.key(9), 4_000, max_planes=0)
+    b = mesh_run(jax.random.key(9), 4_000, max_planes=0, dtype=jnp.float32)
     assert abs(zdiff(b.total_reflectance, b.total_reflectance_stderr, s.total_reflectance, s.total_reflectance_stderr)) < Z_MAX
     assert abs(zdiff(b.total_reflectance, b.total_reflectance_stderr, m.total_reflectance, m.total_reflectance_stderr)) < Z_MAX
     assert abs(zdiff(b.absorbed, b.absorbed_stderr, s.absorbed, s.absorbed_stderr)) < Z_MAX

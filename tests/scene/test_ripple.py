@@ -11,6 +11,7 @@ metric can fail).
 
 import warnings
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -32,7 +33,9 @@ def _hf(width, gather, scene=None, **render):
     cfg = build(SceneSections, raw)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the coarse set warns (CoarseSamplesWarning), on purpose
-        sc, info = build_scene(cfg)
+        # float32 whatever JAX_ENABLE_X64 says: a property of the sample set,
+        # not of the precision (so the test runs once in CI, precision_pinned)
+        sc, info = build_scene(cfg, dtype=jnp.float32)
     img, _ = render_with_cost(sc, render_settings(cfg.render, cfg.medium.delta_n))
     return high_frequency_energy(img["multiple"], img["mask"] > 0), info["n_samples"]
 
@@ -47,6 +50,7 @@ def test_high_frequency_energy_sees_a_lattice():
     assert hf == pytest.approx(0.05, rel=0.15)  # a checkerboard loses all of its ±5 % to the blur
 
 
+@pytest.mark.precision_pinned
 def test_derived_sample_set_shows_no_ripple_small_cup():
     """Small cup (seed material, 40², dense gather): derived set at the 4× reference's level."""
     hf_coarse, n_coarse = _hf(40, "dense", SMALL_CUP, n_mesh_samples=0, sample_spacing=2.0)
