@@ -29,7 +29,7 @@ from ..geometry import (
 from ..medium import Medium
 from . import _kernel as K
 from ._mesh_boundary import DIRECTIONAL, OFFSET_ULPS, PENCIL, MeshBoundary, MeshParams
-from .slab import _mean_and_stderr, run_streams
+from .slab import _mean_and_stderr, merge_streams, run_streams
 
 
 class PencilBeam(eqx.Module):
@@ -329,10 +329,7 @@ def simulate_mesh(
     outs, _, _ = run_streams(
         static, params, key, n_photons, chunk_photons, dtype, streams, progress, devices, "montecarlo.simulate_mesh"
     )
-    lane_sums = sum(o[0] for o in outs)
-    bins = sum(o[1] for o in outs)
-    lost = sum(o[2] for o in outs) / n_photons
-    iterations = sum(o[3] for o in outs)
+    lane_sums, bins, lost, iterations = merge_streams(outs, n_photons)
     return _assemble(static, kind, n_photons, lane_sums, bins, r_edges_np, mesh.face_areas(), disk_area, lost, iterations, entry)
 
 

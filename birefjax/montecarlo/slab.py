@@ -313,10 +313,7 @@ def simulate_slab(
     outs, n_streams, n_dev = run_streams(
         static, params, key, n_photons, chunk_photons, dtype, streams, progress, devices, "montecarlo.simulate_slab"
     )
-    lane_sums = sum(o[0] for o in outs)
-    bins = sum(o[1] for o in outs)
-    lost = sum(o[2] for o in outs) / n_photons
-    iterations = sum(o[3] for o in outs)
+    lane_sums, bins, lost, iterations = merge_streams(outs, n_photons)
     res = _assemble(static, n_photons, lane_sums, bins, r_edges_np, h, specular, lost, iterations)
     res = dataclasses.replace(res, n_streams=n_streams, n_devices=n_dev)
     if not tally:
@@ -363,6 +360,15 @@ def run_streams(static, params, key, n_photons, chunk_photons, dtype, streams, p
             bar.close()
     note_devices(stage, n_dev)
     return outs, n_streams, n_dev
+
+
+def merge_streams(outs, n_photons):
+    """The lane sets' outputs of :func:`run_streams` merged in set order:
+    ``(lane sums, bins, lost weight per photon, transport steps)``."""
+    return (
+        sum(o[0] for o in outs), sum(o[1] for o in outs),
+        sum(o[2] for o in outs) / n_photons, sum(o[3] for o in outs),
+    )
 
 
 def _streams_chunk(static, devices):
