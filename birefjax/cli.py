@@ -372,6 +372,12 @@ def cmd_run(args) -> int:
         record["devices"] = devices_record()
         record["compilation_cache"] = cache_record(cache_before, f"{args.config}{' --smoke' if args.smoke else ''}")
         ctx.write_json("run.json", record)
+        from . import parallel
+
+        if not parallel.is_lead_process():  # several processes: process 0 writes the run
+            print(f"birefjax: process {parallel.process_index()} of {record['devices']['processes']} done; "
+                  f"process 0 writes {final}")
+            return 0
         runs.commit_run_dir(tmp, Path(final))
         ok = True
         cc = record["compilation_cache"]

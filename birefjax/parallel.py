@@ -143,20 +143,22 @@ def run_per_device(fn, devices, args, in_batched):
     from jax.sharding import PartitionSpec as P
 
     split = NamedSharding(batch_mesh(devices), P(AXIS))
-    per_device = [[] for _ in devices]
+    # with several processes each one runs only its own (addressable) devices
+    local = [d for d in devices if d.process_index == jax.process_index()]
+    per_device = [[] for _ in local]
     for arg, batched in zip(args, in_batched, strict=True):
         if batched:
             leaves, treedef = jax.tree_util.tree_flatten(arg)
             shards = [{s.device: s.data for s in jax.device_put(x, split).addressable_shards} for x in leaves]
-            for i, d in enumerate(devices):
+            for i, d in enumerate(local):
                 per_device[i].append(jax.tree_util.tree_unflatten(treedef, [sh[d] for sh in shards]))
         else:
-            for i, d in enumerate(devices):
+            for i, d in enumerate(local):
                 per_device[i].append(jax.device_put(arg, d))
     outs = [fn(*a) for a in per_device]
 
-    def assemble(*blocks):
-        shape = (sum(x.shape[0] for x in blocks),) + blocks[0].shape[1:]
+    def assemble(*blocks):  # equal blocks: the batch was split evenly
+        shape = (blocks[0].shape[0] * len(devices),) + blocks[0].shape[1:]
         return jax.make_array_from_single_device_arrays(shape, split, list(blocks))
 
     return jax.tree_util.tree_map(assemble, *outs)
@@ -239,6 +241,19 @@ def distributed_settings(run=None, environ=None) -> dict | None:
     if not (n >= 1 and 0 <= pid < n):
         raise InputError(f"need num_processes >= 1 and 0 <= process_id < num_processes, got {n} and {pid}", key="run")
     return given
+
+
+def process_index() -> int:
+    """This process's index among the processes of a multi-host run (0 alone)."""
+    import jax
+
+    return int(jax.process_index())
+
+
+def is_lead_process() -> bool:
+    """Whether this process writes the outputs: process 0 (every process
+    computes the same global arrays; the others discard their copies)."""
+    return process_index() == 0
 
 
 def initialize_distributed(settings: dict | None) -> bool:

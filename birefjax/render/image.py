@@ -399,8 +399,11 @@ def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn):
 
 def scatter_to_image(values, idx, n_valid, n_pixels, fill=0.0):
     """Host: put per-visible-pixel values ``(K, ...)`` back into a flat
-    ``(P, ...)`` numpy image (the padding rows are dropped)."""
-    v = np.asarray(values)[:n_valid]
+    ``(P, ...)`` numpy image (the padding rows are dropped; a multi-host
+    array is gathered from every process first)."""
+    from ..parallel import to_host
+
+    v = to_host(values)[:n_valid]
     out = np.full((n_pixels,) + v.shape[1:], fill, dtype=np.float32)
     out[np.asarray(idx)[:n_valid]] = v
     return out

@@ -1,0 +1,72 @@
+"""Issue 16's multi-host path (``jax.distributed``), as far as one machine
+allows: two processes of one CPU device each, joined through a coordinator
+on localhost, run the Monte Carlo and the batched fits on the 2 global
+devices; the reference is one process on 2 forced host devices, the same
+device count, so the numbers must be the same bitwise (each device runs the
+one-device program on its block; the outputs are gathered to every process
+with ``multihost_utils.process_allgather``).
+
+Costs 3 short concurrent processes (~60 s of CPU, mostly compiles)."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = Path(__file__).with_name("_multiprocess_checks.py")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env(**extra):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("BIREFJAX_") and k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    env.update(extra)
+    return env
+
+
+def _result(p):
+    out, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err[-4000:]
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def runs():
+    port = _free_port()
+    dist = dict(BIREFJAX_COORDINATOR=f"127.0.0.1:{port}", BIREFJAX_NUM_PROCESSES="2")
+    launch = lambda env: subprocess.Popen([sys.executable, str(SCRIPT)], cwd=ROOT, text=True, stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, env=env)
+    procs = [launch(_env(**dist, BIREFJAX_PROCESS_ID=str(i))) for i in range(2)]
+    procs.append(launch(_env(XLA_FLAGS="--xla_force_host_platform_device_count=2")))  # the reference, alongside
+    try:
+        *multi, ref = [_result(p) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    return multi, ref
+
+
+def test_two_processes_see_two_global_devices(runs):
+    multi, ref = runs
+    assert [m["process"] for m in multi] == [0, 1]
+    assert all(m["processes"] == 2 and m["global"] == 2 and m["local"] == 1 for m in multi)
+    assert ref["processes"] == 1 and ref["global"] == 2
+
+
+def test_two_processes_equal_one_process_on_two_devices(runs):
+    multi, ref = runs
+    for m in multi:
+        assert m["mc_n_devices"] == 2 and m["fit_n_devices"] == 2
+        assert m["mc"] == ref["mc"]  # bitwise: same key, same device count
+        assert m["fit"] == ref["fit"]
+    assert ref["fit_truth_err"] < 0.05  # the fits recover the profiles' σa (1 % noise)
