@@ -324,7 +324,10 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     The classical dipole (``settings.profile == "dipole"``, no footprint,
     no ``profile_fn``) goes through :func:`birefjax.render.gather_dipole`
     (constants per material and per sample hoisted out of the pair loop);
-    other profiles through the generic :func:`birefjax.render.gather`.
+    other profiles through the generic :func:`birefjax.render.gather`, with
+    the profile's registered pair-loop form where it has one
+    (:func:`birefjax.scatter.profile_pair_kernel`; ``"mc_table"``: a 1-D
+    table in r built once per channel, :mod:`birefjax.scatter.tabulated_radial`).
     With ``settings.gather == "tree"`` the same sums go through
     :func:`birefjax.render.gather_tree` over ``scene.sample_tree`` at
     ε = ``settings.gather_accuracy`` (the dipole with the same hoisted
@@ -348,6 +351,11 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
         eta_axis = 0
     kw = dict(chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples)
     dipole = profile_fn is None and settings.profile == "dipole" and not settings.footprint
+    pair = None  # a registered pair-loop form (material hoisted out of the pairs), dense gather only
+    if not dipole and profile_fn is None and not settings.footprint and settings.gather != "tree":
+        from ..scatter import profile_pair_kernel
+
+        pair = profile_pair_kernel(settings.profile)
     if not dipole:
         if profile_fn is None:
             profile_fn = resolve_profile(settings.profile)
@@ -357,6 +365,10 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
         f = _tree_gather_fn(scene, settings, x, profile_fn if not dipole else None)
     elif dipole:
         f = lambda wc, a, sp, g, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
+    elif pair is not None:
+        def f(wc, a, sp, g, et):
+            kern, args = pair(a, sp, jnp.broadcast_to(et, (s.points.shape[0],)), g=g)
+            return gather(x, s.points, wc, kern, sample_args=args, squared_distance=True, **kw)
     else:
         f = lambda wc, a, sp, g, et: gather(
             x, s.points, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(et,), **kw,

@@ -43,6 +43,7 @@ from .profiles import pbd_single_profile as pbd_single_profile
 from .profiles import profile as profile
 from .profiles import profile_jit as profile_jit
 from .profiles import profile_names as profile_names
+from .profiles import profile_pair_kernel as profile_pair_kernel
 from .profiles import profile_static_knobs as profile_static_knobs
 from .profiles import profile_total as profile_total
 from .profiles import register_profile as register_profile

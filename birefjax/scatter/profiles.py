@@ -224,12 +224,16 @@ class RegisteredProfile(NamedTuple):
     fn: Callable  # f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r), mm⁻²
     total: Callable | None  # t(sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> ∫ 2πr R dr, or None (quadrature)
     static_knobs: tuple[str, ...]  # keyword knobs that jit wrappers must treat as static
+    # optional pair-loop form for one material: k(sigma_a, sigma_s_prime, eta_per_sample, *, g) ->
+    # (kernel(r2, *args), args), args per sample; see register_profile
+    pair_kernel: Callable | None = None
 
 
 _REGISTRY: dict[str, RegisteredProfile] = {}
 
 
-def register_profile(name: str, fn: Callable, *, total: Callable | None = None, static_knobs: tuple[str, ...] = ()) -> Callable:
+def register_profile(name: str, fn: Callable, *, total: Callable | None = None, static_knobs: tuple[str, ...] = (),
+                     pair_kernel: Callable | None = None) -> Callable:
     r"""Register a radial profile under ``name`` (returns ``fn``).
 
     ``fn(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r)`` in mm⁻²
@@ -243,12 +247,18 @@ def register_profile(name: str, fn: Callable, *, total: Callable | None = None, 
     (:func:`profile_static_knobs`, :func:`profile_jit`). Registering a
     tabulated profile is one line, e.g.
     ``register_profile("mc_table", tabulated_profile, static_knobs=("part",))``.
+    ``pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0)`` (optional; scalar
+    material, ``eta`` one value per sample): ``(kernel, args)`` with
+    ``kernel(r2, *args)`` the same profile at squared distances r2 (mm²) for
+    samples with per-sample ``args`` (arrays of eta's shape), whatever depends
+    on the material alone computed once by the hook; the renderer's gather
+    uses it (:func:`profile_pair_kernel`).
     The name is then accepted everywhere a profile name is (``scatter``,
     ``RenderSettings.profile``, ``render.beam_spot_maps``, ``fit`` models).
     """
     if not isinstance(name, str) or not name:
         raise InputError(f"profile name must be a non-empty string, got {name!r}", key="profile")
-    _REGISTRY[name] = RegisteredProfile(name, fn, total, tuple(static_knobs))
+    _REGISTRY[name] = RegisteredProfile(name, fn, total, tuple(static_knobs), pair_kernel)
     return fn
 
 
@@ -317,6 +327,12 @@ def profile(name):
     (module docstring lists the knobs). Unknown names raise :class:`birefjax.errors.InputError`.
     """
     return _entry(name).fn
+
+
+def profile_pair_kernel(name):
+    """The pair-loop hook registered with profile ``name``
+    (:func:`register_profile`), or None."""
+    return _entry(name).pair_kernel
 
 
 def _entry(name) -> RegisteredProfile:

@@ -61,6 +61,7 @@ from .._npz import read_npz
 from .._numerics import as_float
 from ..errors import InputError
 from .profiles import register_profile
+from .tabulated_radial import mc_table_pair_kernel
 
 FORMAT = "birefjax-profile-table/1"
 PARTS = ("total", "multiple", "single")
@@ -661,4 +662,5 @@ def mc_table_total(sigma_a, sigma_s_prime, eta, *, g=0.0, folder=None):
     return tabulated_total(sigma_s_prime / (sigma_a + sigma_s_prime), eta, g=g, part="multiple", folder=folder)
 
 
-register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",))
+register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",),
+                 pair_kernel=mc_table_pair_kernel)

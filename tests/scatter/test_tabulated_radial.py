@@ -1,0 +1,83 @@
+"""The 1-D radial table of one material (birefjax.scatter.tabulated_radial),
+the renderer's pair-loop form of the "mc_table" profile.
+
+Reference: the exact per-call sum over every (ρ̃, k) bin of the four corner
+tables (``tabulated_profile_exact``), an independent computation (no
+precomputed grid, no radial table); the gather through the table against the
+plain gather of ``tabulated_profile`` (NumPy reference sum).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from birefjax.render import gather_numpy
+from birefjax.scatter import (
+    profile_pair_kernel,
+    tabulated_profile,
+    tabulated_profile_exact,
+)
+from birefjax.scatter.tabulated import load_grid
+from birefjax.scatter.tabulated_radial import tabulated_radial
+
+GRID = load_grid()
+G0, G1 = float(GRID.g_values[0]), float(GRID.g_values[1])
+
+
+def test_radial_table_matches_exact_table_sum():
+    """Within 3·10⁻³ relative of the exact sum wherever R > 10⁻⁶ of its peak,
+    r σt′ 0 … 20 (r = 0 included), on and between grid nodes of g and η (the
+    precomputed grid's own error is < 2·10⁻³, the tables' noise ≥ 1 %)."""
+    r = jnp.concatenate([jnp.zeros(1), jnp.geomspace(0.02, 20.0, 31)])
+    exact = jax.jit(lambda sa, sp, e, g: tabulated_profile_exact(r, sa, sp, e, g=g, part="multiple"))
+    fast = jax.jit(lambda sa, sp, e, g: tabulated_radial(r, sa, sp, e, g=g))
+    for ap, g, eta in ((0.98, G0, 1.61), (0.5, G0, 1.3), (0.995, 0.5 * (G0 + G1), 1.45)):
+        want = np.asarray(exact(1 - ap, ap, eta, g), np.float64)
+        got = np.asarray(fast(1 - ap, ap, eta, g), np.float64)
+        m = want > 1e-6 * want.max()
+        err = np.max(np.abs(got[m] / want[m] - 1))
+        print(ap, g, eta, "max rel", err)
+        assert err < 3e-3, (ap, g, eta, err)
+
+
+def test_per_sample_eta_and_gradients():
+    """Per-sample η in different cells through the registry hook equals the
+    profile at each sample's η (log-linear in η, exactly as the tables);
+    finite gradients in σa, σs′ and g through the table, r = 0 … ∞."""
+    hook = profile_pair_kernel("mc_table")
+    eta = jnp.asarray([1.0, 1.234, 1.61, 1.8])
+    r = jnp.asarray([0.0, 0.05, 0.7, 3.0, 1e5])
+
+    def total(sa, sp, g):
+        kern, args = hook(sa, sp, eta, g=g)
+        return jnp.sum(kern((r * r)[:, None], *(a[None, :] for a in args)))
+
+    kern, args = hook(0.02, 0.8, eta, g=G0)
+    got = np.asarray(kern((r * r)[:, None], *(a[None, :] for a in args)))
+    want = np.asarray(tabulated_profile(r[:, None], 0.02, 0.8, eta[None, :], g=G0, part="multiple"))
+    near = np.broadcast_to(np.asarray(r)[:, None] < 100.0, got.shape)
+    assert np.all(np.abs(got[near] / want[near] - 1) < 3e-3)
+    assert np.all(got[~near] == 0)
+    grads = jax.jit(jax.grad(total, argnums=(0, 1, 2)))(0.02, 0.8, 0.5 * (G0 + G1))
+    assert all(np.isfinite(float(x)) for x in grads)
+    for sa, sp in ((1e-7, 1.0), (5.0, 1e-3)):
+        assert np.all(np.isfinite(np.asarray(jax.grad(total, argnums=(0, 1))(sa, sp, G0))))
+
+
+def test_render_gather_through_the_table_matches_plain_sum():
+    """Σ_j w_j R(|x_i − x_j|; η_j) through the hook (what the renderer runs)
+    against a NumPy sum of ``tabulated_profile`` over the same pairs."""
+    from birefjax.render import gather
+
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-3, 3, (24, 3))
+    s = rng.uniform(-3, 3, (300, 3))
+    w = rng.uniform(0, 1, 300)
+    eta = rng.uniform(1.58, 1.66, 300)
+    kern, args = profile_pair_kernel("mc_table")(0.014, 0.7, jnp.asarray(eta), g=G0)
+    got = np.asarray(gather(jnp.asarray(q), jnp.asarray(s), jnp.asarray(w), kern, sample_args=args,
+                            squared_distance=True, chunk_queries=8, chunk_samples=128))
+    prof = lambda rr: np.asarray(tabulated_profile(jnp.asarray(rr), 0.014, 0.7, jnp.asarray(eta)[None, :], g=G0,
+                                                   part="multiple"), np.float64)
+    want = gather_numpy(q, s, w, prof, chunk_queries=24)
+    assert np.max(np.abs(got / want - 1)) < 2e-3
