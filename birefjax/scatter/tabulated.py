@@ -569,7 +569,8 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
     _check_static(part, g, eta, folder)
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
     G = interp_grid(folder, jnp.dtype(r.dtype).name, part)  # "total": single and multiple stacked
-    return jnp.sum(jnp.exp(log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g)), axis=0)
+    logs = log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g)
+    return functools.reduce(jnp.add, [jnp.exp(x) for x in logs])  # unrolled: no reduction for XLA:CPU's YNNPACK
 
 
 def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):

@@ -164,16 +164,14 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
 
 def _windows(array2d, row, col, size):
     """``array2d[row:row+size[0], col:col+size[1]]`` for every element of the
-    (same-shaped, in-range) int arrays ``row``, ``col``: shape
-    ``row.shape + size``. One clipped gather of whole rows when the window
-    spans all columns, else of flat indices (on CPU both are many times
-    faster than a ``dynamic_slice`` per element under ``vmap``)."""
+    (broadcasting, in-range) int arrays ``row``, ``col``: shape
+    ``broadcast shape + size``, one gather of whole windows (on this CPU a
+    window per index is several times cheaper than ``size`` scalar indices)."""
+    row, col = jnp.broadcast_arrays(row, col)
     n_rows, n_cols = array2d.shape
-    k = jnp.arange(size[0], dtype=row.dtype)
-    if size[1] == n_cols:
-        return jnp.take(array2d, row[..., None] + k, axis=0, mode="clip")
-    idx = ((row[..., None] + k) * n_cols + col[..., None])[..., None] + jnp.arange(size[1], dtype=row.dtype)
-    return jnp.take(array2d.ravel(), idx, mode="clip")
+    idx = jnp.stack([jnp.clip(row, 0, n_rows - size[0]).ravel(), jnp.clip(col, 0, n_cols - size[1]).ravel()], axis=-1)
+    dn = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(), start_index_map=(0, 1))
+    return jax.lax.gather(array2d, idx, dn, size, mode="clip").reshape(row.shape + size)
 
 
 def _catmull_rom(t):
@@ -226,73 +224,81 @@ def _v_cubic(n_v, v):
     return jv, wv, dwv * (jnp.maximum(v - V_MAX, 0) / V_STEP)[..., None]
 
 
+def _dot4(w, P):
+    """Σ_k w[k] P[..., k] for the 4 taps (unrolled: no reduction for XLA to
+    hand to a library call, measured slower on CPU)."""
+    return w[0] * P[..., 0] + w[1] * P[..., 1] + w[2] * P[..., 2] + w[3] * P[..., 3]
+
+
+def _cr_list(t):
+    w, dw = _catmull_rom(t)
+    return [w[..., k] for k in range(4)], [dw[..., k] for k in range(4)]
+
+
+@jax.custom_jvp
+def _bicubic(P, tv, tx, ex):
+    """Catmull–Rom in both axes of the 4×4 windows ``P`` (…, 4 v, 4 x) at
+    fractions ``tv``, ``tx``, continued linearly in v by ``ex`` cells (above
+    V_MAX). Its derivative rule reuses the window (the table is a constant:
+    no tangent flows into P)."""
+    wv, dwv = _cr_list(tv)
+    wx, _ = _cr_list(tx)
+    Lk = jnp.stack([_dot4(wx, P[..., k, :]) for k in range(4)], axis=-1)
+    return _dot4(wv, Lk) + ex * _dot4(dwv, Lk)
+
+
+@_bicubic.defjvp
+def _bicubic_jvp(primals, tangents):
+    P, tv, tx, ex = primals
+    _, dtv, dtx, dex = tangents
+    wv, dwv = _cr_list(tv)
+    wx, dwx = _cr_list(tx)
+    Lk = jnp.stack([_dot4(wx, P[..., k, :]) for k in range(4)], axis=-1)
+    Dk = jnp.stack([_dot4(dwx, P[..., k, :]) for k in range(4)], axis=-1)
+    Lv = _dot4(dwv, Lk)
+    Lx = _dot4(wv, Dk) + ex * _dot4(dwv, Dk)
+    return _dot4(wv, Lk) + ex * Lv, Lv * (dtv + dex) + Lx * dtx
+
+
 def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g):
     """log R(r) (mm⁻²) of each stacked part, shape ``(G.n_parts,) + shape``,
     from the precomputed grid: log-bilinear in (g, η) over the 4 corner
     tables, each at its own σs = σs′/(1 − g_corner); ``r`` broadcasts against
     the (broadcast) material parameters.
 
-    When radii share a parameter set (a fit's profile, an image of one
-    material) each corner's x row is first interpolated in v once per
-    parameter set, then read with one 4-wide window per radius; otherwise
-    (parameters that vary per radius) a 4×4 window per radius."""
+    Per corner and part: what depends on the material only (v cell and
+    weights, tail slope) at the parameters' shape, then per radius one 4×4
+    window of the grid (a single gather) and the bicubic sum of
+    :func:`_bicubic`, whose derivative reuses that window (forward-mode
+    Jacobians gather nothing more)."""
     sigma_a, sigma_s_prime, eta, g = jnp.broadcast_arrays(sigma_a, sigma_s_prime, eta, g)
-    pshape = sigma_a.shape
-    shape = jnp.broadcast_shapes(jnp.shape(r), pshape)
-    n_p, n_el = math.prod(pshape), math.prod(shape)
-    if 4 * n_p > n_el:  # fewer than 4 radii per parameter set
-        return _log_profile_elementwise(G, grid, *jnp.broadcast_arrays(r, sigma_a, sigma_s_prime, eta, g))
-    q = G.n_parts
-    r = jnp.broadcast_to(r, shape)
+    shape = jnp.broadcast_shapes(jnp.shape(r), sigma_a.shape)
     rows_all = jnp.asarray(G.rows)
     x0, hx = jnp.asarray(G.x0), jnp.asarray(G.hx)
-    part_off = (G.n_tables * jnp.arange(q, dtype=jnp.int32))[:, None]
-    pidx = jnp.arange(q * n_p, dtype=jnp.int32).reshape((q,) + pshape)
-    pidx = jnp.broadcast_to(pidx.reshape((q,) + (1,) * (len(shape) - len(pshape)) + pshape), (q,) + shape)
-    bc = lambda a: jnp.reshape(a, pshape)  # per-parameter values broadcast against r
-    bq = lambda a: jnp.reshape(a, (q,) + (1,) * (len(shape) - len(pshape)) + pshape)  # (parts, per parameter)
-    out = jnp.zeros((q,) + shape, r.dtype)
-    for t, gc, w in _corner_tables(grid, g.ravel(), eta.ravel()):
-        tp = t[None, :] + part_off  # (q, n_p) stacked table index
-        sigma_s = sigma_s_prime.ravel() / (1 - gc)
-        st = sigma_a.ravel() + sigma_s
-        jv, wv, dwv_ex = _v_cubic(G.n_v, _v_of(sigma_a.ravel(), sigma_s))
-        rows = _windows(rows_all, tp * G.n_v + jv - 1, jnp.zeros_like(tp), (4, G.n_x + 1))  # (q, n_p, 4, n_x + 1)
-        # (q, n_p, n_x), linear above V_MAX; einsum (a dot): a broadcast-multiply-reduce is many times slower on CPU
-        line = jnp.einsum("pk,qpkx->qpx", wv + dwv_ex, rows[..., :-1])
-        S = jnp.minimum(jnp.einsum("pk,qpk->qp", wv, rows[..., -1]), 0)
-        rho = bc(st) * r
-        jx, tx, _ = _locate(_safe_log(rho), bq(x0[tp]), bq(hx[tp]), G.n_x)
-        wx, _ = _catmull_rom(tx)
-        L = jnp.sum(wx * _windows(line.reshape(q * n_p, G.n_x), pidx, jx - 1, (1, 4))[..., 0, :], axis=-1)
-        rho_hi = jnp.exp(x0[tp] + (G.n_x - 2) * hx[tp])
-        L = L + jnp.maximum(rho - bq(rho_hi), 0) * bq(S)  # tail linear in ρ̃ beyond the last node
-        out = out + bc(w) * (L + 2 * bc(_safe_log(st)))
-    return out
-
-
-def _log_profile_elementwise(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g):
-    """:func:`log_profile` for parameters of the shape of ``r`` (4×4 window per element)."""
-    rows_all = jnp.asarray(G.rows)
-    x0, hx = jnp.asarray(G.x0), jnp.asarray(G.hx)
-    part_off = (G.n_tables * jnp.arange(G.n_parts, dtype=jnp.int32)).reshape((-1,) + (1,) * r.ndim)
-    out = jnp.zeros((G.n_parts,) + r.shape, r.dtype)
-    for t, gc, w in _corner_tables(grid, g, eta):
-        tp = t[None] + part_off
-        sigma_s = sigma_s_prime / (1 - gc)
-        st = sigma_a + sigma_s
-        rho = st * r
-        jx, tx, _ = _locate(_safe_log(rho), x0[tp], hx[tp], G.n_x)
-        jv, wv, dwv_ex = _v_cubic(G.n_v, _v_of(sigma_a, sigma_s))
-        row = tp * G.n_v + jv - 1
-        P = _windows(rows_all, row, jx - 1, (4, 4))
-        wx, _ = _catmull_rom(tx)
-        L = jnp.sum((wv + dwv_ex) * jnp.sum(P * wx[..., None, :], axis=-1), axis=-1)  # linear above V_MAX
-        S = jnp.minimum(jnp.sum(wv * _windows(rows_all, row, jnp.full_like(row, G.n_x), (4, 1))[..., 0], axis=-1), 0)
-        rho_hi = jnp.exp(x0[tp] + (G.n_x - 2) * hx[tp])
-        L = L + jnp.maximum(rho - rho_hi, 0) * S  # tail linear in ρ̃ beyond the last node
-        out = out + w * (L + 2 * _safe_log(st))
-    return out
+    corners = _corner_tables(grid, g, eta)
+    out = []
+    for part in range(G.n_parts):
+        acc = jnp.zeros(shape, jnp.result_type(r, sigma_a))
+        for t, gc, w in corners:
+            tp = t + part * G.n_tables
+            sigma_s = sigma_s_prime / (1 - gc)
+            st = sigma_a + sigma_s
+            v = _v_of(sigma_a, sigma_s)
+            jv, tv, _ = _locate(v, V_MIN - V_STEP, V_STEP, G.n_v)
+            ex = jnp.maximum(v - V_MAX, 0) / V_STEP
+            row = tp * G.n_v + jv - 1
+            wv, _ = _cr_list(tv)
+            S = jnp.minimum(_dot4(wv, _windows(rows_all, row, jnp.full_like(row, G.n_x), (4, 1))[..., 0]), 0)
+            rho = st * r
+            x0t, hxt = x0[tp], hx[tp]
+            jx, tx, _ = _locate(_safe_log(rho), x0t, hxt, G.n_x)
+            P = _windows(rows_all, row, jx - 1, (4, 4))
+            L = _bicubic(P, jnp.broadcast_to(tv, shape), tx, jnp.broadcast_to(ex, shape))
+            rho_hi = jnp.exp(x0t + (G.n_x - 2) * hxt)
+            L = L + jnp.maximum(rho - rho_hi, 0) * S  # tail linear in ρ̃ beyond the last node
+            acc = acc + w * (L + 2 * _safe_log(st))
+        out.append(acc)
+    return jnp.stack(out)
 
 
 def total_from_grid(G: InterpGrid, grid, albedo_prime, eta, g):
