@@ -25,7 +25,7 @@ from birefjax.parallel import (
 )
 
 from .adequacy import adequacy
-from .models import ForwardModel
+from .models import ForwardModel, specialized
 from .params import ParamSpec
 from .solve import (
     SolveSettings,
@@ -144,6 +144,7 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
     one-device fit.
     """
     devs = resolve_devices(devices)
+    model = specialized(model, fixed)
     Y = jnp.asarray(Y)
     dtype = Y.dtype
     if Y.ndim != 2:

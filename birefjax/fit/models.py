@@ -28,6 +28,7 @@ Registered by name (built on first use):
 """
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import jax.numpy as jnp
@@ -56,6 +57,11 @@ class ForwardModel:
     - ``relative_noise(params, x) -> (n,)``: optional relative standard error
       of the model's own prediction (a Monte Carlo table's noise); with σ
       given the fit adds ``relative_noise · |y|`` to σ in quadrature.
+    - ``specialize(fixed) -> ForwardModel | None``: optional; ``fixed`` the
+      fixed parameters whose value is one Python float for every data set.
+      The fit calls it once, before compiling, and fits with the model it
+      returns (same parameters and results; it may use those values as
+      constants, e.g. the table model skips corner tables of zero weight).
     """
 
     fn: Callable
@@ -65,9 +71,29 @@ class ForwardModel:
     name: str = "custom"
     bounds: dict = dataclasses.field(default_factory=dict)
     relative_noise: Callable | None = None
+    specialize: Callable | None = None
 
     def __call__(self, params, x):
         return self.fn(params, x)
+
+
+def specialized(model: ForwardModel, fixed: dict) -> ForwardModel:
+    """``model.specialize`` applied to the fixed values that are one number
+    for every data set (concrete scalars or uniform arrays); ``model``
+    itself when it has no hook or the hook returns None."""
+    import numpy as np
+
+    if model.specialize is None:
+        return model
+    uniform = {}
+    for k, v in fixed.items():
+        try:
+            a = np.asarray(v, np.float64)
+        except Exception:  # a traced value: not a constant
+            continue
+        if a.size and np.all(a == a.ravel()[0]):
+            uniform[k] = float(a.ravel()[0])
+    return model.specialize(uniform) or model
 
 
 _REGISTRY: dict[str, ForwardModel] = {}
@@ -236,6 +262,12 @@ def _mc_table_model(part: str, name: str) -> ForwardModel:
     def fn(p, r):
         return tabulated_profile(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p["g"], part=part)
 
+    def specialize(fixed):
+        # fixed g and η as constants: tabulated_profile then evaluates only the
+        # corner tables of nonzero weight (1 on a grid node instead of 4)
+        consts = {k: fixed[k] for k in ("g", "eta") if k in fixed}
+        return _mc_table_specialized(name, tuple(sorted(consts.items()))) if consts else None
+
     def relative_noise(p, r):
         return tabulated_profile_noise(r, p["sigma_a"], p["sigma_s_prime"], p["eta"], g=p["g"], part=part)
 
@@ -247,4 +279,21 @@ def _mc_table_model(part: str, name: str) -> ForwardModel:
         return {"sigma_a": sa, "sigma_s_prime": ssp, "g": g, "eta": eta}
 
     return ForwardModel(fn, ("sigma_a", "sigma_s_prime", "g", "eta"), {"eta": DEFAULT_ETA, "g": 0.0}, initial,
-                        name=name, bounds=bounds, relative_noise=relative_noise)
+                        name=name, bounds=bounds, relative_noise=relative_noise, specialize=specialize)
+
+
+@functools.lru_cache(maxsize=32)
+def _mc_table_specialized(name: str, consts: tuple) -> ForwardModel:
+    """The table model ``name`` with the fixed (g, η) of ``consts`` used as
+    constants in its profile (cached: one compile per value set)."""
+    from birefjax.scatter import tabulated_profile
+
+    base = get_model(name)
+    c = dict(consts)
+    part = MC_TABLE_MODELS[name]
+
+    def fn(p, r):
+        return tabulated_profile(r, p["sigma_a"], p["sigma_s_prime"], c.get("eta", p["eta"]), g=c.get("g", p["g"]),
+                                 part=part)
+
+    return dataclasses.replace(base, fn=fn, specialize=None)

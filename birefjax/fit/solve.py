@@ -40,7 +40,7 @@ import optimistix as optx
 from birefjax.errors import InputError
 
 from .adequacy import adequacy, adequacy_note
-from .models import ForwardModel
+from .models import ForwardModel, specialized
 from .params import ParamSpec
 
 SOLVERS = ("lm", "gauss_newton", "dogleg", "bfgs")
@@ -410,6 +410,7 @@ GENERIC_START = {"sigma_a": 0.01, "sigma_s_prime": 1.0, "sigma_s": 1.0, "sigma_t
 def fit(model, x, y, sigma=None, *, spec: ParamSpec, fixed: dict, init=None, settings: SolveSettings, path=None,
         mask=None) -> FitResult:
     """Fit one data set with a :class:`ForwardModel` (data already validated)."""
+    model = specialized(model, fixed)
     y = jnp.asarray(y)
     data_dtype = y.dtype
     # optimistix keeps solver state (e.g. the LM damping) in the default float

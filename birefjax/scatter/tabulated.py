@@ -564,12 +564,13 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
     :func:`check_table_range` first. Finite, with finite gradients, for all
     r ≥ 0 (r = 0 gives the inner disc's value) and albedo′ in [0, 1).
     """
-    from .tabulated_grid import interp_grid, log_profile
+    from .tabulated_grid import interp_grid, log_profile, static_corners
 
     _check_static(part, g, eta, folder)
+    corners = static_corners(load_grid(folder), g, eta)  # concrete g, η: only the corners that weigh
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
     G = interp_grid(folder, jnp.dtype(r.dtype).name, part)  # "total": single and multiple stacked
-    logs = log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g)
+    logs = log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g, corners)
     return functools.reduce(jnp.add, [jnp.exp(x) for x in logs])  # unrolled: no reduction for XLA:CPU's YNNPACK
 
 

@@ -215,6 +215,33 @@ def _corner_tables(grid, g, eta):
     return out
 
 
+def static_corners(grid, g, eta):
+    """The corner list of :func:`_corner_tables` for concrete scalar g and η
+    (Python values, no tracer), without the corners of zero weight: one
+    table on a grid node, two on a grid line. None when g or η is traced or
+    not a scalar (then all 4 corners are evaluated)."""
+    from .tabulated import _is_concrete
+
+    if not (_is_concrete(g) and _is_concrete(eta)) or np.size(g) != 1 or np.size(eta) != 1:
+        return None
+    out = []
+    ne = grid.eta_values.size
+    for (gi, wg) in _cell_np(grid.g_values, float(np.asarray(g))):
+        for (ei, we) in _cell_np(grid.eta_values, float(np.asarray(eta))):
+            if wg * we > 0:
+                out.append((gi * ne + ei, float(grid.g_values[gi]), wg * we))
+    return out
+
+
+def _cell_np(values, x):
+    """[(index, weight)] of the linear interpolation of x on sorted ``values`` (clamped)."""
+    if values.size == 1:
+        return [(0, 1.0)]
+    i = int(np.clip(np.searchsorted(values, x, side="right") - 1, 0, values.size - 2))
+    t = float(np.clip((x - values[i]) / (values[i + 1] - values[i]), 0, 1))
+    return [(i, 1 - t), (i + 1, t)]
+
+
 def _v_cubic(n_v, v):
     """Cell (1 … n_v − 3), Catmull–Rom weights of nodes cell−1 … cell+2 of
     :func:`v_nodes` (``n_v`` of them), and the weights' part that continues
@@ -260,7 +287,7 @@ def _bicubic_jvp(primals, tangents):
     return _dot4(wv, Lk) + ex * Lv, Lv * (dtv + dex) + Lx * dtx
 
 
-def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g):
+def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g, corners=None):
     """log R(r) (mm⁻²) of each stacked part, shape ``(G.n_parts,) + shape``,
     from the precomputed grid: log-bilinear in (g, η) over the 4 corner
     tables, each at its own σs = σs′/(1 − g_corner); ``r`` broadcasts against
@@ -270,12 +297,13 @@ def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g):
     weights, tail slope) at the parameters' shape, then per radius one 4×4
     window of the grid (a single gather) and the bicubic sum of
     :func:`_bicubic`, whose derivative reuses that window (forward-mode
-    Jacobians gather nothing more)."""
+    Jacobians gather nothing more). ``corners``: :func:`static_corners`
+    (concrete g and η: the zero-weight corner tables are skipped), or None."""
     sigma_a, sigma_s_prime, eta, g = jnp.broadcast_arrays(sigma_a, sigma_s_prime, eta, g)
     shape = jnp.broadcast_shapes(jnp.shape(r), sigma_a.shape)
     rows_all = jnp.asarray(G.rows)
     x0, hx = jnp.asarray(G.x0), jnp.asarray(G.hx)
-    corners = _corner_tables(grid, g, eta)
+    corners = corners if corners is not None else _corner_tables(grid, g, eta)
     out = []
     for part in range(G.n_parts):
         acc = jnp.zeros(shape, jnp.result_type(r, sigma_a))
