@@ -11,6 +11,12 @@ reported apart, run time = a second call):
 - ``fast``: the same chunks, undamped Gauss–Newton capped at ``fast_steps``
   first, then LM on the lanes that did not succeed.
 
+Other models (``bench.models``) are timed with ``chunked_lm`` on the same
+dipole profiles, or with ``bench.own_data`` on profiles synthesised by each
+model itself (same parameters and noise), and reported as a ratio to the
+dipole's ``chunked_lm`` fits/s of the same run, with their step counts (a
+chunk runs until its slowest lane has converged).
+
 Baseline, same run: ``scipy.optimize.least_squares(method="lm")`` in a Python
 loop over a subset of the profiles (extrapolated to fits/s, stated), on a
 NumPy evaluation of the same dipole formula (its agreement with
@@ -40,7 +46,8 @@ class BenchSection:
     fast_steps: int = param(8, doc="Gauss–Newton step cap of the fast pass", ge=1)
     scipy_subset: int = param(200, doc="profiles fitted by the scipy loop (then extrapolated)", ge=1)
     modes: tuple[str, ...] = param(("vmap_lm", "chunked_lm", "fast"), doc="which JAX variants to time (vmap_lm, chunked_lm, fast)", nonempty=True)
-    models: tuple[str, ...] = param((), doc="other fit models timed against the dipole on the same data (chunked_lm, g = 0 fixed), e.g. [\"mc_table_total\"] (≈ 15–35 fits/s: use n_profiles ≈ 1024)")
+    own_data: bool = param(False, doc="fit each of `models` to profiles synthesised by that model itself (same σa, σs′, noise) instead of the dipole's profiles, which a transport model describes only at χ²_red of hundreds")
+    models: tuple[str, ...] = param((), doc="other fit models timed against the dipole on the same data (chunked_lm, g = 0 fixed), e.g. [\"mc_table_total\"] (hundreds of fits/s: use n_profiles ≈ 1024)")
 
     def validate(self):
         bad = [m for m in self.modes if m not in ("vmap_lm", "chunked_lm", "fast")]
@@ -140,18 +147,25 @@ def run(cfg, ctx):
     for model in b.models:
         kw = dict(modes.get("chunked_lm", next(iter(modes.values()))))
         fixed = {"eta": b.eta, "g": 0.0} if model.startswith("mc_table") else {"eta": b.eta}
+        Ym, Sm = Y, S
+        if b.own_data:
+            own = jax.jit(jax.vmap(lambda k, a, s, model=model, fixed=fixed: synthetic_profile(
+                k, model, {"sigma_a": a, "sigma_s_prime": s, **fixed}, rj, rel_sigma=b.rel_sigma)))
+            Ym, Sm = jax.block_until_ready(own(keys, jnp.asarray(sa, dtype), jnp.asarray(ssp, dtype)))
         t0 = time.perf_counter()
-        fit_profiles(rj, Y, S, fixed=fixed, model=model, **kw)
+        fit_profiles(rj, Ym, Sm, fixed=fixed, model=model, **kw)
         first = time.perf_counter() - t0
-        res = fit_profiles(rj, Y, S, fixed=fixed, model=model, **kw)
+        res = fit_profiles(rj, Ym, Sm, fixed=fixed, model=model, **kw)
         m = {"compile_s": max(first - res.time_s, 0.0), "run_s": res.time_s, "fits_per_s": B / res.time_s,
              "ratio_to_dipole": (B / res.time_s) / base["fits_per_s"], "success_fraction": float(res.success.mean()),
-             "steps_median": float(np.median(res.steps))}
+             "steps_median": float(np.median(res.steps)), "steps_max": int(np.max(res.steps)),
+             "median_reduced_chi2": float(np.nanmedian(res.reduced_chi2)), "own_data": bool(b.own_data)}
         out["models"][model] = m
         ctx.timings.add(f"{model}.compile_s", m["compile_s"])
         ctx.timings.add(f"{model}.run_s", m["run_s"])
         ctx.log(f"{model:15s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s, {m['fits_per_s']:.0f} fits/s "
-                f"= {m['ratio_to_dipole']:.2f}× the dipole's, success {m['success_fraction']:.4f}")
+                f"= {m['ratio_to_dipole']:.2f}× the dipole's, success {m['success_fraction']:.4f}, "
+                f"steps med/max {m['steps_median']:.0f}/{m['steps_max']}, χ²_red median {m['median_reduced_chi2']:.3g}")
 
     # scipy baseline on a subset, same data and starts.
     n_sp = min(b.scipy_subset, B)

@@ -245,7 +245,10 @@ def _mc_table_model(part: str, name: str) -> ForwardModel:
     Start (``initial``): :func:`birefjax.scatter.coefficients_from_total_tabulated`
     on the data's trapezoid total and tail σtr. Model noise
     (``relative_noise``): :func:`birefjax.scatter.tabulated_profile_noise`,
-    ≈ 1 % per annulus near the peak for the shipped tables."""
+    ≈ 1 % per annulus near the peak for the shipped tables. ``specialize``:
+    a g or η fixed to one value for every data set becomes a constant of
+    the profile, which then evaluates only the corner tables of nonzero
+    weight (one on a grid node)."""
     from birefjax.scatter import (
         coefficients_from_total_tabulated,
         tabulated_profile,
