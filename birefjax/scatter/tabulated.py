@@ -61,6 +61,7 @@ from .._npz import read_npz
 from .._numerics import as_float
 from ..errors import InputError
 from .profiles import register_profile
+from .tabulated_radial import mc_table_pair_kernel
 
 FORMAT = "birefjax-profile-table/1"
 PARTS = ("total", "multiple", "single")
@@ -563,12 +564,14 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
     :func:`check_table_range` first. Finite, with finite gradients, for all
     r ≥ 0 (r = 0 gives the inner disc's value) and albedo′ in [0, 1).
     """
-    from .tabulated_grid import interp_grid, log_profile
+    from .tabulated_grid import interp_grid, log_profile, static_corners
 
     _check_static(part, g, eta, folder)
+    corners = static_corners(load_grid(folder), g, eta)  # concrete g, η: only the corners that weigh
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
     G = interp_grid(folder, jnp.dtype(r.dtype).name, part)  # "total": single and multiple stacked
-    return jnp.sum(jnp.exp(log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g)), axis=0)
+    logs = log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g, corners)
+    return functools.reduce(jnp.add, [jnp.exp(x) for x in logs])  # unrolled: no reduction for XLA:CPU's YNNPACK
 
 
 def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):
@@ -661,4 +664,5 @@ def mc_table_total(sigma_a, sigma_s_prime, eta, *, g=0.0, folder=None):
     return tabulated_total(sigma_s_prime / (sigma_a + sigma_s_prime), eta, g=g, part="multiple", folder=folder)
 
 
-register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",))
+register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",),
+                 pair_kernel=mc_table_pair_kernel)
