@@ -3,6 +3,7 @@
 Public entries: :func:`simulate_slab` → :class:`SlabResult`;
 :func:`simulate_mesh` (a closed triangle mesh; source :class:`PencilBeam` or
 :class:`birefjax.geometry.DirectionalLight`) → :class:`MeshResult`;
+:func:`check_mesh_source` (the same source checks in NumPy, for a preflight);
 :func:`build_profile_table` → :class:`ProfileTable` (the tabulated baseline
 run behind :func:`birefjax.scatter.tabulated_profile`) and
 :func:`save_profile_table`. Notes, model choices and validation:
@@ -11,6 +12,7 @@ run behind :func:`birefjax.scatter.tabulated_profile`) and
 """
 
 from ..scatter.tabulated import ProfileTable as ProfileTable
+from .checks import check_mesh_source as check_mesh_source
 from .mesh import MeshResult as MeshResult
 from .mesh import PencilBeam as PencilBeam
 from .mesh import simulate_mesh as simulate_mesh
@@ -23,6 +25,6 @@ from .tables import default_rho_edges as default_rho_edges
 from .tables import save_profile_table as save_profile_table
 
 __all__ = [
-    "MeshResult", "PencilBeam", "ProfileTable", "SlabResult", "build_profile_table", "default_k_edges", "default_k_max",
+    "MeshResult", "PencilBeam", "ProfileTable", "SlabResult", "build_profile_table", "check_mesh_source", "default_k_edges", "default_k_max",
     "default_rho_edges", "save_profile_table", "simulate_mesh", "simulate_slab",
 ]

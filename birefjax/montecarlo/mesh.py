@@ -28,6 +28,7 @@ from ..geometry import (
 )
 from ..medium import Medium
 from . import _kernel as K
+from ._direct_only import DirectOnlyBoundary
 from ._mesh_boundary import DIRECTIONAL, OFFSET_ULPS, PENCIL, MeshBoundary, MeshParams
 from .slab import _mean_and_stderr, merge_streams, run_streams
 
@@ -212,6 +213,7 @@ def simulate_mesh(
     dtype=None,
     leaf_size=4,
     max_planes=32,
+    reentry=True,
 ) -> MeshResult:
     r"""Photon-packet Monte Carlo inside a closed triangle mesh.
 
@@ -262,6 +264,10 @@ def simulate_mesh(
       planes (a box, a plate) takes the exact plane-set flight (the slab's
       rule with P planes: no BVH query, no safe ball); 0 forces the BVH path.
       Both are exact; they differ in speed only.
+    - ``reentry``: False lets light that has touched the mesh once escape
+      where it would hit the mesh again (no inter-reflection: the renderer's
+      world); the difference to the default is what a renderer without
+      inter-reflection misses. A convex mesh is unaffected.
 
     **Returns:** :class:`MeshResult`.
     """
@@ -307,7 +313,7 @@ def simulate_mesh(
         weight_threshold=float(weight_threshold), roulette_chance=float(roulette_chance),
         max_iterations=int(max_iterations), fresnel_method=fresnel_method,
         flush_every=int(flush_every or (32 if planes is not None else 8)),
-        boundary=MeshBoundary(n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1])),
+        boundary=(MeshBoundary if reentry else DirectOnlyBoundary)(n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1])),
     )
     f = lambda x: jnp.asarray(x, dtype)
     mp = MeshParams(

@@ -1,0 +1,257 @@
+r"""The mesh Monte Carlo's exitance in the renderer's units: camera view, face
+groups, and the renderer's own exitance at surface points (issue 15).
+
+What is compared, and how. The mesh Monte Carlo
+(:func:`birefjax.montecarlo.simulate_mesh`) tallies the *exitance* E_f of
+each face: power leaving the face per unit area (per unit light irradiance
+for a directional light), after the exit Fresnel transmission — every
+crossing of the surface, whatever direction. The renderer draws *radiance*:
+its multiple-scattering term is
+
+$$L_{ms}(x, \omega) = \tfrac{1}{\pi}\, T(\omega; n)\, M(x),\qquad
+M(x) = \sum_j T_j E_j A_j R_d(|x - x_j|)$$
+
+(Jensen, Marschner, Levoy & Hanrahan, SIGGRAPH 2001, the S_d term), with
+$T(\omega; n) = 1 - R(\omega; n)$ the view ray's Fresnel transmission at
+the shading normal (:func:`birefjax.render.single.view_split`). Its angular
+law integrates to
+
+$$c(n) = \tfrac{1}{\pi}\int_{2\pi} T(\omega; n)\cos\theta\, d\omega
+       = 1 - \bar r(n)$$
+
+($\bar r$: the hemispherical Fresnel reflectance from outside), so the
+exitance the renderer's image implies is $c\,M$. The truth image spreads the
+MC exitance over directions with the renderer's own angular law, normalised
+so that it integrates back to E_f (the exit Fresnel is *not* applied a second
+time):
+
+$$L_{truth}(\text{pixel}) = E_f\, \frac{T(\omega_{view}; n_s)}{\pi\, c(n_f)}$$
+
+with f the face the camera ray hits, $n_s$ the renderer's shading normal
+there and $n_f$ the face's geometric normal (the MC's). Hence, pixel by
+pixel, $L_{ms}/L_{truth} = c(n_f) M / E_f$: the ratio of the exitances.
+
+Compared: the exitance (angle-integrated) per face or face group. Not
+compared: the angular distribution of the leaving light (the truth image
+borrows the renderer's), specular reflection (the MC books it apart), the
+background. The MC includes inter-reflection (light leaving one wall and
+re-entering another); the renderer does not.
+
+Single scattering: the renderer's single-scattering radiance is not
+Lambertian, so its exitance is the hemispherical integral
+$E_1(x) = \int L_1(x,\omega)\cos\theta\, d\omega$ (Gauss–Legendre in
+cos θ × midpoints in azimuth, :func:`renderer_exitance`), compared with the
+MC's single-scattering tally.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "TruthView",
+    "exit_law_norm",
+    "face_groups",
+    "group_exitance",
+    "renderer_exitance",
+    "truth_view",
+    "write_truth_view",
+]
+
+
+def _hemisphere(n_mu: int, n_phi: int, dtype):
+    """Quadrature of ∫_{2π} f cos θ dω: nodes (μ, φ) and weights w with
+    Σ w = π (Gauss–Legendre in μ on [0, 1], midpoints in φ)."""
+    x, wx = np.polynomial.legendre.leggauss(int(n_mu))
+    mu, wmu = 0.5 * (x + 1), 0.5 * wx
+    phi = (np.arange(int(n_phi)) + 0.5) * (2 * np.pi / int(n_phi))
+    M, P = np.meshgrid(mu, phi, indexing="ij")
+    W = (wmu * mu)[:, None] * np.full(phi.shape, 2 * np.pi / int(n_phi))[None, :]
+    return tuple(jnp.asarray(a.reshape(-1), dtype) for a in (M, P, W))
+
+
+def _tangents(n):
+    a = jnp.where(jnp.abs(n[0]) < 0.9, jnp.array([1.0, 0.0, 0.0], n.dtype), jnp.array([0.0, 1.0, 0.0], n.dtype))
+    u = jnp.cross(n, a)
+    u = u / jnp.linalg.norm(u)
+    return u, jnp.cross(n, u)
+
+
+def _outgoing(n, mu, phi):
+    """Unit outgoing directions (K, 3) about the normal ``n`` (3,)."""
+    u, v = _tangents(n)
+    st = jnp.sqrt(jnp.maximum(1 - mu * mu, 0))
+    return mu[:, None] * n + (st * jnp.cos(phi))[:, None] * u + (st * jnp.sin(phi))[:, None] * v
+
+
+def exit_law_norm(medium, normals, *, birefringent: bool, fresnel: str = "exact", n_mu: int = 16, n_phi: int = 16):
+    r"""$c(n) = \frac1\pi\int_{2\pi}(1 - R(\omega; n))\cos\theta\,d\omega$ per
+    normal ``(F, 3)`` → ``(F,)``: the hemispherical integral of the
+    renderer's exit law (:func:`birefjax.render.single.view_split`; the o/e
+    split at the optic axis when ``birefringent``). Isotropic: $1 - \bar r$,
+    $\bar r = 2\int_0^1 R_F(\mu)\mu\,d\mu$ (the diffuse Fresnel reflectance
+    from outside; ≈ 0.092 at n = 1.5)."""
+    from .single import view_split
+
+    normals = jnp.asarray(normals)
+    mu, phi, w = _hemisphere(n_mu, n_phi, normals.dtype)
+
+    def one(n):
+        d = -_outgoing(n, mu, phi)
+        R = jax.vmap(lambda di: view_split(medium, di, n, birefringent=birefringent, fresnel=fresnel).R)(d)
+        return jnp.sum(w * (1 - jnp.reshape(R, (R.shape[0], -1))[:, 0])) / jnp.pi
+
+    return jax.lax.map(one, normals, batch_size=256)
+
+
+class TruthView(NamedTuple):
+    """The MC exitance seen by the camera, ``(H, W)`` numpy arrays:
+    ``radiance`` = E_f T(ω_view; n_s) / (π c(n_f)) (0 off the mesh),
+    ``stderr`` its one-σ error (the face tally's), ``face`` the face hit (−1:
+    none), ``mask``, ``exitance`` (E_f at the pixel, unweighted) and
+    ``law`` = T/(π c)."""
+
+    radiance: np.ndarray
+    stderr: np.ndarray
+    face: np.ndarray
+    mask: np.ndarray
+    exitance: np.ndarray
+    law: np.ndarray
+
+
+def truth_view(bvh, camera, medium, face_exitance, face_exitance_errors, *, face_normals, birefringent: bool,
+               fresnel: str = "exact", law_norm=None) -> TruthView:
+    """Camera view of per-face exitance (e.g. ``MeshResult.face_exitance``)
+    in the renderer's radiance units (module docstring).
+
+    ``bvh`` of the mesh the exitance belongs to; ``camera`` a
+    :class:`birefjax.render.PinholeCamera`; ``medium`` a grey
+    :class:`birefjax.medium.Medium` (its indices set the angular law);
+    ``face_normals`` ``(F, 3)`` outward geometric normals; ``law_norm``
+    ``(F,)`` c(n_f) (default :func:`exit_law_norm` of ``face_normals``)."""
+    from ..geometry import intersect_many
+    from .camera import camera_rays
+    from .single import view_split
+
+    o, d = camera_rays(camera)
+    hit = intersect_many(bvh, o, d)
+    n = hit.normal_shading
+    n = jnp.where((jnp.sum(n * hit.normal_geometric, axis=-1) < 0)[:, None], hit.normal_geometric, n)
+    T = jax.vmap(lambda di, ni: 1 - view_split(medium, di, ni, birefringent=birefringent, fresnel=fresnel).R)(d, n)
+    T = np.asarray(jnp.reshape(T, (T.shape[0], -1))[:, 0], np.float64)
+    if law_norm is None:
+        law_norm = exit_law_norm(medium, jnp.asarray(face_normals, o.dtype), birefringent=birefringent, fresnel=fresnel)
+    c = np.asarray(law_norm, np.float64)
+    f = np.asarray(hit.triangle)
+    m = np.asarray(hit.hit) & (f >= 0)
+    fi = np.clip(f, 0, c.size - 1)
+    law = np.where(m, T / (np.pi * c[fi]), 0.0)
+    E = np.where(m, np.asarray(face_exitance, np.float64)[fi], 0.0)
+    Ee = np.where(m, np.asarray(face_exitance_errors, np.float64)[fi], 0.0)
+    shape = (camera.height, camera.width)
+    r = lambda a: np.asarray(a).reshape(shape)
+    return TruthView(r(E * law), r(Ee * law), r(np.where(m, f, -1)), r(m), r(E), r(law))
+
+
+def write_truth_view(path, view: TruthView, *, attributes: dict | None = None, exposure: float | None = None):
+    """``path`` (.exr) with channels ``truth``, ``truth_stderr``, ``face``,
+    ``mask``, ``exitance``; and ``path`` with suffix .png (the truth radiance,
+    sRGB; ``exposure`` default: the 99.5th percentile → 0.9). Both atomic.
+    Returns ``(exr_path, png_path)``."""
+    from pathlib import Path
+
+    from ..io import write_exr, write_png
+
+    path = Path(path)
+    attrs = {"birefjax_units": "radiance per unit light irradiance (MC exitance × renderer angular law T/(π c)); "
+                               "truth_stderr: one standard error", **(attributes or {})}
+    p = write_exr(path, {"truth": view.radiance, "truth_stderr": view.stderr, "face": view.face.astype(np.float32),
+                         "mask": view.mask.astype(np.float32), "exitance": view.exitance}, attrs)
+    if exposure is None:
+        v = view.radiance[view.mask]
+        exposure = 0.9 / max(float(np.percentile(v, 99.5)) if v.size else 1.0, 1e-12)
+    q = write_png(path.with_suffix(".png"), view.radiance, exposure=exposure, metadata={"exposure": exposure})
+    return p, q
+
+
+def face_groups(mesh, *, n_height: int, n_angle: int, axis=(0.0, 0.0)):
+    """Coarse face groups of a mesh about a vertical axis (the cup's): each
+    face goes by its centroid and geometric normal into (orientation,
+    height bin, angle bin); orientation: 0 outward side (n·r̂ > 0.5), 1
+    inward side (n·r̂ < −0.5), 2 up (n_z > 0.5), 3 down, 4 other. Height
+    bins split the mesh's z range evenly, angle bins φ = atan2(y, x) about
+    ``axis`` (x, y). Returns ``(groups (F,) int, n_groups)``, group id
+    ``(orientation · n_height + height) · n_angle + angle``."""
+    c = mesh.triangles().mean(axis=1)
+    nrm = mesh.face_normals()
+    dx, dy = c[:, 0] - axis[0], c[:, 1] - axis[1]
+    rr = np.hypot(dx, dy)
+    nr = np.where(rr > 0, (nrm[:, 0] * dx + nrm[:, 1] * dy) / np.maximum(rr, 1e-300), 0.0)
+    kind = np.select([nr > 0.5, nr < -0.5, nrm[:, 2] > 0.5, nrm[:, 2] < -0.5], [0, 1, 2, 3], 4)
+    lo, hi = mesh.bounds[0][2], mesh.bounds[1][2]
+    ih = np.clip(((c[:, 2] - lo) / max(hi - lo, 1e-300) * n_height).astype(int), 0, n_height - 1)
+    phi = np.mod(np.arctan2(dy, dx), 2 * np.pi)
+    ia = np.clip((phi / (2 * np.pi) * n_angle).astype(int), 0, n_angle - 1)
+    return (kind * n_height + ih) * n_angle + ia, 5 * n_height * n_angle
+
+
+def group_exitance(values, errors, areas, groups, n_groups):
+    """Area-weighted mean of per-face exitance over each group →
+    ``(mean, stderr, area)`` of shape ``(n_groups,)`` (NaN where a group has
+    no face). The stderr takes the faces as independent: exact for a convex
+    mesh's one-crossing photons up to the multinomial anti-correlation
+    (which makes it a slight overestimate)."""
+    a = np.asarray(areas, np.float64)
+    A = np.bincount(groups, a, n_groups)
+    s = np.bincount(groups, a * np.asarray(values, np.float64), n_groups)
+    v = np.bincount(groups, (a * np.asarray(errors, np.float64)) ** 2, n_groups) if errors is not None else np.zeros(n_groups)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(A > 0, s / A, np.nan), np.where(A > 0, np.sqrt(v) / A, np.nan), A
+
+
+def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi: int = 8, law_norm=None):
+    r"""The renderer's exitance at surface ``points`` ``(K, 3)`` with outward
+    ``normals`` ``(K, 3)``, per unit light irradiance (grey: the first
+    channel): ``(multiple, single)`` numpy ``(K,)``.
+
+    ``multiple`` = c(n) M(x) (module docstring: the hemispherical integral of
+    $L_{ms}$), M from :func:`birefjax.render.image.multiple_scattering` with
+    the scene's sample set and shadowed irradiance; ``single`` = ∫ (L_o +
+    L_e) cos θ dω of the single-scattering term
+    (:func:`birefjax.render.image.shade_surface`, shadow test from each
+    point) by an ``n_mu`` × ``n_phi`` quadrature (0 when single scattering is
+    off). ``law_norm`` (K,): c(n), default :func:`exit_law_norm`."""
+    from ..geometry import occluded_many, offset_origin
+    from .image import irradiance_stage, multiple_scattering, shade_surface
+
+    x = jnp.asarray(points, scene.bvh.node_lo.dtype)
+    n = jnp.asarray(normals, x.dtype)
+    E0 = np.asarray(jnp.reshape(jnp.asarray(scene.light.irradiance), (-1,))[0], np.float64)
+    ch = jnp.broadcast_shapes(scene.medium.channel_shape, jnp.shape(scene.light.irradiance))
+    c = (exit_law_norm(scene.medium, n, birefringent=settings.single_e, fresnel=settings.fresnel)
+         if law_norm is None else jnp.asarray(law_norm, x.dtype))
+    ms = np.zeros(x.shape[0])
+    if settings.multiple:
+        one = jnp.ones((x.shape[0],) + tuple(ch), x.dtype)
+        M = multiple_scattering(scene, settings, x, one, irradiance_stage(scene)) * jnp.pi  # (K, ch): M × E
+        ms = np.asarray(jnp.reshape(M, (M.shape[0], -1))[:, 0] * c, np.float64) / E0
+    ss = np.zeros(x.shape[0])
+    if settings.single_o or settings.single_e:
+        to_light = scene.light.to_light
+        org = jax.vmap(lambda p, q: offset_origin(p, q, to_light, scale=scene.bvh.scale))(x, n)
+        lit = ~occluded_many(scene.bvh, org, jnp.broadcast_to(to_light, x.shape))
+        mu, phi, w = _hemisphere(n_mu, n_phi, x.dtype)
+        st = settings.replace(specular=False)
+
+        def point(args):
+            xi, ni, li = args
+            d = -_outgoing(ni, mu, phi)
+            k = d.shape[0]
+            sh = shade_surface(scene, st, jnp.broadcast_to(xi, (k, 3)), jnp.broadcast_to(ni, (k, 3)), d, jnp.broadcast_to(li, (k,)))
+            L = jnp.reshape(sh.single_o + sh.single_e, (k, -1))[:, 0]
+            return jnp.sum(w * L)
+
+        ss = np.asarray(jax.lax.map(point, (x, n, lit)), np.float64) / E0
+    return ms, ss
