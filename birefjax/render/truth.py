@@ -155,9 +155,10 @@ def truth_view(bvh, camera, medium, face_exitance, face_exitance_errors, *, face
     return TruthView(r(E * law), r(Ee * law), r(np.where(m, f, -1)), r(m), r(E), r(law))
 
 
-def write_truth_view(path, view: TruthView, *, attributes: dict | None = None, exposure: float | None = None):
+def write_truth_view(path, view: TruthView, *, attributes: dict | None = None, exposure: float | None = None,
+                     extra_channels: dict | None = None):
     """``path`` (.exr) with channels ``truth``, ``truth_stderr``, ``face``,
-    ``mask``, ``exitance``; and ``path`` with suffix .png (the truth radiance,
+    ``mask``, ``exitance`` (and ``extra_channels``, ``{name: (H, W)}``); and ``path`` with suffix .png (the truth radiance,
     sRGB; ``exposure`` default: the 99.5th percentile → 0.9). Both atomic.
     Returns ``(exr_path, png_path)``."""
     from pathlib import Path
@@ -168,7 +169,7 @@ def write_truth_view(path, view: TruthView, *, attributes: dict | None = None, e
     attrs = {"birefjax_units": "radiance per unit light irradiance (MC exitance × renderer angular law T/(π c)); "
                                "truth_stderr: one standard error", **(attributes or {})}
     p = write_exr(path, {"truth": view.radiance, "truth_stderr": view.stderr, "face": view.face.astype(np.float32),
-                         "mask": view.mask.astype(np.float32), "exitance": view.exitance}, attrs)
+                         "mask": view.mask.astype(np.float32), "exitance": view.exitance, **(extra_channels or {})}, attrs)
     if exposure is None:
         v = view.radiance[view.mask]
         exposure = 0.9 / max(float(np.percentile(v, 99.5)) if v.size else 1.0, 1e-12)
@@ -176,22 +177,24 @@ def write_truth_view(path, view: TruthView, *, attributes: dict | None = None, e
     return p, q
 
 
-def face_groups(mesh, *, n_height: int, n_angle: int, axis=(0.0, 0.0)):
-    """Coarse face groups of a mesh about a vertical axis (the cup's): each
-    face goes by its centroid and geometric normal into (orientation,
-    height bin, angle bin); orientation: 0 outward side (n·r̂ > 0.5), 1
-    inward side (n·r̂ < −0.5), 2 up (n_z > 0.5), 3 down, 4 other. Height
-    bins split the mesh's z range evenly, angle bins φ = atan2(y, x) about
-    ``axis`` (x, y). Returns ``(groups (F,) int, n_groups)``, group id
-    ``(orientation · n_height + height) · n_angle + angle``."""
-    c = mesh.triangles().mean(axis=1)
-    nrm = mesh.face_normals()
+def face_groups(centroids, normals, *, n_height: int, n_angle: int, axis=(0.0, 0.0), z_range=None):
+    """Coarse face groups about a vertical axis (the cup's): each face goes
+    by its centroid ``(F, 3)`` and outward geometric normal ``(F, 3)`` into
+    (orientation, height bin, angle bin); orientation: 0 outward side
+    (n·r̂ > 0.5), 1 inward side (n·r̂ < −0.5), 2 up (n_z > 0.5), 3 down, 4
+    other. Height bins split ``z_range`` (default: the centroids' z range)
+    evenly, angle bins φ = atan2(y, x) about ``axis`` (x, y), so two
+    tessellations of one shape get the same groups. Returns ``(groups (F,)
+    int, n_groups)``, group id ``(orientation · n_height + height) · n_angle
+    + angle``."""
+    c = np.asarray(centroids, np.float64)
+    nrm = np.asarray(normals, np.float64)
     dx, dy = c[:, 0] - axis[0], c[:, 1] - axis[1]
     rr = np.hypot(dx, dy)
     nr = np.where(rr > 0, (nrm[:, 0] * dx + nrm[:, 1] * dy) / np.maximum(rr, 1e-300), 0.0)
     kind = np.select([nr > 0.5, nr < -0.5, nrm[:, 2] > 0.5, nrm[:, 2] < -0.5], [0, 1, 2, 3], 4)
-    lo, hi = mesh.bounds[0][2], mesh.bounds[1][2]
-    ih = np.clip(((c[:, 2] - lo) / max(hi - lo, 1e-300) * n_height).astype(int), 0, n_height - 1)
+    lo, hi = (float(c[:, 2].min()), float(c[:, 2].max())) if z_range is None else map(float, z_range)
+    ih = np.clip(np.floor((c[:, 2] - lo) / max(hi - lo, 1e-300) * n_height).astype(int), 0, n_height - 1)
     phi = np.mod(np.arctan2(dy, dx), 2 * np.pi)
     ia = np.clip((phi / (2 * np.pi) * n_angle).astype(int), 0, n_angle - 1)
     return (kind * n_height + ih) * n_angle + ia, 5 * n_height * n_angle

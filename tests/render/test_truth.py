@@ -111,7 +111,7 @@ def test_face_groups_and_group_exitance():
     """A box about the z axis: the four sides are 'outward side' faces, top 'up', bottom
     'down'; the group mean is the area-weighted mean and its error the quadrature sum."""
     mesh = box_mesh((2.0, 2.0, 2.0), subdivisions=(2, 2, 2))
-    g, ng = face_groups(mesh, n_height=2, n_angle=4)
+    g, ng = face_groups(mesh.triangles().mean(axis=1), mesh.face_normals(), n_height=2, n_angle=4)
     kind = g // 8
     fn = mesh.face_normals()
     assert np.all(kind[fn[:, 2] > 0.9] == 2) and np.all(kind[fn[:, 2] < -0.9] == 3)
