@@ -319,7 +319,7 @@ def _figure(ctx, cfg, name, ren, truth, view, ratio, gm, gs):
 
     mask = view.mask
     exp = 0.9 / max(float(np.percentile(truth[mask], 99.5)) if mask.any() else 1.0, 1e-12)
-    fig, ax = figure(2, 3, figsize=(15, 9.5))
+    fig, ax = figure(2, 3, figsize=(18, 11), layout="constrained")
     ax[0, 0].imshow(srgb_encode(np.clip(ren * exp, 0, 1)), cmap="gray", vmin=0, vmax=1)
     ax[0, 0].set_title("renderer: multiple scattering")
     ax[0, 1].imshow(srgb_encode(np.clip(truth * exp, 0, 1)), cmap="gray", vmin=0, vmax=1)

@@ -18,10 +18,21 @@ Ground truths:
 - Bands: no Monte Carlo per band here; RGB (3 bands) and coarse spectral
   sets are compared in linear sRGB with a ``reference_bands`` spectral
   render of the same model (dispersive calcite indices per band).
-- Cup: there is no Monte Carlo for meshes; the reference is a high-setting
-  render of the same renderer (``[cup.reference]``). Its errors measure
-  convergence and the differences between approximations, not the
-  distance to physical truth (the beam-spot section gives that).
+- Cup: two references. (1) A high-setting render of the same renderer
+  (``[cup.reference]``): the image errors (``rel_l2_*``) measure convergence
+  and the differences between approximations. (2) The mesh Monte Carlo
+  (``birefjax.montecarlo.simulate_mesh``, the cup under the scene's light,
+  computed once per run at ``cup.truth_photons`` or loaded from
+  ``cup.truth_file``, a ``truth_birefringent.npz`` of ``mesh_truth``): per
+  coarse face group (orientation × ``cup.truth_groups`` height × angle bins),
+  the renderer's multiple-scattering exitance c·M at the face centroids
+  against the MC exitance less its single-scattering part, and the
+  renderer's hemispherically integrated single scattering against the MC's
+  single-scattering tally (``birefjax.render.renderer_exitance``,
+  ``birefjax.render.truth``; columns ``mc_err_*`` = area-weighted mean
+  |renderer/MC − 1| over the groups whose MC noise is ≤ ``cup.truth_max_noise``,
+  ``mc_ratio_*`` = Σ A·renderer / Σ A·MC over them). Specular light and the
+  angular distribution are not compared.
 
 Errors: relative L2 and relative max (max |a − ref| / max |ref|) per term.
 Time: compile and run seconds separately (run = best of ``repeat``).
@@ -109,6 +120,10 @@ class CupSection:
     entry_distance: tuple[str, ...] = param(("planar", "mesh"), doc="light entry distance methods", nonempty=True)
     fresnel: tuple[str, ...] = param(("exact", "projected"), doc="o/e split methods", nonempty=True)
     dtypes: tuple[str, ...] = param(("float32", "float64"), doc="precisions", nonempty=True)
+    truth_file: str = param("", doc="mesh MC truth (truth_birefringent.npz of mesh_truth, relative to this config); empty = run the MC here")
+    truth_photons: int = param(4000, doc="photons of the mesh MC truth run here when truth_file is empty (0 = no MC columns)", ge=0)
+    truth_groups: tuple[int, int] = param((3, 6), doc="face groups of the MC comparison: height bins, angle bins", ge=1)
+    truth_max_noise: float = param(0.2, doc="groups whose MC relative stderr exceeds this are left out", gt=0)
     reference: CupReference = section(CupReference)
 
 
@@ -354,16 +369,18 @@ def cup_section(cfg, ctx):
             if cost["compile_s"] > 0 or cfg.repeat > 1:
                 out, cost2 = render_with_cost(scene, st, block=ccfg.render.block, cache=cache, repeat=cfg.repeat)
                 cost = {"compile_s": cost["compile_s"], "run_s": cost2["run_s"], "stages": cost2["stages"]}
+            mc = None if truth is None else _cup_mc_errors(scene, st, truth, c)
         finally:
             jax.config.update("jax_enable_x64", old)
         terms = {"single": np.asarray(out["single_o"] + out["single_e"], np.float64),
                  "multiple": np.asarray(out["multiple"], np.float64),
                  "total": np.asarray(out["total"] - out["background"], np.float64)}
-        return terms, out["mask"] > 0, cost
+        return terms, out["mask"] > 0, cost, mc
 
+    truth = _cup_truth(cfg, ctx, cup_cfg(c.baseline_n_mesh_samples))
     R = c.reference
     ctx.log("speed_accuracy: cup reference render")
-    ref, mask, ref_cost = render("reference", R.dtype, R.n_mesh_samples, samples_per_ray=R.samples_per_ray,
+    ref, mask, ref_cost, ref_mc = render("reference", R.dtype, R.n_mesh_samples, samples_per_ray=R.samples_per_ray,
                                  entry_distance=R.entry_distance, fresnel=R.fresnel, profile=R.profile)
     base = dict(samples_per_ray=c.baseline_samples_per_ray, entry_distance="planar", fresnel="exact", profile="dipole")
     nb = c.baseline_n_mesh_samples
@@ -386,7 +403,7 @@ def cup_section(cfg, ctx):
         if kw["profile"] not in PROFILE_NAMES:
             continue
         try:
-            terms, _, cost = render(name, dt, nm, **kw)
+            terms, _, cost, mc = render(name, dt, nm, **kw)
         except Exception as e:  # a failing knob is a finding, not a crash
             ctx.log(f"  cup variant {name} failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}")
             errors[name] = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
@@ -395,14 +412,96 @@ def cup_section(cfg, ctx):
         for t in ("total", "single", "multiple"):
             row[f"rel_l2_{t}"] = rel_l2(terms[t], ref[t], mask)
             row[f"rel_max_{t}"] = rel_max(terms[t], ref[t], mask)
+        row.update(mc or {})
         rows.append(row)
     front = pareto_front([r["run_s"] for r in rows], [r["rel_l2_total"] for r in rows])
     for i, r in enumerate(rows):
         r["pareto"] = i in front
     fig = _pareto_plot(ctx, rows, "pareto_cup.png", f"Cup {c.width}×{c.height} vs high-setting reference render (not Monte Carlo)", None)
-    return {"rows": rows, "pareto": [rows[i]["variant"] for i in front], "reference": dataclasses.asdict(R), "reference_cost": ref_cost,
-            "recommendations": recommendations(rows, cfg.targets), "figures": [fig], "errors": errors,
-            "note": "no Monte Carlo for meshes: the reference is the renderer at its highest settings; errors are convergence/approximation differences"}
+    out = {"rows": rows, "pareto": [rows[i]["variant"] for i in front], "reference": dataclasses.asdict(R), "reference_cost": ref_cost,
+           "recommendations": recommendations(rows, cfg.targets), "figures": [fig], "errors": errors,
+           "note": "rel_l2_*/rel_max_*: against the renderer at its highest settings (convergence/approximation differences); "
+                   "mc_*: exitance per face group against the mesh Monte Carlo (physical truth within its noise)"}
+    if truth is not None:
+        out["truth"] = {k: v for k, v in truth.items() if not isinstance(v, np.ndarray)}
+        out["reference_vs_mc"] = ref_mc
+        if any("mc_err_multiple" in r for r in rows):
+            out["recommendations_vs_mc"] = recommendations([dict(r, rel_l2_total=r["mc_err_multiple"]) for r in rows if "mc_err_multiple" in r], cfg.targets)
+    return out
+
+
+def _cup_truth(cfg, ctx, ccfg):
+    """The mesh MC truth of the cup section: loaded from ``cup.truth_file``
+    or run once here (``cup.truth_photons``, the section's cup, the scene's
+    light, per unit irradiance); None when neither."""
+    import jax
+
+    from birefjax.errors import InputError
+    from birefjax.geometry import DirectionalLight
+    from birefjax.medium import Medium
+    from birefjax.montecarlo import simulate_mesh
+    from birefjax.scene import build_mesh
+
+    c = cfg.cup
+    if c.truth_file:
+        p = ctx.resolve(c.truth_file)
+        try:
+            z = dict(np.load(p))
+        except (OSError, ValueError) as e:
+            raise InputError(f"cannot read the mesh MC truth ({e})", path=p, key="cup.truth_file") from None
+        if abs(float(z.get("delta_n", np.nan)) - ccfg.medium.delta_n) > 1e-12:
+            raise InputError(f"the truth was computed with delta_n = {float(z.get('delta_n', np.nan))}, the cup has {ccfg.medium.delta_n}",
+                             path=p, key="cup.truth_file")
+        src = {"source": str(p), "photons": int(z["n_photons"])}
+    elif c.truth_photons > 0:
+        mesh = build_mesh(ccfg.scene, ctx.resolve)
+        m = ccfg.medium
+        med = Medium(sigma_a=m.sigma_a[0], sigma_s=m.sigma_s[0], g=m.g, n_o=m.n_o, delta_n=m.delta_n, optic_axis=m.optic_axis, n_outside=m.n_outside)
+        ctx.log(f"speed_accuracy: cup mesh Monte Carlo truth ({c.truth_photons} photons, {mesh.n_faces} faces)")
+        t0 = time.perf_counter()
+        r = simulate_mesh(jax.random.key(cfg.seed), mesh, med, n_photons=c.truth_photons, source=DirectionalLight(ccfg.scene.to_light, 1.0), batch=512)
+        wall = time.perf_counter() - t0
+        ctx.timings.add("cup.truth_mc.wall_s", wall)
+        z = {"face_exitance": r.face_exitance, "face_exitance_errors": r.face_exitance_errors,
+             "single_face_exitance": r.single_face_exitance, "single_face_exitance_errors": r.single_face_exitance_errors,
+             "centroids": mesh.triangles().mean(axis=1), "normals": mesh.face_normals(), "areas": mesh.face_areas()}
+        src = {"source": "run here", "photons": c.truth_photons, "wall_s_incl_compile": wall, "energy_balance": float(r.energy_balance)}
+    else:
+        return None
+    fe, fe1 = np.asarray(z["face_exitance"]), np.asarray(z["single_face_exitance"])
+    e, e1 = np.asarray(z["face_exitance_errors"]), np.asarray(z["single_face_exitance_errors"])
+    return {**src, "multiple": fe - fe1, "multiple_err": np.sqrt(np.maximum(e**2 - e1**2, 0.0)), "single": fe1, "single_err": e1,
+            "centroids": np.asarray(z["centroids"]), "normals": np.asarray(z["normals"]), "areas": np.asarray(z["areas"]),
+            "z_range": (0.0, float(ccfg.scene.cup_height))}
+
+
+def _cup_mc_errors(scene, st, truth, c):
+    """Renderer exitance per face group vs the MC truth: ``mc_err_*`` (area-
+    weighted mean |renderer/MC − 1| over groups with MC noise ≤
+    ``truth_max_noise``), ``mc_ratio_*``, ``mc_groups``."""
+    from birefjax.render import face_groups, group_exitance, renderer_exitance
+
+    tri = np.asarray(scene.bvh.tri_verts, np.float64)
+    cen = tri.mean(axis=1)
+    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm = cr / np.linalg.norm(cr, axis=1, keepdims=True)
+    area = 0.5 * np.linalg.norm(cr, axis=1)
+    nh, na = c.truth_groups
+    g_r, ng = face_groups(cen, nrm, n_height=nh, n_angle=na, z_range=truth["z_range"])
+    g_t, _ = face_groups(truth["centroids"], truth["normals"], n_height=nh, n_angle=na, z_range=truth["z_range"])
+    ms, ss = renderer_exitance(scene, st, cen, nrm, n_mu=4, n_phi=8)
+    out = {}
+    for term, ren in (("multiple", ms), ("single", ss)):
+        t, te, A = group_exitance(truth[term], truth[f"{term}_err"], truth["areas"], g_t, ng)
+        rm, _, Ar = group_exitance(ren, None, area, g_r, ng)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ok = (A > 0) & (Ar > 0) & (t > 0) & (te / t <= c.truth_max_noise)
+            rel = rm / t - 1
+        if ok.any():
+            out[f"mc_err_{term}"] = float(np.sum(A[ok] * np.abs(rel[ok])) / np.sum(A[ok]))
+            out[f"mc_ratio_{term}"] = float(np.sum(A[ok] * rm[ok]) / np.sum(A[ok] * t[ok]))
+        out[f"mc_groups_{term}"] = int(ok.sum())
+    return out
 
 
 # ------------------------------------------------------------------ outputs
@@ -472,7 +571,11 @@ def run(cfg, ctx):
             ctx.log(f"speed_accuracy: cup section failed: {type(e).__name__}: {e}")
             res["cup_error"] = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
     if "cup" in res:
-        md += [_md_table("Cup vs high-setting reference render", res["cup"]["rows"]), _md_recs("Cup", res["cup"]["recommendations"])]
+        mc_cols = ("mc_err_multiple", "mc_ratio_multiple", "mc_err_single", "mc_ratio_single")
+        md += [_md_table("Cup vs high-setting reference render (rel_*) and vs the mesh Monte Carlo per face group (mc_*)", res["cup"]["rows"], mc_cols),
+               _md_recs("Cup", res["cup"]["recommendations"])]
+        if res["cup"].get("recommendations_vs_mc"):
+            md += [_md_recs("Cup vs mesh MC (multiple-scattering exitance)", res["cup"]["recommendations_vs_mc"])]
     ctx.write_text("speed_accuracy.md", "\n".join(md))
     ctx.write_json("speed_accuracy.json", res)
     summary = {k: {"pareto": v.get("pareto"), "recommendations": v.get("recommendations"), "errors": v.get("errors")}
