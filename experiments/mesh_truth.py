@@ -223,6 +223,7 @@ def run(cfg, ctx):
         sd = cfg.mc.single_directions
         with ctx.timings.timed(f"renderer_exitance.{name}.wall_s"):
             ms, ss = renderer_exitance(scene, st, centroids, normals, n_mu=sd[0], n_phi=sd[1])
+        results[f"{name}.renderer_multiple"] = ms
         fm, fm_err = _multiple_part(r)
         gm, sm = _group_table(groups, ng, areas, fm, fm_err, ms, cfg.mc.max_noise)
         gs, s1 = _group_table(groups, ng, areas, r.single_face_exitance, r.single_face_exitance_errors, ss, cfg.mc.max_noise)
@@ -358,7 +359,7 @@ def _figure(ctx, cfg, name, ren, truth, view, ratio, gm, gs):
 
 def _interreflection(cfg, ctx, key, mesh, areas, groups, ng, results):
     """Δn = 0 cup with re-entry off (same key) vs on: what a renderer without
-    inter-reflection misses."""
+    inter-reflection misses; and the renderer against the MC without re-entry."""
     import numpy as np
 
     from birefjax.render import group_exitance
@@ -393,6 +394,9 @@ def _interreflection(cfg, ctx, key, mesh, areas, groups, ng, results):
         "entered_on_mm2": float(on.incident - on.specular), "entered_off_mm2": float(off.incident - off.specular),
         "total_reflectance_on_mm2": float(on.total_reflectance), "total_reflectance_off_mm2": float(off.total_reflectance),
         "by_orientation": kinds,
+        # the renderer against the MC without re-entry (the world it models): its error apart from inter-reflection
+        "renderer_vs_no_reentry_multiple": _group_table(groups, ng, areas, *_multiple_part(off), results["isotropic.renderer_multiple"],
+                                                        cfg.mc.max_noise)[1],
         "max_group_missed_fraction": float(np.nanmax(np.where(ok, miss, np.nan))) if ok.any() else None,
     }
     ctx.log(f"mesh_truth: inter-reflection: exitance missed without re-entry {res['missed_fraction_of_exitance']:.3f} "
