@@ -161,38 +161,16 @@ def _mc_run(cfg, ctx, key, mesh, medium, n, label, **kw):
 
 
 def _multiple_part(r):
-    """MC exitance less its single-scattering part (disjoint photon sets:
-    var ≈ var(total) − var(single), clipped at 0)."""
-    import numpy as np
+    from birefjax.render import multiple_part
 
-    fe = r.face_exitance - r.single_face_exitance
-    err = np.sqrt(np.maximum(r.face_exitance_errors**2 - r.single_face_exitance_errors**2, 0.0))
-    return fe, err
+    return multiple_part(r.face_exitance, r.face_exitance_errors, r.single_face_exitance, r.single_face_exitance_errors)
 
 
 def _group_table(groups, ng, areas, mc, mc_err, ren, max_noise):
-    """Per group: MC mean, stderr, renderer mean, relative error; summary over
-    groups with MC noise ≤ max_noise."""
-    import numpy as np
+    """Renderer vs MC per face group on one mesh (:func:`birefjax.render.compare_groups`)."""
+    from birefjax.render import compare_groups
 
-    from birefjax.render import group_exitance
-
-    t, te, A = group_exitance(mc, mc_err, areas, groups, ng)
-    rm, _, _ = group_exitance(ren, None, areas, groups, ng)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rel = rm / t - 1
-        noise = te / t
-    ok = (A > 0) & (t > 0) & (noise <= max_noise)
-    w = A[ok]
-    summ = {
-        "groups_measured": int(ok.sum()), "groups_nonempty": int((A > 0).sum()),
-        "median_noise": float(np.median(noise[ok])) if ok.any() else None,
-        "area_weighted_mean_abs_rel_error": float(np.sum(w * np.abs(rel[ok])) / w.sum()) if ok.any() else None,
-        "rms_rel_error": float(np.sqrt(np.mean(rel[ok] ** 2))) if ok.any() else None,
-        "ratio_renderer_to_mc": float(np.sum(w * rm[ok]) / np.sum(w * t[ok])) if ok.any() else None,
-        "median_abs_z": float(np.median(np.abs((rm[ok] - t[ok]) / te[ok]))) if ok.any() else None,
-    }
-    return {"mc": t, "mc_err": te, "renderer": rm, "rel": rel, "area": A, "ok": ok}, summ
+    return compare_groups(mc, mc_err, areas, groups, ren, areas, groups, ng, max_noise=max_noise)
 
 
 def run(cfg, ctx):
@@ -240,7 +218,7 @@ def run(cfg, ctx):
             "mc_exitance_total_mm2": {"multiple": float(np.sum(fm * areas)), "single": float(np.sum(r.single_face_exitance * areas))},
             "multiple": sm, "single": s1, "files": files,
         }
-        ctx.log(f"mesh_truth: {name}: renderer/MC multiple {sm['ratio_renderer_to_mc']}, single {s1['ratio_renderer_to_mc']} "
+        ctx.log(f"mesh_truth: {name}: renderer/MC multiple {sm['ratio']}, single {s1['ratio']} "
                 f"({sm['groups_measured']} groups, median noise {sm['median_noise']})")
     if cfg.mc.reentry_photons > 0:
         summary["interreflection"] = _interreflection(cfg, ctx, key, mesh, areas, groups, ng, results)
@@ -284,8 +262,8 @@ def _write_variant(ctx, cfg, name, r, view, img, gm, gs, groups, centroids, norm
     fi = np.clip(face, 0, groups.size - 1)
     law = view.law.reshape(-1)
     g_img = lambda v: np.where(m, np.nan_to_num(v[groups[fi]]) * law, 0.0).reshape(view.mask.shape)
-    truth_groups = g_img(gm["mc"] + gs["mc"])
-    truth_mult = g_img(gm["mc"])
+    truth_groups = g_img(gm["truth"] + gs["truth"])
+    truth_mult = g_img(gm["truth"])
     ren_mult = np.asarray(img["multiple"], np.float64)[..., 0]
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(view.mask & (truth_mult > 0), ren_mult / truth_mult, np.nan)
@@ -300,9 +278,9 @@ def _write_variant(ctx, cfg, name, r, view, img, gm, gs, groups, centroids, norm
              single_face_exitance=r.single_face_exitance, single_face_exitance_errors=r.single_face_exitance_errors,
              centroids=centroids, normals=normals, areas=areas, n_photons=r.n_photons, delta_n=float(_dn(cfg, name)),
              incident=float(r.incident), normalisation=r.normalisation)
-    rows = [{"group": int(g), "area_mm2": float(gm["area"][g]), "mc_multiple": float(gm["mc"][g]), "mc_multiple_err": float(gm["mc_err"][g]),
-             "renderer_multiple": float(gm["renderer"][g]), "mc_single": float(gs["mc"][g]), "mc_single_err": float(gs["mc_err"][g]),
-             "renderer_single": float(gs["renderer"][g])} for g in np.flatnonzero(gm["area"] > 0)]
+    rows = [{"group": int(g), "area_mm2": float(gm["area"][g]), "mc_multiple": float(gm["truth"][g]), "mc_multiple_err": float(gm["truth_err"][g]),
+             "renderer_multiple": float(gm["model"][g]), "mc_single": float(gs["truth"][g]), "mc_single_err": float(gs["truth_err"][g]),
+             "renderer_single": float(gs["model"][g])} for g in np.flatnonzero(gm["area"] > 0)]
     ctx.write_json(f"groups_{name}.json", rows)
     fig = _figure(ctx, cfg, name, ren_mult, truth_mult, view, ratio, gm, gs)
     return [p_exr.name, p_png.name, f"truth_{name}.npz", f"groups_{name}.json", fig]
@@ -341,10 +319,10 @@ def _figure(ctx, cfg, name, ren, truth, view, ratio, gm, gs):
         fig.colorbar(im, ax=a, fraction=0.046, label="relative error")
     a = ax[1, 2]
     ok = gm["ok"]
-    a.errorbar(gm["mc"][ok], gm["renderer"][ok], xerr=gm["mc_err"][ok], fmt="o", ms=3, label="multiple")
+    a.errorbar(gm["truth"][ok], gm["model"][ok], xerr=gm["truth_err"][ok], fmt="o", ms=3, label="multiple")
     ok1 = gs["ok"]
-    a.errorbar(gs["mc"][ok1], gs["renderer"][ok1], xerr=gs["mc_err"][ok1], fmt="s", ms=3, label="single")
-    hi = np.nanmax(np.concatenate([gm["mc"][ok], gm["renderer"][ok], [1e-6]]))
+    a.errorbar(gs["truth"][ok1], gs["model"][ok1], xerr=gs["truth_err"][ok1], fmt="s", ms=3, label="single")
+    hi = np.nanmax(np.concatenate([gm["truth"][ok], gm["model"][ok], [1e-6]]))
     a.plot([0, hi], [0, hi], "k--", lw=0.8, label="equal")
     a.set_xlabel("mesh MC exitance per unit irradiance")
     a.set_ylabel("renderer exitance per unit irradiance")

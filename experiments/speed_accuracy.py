@@ -440,6 +440,7 @@ def _cup_truth(cfg, ctx, ccfg):
     from birefjax.geometry import DirectionalLight
     from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_mesh
+    from birefjax.render import multiple_part
     from birefjax.scene import build_mesh
 
     c = cfg.cup
@@ -468,9 +469,9 @@ def _cup_truth(cfg, ctx, ccfg):
         src = {"source": "run here", "photons": c.truth_photons, "wall_s_incl_compile": wall, "energy_balance": float(r.energy_balance)}
     else:
         return None
-    fe, fe1 = np.asarray(z["face_exitance"]), np.asarray(z["single_face_exitance"])
-    e, e1 = np.asarray(z["face_exitance_errors"]), np.asarray(z["single_face_exitance_errors"])
-    return {**src, "multiple": fe - fe1, "multiple_err": np.sqrt(np.maximum(e**2 - e1**2, 0.0)), "single": fe1, "single_err": e1,
+    fm, fm_err = multiple_part(z["face_exitance"], z["face_exitance_errors"], z["single_face_exitance"], z["single_face_exitance_errors"])
+    return {**src, "multiple": fm, "multiple_err": fm_err,
+            "single": np.asarray(z["single_face_exitance"]), "single_err": np.asarray(z["single_face_exitance_errors"]),
             "centroids": np.asarray(z["centroids"]), "normals": np.asarray(z["normals"]), "areas": np.asarray(z["areas"]),
             "z_range": (0.0, float(ccfg.scene.cup_height))}
 
@@ -479,7 +480,7 @@ def _cup_mc_errors(scene, st, truth, c):
     """Renderer exitance per face group vs the MC truth: ``mc_err_*`` (area-
     weighted mean |renderer/MC − 1| over groups with MC noise ≤
     ``truth_max_noise``), ``mc_ratio_*``, ``mc_groups``."""
-    from birefjax.render import face_groups, group_exitance, renderer_exitance
+    from birefjax.render import compare_groups, face_groups, renderer_exitance
 
     tri = np.asarray(scene.bvh.tri_verts, np.float64)
     cen = tri.mean(axis=1)
@@ -492,15 +493,11 @@ def _cup_mc_errors(scene, st, truth, c):
     ms, ss = renderer_exitance(scene, st, cen, nrm, n_mu=4, n_phi=8)
     out = {}
     for term, ren in (("multiple", ms), ("single", ss)):
-        t, te, A = group_exitance(truth[term], truth[f"{term}_err"], truth["areas"], g_t, ng)
-        rm, _, Ar = group_exitance(ren, None, area, g_r, ng)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ok = (A > 0) & (Ar > 0) & (t > 0) & (te / t <= c.truth_max_noise)
-            rel = rm / t - 1
-        if ok.any():
-            out[f"mc_err_{term}"] = float(np.sum(A[ok] * np.abs(rel[ok])) / np.sum(A[ok]))
-            out[f"mc_ratio_{term}"] = float(np.sum(A[ok] * rm[ok]) / np.sum(A[ok] * t[ok]))
-        out[f"mc_groups_{term}"] = int(ok.sum())
+        _, sm = compare_groups(truth[term], truth[f"{term}_err"], truth["areas"], g_t, ren, area, g_r, ng, max_noise=c.truth_max_noise)
+        if sm["groups_measured"]:
+            out[f"mc_err_{term}"] = sm["mean_abs_rel_error"]
+            out[f"mc_ratio_{term}"] = sm["ratio"]
+        out[f"mc_groups_{term}"] = sm["groups_measured"]
     return out
 
 

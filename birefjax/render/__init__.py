@@ -10,7 +10,8 @@
 - :func:`build_sample_tree`, :func:`gather_tree` — the hierarchical gather
   (Jensen & Buhler 2002 §4, ``render.tree``).
 - :func:`truth_view`, :func:`write_truth_view`, :func:`exit_law_norm`,
-  :func:`face_groups`, :func:`group_exitance`, :func:`renderer_exitance` —
+  :func:`face_groups`, :func:`group_exitance`, :func:`compare_groups`,
+  :func:`multiple_part`, :func:`renderer_exitance` —
   the mesh Monte Carlo's exitance in the renderer's units (``render.truth``).
 - :func:`band_wavelengths`, :func:`dispersive_medium`, :func:`light_spectrum`,
   :func:`bands_to_srgb` — spectral bands with dispersion (``render.spectral``).
@@ -44,9 +45,11 @@ from .tree import default_capacity as default_capacity
 from .tree import default_query_block as default_query_block
 from .tree import gather_tree as gather_tree
 from .truth import TruthView as TruthView
+from .truth import compare_groups as compare_groups
 from .truth import exit_law_norm as exit_law_norm
 from .truth import face_groups as face_groups
 from .truth import group_exitance as group_exitance
+from .truth import multiple_part as multiple_part
 from .truth import renderer_exitance as renderer_exitance
 from .truth import truth_view as truth_view
 from .truth import write_truth_view as write_truth_view

@@ -53,8 +53,10 @@ import numpy as np
 __all__ = [
     "TruthView",
     "exit_law_norm",
+    "compare_groups",
     "face_groups",
     "group_exitance",
+    "multiple_part",
     "renderer_exitance",
     "truth_view",
     "write_truth_view",
@@ -212,6 +214,47 @@ def group_exitance(values, errors, areas, groups, n_groups):
     v = np.bincount(groups, (a * np.asarray(errors, np.float64)) ** 2, n_groups) if errors is not None else np.zeros(n_groups)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(A > 0, s / A, np.nan), np.where(A > 0, np.sqrt(v) / A, np.nan), A
+
+
+def multiple_part(face_exitance, face_exitance_errors, single_face_exitance, single_face_exitance_errors):
+    """The MC exitance less its single-scattering part, ``(values, errors)``:
+    once-scattered and multiply scattered photons are disjoint sets, so
+    var(multiple) ≈ var(total) − var(single) (their small negative
+    covariance neglected), clipped at 0."""
+    fe = np.asarray(face_exitance, np.float64) - np.asarray(single_face_exitance, np.float64)
+    var = np.asarray(face_exitance_errors, np.float64) ** 2 - np.asarray(single_face_exitance_errors, np.float64) ** 2
+    return fe, np.sqrt(np.maximum(var, 0.0))
+
+
+def compare_groups(truth, truth_errors, truth_areas, truth_groups, model, model_areas, model_groups, n_groups, *, max_noise):
+    """Per-face ``model`` exitance against per-face ``truth`` (with errors) over
+    face groups; the two may live on different tessellations (their own
+    areas and group ids, e.g. from :func:`face_groups`). Returns ``(table,
+    summary)``: ``table`` numpy arrays per group ``truth``, ``truth_err``,
+    ``model``, ``rel`` = model/truth − 1, ``area`` (the truth's), ``ok``
+    (both non-empty, truth > 0, relative noise ≤ ``max_noise``);
+    ``summary`` over the ok groups: ``groups_measured``, ``median_noise``,
+    ``mean_abs_rel_error`` (area-weighted), ``rms_rel_error``,
+    ``ratio`` = Σ A·model / Σ A·truth, ``median_abs_z`` (None where no group
+    is measured)."""
+    t, te, A = group_exitance(truth, truth_errors, truth_areas, truth_groups, n_groups)
+    m, _, Am = group_exitance(model, None, model_areas, model_groups, n_groups)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = m / t - 1
+        noise = te / t
+        ok = (A > 0) & (Am > 0) & (t > 0) & (noise <= max_noise)
+    w = A[ok]
+    have = bool(ok.any())
+    f = (lambda x: float(x)) if have else (lambda x: None)
+    summary = {
+        "groups_measured": int(ok.sum()), "groups_nonempty": int((A > 0).sum()),
+        "median_noise": f(np.median(noise[ok])) if have else None,
+        "mean_abs_rel_error": f(np.sum(w * np.abs(rel[ok])) / w.sum()) if have else None,
+        "rms_rel_error": f(np.sqrt(np.mean(rel[ok] ** 2))) if have else None,
+        "ratio": f(np.sum(w * m[ok]) / np.sum(w * t[ok])) if have else None,
+        "median_abs_z": f(np.median(np.abs((m[ok] - t[ok]) / te[ok]))) if have else None,
+    }
+    return {"truth": t, "truth_err": te, "model": m, "rel": rel, "area": A, "ok": ok}, summary
 
 
 def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi: int = 8, law_norm=None):

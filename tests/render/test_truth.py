@@ -125,3 +125,23 @@ def test_face_groups_and_group_exitance():
         assert m[k] == pytest.approx(np.sum(a * vals[sel]) / a.sum())
         assert e[k] == pytest.approx(np.sqrt(np.sum(a**2)) / a.sum())
     assert np.isnan(m[np.setdiff1d(np.arange(ng), g)]).all()
+
+
+def test_compare_groups_across_tessellations_and_multiple_part():
+    """Group comparison between two tessellations, against hand arithmetic: truth faces
+    (areas 1, 3 in group 0; 2 in group 1) vs model faces (area 4 in group 0; 1 in group 1);
+    a group above the noise cut is left out. The multiple part subtracts the single part and
+    its variance."""
+    from birefjax.render import compare_groups, multiple_part
+
+    t, te, ta, tg = np.array([2.0, 4.0, 1.0]), np.array([0.1, 0.1, 0.5]), np.array([1.0, 3.0, 2.0]), np.array([0, 0, 1])
+    m, ma, mg = np.array([3.0, 2.0]), np.array([4.0, 1.0]), np.array([0, 1])
+    table, s = compare_groups(t, te, ta, tg, m, ma, mg, 3, max_noise=0.2)
+    assert table["truth"][0] == pytest.approx((2 + 12) / 4) and table["truth_err"][0] == pytest.approx(np.sqrt(0.01 + 0.09) / 4)
+    assert table["rel"][0] == pytest.approx(3 / 3.5 - 1) and table["rel"][1] == pytest.approx(1.0)
+    assert list(table["ok"]) == [True, False, False]  # group 1: noise 0.5 > 0.2; group 2 empty
+    assert s["groups_measured"] == 1 and s["ratio"] == pytest.approx(3 / 3.5)
+    assert s["median_abs_z"] == pytest.approx(0.5 / (np.sqrt(0.1) / 4))
+    fm, fe = multiple_part(np.array([1.0, 0.5]), np.array([0.5, 0.1]), np.array([0.25, 0.1]), np.array([0.3, 0.2]))
+    np.testing.assert_allclose(fm, [0.75, 0.4])
+    np.testing.assert_allclose(fe, [0.4, 0.0])
