@@ -301,7 +301,7 @@ def sample_boundary(scene: Scene, settings: RenderSettings, n_o=None, delta_n=No
     return T_o + T_e, modes
 
 
-def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None):
+def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None, plan=None):
     """Stage 4: L_ms(x) = (1/π) T_view Σ_j (T_o,j + T_e,j) E_j A_j Σ_k w_jk Rd(|x − x_j|; η_jk).
 
     ``E_lit`` ``(M, ch_medium)``: max(n·ω, 0) V per unit light irradiance at
@@ -331,6 +331,9 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     constants, z_v(η_j) as the per-sample argument; other profiles with
     η_j), the per-call cluster moments taken from these weights.
     ``profile_fn``: registry signature ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0)``.
+    ``plan``: the tree's interaction lists for ``x``
+    (:func:`birefjax.render.tree.plan_tree_gather`; :func:`render_image`
+    builds them on the host), else the in-program walk.
     """
     from .gather import gather_dipole
 
@@ -354,7 +357,7 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
         if settings.footprint:
             profile_fn = footprint_profile(profile_fn, jnp.sqrt(jnp.mean(s.areas) / (2 * jnp.pi)))
     if settings.gather == "tree":
-        f = _tree_gather_fn(scene, settings, x, profile_fn if not dipole else None)
+        f = _tree_gather_fn(scene, settings, x, profile_fn if not dipole else None, plan)
     elif dipole:
         f = lambda wc, a, sp, g, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
     else:
@@ -368,7 +371,7 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     return T_view * (M * scene.light.irradiance) / jnp.pi
 
 
-def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn):
+def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn, plan=None):
     """``f(w, σa, σs′, g, η) -> (K,)`` of :func:`multiple_scattering` through
     :func:`birefjax.render.gather_tree`; ``profile_fn`` None: the classical
     dipole with its constants hoisted (as :func:`birefjax.render.gather_dipole`)."""
@@ -389,11 +392,12 @@ def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn):
             a, sp, et = promote_floats(a, sp, et)
             scale, st, mu, zv = dipole_optical_constants(a, sp, et)
             prof = lambda r, zj: dipole_optical((r * st) ** 2, mu, zj)
-            return gather_tree(x, tree, wc * scale, prof, sample_args=(jnp.broadcast_to(zv, (m,)),), accuracy=acc, query_block=qb)
+            return gather_tree(x, tree, wc * scale, prof, sample_args=(jnp.broadcast_to(zv, (m,)),), accuracy=acc, query_block=qb, plan=plan)
 
         return f
     return lambda wc, a, sp, g, et: gather_tree(
         x, tree, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), accuracy=acc, query_block=qb,
+        plan=plan,
     )
 
 
@@ -523,22 +527,34 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
     if settings.multiple:
+        from .gather_plan import cached_plan, choose_gather, lit_samples, lit_subset
+
+        if irradiance is None:
+            irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
+        lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather_plan)
+        settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
+        gscene, girr, plan = scene, irradiance, None
         if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
             import time
 
             t0 = time.perf_counter()
             tree0 = scene.sample_tree
-            scene = with_sample_tree(scene)
-            if timings is not None and scene.sample_tree is not tree0:
+            gscene = with_sample_tree(scene)
+            if timings is not None and gscene.sample_tree is not tree0:
                 timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
-        if settings.gather == "tree" and settings.gather_query_block == 0:  # host: static block size from these points
-            from .tree import default_query_block
+            if settings.gather_query_block == 0:  # host: static block size from these points
+                from .tree import default_query_block
 
-            settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], scene.sample_tree))
-        if irradiance is None:
-            irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
+                settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
+            if len(devs) < 2:  # host: interaction lists of these points (cached: a new material reuses them)
+                t0 = time.perf_counter()
+                plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
+                if timings is not None:
+                    timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
+        else:
+            gscene, girr = lit_subset(scene, irradiance, lit)
         ms = _on_devices(multiple_scattering, devs, (True, True, False))
-        multiple = _timed(timings, f"{prefix}gather", ms, scene, settings, x, sh.T_view, irradiance, compiler_options=gather_compiler_options())
+        multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.T_view, girr, plan=plan, compiler_options=gather_compiler_options())
         note_devices("render.gather", len(devs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {
@@ -557,4 +573,5 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     out["irradiance"] = irradiance
     out["n_visible"] = n_valid
     out["n_devices"] = len(devs)
+    out["gather_method"] = settings.gather if settings.multiple else None  # "auto" resolved
     return out

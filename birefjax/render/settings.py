@@ -47,15 +47,16 @@ class RenderSettings:
     - ``footprint``: spread each sample's profile over its area, energy
       kept (:func:`birefjax.render.image.footprint_profile`); off = the
       plain point sum.
-    - ``gather``: ``"dense"`` (every shading point sums every sample,
-      :func:`birefjax.render.gather_dipole` / :func:`birefjax.render.gather`)
-      or ``"tree"`` (:func:`birefjax.render.gather_tree`, Jensen & Buhler
+    - ``gather``: ``"dense"`` (every shading point sums every lit sample,
+      :func:`birefjax.render.gather_dipole` / :func:`birefjax.render.gather`),
+      ``"tree"`` (:func:`birefjax.render.gather_tree`, Jensen & Buhler
       2002 §4: far clusters as one point, over the scene's
-      ``sample_tree``, built once per sample set). Default ``"dense"``:
-      at the shipped configs' 8k–31k samples the tree gather was not
-      reliably faster (×1.08–2.09 on the 96² cup, ×0.82–1.52 at 256²),
-      and its stage compiles in 19–55 s under load against < 2 s
-      (papers/jensen-buhler-2002.md, "Measured: tree vs dense").
+      ``sample_tree``, built once per sample set, with interaction lists
+      built once per camera and light) or ``"auto"`` (default): the tree
+      from :data:`birefjax.render.gather_plan.TREE_MIN_LIT_SAMPLES` lit
+      samples up, the dense gather below (the measured crossover,
+      papers/jensen-buhler-2002.md, "Measured: tree vs dense"); resolved
+      by :func:`birefjax.render.render_image` on the host.
     - ``gather_accuracy``: ε of the tree's far-field criterion ρ²/d_min² < ε
       (:mod:`birefjax.render.tree`); unused by the dense gather.
     - ``gather_query_block``: shading points per tree walk (Morton-ordered
@@ -81,7 +82,7 @@ class RenderSettings:
     n_mesh_samples: int = 8192
     fresnel: Literal["exact", "projected"] = "exact"
     footprint: bool = False
-    gather: Literal["dense", "tree"] = "dense"
+    gather: Literal["dense", "tree", "auto"] = "auto"
     gather_accuracy: float = 0.2
     gather_query_block: int = 0
     chunk_queries: int = 16
@@ -92,8 +93,8 @@ class RenderSettings:
             raise ValueError(f"entry_distance must be 'planar' or 'mesh', got {self.entry_distance!r}")
         if self.fresnel not in ("exact", "projected"):
             raise ValueError(f"fresnel must be 'exact' or 'projected', got {self.fresnel!r}")
-        if self.gather not in ("dense", "tree"):
-            raise ValueError(f"gather must be 'dense' or 'tree', got {self.gather!r}")
+        if self.gather not in ("dense", "tree", "auto"):
+            raise ValueError(f"gather must be 'dense', 'tree' or 'auto', got {self.gather!r}")
         if not self.gather_accuracy > 0:
             raise ValueError(f"gather_accuracy must be > 0, got {self.gather_accuracy!r}")
         if self.gather_query_block < 0:

@@ -448,6 +448,8 @@ def gather_tree(
     query_block: int | None = None,
     sample_points=None,
     return_overflow: bool = False,
+    plan: "GatherPlan | None" = None,
+    active=None,
 ):
     r"""$M_i \approx \sum_j w_j R_d(\lVert x_i - x_j\rVert; a_j)$ through the cluster tree.
 
@@ -477,7 +479,18 @@ def gather_tree(
       was built for them (fingerprint; skipped when traced).
     - ``return_overflow``: also return the ``(N,)`` int32 count of nodes
       taken as far only because the capacity was full (0: the criterion
-      held everywhere).
+      held everywhere; always 0 with interaction lists).
+    - ``plan``: :func:`plan_tree_gather` of these query points (the lists,
+      reused for every material and light; traced query points need it to
+      avoid the in-program walk). None: for concrete query points and
+      accuracy and no ``capacity``, the lists are built here on the host;
+      otherwise the in-program walk with its fixed ``capacity`` runs.
+    - ``active``: optional ``(M,)`` bool for the lists built here
+      (:func:`plan_tree_gather`): samples outside it must have weight 0.
+
+    The interaction lists and the walk give the same partition criterion;
+    the lists are faster (no capacity slots: each block evaluates exactly
+    its far nodes and near leaves).
 
     **Returns:** ``(N,)`` (or ``(N, C)``) gathered exitance, dtype of the
     inputs; with ``return_overflow`` a pair ``(M, overflow)``.
@@ -505,6 +518,12 @@ def gather_tree(
             )
     if expansion not in ("monopole", "quadrupole"):
         raise InputError(f"gather_tree: expansion must be 'monopole' or 'quadrupole', got {expansion!r}")
+    traced = any(isinstance(a, jax.core.Tracer) for a in (query_points, tree.radii[0], accuracy))
+    use_walk = plan is None and (traced or capacity is not None)
+    if query_block is not None and int(query_block) < 1:
+        raise InputError(f"gather_tree: query_block must be >= 1 (or None: automatic), got {query_block!r}")
+    if capacity is None and not use_walk:
+        capacity = 1  # unused: interaction lists
     if capacity is None:
         if isinstance(accuracy, jax.core.Tracer):
             raise InputError("gather_tree: a traced accuracy needs an explicit capacity")
@@ -515,15 +534,262 @@ def gather_tree(
     t = jax.tree_util.tree_map(lambda a: a.astype(dt) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
     eps = jnp.asarray(accuracy, dt)
     eps = jnp.where(eps > 0, eps, jnp.zeros_like(eps))
-    if query_block is not None and int(query_block) < 1:
-        raise InputError(f"gather_tree: query_block must be >= 1 (or None: automatic), got {query_block!r}")
     if query_block is None:
         concrete = not any(isinstance(a, jax.core.Tracer) for a in (query_points, tree.radii[0]))
         query_block = default_query_block(query_points, tree) if concrete else DEFAULT_QUERY_BLOCK
-    run = lambda wc: _gather_tree_kernel(q, t, wc.astype(dt), args, eps, profile_fn, capacity, int(chunk_queries), expansion == "quadrupole", int(query_block))
+    quad = expansion == "quadrupole"
+    if plan is not None:
+        if not isinstance(plan, GatherPlan) or plan.n_queries != q.shape[0] or plan.tree_fingerprint != tree.fingerprint:
+            raise InputError(
+                f"gather_tree: plan was built for other points or another tree (plan: {getattr(plan, 'n_queries', '-')} queries, "
+                f"tree {getattr(plan, 'tree_fingerprint', '-')}; here {q.shape[0]} queries, tree {tree.fingerprint})"
+            )
+    elif not use_walk:
+        plan = plan_tree_gather(query_points, tree, accuracy=float(accuracy), query_block=query_block, active=active)
+    if plan is not None:
+        run = lambda wc: _gather_plan_kernel(q, t, wc.astype(dt), args, plan, profile_fn, int(chunk_queries), quad)
+        over0 = jnp.zeros((q.shape[0],), jnp.int32)
+        out = jax.vmap(run, in_axes=1, out_axes=1)(w) if w.ndim == 2 else run(w)
+        return (out, over0) if return_overflow else out
+    run = lambda wc: _gather_tree_kernel(q, t, wc.astype(dt), args, eps, profile_fn, capacity, int(chunk_queries), quad, int(query_block))
     if w.ndim == 2:
         out, over = jax.vmap(run, in_axes=1, out_axes=(1, 0))(w)
         over = over[0]
     else:
         out, over = run(w)
     return (out, over) if return_overflow else out
+
+
+# ---------------------------------------------------------------------------
+# Interaction lists for concrete shading points (the fast path)
+# ---------------------------------------------------------------------------
+
+PLAN_BUCKETS = 4  # blocks grouped by list length, each group padded to its own longest list
+
+
+class GatherPlan(eqx.Module):
+    r"""Interaction lists of concrete shading points against a :class:`SampleTree`.
+
+    The walk of :func:`gather_tree` reads only geometry, so for shading
+    points known on the host (a camera's visible pixels) it can be done
+    once, in NumPy, and reused for every new material and light: per block
+    of Q Morton-consecutive points the far nodes (rows of the per-level
+    node table, taken as one cluster) and the near leaves (summed sample by
+    sample). Built by :func:`plan_tree_gather`. Blocks are grouped into
+    ``PLAN_BUCKETS`` buckets by list length and each bucket is padded to its
+    own longest lists, so the fixed shapes follow the actual lists, not a
+    worst-case capacity; padding entries point at an all-zero node / leaf.
+
+    - ``slots``: per bucket ``(nb_b, Q)`` int32 query index of each slot;
+    - ``far``: per bucket ``(nb_b, F_b)`` int32 node-table rows;
+    - ``near``: per bucket ``(nb_b, K_b)`` int32 leaf indices;
+    - ``inv``: ``(N,)`` int32 position of each query in the concatenated
+      flattened slots;
+    - static: ``n_queries``, ``query_block``, ``accuracy``,
+      ``tree_fingerprint``, ``n_far`` and ``n_near`` (list entries per query,
+      summed over blocks × Q: the work), ``n_dropped`` (nodes left out
+      because none of their samples is active).
+    """
+
+    slots: tuple
+    far: tuple
+    near: tuple
+    inv: jax.Array
+    n_queries: int = eqx.field(static=True)
+    query_block: int = eqx.field(static=True)
+    accuracy: float = eqx.field(static=True)
+    tree_fingerprint: str = eqx.field(static=True)
+    n_far: int = eqx.field(static=True)
+    n_near: int = eqx.field(static=True)
+    n_dropped: int = eqx.field(static=True)
+
+
+def _node_active_counts(tree: SampleTree, active) -> list:
+    """Active samples per node and level (host): an all-true mask counts the samples."""
+    mask = np.asarray(tree.slot_mask) > 0
+    if active is not None:
+        a = np.asarray(active, bool).reshape(-1)
+        if a.shape != (tree.n_samples,):
+            raise InputError(f"plan_tree_gather: active must be ({tree.n_samples},) bool, got shape {np.shape(active)}")
+        mask = mask & a[np.asarray(tree.order)]
+    x = mask.reshape(tree.n_leaves, tree.leaf_size).sum(1)
+    out = [x]
+    for _ in range(1, tree.n_levels):
+        x = x.reshape(-1, 2).sum(1)
+        out.append(x)
+    return out
+
+
+def plan_tree_gather(query_points, tree: SampleTree, *, accuracy: float = DEFAULT_ACCURACY, query_block: int | None = None,
+                     active=None) -> GatherPlan:
+    r"""The interaction lists of :func:`gather_tree` for concrete ``query_points`` (host, NumPy).
+
+    Same criterion as the in-program walk (module docstring), tested for a
+    whole block at once through its bounding sphere (centre b, radius β):
+    a node (c, ρ) is far for every query of the block when
+    |b − c| − β > ρ(1 + 1/√ε), since then each query x has
+    |x − c| ≥ |b − c| − β, i.e. ρ²/d_min(x)² < ε. Otherwise it is opened
+    (its children are tested) or, at the leaves, summed exactly. So each
+    query sees a partition at least as fine as its own walk: the error
+    bound holds per query, and no node is ever taken as far for lack of
+    room (no capacity, no overflow).
+
+    ``active``: optional ``(M,)`` bool; nodes with no active sample are
+    left out altogether. Exact when the weights of inactive samples are 0
+    (e.g. samples the light does not reach); the caller guarantees that.
+    ``query_block``: None → :func:`default_query_block`. Cost O(N/Q · list
+    length) host work; the result depends on geometry only (and ``active``),
+    so one plan serves every material and light of a camera.
+    """
+    q = np.asarray(query_points, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 3 or q.shape[0] < 1:
+        raise InputError(f"plan_tree_gather: query_points must be (N, 3) with N >= 1, got shape {q.shape}")
+    eps = float(accuracy)
+    qb = default_query_block(q, tree) if query_block is None else int(query_block)
+    if qb < 1:
+        raise InputError(f"plan_tree_gather: query_block must be >= 1 (or None: automatic), got {query_block!r}")
+    n = q.shape[0]
+    qb = max(1, min(qb, n))
+    perm = np.argsort(_morton_codes(q), kind="stable")
+    nb = -(-n // qb)
+    slot_q = np.concatenate([perm, np.repeat(perm[-1:], nb * qb - n)]).reshape(nb, qb)
+    pts = q[slot_q]  # (nb, Q, 3)
+    lo, hi = pts.min(1), pts.max(1)
+    bc = 0.5 * (lo + hi)
+    br = np.sqrt(((pts - bc[:, None, :]) ** 2).sum(-1)).max(1) * (1 + 1e-12)
+    reach = 1.0 + 1.0 / math.sqrt(eps) if eps > 0 else math.inf
+    counts = _node_active_counts(tree, active)
+    centers = [np.asarray(c, np.float64) for c in tree.centers]
+    radii = [np.asarray(r, np.float64) for r in tree.radii]
+    sizes = [tree.n_leaves >> lev for lev in range(tree.n_levels)]
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    top = tree.n_levels - 1
+    cb = np.arange(nb, dtype=np.int64)
+    cn = np.zeros(nb, dtype=np.int64)
+    far_b, far_r, near_b, near_l = [], [], [], []
+    dropped = 0
+    for lev in range(top, -1, -1):
+        keep = counts[lev][cn] > 0
+        dropped += int((~keep).sum())
+        cb, cn = cb[keep], cn[keep]
+        rho = radii[lev][cn]
+        dist = np.sqrt(((bc[cb] - centers[lev][cn]) ** 2).sum(-1))
+        far = dist - br[cb] > rho * reach
+        far_b.append(cb[far])
+        far_r.append(offsets[lev] + cn[far])
+        cb, cn = cb[~far], cn[~far]
+        if lev == 0:
+            near_b.append(cb)
+            near_l.append(cn)
+        else:
+            cb, cn = np.repeat(cb, 2), (2 * cn[:, None] + np.arange(2)).reshape(-1)
+    far_b, far_r = np.concatenate(far_b), np.concatenate(far_r)
+    near_b, near_l = np.concatenate(near_b), np.concatenate(near_l)
+    n_rows = int(sum(sizes))
+    nf = np.bincount(far_b, minlength=nb)
+    nn = np.bincount(near_b, minlength=nb)
+    # Buckets of blocks with similar list lengths (cost per block ≈ far + leaf_size · near pairs per query).
+    cost = nf + tree.leaf_size * nn
+    order = np.argsort(cost, kind="stable")
+    edges = _bucket_edges(cost[order], PLAN_BUCKETS)
+    fo = np.argsort(far_b, kind="stable")
+    no = np.argsort(near_b, kind="stable")
+    f_start = np.concatenate([[0], np.cumsum(nf)])
+    n_start = np.concatenate([[0], np.cumsum(nn)])
+    far_sorted, near_sorted = far_r[fo], near_l[no]
+    slots_t, far_t, near_t = [], [], []
+    pos = np.empty(nb * qb, dtype=np.int64)  # position of each (block, slot) in the concatenated output
+    base = 0
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        blk = order[a:b]
+        F = max(1, int(nf[blk].max()))
+        K = max(1, int(nn[blk].max()))
+        fa = np.full((blk.size, F), n_rows, dtype=np.int32)  # row n_rows: the all-zero node
+        ka = np.full((blk.size, K), tree.n_leaves, dtype=np.int32)  # leaf n_leaves: the all-zero leaf
+        for i, j in enumerate(blk):
+            fa[i, : nf[j]] = far_sorted[f_start[j] : f_start[j + 1]]
+            ka[i, : nn[j]] = near_sorted[n_start[j] : n_start[j + 1]]
+        slots_t.append(jnp.asarray(slot_q[blk].astype(np.int32)))
+        far_t.append(jnp.asarray(fa))
+        near_t.append(jnp.asarray(ka))
+        pos[(blk[:, None] * qb + np.arange(qb)).reshape(-1)] = base + np.arange(blk.size * qb)
+        base += blk.size * qb
+    inv = np.empty(n, dtype=np.int64)
+    flat_q = slot_q.reshape(-1)
+    inv[flat_q[::-1]] = pos[::-1]  # first slot of each query (padding repeats come later)
+    return GatherPlan(
+        slots=tuple(slots_t), far=tuple(far_t), near=tuple(near_t), inv=jnp.asarray(inv.astype(np.int32)),
+        n_queries=n, query_block=qb, accuracy=eps, tree_fingerprint=tree.fingerprint,
+        n_far=int(nf.sum() * qb), n_near=int(nn.sum() * qb), n_dropped=dropped,
+    )
+
+
+def _bucket_edges(sorted_cost, k: int, grid: int = 64) -> np.ndarray:
+    """Split points of ascending ``sorted_cost`` into at most ``k`` runs that
+    minimise the padded work Σ_runs length × last cost (dynamic programme over
+    ``grid`` + 1 candidate cuts): a few long lists (blocks across a Morton
+    jump) get a bucket of their own instead of padding a quarter of the blocks."""
+    n = sorted_cost.size
+    cand = np.unique(np.concatenate([np.linspace(0, n, grid + 1).astype(np.int64), [n]]))
+    c = len(cand)
+    best = np.full((k + 1, c), np.inf)
+    arg = np.zeros((k + 1, c), dtype=np.int64)
+    best[0, 0] = 0.0
+    for b in range(1, k + 1):
+        for j in range(1, c):
+            i = np.arange(j)
+            v = best[b - 1, i] + (cand[j] - cand[i]) * sorted_cost[cand[j] - 1]
+            t = int(np.argmin(v))
+            best[b, j], arg[b, j] = v[t], t
+    b = int(np.argmin(best[1:, c - 1])) + 1
+    cuts, j = [c - 1], c - 1
+    while b > 0:
+        j = arg[b, j]
+        cuts.append(j)
+        b -= 1
+    return np.unique(cand[np.asarray(cuts)])
+
+
+def _plan_block(xb, far_rows, near_leaves, node_stats, leaves, n_args, profile_fn, quadrupole):
+    """M(x) for the queries ``xb`` ``(Q, 3)`` of one block from its lists."""
+    r = node_stats[far_rows]  # (F, 13 + n_args)
+    abar = tuple(r[:, 13 + k] for k in range(n_args))
+    use = jnp.ones(r.shape[:1], bool)
+    val = _far_terms(xb[:, None, :] - r[None, :, 1:4], r[:, 0], r[:, 4:7], r[:, 7:13], abar, profile_fn, quadrupole, use)
+    leaf = leaves[near_leaves]  # (K, B, 4 + n_args)
+    d = xb[:, None, None, :] - leaf[None, :, :, 0:3]  # (Q, K, B, 3)
+    rd = profile_fn(jnp.sqrt(jnp.sum(d * d, axis=-1)), *(leaf[:, :, 4 + k] for k in range(n_args)))
+    return jnp.sum(val, axis=1) + jnp.sum(leaf[:, :, 3] * rd, axis=(1, 2))
+
+
+@functools.partial(jax.jit, static_argnames=("profile_fn", "chunk_queries", "quadrupole"))
+def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_fn, chunk_queries, quadrupole):
+    stats = _aggregate(tree, weights, sample_args)
+    n_args = len(sample_args)
+    node_stats = jnp.concatenate(
+        [jnp.concatenate([W[:, None], P, D, S] + [a[:, None] for a in abar], axis=1) for (W, P, D, S, abar) in stats], axis=0
+    )
+    # The padding row: a real node's position and arguments (finite profile) with W = D = S = 0.
+    pad_row = node_stats[-1:] * jnp.concatenate([jnp.zeros((1, 1)), jnp.ones((1, 3)), jnp.zeros((1, 9)), jnp.ones((1, n_args))], axis=1).astype(node_stats.dtype)
+    node_stats = jnp.concatenate([node_stats, pad_row], axis=0)
+    ws = weights[tree.order] * tree.slot_mask
+    leaves = jnp.concatenate(
+        [tree.leaf_points.reshape(-1, 3), ws[:, None]] + [a[tree.order][:, None] for a in sample_args], axis=1
+    ).reshape(tree.n_leaves, tree.leaf_size, -1)
+    pad_leaf = leaves[:1].at[:, :, 3].set(0)
+    leaves = jnp.concatenate([leaves, pad_leaf], axis=0)
+    qb = plan.query_block
+    outs = []
+    for slots, far, near in zip(plan.slots, plan.far, plan.near, strict=True):
+        nb = slots.shape[0]
+        cb = max(1, min(chunk_queries // qb, nb))
+        pad = (-nb) % cb
+        if pad:  # whole padding blocks (outputs dropped): query 0 against the zero node / leaf
+            slots = jnp.concatenate([slots, jnp.zeros((pad, qb), slots.dtype)], axis=0)
+            far = jnp.concatenate([far, jnp.full((pad, far.shape[1]), node_stats.shape[0] - 1, far.dtype)], axis=0)
+            near = jnp.concatenate([near, jnp.full((pad, near.shape[1]), tree.n_leaves, near.dtype)], axis=0)
+        one = lambda s, f, k: _plan_block(query_points[s], f, k, node_stats, leaves, n_args, profile_fn, quadrupole)
+        shape = lambda a, cb=cb: a.reshape((a.shape[0] // cb, cb) + a.shape[1:])
+        out = jax.lax.map(lambda blk: jax.vmap(one)(*blk), (shape(slots), shape(far), shape(near)))
+        outs.append(out.reshape(-1)[: nb * qb])
+    return jnp.concatenate(outs)[plan.inv]

@@ -192,7 +192,7 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         light_angular_radius=jnp.asarray(math.radians(sc.light_angular_radius_deg), dtype),
         background=background,
     )
-    if cfg.render.multiple and cfg.render.gather == "tree":
+    if cfg.render.multiple and cfg.render.gather in ("tree", "auto"):
         from ..render.image import with_sample_tree
 
         with _timed(timings, "sample_tree.build_s"):
@@ -287,13 +287,16 @@ def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None =
         stages.setdefault("irradiance", cache.get("irradiance.run_s", 0.0))
     compile_s = sum(v for k, v in tv.items() if k.endswith(".compile_s"))
     return out, {"compile_s": compile_s, "run_s": float(sum(stages.values())), "stages": stages,
-                 "gather": gather_record(settings)}
+                 "gather": gather_record(settings, out.get("gather_method"))}
 
 
-def gather_record(settings) -> dict:
+def gather_record(settings, method: str | None = None) -> dict:
     """Which multiple-scattering gather ``settings`` run, for timings.json:
     ``{"method": "dense" | "tree", "accuracy": ε or None}`` (None when
-    multiple scattering is off: ``method`` None)."""
+    multiple scattering is off: ``method`` None). ``method``: the one
+    :func:`birefjax.render.render_image` resolved ``"auto"`` to (its
+    ``gather_method``)."""
     if not settings.multiple:
         return {"method": None, "accuracy": None}
-    return {"method": settings.gather, "accuracy": settings.gather_accuracy if settings.gather == "tree" else None}
+    m = method or settings.gather
+    return {"method": m, "accuracy": settings.gather_accuracy if m == "tree" else None}

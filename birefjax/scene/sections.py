@@ -144,7 +144,7 @@ class RenderConfig:
     sample_spacing: float = param(0.5, doc="derived sample set: spacing √(area per sample) as a fraction of the reduced mean free path ℓ′ = 1/σt′ (Jensen & Buhler 2002 keep it below ℓ′)", gt=0)
     max_mesh_samples: int = param(1048576, doc="cap on the derived sample count (warns when the medium asks for more)", ge=16)
     sample_set: str = param("centroids", doc="'centroids' (each face cut into k² sub-triangles, their centroids: deterministic, F·k² points; forced count: k = max(1, round(√(n_mesh_samples/F))), so at least one per face: smaller requests give F points; derived: k = ⌈√(largest face area)/spacing⌉) or 'stratified' (random, birefjax.geometry.sample_mesh)")
-    gather: str = param("dense", doc="multiple-scattering gather: 'dense' (every pixel sums every sample) or 'tree' (hierarchical, Jensen & Buhler 2002 §4: far sample clusters as one point; birefjax.render.gather_tree)")
+    gather: str = param("auto", doc="multiple-scattering gather: 'dense' (every pixel sums every lit sample), 'tree' (hierarchical, Jensen & Buhler 2002 §4: far sample clusters as one point; birefjax.render.gather_tree) or 'auto' (the tree from birefjax.render.gather_plan.TREE_MIN_LIT_SAMPLES lit samples up, where it was measured faster)")
     gather_accuracy: float = param(0.2, doc="tree gather: ε of the far-cluster criterion ρ²/d_min² < ε (smaller: more accurate, slower)", gt=0)
     gather_query_block: int = param(0, doc="tree gather: shading points per walk (Morton-ordered blocks); 0 = chosen from the visible points' spacing and the tree's leaf size (birefjax.render.default_query_block)", ge=0)
     fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
@@ -171,8 +171,8 @@ class RenderConfig:
             return "fresnel", "must be 'exact' or 'projected'"
         if 0 < self.n_mesh_samples < 16:
             return "n_mesh_samples", f"must be 0 (derived from the medium) or >= 16, got {self.n_mesh_samples}"
-        if self.gather not in ("dense", "tree"):
-            return "gather", "must be 'dense' or 'tree'"
+        if self.gather not in ("dense", "tree", "auto"):
+            return "gather", "must be 'dense', 'tree' or 'auto'"
         if self.color == "rgb":
             if self.dispersion != "none":
                 return "dispersion", "needs render.color = 'spectral' (RGB channels have no wavelengths)"

@@ -44,7 +44,7 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
     dn = np.asarray(scene.medium.delta_n)
     variants, band_totals, gather_pairs = {}, {}, {}
     vis = irr = None
-    if render.multiple and render.gather == "tree":
+    if render.multiple and render.gather in ("tree", "auto"):
         from ..render.image import with_sample_tree
 
         scene = with_sample_tree(scene)  # once for both variants and the re-render (geometry only)
@@ -72,7 +72,7 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
     from .build import gather_record
 
     return {"variants": variants, "band_totals": band_totals, "gather_pairs": gather_pairs, "rerender": rerender,
-            "wavelengths_nm": wl, "gather": gather_record(render_settings(render, dn))}
+            "wavelengths_nm": wl, "gather": gather_record(render_settings(render, dn), variants["birefringent"].get("gather_method"))}
 
 
 def pair_timings(stages: dict, pair: dict) -> dict:

@@ -176,3 +176,70 @@ def test_bad_input(setup):
         build_sample_tree(np.zeros((5, 2)))
     with pytest.raises(InputError, match="NaN"):
         build_sample_tree(np.full((5, 3), np.nan))
+
+
+def test_plan_partitions_the_lit_samples_and_meets_the_criterion(setup):
+    """Interaction lists (plan_tree_gather), checked against an independent
+    per-query computation in NumPy: for every query the far nodes and near
+    leaves cover each active sample exactly once and no inactive-only node,
+    and every far node meets ρ²/d_min² < ε for that query (Jensen & Buhler's
+    ΔΩ criterion in the conservative form of render.tree)."""
+    from birefjax.render.tree import plan_tree_gather
+
+    s, q, _ = setup
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    active = s[:, 2] > -3.0  # a lit cap: nodes below it are left out
+    eps = 0.2
+    plan = plan_tree_gather(q, tree, accuracy=eps, active=active)
+    order = np.asarray(tree.order)
+    real = np.asarray(tree.slot_mask) > 0
+    sizes = [tree.n_leaves >> lev for lev in range(tree.n_levels)]
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    centers = np.concatenate([np.asarray(c, np.float64) for c in tree.centers])
+    radii = np.concatenate([np.asarray(r, np.float64) for r in tree.radii])
+    covered = 0
+    for slots, far, near in zip(plan.slots, plan.far, plan.near, strict=True):
+        for sl, fr, nr in zip(np.asarray(slots), np.asarray(far), np.asarray(near), strict=True):
+            count = np.zeros(tree.n_samples, int)
+            for row in fr[fr < offsets[-1]]:
+                lev = int(np.searchsorted(offsets, row, side="right") - 1)
+                span = tree.leaf_size << lev
+                node = row - offsets[lev]
+                slot = slice(node * span, (node + 1) * span)
+                np.add.at(count, order[slot][real[slot]], 1)
+                d_min = np.linalg.norm(q[sl] - centers[row], axis=1) - radii[row]
+                assert np.all(d_min > 0) and np.all(radii[row] ** 2 / d_min**2 < eps)
+            for leaf in nr[nr < tree.n_leaves]:
+                slot = slice(leaf * tree.leaf_size, (leaf + 1) * tree.leaf_size)
+                np.add.at(count, order[slot][real[slot]], 1)
+            assert np.all(count[active] == 1) and np.all(count <= 1)
+            covered += 1
+    assert covered * plan.query_block >= N_QUERIES and plan.n_dropped > 0
+
+
+def test_plan_with_active_samples_matches_dense(dtype, setup):
+    """Samples outside ``active`` carry weight 0 and are left out of the lists:
+    the result equals the dense sum over all samples (zeros included) within
+    the stated 1e-3, in one compiled program for new weights; a plan of other
+    points is refused."""
+    from birefjax.render.tree import plan_tree_gather
+
+    s, q, w = setup
+    active = s[:, 0] > 0.0
+    wz = jnp.asarray(np.where(active, w, 0.0), dtype)
+    sj, qj = jnp.asarray(s, dtype), jnp.asarray(q, dtype)
+    tree = build_sample_tree(s, leaf_size=LEAF, dtype=dtype)
+    plan = plan_tree_gather(q, tree, active=active)
+    traces = []
+
+    @jax.jit
+    def f(qq, ww, pl):
+        traces.append(1)
+        return gather_tree(qq, tree, ww, PROF, plan=pl)
+
+    for scale in (1.0, 2.5):
+        out = f(qj, wz * scale, plan)
+        assert _rel_l2(out, gather(qj, sj, wz * scale, PROF)) <= 1e-3
+    assert len(traces) == 1
+    with pytest.raises(InputError, match="plan was built for other points"):
+        gather_tree(qj[:-1], tree, wz, PROF, plan=plan)

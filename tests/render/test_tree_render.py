@@ -92,9 +92,9 @@ def test_config_selects_the_tree_gather():
     assert with_sample_tree(scene) is scene  # the tree of these points: kept
     moved = dc.replace(scene, samples=dc.replace(scene.samples, points=scene.samples.points + 1.0))
     assert with_sample_tree(moved).sample_tree.fingerprint != scene.sample_tree.fingerprint  # stale: rebuilt
-    assert build_scene(build(SceneSections, {**raw, "render": {"n_mesh_samples": 64}}))[0].sample_tree is None
+    assert build_scene(build(SceneSections, {**raw, "render": {"n_mesh_samples": 64, "gather": "dense"}}))[0].sample_tree is None
     with pytest.raises(ConfigError, match="render.gather"):
         build(SceneSections, {**raw, "render": {"gather": "octree"}})
     with pytest.raises(ValueError, match="gather"):
         RenderSettings(gather="octree")
-    assert RenderConfig().gather == RenderSettings().gather == "dense"
+    assert RenderConfig().gather == RenderSettings().gather == "auto"
