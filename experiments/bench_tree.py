@@ -9,10 +9,12 @@ random irradiance in [0.5, 1.5); the seed material's classical dipole
 constants hoisted out of the pair loop for both paths. In one run, per M:
 
 - ``tree``: ``gather_tree`` at the default accuracy (Jensen & Buhler 2002
-  §4 criterion, quadrupole far field), compiled like the dense path with
-  ``gather_compiler_options()`` (YNNPACK fusion off: 3.4× faster for the
-  tree walk here, 0.19 vs 0.65 s at M = 2^16, 1024 queries), compile (AOT)
-  apart from the best-of-``repeat`` run; ``build_s`` is the host-side tree build.
+  §4 criterion, quadrupole far field) over the interaction lists of these
+  points (``plan_tree_gather``, host, timed apart as ``plan_s``; the same
+  lists serve every new weight or material), compiled like the dense path
+  with ``gather_compiler_options()`` (YNNPACK fusion off), compile (AOT)
+  apart from the best-of-``repeat`` run; ``build_s`` is the host-side tree
+  build.
 - ``dense``: ``gather_dipole`` compiled as the renderer compiles it
   (``gather_compiler_options()``), on whole sample rows (``chunk_samples``
   = M: the fastest dense path on this CPU; the scanned 65536-blocks the
@@ -24,7 +26,8 @@ constants hoisted out of the pair loop for both paths. In one run, per M:
   queries (all queries where dense ran on all).
 - ``cup`` (``cup_width`` > 0): the multiple-scattering stage of the default
   cup scene (seed material, ``birefjax.scene.build_scene``) rendered with
-  ``render.gather = "dense"`` and ``"tree"`` for each of ``cup_samples``
+  ``render.gather = "dense"`` and ``"tree"`` (both over the lit samples
+  only, ``birefjax.render.gather_plan``) for each of ``cup_samples``
   (0 = the count derived from the medium): gather compile and run time,
   relative L2 of the two images over the visible pixels.
 
@@ -101,11 +104,10 @@ def run(cfg, ctx):
     from birefjax.render import (
         DEFAULT_ACCURACY,
         build_sample_tree,
-        default_capacity,
-        default_query_block,
         gather_compiler_options,
         gather_dipole,
         gather_tree,
+        plan_tree_gather,
     )
     from birefjax.scatter import dipole_optical, dipole_optical_constants
 
@@ -150,16 +152,19 @@ def run(cfg, ctx):
         t0 = time.perf_counter()
         tree = jax.block_until_ready(build_sample_tree(sn, leaf_size=b.leaf_size, dtype=dt))
         build_s = time.perf_counter() - t0
-        cap = default_capacity(tree, DEFAULT_ACCURACY)
-        qb = default_query_block(qn, tree)  # host: the block size gather_tree picks for these concrete points
-        tree_fn = lambda q, tree, w, qb=qb: gather_tree(q, tree, w, prof, return_overflow=True, query_block=qb)
-        (out_t, over), tc, tt = timed(tree_fn, (q, tree, w), fast)
+        t0 = time.perf_counter()
+        plan = plan_tree_gather(qn, tree)  # host: interaction lists of these points (once per point set)
+        plan_s = time.perf_counter() - t0
+        qb = plan.query_block
+        tree_fn = lambda q, tree, w, plan: gather_tree(q, tree, w, prof, return_overflow=True, plan=plan)
+        (out_t, over), tc, tt = timed(tree_fn, (q, tree, w, plan), fast)
         full = m <= b.dense_max_samples
         out_d, dc, dtm = timed(dense_fn, (q if full else qe, s, w), fast)
         dense_s = dtm if full else dtm * b.n_queries / ne
         err = rel_l2(out_t if full else out_t[:ne], out_d)
         rec = dict(
-            n_samples=m, n_leaves=tree.n_leaves, capacity=cap, query_block=qb, build_s=build_s,
+            n_samples=m, n_leaves=tree.n_leaves, query_block=qb, build_s=build_s, plan_s=plan_s,
+            far_per_query=plan.n_far / b.n_queries, near_leaves_per_query=plan.n_near / b.n_queries,
             tree_compile_s=tc, tree_run_s=tt, tree_queries_per_s=b.n_queries / tt,
             dense_compile_s=dc, dense_run_s=dense_s, dense_extrapolated=not full,
             dense_pairs_per_s=(b.n_queries if full else ne) * m / dtm,
@@ -171,7 +176,8 @@ def run(cfg, ctx):
         ctx.timings.add(f"tree.M{m}.compile_s", tc)
         ctx.timings.add(f"tree.M{m}.run_s", tt)
         ctx.log(
-            f"M={m}: tree {tt:.3f} s (compile {tc:.1f} s, build {build_s:.2f} s, capacity {cap}, query block {qb}), dense "
+            f"M={m}: tree {tt:.3f} s (compile {tc:.1f} s, build {build_s:.2f} s, lists {plan_s:.2f} s, query block {qb}, "
+            f"far/near per query {rec['far_per_query']:.0f}/{rec['near_leaves_per_query']:.0f}), dense "
             f"{dense_s:.3f} s{' (extrapolated)' if not full else ''} → ×{dense_s / tt:.1f}, rel L2 {err:.2e}, "
             f"overflow {rec['overflow_max']}"
         )
@@ -193,12 +199,12 @@ def run(cfg, ctx):
     ref, _, _ = timed(dense_fn, (qe, s, w), fast)
     knob = []
     for eps in b.accuracies:
-        qb = default_query_block(qn, tree)
-        fn = lambda q, tree, w, eps=eps, qb=qb: gather_tree(q, tree, w, prof, accuracy=eps, return_overflow=True, query_block=qb)
-        (o, over), tc, tt = timed(fn, (q, tree, w), fast)
+        plan = plan_tree_gather(qn, tree, accuracy=eps)
+        fn = lambda q, tree, w, plan: gather_tree(q, tree, w, prof, return_overflow=True, plan=plan)
+        (o, over), tc, tt = timed(fn, (q, tree, w, plan), fast)
         err = rel_l2(o[:ne], ref)
-        knob.append(dict(accuracy=eps, capacity=default_capacity(tree, eps), run_s=tt, compile_s=tc, rel_l2=err,
-                         overflow_max=int(np.max(over))))  # fmt: skip
+        knob.append(dict(accuracy=eps, far_per_query=plan.n_far / b.n_queries, near_leaves_per_query=plan.n_near / b.n_queries,
+                         run_s=tt, compile_s=tc, rel_l2=err, overflow_max=int(np.max(over))))  # fmt: skip
         ctx.log(f"knob M={km} ε={eps}: {tt:.3f} s (compile {tc:.1f} s), rel L2 {err:.2e}")
     out["knob"] = {"n_samples": km, "rows": knob}
     if b.cup_width:

@@ -3,7 +3,7 @@
 Question: what does each knob of the renderer buy — samples per refracted
 ray, sample-set size, diffusion profile, planar vs mesh light-entry
 distance, exact vs approximate o/e Fresnel split, RGB vs spectral bands,
-float32 vs float64 — in error and in time, and which settings should a
+float32 vs float64, the tree gather's accuracy ε — in error and in time, and which settings should a
 user pick for 1 %, 5 % and 20 % error?
 
 Ground truths:
@@ -109,6 +109,7 @@ class CupSection:
     entry_distance: tuple[str, ...] = param(("planar", "mesh"), doc="light entry distance methods", nonempty=True)
     fresnel: tuple[str, ...] = param(("exact", "projected"), doc="o/e split methods", nonempty=True)
     dtypes: tuple[str, ...] = param(("float32", "float64"), doc="precisions", nonempty=True)
+    tree_accuracies: tuple[float, ...] = param((0.5, 0.2, 0.05), doc="ε of the tree gather (render.gather = 'tree', render.gather_accuracy), at the largest n_mesh_samples; every other row uses the dense gather", gt=0)
     reference: CupReference = section(CupReference)
 
 
@@ -364,8 +365,8 @@ def cup_section(cfg, ctx):
     R = c.reference
     ctx.log("speed_accuracy: cup reference render")
     ref, mask, ref_cost = render("reference", R.dtype, R.n_mesh_samples, samples_per_ray=R.samples_per_ray,
-                                 entry_distance=R.entry_distance, fresnel=R.fresnel, profile=R.profile)
-    base = dict(samples_per_ray=c.baseline_samples_per_ray, entry_distance="planar", fresnel="exact", profile="dipole")
+                                 entry_distance=R.entry_distance, fresnel=R.fresnel, profile=R.profile, gather="dense")
+    base = dict(samples_per_ray=c.baseline_samples_per_ray, entry_distance="planar", fresnel="exact", profile="dipole", gather="dense")
     nb = c.baseline_n_mesh_samples
     variants = [(f"samples={n}", dict(base, samples_per_ray=n), nb, "float32") for n in c.samples_per_ray]
     variants += [(f"n_mesh={m}", dict(base), m, "float32") for m in c.n_mesh_samples]
@@ -373,6 +374,8 @@ def cup_section(cfg, ctx):
     variants += [(f"entry={e}", dict(base, entry_distance=e), nb, "float32") for e in c.entry_distance]
     variants += [(f"fresnel={f}", dict(base, fresnel=f), nb, "float32") for f in c.fresnel]
     variants += [(f"dtype={d}", dict(base), nb, d) for d in c.dtypes]
+    # The tree gather's accuracy knob ε (Jensen & Buhler 2002 §4), against the dense row of the same sample set.
+    variants += [(f"tree_eps={e:g}", dict(base, gather="tree", gather_accuracy=e), max(c.n_mesh_samples), "float32") for e in c.tree_accuracies]
     # A few combinations towards the reference and towards the cheapest.
     variants += [("mesh,samples=32,n_mesh=8192", dict(base, entry_distance="mesh", samples_per_ray=32), 8192, "float32"),
                  ("mesh,samples=8,n_mesh=4096", dict(base, entry_distance="mesh"), 4096, "float32"),

@@ -8,7 +8,8 @@
 - :class:`Scene`, :func:`render_image` — the cup image pass;
   :func:`with_sample_tree` attaches the cluster tree for ``gather="tree"``.
 - :func:`build_sample_tree`, :func:`gather_tree` — the hierarchical gather
-  (Jensen & Buhler 2002 §4, ``render.tree``).
+  (Jensen & Buhler 2002 §4, ``render.tree``); :func:`plan_tree_gather` →
+  :class:`GatherPlan`, its interaction lists for concrete shading points.
 - :func:`band_wavelengths`, :func:`dispersive_medium`, :func:`light_spectrum`,
   :func:`bands_to_srgb` — spectral bands with dispersion (``render.spectral``).
 """
@@ -35,8 +36,10 @@ from .spectral import bands_to_srgb_matrix as bands_to_srgb_matrix
 from .spectral import dispersive_medium as dispersive_medium
 from .spectral import light_spectrum as light_spectrum
 from .tree import DEFAULT_ACCURACY as DEFAULT_ACCURACY
+from .tree import GatherPlan as GatherPlan
 from .tree import SampleTree as SampleTree
 from .tree import build_sample_tree as build_sample_tree
 from .tree import default_capacity as default_capacity
 from .tree import default_query_block as default_query_block
 from .tree import gather_tree as gather_tree
+from .tree import plan_tree_gather as plan_tree_gather

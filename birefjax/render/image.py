@@ -504,7 +504,9 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     visible pixels (query points) over a device mesh (``jax.shard_map``,
     scene and samples replicated); each pixel's value is the one-device
     value (papers/devices.md). The visibility and irradiance passes (BVH
-    traversal) run on one device. ``n_devices`` in the result.
+    traversal) and the tree gather (its interaction lists index all visible
+    points, :mod:`birefjax.render.gather_plan`) run on one device.
+    ``n_devices`` in the result.
     """
     import math
 
@@ -546,16 +548,16 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
                 from .tree import default_query_block
 
                 settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
-            if len(devs) < 2:  # host: interaction lists of these points (cached: a new material reuses them)
-                t0 = time.perf_counter()
-                plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
-                if timings is not None:
-                    timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
+            t0 = time.perf_counter()  # host: interaction lists of these points (cached: a new material reuses them)
+            plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
+            if timings is not None:
+                timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
         else:
             gscene, girr = lit_subset(scene, irradiance, lit)
-        ms = _on_devices(multiple_scattering, devs, (True, True, False))
+        gdevs = devs if plan is None else devs[:1]  # the lists index all points: the tree gather runs on one device
+        ms = _on_devices(multiple_scattering, gdevs, (True, True, False))
         multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.T_view, girr, plan=plan, compiler_options=gather_compiler_options())
-        note_devices("render.gather", len(devs))
+        note_devices("render.gather", len(gdevs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {
         "specular": img(sh.specular),

@@ -68,12 +68,24 @@ the logarithm. A node that would open beyond the capacity is taken as a far
 node instead (counted: ``return_overflow=True``); the default capacity is
 sized from ε so that does not happen on surfaces sampled evenly. With
 ε → 0 and capacity ≥ the number of leaves, every leaf is near and the sum
-is the dense one. **Where the time goes** (cup 256², 31k samples,
-papers/jensen-buhler-2002.md): the quadrupole far field (f, f′, f″ by
-nested forward-mode autodiff on every one of the 2·capacity slots of every
-level) — the monopole ran 2.5–4× faster at the same capacity — and the run
-time grows in proportion to ``capacity``, which is sized for the worst
-query, not the typical one.
+is the dense one (the in-program walk: traced query points, or an explicit
+``capacity``).
+
+**Interaction lists** (the fast path: :func:`plan_tree_gather` →
+:class:`GatherPlan`, used whenever the query points are concrete or a plan
+is passed): the same walk done once on the host in NumPy for all blocks,
+with a block's bounding sphere in the test, yielding per block its far
+nodes and near leaves. Blocks are grouped into a few buckets by list length
+(a dynamic programme minimising the padded work), each padded only to its
+own longest list, so the program evaluates the actual lists: no capacity,
+no overflow, no wasted slots for opened or empty nodes. Nodes without an
+``active`` sample (e.g. unlit) are left out. **Where the time went** in the
+walk (cup 256², 31k samples, papers/jensen-buhler-2002.md): the fixed
+``2·capacity`` slots of every level, sized for the worst query and mostly
+opened or empty, each evaluated with the quadrupole (f, f′, f″ by nested
+forward-mode autodiff); the lists evaluate only the far nodes taken (204 per
+query on that cup, against 4 levels × 336 slots) and the near leaves (79 per
+block of 32 queries).
 
 Differentiable in ``weights`` and in anything ``profile_fn`` closes over
 (material): the tree walk only selects indices (from geometry), the sums are
@@ -448,7 +460,7 @@ def gather_tree(
     query_block: int | None = None,
     sample_points=None,
     return_overflow: bool = False,
-    plan: "GatherPlan | None" = None,
+    plan: GatherPlan | None = None,
     active=None,
 ):
     r"""$M_i \approx \sum_j w_j R_d(\lVert x_i - x_j\rVert; a_j)$ through the cluster tree.
@@ -788,8 +800,8 @@ def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_
             slots = jnp.concatenate([slots, jnp.zeros((pad, qb), slots.dtype)], axis=0)
             far = jnp.concatenate([far, jnp.full((pad, far.shape[1]), node_stats.shape[0] - 1, far.dtype)], axis=0)
             near = jnp.concatenate([near, jnp.full((pad, near.shape[1]), tree.n_leaves, near.dtype)], axis=0)
-        one = lambda s, f, k: _plan_block(query_points[s], f, k, node_stats, leaves, n_args, profile_fn, quadrupole)
+        one = jax.vmap(lambda s, f, k: _plan_block(query_points[s], f, k, node_stats, leaves, n_args, profile_fn, quadrupole))
         shape = lambda a, cb=cb: a.reshape((a.shape[0] // cb, cb) + a.shape[1:])
-        out = jax.lax.map(lambda blk: jax.vmap(one)(*blk), (shape(slots), shape(far), shape(near)))
+        out = jax.lax.map(lambda blk, one=one: one(*blk), (shape(slots), shape(far), shape(near)))
         outs.append(out.reshape(-1)[: nb * qb])
     return jnp.concatenate(outs)[plan.inv]
