@@ -102,7 +102,8 @@ def pair_timings(stages: dict, pair: dict) -> dict:
         "isotropic_compile_s": stage_sum("isotropic.", ".compile_s"),
         "rerender_new_material": pair["rerender"],
         "gather": pair.get("gather"),
-        # gather_pairs = visible pixels × mesh samples × channels gathered.
+        # gather_pairs = visible pixels × mesh samples × channels of the equivalent dense sum (the gather
+        # itself leaves the unlit samples out, and the tree takes far clusters whole).
         "gather_pairs": gp,
         "gather_pairs_per_s": {k: (v / tv[f"{k}.gather.run_s"]) if v and tv.get(f"{k}.gather.run_s") else None for k, v in gp.items()},
     }

@@ -74,4 +74,4 @@ def test_render_and_table_split():
     assert full["render_n_devices"] == [1, 2] and full["render_visible"] > 50
     assert full["render_equal"]["multiple"] and full["render_equal"]["specular"]
     assert all(v <= 1e-5 for v in full["render_rel"].values())
-    assert full["tree_rel"] <= 1e-5  # the tree gather over 2 devices' query points
+    assert full["tree_rel"] <= 1e-5  # the tree gather with devices=2 (its interaction lists run on one device) equals devices=1
