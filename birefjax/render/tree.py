@@ -306,8 +306,10 @@ def _far_terms(y, W, D, S, abar, profile_fn, quadrupole, use_quad):
     """W f(r) − f′ ŷ·D + ½[f″ ŷᵀSŷ + (f′/r)(tr S − ŷᵀSŷ)], y = x − P (second-order
     Taylor); the correction only where ``use_quad`` (a node taken as far only
     because the capacity was full may be close: the monopole stays bounded).
-    ``y`` ``(..., 3)``; the node moments broadcast against ``y[..., 0]``."""
-    r2 = jnp.sum(y * y, axis=-1)
+    ``y``: its components ``(yx, yy, yz)`` (separate arrays: the component
+    axis is never the vectorised one); the node moments broadcast against them."""
+    yx, yy, yz = y
+    r2 = yx * yx + yy * yy + yz * yz
     pos = r2 > 0
     r = jnp.sqrt(jnp.where(pos, r2, jnp.ones_like(r2)))
     g = lambda rr: profile_fn(rr, *abar)
@@ -316,8 +318,7 @@ def _far_terms(y, W, D, S, abar, profile_fn, quadrupole, use_quad):
     one = jnp.ones_like(r)
     g1 = lambda rr: jax.jvp(g, (rr,), (one,))
     (f, f1), (_, f2) = jax.jvp(g1, (r,), (one,))
-    yh = y / r[..., None]
-    hx, hy, hz = yh[..., 0], yh[..., 1], yh[..., 2]
+    hx, hy, hz = yx / r, yy / r, yz / r
     ySy = (
         S[..., 0] * hx * hx + S[..., 1] * hy * hy + S[..., 2] * hz * hz
         + 2 * (S[..., 3] * hx * hy + S[..., 4] * hx * hz + S[..., 5] * hy * hz)
@@ -380,7 +381,8 @@ def _walk(xb, geom, stats, offsets, leaves, n_args, eps, profile_fn, capacity, s
         take = valid & (far | overflow) & (rad >= 0)
         r = stats[rows]  # (2K, 13 + n_args)
         abar = tuple(r[:, 13 + k] for k in range(n_args))
-        val = _far_terms(xb[:, None, :] - r[None, :, 1:4], r[:, 0], r[:, 4:7], r[:, 7:13], abar, profile_fn, quadrupole, far)
+        y = tuple(xb[:, None, k] - r[None, :, 1 + k] for k in range(3))
+        val = _far_terms(y, r[:, 0], r[:, 4:7], r[:, 7:13], abar, profile_fn, quadrupole, far)
         acc = jnp.sum(jnp.where(take[None, :], val, jnp.zeros_like(val)), axis=1)
         keep = opened & ~overflow
         (idx,) = jnp.nonzero(keep, size=capacity, fill_value=0)
@@ -769,11 +771,12 @@ def _plan_block(xb, far_rows, near_leaves, node_stats, leaves, n_args, profile_f
     r = node_stats[far_rows]  # (F, 13 + n_args)
     abar = tuple(r[:, 13 + k] for k in range(n_args))
     use = jnp.ones(r.shape[:1], bool)
-    val = _far_terms(xb[:, None, :] - r[None, :, 1:4], r[:, 0], r[:, 4:7], r[:, 7:13], abar, profile_fn, quadrupole, use)
-    leaf = leaves[near_leaves]  # (K, B, 4 + n_args)
-    d = xb[:, None, None, :] - leaf[None, :, :, 0:3]  # (Q, K, B, 3)
-    rd = profile_fn(jnp.sqrt(jnp.sum(d * d, axis=-1)), *(leaf[:, :, 4 + k] for k in range(n_args)))
-    return jnp.sum(val, axis=1) + jnp.sum(leaf[:, :, 3] * rd, axis=(1, 2))
+    y = tuple(xb[:, None, k] - r[None, :, 1 + k] for k in range(3))  # (Q, F) each
+    val = _far_terms(y, r[:, 0], r[:, 4:7], r[:, 7:13], abar, profile_fn, quadrupole, use)
+    leaf = leaves[near_leaves]  # (K, 4 + n_args, B): columns x, y, z, w, a_k of each leaf
+    d2 = sum((xb[:, k, None, None] - leaf[None, :, k, :]) ** 2 for k in range(3))  # (Q, K, B)
+    rd = profile_fn(jnp.sqrt(d2), *(leaf[:, 4 + k, :] for k in range(n_args)))
+    return jnp.sum(val, axis=1) + jnp.sum(leaf[:, 3, :] * rd, axis=(1, 2))
 
 
 @functools.partial(jax.jit, static_argnames=("profile_fn", "chunk_queries", "quadrupole"))
@@ -788,9 +791,10 @@ def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_
     node_stats = jnp.concatenate([node_stats, pad_row], axis=0)
     ws = weights[tree.order] * tree.slot_mask
     leaves = jnp.concatenate(
-        [tree.leaf_points.reshape(-1, 3), ws[:, None]] + [a[tree.order][:, None] for a in sample_args], axis=1
-    ).reshape(tree.n_leaves, tree.leaf_size, -1)
-    pad_leaf = leaves[:1].at[:, :, 3].set(0)
+        [jnp.moveaxis(tree.leaf_points, 2, 1), ws.reshape(tree.n_leaves, 1, -1)]
+        + [a[tree.order].reshape(tree.n_leaves, 1, -1) for a in sample_args], axis=1
+    )  # (L, 4 + n_args, B): structure of arrays per leaf
+    pad_leaf = leaves[:1].at[:, 3, :].set(0)
     leaves = jnp.concatenate([leaves, pad_leaf], axis=0)
     qb = plan.query_block
     outs = []
