@@ -26,8 +26,8 @@ import hashlib
 import jax.numpy as jnp
 import numpy as np
 
-# Measured crossover (experiments/bench_tree.py cup rows, papers/jensen-buhler-2002.md):
-# at or above this many lit samples the tree gather (interaction lists, ε = 0.2) was faster.
+# Measured crossover (direct calls on the 256² paper cup, papers/jensen-buhler-2002.md "In the
+# renderer"): 2753 lit samples a tie, 11 003 lit the tree ×3.2 (256²) and ×4.1 (64²) faster.
 TREE_MIN_LIT_SAMPLES = 4096
 
 _PLANS: collections.OrderedDict = collections.OrderedDict()

@@ -499,6 +499,12 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     where compile dominates; the BVH passes and the gather keep full
     optimisation).
 
+    Multiple scattering: the gather runs over the lit samples only (exact:
+    the others have weight 0) and ``settings.gather = "auto"`` is resolved
+    by :func:`birefjax.render.gather_plan.choose_gather` (``gather_method``
+    in the result); the tree's interaction lists are built on the host and
+    cached (:mod:`birefjax.render.gather_plan`).
+
     ``devices`` (:func:`birefjax.parallel.resolve_devices`; default all local
     devices of the default backend): the shading and the gather split the
     visible pixels (query points) over a device mesh (``jax.shard_map``,
