@@ -510,8 +510,10 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     visible pixels (query points) over a device mesh (``jax.shard_map``,
     scene and samples replicated); each pixel's value is the one-device
     value (papers/devices.md). The visibility and irradiance passes (BVH
-    traversal) and the tree gather (its interaction lists index all visible
-    points, :mod:`birefjax.render.gather_plan`) run on one device.
+    traversal) and, in a single process, the tree gather (its interaction
+    lists index all visible points, :mod:`birefjax.render.gather_plan`) run
+    on one device; with several processes the tree gather is the
+    in-program walk split over the devices.
     ``n_devices`` in the result.
     """
     import math
@@ -554,10 +556,11 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
                 from .tree import default_query_block
 
                 settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
-            t0 = time.perf_counter()  # host: interaction lists of these points (cached: a new material reuses them)
-            plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
-            if timings is not None:
-                timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
+            if jax.process_count() == 1:  # host: interaction lists of these points (cached: a new material reuses them)
+                t0 = time.perf_counter()  # (several processes: the in-program walk, split over the devices)
+                plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
+                if timings is not None:
+                    timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
         else:
             gscene, girr = lit_subset(scene, irradiance, lit)
         gdevs = devs if plan is None else devs[:1]  # the lists index all points: the tree gather runs on one device
