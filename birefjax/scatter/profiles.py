@@ -227,13 +227,16 @@ class RegisteredProfile(NamedTuple):
     # optional pair-loop form for one material: k(sigma_a, sigma_s_prime, eta_per_sample, *, g) ->
     # (kernel(r2, *args), args), args per sample; see register_profile
     pair_kernel: Callable | None = None
+    # optional material-hoisted form with eta as the pair argument: k(sigma_a, sigma_s_prime, *, g) ->
+    # kernel(r, eta) (the tree gather, whose per-sample eta is aggregated per cluster)
+    radial_kernel: Callable | None = None
 
 
 _REGISTRY: dict[str, RegisteredProfile] = {}
 
 
 def register_profile(name: str, fn: Callable, *, total: Callable | None = None, static_knobs: tuple[str, ...] = (),
-                     pair_kernel: Callable | None = None) -> Callable:
+                     pair_kernel: Callable | None = None, radial_kernel: Callable | None = None) -> Callable:
     r"""Register a radial profile under ``name`` (returns ``fn``).
 
     ``fn(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r)`` in mm⁻²
@@ -253,12 +256,16 @@ def register_profile(name: str, fn: Callable, *, total: Callable | None = None, 
     samples with per-sample ``args`` (arrays of eta's shape), whatever depends
     on the material alone computed once by the hook; the renderer's gather
     uses it (:func:`profile_pair_kernel`).
+    ``radial_kernel(sigma_a, sigma_s_prime, *, g=0.0)`` (optional; scalar
+    material): ``kernel(r, eta)``, the same profile with the material-only
+    work done once and η a (broadcasting) pair argument; the tree gather uses
+    it, since it aggregates η per cluster (:func:`profile_radial_kernel`).
     The name is then accepted everywhere a profile name is (``scatter``,
     ``RenderSettings.profile``, ``render.beam_spot_maps``, ``fit`` models).
     """
     if not isinstance(name, str) or not name:
         raise InputError(f"profile name must be a non-empty string, got {name!r}", key="profile")
-    _REGISTRY[name] = RegisteredProfile(name, fn, total, tuple(static_knobs), pair_kernel)
+    _REGISTRY[name] = RegisteredProfile(name, fn, total, tuple(static_knobs), pair_kernel, radial_kernel)
     return fn
 
 
@@ -333,6 +340,12 @@ def profile_pair_kernel(name):
     """The pair-loop hook registered with profile ``name``
     (:func:`register_profile`), or None."""
     return _entry(name).pair_kernel
+
+
+def profile_radial_kernel(name):
+    """The material-hoisted ``kernel(r, eta)`` hook registered with profile
+    ``name`` (:func:`register_profile`), or None."""
+    return _entry(name).radial_kernel
 
 
 def _entry(name) -> RegisteredProfile:

@@ -61,7 +61,7 @@ from .._npz import read_npz
 from .._numerics import as_float
 from ..errors import InputError
 from .profiles import register_profile
-from .tabulated_radial import mc_table_pair_kernel
+from .tabulated_radial import mc_table_pair_kernel, mc_table_radial_kernel
 
 FORMAT = "birefjax-profile-table/1"
 PARTS = ("total", "multiple", "single")
@@ -665,4 +665,4 @@ def mc_table_total(sigma_a, sigma_s_prime, eta, *, g=0.0, folder=None):
 
 
 register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",),
-                 pair_kernel=mc_table_pair_kernel)
+                 pair_kernel=mc_table_pair_kernel, radial_kernel=mc_table_radial_kernel)

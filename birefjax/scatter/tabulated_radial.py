@@ -133,4 +133,18 @@ def mc_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, folder=None):
     return (lambda r2, o, tt: radial_pair_kernel(tab, r2, o, tt)), (off, t)
 
 
+def mc_table_radial_kernel(sigma_a, sigma_s_prime, *, g=0.0, folder=None):
+    """Registry hook of ``"mc_table"`` for the tree gather: ``kernel(r, eta)``
+    (multiple part) with the 1-D table built once for the material and η's
+    cell found per pair (η aggregated per cluster stays a smooth argument)."""
+    tab = radial_table(sigma_a, sigma_s_prime, g=g, part="multiple", folder=folder)
+
+    def kernel(r, eta):
+        off, t = radial_sample_args(tab, eta)
+        r = jnp.asarray(r, tab.a.dtype)
+        return radial_pair_kernel(tab, r * r, off, t)
+
+    return kernel
+
+
 __all__ = ["N_NODES", "RadialTable", "radial_pair_kernel", "radial_sample_args", "radial_table", "tabulated_radial"]

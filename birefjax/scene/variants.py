@@ -44,7 +44,7 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
     dn = np.asarray(scene.medium.delta_n)
     variants, band_totals, gather_pairs = {}, {}, {}
     vis = irr = None
-    if render.multiple and render.gather == "tree":
+    if render.multiple and render.gather in ("tree", "auto"):
         from ..render.image import with_sample_tree
 
         scene = with_sample_tree(scene)  # once for both variants and the re-render (geometry only)
@@ -72,7 +72,7 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
     from .build import gather_record
 
     return {"variants": variants, "band_totals": band_totals, "gather_pairs": gather_pairs, "rerender": rerender,
-            "wavelengths_nm": wl, "gather": gather_record(render_settings(render, dn))}
+            "wavelengths_nm": wl, "gather": gather_record(render_settings(render, dn), variants["birefringent"].get("gather_method"))}
 
 
 def pair_timings(stages: dict, pair: dict) -> dict:
@@ -102,7 +102,8 @@ def pair_timings(stages: dict, pair: dict) -> dict:
         "isotropic_compile_s": stage_sum("isotropic.", ".compile_s"),
         "rerender_new_material": pair["rerender"],
         "gather": pair.get("gather"),
-        # gather_pairs = visible pixels × mesh samples × channels gathered.
+        # gather_pairs = visible pixels × mesh samples × channels of the equivalent dense sum (the gather
+        # itself leaves the unlit samples out, and the tree takes far clusters whole).
         "gather_pairs": gp,
         "gather_pairs_per_s": {k: (v / tv[f"{k}.gather.run_s"]) if v and tv.get(f"{k}.gather.run_s") else None for k, v in gp.items()},
     }

@@ -81,3 +81,24 @@ def test_render_gather_through_the_table_matches_plain_sum():
                                                    part="multiple"), np.float64)
     want = gather_numpy(q, s, w, prof, chunk_queries=24)
     assert np.max(np.abs(got / want - 1)) < 2e-3
+
+
+def test_tree_gather_through_the_radial_kernel_matches_the_dense_exact_gather():
+    """The tree gather's mc_table hook (`profile_radial_kernel`: the 1-D
+    table built once, η per cluster) against the dense gather of the exact
+    grid profile (`scatter.profile("mc_table")`, every pair): relative L2
+    within 1e-3 (the tree's default accuracy target; measured 9e-5)."""
+    from birefjax import render, scatter
+
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(1500, 3))
+    pts = 20.0 * pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    q = jnp.asarray(pts[:100] + 0.01)
+    w = jnp.asarray(rng.uniform(0.5, 1.5, 1500))
+    eta = jnp.asarray(rng.uniform(1.55, 1.62, 1500))
+    a, sp = 0.014, 0.7
+    tree = render.build_sample_tree(jnp.asarray(pts))
+    fast = render.gather_tree(q, tree, w, scatter.profile_radial_kernel("mc_table")(a, sp, g=0.0), sample_args=(eta,))
+    prof = scatter.profile("mc_table")
+    dense = render.gather(q, jnp.asarray(pts), w, lambda r, e: prof(r, a, sp, e, g=0.0), sample_args=(eta,))
+    assert float(jnp.linalg.norm(fast - dense) / jnp.linalg.norm(dense)) < 1e-3
