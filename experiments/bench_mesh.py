@@ -10,8 +10,13 @@ Reported apart for each: ``compile_s`` (a first call on ``batch × streams``
 photons minus an identical second call) and ``run_s`` / ``photons_per_s``
 (a call on ``n_photons`` photons). ``ratio`` = mesh photons/s over slab
 photons/s (issue target ≥ 0.2). The physics cross-check: both diffuse
-reflectances with their standard errors. Optionally (``cup_photons`` > 0)
-the seed's cup (``geometry.cup_mesh``) under a pencil beam on its outer wall.
+reflectances with their standard errors. The BVH path runs at
+``bvh_leaf_size`` and, with ``bvh_leaf_size_alt`` > 0, again at that leaf
+size (the cube's 12 faces in one leaf at 16: the walk's loops then take one
+trip). Optionally (``cup_photons`` > 0) the seed's cup
+(``geometry.cup_mesh``, 7 872 faces, BVH path) with the seed's Table II
+material (σa = 0.014, σs = 0.7 mm⁻¹, g = 0, n = 1.61, Δn = 0) under a
+pencil beam on its outer wall at mid height.
 
 The machine is shared: the load average is recorded; the ratio measured in
 one run is what counts.
@@ -35,7 +40,10 @@ class BenchSection:
     mesh_flush_every: int = param(0, doc="mesh: transport steps between flushes (0 = simulate_mesh's default)", ge=0)
     bvh_photons: int = param(4000, doc="photons of the cube run on the general BVH path, max_planes=0 (0 = skip)", ge=0)
     cube_mm: float = param(100.0, doc="cube side, mm", gt=0)
-    cup_photons: int = param(0, doc="photons of the cup run (0 = skip)", ge=0)
+    bvh_leaf_size: int = param(4, doc="BVH leaf size of the BVH-path runs (simulate_mesh's default 4)", ge=1)
+    bvh_leaf_size_alt: int = param(16, doc="a second BVH-path cube run at this leaf size (0 = skip)", ge=0)
+    query_lanes: int = param(0, doc="BVH path: width of the query rounds (0 = simulate_mesh's default, batch/4)", ge=0)
+    cup_photons: int = param(0, doc="photons of the cup run, seed material (0 = skip)", ge=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +52,9 @@ class Config(ExperimentConfig):
 
 
 SMOKE = {"bench.n_photons": 1024, "bench.batch": 256, "bench.bvh_photons": 0}  # two compiles (slab, mesh)
+# the seed's Table II material (papers/gao-xiao), one grey channel, no birefringence
+CUP_MATERIAL = dict(sigma_a=0.014, sigma_s=0.7, g=0.0)
+CUP_N = 1.61
 # one XLA CPU device per core, so the walks' two streams run concurrently
 HOST_DEVICES = True
 TARGET_RATIO = 0.2
@@ -104,22 +115,32 @@ def run(cfg, ctx):
     ctx.timings.add("mesh.compile_s", m["compile_s"])
     ctx.timings.add("mesh.run_s", m["run_s"])
     ratio = m["photons_per_s"] / s["photons_per_s"]
-    bvh = None
+    ql = dict(query_lanes=b.query_lanes) if b.query_lanes else {}
+    bvh = bvh_alt = None
     if b.bvh_photons > 0:
-        _, bvh = _timed(lambda k, n: mesh(k, n, max_planes=0), n_warm, b.bvh_photons, key)
-        bvh["ratio_over_slab"] = bvh["photons_per_s"] / s["photons_per_s"]
-        ctx.timings.add("mesh_bvh.compile_s", bvh["compile_s"])
-        ctx.timings.add("mesh_bvh.run_s", bvh["run_s"])
+        runs = []
+        for name, leaf in (("mesh_bvh", b.bvh_leaf_size), ("mesh_bvh_alt", b.bvh_leaf_size_alt)):
+            if leaf <= 0:
+                runs.append(None)
+                continue
+            r_res, r = _timed(lambda k, n, leaf=leaf: mesh(k, n, max_planes=0, leaf_size=leaf, **ql), n_warm, b.bvh_photons, key)
+            r.update(ratio_over_slab=r["photons_per_s"] / s["photons_per_s"], leaf_size=leaf, leaked=float(r_res.leaked))
+            ctx.timings.add(f"{name}.compile_s", r["compile_s"])
+            ctx.timings.add(f"{name}.run_s", r["run_s"])
+            runs.append(r)
+        bvh, bvh_alt = runs
     cup = None
     if b.cup_photons > 0:
         cm = cup_mesh()
         z = 0.5 * float(cm.bounds[0, 2] + cm.bounds[1, 2])
         x_out = float(cm.bounds[1, 0])
         cup_beam = PencilBeam((x_out + 5.0, 0.0, z), (-1.0, 0.0, 0.0))
-        cup_fn = lambda k, n: simulate_mesh(k, cm, medium, n_photons=n, source=cup_beam, r_edges=r_edges,
-                                            flush_every=fe, **knobs)
-        _, cup = _timed(cup_fn, n_warm, b.cup_photons, key)
-        cup["n_faces"] = cm.n_faces
+        cup_medium = Medium(**CUP_MATERIAL, n_o=CUP_N)
+        cup_fn = lambda k, n: simulate_mesh(k, cm, cup_medium, n_photons=n, source=cup_beam,
+                                            flush_every=fe, leaf_size=b.bvh_leaf_size, **knobs, **ql)
+        cup_res, cup = _timed(cup_fn, n_warm, b.cup_photons, key)
+        cup.update(n_faces=cm.n_faces, material="seed Table II: " + str(CUP_MATERIAL) + f", n={CUP_N}",
+                   specular=float(cup_res.specular), leaked=float(cup_res.leaked), leaf_size=b.bvh_leaf_size)
         ctx.timings.add("cup.compile_s", cup["compile_s"])
         ctx.timings.add("cup.run_s", cup["run_s"])
     out = {
@@ -130,6 +151,7 @@ def run(cfg, ctx):
         "slab": {**s, "flush_every": b.slab_flush_every},
         "mesh": {**m, "path": "convex plane set", "leaked": float(m_res.leaked)},
         "mesh_bvh": bvh,
+        "mesh_bvh_alt": bvh_alt,
         "ratio_mesh_over_slab": ratio,
         "target_ratio": TARGET_RATIO,
         "meets_target": ratio >= TARGET_RATIO,
@@ -146,7 +168,8 @@ def run(cfg, ctx):
         f"{s['photons_per_s']:.0f} photons/s (compile {s['compile_s']:.1f} s): ratio {ratio:.3f} "
         f"(target {TARGET_RATIO}); R mesh {m['total_reflectance']:.4f} ± {m['total_reflectance_stderr']:.4f}, "
         f"slab {s['total_reflectance']:.4f} ± {s['total_reflectance_stderr']:.4f}"
-        + (f"; BVH path {bvh['photons_per_s']:.0f} photons/s (ratio {bvh['ratio_over_slab']:.3f})" if bvh else "")
+        + (f"; BVH path {bvh['photons_per_s']:.0f} photons/s (ratio {bvh['ratio_over_slab']:.3f}, leaf {bvh['leaf_size']})" if bvh else "")
+        + (f"; BVH path {bvh_alt['photons_per_s']:.0f} photons/s (ratio {bvh_alt['ratio_over_slab']:.3f}, leaf {bvh_alt['leaf_size']})" if bvh_alt else "")
         + (f"; cup {cup['photons_per_s']:.0f} photons/s" if cup else "")
         + f"; load {load0[0]:.1f}"
     )

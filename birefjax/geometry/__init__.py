@@ -14,6 +14,10 @@ from .irradiance import PointLight as PointLight
 from .irradiance import incidence_at_samples as incidence_at_samples
 from .irradiance import irradiance_at_point as irradiance_at_point
 from .irradiance import irradiance_at_samples as irradiance_at_samples
+from .lanes import LaneBVH as LaneBVH
+from .lanes import closest_hit_lanes as closest_hit_lanes
+from .lanes import lane_bvh as lane_bvh
+from .lanes import nearest_distance_lanes as nearest_distance_lanes
 from .mesh import Mesh as Mesh
 from .mesh import box_mesh as box_mesh
 from .mesh import cup_mesh as cup_mesh

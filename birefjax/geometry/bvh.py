@@ -41,7 +41,7 @@ import numpy as np
 from .._numerics import default_float
 from .mesh import Mesh
 
-__all__ = ["BVH", "build_bvh", "traverse", "traverse_many", "triangle_test", "RaySetup", "ray_setup"]
+__all__ = ["BVH", "build_bvh", "traverse", "traverse_many", "triangle_test", "sheared_test", "RaySetup", "ray_setup"]
 
 
 class BVH(eqx.Module):
@@ -187,15 +187,24 @@ class RaySetup(eqx.Module):
     sz: jax.Array
 
 
+def _xyz(v):
+    """The three components of a vector: ``v[..., i]`` of an array, or the
+    entries of a tuple of arrays (structure-of-arrays lanes)."""
+    return tuple(v) if isinstance(v, tuple) else (v[..., 0], v[..., 1], v[..., 2])
+
+
 def _pick(v, k):
-    """``v[..., k]`` for a traced scalar ``k`` in {0, 1, 2} (exact selects)."""
-    return jnp.where(k == 0, v[..., 0], jnp.where(k == 1, v[..., 1], v[..., 2]))
+    """``v[..., k]`` for a traced ``k`` in {0, 1, 2} (exact selects); ``v`` an
+    array with last axis 3 or a tuple of three arrays."""
+    v0, v1, v2 = _xyz(v)
+    return jnp.where(k == 0, v0, jnp.where(k == 1, v1, v2))
 
 
 def ray_setup(direction) -> RaySetup:
     """Permutation (largest |d| component → z, winding kept) and shear
-    ``S = (d_x/d_z, d_y/d_z, 1/d_z)`` of Woop et al. 2013, §2."""
-    ad = jnp.abs(direction)
+    ``S = (d_x/d_z, d_y/d_z, 1/d_z)`` of Woop et al. 2013, §2. ``direction``:
+    ``(3,)`` or a tuple of three equal-shape arrays (one per component)."""
+    ad = tuple(jnp.abs(c) for c in _xyz(direction))
     kz = jnp.where((ad[0] >= ad[1]) & (ad[0] >= ad[2]), 0, jnp.where(ad[1] >= ad[2], 1, 2))
     kx = (kz + 1) % 3
     ky = (kx + 1) % 3
@@ -216,9 +225,14 @@ def triangle_test(ray: RaySetup, origin, verts, *, edge_eps: float = 4.0):
     edge). Near-edge-on triangles (``|det|`` within the same rounding) are
     rejected, which in a closed mesh the neighbouring faces make up for.
     """
-    eps = edge_eps * jnp.finfo(verts.dtype).eps
     rel = verts - origin[..., None, :]
-    a, b, c = rel[..., 0, :], rel[..., 1, :], rel[..., 2, :]
+    return sheared_test(ray, rel[..., 0, :], rel[..., 1, :], rel[..., 2, :], edge_eps=edge_eps)
+
+
+def sheared_test(ray: RaySetup, a, b, c, *, edge_eps: float = 4.0):
+    """:func:`triangle_test` on the corners ``a, b, c`` given relative to the
+    ray origin (arrays with last axis 3, or tuples of three arrays)."""
+    eps = edge_eps * jnp.finfo(_xyz(a)[0].dtype).eps
 
     def shear(p):
         pz = _pick(p, ray.kz)
@@ -260,13 +274,15 @@ def _box_test(lo, hi, origin, inv_d, t_min, t_max):
     """Slab test for one box ``(3,)``: ``(t_near, hit)`` for the ray segment
     ``[t_min, t_max]``; the far distance is scaled by ``1 + 2γ₃`` (Ize 2013)
     so that rounding never culls a box the ray touches."""
-    t0 = (lo - origin) * inv_d
-    t1 = (hi - origin) * inv_d
-    mn = jnp.minimum(t0, t1)
-    mx = jnp.maximum(t0, t1)
+    # per axis (indexing works alike on (3,) arrays and on 3-tuples / (3, B)
+    # rows of lanes)
+    t0 = [(lo[i] - origin[i]) * inv_d[i] for i in range(3)]
+    t1 = [(hi[i] - origin[i]) * inv_d[i] for i in range(3)]
+    mn = [jnp.minimum(a, b) for a, b in zip(t0, t1, strict=True)]
+    mx = [jnp.maximum(a, b) for a, b in zip(t0, t1, strict=True)]
     t_near = jnp.maximum(jnp.maximum(mn[0], mn[1]), jnp.maximum(mn[2], t_min))
     t_far = jnp.minimum(jnp.minimum(mx[0], mx[1]), mx[2])
-    eps = jnp.finfo(lo.dtype).eps
+    eps = jnp.finfo(t_far.dtype).eps
     t_far = t_far * (1 + 6 * eps / (1 - 3 * eps))
     return t_near, (t_near <= t_far) & (t_near <= t_max)
 

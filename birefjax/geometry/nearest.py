@@ -25,39 +25,56 @@ import jax.numpy as jnp
 
 from .bvh import BVH, _cast
 
-__all__ = ["nearest_surface_distance", "point_triangle_distance2"]
+__all__ = ["nearest_surface_distance", "point_triangle_distance2", "triangle_distance2", "box_distance2"]
 
 
 def _dot(a, b):
-    return jnp.sum(a * b, axis=-1)
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
 def _segment_d2(p, a, b):
-    e = b - a
-    t = jnp.clip(_dot(p - a, e) / jnp.maximum(_dot(e, e), jnp.finfo(e.dtype).tiny), 0, 1)
-    d = p - (a + t[..., None] * e)
+    e = _sub(b, a)
+    t = jnp.clip(_dot(_sub(p, a), e) / jnp.maximum(_dot(e, e), jnp.finfo(e[0].dtype).tiny), 0, 1)
+    d = tuple(p[i] - (a[i] + t * e[i]) for i in range(3))
     return _dot(d, d)
 
 
-def point_triangle_distance2(p, verts):
-    """Squared distance from ``p`` ``(3,)`` to triangles ``verts`` ``(..., 3, 3)``."""
-    a, b, c = verts[..., 0, :], verts[..., 1, :], verts[..., 2, :]
-    n = jnp.cross(b - a, c - a)
-    nn = jnp.maximum(_dot(n, n), jnp.finfo(verts.dtype).tiny)
+def triangle_distance2(p, a, b, c):
+    """Squared distance from ``p`` to the triangle ``a, b, c``, each vector a
+    tuple of three equal-shape arrays (component form of
+    :func:`point_triangle_distance2`, for structure-of-arrays lanes)."""
+    n = _cross(_sub(b, a), _sub(c, a))
+    nn = jnp.maximum(_dot(n, n), jnp.finfo(n[0].dtype).tiny)
     inside = (
-        (_dot(jnp.cross(b - a, p - a), n) >= 0)
-        & (_dot(jnp.cross(c - b, p - b), n) >= 0)
-        & (_dot(jnp.cross(a - c, p - c), n) >= 0)
+        (_dot(_cross(_sub(b, a), _sub(p, a)), n) >= 0)
+        & (_dot(_cross(_sub(c, b), _sub(p, b)), n) >= 0)
+        & (_dot(_cross(_sub(a, c), _sub(p, c)), n) >= 0)
     )
-    dp = _dot(p - a, n)
+    dp = _dot(_sub(p, a), n)
     plane = dp * dp / nn
     edges = jnp.minimum(jnp.minimum(_segment_d2(p, a, b), _segment_d2(p, b, c)), _segment_d2(p, c, a))
     return jnp.where(inside, plane, edges)
 
 
-def _box_d2(lo, hi, p):
-    d = jnp.maximum(jnp.maximum(lo - p, p - hi), 0)
-    return jnp.sum(d * d)
+def point_triangle_distance2(p, verts):
+    """Squared distance from ``p`` ``(3,)`` to triangles ``verts`` ``(..., 3, 3)``."""
+    comp = lambda v: (v[..., 0], v[..., 1], v[..., 2])
+    return triangle_distance2(tuple(p[i] for i in range(3)), comp(verts[..., 0, :]), comp(verts[..., 1, :]), comp(verts[..., 2, :]))
+
+
+def box_distance2(lo, hi, p):
+    """Squared distance from ``p`` to the box ``[lo, hi]`` (0 inside);
+    indexing ``[i]`` alike for (3,) arrays and 3-tuples of lane arrays."""
+    d = [jnp.maximum(jnp.maximum(lo[i] - p[i], p[i] - hi[i]), 0) for i in range(3)]
+    return d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 
 
 def nearest_surface_distance(bvh: BVH, point):
@@ -84,8 +101,8 @@ def nearest_surface_distance(bvh: BVH, point):
         d2 = jnp.where(bvh.leaf_faces[leaf] >= 0, d2, inf)
         best = jnp.where(is_leaf & active, jnp.minimum(best, jnp.min(d2)), best)
         row = bvh.child_boxes[jnp.clip(node, 0, n_rows - 1)]
-        d0 = _box_d2(row[0:3], row[3:6], p)
-        d1 = _box_d2(row[6:9], row[9:12], p)
+        d0 = box_distance2(row[0:3], row[3:6], p)
+        d1 = box_distance2(row[6:9], row[9:12], p)
         inner = ~is_leaf & active
         h0 = inner & (d0 < best)
         h1 = inner & (d1 < best)
@@ -110,7 +127,7 @@ def nearest_surface_distance(bvh: BVH, point):
 
     init = (
         jnp.zeros((), jnp.int32),
-        _box_d2(bvh.node_lo[0], bvh.node_hi[0], p),
+        box_distance2(bvh.node_lo[0], bvh.node_hi[0], p),
         jnp.zeros((), jnp.int32),
         jnp.zeros((D + 1,), jnp.int32),
         jnp.zeros((D + 1,), p.dtype),

@@ -5,12 +5,14 @@ plugs into the shared transport kernel (:mod:`birefjax.montecarlo._kernel`:
 scattering, absorption, roulette, tallies, lane refilling) through the hooks
 of a boundary kind, ``Static.boundary``:
 
-- **flight** (every step, element-wise, no ray cast): a lane knows either the
-  exact distance ``ray_t`` to the surface along its current ray (right after a
-  BVH query) or a *safe ball* (centre, radius) that no triangle enters
-  (:func:`birefjax.geometry.nearest_surface_distance`). A free path shorter
-  than the bound is flown and the photon interacts; with ``ray_t`` known and
-  the path longer, the photon moves to the hit and parks (AT_FACE); otherwise
+- **flight** (every step, element-wise, no ray cast): right after a BVH
+  query a lane knows the free path ``path`` drawn there and the distance
+  ``ray_t`` to the surface along its ray if that is shorter (the query cast
+  the segment ``[0, path]``); otherwise it has a *safe ball* (centre, radius)
+  that no triangle enters (nearest-surface distance,
+  :func:`birefjax.geometry.nearest_distance_lanes`). A free path shorter
+  than the bound is flown and the photon interacts; with ``ray_t`` known the
+  photon moves to the hit and parks (AT_FACE) or flies ``path``; otherwise
   it moves to the ball's rim and parks for a query (NEED_QUERY). Moving to
   the rim without interacting and drawing a fresh free path later is exact:
   the exponential free path is memoryless. (Fang, "Mesh-based Monte Carlo
@@ -31,11 +33,18 @@ of a boundary kind, ``Static.boundary``:
   ``(T_o, T_e, R)`` of :func:`birefjax.optics.fresnel_split`: the photon
   enters as o or e or is reflected outside and traced on. So light leaving
   one wall that hits another re-enters there. Then NEED_QUERY lanes get their
-  nearest-surface distance and their ray cast.
+  nearest-surface distance, their next free path and, if that path leaves
+  the ball, the cast of that segment.
 
-A query that finds the photon outside the solid (the ray leaves through a
-face from outside, or hits nothing: only by rounding) books its weight as
-LEAKED (reported, counted in the energy balance).
+The BVH queries run on the lanes that need them only, gathered into dense
+rounds of ``query_lanes`` lanes (:meth:`MeshBoundary._compacted`), with the
+structure-of-arrays loops of :mod:`birefjax.geometry.lanes`.
+
+A query whose segment meets a face from outside (the photon is outside the
+solid: only by rounding) books the weight as LEAKED (reported, counted in
+the energy balance). A photon outside the solid whose segments never meet
+the surface is not detected (it would be absorbed in the walk); no test
+case has shown one (``leaked`` = 0 throughout).
 """
 
 import dataclasses
@@ -44,8 +53,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..geometry import nearest_surface_distance
-from ..geometry.bvh import BVH, traverse
+from ..geometry import LaneBVH, closest_hit_lanes, nearest_distance_lanes
+from ..geometry.bvh import BVH
 from ..optics import (
     fresnel_dielectric,
     fresnel_split,
@@ -57,6 +66,7 @@ from . import _kernel as K
 PENCIL, DIRECTIONAL = "pencil", "directional"
 SAFE_SHRINK = 1e-3  # the safe radius is shrunk by this fraction …
 OFFSET_ULPS = 64.0  # … and by this many ulps of the scene scale (as the offsets)
+BALL_SKIP = 3  # queries without a nearest-surface query after a ball < 1 mean free path
 
 
 class MeshParams(NamedTuple):
@@ -78,6 +88,8 @@ class MeshParams(NamedTuple):
     plane_n: jnp.ndarray | None = None  # (P, 3)
     plane_d: jnp.ndarray | None = None  # (P,)
     plane_faces: jnp.ndarray | None = None  # (P, M) int32
+    # the BVH's tables in structure-of-arrays form (the lanes' queries)
+    lanes: LaneBVH | None = None
 
 
 class MeshLanes(NamedTuple):
@@ -85,7 +97,9 @@ class MeshLanes(NamedTuple):
 
     safe_c: tuple  # 3 × (B,) centre of the safe ball, mm
     safe_r: jnp.ndarray  # (B,) its radius, mm
-    ray_t: jnp.ndarray  # (B,) distance to the surface along ŝ (< 0: unknown)
+    ray_t: jnp.ndarray  # (B,) distance to the surface along ŝ if < path, else inf (< 0: unknown)
+    path: jnp.ndarray  # (B,) free path drawn at the last query (used when ray_t ≥ 0)
+    skip: jnp.ndarray  # (B,) int32 queries left without a nearest-surface query
     ray_face: jnp.ndarray  # (B,) int32 face of that hit
     face: jnp.ndarray  # (B,) int32 face of the last surface event (-1: none yet)
     crossed: jnp.ndarray  # (B,) bool: left the medium through ``face`` in this flush
@@ -105,6 +119,9 @@ class MeshBoundary:
     # > 0: the mesh is convex with this many distinct face planes, and the
     # flight is the exact exit distance through them (no BVH query at all)
     n_planes: int = 0
+    # BVH path: width of the dense rounds in which the lanes that need a
+    # BVH query get it (0 = one round over all lanes)
+    query_lanes: int = 0
     n_extra_sums: int = 4
 
     def n_bins(self, static) -> int:
@@ -114,7 +131,7 @@ class MeshBoundary:
         b = static.batch
         z = jnp.zeros((b,), dtype)
         return MeshLanes(
-            safe_c=(z, z, z), safe_r=z, ray_t=-jnp.ones((b,), dtype),
+            safe_c=(z, z, z), safe_r=z, ray_t=-jnp.ones((b,), dtype), path=z, skip=jnp.zeros((b,), jnp.int32),
             ray_face=jnp.zeros((b,), jnp.int32), face=-jnp.ones((b,), jnp.int32),
             crossed=jnp.zeros((b,), bool), entered=jnp.zeros((b,), bool),
             entry=jnp.zeros((3, b), dtype),
@@ -131,6 +148,7 @@ class MeshBoundary:
         dx, dy, dz = x - ex.safe_c[0], y - ex.safe_c[1], z - ex.safe_c[2]
         bound = ex.safe_r - jnp.sqrt(dx * dx + dy * dy + dz * dz)
         known = ex.ray_t >= 0
+        step = jnp.where(known, ex.path, step)  # the path the query cast
         hit = alive & known & (step >= ex.ray_t)
         stop = alive & ~known & (step >= bound)
         move = jnp.where(hit, ex.ray_t, jnp.where(stop, jnp.maximum(bound, 0), step))
@@ -261,6 +279,7 @@ class MeshBoundary:
             extra=ex._replace(
                 face=jnp.where(launch, -1, ex.face),
                 entered=jnp.where(launch, False, ex.entered),
+                skip=jnp.where(launch, 0, ex.skip),
                 crossed=jnp.zeros_like(ex.crossed),
             ),
         )
@@ -269,12 +288,29 @@ class MeshBoundary:
         return self._query(static, p, self._outside(static, p, L))
 
     # ---------------------------------------------------------------- helpers
-    def _cast(self, p, origin, direction, mask):
-        """Closest hit ``(t, face)`` along each lane's ray (lanes not in
-        ``mask`` cast a zero-length segment)."""
-        t_max = jnp.where(mask, jnp.inf, 0).astype(origin.dtype)
-        f = lambda o, d, tm: traverse(p.boundary.bvh, o, d, 0.0, tm)
-        return jax.vmap(f, in_axes=(1, 1, 0))(origin, direction, t_max)
+    def _compacted(self, mask, fn, vectors, fills):
+        """``fn(vectors, ok)`` on the lanes of ``mask`` only, ``query_lanes``
+        of them at a time: the lanes of ``mask`` are listed in order and
+        gathered into dense rounds of that width (the BVH loops cost per
+        loop trip and lane, and run until their slowest lane ends), as many
+        rounds as needed, the outputs scattered back (``fills`` elsewhere).
+        Returns the full-width outputs."""
+        b = mask.shape[0]
+        w = min(self.query_lanes or b, b)
+        if w >= b:
+            return fn(vectors, mask)
+        order = jnp.nonzero(mask, size=b + w, fill_value=b)[0]
+        n_rounds = (jnp.sum(mask, dtype=jnp.int32) + w - 1) // w
+        dtypes = jax.eval_shape(lambda v: fn(tuple(x[:, :w] for x in v), jnp.ones((w,), bool)), vectors)
+        init = tuple(jnp.full((b,), f, o.dtype) for o, f in zip(dtypes, fills, strict=True))
+
+        def one_round(r, outs):
+            idx = jax.lax.dynamic_slice(order, (r * w,), (w,))
+            src = jnp.minimum(idx, b - 1)
+            res = fn(tuple(v[:, src] for v in vectors), idx < b)
+            return tuple(o.at[idx].set(x, mode="drop") for o, x in zip(outs, res, strict=True))
+
+        return jax.lax.fori_loop(0, n_rounds, one_round, init)
 
     def _outside(self, static, p, L):
         """One outside event per OUTSIDE lane: escape, or hit and enter /
@@ -289,7 +325,8 @@ class MeshBoundary:
         n_last = jnp.where(ex.face >= 0, mp.face_normals[jnp.clip(ex.face, 0, self.n_faces - 1)].T, 0)
         side = jnp.where(jnp.sum(n_last * d, axis=0) >= 0, one, -one)
         origin = L.pos + side * mp.delta * n_last
-        t, f = self._cast(p, origin, d, out)
+        cast = lambda v, ok: closest_hit_lanes(mp.lanes, v[0], v[1], jnp.inf, ok)
+        t, f = self._compacted(out, cast, (origin, d), (jnp.inf, -1))
         hit = out & (f >= 0)
         escape = out & (f < 0)
         n = mp.face_normals[jnp.clip(f, 0, self.n_faces - 1)].T
@@ -366,23 +403,48 @@ class MeshBoundary:
         )
 
     def _query(self, static, p, L):
-        """Safe ball and exact ray distance for NEED_QUERY lanes."""
+        """Safe ball and the next free path for NEED_QUERY lanes: the
+        nearest-surface distance gives the ball; the free path ``path`` of
+        the next flight is drawn here (exponential, as the step's) and, if it
+        reaches beyond the ball, the segment ``[0, path]`` is cast (a segment
+        prunes every box beyond it: measured 3-4× cheaper than a ray on the
+        cup). ``ray_t`` = the hit distance, or inf when the path ends inside.
+
+        A ball smaller than one mean free path rarely holds a flight (the
+        cup's 3 mm walls: median 0.8 mm against 1.4 mm), and its query costs
+        about two segment casts there; a lane whose ball came out that small
+        skips the nearest-surface query for its next ``BALL_SKIP`` queries
+        (ball radius 0: each flight is then one segment cast). Any choice of
+        when to query is exact; this one only saves time."""
         mp = p.boundary
         ex = L.extra
         dtype = L.w.dtype
         q = L.status == K.NEED_QUERY
-        dist = jax.vmap(lambda x: nearest_surface_distance(mp.bvh, x), in_axes=1)(L.pos)
-        t, f = self._cast(p, L.pos, L.s, q)
+        rng, u = K.uniform(L.rng, dtype)
+        path = -jnp.log(1 - u[: L.w.shape[0]]) / (p.sigma_a + p.sigma_s)
+        shrink = 1 - jnp.asarray(SAFE_SHRINK, dtype)
+        ball = q & (ex.skip <= 0)
+        nearest = lambda v, ok: (nearest_distance_lanes(mp.lanes, v[0], ok),)
+        (dist,) = self._compacted(ball, nearest, (L.pos,), (0,))
+        r = jnp.where(ball, jnp.maximum(dist * shrink - mp.delta, 0), 0)
+        cast = lambda v, ok: closest_hit_lanes(mp.lanes, v[0], v[1], v[2][0], ok)
+        t, f = self._compacted(q & (path >= r), cast, (L.pos, L.s, path[None]), (jnp.inf, -1))
         n = mp.face_normals[jnp.clip(f, 0, self.n_faces - 1)].T
-        inside = (f >= 0) & (jnp.sum(n * L.s, axis=0) > 0)
-        r = jnp.maximum(dist * (1 - jnp.asarray(SAFE_SHRINK, dtype)) - mp.delta, 0)
+        # a hit seen from outside the solid: the photon is outside (rounding)
+        leak = (f >= 0) & (jnp.sum(n * L.s, axis=0) <= 0)
+        ok = q & ~leak
+        small = r * (p.sigma_a + p.sigma_s) < 1
+        skip = jnp.where(ball, jnp.where(small, BALL_SKIP, 0), ex.skip - 1)
         return L._replace(
-            status=jnp.where(q, jnp.where(inside, K.ALIVE, K.LEAKED), L.status),
+            status=jnp.where(q, jnp.where(leak, K.LEAKED, K.ALIVE), L.status),
+            rng=rng,
             extra=ex._replace(
                 safe_c=tuple(jnp.where(q, L.pos[i], ex.safe_c[i]) for i in range(3)),
                 safe_r=jnp.where(q, r, ex.safe_r),
-                ray_t=jnp.where(q & inside, t, ex.ray_t),
-                ray_face=jnp.where(q & inside, f, ex.ray_face),
+                ray_t=jnp.where(ok, jnp.where(f >= 0, t, jnp.inf), ex.ray_t),
+                ray_face=jnp.where(ok & (f >= 0), f, ex.ray_face),
+                path=jnp.where(ok, path, ex.path),
+                skip=jnp.where(q, skip, ex.skip),
             ),
         )
 

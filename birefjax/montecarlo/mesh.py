@@ -23,6 +23,7 @@ from ..geometry import (
     Mesh,
     build_bvh,
     intersect,
+    lane_bvh,
     load_mesh,
     validate_mesh,
 )
@@ -184,6 +185,13 @@ def convex_planes(mesh: Mesh, max_planes: int):
     return pn, pd, faces
 
 
+def _query_lanes(query_lanes, batch):
+    q = max(batch // 4, 1) if query_lanes is None else int(query_lanes)
+    if q < 1:
+        raise ValueError(f"query_lanes must be >= 1, got {query_lanes}")
+    return min(q, batch)
+
+
 def _tangents(d):
     a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = np.cross(d, a)
@@ -212,6 +220,7 @@ def simulate_mesh(
     dtype=None,
     leaf_size=4,
     max_planes=32,
+    query_lanes=None,
 ) -> MeshResult:
     r"""Photon-packet Monte Carlo inside a closed triangle mesh.
 
@@ -262,6 +271,9 @@ def simulate_mesh(
       planes (a box, a plate) takes the exact plane-set flight (the slab's
       rule with P planes: no BVH query, no safe ball); 0 forces the BVH path.
       Both are exact; they differ in speed only.
+    - ``query_lanes``: BVH path: the lanes that need a BVH query (nearest
+      surface, ray casts) at a flush get it in dense rounds of this many
+      lanes (default ``batch // 4``). Speed only.
 
     **Returns:** :class:`MeshResult`.
     """
@@ -307,7 +319,10 @@ def simulate_mesh(
         weight_threshold=float(weight_threshold), roulette_chance=float(roulette_chance),
         max_iterations=int(max_iterations), fresnel_method=fresnel_method,
         flush_every=int(flush_every or (32 if planes is not None else 8)),
-        boundary=MeshBoundary(n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1])),
+        boundary=MeshBoundary(
+            n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1]),
+            query_lanes=0 if planes is not None else _query_lanes(query_lanes, batch),
+        ),
     )
     f = lambda x: jnp.asarray(x, dtype)
     mp = MeshParams(
@@ -316,6 +331,7 @@ def simulate_mesh(
         origin=f(origin), direction=f(direction), tangent_u=f(tu), tangent_v=f(tv), disk_radius=f(radius),
         plane_n=None if planes is None else f(planes[0]), plane_d=None if planes is None else f(planes[1]),
         plane_faces=None if planes is None else jnp.asarray(planes[2]),
+        lanes=lane_bvh(bvh) if planes is None else None,
     )
     axis = np.asarray(medium.optic_axis, np.float64)
     params = K.Params(
