@@ -21,6 +21,9 @@ functions. A lane that is not ``active`` starts finished (no node visited).
 The loop runs until the slowest lane finishes (the lanes share it).
 """
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -118,20 +121,29 @@ def _child_rows(lb: LaneBVH, node):
     return row[0:3], row[3:6], row[6:9], row[9:12]
 
 
-def nearest_distance_lanes(lb: LaneBVH, point, active):
-    """Distance (mm) from each lane's point to the nearest triangle
-    (:func:`birefjax.geometry.nearest_surface_distance` per lane).
+class _Query(NamedTuple):
+    """One query kind as four lane-wise functions: ``setup`` (inputs → per-lane
+    constants), ``init`` (constants, active → state), ``step`` (constants,
+    state → state; ``state[0]`` the node, ``-1`` when finished) and
+    ``result`` (state → outputs)."""
 
-    ``point``: a 3-tuple of ``(B,)`` arrays (or ``(3, B)``); ``active``:
-    ``(B,)`` bool, the lanes to query (others return ``inf``). Not
-    differentiable."""
-    p = tuple(jax.lax.stop_gradient(point[i]) for i in range(3))
-    dtype = p[0].dtype
-    inf = jnp.asarray(jnp.inf, dtype)
-    d_root = box_distance2(lb.root_lo, lb.root_hi, p)
+    setup: Callable
+    init: Callable
+    step: Callable
+    result: Callable
 
-    def step(state):
+
+def _nearest_query(lb: LaneBVH) -> _Query:
+    def setup(x):
+        return tuple(jax.lax.stop_gradient(c) for c in x[:3])
+
+    def init(p, active):
+        d_root = box_distance2(lb.root_lo, lb.root_hi, p)
+        return _init(lb, active, d_root, p[0].dtype) + (jnp.full_like(d_root, jnp.inf),)
+
+    def step(p, state):
         node, node_d2, sp, stack, stack_d2, best = state
+        inf = jnp.asarray(jnp.inf, best.dtype)
         live = node >= 0
         open_ = live & (node_d2 < best)
         is_leaf, v, faces = _leaf_rows(lb, node)
@@ -148,30 +160,24 @@ def nearest_distance_lanes(lb: LaneBVH, point, active):
         )
         return node, node_d2, sp, stack, stack_d2, best
 
-    init = _init(lb, active, d_root, dtype) + (jnp.full_like(d_root, jnp.inf),)
-    out = jax.lax.while_loop(lambda st: jnp.any(st[0] >= 0), step, init)
-    return jnp.sqrt(out[5])
+    return _Query(setup, init, step, lambda st: (jnp.sqrt(st[5]),))
 
 
-def closest_hit_lanes(lb: LaneBVH, origin, direction, t_max, active):
-    """Closest triangle hit ``0 < t < t_max`` along each lane's ray
-    (:func:`birefjax.geometry.bvh.traverse` per lane).
+def _hit_query(lb: LaneBVH) -> _Query:
+    def setup(x):
+        o = tuple(jax.lax.stop_gradient(c) for c in x[0:3])
+        d = tuple(jax.lax.stop_gradient(c) for c in x[3:6])
+        return o, tuple(_safe_inv(c) for c in d), ray_setup(d), x[6]
 
-    ``origin``, ``direction``: 3-tuples of ``(B,)`` arrays (or ``(3, B)``);
-    ``t_max``: scalar or ``(B,)``; ``active``: lanes to cast (others return
-    ``(t_max, -1)``). Returns ``(t, face)``, ``face = -1`` on a miss. Not
-    differentiable."""
-    o = tuple(jax.lax.stop_gradient(origin[i]) for i in range(3))
-    d = tuple(jax.lax.stop_gradient(direction[i]) for i in range(3))
-    dtype = o[0].dtype
-    t_min = jnp.zeros((), dtype)
-    inv_d = tuple(_safe_inv(c) for c in d)
-    ray = ray_setup(d)
-    t_max = jnp.broadcast_to(jnp.asarray(t_max, dtype), o[0].shape)
-    t_root, hit_root = _box_test(lb.root_lo, lb.root_hi, o, inv_d, t_min, t_max)
+    def init(consts, active):
+        o, inv_d, _, t_max = consts
+        t_root, hit_root = _box_test(lb.root_lo, lb.root_hi, o, inv_d, jnp.zeros((), t_max.dtype), t_max)
+        return _init(lb, active & hit_root, t_root, t_max.dtype) + (t_max, jnp.full(t_max.shape, -1, jnp.int32))
 
-    def step(state):
+    def step(consts, state):
+        o, inv_d, ray, _ = consts
         node, node_t, sp, stack, stack_t, best_t, best_id = state
+        t_min = jnp.zeros((), best_t.dtype)
         live = node >= 0
         open_ = live & (node_t <= best_t)  # a popped node may lie beyond a later hit
         is_leaf, v, faces = _leaf_rows(lb, node)
@@ -189,6 +195,83 @@ def closest_hit_lanes(lb: LaneBVH, origin, direction, t_max, active):
         node, node_t, sp, stack, stack_t = _descend(lb, live, node, sp, stack, stack_t, h0 & inner, h1 & inner, tn0, tn1)
         return node, node_t, sp, stack, stack_t, best_t, best_id
 
-    init = _init(lb, active & hit_root, t_root, dtype) + (t_max, jnp.full(t_max.shape, -1, jnp.int32))
-    out = jax.lax.while_loop(lambda st: jnp.any(st[0] >= 0), step, init)
-    return out[5], out[6]
+    return _Query(setup, init, step, lambda st: (st[5], st[6]))
+
+
+def _run(query: _Query, inputs, active):
+    """All active lanes side by side until the slowest finishes."""
+    c = query.setup(inputs)
+    out = jax.lax.while_loop(lambda st: jnp.any(st[0] >= 0), lambda st: query.step(c, st), query.init(c, active))
+    return query.result(out)
+
+
+def _run_queued(query: _Query, inputs, active, width: int, refill_every: int):
+    """The active lanes as a queue served by ``width`` query slots with lane
+    refilling (as :func:`birefjax.geometry.bvh.traverse_many`): every
+    ``refill_every`` steps a finished slot writes its outputs and takes the
+    next queued lane, so the loop costs about the summed node visits over
+    ``width``, not ``B`` times the slowest lane's. Outputs of lanes not
+    active are those of an inactive lane of :func:`_run`."""
+    b = active.shape[0]
+    w = max(1, min(int(width), b))
+    order = jnp.nonzero(active, size=b, fill_value=b - 1)[0]
+    count = jnp.sum(active, dtype=jnp.int32)
+    parked = jnp.asarray(b + w, jnp.int32)
+    gather = lambda q: tuple(x[order[jnp.minimum(q, b - 1)]] for x in inputs)
+    pos = jnp.arange(w, dtype=jnp.int32)
+    x = gather(pos)
+    st = query.init(query.setup(x), pos < count)
+    outs = _run(query, inputs, jnp.zeros((b,), bool))  # the inactive outputs
+    pos = jnp.where(pos < count, pos, parked)
+
+    def body(carry):
+        pos, x, st, nxt, outs = carry
+        c = query.setup(x)
+        st = jax.lax.fori_loop(0, refill_every, lambda _, s: query.step(c, s), st)
+        done = (st[0] < 0) & (pos < count)
+        tgt = jnp.where(done, order[jnp.minimum(pos, b - 1)], b)
+        outs = tuple(o.at[tgt].set(r, mode="drop") for o, r in zip(outs, query.result(st), strict=True))
+        new = nxt + jnp.cumsum(done, dtype=jnp.int32) - 1
+        take = done & (new < count)
+        pos = jnp.where(done, jnp.where(take, new, parked), pos)
+        x = tuple(jnp.where(take, a, y) for a, y in zip(gather(new), x, strict=True))
+        fresh = query.init(query.setup(x), take)
+        st = jax.tree_util.tree_map(lambda a, y: jnp.where(take, a, y), fresh, st)
+        return pos, x, st, nxt + jnp.sum(done, dtype=jnp.int32), outs
+
+    carry = (pos, x, st, jnp.asarray(w, jnp.int32), outs)
+    return jax.lax.while_loop(lambda c: jnp.any(c[0] < count), body, carry)[4]
+
+
+def _dispatch(query, inputs, active, queue_width, refill_every):
+    if queue_width is None:
+        return _run(query, inputs, active)
+    return _run_queued(query, inputs, active, queue_width, refill_every)
+
+
+def nearest_distance_lanes(lb: LaneBVH, point, active, *, queue_width=None, refill_every: int = 4):
+    """Distance (mm) from each lane's point to the nearest triangle
+    (:func:`birefjax.geometry.nearest_surface_distance` per lane).
+
+    ``point``: a 3-tuple of ``(B,)`` arrays (or ``(3, B)``); ``active``:
+    ``(B,)`` bool, the lanes to query (others return ``inf``). With
+    ``queue_width``, the active lanes are served by that many slots with lane
+    refilling every ``refill_every`` steps (same results). Not
+    differentiable."""
+    inputs = tuple(point[i] for i in range(3))
+    return _dispatch(_nearest_query(lb), inputs, active, queue_width, refill_every)[0]
+
+
+def closest_hit_lanes(lb: LaneBVH, origin, direction, t_max, active, *, queue_width=None, refill_every: int = 4):
+    """Closest triangle hit ``0 < t < t_max`` along each lane's ray
+    (:func:`birefjax.geometry.bvh.traverse` per lane).
+
+    ``origin``, ``direction``: 3-tuples of ``(B,)`` arrays (or ``(3, B)``);
+    ``t_max``: scalar or ``(B,)``; ``active``: lanes to cast (others return
+    ``(t_max, -1)``); ``queue_width``, ``refill_every``: as
+    :func:`nearest_distance_lanes`. Returns ``(t, face)``, ``face = -1`` on a
+    miss. Not differentiable."""
+    dtype = origin[0].dtype
+    t_max = jnp.broadcast_to(jnp.asarray(t_max, dtype), origin[0].shape)
+    inputs = tuple(origin[i] for i in range(3)) + tuple(direction[i] for i in range(3)) + (t_max,)
+    return _dispatch(_hit_query(lb), inputs, active, queue_width, refill_every)

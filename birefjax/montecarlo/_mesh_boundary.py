@@ -36,9 +36,9 @@ of a boundary kind, ``Static.boundary``:
   nearest-surface distance, their next free path and, if that path leaves
   the ball, the cast of that segment.
 
-The BVH queries run on the lanes that need them only, gathered into dense
-rounds of ``query_lanes`` lanes (:meth:`MeshBoundary._compacted`), with the
-structure-of-arrays loops of :mod:`birefjax.geometry.lanes`.
+The BVH queries run on the lanes that need them only, queued and served by
+``query_lanes`` slots with lane refilling, with the structure-of-arrays
+loops of :mod:`birefjax.geometry.lanes`.
 
 A query whose segment meets a face from outside (the photon is outside the
 solid: only by rounding) books the weight as LEAKED (reported, counted in
@@ -119,8 +119,8 @@ class MeshBoundary:
     # > 0: the mesh is convex with this many distinct face planes, and the
     # flight is the exact exit distance through them (no BVH query at all)
     n_planes: int = 0
-    # BVH path: width of the dense rounds in which the lanes that need a
-    # BVH query get it (0 = one round over all lanes)
+    # BVH path: query slots that serve the lanes needing a BVH query, with
+    # lane refilling (0 = all lanes side by side, no refilling)
     query_lanes: int = 0
     n_extra_sums: int = 4
 
@@ -288,29 +288,10 @@ class MeshBoundary:
         return self._query(static, p, self._outside(static, p, L))
 
     # ---------------------------------------------------------------- helpers
-    def _compacted(self, mask, fn, vectors, fills):
-        """``fn(vectors, ok)`` on the lanes of ``mask`` only, ``query_lanes``
-        of them at a time: the lanes of ``mask`` are listed in order and
-        gathered into dense rounds of that width (the BVH loops cost per
-        loop trip and lane, and run until their slowest lane ends), as many
-        rounds as needed, the outputs scattered back (``fills`` elsewhere).
-        Returns the full-width outputs."""
-        b = mask.shape[0]
-        w = min(self.query_lanes or b, b)
-        if w >= b:
-            return fn(vectors, mask)
-        order = jnp.nonzero(mask, size=b + w, fill_value=b)[0]
-        n_rounds = (jnp.sum(mask, dtype=jnp.int32) + w - 1) // w
-        dtypes = jax.eval_shape(lambda v: fn(tuple(x[:, :w] for x in v), jnp.ones((w,), bool)), vectors)
-        init = tuple(jnp.full((b,), f, o.dtype) for o, f in zip(dtypes, fills, strict=True))
-
-        def one_round(r, outs):
-            idx = jax.lax.dynamic_slice(order, (r * w,), (w,))
-            src = jnp.minimum(idx, b - 1)
-            res = fn(tuple(v[:, src] for v in vectors), idx < b)
-            return tuple(o.at[idx].set(x, mode="drop") for o, x in zip(outs, res, strict=True))
-
-        return jax.lax.fori_loop(0, n_rounds, one_round, init)
+    def _queue(self):
+        """Keywords of the lanes' BVH queries: served by ``query_lanes``
+        slots with lane refilling (:mod:`birefjax.geometry.lanes`)."""
+        return dict(queue_width=self.query_lanes or None)
 
     def _outside(self, static, p, L):
         """One outside event per OUTSIDE lane: escape, or hit and enter /
@@ -325,8 +306,7 @@ class MeshBoundary:
         n_last = jnp.where(ex.face >= 0, mp.face_normals[jnp.clip(ex.face, 0, self.n_faces - 1)].T, 0)
         side = jnp.where(jnp.sum(n_last * d, axis=0) >= 0, one, -one)
         origin = L.pos + side * mp.delta * n_last
-        cast = lambda v, ok: closest_hit_lanes(mp.lanes, v[0], v[1], jnp.inf, ok)
-        t, f = self._compacted(out, cast, (origin, d), (jnp.inf, -1))
+        t, f = closest_hit_lanes(mp.lanes, origin, d, jnp.inf, out, **self._queue())
         hit = out & (f >= 0)
         escape = out & (f < 0)
         n = mp.face_normals[jnp.clip(f, 0, self.n_faces - 1)].T
@@ -424,11 +404,9 @@ class MeshBoundary:
         path = -jnp.log(1 - u[: L.w.shape[0]]) / (p.sigma_a + p.sigma_s)
         shrink = 1 - jnp.asarray(SAFE_SHRINK, dtype)
         ball = q & (ex.skip <= 0)
-        nearest = lambda v, ok: (nearest_distance_lanes(mp.lanes, v[0], ok),)
-        (dist,) = self._compacted(ball, nearest, (L.pos,), (0,))
+        dist = nearest_distance_lanes(mp.lanes, L.pos, ball, **self._queue())
         r = jnp.where(ball, jnp.maximum(dist * shrink - mp.delta, 0), 0)
-        cast = lambda v, ok: closest_hit_lanes(mp.lanes, v[0], v[1], v[2][0], ok)
-        t, f = self._compacted(q & (path >= r), cast, (L.pos, L.s, path[None]), (jnp.inf, -1))
+        t, f = closest_hit_lanes(mp.lanes, L.pos, L.s, path, q & (path >= r), **self._queue())
         n = mp.face_normals[jnp.clip(f, 0, self.n_faces - 1)].T
         # a hit seen from outside the solid: the photon is outside (rounding)
         leak = (f >= 0) & (jnp.sum(n * L.s, axis=0) <= 0)

@@ -272,8 +272,8 @@ def simulate_mesh(
       rule with P planes: no BVH query, no safe ball); 0 forces the BVH path.
       Both are exact; they differ in speed only.
     - ``query_lanes``: BVH path: the lanes that need a BVH query (nearest
-      surface, ray casts) at a flush get it in dense rounds of this many
-      lanes (default ``batch // 4``). Speed only.
+      surface, ray casts) at a flush are queued and served by this many
+      query slots with lane refilling (default ``batch // 4``). Speed only.
 
     **Returns:** :class:`MeshResult`.
     """

@@ -34,16 +34,18 @@ def _box_case(n, seed):
 
 def test_nearest_lanes_box_closed_form():
     """Inside d = min_i (h_i − |x_i − c_i|), outside d = |max(|x − c| − h, 0)|;
-    inactive lanes return inf. Leaf sizes 1 (deep tree) and 64 (one leaf)."""
+    inactive lanes return inf. Leaf sizes 1 (deep tree) and 64 (one leaf);
+    all lanes side by side, and queued on 64 slots with lane refilling."""
     mesh, h, c, rng = _box_case(600, 0)
     p = rng.uniform(-5, 5, (600, 3))
     q = np.abs(p - c) - h
     ref = np.where(np.all(q < 0, axis=1), -q.max(axis=1), np.linalg.norm(np.maximum(q, 0), axis=1))
     active = rng.uniform(size=600) < 0.8
-    for leaf in (1, 64):
+    for leaf, queue in ((1, None), (64, None), (1, 64)):
         lb = lane_bvh(build_bvh(mesh, leaf_size=leaf))
         pts = jnp.asarray(p.T, lb.root_lo.dtype)
-        d = np.asarray(jax.jit(lambda x, a, lb=lb: nearest_distance_lanes(lb, x, a))(pts, jnp.asarray(active)))
+        f = jax.jit(lambda x, a, lb=lb, q=queue: nearest_distance_lanes(lb, x, a, queue_width=q))
+        d = np.asarray(f(pts, jnp.asarray(active)))
         np.testing.assert_allclose(d[active], ref[active], atol=_tol() * 10)
         assert np.all(np.isinf(d[~active]))
 
@@ -95,7 +97,8 @@ def test_cup_lanes_against_brute_force():
     """Non-convex cup (≈ 8 000 faces): closest hits equal a brute-force
     float64 intersection over every face (same face, t to rounding) for rays
     from points inside the wall; distances are ≤ the distance to every
-    surface sample and within the sample spacing of the nearest one."""
+    surface sample and within the sample spacing of the nearest one. Queued
+    on 16 slots with lane refilling: the same hits."""
     cup = cup_mesh()
     lb = lane_bvh(build_bvh(cup))
     dt = lb.root_lo.dtype
@@ -113,6 +116,10 @@ def test_cup_lanes_against_brute_force():
     same = np.asarray(f) == f_ref
     assert same.mean() > 0.97, same.mean()  # shared edges may pick either neighbour
     np.testing.assert_allclose(np.asarray(t), t_ref, rtol=1e-3, atol=1e-3)
+    queued = jax.jit(lambda o, v: closest_hit_lanes(lb, o, v, jnp.inf, on, queue_width=16))
+    tq, fq = queued(jnp.asarray(p.T, dt), jnp.asarray(d.T, dt))
+    np.testing.assert_array_equal(np.asarray(fq), np.asarray(f))
+    np.testing.assert_array_equal(np.asarray(tq), np.asarray(t))
 
     dense = np.asarray(sample_mesh(jax.random.key(0), cup, 200_000).points, np.float64)
     q = rng.uniform(cup.bounds[0] - 2, cup.bounds[1] + 2, (150, 3))
