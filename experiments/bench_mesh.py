@@ -42,7 +42,7 @@ class BenchSection:
     cube_mm: float = param(100.0, doc="cube side, mm", gt=0)
     bvh_leaf_size: int = param(4, doc="BVH leaf size of the BVH-path runs (simulate_mesh's default 4)", ge=1)
     bvh_leaf_size_alt: int = param(16, doc="a second BVH-path cube run at this leaf size (0 = skip)", ge=0)
-    query_lanes: int = param(0, doc="BVH path: width of the query rounds (0 = simulate_mesh's default, batch/4)", ge=0)
+    query_lanes: int = param(0, doc="BVH path: query slots (0 = simulate_mesh's default, batch/8; the 2026-12-20 full run used batch/4)", ge=0)
     cup_photons: int = param(0, doc="photons of the cup run, seed material (0 = skip)", ge=0)
 
 

@@ -186,7 +186,7 @@ def convex_planes(mesh: Mesh, max_planes: int):
 
 
 def _query_lanes(query_lanes, batch):
-    q = max(batch // 4, 1) if query_lanes is None else int(query_lanes)
+    q = max(batch // 8, 1) if query_lanes is None else int(query_lanes)
     if q < 1:
         raise ValueError(f"query_lanes must be >= 1, got {query_lanes}")
     return min(q, batch)
@@ -273,7 +273,7 @@ def simulate_mesh(
       Both are exact; they differ in speed only.
     - ``query_lanes``: BVH path: the lanes that need a BVH query (nearest
       surface, ray casts) at a flush are queued and served by this many
-      query slots with lane refilling (default ``batch // 4``). Speed only.
+      query slots with lane refilling (default ``batch // 8``). Speed only.
 
     **Returns:** :class:`MeshResult`.
     """
