@@ -8,7 +8,13 @@
   ``precision_pinned`` (computes the same whatever ``JAX_ENABLE_X64`` says:
   added here to every test that takes the ``x64`` or ``dtype`` fixture, and
   set by hand on in-process CLI runs, which take x64 from their config;
-  ``.ci/run``'s float64 pass leaves these out, its float32 pass runs them).
+  ``.ci/run``'s float64 pass leaves these out, its float32 pass runs them);
+  ``single_pass`` (checks that do not depend on the precision being float64:
+  two code paths of the package compared with each other at the default
+  precision, e.g. tree vs dense gather, dispersive vs per-band render, batch
+  vs loop, Δn = 0 vs the isotropic renderer, set by hand; and every test of
+  the CLI/config/cache/IO/export/plot modules in ``SINGLE_PASS_MODULES``:
+  CI runs them in the float32 pass only, the float64 pass is for accuracy).
 - The CLI runs that tests make in-process use the persistent compilation
   cache; unless ``JAX_COMPILATION_CACHE_DIR`` names one (CI does), it goes to
   a private temporary folder, never the user's ``~/.cache/birefjax``.
@@ -26,6 +32,10 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
+SINGLE_PASS_MODULES = {"test_cli.py", "test_config.py", "test_cache.py", "test_experiments.py", "test_export.py",
+                       "test_viz.py", "test_layering.py", "test_exr.py"}
+
+
 def pytest_collection_modifyitems(config, items):
     has_gpu = any(d.platform != "cpu" for d in jax.devices())
     skip_gpu = pytest.mark.skip(reason="needs an accelerator")
@@ -37,6 +47,8 @@ def pytest_collection_modifyitems(config, items):
         # computes the same in the float32 and the float64 pass.
         if {"x64", "dtype"} & set(getattr(item, "fixturenames", ())):
             item.add_marker(pinned)
+        if item.path.name in SINGLE_PASS_MODULES:
+            item.add_marker(pytest.mark.single_pass)
 
 
 @pytest.fixture

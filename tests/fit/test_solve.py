@@ -130,6 +130,7 @@ def test_fixed_parameter(x64, key):
     assert res.success and abs(res.params["sigma_a"] - 0.5) < 4 * res.stderr["sigma_a"]
 
 
+@pytest.mark.single_pass
 def test_batch_equals_loop(key):
     """vmap (chunked) batch == one fit at a time, in the current precision."""
     Y, S = _data(key, n=6)

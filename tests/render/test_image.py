@@ -60,6 +60,7 @@ def test_new_material_values_do_not_retrace(small_scene, surface_inputs):
     assert not np.allclose(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.single_pass
 def test_delta_n_zero_equals_isotropic_renderer(small_scene, surface_inputs):
     """Δn = 0 through the birefringent path (e-ray traced) == the isotropic path (not traced)."""
     scene, _ = small_scene

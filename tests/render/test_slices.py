@@ -51,6 +51,7 @@ def test_single_scatter_total_matches_quadrature(x64):
     assert abs(total / ref - 1) < 5e-3, (total, ref)
 
 
+@pytest.mark.single_pass
 def test_birefringent_maps_at_zero_delta_n_equal_isotropic():
     """Δn = 0 with the e-ray traced: single_o + single_e and multiple equal the isotropic maps."""
     axis = (0.6, 0.0, 0.8)

@@ -55,6 +55,7 @@ def _points(surface_inputs, k=24):
 shade = eqx.filter_jit(shade_surface)
 
 
+@pytest.mark.single_pass
 @pytest.mark.parametrize("mode, crystal", [("shape", "calcite"), ("crystal", "quartz")])
 def test_dispersive_shading_equals_per_band_scalar_renders(small_scene, surface_inputs, mode, crystal):
     """Spectral shading (n_o, Δn, σ of shape (8,), vmapped over bands) equals,
@@ -82,6 +83,7 @@ def test_dispersive_shading_equals_per_band_scalar_renders(small_scene, surface_
     assert np.ptp(s.mean(0)) > 1e-3 * s.mean()
 
 
+@pytest.mark.single_pass
 def test_dispersive_render_equals_per_band_renders(small_scene, surface_inputs):
     """The whole image pass (specular, single o/e and the multiple-scattering
     gather, whose entry split and η per sample depend on the band's indices)
@@ -106,6 +108,7 @@ def test_dispersive_render_equals_per_band_renders(small_scene, surface_inputs):
     assert float(out["multiple"].mean()) > 0
 
 
+@pytest.mark.single_pass
 def test_grey_sigma_with_per_band_indices(small_scene, surface_inputs):
     """A medium whose only per-band fields are n_o and Δn (σ grey, one value)
     under a one-value light has per-band shading terms and the same gathered

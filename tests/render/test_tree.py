@@ -72,6 +72,7 @@ def test_exact_when_accuracy_zero(dtype, setup):
     np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=2e-5 if dtype == jnp.float32 else 1e-12)
 
 
+@pytest.mark.single_pass
 def test_query_blocks_match_dense(setup):
     """Shading points packed in a polar cap (0.3 mm apart, leaves ~1 mm): Morton blocks of
     Q points share one walk; each still within 1e-3 of the dense sum, no overflow."""
@@ -106,6 +107,7 @@ def test_per_sample_eta_and_error_decreases(setup):
     assert all(a < b for a, b in zip(err["quadrupole"], err["monopole"], strict=True)), err
 
 
+@pytest.mark.single_pass
 def test_channel_axis(setup):
     """(M, C) weights equal C separate calls."""
     s, q, w = (jnp.asarray(x) for x in setup)

@@ -39,6 +39,7 @@ def cup():
     return with_sample_tree(scene, leaf_size=8)
 
 
+@pytest.mark.single_pass
 def test_tree_render_matches_dense_and_does_not_recompile(cup):
     scene = cup
     assert scene.sample_tree.n_leaves == 512

@@ -10,6 +10,7 @@ plain gather of ``tabulated_profile`` (NumPy reference sum).
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from birefjax.render import gather_numpy
 from birefjax.scatter import (
@@ -58,10 +59,9 @@ def test_per_sample_eta_and_gradients():
     near = np.broadcast_to(np.asarray(r)[:, None] < 100.0, got.shape)
     assert np.all(np.abs(got[near] / want[near] - 1) < 3e-3)
     assert np.all(got[~near] == 0)
-    grads = jax.jit(jax.grad(total, argnums=(0, 1, 2)))(0.02, 0.8, 0.5 * (G0 + G1))
-    assert all(np.isfinite(float(x)) for x in grads)
-    for sa, sp in ((1e-7, 1.0), (5.0, 1e-3)):
-        assert np.all(np.isfinite(np.asarray(jax.grad(total, argnums=(0, 1))(sa, sp, G0))))
+    grad = jax.jit(jax.grad(total, argnums=(0, 1, 2)))  # one compile for the three points
+    for sa, sp, g in ((0.02, 0.8, 0.5 * (G0 + G1)), (1e-7, 1.0, G0), (5.0, 1e-3, G0)):
+        assert all(np.isfinite(float(x)) for x in grad(sa, sp, g)), (sa, sp, g)
 
 
 def test_render_gather_through_the_table_matches_plain_sum():
@@ -83,22 +83,26 @@ def test_render_gather_through_the_table_matches_plain_sum():
     assert np.max(np.abs(got / want - 1)) < 2e-3
 
 
+@pytest.mark.precision_pinned
 def test_tree_gather_through_the_radial_kernel_matches_the_dense_exact_gather():
     """The tree gather's mc_table hook (`profile_radial_kernel`: the 1-D
     table built once, η per cluster) against the dense gather of the exact
     grid profile (`scatter.profile("mc_table")`, every pair): relative L2
-    within 1e-3 (the tree's default accuracy target; measured 9e-5)."""
+    within 1e-3 (the tree's default accuracy target; measured 9e-5).
+    Float32 inputs whatever JAX_ENABLE_X64 says (an approximation check, run once)."""
     from birefjax import render, scatter
 
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(1500, 3))
     pts = 20.0 * pts / np.linalg.norm(pts, axis=1, keepdims=True)
-    q = jnp.asarray(pts[:100] + 0.01)
-    w = jnp.asarray(rng.uniform(0.5, 1.5, 1500))
-    eta = jnp.asarray(rng.uniform(1.55, 1.62, 1500))
-    a, sp = 0.014, 0.7
-    tree = render.build_sample_tree(jnp.asarray(pts))
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    pts = f32(pts)
+    q = pts[:100] + 0.01
+    w = f32(rng.uniform(0.5, 1.5, 1500))
+    eta = f32(rng.uniform(1.55, 1.62, 1500))
+    a, sp = jnp.float32(0.014), jnp.float32(0.7)
+    tree = render.build_sample_tree(pts)
     fast = render.gather_tree(q, tree, w, scatter.profile_radial_kernel("mc_table")(a, sp, g=0.0), sample_args=(eta,))
     prof = scatter.profile("mc_table")
-    dense = render.gather(q, jnp.asarray(pts), w, lambda r, e: prof(r, a, sp, e, g=0.0), sample_args=(eta,))
+    dense = render.gather(q, pts, w, lambda r, e: prof(r, a, sp, e, g=0.0), sample_args=(eta,))
     assert float(jnp.linalg.norm(fast - dense) / jnp.linalg.norm(dense)) < 1e-3
