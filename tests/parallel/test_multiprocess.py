@@ -6,7 +6,8 @@ device count, so the numbers must be the same bitwise (each device runs the
 one-device program on its block; the outputs are gathered to every process
 with ``multihost_utils.process_allgather``).
 
-Costs 3 short concurrent processes (~60 s of CPU, mostly compiles)."""
+Costs 3 short concurrent processes (~60 s of CPU, mostly compiles), so it
+is a slow test (CI's time budget): ``pytest -m slow -n 0 tests/parallel/test_multiprocess.py``."""
 
 import json
 import os
@@ -16,6 +17,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = Path(__file__).with_name("_multiprocess_checks.py")
