@@ -2,9 +2,10 @@
 
 The batched entry points (:func:`birefjax.fit.fit_profiles`,
 :func:`birefjax.montecarlo.simulate_slab` and the profile tables built on it,
-:func:`birefjax.render.render_image`'s shading and gather) take
+:func:`birefjax.render.render_image`'s shading and gather,
+:func:`birefjax.render.gather_tree`'s interaction lists) take
 ``devices=None`` and split their batch axis (problems, photon streams,
-shading points) over a one-axis device mesh (``jax.sharding.Mesh`` with the
+shading points, query blocks) over a one-axis device mesh (``jax.sharding.Mesh`` with the
 axis :data:`AXIS`): :func:`split_batch` is ``jax.shard_map`` with the
 batch-axis arrays in ``PartitionSpec(AXIS)`` and everything else replicated
 (Monte Carlo lane sets, renderer); :func:`run_per_device` lays the batch out

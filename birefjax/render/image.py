@@ -301,7 +301,7 @@ def sample_boundary(scene: Scene, settings: RenderSettings, n_o=None, delta_n=No
     return T_o + T_e, modes
 
 
-def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None, plan=None):
+def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None, plan=None, devices=None):
     """Stage 4: L_ms(x) = (1/π) T_view Σ_j (T_o,j + T_e,j) E_j A_j Σ_k w_jk Rd(|x − x_j|; η_jk).
 
     ``E_lit`` ``(M, ch_medium)``: max(n·ω, 0) V per unit light irradiance at
@@ -336,7 +336,9 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     ``profile_fn``: registry signature ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0)``.
     ``plan``: the tree's interaction lists for ``x``
     (:func:`birefjax.render.tree.plan_tree_gather`; :func:`render_image`
-    builds them on the host), else the in-program walk.
+    builds them on the host), else the in-program walk. ``devices``: where
+    the lists' query blocks run (:func:`birefjax.render.gather_tree`; None:
+    one device, the caller splits the points).
     """
     from .gather import gather_dipole
 
@@ -370,7 +372,7 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
             from ..scatter import profile_radial_kernel
 
             radial = profile_radial_kernel(settings.profile)
-        f = _tree_gather_fn(scene, settings, x, profile_fn if not dipole else None, plan, radial=radial)
+        f = _tree_gather_fn(scene, settings, x, profile_fn if not dipole else None, plan, radial=radial, devices=devices)
     elif dipole:
         f = lambda wc, a, sp, g, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
     elif pair is not None:
@@ -388,12 +390,13 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     return T_view * (M * scene.light.irradiance) / jnp.pi
 
 
-def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn, plan=None, radial=None):
+def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn, plan=None, radial=None, devices=None):
     """``f(w, σa, σs′, g, η) -> (K,)`` of :func:`multiple_scattering` through
     :func:`birefjax.render.gather_tree`; ``profile_fn`` None: the classical
     dipole with its constants hoisted (as :func:`birefjax.render.gather_dipole`);
     ``radial`` (:func:`birefjax.scatter.profile_radial_kernel`): the profile's
-    material-hoisted ``kernel(r, η)``, built once per material."""
+    material-hoisted ``kernel(r, η)``, built once per material. ``devices``:
+    those the lists split over (None: one device)."""
     from ..errors import InputError
     from .tree import SampleTree, gather_tree
 
@@ -402,7 +405,7 @@ def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn, plan=
         raise InputError("render: settings.gather = 'tree' needs scene.sample_tree built for scene.samples "
                          "(render.image.with_sample_tree, or render_image builds it)")
     m = tree.n_samples
-    acc, qb = settings.gather_accuracy, (settings.gather_query_block or None)
+    kw = dict(accuracy=settings.gather_accuracy, query_block=settings.gather_query_block or None, plan=plan, devices=devices or 1)
     if profile_fn is None:
         from .._numerics import promote_floats
         from ..scatter import dipole_optical, dipole_optical_constants
@@ -411,16 +414,13 @@ def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn, plan=
             a, sp, et = promote_floats(a, sp, et)
             scale, st, mu, zv = dipole_optical_constants(a, sp, et)
             prof = lambda r, zj: dipole_optical((r * st) ** 2, mu, zj)
-            return gather_tree(x, tree, wc * scale, prof, sample_args=(jnp.broadcast_to(zv, (m,)),), accuracy=acc, query_block=qb, plan=plan)
+            return gather_tree(x, tree, wc * scale, prof, sample_args=(jnp.broadcast_to(zv, (m,)),), **kw)
 
         return f
     if radial is not None:
-        return lambda wc, a, sp, g, et: gather_tree(
-            x, tree, wc, radial(a, sp, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), accuracy=acc, query_block=qb, plan=plan,
-        )
+        return lambda wc, a, sp, g, et: gather_tree(x, tree, wc, radial(a, sp, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), **kw)
     return lambda wc, a, sp, g, et: gather_tree(
-        x, tree, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), accuracy=acc, query_block=qb,
-        plan=plan,
+        x, tree, wc, lambda r, e: profile_fn(r, a, sp, e, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), **kw
     )
 
 
@@ -535,11 +535,11 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     devices of the default backend): the shading and the gather split the
     visible pixels (query points) over a device mesh (``jax.shard_map``,
     scene and samples replicated); each pixel's value is the one-device
-    value (papers/devices.md). The visibility and irradiance passes (BVH
-    traversal) and, in a single process, the tree gather (its interaction
-    lists index all visible points, :mod:`birefjax.render.gather_plan`) run
-    on one device; with several processes the tree gather is the
-    in-program walk split over the devices.
+    value (papers/devices.md). The tree gather's interaction lists
+    (:mod:`birefjax.render.gather_plan`) split their query blocks over the
+    same devices inside :func:`birefjax.render.gather_tree` (with several
+    processes, the devices of all of them). The visibility and irradiance
+    passes (BVH traversal) run on one device.
     ``n_devices`` in the result.
     """
     import math
@@ -582,17 +582,18 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
                 from .tree import default_query_block
 
                 settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
-            if jax.process_count() == 1:  # host: interaction lists of these points (cached: a new material reuses them)
-                t0 = time.perf_counter()  # (several processes: the in-program walk, split over the devices)
-                plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
-                if timings is not None:
-                    timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
+            t0 = time.perf_counter()  # host: interaction lists of these points (cached: a new material reuses them)
+            plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
+            if timings is not None:
+                timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
         else:
             gscene, girr = lit_subset(scene, irradiance, lit)
-        gdevs = devs if plan is None else devs[:1]  # the lists index all points: the tree gather runs on one device
-        ms = _on_devices(multiple_scattering, gdevs, (True, True, False))
-        multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.T_view, girr, plan=plan, compiler_options=gather_compiler_options())
-        note_devices("render.gather", len(gdevs))
+        # dense gather: the points split over the devices here; the tree's interaction lists: their query
+        # blocks split inside gather_tree (each device sums whole blocks; several processes: all their devices)
+        ms = _on_devices(multiple_scattering, devs, (True, True, False)) if plan is None else multiple_scattering
+        multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.T_view, girr, plan=plan,
+                          devices=None if plan is None else devs, compiler_options=gather_compiler_options())
+        note_devices("render.gather", len(devs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {
         "specular": img(sh.specular),

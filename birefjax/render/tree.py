@@ -79,7 +79,9 @@ nodes and near leaves. Blocks are grouped into a few buckets by list length
 (a dynamic programme minimising the padded work), each padded only to its
 own longest list, so the program evaluates the actual lists: no capacity,
 no overflow, no wasted slots for opened or empty nodes. Nodes without an
-``active`` sample (e.g. unlit) are left out. **Where the time went** in the
+``active`` sample (e.g. unlit) are left out. ``devices``: each bucket's
+blocks are split evenly over a device mesh (``shard_map``, padded with
+zero blocks), the tree and weights replicated. **Where the time went** in the
 walk (cup 256², 31k samples, papers/jensen-buhler-2002.md): the fixed
 ``2·capacity`` slots of every level, sized for the worst query and mostly
 opened or empty, each evaluated with the quadrupole (f, f′, f″ by nested
@@ -112,6 +114,7 @@ import numpy as np
 
 from .._numerics import default_float
 from ..errors import InputError
+from ..parallel import resolve_devices, split_batch
 
 DEFAULT_ACCURACY = 0.2
 DEFAULT_LEAF_SIZE = 16
@@ -466,6 +469,7 @@ def gather_tree(
     return_overflow: bool = False,
     plan: GatherPlan | None = None,
     active=None,
+    devices=None,
 ):
     r"""$M_i \approx \sum_j w_j R_d(\lVert x_i - x_j\rVert; a_j)$ through the cluster tree.
 
@@ -503,6 +507,22 @@ def gather_tree(
       otherwise the in-program walk with its fixed ``capacity`` runs.
     - ``active``: optional ``(M,)`` bool for the lists built here
       (:func:`plan_tree_gather`): samples outside it must have weight 0.
+    - ``devices`` (static; :func:`birefjax.parallel.resolve_devices`: None →
+      all local devices of the default backend, an int n → the first n, or a
+      list of ``jax.Device``): the interaction lists' query blocks are split
+      evenly over a one-axis device mesh (``jax.shard_map``; each bucket
+      padded with zero blocks to a multiple of the device count; the tree,
+      weights and query points replicated, the node table built on every
+      device). A query's value is the one-device value to a few ulp: each
+      block's arithmetic is the same, but XLA compiles a device's share (a
+      shorter ``lax.map``) as its own program and now and then rounds a
+      query 1 ulp apart (measured 0 to 6e-8 relative, float32). With several processes (``jax.distributed``) the
+      default mesh spans the devices of every process: each process passes
+      the same points, plan and weights and computes its own devices'
+      blocks; the result is a global array (:func:`birefjax.parallel.to_host`
+      gathers it).
+      The in-program walk (traced points without a plan, or ``capacity``)
+      runs where it is called (the renderer splits it over its own mesh).
 
     The interaction lists and the walk give the same partition criterion;
     the lists are faster (no capacity slots: each block evaluates exactly
@@ -534,6 +554,7 @@ def gather_tree(
             )
     if expansion not in ("monopole", "quadrupole"):
         raise InputError(f"gather_tree: expansion must be 'monopole' or 'quadrupole', got {expansion!r}")
+    devs = resolve_devices(devices)
     traced = any(isinstance(a, jax.core.Tracer) for a in (query_points, tree.radii[0], accuracy))
     use_walk = plan is None and (traced or capacity is not None)
     if query_block is not None and int(query_block) < 1:
@@ -563,7 +584,8 @@ def gather_tree(
     elif not use_walk:
         plan = plan_tree_gather(query_points, tree, accuracy=float(accuracy), query_block=query_block, active=active)
     if plan is not None:
-        run = lambda wc: _gather_plan_kernel(q, t, wc.astype(dt), args, plan, profile_fn, int(chunk_queries), quad)
+        split = devs if len(devs) > 1 else None
+        run = lambda wc: _gather_plan_kernel(q, t, wc.astype(dt), args, plan, profile_fn, int(chunk_queries), quad, split)
         over0 = jnp.zeros((q.shape[0],), jnp.int32)
         out = jax.vmap(run, in_axes=1, out_axes=1)(w) if w.ndim == 2 else run(w)
         return (out, over0) if return_overflow else out
@@ -779,8 +801,11 @@ def _plan_block(xb, far_rows, near_leaves, node_stats, leaves, n_args, profile_f
     return jnp.sum(val, axis=1) + jnp.sum(leaf[:, 3, :] * rd, axis=(1, 2))
 
 
-@functools.partial(jax.jit, static_argnames=("profile_fn", "chunk_queries", "quadrupole"))
-def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_fn, chunk_queries, quadrupole):
+def _plan_tables(tree, weights, sample_args):
+    """The rows the lists index: ``node_stats`` ``(rows + 1, 13 + n_args)``
+    (W, P, D, S, ā of every node of every level, then the all-zero padding
+    row) and ``leaves`` ``(L + 1, 4 + n_args, B)`` (positions, weight,
+    arguments of each leaf, then the all-zero padding leaf)."""
     stats = _aggregate(tree, weights, sample_args)
     n_args = len(sample_args)
     node_stats = jnp.concatenate(
@@ -795,19 +820,62 @@ def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_
         + [a[tree.order].reshape(tree.n_leaves, 1, -1) for a in sample_args], axis=1
     )  # (L, 4 + n_args, B): structure of arrays per leaf
     pad_leaf = leaves[:1].at[:, 3, :].set(0)
-    leaves = jnp.concatenate([leaves, pad_leaf], axis=0)
-    qb = plan.query_block
+    return node_stats, jnp.concatenate([leaves, pad_leaf], axis=0)
+
+
+def _pad_blocks(slots, far, near, multiple, zero_row, zero_leaf):
+    """A bucket's block count padded to a multiple of ``multiple`` with whole
+    padding blocks (outputs dropped): query 0 against the zero node / leaf."""
+    pad = (-slots.shape[0]) % multiple
+    if not pad:
+        return slots, far, near
+    return (jnp.concatenate([slots, jnp.zeros((pad,) + slots.shape[1:], slots.dtype)], axis=0),
+            jnp.concatenate([far, jnp.full((pad, far.shape[1]), zero_row, far.dtype)], axis=0),
+            jnp.concatenate([near, jnp.full((pad, near.shape[1]), zero_leaf, near.dtype)], axis=0))
+
+
+def _bucket_chunk(n_blocks, qb, chunk_queries):
+    """Blocks per ``lax.map`` step of a bucket of ``n_blocks`` blocks (fixed
+    from the whole bucket, so a device's share runs the same steps)."""
+    return max(1, min(chunk_queries // qb, n_blocks))
+
+
+def _plan_buckets(query_points, node_stats, leaves, buckets, n_args, profile_fn, quadrupole, chunks):
+    """Per bucket ``(slots, far, near)`` (block count a multiple of its entry
+    of ``chunks``) → its ``(blocks · Q,)`` sums, ``lax.map`` over ``chunks``
+    blocks at a time."""
     outs = []
-    for slots, far, near in zip(plan.slots, plan.far, plan.near, strict=True):
-        nb = slots.shape[0]
-        cb = max(1, min(chunk_queries // qb, nb))
-        pad = (-nb) % cb
-        if pad:  # whole padding blocks (outputs dropped): query 0 against the zero node / leaf
-            slots = jnp.concatenate([slots, jnp.zeros((pad, qb), slots.dtype)], axis=0)
-            far = jnp.concatenate([far, jnp.full((pad, far.shape[1]), node_stats.shape[0] - 1, far.dtype)], axis=0)
-            near = jnp.concatenate([near, jnp.full((pad, near.shape[1]), tree.n_leaves, near.dtype)], axis=0)
+    for (slots, far, near), cb in zip(buckets, chunks, strict=True):
         one = jax.vmap(lambda s, f, k: _plan_block(query_points[s], f, k, node_stats, leaves, n_args, profile_fn, quadrupole))
         shape = lambda a, cb=cb: a.reshape((a.shape[0] // cb, cb) + a.shape[1:])
         out = jax.lax.map(lambda blk, one=one: one(*blk), (shape(slots), shape(far), shape(near)))
-        outs.append(out.reshape(-1)[: nb * qb])
-    return jnp.concatenate(outs)[plan.inv]
+        outs.append(out.reshape(-1))
+    return tuple(outs)
+
+
+@functools.partial(jax.jit, static_argnames=("profile_fn", "chunk_queries", "quadrupole", "devices"))
+def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_fn, chunk_queries, quadrupole, devices=None):
+    """The lists' sums on one device (``devices`` None) or split over
+    ``devices``: each bucket's blocks are padded to a multiple of (devices ×
+    blocks per step) and cut evenly over a one-axis mesh
+    (:func:`birefjax.parallel.split_batch`, ``shard_map``); the node table
+    and the leaves are built on every device from the replicated tree and
+    weights (O(M), no collective; behind an optimisation barrier, so it
+    compiles as on one device). A block's arithmetic and its ``lax.map``
+    step width are those of one device, so the sums are too, to a few ulp
+    (the shorter loop over a device's share is its own compiled program)."""
+    n_args = len(sample_args)
+    qb = plan.query_block
+    zero_row = sum(tree.n_leaves >> lev for lev in range(tree.n_levels))  # the padding row of _plan_tables
+    nd = 1 if devices is None else len(devices)
+    chunks = tuple(_bucket_chunk(s.shape[0], qb, chunk_queries) for s in plan.slots)
+    buckets = tuple(_pad_blocks(s, f, k, nd * cb, zero_row, tree.n_leaves)
+                    for s, f, k, cb in zip(plan.slots, plan.far, plan.near, chunks, strict=True))
+
+    tables = jax.lax.optimization_barrier(_plan_tables(tree, weights, sample_args))
+    body = lambda q, tab, bk: _plan_buckets(q, *tab, bk, n_args, profile_fn, quadrupole, chunks)
+    if devices is None:
+        outs = body(query_points, tables, buckets)
+    else:
+        outs = split_batch(body, devices, (False, False, True))(query_points, tables, buckets)
+    return jnp.concatenate([o[: s.shape[0] * qb] for o, s in zip(outs, plan.slots, strict=True)])[plan.inv]

@@ -53,16 +53,12 @@ if "--full" in sys.argv:
 out["t_mc"] = time.perf_counter() - T0
 
 # ---- fits: 12 dipole profiles, chunks of 3, on 2 devices and on 1
-from birefjax import scatter  # noqa: E402
+from _synthetic import noisy_dipole_profiles, sphere_points  # noqa: E402
+
 from birefjax.fit import fit_profiles  # noqa: E402
 
 t = time.perf_counter()
-r = np.geomspace(0.2, 8.0, 12)
-rng = np.random.default_rng(0)
-sa, sp = rng.uniform(0.01, 0.05, 12), rng.uniform(0.6, 1.6, 12)
-prof = scatter.profile("dipole")
-R = np.stack([np.asarray(prof(jnp.asarray(r), a, s, 1.4)) for a, s in zip(sa, sp, strict=True)])
-R = R * (1 + 0.01 * rng.standard_normal(R.shape))
+r, R, sa, sp = noisy_dipole_profiles(12)
 # the reference: each device's block (6 lanes, 2 chunks) fitted alone on one
 # device (the same chunks as in the split call; same shapes, so one compile)
 fit = lambda Y, d: fit_profiles(r, Y, 0.01 * Y, fixed={"eta": 1.4}, chunk_size=3, devices=d)
@@ -78,6 +74,30 @@ out["t_fit"] = time.perf_counter() - t
 from birefjax.parallel import devices_used  # noqa: E402
 
 out["stages"] = devices_used()  # what run.json's devices.stages reports
+
+# ---- tree gather through interaction lists: 1, 2 and 4 devices (the query blocks split)
+from birefjax.render import build_sample_tree, gather_tree, plan_tree_gather  # noqa: E402
+
+t = time.perf_counter()
+s_pts, q_pts = sphere_points(1200, 1), sphere_points(300, 2)
+tree = build_sample_tree(s_pts, leaf_size=8)
+plan = plan_tree_gather(q_pts, tree, accuracy=0.2)
+rng = np.random.default_rng(3)
+w_tree = jnp.asarray(rng.uniform(0.5, 1.5, 1200).astype(np.float32))  # one channel: vmapped channels compile 3x longer
+eta_tree = jnp.asarray(rng.uniform(1.3, 1.5, 1200).astype(np.float32))
+prof_tree = lambda rr, e: jnp.exp(-rr / e) / (1 + rr * rr)  # one object: one compile per device count
+tg = {d: np.asarray(gather_tree(jnp.asarray(q_pts), tree, w_tree, prof_tree, sample_args=(eta_tree,), plan=plan,
+                                expansion="monopole", devices=d)) for d in (1, 2, 4)}
+out["tree_lists_equal"] = [bool(np.array_equal(tg[d], tg[1])) for d in (2, 4)]
+out["tree_lists_rel"] = [float(np.max(np.abs(tg[d] - tg[1])) / np.max(np.abs(tg[1]))) for d in (2, 4)]
+out["eps"] = float(jnp.finfo(jnp.zeros(()).dtype).eps)
+out["tree_lists_blocks"] = [int(sl.shape[0]) for sl in plan.slots]  # blocks per bucket (not multiples of 4)
+# independent check that the split sums are the gather at all: the dense sum Σ_j w_j f(|x − x_j|; η_j)
+d_all = np.sqrt(((q_pts[:, None, :].astype(np.float64) - s_pts[None, :, :]) ** 2).sum(-1))
+eta64 = np.asarray(eta_tree, np.float64)
+dense = (np.exp(-d_all / eta64) / (1 + d_all ** 2)) @ np.asarray(w_tree, np.float64)
+out["tree_lists_rel_l2_dense"] = float(np.linalg.norm(tg[4] - dense) / np.linalg.norm(dense))
+out["t_tree"] = time.perf_counter() - t
 
 # ---- bad input
 from birefjax.errors import InputError  # noqa: E402
@@ -103,6 +123,12 @@ try:
     msgs["streams"] = None
 except InputError as e:
     msgs["streams"] = str(e)
+for name, bad in (("tree_empty", []), ("tree_other_backend", [OtherBackend()])):
+    try:
+        gather_tree(jnp.asarray(q_pts), tree, w_tree, prof_tree, sample_args=(eta_tree,), plan=plan, devices=bad)
+        msgs[name] = None
+    except InputError as e:
+        msgs[name] = str(e)
 out["errors"] = msgs
 # ---- renderer (--full only: its stages compile for ~20 s): shading and dense gather
 if "--full" in sys.argv:
@@ -129,6 +155,7 @@ if "--full" in sys.argv:
     tree = {d: render_image(ts, tt, block=64, devices=d, fast_compile=True, visibility=img[1]["visibility"],
                             irradiance=img[1]["irradiance"])["multiple"] for d in (1, 2)}
     out["tree_rel"] = float(np.max(np.abs(tree[2] - tree[1])) / float(np.max(np.abs(tree[1]))))
+    out["stages_render"] = devices_used()
     out["t_render"] = time.perf_counter() - t
 
 out["t_total"] = time.perf_counter() - T0

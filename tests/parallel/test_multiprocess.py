@@ -1,12 +1,13 @@
 """Issue 16's multi-host path (``jax.distributed``), as far as one machine
 allows: two processes of one CPU device each, joined through a coordinator
-on localhost, run the Monte Carlo and the batched fits on the 2 global
-devices; the reference is one process on 2 forced host devices, the same
-device count, so the numbers must be the same bitwise (each device runs the
-one-device program on its block; the outputs are gathered to every process
-with ``multihost_utils.process_allgather``).
+on localhost, run the Monte Carlo, the batched fits and the tree gather's
+interaction lists (direct and in the renderer's multiple scattering) on the
+2 global devices; the reference is one process on 2 forced host devices,
+the same device count, so the numbers must be the same bitwise (each device
+runs the same program on its block; the outputs are gathered to every
+process with ``multihost_utils.process_allgather``).
 
-Costs 3 short concurrent processes (~60 s of CPU, mostly compiles), so it
+Costs 3 short concurrent processes (~85 s of CPU, mostly compiles), so it
 is a slow test (CI's time budget): ``pytest -m slow -n 0 tests/parallel/test_multiprocess.py``."""
 
 import json
@@ -73,3 +74,16 @@ def test_two_processes_equal_one_process_on_two_devices(runs):
         assert m["mc"] == ref["mc"]  # bitwise: same key, same device count
         assert m["fit"] == ref["fit"]
     assert ref["fit_truth_err"] < 0.05  # the fits recover the profiles' σa (1 % noise)
+
+
+def test_tree_gather_lists_two_processes(runs):
+    """The interaction lists' query blocks split over the devices of both
+    processes (gather_tree and the renderer's tree gather): bitwise one
+    process on 2 forced devices, whose split equals one device bitwise
+    (test_split.py)."""
+    multi, ref = runs
+    for m in multi:
+        assert m["tree"] == ref["tree"]
+        assert m["render_n_devices"] == 2 and m["stages"]["render.gather"] == 2
+        assert m["render_multiple"] == ref["render_multiple"]
+    assert max(max(max(px) for px in row) for row in ref["render_multiple"]) > 0  # a lit cup, not an empty image

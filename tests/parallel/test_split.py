@@ -8,13 +8,24 @@ Reference (the issue's requirement): the same call on one device.
   differ and agree statistically (|z| < 4 on R, T, A).
 - Fits: 12 profiles on 2 devices vs each device's 6 fitted on one device
   (the same chunks): bitwise (each device runs the one-device program).
-- Renderer (slow): shading and gather (dense and tree) over 2 devices equal
-  to 1 within 1e-5 relative (float32 single-scattering quadrature; measured
-  0 to 2e-7).
+- Tree gather through interaction lists (``gather_tree(..., plan=,
+  devices=)``): 300 queries on 1200 sphere samples, the query
+  blocks of each bucket split over 2 and 4 devices: equal to one device
+  within 8 ulp of the largest value (each device runs the one-device
+  per-block arithmetic on whole blocks; XLA compiles the ``lax.map`` over a
+  device's share, a different trip count, and now and then rounds one
+  query 1 ulp apart: measured 0 to 6e-8 relative in float32); and the
+  sums are the gather (relative L2 to the dense sum computed here in
+  NumPy float64 ≤ 1e-3, the issue's accuracy target; monopole, ε = 0.2).
+- Renderer (slow): shading and gather (dense and tree, the tree through its
+  lists split over the devices) over 2 devices equal to 1 within 1e-5
+  relative (float32 single-scattering quadrature; measured 0 to 2e-7);
+  run.json's stage counts.
 - Bad input: an empty list, another backend's device, too many, a repeat,
-  lane sets not a multiple of the devices → InputError naming the field.
+  lane sets not a multiple of the devices, and the same for gather_tree →
+  InputError naming the field.
 
-The quick part costs ~25 s of CPU (mostly compiles); the full one ~45 s more.
+The quick part costs ~35 s of CPU (mostly compiles; the tree gather ~10 s of it); the full one ~45 s more.
 """
 
 import json
@@ -65,6 +76,15 @@ def test_bad_devices(quick):
     assert e["too_many"].startswith("devices: asks for 9 devices; 4 cpu devices")
     assert "twice" in e["repeat"]
     assert e["streams"].startswith("streams: must be a positive multiple of the 2 devices")
+    assert e["tree_empty"].startswith("devices: empty device list")
+    assert e["tree_other_backend"].startswith("devices: cuda:0 is a gpu device but the default backend is cpu")
+
+
+def test_tree_list_gather_split(quick):
+    # 2 and 4 devices: the one-device sums to a few ulp (often bitwise: measured 0 to 6e-8 in float32)
+    assert all(r <= 8 * quick["eps"] for r in quick["tree_lists_rel"])
+    assert any(b % 4 for b in quick["tree_lists_blocks"])  # some bucket needed padding blocks
+    assert quick["tree_lists_rel_l2_dense"] < 1e-3
 
 
 @pytest.mark.slow
@@ -74,4 +94,5 @@ def test_render_and_table_split():
     assert full["render_n_devices"] == [1, 2] and full["render_visible"] > 50
     assert full["render_equal"]["multiple"] and full["render_equal"]["specular"]
     assert all(v <= 1e-5 for v in full["render_rel"].values())
-    assert full["tree_rel"] <= 1e-5  # the tree gather with devices=2 (its interaction lists run on one device) equals devices=1
+    assert full["tree_rel"] <= 1e-5  # the tree gather's lists split over 2 devices: devices=1 to a few ulp
+    assert full["stages_render"]["render.gather"] == 2 and full["stages_render"]["render.shade"] == 2
