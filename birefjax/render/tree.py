@@ -111,10 +111,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 from .._numerics import default_float
 from ..errors import InputError
-from ..parallel import resolve_devices, split_batch
+from ..parallel import batch_mesh, resolve_devices, split_batch
 
 DEFAULT_ACCURACY = 0.2
 DEFAULT_LEAF_SIZE = 16
@@ -834,10 +835,16 @@ def _pad_blocks(slots, far, near, multiple, zero_row, zero_leaf):
             jnp.concatenate([near, jnp.full((pad, near.shape[1]), zero_leaf, near.dtype)], axis=0))
 
 
-def _bucket_chunk(n_blocks, qb, chunk_queries):
-    """Blocks per ``lax.map`` step of a bucket of ``n_blocks`` blocks (fixed
-    from the whole bucket, so a device's share runs the same steps)."""
-    return max(1, min(chunk_queries // qb, n_blocks))
+def _bucket_chunk(n_blocks, n_devices, qb, chunk_queries):
+    """Blocks per ``lax.map`` step of a bucket of ``n_blocks`` blocks split
+    over ``n_devices``: each device's share L = ⌈n_blocks / n_devices⌉ runs
+    in T = ⌈L / c⌉ steps (c = ``chunk_queries // qb``) of ⌈L / T⌉ blocks, so
+    the padding is under T blocks per device (the last buckets hold few,
+    long blocks: padding them to a multiple of devices × c would double
+    the costliest work)."""
+    share = -(-max(1, n_blocks) // n_devices)
+    steps = -(-share // max(1, chunk_queries // qb))
+    return -(-share // steps)
 
 
 def _plan_buckets(query_points, node_stats, leaves, buckets, n_args, profile_fn, quadrupole, chunks):
@@ -857,18 +864,17 @@ def _plan_buckets(query_points, node_stats, leaves, buckets, n_args, profile_fn,
 def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_fn, chunk_queries, quadrupole, devices=None):
     """The lists' sums on one device (``devices`` None) or split over
     ``devices``: each bucket's blocks are padded to a multiple of (devices ×
-    blocks per step) and cut evenly over a one-axis mesh
-    (:func:`birefjax.parallel.split_batch`, ``shard_map``); the node table
-    and the leaves are built on every device from the replicated tree and
-    weights (O(M), no collective; behind an optimisation barrier, so it
-    compiles as on one device). A block's arithmetic and its ``lax.map``
-    step width are those of one device, so the sums are too, to a few ulp
-    (the shorter loop over a device's share is its own compiled program)."""
+    blocks per step, :func:`_bucket_chunk`) and cut evenly over a one-axis
+    mesh (:func:`birefjax.parallel.split_batch`, ``shard_map``); the node
+    table and the leaves are built from the replicated tree and weights
+    (O(M), behind an optimisation barrier, replicated: no collective). A
+    block's arithmetic is that of one device, so are the sums, to a few
+    ulp (a device's ``lax.map`` over its share is its own compiled loop)."""
     n_args = len(sample_args)
     qb = plan.query_block
     zero_row = sum(tree.n_leaves >> lev for lev in range(tree.n_levels))  # the padding row of _plan_tables
     nd = 1 if devices is None else len(devices)
-    chunks = tuple(_bucket_chunk(s.shape[0], qb, chunk_queries) for s in plan.slots)
+    chunks = tuple(_bucket_chunk(s.shape[0], nd, qb, chunk_queries) for s in plan.slots)
     buckets = tuple(_pad_blocks(s, f, k, nd * cb, zero_row, tree.n_leaves)
                     for s, f, k, cb in zip(plan.slots, plan.far, plan.near, chunks, strict=True))
 
@@ -877,5 +883,10 @@ def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_
     if devices is None:
         outs = body(query_points, tables, buckets)
     else:
+        # replicated in and out: the partitioner neither splits the O(M) tables nor pulls a caller's
+        # sharding (e.g. of the per-pixel factors the sums multiply) back into the lists
+        rep = NamedSharding(batch_mesh(devices), PartitionSpec())
+        query_points, tables = jax.lax.with_sharding_constraint((query_points, tables), rep)
         outs = split_batch(body, devices, (False, False, True))(query_points, tables, buckets)
+        outs = jax.lax.with_sharding_constraint(outs, rep)
     return jnp.concatenate([o[: s.shape[0] * qb] for o, s in zip(outs, plan.slots, strict=True)])[plan.inv]
