@@ -102,21 +102,14 @@ def run(cfg, ctx):
     out["loadavg_after"] = os.getloadavg()[0]
     ctx.write_json("bench_devices.json", out)
     lo, hi = (counts[0], counts[-1]) if len(counts) >= 2 else (None, None)
+    row = {  # per workload: how one device count's record prints
+        "fits": lambda f: f"{f['fits_per_s']:9.0f} fits/s (compile {f['compile_s']:.1f} s)",
+        "montecarlo": lambda m: f"{m['photons_per_s']:9.0f} photons/s (compile+warm {m['compile_and_warm_s']:.1f} s)",
+        "tree": lambda t: f"tree gather {t['run_s']:.3f} s (compile {t['compile_s']:.1f} s)",
+        "cup": lambda c: f"cup gather stage {c['gather_run_s']:.3f} s (compile {c['gather_compile_s']:.1f} s)",
+    }
     for d in counts:
-        line = []
-        if "fits" in out:
-            f = out["fits"][str(d)]
-            line.append(f"{f['fits_per_s']:9.0f} fits/s (compile {f['compile_s']:.1f} s)")
-        if "montecarlo" in out:
-            m = out["montecarlo"][str(d)]
-            line.append(f"{m['photons_per_s']:9.0f} photons/s (compile+warm {m['compile_and_warm_s']:.1f} s)")
-        if "tree" in out:
-            t = out["tree"][str(d)]
-            line.append(f"tree gather {t['run_s']:.3f} s (compile {t['compile_s']:.1f} s)")
-        if "cup" in out:
-            c = out["cup"][str(d)]
-            line.append(f"cup gather stage {c['gather_run_s']:.3f} s (compile {c['gather_compile_s']:.1f} s)")
-        print(f"{d} device(s): " + ", ".join(line))
+        print(f"{d} device(s): " + ", ".join(fmt(out[k][str(d)]) for k, fmt in row.items() if k in out))
     if lo is not None:
         parts = []
         if "fits" in out:

@@ -516,8 +516,8 @@ def gather_tree(
       weights and query points replicated, the node table built on every
       device). A query's value is the one-device value to a few ulp: each
       block's arithmetic is the same, but XLA compiles a device's share (a
-      shorter ``lax.map``) as its own program and now and then rounds a
-      query 1 ulp apart (measured 0 to 6e-8 relative, float32). With several processes (``jax.distributed``) the
+      shorter, possibly narrower ``lax.map``) as its own loop and now and
+      then rounds a query 1 ulp apart (measured ≤ 1.2e-7 relative, float32). With several processes (``jax.distributed``) the
       default mesh spans the devices of every process: each process passes
       the same points, plan and weights and computes its own devices'
       blocks; the result is a global array (:func:`birefjax.parallel.to_host`

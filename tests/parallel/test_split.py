@@ -13,8 +13,9 @@ Reference (the issue's requirement): the same call on one device.
   blocks of each bucket split over 2 and 4 devices: equal to one device
   within 8 ulp of the largest value (each device runs the one-device
   per-block arithmetic on whole blocks; XLA compiles the ``lax.map`` over a
-  device's share, a different trip count, and now and then rounds one
-  query 1 ulp apart: measured 0 to 6e-8 relative in float32); and the
+  device's share, fewer and possibly narrower steps, as its own loop and
+  now and then rounds a query 1 ulp apart: measured 0 to 6e-8 relative in
+  float32); and the
   sums are the gather (relative L2 to the dense sum computed here in
   NumPy float64 ≤ 1e-3, the issue's accuracy target; monopole, ε = 0.2).
 - Renderer (slow): shading and gather (dense and tree, the tree through its
