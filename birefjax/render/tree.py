@@ -508,7 +508,7 @@ def gather_tree(
       otherwise the in-program walk with its fixed ``capacity`` runs.
     - ``active``: optional ``(M,)`` bool for the lists built here
       (:func:`plan_tree_gather`): samples outside it must have weight 0.
-    - ``devices`` (static; :func:`birefjax.parallel.resolve_devices`: None →
+    - ``devices`` (:func:`birefjax.parallel.resolve_devices`: None →
       all local devices of the default backend, an int n → the first n, or a
       list of ``jax.Device``): the interaction lists' query blocks are split
       evenly over a one-axis device mesh (``jax.shard_map``; each bucket
@@ -517,13 +517,13 @@ def gather_tree(
       device). A query's value is the one-device value to a few ulp: each
       block's arithmetic is the same, but XLA compiles a device's share (a
       shorter, possibly narrower ``lax.map``) as its own loop and now and
-      then rounds a query 1 ulp apart (measured ≤ 1.2e-7 relative, float32). With several processes (``jax.distributed``) the
-      default mesh spans the devices of every process: each process passes
-      the same points, plan and weights and computes its own devices'
-      blocks; the result is a global array (:func:`birefjax.parallel.to_host`
-      gathers it).
-      The in-program walk (traced points without a plan, or ``capacity``)
-      runs where it is called (the renderer splits it over its own mesh).
+      then rounds a query 1 ulp apart (measured ≤ 1.2e-7 relative, float32).
+      With several processes (``jax.distributed``) the default mesh spans
+      the devices of every process: each process passes the same points,
+      plan and weights and computes its own devices' blocks; the result is
+      a global array (:func:`birefjax.parallel.to_host` gathers it). The
+      in-program walk (traced points without a plan, or ``capacity``) is
+      not split: it runs where it is called.
 
     The interaction lists and the walk give the same partition criterion;
     the lists are faster (no capacity slots: each block evaluates exactly
