@@ -35,12 +35,33 @@ Then the slope of log(run time) against log(M) (least squares; dense is
 1.0), and at M = ``knob_samples`` the error/time curve of the accuracy knob
 ε. The machine is shared: the load average is recorded before and after, and
 only ratios from this run should be compared.
+
+``bench.mode = "profiles"`` (``birefjax run configs/bench_tree.toml --set
+'bench.mode="profiles"'``; ``"all"`` runs it after the rest) compares the
+tabulated Monte Carlo profile with the dipole (issue 14: ≤ 2× the dipole's
+time), in one run:
+
+- ``kernels``: pairs/s of the pair kernels alone on ``kernel_pairs`` random
+  radii 0…30 mm (the seed material, float of the run): the dipole with its
+  constants hoisted (as the tree gather calls it, per-sample z_v), the
+  table's tree hook ``scatter.profile_radial_kernel("mc_table")`` with a
+  per-pair η (1.61…1.64, the birefringent cup's range) and with one scalar η
+  (``eta=1.61``: the isotropic medium's one-read form), tables built apart;
+  compile apart, best of ``profile_repeat`` interleaved rounds.
+- ``cup``: the gather stage of ``profile_scene`` (default the paper cup,
+  ``configs/paper_cup.toml``, at ``profile_width``²) with ``render.profile =
+  "dipole"`` and ``"mc_table"``, birefringent and isotropic (Δn = 0), through
+  ``render_with_cost`` (the renderer's default gather, the tree here);
+  compile of each program apart, then ``profile_repeat`` interleaved rounds
+  of the four renders, the gather stage's min and median kept and the ratio
+  table/dipole of each.
 """
 
 import dataclasses
 import math
 import os
 import time
+from typing import Literal
 
 from birefjax.config import ExperimentConfig, param, section
 
@@ -62,6 +83,11 @@ class BenchSection:
     repeat: int = param(2, doc="timed runs per row (best kept)", ge=1)
     cup_width: int = param(128, doc="cup image side for the renderer comparison (0: skip it)", ge=0)
     cup_samples: tuple[int, ...] = param((32768, 0), doc="cup sample counts (render.n_mesh_samples; 0 = derived from the medium)", ge=0, nonempty=True)
+    mode: Literal["all", "profiles"] = param("all", doc="'all': every part; 'profiles': only the mc_table vs dipole comparison")
+    profile_scene: str = param("paper_cup.toml", doc="scene config of the profile comparison (relative to this config's folder)", file=True)
+    profile_width: int = param(256, doc="cup image side of the profile comparison (0: skip the cup part)", ge=0)
+    profile_repeat: int = param(5, doc="interleaved rounds of the profile comparison (min and median kept)", ge=1)
+    kernel_pairs: int = param(1 << 22, doc="pairs of the kernel microbenchmark (0: skip it)", ge=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +105,9 @@ SMOKE = {
     "bench.repeat": 1,
     "bench.cup_width": 16,
     "bench.cup_samples": [2048],
+    "bench.profile_width": 16,
+    "bench.profile_repeat": 1,
+    "bench.kernel_pairs": 4096,
 }
 
 SIGMA_A, SIGMA_SP, ETA = 0.014, 0.7, 1.61  # seed Table II
@@ -115,6 +144,11 @@ def run(cfg, ctx):
     rng = np.random.default_rng(cfg.seed)
     dt = jnp.zeros(()).dtype
     load0 = os.getloadavg()
+    if b.mode == "profiles":
+        out = {"dtype": str(dt), "profiles": _profile_rows(b, ctx, rng)}
+        out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
+        ctx.write_json("bench_tree.json", out)
+        return {"summary": _profile_summary(out["profiles"]), "loadavg_before": load0}
     qn = _sphere(b.n_queries, b.radius, rng, np)
     q = jnp.asarray(qn, dt)
     ne = min(b.error_queries, b.n_queries)
@@ -209,6 +243,7 @@ def run(cfg, ctx):
     out["knob"] = {"n_samples": km, "rows": knob}
     if b.cup_width:
         out["cup"] = _cup_rows(b, ctx, rel_l2)
+    out["profiles"] = _profile_rows(b, ctx, rng)
     out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
     ctx.write_json("bench_tree.json", out)
     summary = {k: out[k] for k in ("slope_tree", "slope_dense") if k in out}
@@ -216,7 +251,79 @@ def run(cfg, ctx):
     summary["rel_l2_by_M"] = {r["n_samples"]: r["rel_l2"] for r in sizes}
     if "cup" in out:
         summary["cup_speedup_by_samples"] = {r["n_samples"]: round(r["speedup"], 2) for r in out["cup"]}
+    summary.update(_profile_summary(out["profiles"]))
     return {"summary": summary, "loadavg_before": load0}
+
+
+def _profile_summary(p):
+    s = {f"kernel_{k}_x_dipole": round(v["x_dipole"], 2) for k, v in p.get("kernels", {}).items() if k != "dipole"}
+    s.update({f"cup_{v}_mc_table_x_dipole_median": round(r["ratio_median"], 2) for v, r in p.get("cup", {}).items()})
+    return s
+
+
+def _interleaved(calls, rounds):
+    """Best and median wall time of each zero-argument call, ``rounds``
+    rounds taking them in turn (a shared machine's load drifts over a run)."""
+    import statistics
+
+    times = {k: [] for k in calls}
+    for _ in range(rounds):
+        for k, c in calls.items():
+            t0 = time.perf_counter()
+            c()
+            times[k].append(time.perf_counter() - t0)
+    return {k: (min(v), statistics.median(v)) for k, v in times.items()}
+
+
+def _profile_rows(b, ctx, rng):
+    """The mc_table vs dipole comparison of ``bench.mode = "profiles"`` (module docstring)."""
+    out = {}
+    if b.kernel_pairs:
+        out["kernels"] = _kernel_rows(b, ctx, rng)
+    if b.profile_width:
+        out["cup"] = _profile_cup_rows(b, ctx)
+    return out
+
+
+def _kernel_rows(b, ctx, rng):
+    import jax
+    import jax.numpy as jnp
+
+    from birefjax.render import gather_compiler_options
+    from birefjax.scatter import (
+        dipole_optical,
+        dipole_optical_constants,
+        profile_radial_kernel,
+    )
+
+    dt = jnp.zeros(()).dtype
+    n = b.kernel_pairs
+    r = jnp.asarray(rng.uniform(0.0, 30.0, n), dt)
+    eta = jnp.asarray(rng.uniform(1.61, 1.64, n), dt)
+    sa, ss = jnp.asarray(SIGMA_A, dt), jnp.asarray(SIGMA_SP, dt)
+    scale, st, mu, zv = dipole_optical_constants(sa, ss, eta)
+    hook = profile_radial_kernel("mc_table")
+    per_pair = hook(sa, ss, g=0.0)  # tables built here, eagerly: the programs below close over them
+    one_eta = hook(sa, ss, g=0.0, eta=jnp.asarray(ETA, dt))
+    kernels = {
+        "dipole": (lambda r, z: jnp.sum(scale * dipole_optical((r * st) ** 2, mu, z)), zv),
+        "mc_table_per_pair_eta": (lambda r, e: jnp.sum(per_pair(r, e)), eta),
+        "mc_table_one_eta": (lambda r, e: jnp.sum(one_eta(r)), eta),
+    }
+    opts = gather_compiler_options()
+    compiled, rows = {}, {}
+    for k, (f, arg) in kernels.items():
+        t0 = time.perf_counter()
+        c = jax.jit(f).lower(r, arg).compile(opts)
+        rows[k] = {"compile_s": time.perf_counter() - t0}
+        jax.block_until_ready(c(r, arg))
+        compiled[k] = lambda c=c, arg=arg: jax.block_until_ready(c(r, arg))
+    best = _interleaved(compiled, b.profile_repeat)
+    for k, (tmin, tmed) in best.items():
+        rows[k].update(run_s=tmin, run_median_s=tmed, mpairs_per_s=n / tmin / 1e6, x_dipole=tmin / best["dipole"][0])
+        ctx.log(f"kernel {k}: {n / tmin / 1e6:.0f} Mpair/s (best of {b.profile_repeat}; median {n / tmed / 1e6:.0f}), "
+                f"×{rows[k]['x_dipole']:.2f} the dipole, compile {rows[k]['compile_s']:.2f} s")
+    return rows
 
 
 def _cup_rows(b, ctx, rel_l2):
@@ -256,4 +363,54 @@ def _cup_rows(b, ctx, rel_l2):
         rows.append(row)
         ctx.log(f"cup {b.cup_width}² with {info['n_samples']} samples ({row['n_visible']} visible px): gather dense "
                 f"{d:.2f} s, tree {t:.2f} s → ×{d / t:.2f}, rel L2 {err:.2e}")
+    return rows
+
+
+def _profile_cup_rows(b, ctx):
+    """Gather stage of the profile scene, dipole vs mc_table, both variants."""
+    import dataclasses as dc
+
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.render.image import with_sample_tree
+    from birefjax.scene import (
+        build_scene,
+        load_scene_config,
+        render_settings,
+        render_with_cost,
+    )
+
+    path = ctx.resolve(b.profile_scene)
+    cfg = load_scene_config(path, {"camera.width": b.profile_width, "camera.height": b.profile_width,
+                                   "render.single": False, "render.specular": False, "render.check_recompile": False})
+    scene, info = build_scene(cfg, resolve=ctx.resolve)
+    scene = with_sample_tree(scene)
+    dn = np.asarray(scene.medium.delta_n)
+    variants = {"birefringent": scene,
+                "isotropic": dc.replace(scene, medium=dc.replace(scene.medium, delta_n=jnp.zeros_like(scene.medium.delta_n)))}
+    caches = {v: {} for v in variants}
+    calls, compile_s, method = {}, {}, {}
+    for v, sc in variants.items():
+        for prof in ("dipole", "mc_table"):
+            st = render_settings(dc.replace(cfg.render, profile=prof), dn, birefringent=v == "birefringent")
+            _, cost = render_with_cost(sc, st, cache=caches[v])  # compiles (timed apart)
+            compile_s[v, prof], method[v] = cost["compile_s"], cost["gather"]["method"]
+            calls[v, prof] = lambda sc=sc, st=st, v=v: render_with_cost(sc, st, cache=caches[v])[1]["stages"]["gather"]
+    times = {k: [] for k in calls}
+    for _ in range(b.profile_repeat):
+        for k, c in calls.items():
+            times[k].append(c())
+    rows = {}
+    for v in variants:
+        d, m = times[v, "dipole"], times[v, "mc_table"]
+        rows[v] = dict(gather=method[v], n_samples=info["n_samples"], width=b.profile_width,
+                       dipole_gather_s=min(d), dipole_gather_median_s=float(np.median(d)),
+                       mc_table_gather_s=min(m), mc_table_gather_median_s=float(np.median(m)),
+                       ratio_min=min(m) / min(d), ratio_median=float(np.median(m)) / float(np.median(d)),
+                       dipole_compile_s=compile_s[v, "dipole"], mc_table_compile_s=compile_s[v, "mc_table"],
+                       dipole_gather_all_s=d, mc_table_gather_all_s=m)  # fmt: skip
+        ctx.log(f"cup {b.profile_width}² {v} ({method[v]} gather): mc_table {min(m):.3f} s (median {np.median(m):.3f}) "
+                f"vs dipole {min(d):.3f} s (median {np.median(d):.3f}) → ×{rows[v]['ratio_min']:.2f} (median "
+                f"×{rows[v]['ratio_median']:.2f}); compile {compile_s[v, 'mc_table']:.1f} vs {compile_s[v, 'dipole']:.1f} s")
     return rows

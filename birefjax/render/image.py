@@ -327,7 +327,9 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     other profiles through the generic :func:`birefjax.render.gather`, with
     the profile's registered pair-loop form where it has one
     (:func:`birefjax.scatter.profile_pair_kernel`; ``"mc_table"``: a 1-D
-    table in r built once per channel, :mod:`birefjax.scatter.tabulated_radial`).
+    table in r built once per channel, :mod:`birefjax.scatter.tabulated_radial`;
+    with ``single_e`` off every sample shares η, and the hooks get it as a
+    scalar: the table blended at that η, two reads per pair).
     With ``settings.gather == "tree"`` the same sums go through
     :func:`birefjax.render.gather_tree` over ``scene.sample_tree`` at
     ε = ``settings.gather_accuracy`` (the dipole with the same hoisted
@@ -353,6 +355,7 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
         wk = jnp.moveaxis(modes.weight, -1, 0).transpose(0, 2, 1)  # (K, M, ch)
         eta_axis = 0
     kw = dict(chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples)
+    uniform_eta = not settings.single_e  # η = n_o/n_outside at every sample (sample_boundary): hooks take it as a scalar
     dipole = profile_fn is None and settings.profile == "dipole" and not settings.footprint
     pair = None  # a registered pair-loop form (material hoisted out of the pairs), dense gather only
     if not dipole and profile_fn is None and not settings.footprint and settings.gather != "tree":
@@ -370,12 +373,12 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
             from ..scatter import profile_radial_kernel
 
             radial = profile_radial_kernel(settings.profile)
-        f = _tree_gather_fn(scene, settings, x, profile_fn if not dipole else None, plan, radial=radial)
+        f = _tree_gather_fn(scene, settings, x, profile_fn if not dipole else None, plan, radial=radial, uniform_eta=uniform_eta)
     elif dipole:
         f = lambda wc, a, sp, g, et: gather_dipole(x, s.points, wc, a, sp, et, **kw)
     elif pair is not None:
         def f(wc, a, sp, g, et):
-            kern, args = pair(a, sp, jnp.broadcast_to(et, (s.points.shape[0],)), g=g)
+            kern, args = pair(a, sp, et[0] if uniform_eta else et, g=g)
             return gather(x, s.points, wc, kern, sample_args=args, squared_distance=True, **kw)
     else:
         f = lambda wc, a, sp, g, et: gather(
@@ -388,12 +391,13 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     return T_view * (M * scene.light.irradiance) / jnp.pi
 
 
-def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn, plan=None, radial=None):
+def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn, plan=None, radial=None, uniform_eta=False):
     """``f(w, σa, σs′, g, η) -> (K,)`` of :func:`multiple_scattering` through
     :func:`birefjax.render.gather_tree`; ``profile_fn`` None: the classical
     dipole with its constants hoisted (as :func:`birefjax.render.gather_dipole`);
     ``radial`` (:func:`birefjax.scatter.profile_radial_kernel`): the profile's
-    material-hoisted ``kernel(r, η)``, built once per material."""
+    material-hoisted ``kernel(r, η)``, built once per material, or with
+    ``uniform_eta`` (every sample has the same η) ``kernel(r)`` at that η."""
     from ..errors import InputError
     from .tree import SampleTree, gather_tree
 
@@ -414,6 +418,8 @@ def _tree_gather_fn(scene: Scene, settings: RenderSettings, x, profile_fn, plan=
             return gather_tree(x, tree, wc * scale, prof, sample_args=(jnp.broadcast_to(zv, (m,)),), accuracy=acc, query_block=qb, plan=plan)
 
         return f
+    if radial is not None and uniform_eta:
+        return lambda wc, a, sp, g, et: gather_tree(x, tree, wc, radial(a, sp, g=g, eta=et[0]), accuracy=acc, query_block=qb, plan=plan)
     if radial is not None:
         return lambda wc, a, sp, g, et: gather_tree(
             x, tree, wc, radial(a, sp, g=g), sample_args=(jnp.broadcast_to(et, (m,)),), accuracy=acc, query_block=qb, plan=plan,

@@ -227,8 +227,8 @@ class RegisteredProfile(NamedTuple):
     # optional pair-loop form for one material: k(sigma_a, sigma_s_prime, eta_per_sample, *, g) ->
     # (kernel(r2, *args), args), args per sample; see register_profile
     pair_kernel: Callable | None = None
-    # optional material-hoisted form with eta as the pair argument: k(sigma_a, sigma_s_prime, *, g) ->
-    # kernel(r, eta) (the tree gather, whose per-sample eta is aggregated per cluster)
+    # optional material-hoisted form with eta as the pair argument: k(sigma_a, sigma_s_prime, *, g, eta=None) ->
+    # kernel(r, eta) (the tree gather, whose per-sample eta is aggregated per cluster); kernel(r) for a scalar eta
     radial_kernel: Callable | None = None
 
 
@@ -256,10 +256,13 @@ def register_profile(name: str, fn: Callable, *, total: Callable | None = None, 
     samples with per-sample ``args`` (arrays of eta's shape), whatever depends
     on the material alone computed once by the hook; the renderer's gather
     uses it (:func:`profile_pair_kernel`).
-    ``radial_kernel(sigma_a, sigma_s_prime, *, g=0.0)`` (optional; scalar
-    material): ``kernel(r, eta)``, the same profile with the material-only
-    work done once and η a (broadcasting) pair argument; the tree gather uses
-    it, since it aggregates η per cluster (:func:`profile_radial_kernel`).
+    A scalar ``eta`` (every sample shares it) may return ``args = ()``.
+    ``radial_kernel(sigma_a, sigma_s_prime, *, g=0.0, eta=None)`` (optional;
+    scalar material): ``kernel(r, eta)``, the same profile with the
+    material-only work done once and η a (broadcasting) pair argument; the
+    tree gather uses it, since it aggregates η per cluster
+    (:func:`profile_radial_kernel`); with a scalar ``eta`` (every sample
+    shares it), ``kernel(r)`` at that η.
     The name is then accepted everywhere a profile name is (``scatter``,
     ``RenderSettings.profile``, ``render.beam_spot_maps``, ``fit`` models).
     """
@@ -344,7 +347,8 @@ def profile_pair_kernel(name):
 
 def profile_radial_kernel(name):
     """The material-hoisted ``kernel(r, eta)`` hook registered with profile
-    ``name`` (:func:`register_profile`), or None."""
+    ``name`` (:func:`register_profile`; ``hook(σa, σs′, g=…, eta=η)`` with a
+    scalar η gives ``kernel(r)``), or None."""
     return _entry(name).radial_kernel
 
 

@@ -15,11 +15,16 @@ import pytest
 from birefjax.render import gather_numpy
 from birefjax.scatter import (
     profile_pair_kernel,
+    profile_radial_kernel,
     tabulated_profile,
     tabulated_profile_exact,
 )
 from birefjax.scatter.tabulated import load_grid
-from birefjax.scatter.tabulated_radial import tabulated_radial
+from birefjax.scatter.tabulated_radial import (
+    radial_at_eta,
+    radial_eta_kernel,
+    tabulated_radial,
+)
 
 GRID = load_grid()
 G0, G1 = float(GRID.g_values[0]), float(GRID.g_values[1])
@@ -41,12 +46,37 @@ def test_radial_table_matches_exact_table_sum():
         assert err < 3e-3, (ap, g, eta, err)
 
 
+def test_one_eta_form_matches_exact_table_sum():
+    """The one-read form for a medium whose samples share η
+    (``radial_at_eta``: the grid sampled at η itself, what the hooks build
+    for a scalar η) within 3·10⁻³ of the exact sum, on a grid node of η, between
+    nodes and at both ends of the grid; a scalar η through both registry hooks
+    gives the same values (one table, no per-sample arguments)."""
+    r = jnp.concatenate([jnp.zeros(1), jnp.geomspace(0.02, 20.0, 31)])
+    exact = jax.jit(lambda sa, sp, e: tabulated_profile_exact(r, sa, sp, e, g=G0, part="multiple"))
+    fast = jax.jit(lambda sa, sp, e: radial_eta_kernel(radial_at_eta(sa, sp, e, g=G0), r))
+    for ap, eta in ((0.98, 1.61), (0.5, 1.3), (0.995, 1.0), (0.9, 1.8)):
+        want = np.asarray(exact(1 - ap, ap, eta), np.float64)
+        got = np.asarray(fast(1 - ap, ap, eta), np.float64)
+        m = want > 1e-6 * want.max()
+        err = np.max(np.abs(got[m] / want[m] - 1))
+        print(ap, eta, "max rel", err)
+        assert err < 3e-3, (ap, eta, err)
+    kern, args = profile_pair_kernel("mc_table")(0.02, 0.98, jnp.asarray(1.61), g=G0)
+    radial = profile_radial_kernel("mc_table")(0.02, 0.98, g=G0, eta=jnp.asarray(1.61))
+    assert args == ()
+    np.testing.assert_allclose(np.asarray(kern(r * r)), np.asarray(fast(0.02, 0.98, 1.61)), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(radial(r)), np.asarray(fast(0.02, 0.98, 1.61)), rtol=1e-5)
+
+
 def test_per_sample_eta_and_gradients():
-    """Per-sample η in different cells through the registry hook equals the
-    profile at each sample's η (log-linear in η, exactly as the tables);
-    finite gradients in σa, σs′ and g through the table, r = 0 … ∞."""
+    """Per-sample η in different cells, on grid nodes (both ends) and between
+    them, through both registry hooks (per-sample cell; per-pair cell found
+    with one multiply on the even η grid) equals the profile at each sample's
+    η (log-linear in η, exactly as the tables); finite gradients in σa, σs′
+    and g through the table, r = 0 … ∞."""
     hook = profile_pair_kernel("mc_table")
-    eta = jnp.asarray([1.0, 1.234, 1.61, 1.8])
+    eta = jnp.asarray([1.0, 1.1, 1.234, 1.61, 1.8])
     r = jnp.asarray([0.0, 0.05, 0.7, 3.0, 1e5])
 
     def total(sa, sp, g):
@@ -59,6 +89,9 @@ def test_per_sample_eta_and_gradients():
     near = np.broadcast_to(np.asarray(r)[:, None] < 100.0, got.shape)
     assert np.all(np.abs(got[near] / want[near] - 1) < 3e-3)
     assert np.all(got[~near] == 0)
+    per_pair = np.asarray(profile_radial_kernel("mc_table")(0.02, 0.8, g=G0)(r[:, None], eta[None, :]))
+    assert np.all(np.abs(per_pair[near] / want[near] - 1) < 3e-3)
+    assert np.all(per_pair[~near] == 0)
     grad = jax.jit(jax.grad(total, argnums=(0, 1, 2)))  # one compile for the three points
     for sa, sp, g in ((0.02, 0.8, 0.5 * (G0 + G1)), (1e-7, 1.0, G0), (5.0, 1e-3, G0)):
         assert all(np.isfinite(float(x)) for x in grad(sa, sp, g)), (sa, sp, g)
