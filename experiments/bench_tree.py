@@ -42,7 +42,10 @@ tabulated Monte Carlo profile with the dipole (issue 14: ≤ 2× the dipole's
 time), in one run:
 
 - ``kernels``: pairs/s of the pair kernels alone on ``kernel_pairs`` random
-  radii 0…30 mm (the seed material, float of the run): the dipole with its
+  radii 0…30 mm in steps of 32768 (``lax.map``; about the tree gather's
+  near-field block: one flat array of 4M pairs made the table's gathers
+  write and read their 32 MB outputs through memory) (the seed material,
+  float of the run): the dipole with its
   constants hoisted (as the tree gather calls it, per-sample z_v), the
   table's tree hook ``scatter.profile_radial_kernel("mc_table")`` with a
   per-pair η (1.61…1.64, the birefringent cup's range) and with one scalar η
@@ -111,6 +114,7 @@ SMOKE = {
 }
 
 SIGMA_A, SIGMA_SP, ETA = 0.014, 0.7, 1.61  # seed Table II
+KERNEL_BLOCK = 32768  # pairs per step of the kernel microbenchmark (about the tree gather's near-field block)
 
 
 def _sphere(n, radius, rng, np):
@@ -305,6 +309,9 @@ def _kernel_rows(b, ctx, rng):
     hook = profile_radial_kernel("mc_table")
     per_pair = hook(sa, ss, g=0.0)  # tables built here, eagerly: the programs below close over them
     one_eta = hook(sa, ss, g=0.0, eta=jnp.asarray(ETA, dt))
+    blk = min(n, KERNEL_BLOCK)
+    r, eta, zv = (a[: n - n % blk].reshape(-1, blk) for a in (r, eta, zv))
+    n = r.size
     kernels = {
         "dipole": (lambda r, z: jnp.sum(scale * dipole_optical((r * st) ** 2, mu, z)), zv),
         "mc_table_per_pair_eta": (lambda r, e: jnp.sum(per_pair(r, e)), eta),
@@ -314,7 +321,8 @@ def _kernel_rows(b, ctx, rng):
     compiled, rows = {}, {}
     for k, (f, arg) in kernels.items():
         t0 = time.perf_counter()
-        c = jax.jit(f).lower(r, arg).compile(opts)
+        blocks = lambda r, a, f=f: jnp.sum(jax.lax.map(lambda ra: f(*ra), (r, a)))
+        c = jax.jit(blocks).lower(r, arg).compile(opts)
         rows[k] = {"compile_s": time.perf_counter() - t0}
         jax.block_until_ready(c(r, arg))
         compiled[k] = lambda c=c, arg=arg: jax.block_until_ready(c(r, arg))

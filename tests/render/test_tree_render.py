@@ -99,3 +99,28 @@ def test_config_selects_the_tree_gather():
     with pytest.raises(ValueError, match="gather"):
         RenderSettings(gather="octree")
     assert RenderConfig().gather == RenderSettings().gather == "auto"
+
+
+@pytest.mark.slow  # two gathers of the table profile compiled: CI time (run with -m slow)
+def test_tree_gather_mc_table_one_eta_hook(cup):
+    """An isotropic render (``single_e`` off: every sample shares η = n_o)
+    gives the tree the table's one-η form (``profile_radial_kernel`` with a
+    scalar η, one read per pair); against the dense generic gather of the
+    grid profile ``scatter.profile("mc_table")`` at that η on 200 surface
+    points of the cup: relative L2 within 1e-3 (the tree's target)."""
+    import jax
+    import jax.numpy as jnp
+
+    from birefjax import scatter
+    from birefjax.render.image import irradiance_stage, multiple_scattering
+
+    scene = cup
+    x = scene.samples.points[::17][:200] + 0.01 * scene.samples.normals[::17][:200]
+    t_view = jnp.ones((x.shape[0], 1), x.dtype)
+    st = SETTINGS.replace(profile="mc_table", single_e=False)
+    e_lit = irradiance_stage(scene)
+    ms = jax.jit(lambda sc, st, pf: multiple_scattering(sc, st, x, t_view, e_lit, profile_fn=pf), static_argnums=(1, 2))
+    dense = ms(scene, st, scatter.profile("mc_table"))
+    tree = ms(scene, st.replace(gather="tree"), None)
+    assert float(jnp.min(dense)) >= 0 and float(jnp.max(dense)) > 0
+    assert rel_l2(np.asarray(tree), np.asarray(dense)) <= 1e-3
