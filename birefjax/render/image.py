@@ -329,7 +329,7 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     (:func:`birefjax.scatter.profile_pair_kernel`; ``"mc_table"``: a 1-D
     table in r built once per channel, :mod:`birefjax.scatter.tabulated_radial`;
     with ``single_e`` off every sample shares η, and the hooks get it as a
-    scalar: the table blended at that η, two reads per pair).
+    scalar: the table sampled at that η, one read per pair).
     With ``settings.gather == "tree"`` the same sums go through
     :func:`birefjax.render.gather_tree` over ``scene.sample_tree`` at
     ε = ``settings.gather_accuracy`` (the dipole with the same hoisted
