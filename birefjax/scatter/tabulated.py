@@ -520,19 +520,58 @@ def _ln_albedo(sigma_a, sigma_s):
 
 def _profile_one(arrays, grid, r, sigma_a, sigma_s_prime, eta, g):
     """Scalar (σa, σs′, η, g), r of any shape → R(r), mm⁻², summed over the
-    parts in ``arrays`` (part → its pooled arrays): the total is single +
-    multiple, each interpolated on its own bins (so the parts add up)."""
+    parts in ``arrays`` (the multiple part's pooled :class:`_Arrays`, or
+    :class:`_Single` for the exact single scattering): the total is single +
+    multiple, each interpolated on its own nodes (so the parts add up)."""
     return sum(_part_profile(A, grid, r, sigma_a, sigma_s_prime, eta, g) for A in arrays)
 
 
+def _single_grid(folder, dtype_name):
+    """The exact single-scattering kernel (:mod:`birefjax.scatter.single_profile`)
+    over the (g, η) range of the table grid of ``folder``."""
+    from .single_profile import kernel_grid
+
+    grid = load_grid(folder)
+    return kernel_grid(float(grid.g_values[0]), float(grid.g_values[-1]), float(grid.eta_values[0]),
+                       float(grid.eta_values[-1]), dtype_name)
+
+
+def _single_total(K, albedo_prime, eta, g):
+    """a ∫2πρ̃F₁ dρ̃ at (g, η), σt′ = 1: the single-scattering R_d."""
+    from .single_profile import log_single_total
+
+    return jnp.exp(_ln_albedo(1 - albedo_prime, albedo_prime / (1 - g)) + log_single_total(K, g, eta))
+
+
+def log_single_profile(K, r, sigma_a, sigma_s_prime, eta, g):
+    r"""ln R₁(r) = ln a + 2 ln σt + ln F₁(σt r; g, η), mm⁻², per entering power:
+    the exact single scattering at the requested (g, η), σs = σs′/(1 − g)
+    (:func:`birefjax.scatter.single_profile.log_single_kernel`; ``K`` its
+    kernel grid). Broadcasts."""
+    from .single_profile import log_single_kernel
+
+    sigma_s = sigma_s_prime / (1 - g)
+    st = sigma_a + sigma_s
+    st_safe = jnp.where(st > 0, st, jnp.ones_like(st))
+    return _ln_albedo(sigma_a, sigma_s) + 2 * jnp.log(st_safe) + log_single_kernel(K, st_safe * r, g, eta)
+
+
 def _part_profile(A, grid, r, sigma_a, sigma_s_prime, eta, g):
+    """One part: the single part exactly at (g, η) (``A`` the kernel grid of
+    :mod:`birefjax.scatter.single_profile`); the multiple part log-bilinear
+    over the 4 corner tables, each at the same (σa, σs′) with its own g
+    (σs = σs′/(1 − g_corner))."""
+    from .single_profile import SingleKernelGrid
+
+    if isinstance(A, SingleKernelGrid):
+        return jnp.exp(log_single_profile(A, r, sigma_a, sigma_s_prime, eta, g))
     idx, gc, w = _corners(grid, A, g, eta)
-    sub = _take_tables(A, idx)
     sigma_s = sigma_s_prime / (1 - gc)  # (4,)
     st = sigma_a + sigma_s
     ln_a = _ln_albedo(sigma_a, sigma_s)
-    nodes, slopes = _log_profile_nodes(sub, ln_a)  # (4, n)
     rho = st[:, None] * jnp.reshape(r, (1, -1))  # (4, m)
+    sub = _take_tables(A, idx)
+    nodes, slopes = _log_profile_nodes(sub, ln_a)  # (4, n)
     logR = _log_profile_at(sub.log_node[:, None, :], nodes[:, None, :], slopes[:, None, :], rho) + 2 * jnp.log(st)[:, None]
     return jnp.exp(jnp.sum(w[:, None] * logR, axis=0)).reshape(jnp.shape(r))
 
@@ -608,9 +647,10 @@ def tabulated_profile_exact(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="tota
     """
     _check_static(part, g, eta, folder)
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
-    parts = ("single", "multiple") if part == "total" else (part,)
-    pooled = [_grid_arrays(folder, jnp.dtype(r.dtype).name, p, pooled=True) for p in parts]
-    grid, arrays = pooled[0][0], tuple(A for _, A in pooled)
+    dname = jnp.dtype(r.dtype).name
+    grid = load_grid(folder)
+    arrays = tuple(_single_grid(folder, dname) if p == "single" else _grid_arrays(folder, dname, p, pooled=True)[1]
+                   for p in (("single", "multiple") if part == "total" else (part,)))
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, g.shape)
     if pshape == ():
         return _profile_one(arrays, grid, r, sigma_a, sigma_s_prime, eta, g)
@@ -628,15 +668,20 @@ def tabulated_total_exact(albedo_prime, eta, *, g=0.0, part="total", folder=None
     """
     _check_static(part, g, eta, folder)
     albedo_prime, eta, g = _promote(albedo_prime, eta, g)
-    grid, A = _grid_arrays(folder, jnp.dtype(albedo_prime.dtype).name, part)
+    dname = jnp.dtype(albedo_prime.dtype).name
+    grid, A = _grid_arrays(folder, dname, "multiple")
+    K = _single_grid(folder, dname)
 
     def one(al, e, gg):
         idx, gc, w = _corners(grid, A, gg, e)
-        sub = _take_tables(A, idx)
-        sigma_s = al / (1 - gc)
-        ln_a = _ln_albedo(1 - al, sigma_s)
-        tot = jnp.exp(jax.nn.logsumexp(_log_bin_probability(sub, ln_a), axis=-1))
-        return jnp.sum(w * tot)
+        tot = jnp.zeros_like(gc)
+        if part != "single":
+            ln_a = _ln_albedo(1 - al, al / (1 - gc))
+            tot = tot + jnp.exp(jax.nn.logsumexp(_log_bin_probability(_take_tables(A, idx), ln_a), axis=-1))
+        tot = jnp.sum(w * tot)
+        if part != "multiple":  # exact single scattering at (g, η): a ∫2πρ̃F₁
+            tot = tot + _single_total(K, al, e, gg)
+        return tot
 
     shape = jnp.broadcast_shapes(albedo_prime.shape, eta.shape, g.shape)
     args = [jnp.broadcast_to(x, shape).ravel() for x in (albedo_prime, eta, g)]

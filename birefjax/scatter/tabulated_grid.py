@@ -43,6 +43,9 @@ from .tabulated import (
     _log_bin_probability,
     _log_profile_at,
     _log_profile_nodes,
+    _single_grid,
+    _single_total,
+    log_single_profile,
     load_grid,
 )
 
@@ -68,6 +71,7 @@ class InterpGrid(eqx.Module):
     n_x: int = eqx.field(static=True)
     n_parts: int = eqx.field(static=True)  # parts stacked (row blocks of T·n_v)
     n_tables: int = eqx.field(static=True)
+    single: object = None  # the exact single-scattering kernel grid (a part after the rows' parts), or None
 
 
 def v_nodes():
@@ -130,18 +134,21 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
     with jax.ensure_compile_time_eval():
         ln_a = jnp.asarray(_ln_a_of_v(v), dtype)
         if kind == "total":
-            _, A = _grid_arrays(folder, dtype_name, part)
-            vals = np.asarray(_exact_total_grid(A, ln_a), np.float64)[..., None]
-            x0, hx, rows, n_parts = np.zeros(T), np.ones(T), vals.reshape(-1, 1), 1
+            if part != "single":  # the tables' multiple part, raw bins
+                vals = np.asarray(_exact_total_grid(_grid_arrays(folder, dtype_name, "multiple")[1], ln_a), np.float64)
+                rows, n_parts = vals.reshape(-1, 1), 1
+            else:
+                rows, n_parts = np.zeros((1, 1)), 0
+            x0, hx = np.zeros(T), np.ones(T)
         else:
-            parts = ("single", "multiple") if part == "total" else (part,)
+            parts = ("multiple",) if part != "single" else ()
             As = [_grid_arrays(folder, dtype_name, p, pooled=True)[1] for p in parts]
             # the exact evaluator is constant below the last-but-one placeholder node
             # (placeholders repeat the first real node; zero slopes there)
             ends = [(np.asarray(A.log_node, np.float64)[np.arange(T), np.maximum(np.asarray(A.n_pad) - 2, 0)],
                      np.asarray(A.log_node, np.float64)[:, -1]) for A in As]
-            n_x = int(math.ceil(max(np.max(hi - lo) for lo, hi in ends) / (math.log(10.0) / X_PER_DECADE))) + 3
-            rows, x0, hx = [], [], []
+            n_x = int(math.ceil(max((np.max(hi - lo) for lo, hi in ends), default=0.0) / (math.log(10.0) / X_PER_DECADE))) + 3
+            rows, x0, hx = [np.zeros((0, n_x + 1))], [np.zeros(0)], [np.zeros(0)]
             for A, (first, last) in zip(As, ends, strict=True):
                 h = (last - first) / (n_x - 3)
                 x = (first - h)[:, None] + h[:, None] * np.arange(n_x)
@@ -157,7 +164,8 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
                 hx.append(h)
             rows, x0, hx, n_parts = np.concatenate(rows), np.concatenate(x0), np.concatenate(hx), len(parts)
     out = InterpGrid(rows=np.asarray(rows, dtype), x0=np.asarray(x0, dtype), hx=np.asarray(hx, dtype),
-                     n_v=v.size, n_x=rows.shape[-1] - (kind != "total"), n_parts=n_parts, n_tables=T)
+                     n_v=v.size, n_x=rows.shape[-1] - (kind != "total"), n_parts=n_parts, n_tables=T,
+                     single=_single_grid(folder, dtype_name) if part != "multiple" else None)
     _CACHE[key] = (grid, out)
     return out
 
@@ -326,6 +334,8 @@ def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g, corners=
             L = L + jnp.maximum(rho - rho_hi, 0) * S  # tail linear in ρ̃ beyond the last node
             acc = acc + w * (L + 2 * _safe_log(st))
         out.append(acc)
+    if G.single is not None:  # exact, at the requested (g, η)
+        out.append(jnp.broadcast_to(log_single_profile(G.single, r, sigma_a, sigma_s_prime, eta, g), shape))
     return jnp.stack(out)
 
 
@@ -335,9 +345,12 @@ def total_from_grid(G: InterpGrid, grid, albedo_prime, eta, g):
     albedo_prime, eta, g = jnp.broadcast_arrays(albedo_prime, eta, g)
     vals = jnp.asarray(G.rows)
     out = jnp.zeros_like(albedo_prime)
-    for t, gc, w in _corner_tables(grid, g, eta):
-        jv, wv, dwv_ex = _v_cubic(G.n_v, _v_of(1 - albedo_prime, albedo_prime / (1 - gc)))
-        row = t * G.n_v + jv - 1
-        P = _windows(vals, row, jnp.zeros_like(row), (4, 1))[..., 0]
-        out = out + w * jnp.exp(jnp.sum((wv + dwv_ex) * P, axis=-1))
+    for part in range(G.n_parts):
+        for t, gc, w in _corner_tables(grid, g, eta):
+            jv, wv, dwv_ex = _v_cubic(G.n_v, _v_of(1 - albedo_prime, albedo_prime / (1 - gc)))
+            row = (t + part * G.n_tables) * G.n_v + jv - 1
+            P = _windows(vals, row, jnp.zeros_like(row), (4, 1))[..., 0]
+            out = out + w * jnp.exp(jnp.sum((wv + dwv_ex) * P, axis=-1))
+    if G.single is not None:  # exact single scattering at (g, η)
+        out = out + _single_total(G.single, albedo_prime, eta, g)
     return out

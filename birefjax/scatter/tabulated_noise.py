@@ -18,7 +18,11 @@ variance is interpolated linearly in log ρ̃ (constant beyond the end nodes);
 between grid tables R is log-bilinear, $\log R = \sum_c w_c \log R_c$, so
 $\mathrm{rel}^2 = \sum_c w_c^2\,\mathrm{rel}_c^2$ (independent tables).
 Capped at 1 (an empty annulus). Raw annuli: where the evaluator pools sparse
-annuli (``papers/profile-tables.md``) this is an upper bound.
+annuli (``papers/profile-tables.md``) this is an upper bound. Only the
+multiple part (k ≥ 2) is noisy: the evaluators take single scattering from
+its exact integral (:mod:`birefjax.scatter.single_profile`), so the noise of
+``part="total"`` is the multiple part's absolute noise over the total and
+``part="single"`` has none.
 
 Used by the fit models ``"mc_table"``/``"mc_table_total"`` to add the
 model's noise to the data's σ in quadrature (``birefjax.fit``).
@@ -133,17 +137,27 @@ def tabulated_profile_noise(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="tota
     tables, more in the far tail and at the centre. Same arguments, grid
     checks and broadcasting as ``tabulated_profile``; finite for r ≥ 0.
     """
+    from .tabulated import tabulated_profile
+
     _check_static(part, g, eta, folder)
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
-    arrs = _noise_arrays(folder, jnp.dtype(r.dtype).name, part)
-    rows_all = _noise_grid(folder, jnp.dtype(r.dtype).name, part)
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, g.shape)
-    if pshape == ():
-        return safe_sqrt(_rel_var_one(arrs, rows_all, r, sigma_a, sigma_s_prime, eta, g))
     shape = jnp.broadcast_shapes(r.shape, pshape)
-    args = [jnp.broadcast_to(x, shape).ravel() for x in (r, sigma_a, sigma_s_prime, eta, g)]
-    f = lambda rr, sa, sp, e, gg: _rel_var_one(arrs, rows_all, rr, sa, sp, e, gg)
-    return safe_sqrt(jax.vmap(f)(*args)).reshape(shape)
+    if part == "single":  # exact (scatter.single_profile): no table noise
+        return jnp.zeros(shape, r.dtype)
+    arrs = _noise_arrays(folder, jnp.dtype(r.dtype).name, "multiple")
+    rows_all = _noise_grid(folder, jnp.dtype(r.dtype).name, "multiple")
+    if pshape == ():
+        rel = safe_sqrt(_rel_var_one(arrs, rows_all, r, sigma_a, sigma_s_prime, eta, g))
+    else:
+        args = [jnp.broadcast_to(x, shape).ravel() for x in (r, sigma_a, sigma_s_prime, eta, g)]
+        f = lambda rr, sa, sp, e, gg: _rel_var_one(arrs, rows_all, rr, sa, sp, e, gg)
+        rel = safe_sqrt(jax.vmap(f)(*args)).reshape(shape)
+    if part == "total":  # only the multiple part is noisy: its share of the total
+        prof = lambda p: tabulated_profile(r, sigma_a, sigma_s_prime, eta, g=g, part=p, folder=folder)
+        total = prof("total")
+        rel = rel * prof("multiple") / jnp.where(total > 0, total, jnp.ones_like(total))
+    return rel
 
 
 __all__ = ["tabulated_profile_noise"]

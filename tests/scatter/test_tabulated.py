@@ -56,7 +56,8 @@ def test_binned_power_sum_matches_exact_sum(tmp_path):
     """k drawn from the half-space return law P(k) ∝ k^(−3/2) (1…2¹⁸), binned
     as the tables bin it (count, mean and variance of k − k_lo per bin):
     tabulated_total = Σ a^k / N over the biographies to < 1e-3 relative for
-    albedo′ 0.3 … 0.999 (the exact sum is computed per photon in float64)."""
+    albedo′ 0.3 … 0.999 (the exact sum is computed per photon in float64).
+    The multiple part (k ≥ 2): single scattering is not taken from the bins."""
     rng = np.random.default_rng(0)
     ks = default_k_edges()
     rho = default_rho_edges()
@@ -77,8 +78,8 @@ def test_binned_power_sum_matches_exact_sum(tmp_path):
     write(tmp_path, synthetic_table(C, M, V))
     for alb in (0.3, 0.9, 0.99, 0.999):
         a = alb / (alb + (1 - alb))  # g = 0: a = α′
-        exact = float(np.mean(a ** k.astype(np.float64)))
-        got = float(tabulated_total(alb, 1.0, g=0.0, folder=tmp_path))
+        exact = float(np.mean(np.where(k >= 2, a ** k.astype(np.float64), 0.0)))
+        got = float(tabulated_total(alb, 1.0, g=0.0, part="multiple", folder=tmp_path))
         tol = 1e-3 if F64 else 2e-3
         assert got == pytest.approx(exact, rel=tol), alb
 
@@ -93,7 +94,7 @@ def smooth_profile(rho):
 
 def test_interpolation_error_of_annulus_averages(tmp_path):
     """Annulus integrals of a known R̃ (scipy quad) → counts of a table whose
-    photons are all single-scattered (a = 1 limit); the interpolated
+    photons all exit after k = 2 interactions (a = 1 limit); the interpolated
     R̃(ρ̃) matches the known function within 0.5 % for 0.01 ≤ ρ̃ ≤ 20 (the
     measured maximum is in papers/profile-tables.md)."""
     rho = default_rho_edges()
@@ -103,12 +104,12 @@ def test_interpolation_error_of_annulus_averages(tmp_path):
     for i in range(rho.size - 2):
         lo, hi = rho[i], rho[i + 1]
         val = integrate.quad(lambda x: 2 * np.pi * x * smooth_profile(x), lo, hi, limit=200)[0]
-        C[i, 0] = round(val * N)
+        C[i, 1] = round(val * N)
     n = int(C.sum())
     write(tmp_path, synthetic_table(C, n=n))
     x = np.geomspace(0.01, 20, 60)
-    # σa → 0 with σs = 1: a → 1, σt = 1, so R = R̃(ρ̃ = r); single part only
-    got = np.asarray(tabulated_profile(jnp.asarray(x), 1e-12, 1.0, 1.0, part="single", folder=tmp_path))
+    # σa → 0 with σs = 1: a → 1, σt = 1, so R = R̃(ρ̃ = r); the k = 2 bins only
+    got = np.asarray(tabulated_profile(jnp.asarray(x), 1e-12, 1.0, 1.0, part="multiple", folder=tmp_path))
     err = np.max(np.abs(got / (smooth_profile(x) * N / n) - 1))
     print("max interpolation error", err)
     assert err < (5e-3 if F64 else 6e-3), err

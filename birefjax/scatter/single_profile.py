@@ -1,0 +1,201 @@
+r"""Single scattering of a half-space under a normal pencil beam: the k = 1 part of R(r), exactly.
+
+A photon entering at the origin along the inward normal (normal incidence: the
+refracted beam stays normal) reaches depth z with density σt e^{−σt z}, is
+scattered once (albedo a = σs/σt, Henyey–Greenstein phase function p) towards
+the surface point at distance r, survives the path ℓ = √(r² + z²) with
+e^{−σt ℓ} and leaves with the unpolarised inner Fresnel transmittance
+1 − F(μ), μ = z/ℓ the cosine at the face (TIR: F = 1). Per entering photon and
+unit area (the standard single-scattering integral of a semi-infinite medium,
+e.g. van de Hulst, *Multiple Light Scattering* (1980), ch. 12; Wang, Jacques &
+Zheng, MCML (1995), for the geometry of the walk it equals):
+
+$$R_1(r) = a\,\sigma_t^2\,F_1(\sigma_t r),\qquad
+F_1(\rho) = \int_0^\infty e^{-z}\,p(-\mu)\,\frac{\mu}{\ell^2}\,(1-F(\mu))\,e^{-\ell}\,dz
+\quad(\sigma_t = 1),$$
+
+p at the deflection cosine −μ (in along +z, out towards the surface). With the
+path length in units of ρ, t = (z + ℓ)/ρ ≥ 1 (z = ρ(t² − 1)/(2t),
+μ = (t² − 1)/(t² + 1)):
+
+$$F_1(\rho) = \frac{1}{\rho}\int_1^\infty e^{-\rho t}\,K(t)\,dt,\qquad
+K(t) = \frac{2(t^2-1)}{(t^2+1)^2}\,p(-\mu)\,(1-F(\mu)),$$
+
+$$\frac{d\ln F_1}{d\ln\rho} = -1 - \rho\,\langle t\rangle_\rho,\qquad
+\int_0^\infty 2\pi\rho\,F_1\,d\rho = 2\pi\int_1^\infty \frac{K(t)}{t}\,dt.$$
+
+K vanishes below the critical path t_c = √((1 + μ_c)/(1 − μ_c)),
+μ_c = √(1 − 1/η²). Quadrature: t = t_c + s, trapezoid in ln s over
+[10⁻¹², 10⁸] (the log domain keeps e^{−ρ t} finite for ρ up to 10⁴). F₁ ~ 1/ρ
+at the centre (its plane integral is finite). Host numpy, float64; the
+profile tables' evaluators (:mod:`birefjax.scatter.tabulated`) use these
+values instead of the tables' sparse, pooled k = 1 tallies (their
+measurement: ``papers/profile-tables.md``).
+"""
+
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._numerics import safe_sqrt
+from ..optics import fresnel_dielectric
+
+RHO_LO, RHO_HI = 5e-4, 2e3  # mfp: range of the nodes (constant below, log-linear in ln ρ above)
+NODES_PER_DECADE = 40  # ln ρ nodes (cubic Hermite with the exact slopes)
+# kernel grid nodes, uniform in u = −ln(1 − g) and in μ_c(η) (dense where the
+# kernel changes fastest: g → 1, and η → 1 where t_c has an infinite slope)
+U_STEP, MU_STEP = 0.05, 0.0125
+_S = np.geomspace(1e-12, 1e8, 2401)  # t − t_c nodes
+_W = _S * np.log(_S[1] / _S[0])  # trapezoid weights in ln s (end corrections negligible)
+
+
+def critical_cosine(eta):
+    """μ_c = √(1 − 1/η²) (0 for η ≤ 1); JAX, finite gradient at η = 1 (clamped square root)."""
+    eta = jnp.maximum(jnp.asarray(eta), 1.0)
+    return safe_sqrt(1.0 - 1.0 / (eta * eta))
+
+
+def critical_path(eta):
+    """t_c = √((1 + μ_c)/(1 − μ_c)) (1 for η ≤ 1); JAX."""
+    mu_c = critical_cosine(eta)
+    return jnp.sqrt((1 + mu_c) / (1 - mu_c))
+
+
+def _kernels(g, eta):
+    """K(t_c(η) + s) on the s nodes for every (g, η) pair of the 1-D arrays
+    (numpy float64, shape (n_g, n_η, n_s)) and t itself (n_η, n_s)."""
+    mu_c = np.sqrt(np.maximum(1.0 - 1.0 / np.asarray(eta, np.float64) ** 2, 0.0))
+    tc = np.sqrt((1 + mu_c) / (1 - mu_c))
+    t = tc[:, None] + _S[None, :]
+    one_m_mu = 2.0 / (t * t + 1.0)
+    mu = 1.0 - one_m_mu
+    with jax.ensure_compile_time_eval():
+        fr = np.asarray(fresnel_dielectric(jnp.asarray(mu), jnp.asarray(eta)[:, None], 1.0).R, np.float64)
+    g = np.asarray(g, np.float64)[:, None, None]
+    p = (1 - g * g) / (4 * math.pi * (1 + g * g + 2 * g * mu[None]) ** 1.5)
+    # 2(t² − 1)/(t² + 1)² = (t² − 1)(1 − μ)²/2
+    return ((t * t - 1.0) * one_m_mu * one_m_mu / 2.0 * np.clip(1.0 - fr, 0.0, 1.0))[None] * p, t, tc
+
+
+def _x_nodes():
+    n = int(round(math.log10(RHO_HI / RHO_LO) * NODES_PER_DECADE)) + 1
+    return np.linspace(math.log(RHO_LO), math.log(RHO_HI), n)
+
+
+def single_kernel_values(g, eta):
+    r"""ln F₁, d ln F₁/d ln ρ on the ln ρ nodes (n,) and ∫2πρF₁ for every (g, η)
+    of the 1-D arrays ``g``, ``eta`` (numpy float64: (n_g, n_η, n), (n_g, n_η, n),
+    (n_g, n_η)); σt = 1. One matrix product per moment: the s nodes are shared."""
+    x = _x_nodes()
+    rho = np.exp(x)
+    k, t, tc = _kernels(np.atleast_1d(g), np.atleast_1d(eta))
+    e = np.exp(-rho[:, None] * _S[None, :])  # (n, n_s)
+    wk = _W * k  # (n_g, n_η, n_s)
+    s0 = np.einsum("xs,ges->gex", e, wk)
+    s1 = np.einsum("xs,ges->gex", e, wk * t[None])
+    log_f = -rho * tc[None, :, None] - x + np.log(s0)
+    slope = -1.0 - rho * s1 / s0
+    total = 2 * math.pi * np.sum(wk / t[None], axis=-1)
+    return x, log_f, slope, total
+
+
+def single_total(g, eta) -> float:
+    r"""∫ 2πρ F₁ dρ = 2π ∫ K(t)/t dt: the single-scattering R_d per entering
+    photon divided by the albedo a (numpy, one (g, η))."""
+    return float(single_kernel_values(float(g), float(eta))[3][0, 0])
+
+
+class SingleKernelGrid(eqx.Module):
+    """L = ln F₁ + ρ t_c(η) and dL/d ln ρ on uniform (g, η, ln ρ) nodes, and
+    ln ∫2πρF₁ on the (g, η) nodes (:func:`kernel_grid`). Factoring out
+    e^{−ρ t_c(η)} leaves a function that is smooth in η (t_c has an infinite
+    slope at η = 1) and nearly linear in g."""
+
+    L: jnp.ndarray  # (n_u, n_μ, n_x)
+    dL: jnp.ndarray  # (n_u, n_μ, n_x)
+    log_total: jnp.ndarray  # (n_u, n_μ)
+    u0: float = eqx.field(static=True)  # u = −ln(1 − g) nodes u0 + hu·i
+    hu: float = eqx.field(static=True)
+    mu0: float = eqx.field(static=True)  # μ_c(η) nodes mu0 + hmu·j
+    hmu: float = eqx.field(static=True)
+    x0: float = eqx.field(static=True)
+    hx: float = eqx.field(static=True)
+
+
+def _axis(lo, hi, step):
+    n = max(int(math.ceil((hi - lo) / step - 1e-9)), 0) + 1
+    return np.linspace(lo, hi, n) if n > 1 else np.asarray([lo])
+
+
+@functools.lru_cache(maxsize=8)
+def kernel_grid(g_lo, g_hi, eta_lo, eta_hi, dtype_name) -> SingleKernelGrid:
+    """The single-scattering kernel on nodes uniform in u = −ln(1 − g) and
+    μ_c(η), ≤ :data:`U_STEP`, :data:`MU_STEP` apart, over [g_lo, g_hi] ×
+    [eta_lo, eta_hi] (a single node where lo = hi)."""
+    mu = lambda e: math.sqrt(max(1.0 - 1.0 / (e * e), 0.0))
+    us, ms = _axis(-math.log1p(-g_lo), -math.log1p(-g_hi), U_STEP), _axis(mu(eta_lo), mu(eta_hi), MU_STEP)
+    gs, es = -np.expm1(-us), 1.0 / np.sqrt(1.0 - ms * ms)
+    x, log_f, slope, total = single_kernel_values(gs, es)
+    rho = np.exp(x)
+    mu_c = np.sqrt(np.maximum(1.0 - 1.0 / es**2, 0.0))
+    tc = np.sqrt((1 + mu_c) / (1 - mu_c))[None, :, None]
+    f = lambda a: np.asarray(a, dtype_name)
+    return SingleKernelGrid(
+        L=f(log_f + rho * tc), dL=f(slope + rho * tc), log_total=f(np.log(total)),
+        u0=float(us[0]), hu=float(us[1] - us[0]) if us.size > 1 else 1.0,
+        mu0=float(ms[0]), hmu=float(ms[1] - ms[0]) if ms.size > 1 else 1.0,
+        x0=float(x[0]), hx=float(x[1] - x[0]))
+
+
+def _cell(q, start, h, n):
+    if n == 1:
+        return jnp.zeros(jnp.shape(q), jnp.int32), jnp.zeros_like(q)
+    s = jnp.clip((q - start) / h, 0, n - 1)
+    i = jnp.clip(jnp.floor(s), 0, n - 2)
+    return i.astype(jnp.int32), s - i
+
+
+def _corners(K: SingleKernelGrid, g, eta):
+    ng, ne = K.L.shape[:2]
+    ig, tg = _cell(-jnp.log1p(-g), K.u0, K.hu, ng)
+    ie, te = _cell(critical_cosine(eta), K.mu0, K.hmu, ne)
+    ig1, ie1 = jnp.minimum(ig + 1, ng - 1), jnp.minimum(ie + 1, ne - 1)
+    return ((ig, ie, (1 - tg) * (1 - te)), (ig, ie1, (1 - tg) * te), (ig1, ie, tg * (1 - te)), (ig1, ie1, tg * te))
+
+
+def log_single_kernel(K: SingleKernelGrid, rho, g, eta):
+    r"""ln F₁(ρ; g, η) (σt = 1; R₁(r) = a σt² F₁(σt r)) at the requested g, η
+    (no table interpolation): cubic Hermite in ln ρ with the exact slopes on
+    each node, bilinear in (−ln(1 − g), μ_c(η)) between nodes, then − ρ t_c(η). Constant below
+    ρ = :data:`RHO_LO` (the 1/ρ core cut), log-linear in ln ρ beyond
+    :data:`RHO_HI`. ``rho``, ``g``, ``eta`` broadcast; dtype-generic."""
+    rho, g, eta = jnp.broadcast_arrays(rho, g, eta)
+    n_x = K.L.shape[-1]
+    rho_c = jnp.maximum(rho, RHO_LO)
+    xq = jnp.log(rho_c)
+    x_hi = K.x0 + (n_x - 1) * K.hx
+    i, t = _cell(jnp.minimum(xq, x_hi), K.x0, K.hx, n_x)
+    t2, t3 = t * t, t * t * t
+    h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + t) * K.hx, 3 * t2 - 2 * t3, (t3 - t2) * K.hx
+    L = jnp.zeros_like(rho)
+    for ig, ie, w in _corners(K, g, eta):
+        Lc, dc = K.L[ig, ie], K.dL[ig, ie]  # (..., n_x)
+        take = lambda a, k: jnp.take_along_axis(a, k[..., None], axis=-1)[..., 0]
+        val = h00 * take(Lc, i) + h10 * take(dc, i) + h01 * take(Lc, i + 1) + h11 * take(dc, i + 1)
+        L = L + w * (val + jnp.maximum(xq - x_hi, 0) * dc[..., -1])
+    return L - rho_c * critical_path(eta)
+
+
+def log_single_total(K: SingleKernelGrid, g, eta):
+    """ln ∫2πρF₁ dρ at (g, η), bilinear between the kernel grid's nodes
+    (in −ln(1 − g), μ_c(η))."""
+    g, eta = jnp.broadcast_arrays(g, eta)
+    return sum(w * K.log_total[ig, ie] for ig, ie, w in _corners(K, g, eta))
+
+
+__all__ = ["SingleKernelGrid", "critical_cosine", "critical_path", "kernel_grid", "log_single_kernel", "log_single_total",
+           "single_kernel_values", "single_total"]
