@@ -181,12 +181,11 @@ def log_single_kernel(K: SingleKernelGrid, rho, g, eta):
     i, t = _cell(jnp.minimum(xq, x_hi), K.x0, K.hx, n_x)
     t2, t3 = t * t, t * t * t
     h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + t) * K.hx, 3 * t2 - 2 * t3, (t3 - t2) * K.hx
+    KL, KdL = jnp.asarray(K.L, rho.dtype), jnp.asarray(K.dL, rho.dtype)
     L = jnp.zeros_like(rho)
-    for ig, ie, w in _corners(K, g, eta):
-        Lc, dc = K.L[ig, ie], K.dL[ig, ie]  # (..., n_x)
-        take = lambda a, k: jnp.take_along_axis(a, k[..., None], axis=-1)[..., 0]
-        val = h00 * take(Lc, i) + h10 * take(dc, i) + h01 * take(Lc, i + 1) + h11 * take(dc, i + 1)
-        L = L + w * (val + jnp.maximum(xq - x_hi, 0) * dc[..., -1])
+    for ig, ie, w in _corners(K, g, eta):  # 2 nodes × (value, slope) per corner: scalar gathers
+        val = h00 * KL[ig, ie, i] + h10 * KdL[ig, ie, i] + h01 * KL[ig, ie, i + 1] + h11 * KdL[ig, ie, i + 1]
+        L = L + w * (val + jnp.maximum(xq - x_hi, 0) * KdL[ig, ie, n_x - 1])
     return L - rho_c * critical_path(eta)
 
 
@@ -194,7 +193,8 @@ def log_single_total(K: SingleKernelGrid, g, eta):
     """ln ∫2πρF₁ dρ at (g, η), bilinear between the kernel grid's nodes
     (in −ln(1 − g), μ_c(η))."""
     g, eta = jnp.broadcast_arrays(g, eta)
-    return sum(w * K.log_total[ig, ie] for ig, ie, w in _corners(K, g, eta))
+    T = jnp.asarray(K.log_total, g.dtype)
+    return sum(w * T[ig, ie] for ig, ie, w in _corners(K, g, eta))
 
 
 __all__ = ["SingleKernelGrid", "critical_cosine", "critical_path", "kernel_grid", "log_single_kernel", "log_single_total",
