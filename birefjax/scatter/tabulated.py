@@ -43,6 +43,13 @@ NaN gradient):
   the last annulus the log decays linearly in ρ̃ with the last slope.
 - Between grid tables: bilinear in (g, η) of log R (profiles) or of R_d
   (totals), each corner evaluated at the same (σa, σs′) with its own g.
+- Single scattering (k = 1) is not read from the tables: it is the exact
+  integral of :mod:`birefjax.scatter.single_profile`, evaluated at the
+  requested (g, η) (its k = 1 tallies are sparse — 0.1–15 % of the exits —
+  and its log-bilinear interpolation at fixed σs′ was 5–50 % off near the
+  source between grid points, because R₁ falls like e^{−σt r t_c} with
+  σt = σa + σs′/(1 − g); measured in ``papers/profile-tables.md``). The
+  tables' k = 1 column remains as its Monte Carlo check.
 """
 
 import functools
@@ -521,7 +528,7 @@ def _ln_albedo(sigma_a, sigma_s):
 def _profile_one(arrays, grid, r, sigma_a, sigma_s_prime, eta, g):
     """Scalar (σa, σs′, η, g), r of any shape → R(r), mm⁻², summed over the
     parts in ``arrays`` (the multiple part's pooled :class:`_Arrays`, or
-    :class:`_Single` for the exact single scattering): the total is single +
+    the kernel grid of :mod:`birefjax.scatter.single_profile` for the exact single scattering): the total is single +
     multiple, each interpolated on its own nodes (so the parts add up)."""
     return sum(_part_profile(A, grid, r, sigma_a, sigma_s_prime, eta, g) for A in arrays)
 
@@ -592,12 +599,14 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
     **Arguments:** ``r`` mm (≥ 0, any shape); ``sigma_a``, ``sigma_s_prime``
     mm⁻¹ (σs′ ≥ 0, σa + σs′ > 0); ``eta`` relative index n_medium/n_outside;
     ``g`` HG mean cosine (the tables' phase function); ``part`` (static):
-    ``"total"``, ``"multiple"`` (k ≥ 2 interactions) or ``"single"`` (k = 1);
+    ``"total"``, ``"multiple"`` (k ≥ 2 interactions, from the tables) or
+    ``"single"`` (k = 1, the exact integral of :mod:`birefjax.scatter.single_profile`
+    at the requested g and η);
     ``folder`` (static) another table folder (default: the shipped tables).
     ``r`` broadcasts against the (broadcast) material parameters.
 
     g and η must lie on the table grid (bilinear interpolation between grid
-    tables, never extrapolation): concrete values outside it, or next to a
+    tables for the multiple part, never extrapolation): concrete values outside it, or next to a
     table that is not built, raise :class:`InputError`; traced values (under
     ``jit``/``vmap``) are clamped to the grid — check them with
     :func:`check_table_range` first. Finite, with finite gradients, for all
@@ -608,7 +617,7 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
     _check_static(part, g, eta, folder)
     corners = static_corners(load_grid(folder), g, eta)  # concrete g, η: only the corners that weigh
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
-    G = interp_grid(folder, jnp.dtype(r.dtype).name, part)  # "total": single and multiple stacked
+    G = interp_grid(folder, jnp.dtype(r.dtype).name, part)  # "total": the multiple part's grid + exact single
     logs = log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g, corners)
     return functools.reduce(jnp.add, [jnp.exp(x) for x in logs])  # unrolled: no reduction for XLA:CPU's YNNPACK
 

@@ -20,8 +20,9 @@ $\log\tilde R$ is interpolated by bicubic Catmull–Rom (cubic convolution,
 Keys, IEEE Trans. ASSP 29, 1153 (1981)) on that grid; beyond the last x node
 it decays linearly in ρ̃ with the exact evaluator's slope, below the first
 node it is constant. Then $R(r) = \sigma_t^2 \tilde R(\sigma_t r; a)$; the
-(g, η) interpolation (log-bilinear per part over the 4 corner tables, each
-at its own g) and the part sums are those of the exact evaluator. Totals
+(g, η) interpolation (log-bilinear over the 4 corner tables, each at its own
+g, for the multiple part; the exact single scattering at the requested g, η)
+and the part sums are those of the exact evaluator. Totals
 $R_d(v)$ are sampled on the same v nodes (1-D Catmull–Rom in log R_d,
 bilinear in R_d between grid tables).
 
@@ -45,8 +46,8 @@ from .tabulated import (
     _log_profile_nodes,
     _single_grid,
     _single_total,
-    log_single_profile,
     load_grid,
+    log_single_profile,
 )
 
 X_PER_DECADE = 40  # ln ρ̃ nodes per decade
@@ -118,11 +119,12 @@ _CACHE: dict = {}
 def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
     """The precomputed grid of ``part`` for the tables of ``folder`` (default:
     shipped), built once per loaded table grid and dtype (computed in the
-    evaluation dtype, outside any trace); ``kind`` "profile" or "total". A
-    profile grid of ``part="total"`` stacks the single and the multiple part
-    (``n_parts`` = 2: each keeps its own bins and radius range, and
-    :func:`log_profile` returns both, to be added after the (g, η)
-    interpolation as the exact evaluator does)."""
+    evaluation dtype, outside any trace); ``kind`` "profile" or "total". Only
+    the multiple part has rows (``n_parts`` 1, or 0 for ``part="single"``);
+    the single part is the exact integral (``single``: the kernel grid of
+    :mod:`birefjax.scatter.single_profile`, evaluated at the requested g, η),
+    which :func:`log_profile` returns as one more part, to be added after the
+    (g, η) interpolation as the exact evaluator does."""
     grid = load_grid(folder)
     key = (folder, dtype_name, part, kind)
     hit = _CACHE.get(key)

@@ -34,7 +34,7 @@ def test_kernel_against_depth_quadrature(g, eta):
     grid (bilinear in (−ln(1 − g), μ_c), Hermite in ln ρ) off its nodes."""
     K = S.kernel_grid(0.0, 0.95, 1.0, 1.8, "float32")
     for rho in (0.01, 0.3, 3.0, 15.0):
-        def f(z):
+        def f(z, rho=rho):
             ell = math.hypot(rho, z)
             mu = z / ell
             p = (1 - g * g) / (4 * math.pi * (1 + g * g + 2 * g * mu) ** 1.5)
