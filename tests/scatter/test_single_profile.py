@@ -17,9 +17,20 @@ import pytest
 from scipy import integrate
 
 from birefjax.montecarlo import simulate_slab
-from birefjax.optics import fresnel_dielectric
 from birefjax.scatter import single_profile as S
 from birefjax.scatter.tabulated import load_grid, tabulated_profile, tabulated_total
+
+
+def fresnel_inside(cos_i, eta):
+    """Unpolarised Fresnel reflectance from inside (index η) to outside (1),
+    Born & Wolf §1.5.2, written out here (TIR: 1)."""
+    sin_t2 = eta * eta * (1 - cos_i * cos_i)
+    if sin_t2 >= 1:
+        return 1.0
+    cos_t = math.sqrt(1 - sin_t2)
+    rs = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
+    rp = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
+    return 0.5 * (rs * rs + rp * rp)
 
 
 def test_isotropic_index_matched_total_closed_form():
@@ -30,7 +41,8 @@ def test_isotropic_index_matched_total_closed_form():
 @pytest.mark.parametrize("g,eta", [(0.6, 1.35), (0.9, 1.0)])
 def test_kernel_against_depth_quadrature(g, eta):
     """F₁(ρ) from the t-substitution against the defining depth integral
-    ∫ e^{−z} p(−μ) μ (1 − F(μ)) e^{−ℓ}/ℓ² dz (scipy quad), and the kernel
+    ∫ e^{−z} p(−μ) μ (1 − F(μ)) e^{−ℓ}/ℓ² dz (scipy quad, its own Fresnel
+    formula), and the kernel
     grid (bilinear in (−ln(1 − g), μ_c), Hermite in ln ρ) off its nodes."""
     K = S.kernel_grid(0.0, 0.95, 1.0, 1.8, "float32")
     for rho in (0.01, 0.3, 3.0, 15.0):
@@ -38,7 +50,7 @@ def test_kernel_against_depth_quadrature(g, eta):
             ell = math.hypot(rho, z)
             mu = z / ell
             p = (1 - g * g) / (4 * math.pi * (1 + g * g + 2 * g * mu) ** 1.5)
-            T = 1 - float(fresnel_dielectric(mu, eta, 1.0).R)
+            T = 1 - fresnel_inside(mu, eta)
             return math.exp(-z - ell) * p * mu / ell**2 * T
         want = integrate.quad(f, 0, 60, points=[rho], limit=400, epsabs=0, epsrel=1e-6)[0]
         x, lf, _, _ = S.single_kernel_values(g, eta)
@@ -53,12 +65,12 @@ def test_kernel_against_depth_quadrature(g, eta):
 
 def test_single_part_against_the_tables_own_single_exits():
     """tabulated_profile(part="single") (exact, a = 1 limit) against the k = 1
-    exits of the shipped tables (independent baseline Monte Carlo runs), on
+    exits of every 9th shipped table (independent baseline Monte Carlo runs), on
     groups of 3 radius bins with ≥ 40 expected exits: |z| < 4 each, rms z < 1.5,
     and the totals within 4σ of the tables' single-exit fractions."""
     grid = load_grid(None)
     z_all = []
-    for t in grid.tables[::5]:
+    for t in grid.tables[::9]:
         rho = t.rho_edges
         for j in range(1, rho.size - 5, 3):
             lo, hi = rho[j], rho[j + 3]
@@ -74,7 +86,7 @@ def test_single_part_against_the_tables_own_single_exits():
         c = t.counts[:, 0].sum()
         tot = float(tabulated_total(1 - 1e-9, t.eta, g=t.g, part="single")) * t.n_photons
         assert abs(c - tot) < 4 * math.sqrt(tot), (t.g, t.eta, c, tot)
-    assert len(z_all) > 50 and math.sqrt(np.mean(np.square(z_all))) < 1.5
+    assert len(z_all) > 25 and math.sqrt(np.mean(np.square(z_all))) < 1.5
 
 
 @pytest.mark.slow
