@@ -19,18 +19,9 @@ from scipy import integrate
 from birefjax.montecarlo import simulate_slab
 from birefjax.scatter import single_profile as S
 from birefjax.scatter.tabulated import load_grid, tabulated_profile, tabulated_total
-
-
-def fresnel_inside(cos_i, eta):
-    """Unpolarised Fresnel reflectance from inside (index η) to outside (1),
-    Born & Wolf §1.5.2, written out here (TIR: 1)."""
-    sin_t2 = eta * eta * (1 - cos_i * cos_i)
-    if sin_t2 >= 1:
-        return 1.0
-    cos_t = math.sqrt(1 - sin_t2)
-    rs = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
-    rp = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
-    return 0.5 * (rs * rs + rp * rp)
+from tests.scatter.test_dipole import (
+    _fr_internal_np,  # Born & Wolf, written out in numpy
+)
 
 
 def test_isotropic_index_matched_total_closed_form():
@@ -50,7 +41,7 @@ def test_kernel_against_depth_quadrature(g, eta):
             ell = math.hypot(rho, z)
             mu = z / ell
             p = (1 - g * g) / (4 * math.pi * (1 + g * g + 2 * g * mu) ** 1.5)
-            T = 1 - fresnel_inside(mu, eta)
+            T = 1 - _fr_internal_np(mu, eta)
             return math.exp(-z - ell) * p * mu / ell**2 * T
         want = integrate.quad(f, 0, 60, points=[rho], limit=400, epsabs=0, epsrel=1e-6)[0]
         x, lf, _, _ = S.single_kernel_values(g, eta)
