@@ -54,6 +54,7 @@ def test_kernel_against_depth_quadrature(g, eta):
         assert got == pytest.approx(ref, rel=3e-3 * max(1.0, rho / 3)), rho
 
 
+@pytest.mark.single_pass  # a counting-statistics check (z of hundreds of exits): not a float64 question
 def test_single_part_against_the_tables_own_single_exits():
     """tabulated_profile(part="single") (exact, a = 1 limit) against the k = 1
     exits of every 9th shipped table (independent baseline Monte Carlo runs), on
