@@ -65,6 +65,9 @@ def critical_path(eta):
     return jnp.sqrt((1 + mu_c) / (1 - mu_c))
 
 
+_fresnel_r = jax.jit(lambda mu, eta: fresnel_dielectric(mu, eta, 1.0).R)
+
+
 def _kernels(g, eta):
     """K(t_c(η) + s) on the s nodes for every (g, η) pair of the 1-D arrays
     (numpy float64, shape (n_g, n_η, n_s)) and t itself (n_η, n_s)."""
@@ -73,8 +76,8 @@ def _kernels(g, eta):
     t = tc[:, None] + _S[None, :]
     one_m_mu = 2.0 / (t * t + 1.0)
     mu = 1.0 - one_m_mu
-    with jax.ensure_compile_time_eval():
-        fr = np.asarray(fresnel_dielectric(jnp.asarray(mu), jnp.asarray(eta)[:, None], 1.0).R, np.float64)
+    with jax.ensure_compile_time_eval():  # one compiled program, not op-by-op dispatches (23 compiles)
+        fr = np.asarray(_fresnel_r(jnp.asarray(mu), jnp.asarray(eta)[:, None]), np.float64)
     g = np.asarray(g, np.float64)[:, None, None]
     p = (1 - g * g) / (4 * math.pi * (1 + g * g + 2 * g * mu[None]) ** 1.5)
     # 2(t² − 1)/(t² + 1)² = (t² − 1)(1 − μ)²/2
@@ -95,8 +98,9 @@ def single_kernel_values(g, eta):
     k, t, tc = _kernels(np.atleast_1d(g), np.atleast_1d(eta))
     e = np.exp(-rho[:, None] * _S[None, :])  # (n, n_s)
     wk = _W * k  # (n_g, n_η, n_s)
-    s0 = np.einsum("xs,ges->gex", e, wk)
-    s1 = np.einsum("xs,ges->gex", e, wk * t[None])
+    mom = lambda w: (w.reshape(-1, w.shape[-1]) @ e.T).reshape(w.shape[:2] + (e.shape[0],))  # BLAS, not einsum's loop
+    s0 = mom(wk)
+    s1 = mom(wk * t[None])
     log_f = -rho * tc[None, :, None] - x + np.log(s0)
     slope = -1.0 - rho * s1 / s0
     total = 2 * math.pi * np.sum(wk / t[None], axis=-1)
