@@ -138,6 +138,15 @@ def run_per_device(fn, devices, args, in_batched):
     the partitioner route (``vmap`` over a device axis under ``NamedSharding``)
     puts a cross-device reduction in every ``while_loop`` step (measured 2.6×
     slower than one device for the fits)."""
+    _, per_device = device_blocks(devices, args, in_batched)
+    return assemble_blocks(devices, [fn(*a) for a in per_device])
+
+
+def device_blocks(devices, args, in_batched):
+    """(this process's devices, per device its argument list): the batch-axis
+    arguments (``in_batched`` True) cut into the blocks of
+    ``NamedSharding(batch_mesh(devices), P(AXIS))``, each committed to its
+    device, the others copied to every device (:func:`run_per_device`)."""
     import jax
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
@@ -155,7 +164,17 @@ def run_per_device(fn, devices, args, in_batched):
         else:
             for i, d in enumerate(local):
                 per_device[i].append(jax.device_put(arg, d))
-    outs = [fn(*a) for a in per_device]
+    return local, per_device
+
+
+def assemble_blocks(devices, outs):
+    """Per-device output pytrees (equal blocks, in the order of
+    :func:`device_blocks`' devices) → global arrays split over ``devices``."""
+    import jax
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    split = NamedSharding(batch_mesh(devices), P(AXIS))
 
     def assemble(*blocks):  # equal blocks: the batch was split evenly
         shape = (blocks[0].shape[0] * len(devices),) + blocks[0].shape[1:]

@@ -7,15 +7,18 @@ reported apart, run time = a second call):
 
 - ``vmap_lm``: one vmapped optimistix LM over all lanes (QR), every lane runs
   to the slowest;
-- ``chunked_lm``: ``lax.map`` over vmapped chunks, normal-equation Cholesky;
+- ``chunked_lm``: ``lax.map`` over vmapped chunks, normal-equation Cholesky,
+  with lane compaction (``bench.compaction`` = k: once ≤ 1/k of a chunk's
+  lanes still iterate they continue in chunks k× smaller; 0: each chunk runs
+  to its slowest lane, the behaviour before compaction);
 - ``fast``: the same chunks, undamped Gauss–Newton capped at ``fast_steps``
   first, then LM on the lanes that did not succeed.
 
 Other models (``bench.models``) are timed with ``chunked_lm`` on the same
 dipole profiles, or with ``bench.own_data`` on profiles synthesised by each
 model itself (same parameters and noise), and reported as a ratio to the
-dipole's ``chunked_lm`` fits/s of the same run, with their step counts (a
-chunk runs until its slowest lane has converged).
+dipole's ``chunked_lm`` fits/s of the same run, with their step counts
+(without compaction a chunk runs until its slowest lane has converged).
 
 Baseline, same run: ``scipy.optimize.least_squares(method="lm")`` in a Python
 loop over a subset of the profiles (extrapolated to fits/s, stated), on a
@@ -44,6 +47,7 @@ class BenchSection:
     rel_sigma: float = param(0.02, doc="relative Gaussian noise per point", gt=0)
     chunk_size: int = param(1024, doc="lanes per vmapped chunk (lax.map over chunks)", ge=1)
     fast_steps: int = param(8, doc="Gauss–Newton step cap of the fast pass", ge=1)
+    compaction: int = param(8, doc="lane compaction of chunked_lm/fast (fit_profiles' compaction): a chunk hands its lanes still iterating on to chunks this many times smaller once they are ≤ 1/compaction of it; 0: none, every chunk runs to its slowest lane", ge=0)
     scipy_subset: int = param(200, doc="profiles fitted by the scipy loop (then extrapolated)", ge=1)
     modes: tuple[str, ...] = param(("vmap_lm", "chunked_lm", "fast"), doc="which JAX variants to time (vmap_lm, chunked_lm, fast)", nonempty=True)
     own_data: bool = param(False, doc="fit each of `models` to profiles synthesised by that model itself (same σa, σs′, noise) instead of the dipole's profiles, which a transport model describes only at χ²_red of hundreds")
@@ -51,7 +55,9 @@ class BenchSection:
 
     def validate(self):
         bad = [m for m in self.modes if m not in ("vmap_lm", "chunked_lm", "fast")]
-        return ("modes", f"unknown mode {bad[0]!r}") if bad else None
+        if bad:
+            return ("modes", f"unknown mode {bad[0]!r}")
+        return ("compaction", "must be 0 (none) or ≥ 2") if self.compaction == 1 else None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,9 +115,9 @@ def run(cfg, ctx):
     Y, S = jax.block_until_ready((Y, S))
 
     modes = {
-        "vmap_lm": dict(chunk_size=B, linear_solver="qr"),
-        "chunked_lm": dict(chunk_size=b.chunk_size, linear_solver="cholesky"),
-        "fast": dict(chunk_size=b.chunk_size, linear_solver="cholesky", fast_steps=b.fast_steps),
+        "vmap_lm": dict(chunk_size=B, linear_solver="qr", compaction=None),
+        "chunked_lm": dict(chunk_size=b.chunk_size, linear_solver="cholesky", compaction=b.compaction or None),
+        "fast": dict(chunk_size=b.chunk_size, linear_solver="cholesky", fast_steps=b.fast_steps, compaction=b.compaction or None),
     }
     modes = {k: v for k, v in modes.items() if k in b.modes}
     out = {"n_profiles": B, "n_points": b.n_points, "dtype": str(dtype), "modes": {}}

@@ -8,7 +8,13 @@ import numpy as np
 
 from birefjax.errors import InputError
 
-from .batch import BatchFitResult, bootstrap_weights, chi2_interval, fit_batch
+from .batch import (
+    COMPACTION,
+    BatchFitResult,
+    bootstrap_weights,
+    chi2_interval,
+    fit_batch,
+)
 from .data import validate_profile
 from .models import ForwardModel, get_model
 from .params import ParamSpec, make_spec, power_law
@@ -151,7 +157,8 @@ def fit_model(model, x, y, sigma=None, *, free, fixed=None, init=None, bounds=No
 def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma_s_prime"), fixed=None,
                  init=None, bounds=None, priors=None, solver: str = "lm", max_steps: int = 256,
                  rtol: float | None = None, atol: float | None = None, chunk_size: int = 32,
-                 linear_solver: str = "qr", fast_steps: int | None = None, devices=None) -> BatchFitResult:
+                 linear_solver: str = "qr", fast_steps: int | None = None, devices=None,
+                 compaction: int | None = COMPACTION) -> BatchFitResult:
     """Fit B profiles ``R`` (B, n) on a shared grid ``r_mm`` (n,) (or (B, n)) in one compile.
 
     Chunks of ``chunk_size`` lanes run as one vmapped solve each (``lax.map``
@@ -166,7 +173,11 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
     over a device mesh (``NamedSharding``) and every device runs the
     one-device program on its own chunks, so the fits equal the one-device
     fits (papers/devices.md); ``BatchFitResult.n_devices`` says how many
-    were used.
+    were used. ``compaction`` k (default 8): once at most 1/k of a chunk's
+    lanes are still iterating, those continue from their exact solver state
+    in chunks k× smaller, so a batch costs about its median lane's steps
+    rather than its slowest lane's (same iterates per lane;
+    :mod:`birefjax.fit.lanes`); ``None``: each chunk runs to its slowest lane.
     """
     Rb = jnp.asarray(R)
     dtype = _dtype_of(R)
@@ -191,7 +202,8 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
     spec, fixed = _spec_and_fixed(m, tuple(free), fixed, bounds, priors)
     return fit_batch(m, jnp.asarray(r, dtype=dtype), Rb, sigma, spec=spec, fixed=fixed, init=init,
                      settings=_settings(dtype, solver, max_steps, rtol, atol, linear_solver),
-                     chunk_size=chunk_size, x_shared=r.ndim == 1, fast_steps=fast_steps, devices=devices)
+                     chunk_size=chunk_size, x_shared=r.ndim == 1, fast_steps=fast_steps, devices=devices,
+                     compaction=compaction)
 
 
 def bootstrap(r_mm, R, sigma=None, *, key, n_boot: int = 200, model="dipole", free=("sigma_a", "sigma_s_prime"),

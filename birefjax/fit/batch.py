@@ -2,9 +2,12 @@
 
 A vmapped optimistix solve is one batched ``while_loop``: every lane runs
 until the slowest lane has converged. :func:`fit_batch` therefore runs
-``lax.map`` over vmapped chunks (each chunk stops at *its* slowest lane), and
-starts every lane from the model's closed-form inversion when it has one, so
-that the slowest lane needs few steps.
+``lax.map`` over vmapped chunks, starts every lane from the model's
+closed-form inversion when it has one, and (``compaction``, default) moves
+the lanes still iterating into smaller chunks with their exact solver state
+once most of a chunk has stopped (:mod:`birefjax.fit.lanes`), so that a
+batch costs about its median lane's steps, not its slowest lane's;
+``compaction=None``: each chunk runs to its slowest lane.
 """
 
 import dataclasses
@@ -17,6 +20,8 @@ import numpy as np
 
 from birefjax.errors import InputError
 from birefjax.parallel import (
+    assemble_blocks,
+    device_blocks,
     note_devices,
     padded_length,
     resolve_devices,
@@ -25,6 +30,7 @@ from birefjax.parallel import (
 )
 
 from .adequacy import adequacy
+from .lanes import compaction_supported, levels, solve_blocks
 from .models import ForwardModel, specialized
 from .params import ParamSpec
 from .solve import (
@@ -87,6 +93,9 @@ class BatchFitResult:
             return self.covariance / (sd[:, :, None] * sd[:, None, :])
 
 
+COMPACTION = 8  # default: a chunk hands its lanes on when ≤ 1/8 of them still iterate
+
+
 @functools.lru_cache(maxsize=32)
 def _batched(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, chunk: int, x_shared: bool):
     def one(u0, fixed, x, y, w):
@@ -129,7 +138,7 @@ def _pad(a, b_pad):
 
 def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: dict, init=None,
               settings: SolveSettings, chunk_size: int = 32, x_shared: bool = True,
-              fast_steps: int | None = None, devices=None) -> BatchFitResult:
+              fast_steps: int | None = None, devices=None, compaction: int | None = COMPACTION) -> BatchFitResult:
     """Fit B data sets ``Y`` (B, n) with one compile.
 
     ``x`` is shared (``x_shared``) or has a leading B axis; ``sigma`` is
@@ -141,8 +150,17 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
     local devices): the problems are split over them in whole chunks, each
     device running the one-device program on its chunks
     (:func:`birefjax.parallel.run_per_device`), so every lane's fit is the
-    one-device fit.
+    one-device fit. ``compaction`` k ≥ 2: a chunk stops when at most 1/k of
+    its lanes are still iterating and those continue, from their exact
+    solver state, in chunks k× smaller (:mod:`birefjax.fit.lanes`; the same
+    iterates per lane); ``None`` (or 0): every chunk runs until its slowest
+    lane has stopped (optimistix's vmapped ``least_squares``). The
+    minimiser ``bfgs`` always runs the latter.
     """
+    if compaction is not None and (isinstance(compaction, bool) or int(compaction) != compaction
+                                   or not (compaction == 0 or compaction >= 2)):
+        raise InputError(f"compaction must be an integer ≥ 2, or 0/None for none, got {compaction!r}", key="compaction")
+    compaction = int(compaction) if compaction and compaction_supported(settings) else None
     devs = resolve_devices(devices)
     model = specialized(model, fixed)
     Y = jnp.asarray(Y)
@@ -164,20 +182,20 @@ def fit_batch(model: ForwardModel, x, Y, sigma=None, *, spec: ParamSpec, fixed: 
         # evaluations from a good start); pass 2: the robust solver on the lanes
         # that did not succeed, from their original start.
         gn = dataclasses.replace(settings, solver="gauss_newton", max_steps=int(fast_steps))
-        out = _run_chunks(spec, model, gn, chunk_size, x_shared, U0, fixed_b, x, Y, W, devs)
+        out = _run_chunks(spec, model, gn, chunk_size, x_shared, U0, fixed_b, x, Y, W, devs, compaction)
         redo = np.flatnonzero(~_lane_ok(out, spec, {k: np.asarray(v) for k, v in start.items()}))
         if redo.size:
             sel = jnp.asarray(redo)
             take = lambda a: a[sel]
             out2 = _run_chunks(
                 spec, model, settings, chunk_size, x_shared, U0[sel], {k: v[sel] for k, v in fixed_b.items()},
-                x if x_shared else jax.tree_util.tree_map(take, x), Y[sel], W[sel], devs,
+                x if x_shared else jax.tree_util.tree_map(take, x), Y[sel], W[sel], devs, compaction,
             )
             for k in out:
                 out[k][redo] = out2[k]
         n_fallback = int(redo.size)
     else:
-        out = _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, W, devs)
+        out = _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, W, devs, compaction)
         n_fallback = 0
     elapsed = time.perf_counter() - t0
     res = _finalize_batch(out, spec, {k: np.asarray(v) for k, v in start.items()}, relative, elapsed)
@@ -202,7 +220,7 @@ def _devices_for(B: int, chunk_size: int, devices: tuple):
     return chunk, len(devices[:nc])
 
 
-def _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, W, devices=()) -> dict:
+def _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, W, devices=(), compaction=None) -> dict:
     B = Y.shape[0]
     chunk, n_dev = _devices_for(B, chunk_size, devices or (None,))
     devices = tuple(devices[:n_dev]) if n_dev > 1 else ()
@@ -211,9 +229,21 @@ def _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, 
     args = [_pad(U0, b_pad), {k: _pad(v, b_pad) for k, v in fixed_b.items()}]
     args.append(x if x_shared else jax.tree_util.tree_map(lambda a: _pad(a, b_pad), x))
     args += [_pad(Y, b_pad), _pad(W, b_pad)]
+    batched = (True, True, not x_shared, True, True)
+    if compaction and len(levels(chunk, compaction)) > 1:  # else no smaller chunk to move lanes into
+        if devices:
+            local, blocks = device_blocks(devices, args, batched)
+        else:
+            local, blocks = [None], [args]
+        per = b_pad // len(devices or (None,))
+        starts = [(devices.index(d) if devices else 0) * per for d in local]
+        n_real = [min(max(B - s, 0), per) for s in starts]
+        outs = solve_blocks(spec, model, settings, compaction, x_shared, blocks, chunk, n_real, local)
+        out = assemble_blocks(devices, outs) if devices else outs[0]
+        return jax.tree_util.tree_map(lambda a: np.array(to_host(a))[:B], jax.block_until_ready(out))
     solve = _batched(spec, model, settings, chunk, x_shared)
     if devices:  # each device runs the same program on its own whole chunks
-        out = run_per_device(solve, devices, args, (True, True, not x_shared, True, True))
+        out = run_per_device(solve, devices, args, batched)
     else:
         out = solve(*args)
     return jax.tree_util.tree_map(lambda a: np.array(to_host(a))[:B], jax.block_until_ready(out))

@@ -118,35 +118,55 @@ def _weighted_residual(spec: ParamSpec, model: ForwardModel, params: dict, x, y,
     return r if pr is None else jnp.concatenate([r, pr.astype(r.dtype)])
 
 
+def lane_weights(u0, fixed: dict, x, y, w, *, spec: ParamSpec, model: ForwardModel, settings: SolveSettings):
+    """Residual weights of one data set and the model noise added to σ: ``(w, eps)``.
+
+    With ``settings.model_noise`` (a model with ``relative_noise``, σ given)
+    w → w/√(1 + (w ε |y|)²), ε = ``model.relative_noise`` at the start ``u0``
+    (σ_eff = √(σ² + (ε|y|)²)); else ``w`` and ε = 0.
+    """
+    if settings.model_noise and model.relative_noise is not None:
+        eps = jax.lax.stop_gradient(jnp.ravel(model.relative_noise(spec.unpack(u0, fixed), x))).astype(w.dtype)
+        return w / jnp.sqrt(1 + (w * eps * jnp.abs(y)) ** 2), eps
+    return w, jnp.zeros_like(w)
+
+
+def residual_fn(spec: ParamSpec, model: ForwardModel):
+    """The weighted residuals r(u; args), args = (fixed, x, y, w), that the solver minimises (Σ r²)."""
+
+    def resid(u, args):
+        fx, xx, yy, ww = args
+        return _weighted_residual(spec, model, spec.unpack(u, fx), xx, yy, ww)
+
+    return resid
+
+
 def solve_one(u0, fixed: dict, x, y, w, *, spec: ParamSpec, model: ForwardModel, settings: SolveSettings):
     """Fit one data set. Pure and vmappable.
 
     **Arguments:** ``u0`` (p,) unconstrained start; ``fixed`` dict of scalars;
     ``x`` model input; ``y`` (n,) data; ``w`` (n,) weights 1/σ (0 masks a point).
 
+    **Returns:** the dict of :func:`lane_summary`. With ``settings.model_noise``
+    the weights are those of :func:`lane_weights`.
+    """
+    solver = make_solver(settings.solver, settings.rtol, settings.atol, settings.linear_solver)
+    w, eps = lane_weights(u0, fixed, x, y, w, spec=spec, model=model, settings=settings)
+    sol = optx.least_squares(
+        residual_fn(spec, model), solver, u0, (fixed, x, y, w), max_steps=settings.max_steps, throw=False
+    )
+    return lane_summary(sol.value, sol.result._value, sol.stats["num_steps"], fixed, x, y, w, eps, spec=spec, model=model)
+
+
+def lane_summary(u, result, steps, fixed: dict, x, y, w, eps, *, spec: ParamSpec, model: ForwardModel):
+    """Everything a fit reports about its solution ``u`` (pure, vmappable).
+
     **Returns:** dict with ``u``, ``theta`` (p,) physical values, ``cov`` (p, p)
     = (JᵀJ)⁻¹ (unscaled), ``chi2``, ``n_used``, ``result`` (int code),
     ``steps``, ``cond`` (condition number of J), ``gn_step_sigma`` (the
     remaining Gauss–Newton step, max_i |δ_i|/σ_i), ``model`` (n,) prediction,
-    ``rel_noise`` (n,) the model's relative noise added to σ (0 when none).
-    With ``settings.model_noise`` the weights become
-    w/√(1 + (w ε |y|)²), ε = ``model.relative_noise`` at the start ``u0``.
+    ``rel_noise`` (n,) the model's relative noise ``eps`` added to σ (0 when none).
     """
-    solver = make_solver(settings.solver, settings.rtol, settings.atol, settings.linear_solver)
-    if settings.model_noise and model.relative_noise is not None:
-        eps = jax.lax.stop_gradient(jnp.ravel(model.relative_noise(spec.unpack(u0, fixed), x))).astype(w.dtype)
-        w = w / jnp.sqrt(1 + (w * eps * jnp.abs(y)) ** 2)
-    else:
-        eps = jnp.zeros_like(w)
-
-    def resid(u, args):
-        fx, xx, yy, ww = args
-        return _weighted_residual(spec, model, spec.unpack(u, fx), xx, yy, ww)
-
-    sol = optx.least_squares(
-        resid, solver, u0, (fixed, x, y, w), max_steps=settings.max_steps, throw=False
-    )
-    u = sol.value
     theta = spec.free_values(u)
 
     def resid_theta(th):
@@ -173,14 +193,13 @@ def solve_one(u0, fixed: dict, x, y, w, *, spec: ParamSpec, model: ForwardModel,
     Jn = J / jnp.where(cn > 0, cn, 1.0)
     s = jnp.linalg.svd(Jn, compute_uv=False)
     cond = jnp.where(dead, jnp.inf, s[0] / jnp.maximum(s[-1], jnp.finfo(s.dtype).tiny))
-    steps = sol.stats["num_steps"]
     return {
         "u": u,
         "theta": theta,
         "cov": cov,
         "chi2": jnp.sum(r_hat**2),
         "n_used": jnp.sum(w > 0) + len(spec.priors),
-        "result": sol.result._value,
+        "result": result,
         "steps": steps,
         "cond": cond,
         "gn_step_sigma": jnp.max(jnp.abs(delta) / sd),

@@ -52,22 +52,24 @@ if "--full" in sys.argv:
     out["table_devices"] = [json.loads(tab[d].provenance)["devices"] for d in (1, 2)]
 out["t_mc"] = time.perf_counter() - T0
 
-# ---- fits: 12 dipole profiles, chunks of 3, on 2 devices and on 1
+# ---- fits: 16 dipole profiles, chunks of 4 with lane compaction 2 (the lanes
+# still iterating once half a chunk has stopped move on to chunks of 2), on 2
+# devices and on 1
 from birefjax import scatter  # noqa: E402
 from birefjax.fit import fit_profiles  # noqa: E402
 
 t = time.perf_counter()
 r = np.geomspace(0.2, 8.0, 12)
 rng = np.random.default_rng(0)
-sa, sp = rng.uniform(0.01, 0.05, 12), rng.uniform(0.6, 1.6, 12)
+sa, sp = rng.uniform(0.01, 0.05, 16), rng.uniform(0.6, 1.6, 16)
 prof = scatter.profile("dipole")
 R = np.stack([np.asarray(prof(jnp.asarray(r), a, s, 1.4)) for a, s in zip(sa, sp, strict=True)])
 R = R * (1 + 0.01 * rng.standard_normal(R.shape))
-# the reference: each device's block (6 lanes, 2 chunks) fitted alone on one
-# device (the same chunks as in the split call; same shapes, so one compile)
-fit = lambda Y, d: fit_profiles(r, Y, 0.01 * Y, fixed={"eta": 1.4}, chunk_size=3, devices=d)
+# the reference: each device's block (8 lanes, 2 chunks) fitted
+# alone on one device (the same chunks as in the split call; same shapes)
+fit = lambda Y, d: fit_profiles(r, Y, 0.01 * Y, fixed={"eta": 1.4}, chunk_size=4, devices=d, compaction=2)
 split = fit(R, 2)
-halves = [fit(R[:6], 1), fit(R[6:], 1)]
+halves = [fit(R[:8], 1), fit(R[8:], 1)]
 cat = lambda f: np.concatenate([getattr(h, f) for h in halves])
 out["fit_n_devices"] = [halves[0].n_devices, split.n_devices]
 out["fit_success"] = int(split.success.sum())

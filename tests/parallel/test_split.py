@@ -6,8 +6,9 @@ Reference (the issue's requirement): the same call on one device.
 - Monte Carlo: the same key and lane sets on 1 and 4 devices give the same
   tallies bitwise; with the default (one lane set per device) the samples
   differ and agree statistically (|z| < 4 on R, T, A).
-- Fits: 12 profiles on 2 devices vs each device's 6 fitted on one device
-  (the same chunks): bitwise (each device runs the one-device program).
+- Fits: 16 profiles on 2 devices vs each device's 8 fitted on one device
+  (the same chunks, lane compaction 2: each device compacts its own lanes):
+  bitwise (each device runs the one-device program).
 - Renderer (slow): shading and gather (dense and tree) over 2 devices equal
   to 1 within 1e-5 relative (float32 single-scattering quadrature; measured
   0 to 2e-7).
@@ -53,7 +54,7 @@ def test_monte_carlo_split(quick):
 
 
 def test_fit_split(quick):
-    assert quick["fit_n_devices"] == [1, 2] and quick["fit_success"] == 12
+    assert quick["fit_n_devices"] == [1, 2] and quick["fit_success"] == 16
     assert quick["fit_equal"] is True
     assert quick["stages"] == {"montecarlo.simulate_slab": 4, "fit.fit_profiles": 2}
 
