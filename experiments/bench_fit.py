@@ -3,7 +3,8 @@
 Synthetic profiles of the classical dipole (σa log-uniform, σs′ log-uniform,
 η = 1.3, Gaussian noise of `rel_sigma`) on one radial grid. Fitted by
 ``birefjax.fit.fit_profiles`` in three ways, each compiled once (compile time
-reported apart, run time = a second call):
+reported apart, run time = the fastest of ``bench.repeats`` further calls,
+the median beside it: the shared machine's load moves single calls by ×2):
 
 - ``vmap_lm``: one vmapped optimistix LM over all lanes (QR), every lane runs
   to the slowest;
@@ -17,7 +18,8 @@ reported apart, run time = a second call):
 Other models (``bench.models``) are timed with ``chunked_lm`` on the same
 dipole profiles, or with ``bench.own_data`` on profiles synthesised by each
 model itself (same parameters and noise), and reported as a ratio to the
-dipole's ``chunked_lm`` fits/s of the same run, with their step counts
+dipole's fits/s of the same run (its entry in ``models`` when listed first,
+else ``chunked_lm``), with their step counts
 (without compaction a chunk runs until its slowest lane has converged).
 
 Baseline, same run: ``scipy.optimize.least_squares(method="lm")`` in a Python
@@ -48,6 +50,7 @@ class BenchSection:
     chunk_size: int = param(1024, doc="lanes per vmapped chunk (lax.map over chunks)", ge=1)
     fast_steps: int = param(8, doc="Gauss–Newton step cap of the fast pass", ge=1)
     compaction: int = param(8, doc="lane compaction of chunked_lm/fast (fit_profiles' compaction): a chunk hands its lanes still iterating on to chunks this many times smaller once they are ≤ 1/compaction of it; 0: none, every chunk runs to its slowest lane", ge=0)
+    repeats: int = param(5, doc="timed calls after the compiling one; run time = the fastest (median also reported)", ge=1)
     scipy_subset: int = param(200, doc="profiles fitted by the scipy loop (then extrapolated)", ge=1)
     modes: tuple[str, ...] = param(("vmap_lm", "chunked_lm", "fast"), doc="which JAX variants to time (vmap_lm, chunked_lm, fast)", nonempty=True)
     own_data: bool = param(False, doc="fit each of `models` to profiles synthesised by that model itself (same σa, σs′, noise) instead of the dipole's profiles, which a transport model describes only at χ²_red of hundreds")
@@ -65,7 +68,7 @@ class Config(ExperimentConfig):
     bench: BenchSection = section(BenchSection)
 
 
-SMOKE = {"bench.n_profiles": 64, "bench.scipy_subset": 8, "bench.chunk_size": 32, "bench.modes": ["fast"], "bench.fast_steps": 20,
+SMOKE = {"bench.repeats": 1, "bench.n_profiles": 64, "bench.scipy_subset": 8, "bench.chunk_size": 32, "bench.modes": ["fast"], "bench.fast_steps": 20,
          "bench.models": []}
 
 
@@ -122,17 +125,25 @@ def run(cfg, ctx):
     modes = {k: v for k, v in modes.items() if k in b.modes}
     out = {"n_profiles": B, "n_points": b.n_points, "dtype": str(dtype), "modes": {}}
     results = {}
-    for name, kw in modes.items():
+
+    def timed(*args, **kw):
+        """(result, compile s, fastest run s, median run s): one compiling call, then `repeats` timed ones."""
         t0 = time.perf_counter()
-        fit_profiles(rj, Y, S, fixed={"eta": b.eta}, **kw)
+        fit_profiles(*args, **kw)
         first = time.perf_counter() - t0
-        res = fit_profiles(rj, Y, S, fixed={"eta": b.eta}, **kw)
+        runs = [fit_profiles(*args, **kw) for _ in range(b.repeats)]
+        ts = [r.time_s for r in runs]
+        return runs[int(np.argmin(ts))], max(first - min(ts), 0.0), min(ts), float(np.median(ts))
+
+    for name, kw in modes.items():
+        res, comp, run_s, run_med = timed(rj, Y, S, fixed={"eta": b.eta}, **kw)
         results[name] = res
         pull = (res.params["sigma_a"] - sa) / res.stderr["sigma_a"]
         m = {
-            "compile_s": max(first - res.time_s, 0.0),
-            "run_s": res.time_s,
-            "fits_per_s": B / res.time_s,
+            "compile_s": comp,
+            "run_s": run_s,
+            "run_median_s": run_med,
+            "fits_per_s": B / run_s,
             "success_fraction": float(res.success.mean()),
             "steps_median": float(np.median(res.steps)),
             "steps_max": int(res.steps.max()),
@@ -143,11 +154,14 @@ def run(cfg, ctx):
         ctx.timings.add(f"{name}.compile_s", m["compile_s"])
         ctx.timings.add(f"{name}.run_s", m["run_s"])
         out["modes"][name] = m
-        ctx.log(f"{name:11s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s, {m['fits_per_s']:.0f} fits/s, "
+        ctx.log(f"{name:11s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s (median {run_med:.3f}), {m['fits_per_s']:.0f} fits/s, "
                 f"success {m['success_fraction']:.4f}, steps med/max {m['steps_median']:.0f}/{m['steps_max']}")
 
     # Other models (e.g. the Monte Carlo table) on the same data, same mode,
-    # as a ratio to the dipole's fits/s measured above in this run.
+    # as a ratio to the dipole's fits/s in this run: the "dipole" of `models`
+    # when it is listed before them (timed the same way, just before), else
+    # the chunked_lm mode above (timed first after its compile, which on this
+    # machine has run up to ×3 slower than the same fit timed again).
     base = out["modes"].get("chunked_lm") or next(iter(out["modes"].values()))
     out["models"] = {}
     for model in b.models:
@@ -158,18 +172,17 @@ def run(cfg, ctx):
             own = jax.jit(jax.vmap(lambda k, a, s, model=model, fixed=fixed: synthetic_profile(
                 k, model, {"sigma_a": a, "sigma_s_prime": s, **fixed}, rj, rel_sigma=b.rel_sigma)))
             Ym, Sm = jax.block_until_ready(own(keys, jnp.asarray(sa, dtype), jnp.asarray(ssp, dtype)))
-        t0 = time.perf_counter()
-        fit_profiles(rj, Ym, Sm, fixed=fixed, model=model, **kw)
-        first = time.perf_counter() - t0
-        res = fit_profiles(rj, Ym, Sm, fixed=fixed, model=model, **kw)
-        m = {"compile_s": max(first - res.time_s, 0.0), "run_s": res.time_s, "fits_per_s": B / res.time_s,
-             "ratio_to_dipole": (B / res.time_s) / base["fits_per_s"], "success_fraction": float(res.success.mean()),
+        res, comp, run_s, run_med = timed(rj, Ym, Sm, fixed=fixed, model=model, **kw)
+        m = {"compile_s": comp, "run_s": run_s, "run_median_s": run_med, "fits_per_s": B / run_s,
+             "ratio_to_dipole": (B / run_s) / base["fits_per_s"], "success_fraction": float(res.success.mean()),
              "steps_median": float(np.median(res.steps)), "steps_max": int(np.max(res.steps)),
              "median_reduced_chi2": float(np.nanmedian(res.reduced_chi2)), "own_data": bool(b.own_data)}
         out["models"][model] = m
+        if model == "dipole":
+            base = m
         ctx.timings.add(f"{model}.compile_s", m["compile_s"])
         ctx.timings.add(f"{model}.run_s", m["run_s"])
-        ctx.log(f"{model:15s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s, {m['fits_per_s']:.0f} fits/s "
+        ctx.log(f"{model:15s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s (median {run_med:.3f}), {m['fits_per_s']:.0f} fits/s "
                 f"= {m['ratio_to_dipole']:.2f}× the dipole's, success {m['success_fraction']:.4f}, "
                 f"steps med/max {m['steps_median']:.0f}/{m['steps_max']}, χ²_red median {m['median_reduced_chi2']:.3g}")
 

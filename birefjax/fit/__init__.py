@@ -7,8 +7,9 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
   time, bound flags).
 - :func:`fit_model` any :class:`ForwardModel` ``f(params, x)`` (e.g. a 2D
   beam-spot map) with the same result type.
-- :func:`fit_profiles` many profiles, one compile (chunked vmap) →
-  :class:`BatchFitResult`.
+- :func:`fit_profiles` many profiles, one compile per chunk shape (chunked
+  vmap; lane compaction moves the lanes still iterating into smaller chunks,
+  :mod:`birefjax.fit.lanes`) → :class:`BatchFitResult`.
 - :func:`fit_bands` per-band or joint fits with σs′(λ) = a (λ/λ0)^−b.
 - :func:`bootstrap`, :func:`profile_likelihood` for one parameter.
 - data: :func:`load_profile`, :func:`validate_profile`, :func:`synthetic_profile`,

@@ -238,7 +238,7 @@ def _run_chunks(spec, model, settings, chunk_size, x_shared, U0, fixed_b, x, Y, 
         per = b_pad // len(devices or (None,))
         starts = [(devices.index(d) if devices else 0) * per for d in local]
         n_real = [min(max(B - s, 0), per) for s in starts]
-        outs = solve_blocks(spec, model, settings, compaction, x_shared, blocks, chunk, n_real, local)
+        outs = solve_blocks(spec, model, settings, compaction, x_shared, blocks, chunk, n_real)
         out = assemble_blocks(devices, outs) if devices else outs[0]
         return jax.tree_util.tree_map(lambda a: np.array(to_host(a))[:B], jax.block_until_ready(out))
     solve = _batched(spec, model, settings, chunk, x_shared)

@@ -186,35 +186,35 @@ def _programs(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, com
     return _Programs(first, more, finish, settings.max_steps, compaction)
 
 
-def _host(tree):
-    return jax.tree_util.tree_map(np.array, tree)  # writable copies
-
-
-def _take(tree, idx):
+@jax.jit
+def _gather(tree, idx):
     return jax.tree_util.tree_map(lambda a: a[idx], tree)
 
 
-def _put_back(carry, parts: list, idx, n: int):
-    """Write the chunks' new carries back at their lanes ``idx`` (the first ``n`` are real)."""
-    leaves = [jax.tree_util.tree_leaves(p) for p in parts]
-    for j, full in enumerate(jax.tree_util.tree_leaves(carry)):
-        full[idx[:n]] = np.concatenate([p[j] for p in leaves])[:n]
+@jax.jit
+def _scatter(tree, idx, part):
+    # a repeated index carries the same values (a stopped lane, unchanged, or
+    # copies of one lane stepped alike), so the order of writes does not matter
+    return jax.tree_util.tree_map(lambda a, p: a.at[idx].set(p), tree, part)
 
 
 def _active_np(carry, max_steps: int) -> np.ndarray:
-    code = np.asarray(carry["result"]._value)
-    return ~carry["stop"] & (code == SUCCESS_CODE) & (carry["steps"] < max_steps)
+    """Lanes still iterating (host copy of three small leaves; the state stays on its device)."""
+    stop, code, steps = (np.asarray(a) for a in (carry["stop"], carry["result"]._value, carry["steps"]))
+    return ~stop & (code == SUCCESS_CODE) & (steps < max_steps)
 
 
-def _drive(progs, args, chunk: int, n_real: int, x_shared: bool, device):
-    """One block's fit (a generator: yields after each dispatch, returns the outputs)."""
+def _drive(progs, args, chunk: int, n_real: int, x_shared: bool):
+    """One block's fit (a generator: yields after each dispatch, returns the outputs).
+
+    The carry and the data stay on the block's device; the host reads the
+    lanes' stop flags, and gathers/scatters by index (jitted, one shape per
+    level)."""
     u0, fixed, x, y, w = args
     lv = levels(chunk, progs.compaction)
     carry, w_eff, eps = progs.first(u0, fixed, x, y, w, chunk=chunk, keep=keep_count(lv, 0, progs.compaction))
     yield
-    carry, fixed_h, y_h, w_h = _host((carry, fixed, y, w_eff))
-    x_h = None if x_shared else _host(x)
-    put = lambda t: jax.device_put(t, device)
+    lane_args = (fixed, y, w_eff) if x_shared else (fixed, y, w_eff, x)
     level = 0
     while True:
         active = _active_np(carry, progs.max_steps)[:n_real]
@@ -227,25 +227,28 @@ def _drive(progs, args, chunk: int, n_real: int, x_shared: bool, device):
         # fill the last chunk with a lane that has stopped (it takes no step)
         fill = idle[0] if idle.size else act[-1]
         idx = np.concatenate([act, np.full(-act.size % c, fill, act.dtype)]).reshape(-1, c)
-        parts = [progs.more(put(_take(carry, i)), put(_take(fixed_h, i)), x if x_shared else put(_take(x_h, i)),
-                            put(y_h[i]), put(w_h[i]), keep=keep) for i in idx]
+        parts = []
+        for i in idx:
+            fx, yy, ww, *xx = _gather(lane_args, i)
+            parts.append(progs.more(_gather(carry, i), fx, xx[0] if xx else x, yy, ww, keep=keep))
         yield
-        _put_back(carry, _host(parts), idx.reshape(-1), act.size)
-    out = progs.finish(put(carry), fixed, x, y, w_eff, eps, chunk=chunk)
+        for i, part in zip(idx, parts, strict=True):
+            carry = _scatter(carry, i, part)
+    out = progs.finish(carry, fixed, x, y, w_eff, eps, chunk=chunk)
     out.pop("model")
     out.pop("rel_noise")
     return out
 
 
 def solve_blocks(spec: ParamSpec, model: ForwardModel, settings: SolveSettings, compaction: int, x_shared: bool,
-                 blocks: list, chunk: int, n_real: list, devices: list) -> list:
-    """Fit every block (``(u0, fixed, x, y, w)`` on its device, a multiple of
+                 blocks: list, chunk: int, n_real: list) -> list:
+    """Fit every block (``(u0, fixed, x, y, w)`` committed to its device, a multiple of
     ``chunk`` lanes of which the first ``n_real`` are real) with lane
     compaction; the blocks advance in lockstep (one round dispatched on every
     device, then every one collected), so the devices work concurrently.
     Returns each block's output dict (device arrays)."""
     progs = _programs(spec, model, settings, int(compaction), x_shared)
-    gens = [_drive(progs, b, chunk, n, x_shared, d) for b, n, d in zip(blocks, n_real, devices, strict=True)]
+    gens = [_drive(progs, b, chunk, n, x_shared) for b, n in zip(blocks, n_real, strict=True)]
     outs = [None] * len(gens)
     live = list(range(len(gens)))
     while live:

@@ -60,7 +60,9 @@ def test_measured_round_trip_coverage(key):
     keys = jax.random.split(key, B)
     gen = jax.vmap(lambda k, r, a, s, e: synthetic_profile(k, "dipole", {"sigma_a": a, "sigma_s_prime": s, "eta": e}, r, rel_sigma=0.02))
     Y, S = gen(keys, jnp.asarray(R, dt), jnp.asarray(sa, dt), jnp.asarray(ssp, dt), jnp.asarray(eta, dt))
-    res = fit_profiles(R, Y, S, fixed={"eta": jnp.asarray(eta, dt)}, chunk_size=144, linear_solver="cholesky")
+    # one compile: the statistics are under test here, lane compaction in test_lanes.py
+    res = fit_profiles(R, Y, S, fixed={"eta": jnp.asarray(eta, dt)}, chunk_size=144, linear_solver="cholesky",
+                       compaction=None)
     assert res.success.all(), np.unique(res.result, return_counts=True)
     tol = 3 * np.sqrt(0.683 * 0.317 / B)
     for k, truth in (("sigma_a", sa), ("sigma_s_prime", ssp)):
