@@ -11,9 +11,10 @@ iterating can be moved into a smaller batch and continued where they stopped:
 1. every lane is started (``solver.init``), and each chunk of ``chunk``
    lanes iterates while more than ``chunk // k`` of its lanes are still
    iterating (k = ``compaction``);
-2. the host gathers the lanes still iterating, with their exact solver
-   state, into chunks of ``chunk // k`` lanes (a power-of-two number of
-   them) and continues them the same way, then ``chunk // k²``, …;
+2. the lanes still iterating are gathered, with their exact solver state,
+   into chunks of ``chunk // k`` lanes (as many as they fill; the deepest
+   level that holds them all when they fit in one) and continue the same
+   way, then ``chunk // k²``, …;
 3. at the last level (its chunk // k would be < k lanes) they iterate
    until every lane has stopped (converged, failed, or ``max_steps``).
 
@@ -21,10 +22,20 @@ Each lane's iterates are those of ``optx.least_squares``: the same
 ``solver.init``/``step``/``terminate`` calls in the order of optimistix's
 ``_iterate`` (the termination test on the step's input, a non-finite iterate
 → ``nonfinite``, ``nonlinear_max_steps_reached`` when ``max_steps`` ran out),
-only the batch a lane runs in changes. The compiled shapes are
-(power of two chunks) × (chunk // kʲ lanes): a few per batch size, cached.
-Least-squares solvers only (``lm``, ``gauss_newton``, ``dogleg``); a
-minimiser (``bfgs``) runs the plain chunked path.
+only the batch a lane runs in changes. The solver state stays on its
+device (gathered and scattered there by lane index); the host reads the
+lanes' stop flags between rounds. Compiled shapes: the first round over the
+whole block, one chunk of each level, and the gathers/scatters between them
+(a few per batch size, cached by jit). A chunk below k² lanes has no level
+to move lanes into (the caller then runs the plain path). Least-squares
+solvers only (``lm``, ``gauss_newton``, ``dogleg``); a minimiser (``bfgs``)
+runs the plain chunked path.
+
+Measured (``papers/fitting.md``, ``papers/profile-tables.md``): the same
+steps and values bitwise for the dipole and a test model; for the
+tabulated model on profiles it does not describe, rounding-level
+differences (the compiled programs differ) that a few chaotic lanes
+amplify.
 """
 
 import functools

@@ -79,7 +79,9 @@ nodes and near leaves. Blocks are grouped into a few buckets by list length
 (a dynamic programme minimising the padded work), each padded only to its
 own longest list, so the program evaluates the actual lists: no capacity,
 no overflow, no wasted slots for opened or empty nodes. Nodes without an
-``active`` sample (e.g. unlit) are left out. **Where the time went** in the
+``active`` sample (e.g. unlit) are left out. ``devices``: each bucket's
+blocks are split evenly over a device mesh (``shard_map``, padded with
+zero blocks), the tree and weights replicated. **Where the time went** in the
 walk (cup 256², 31k samples, papers/jensen-buhler-2002.md): the fixed
 ``2·capacity`` slots of every level, sized for the worst query and mostly
 opened or empty, each evaluated with the quadrupole (f, f′, f″ by nested
@@ -109,9 +111,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 from .._numerics import default_float
 from ..errors import InputError
+from ..parallel import batch_mesh, resolve_devices, split_batch
 
 DEFAULT_ACCURACY = 0.2
 DEFAULT_LEAF_SIZE = 16
@@ -466,6 +470,7 @@ def gather_tree(
     return_overflow: bool = False,
     plan: GatherPlan | None = None,
     active=None,
+    devices=None,
 ):
     r"""$M_i \approx \sum_j w_j R_d(\lVert x_i - x_j\rVert; a_j)$ through the cluster tree.
 
@@ -503,6 +508,22 @@ def gather_tree(
       otherwise the in-program walk with its fixed ``capacity`` runs.
     - ``active``: optional ``(M,)`` bool for the lists built here
       (:func:`plan_tree_gather`): samples outside it must have weight 0.
+    - ``devices`` (:func:`birefjax.parallel.resolve_devices`: None →
+      all local devices of the default backend, an int n → the first n, or a
+      list of ``jax.Device``): the interaction lists' query blocks are split
+      evenly over a one-axis device mesh (``jax.shard_map``; each bucket
+      padded with zero blocks to a multiple of the device count; the tree,
+      weights and query points replicated, the node table built on every
+      device). A query's value is the one-device value to a few ulp: each
+      block's arithmetic is the same, but XLA compiles a device's share (a
+      shorter, possibly narrower ``lax.map``) as its own loop and now and
+      then rounds a query 1 ulp apart (measured ≤ 1.2e-7 relative, float32).
+      With several processes (``jax.distributed``) the default mesh spans
+      the devices of every process: each process passes the same points,
+      plan and weights and computes its own devices' blocks; the result is
+      a global array (:func:`birefjax.parallel.to_host` gathers it). The
+      in-program walk (traced points without a plan, or ``capacity``) is
+      not split: it runs where it is called.
 
     The interaction lists and the walk give the same partition criterion;
     the lists are faster (no capacity slots: each block evaluates exactly
@@ -534,6 +555,7 @@ def gather_tree(
             )
     if expansion not in ("monopole", "quadrupole"):
         raise InputError(f"gather_tree: expansion must be 'monopole' or 'quadrupole', got {expansion!r}")
+    devs = resolve_devices(devices)
     traced = any(isinstance(a, jax.core.Tracer) for a in (query_points, tree.radii[0], accuracy))
     use_walk = plan is None and (traced or capacity is not None)
     if query_block is not None and int(query_block) < 1:
@@ -563,7 +585,8 @@ def gather_tree(
     elif not use_walk:
         plan = plan_tree_gather(query_points, tree, accuracy=float(accuracy), query_block=query_block, active=active)
     if plan is not None:
-        run = lambda wc: _gather_plan_kernel(q, t, wc.astype(dt), args, plan, profile_fn, int(chunk_queries), quad)
+        split = devs if len(devs) > 1 else None
+        run = lambda wc: _gather_plan_kernel(q, t, wc.astype(dt), args, plan, profile_fn, int(chunk_queries), quad, split)
         over0 = jnp.zeros((q.shape[0],), jnp.int32)
         out = jax.vmap(run, in_axes=1, out_axes=1)(w) if w.ndim == 2 else run(w)
         return (out, over0) if return_overflow else out
@@ -779,8 +802,11 @@ def _plan_block(xb, far_rows, near_leaves, node_stats, leaves, n_args, profile_f
     return jnp.sum(val, axis=1) + jnp.sum(leaf[:, 3, :] * rd, axis=(1, 2))
 
 
-@functools.partial(jax.jit, static_argnames=("profile_fn", "chunk_queries", "quadrupole"))
-def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_fn, chunk_queries, quadrupole):
+def _plan_tables(tree, weights, sample_args):
+    """The rows the lists index: ``node_stats`` ``(rows + 1, 13 + n_args)``
+    (W, P, D, S, ā of every node of every level, then the all-zero padding
+    row) and ``leaves`` ``(L + 1, 4 + n_args, B)`` (positions, weight,
+    arguments of each leaf, then the all-zero padding leaf)."""
     stats = _aggregate(tree, weights, sample_args)
     n_args = len(sample_args)
     node_stats = jnp.concatenate(
@@ -795,19 +821,72 @@ def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_
         + [a[tree.order].reshape(tree.n_leaves, 1, -1) for a in sample_args], axis=1
     )  # (L, 4 + n_args, B): structure of arrays per leaf
     pad_leaf = leaves[:1].at[:, 3, :].set(0)
-    leaves = jnp.concatenate([leaves, pad_leaf], axis=0)
-    qb = plan.query_block
+    return node_stats, jnp.concatenate([leaves, pad_leaf], axis=0)
+
+
+def _pad_blocks(slots, far, near, multiple, zero_row, zero_leaf):
+    """A bucket's block count padded to a multiple of ``multiple`` with whole
+    padding blocks (outputs dropped): query 0 against the zero node / leaf."""
+    pad = (-slots.shape[0]) % multiple
+    if not pad:
+        return slots, far, near
+    return (jnp.concatenate([slots, jnp.zeros((pad,) + slots.shape[1:], slots.dtype)], axis=0),
+            jnp.concatenate([far, jnp.full((pad, far.shape[1]), zero_row, far.dtype)], axis=0),
+            jnp.concatenate([near, jnp.full((pad, near.shape[1]), zero_leaf, near.dtype)], axis=0))
+
+
+def _bucket_chunk(n_blocks, n_devices, qb, chunk_queries):
+    """Blocks per ``lax.map`` step of a bucket of ``n_blocks`` blocks split
+    over ``n_devices``: each device's share L = ⌈n_blocks / n_devices⌉ runs
+    in T = ⌈L / c⌉ steps (c = ``chunk_queries // qb``) of ⌈L / T⌉ blocks, so
+    the padding is under T blocks per device (the last buckets hold few,
+    long blocks: padding them to a multiple of devices × c would double
+    the costliest work)."""
+    share = -(-max(1, n_blocks) // n_devices)
+    steps = -(-share // max(1, chunk_queries // qb))
+    return -(-share // steps)
+
+
+def _plan_buckets(query_points, node_stats, leaves, buckets, n_args, profile_fn, quadrupole, chunks):
+    """Per bucket ``(slots, far, near)`` (block count a multiple of its entry
+    of ``chunks``) → its ``(blocks · Q,)`` sums, ``lax.map`` over ``chunks``
+    blocks at a time."""
     outs = []
-    for slots, far, near in zip(plan.slots, plan.far, plan.near, strict=True):
-        nb = slots.shape[0]
-        cb = max(1, min(chunk_queries // qb, nb))
-        pad = (-nb) % cb
-        if pad:  # whole padding blocks (outputs dropped): query 0 against the zero node / leaf
-            slots = jnp.concatenate([slots, jnp.zeros((pad, qb), slots.dtype)], axis=0)
-            far = jnp.concatenate([far, jnp.full((pad, far.shape[1]), node_stats.shape[0] - 1, far.dtype)], axis=0)
-            near = jnp.concatenate([near, jnp.full((pad, near.shape[1]), tree.n_leaves, near.dtype)], axis=0)
+    for (slots, far, near), cb in zip(buckets, chunks, strict=True):
         one = jax.vmap(lambda s, f, k: _plan_block(query_points[s], f, k, node_stats, leaves, n_args, profile_fn, quadrupole))
         shape = lambda a, cb=cb: a.reshape((a.shape[0] // cb, cb) + a.shape[1:])
         out = jax.lax.map(lambda blk, one=one: one(*blk), (shape(slots), shape(far), shape(near)))
-        outs.append(out.reshape(-1)[: nb * qb])
-    return jnp.concatenate(outs)[plan.inv]
+        outs.append(out.reshape(-1))
+    return tuple(outs)
+
+
+@functools.partial(jax.jit, static_argnames=("profile_fn", "chunk_queries", "quadrupole", "devices"))
+def _gather_plan_kernel(query_points, tree, weights, sample_args, plan, profile_fn, chunk_queries, quadrupole, devices=None):
+    """The lists' sums on one device (``devices`` None) or split over
+    ``devices``: each bucket's blocks are padded to a multiple of (devices ×
+    blocks per step, :func:`_bucket_chunk`) and cut evenly over a one-axis
+    mesh (:func:`birefjax.parallel.split_batch`, ``shard_map``); the node
+    table and the leaves are built from the replicated tree and weights
+    (O(M), behind an optimisation barrier, replicated: no collective). A
+    block's arithmetic is that of one device, so are the sums, to a few
+    ulp (a device's ``lax.map`` over its share is its own compiled loop)."""
+    n_args = len(sample_args)
+    qb = plan.query_block
+    zero_row = sum(tree.n_leaves >> lev for lev in range(tree.n_levels))  # the padding row of _plan_tables
+    nd = 1 if devices is None else len(devices)
+    chunks = tuple(_bucket_chunk(s.shape[0], nd, qb, chunk_queries) for s in plan.slots)
+    buckets = tuple(_pad_blocks(s, f, k, nd * cb, zero_row, tree.n_leaves)
+                    for s, f, k, cb in zip(plan.slots, plan.far, plan.near, chunks, strict=True))
+
+    tables = jax.lax.optimization_barrier(_plan_tables(tree, weights, sample_args))
+    body = lambda q, tab, bk: _plan_buckets(q, *tab, bk, n_args, profile_fn, quadrupole, chunks)
+    if devices is None:
+        outs = body(query_points, tables, buckets)
+    else:
+        # replicated in and out: the partitioner neither splits the O(M) tables nor pulls a caller's
+        # sharding (e.g. of the per-pixel factors the sums multiply) back into the lists
+        rep = NamedSharding(batch_mesh(devices), PartitionSpec())
+        query_points, tables = jax.lax.with_sharding_constraint((query_points, tables), rep)
+        outs = split_batch(body, devices, (False, False, True))(query_points, tables, buckets)
+        outs = jax.lax.with_sharding_constraint(outs, rep)
+    return jnp.concatenate([o[: s.shape[0] * qb] for o, s in zip(outs, plan.slots, strict=True)])[plan.inv]
