@@ -52,18 +52,20 @@ if "--full" in sys.argv:
     out["table_devices"] = [json.loads(tab[d].provenance)["devices"] for d in (1, 2)]
 out["t_mc"] = time.perf_counter() - T0
 
-# ---- fits: 12 dipole profiles, chunks of 3, on 2 devices and on 1
+# ---- fits: 16 dipole profiles, chunks of 4 with lane compaction 2 (the lanes
+# still iterating once half a chunk has stopped move on to chunks of 2), on 2
+# devices and on 1
 from _synthetic import noisy_dipole_profiles, sphere_points  # noqa: E402
 
 from birefjax.fit import fit_profiles  # noqa: E402
 
 t = time.perf_counter()
-r, R, sa, sp = noisy_dipole_profiles(12)
-# the reference: each device's block (6 lanes, 2 chunks) fitted alone on one
-# device (the same chunks as in the split call; same shapes, so one compile)
-fit = lambda Y, d: fit_profiles(r, Y, 0.01 * Y, fixed={"eta": 1.4}, chunk_size=3, devices=d)
+r, R, sa, sp = noisy_dipole_profiles(16)
+# the reference: each device's block (8 lanes, 2 chunks) fitted alone on one
+# device (the same chunks as in the split call; same shapes)
+fit = lambda Y, d: fit_profiles(r, Y, 0.01 * Y, fixed={"eta": 1.4}, chunk_size=4, devices=d, compaction=2)
 split = fit(R, 2)
-halves = [fit(R[:6], 1), fit(R[6:], 1)]
+halves = [fit(R[:8], 1), fit(R[8:], 1)]
 cat = lambda f: np.concatenate([getattr(h, f) for h in halves])
 out["fit_n_devices"] = [halves[0].n_devices, split.n_devices]
 out["fit_success"] = int(split.success.sum())
