@@ -171,6 +171,34 @@ def _corners(K: SingleKernelGrid, g, eta):
     return ((ig, ie, (1 - tg) * (1 - te)), (ig, ie1, (1 - tg) * te), (ig1, ie, tg * (1 - te)), (ig1, ie1, tg * te))
 
 
+def kernel_at(K: SingleKernelGrid, g: float, eta: float) -> SingleKernelGrid:
+    """``K`` reduced to one node at concrete scalar (g, η): the bilinear blend
+    of the four corner node rows (the same weights as :func:`log_single_kernel`),
+    done once on the host. The Hermite sum is linear in the node values, so
+    the reduced grid gives the same ln F₁ with one row read per radius instead
+    of four (a fit with g and η fixed)."""
+    L, dL, T = (np.asarray(a, np.float64) for a in (K.L, K.dL, K.log_total))
+    ng, ne = L.shape[:2]
+
+    def cell(q, start, h, n):
+        if n == 1:
+            return 0, 0.0
+        s = min(max((q - start) / h, 0.0), n - 1.0)
+        i = int(min(math.floor(s), n - 2))
+        return i, s - i
+
+    ig, tg = cell(-math.log1p(-float(g)), K.u0, K.hu, ng)
+    ie, te = cell(math.sqrt(max(1.0 - 1.0 / max(float(eta), 1.0) ** 2, 0.0)), K.mu0, K.hmu, ne)
+    ig1, ie1 = min(ig + 1, ng - 1), min(ie + 1, ne - 1)
+    wts = ((ig, ie, (1 - tg) * (1 - te)), (ig, ie1, (1 - tg) * te), (ig1, ie, tg * (1 - te)), (ig1, ie1, tg * te))
+    blend = lambda a: sum(w * a[i, j] for i, j, w in wts)
+    dt = K.L.dtype
+    return SingleKernelGrid(
+        L=jnp.asarray(blend(L)[None, None], dt), dL=jnp.asarray(blend(dL)[None, None], dt),
+        log_total=jnp.asarray(np.asarray(blend(T)).reshape(1, 1), dt),
+        u0=0.0, hu=1.0, mu0=0.0, hmu=1.0, x0=K.x0, hx=K.hx)
+
+
 def log_single_kernel(K: SingleKernelGrid, rho, g, eta):
     r"""ln F₁(ρ; g, η) (σt = 1; R₁(r) = a σt² F₁(σt r)) at the requested g, η
     (no table interpolation): cubic Hermite in ln ρ with the exact slopes on
@@ -187,7 +215,9 @@ def log_single_kernel(K: SingleKernelGrid, rho, g, eta):
     h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + t) * K.hx, 3 * t2 - 2 * t3, (t3 - t2) * K.hx
     KL, KdL = jnp.asarray(K.L, rho.dtype), jnp.asarray(K.dL, rho.dtype)
     L = jnp.zeros_like(rho)
-    for ig, ie, w in _corners(K, g, eta):  # 2 nodes × (value, slope) per corner: scalar gathers
+    one = K.L.shape[:2] == (1, 1)  # a grid reduced to one (g, η) node (kernel_at): one row
+    corners = ((0, 0, 1.0),) if one else _corners(K, g, eta)
+    for ig, ie, w in corners:  # 2 nodes × (value, slope) per corner: scalar gathers
         val = h00 * KL[ig, ie, i] + h10 * KdL[ig, ie, i] + h01 * KL[ig, ie, i + 1] + h11 * KdL[ig, ie, i + 1]
         L = L + w * (val + jnp.maximum(xq - x_hi, 0) * KdL[ig, ie, n_x - 1])
     return L - rho_c * critical_path(eta)
@@ -201,5 +231,5 @@ def log_single_total(K: SingleKernelGrid, g, eta):
     return sum(w * T[ig, ie] for ig, ie, w in _corners(K, g, eta))
 
 
-__all__ = ["SingleKernelGrid", "critical_cosine", "critical_path", "kernel_grid", "log_single_kernel", "log_single_total",
+__all__ = ["SingleKernelGrid", "critical_cosine", "critical_path", "kernel_at", "kernel_grid", "log_single_kernel", "log_single_total",
            "single_kernel_values", "single_total"]

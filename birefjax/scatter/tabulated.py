@@ -616,8 +616,13 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
 
     _check_static(part, g, eta, folder)
     corners = static_corners(load_grid(folder), g, eta)  # concrete g, η: only the corners that weigh
+    g_eta = (float(np.asarray(g)), float(np.asarray(eta))) if corners is not None else None
     r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
     G = interp_grid(folder, jnp.dtype(r.dtype).name, part)  # "total": the multiple part's grid + exact single
+    if g_eta is not None and G.single is not None:  # concrete g, η: the single kernel reduced to that node
+        from .single_profile import kernel_at
+
+        G = eqx.tree_at(lambda t: t.single, G, kernel_at(G.single, *g_eta))
     logs = log_profile(G, load_grid(folder), r, sigma_a, sigma_s_prime, eta, g, corners)
     return functools.reduce(jnp.add, [jnp.exp(x) for x in logs])  # unrolled: no reduction for XLA:CPU's YNNPACK
 

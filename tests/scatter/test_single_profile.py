@@ -34,7 +34,8 @@ def test_kernel_against_depth_quadrature(g, eta):
     """F₁(ρ) from the t-substitution against the defining depth integral
     ∫ e^{−z} p(−μ) μ (1 − F(μ)) e^{−ℓ}/ℓ² dz (scipy quad, its own Fresnel
     formula), and the kernel
-    grid (bilinear in (−ln(1 − g), μ_c), Hermite in ln ρ) off its nodes."""
+    grid (bilinear in (−ln(1 − g), μ_c), Hermite in ln ρ) off its nodes, also
+    reduced to one (g, η) node (``kernel_at``)."""
     K = S.kernel_grid(0.0, 0.95, 1.0, 1.8, "float32")
     for rho in (0.01, 0.3, 3.0, 15.0):
         def f(z, rho=rho):
@@ -52,6 +53,11 @@ def test_kernel_against_depth_quadrature(g, eta):
         near = S.single_kernel_values(g + 0.013, eta + 0.011)
         ref = math.exp(np.interp(math.log(rho), near[0], near[1][0, 0]))
         assert got == pytest.approx(ref, rel=3e-3 * max(1.0, rho / 3)), rho
+        # the grid reduced to that (g, η) once on the host (kernel_at, a fit with g, η fixed): same value
+        one = S.kernel_at(K, g + 0.013, eta + 0.011)
+        got1 = float(jnp.exp(S.log_single_kernel(one, jnp.asarray(rho, jnp.float32), g + 0.013, eta + 0.011)))
+        assert got1 == pytest.approx(ref, rel=3e-3 * max(1.0, rho / 3)), rho
+        assert got1 == pytest.approx(got, rel=1e-5), rho
 
 
 @pytest.mark.single_pass  # a counting-statistics check (z of hundreds of exits): not a float64 question
