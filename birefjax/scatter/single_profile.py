@@ -178,19 +178,8 @@ def kernel_at(K: SingleKernelGrid, g: float, eta: float) -> SingleKernelGrid:
     the reduced grid gives the same ln F₁ with one row read per radius instead
     of four (a fit with g and η fixed)."""
     L, dL, T = (np.asarray(a, np.float64) for a in (K.L, K.dL, K.log_total))
-    ng, ne = L.shape[:2]
-
-    def cell(q, start, h, n):
-        if n == 1:
-            return 0, 0.0
-        s = min(max((q - start) / h, 0.0), n - 1.0)
-        i = int(min(math.floor(s), n - 2))
-        return i, s - i
-
-    ig, tg = cell(-math.log1p(-float(g)), K.u0, K.hu, ng)
-    ie, te = cell(math.sqrt(max(1.0 - 1.0 / max(float(eta), 1.0) ** 2, 0.0)), K.mu0, K.hmu, ne)
-    ig1, ie1 = min(ig + 1, ng - 1), min(ie + 1, ne - 1)
-    wts = ((ig, ie, (1 - tg) * (1 - te)), (ig, ie1, (1 - tg) * te), (ig1, ie, tg * (1 - te)), (ig1, ie1, tg * te))
+    with jax.ensure_compile_time_eval():  # the corner weights of log_single_kernel, concrete
+        wts = [(int(i), int(j), float(w)) for i, j, w in _corners(K, jnp.asarray(float(g)), jnp.asarray(float(eta)))]
     blend = lambda a: sum(w * a[i, j] for i, j, w in wts)
     dt = K.L.dtype
     return SingleKernelGrid(
