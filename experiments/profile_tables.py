@@ -6,7 +6,12 @@ half-space, normal pencil beam) per grid point (g, η), written as
 empty = the run folder). Resumable: a table already in the folder that was
 built with the same settings (photons, seed, K_max, bins) is kept, not
 rebuilt. Tables are built g-major in increasing cost (cost per photon grows
-like 1/(1 − g)). The shipped tables are copied from the folder into
+like 1/(1 − g)). With ``tables.few_photons`` > 0 each table gains a
+few-interaction supplement (a second baseline run stopped at
+``few_k_max`` interactions, its own file under ``few_interaction/``,
+merged into the table's k < ``few_k_max`` columns;
+:meth:`birefjax.scatter.tabulated.ProfileTable.with_few_interaction`); a
+table whose supplement has the same photons, K_f and seed is kept. The shipped tables are copied from the folder into
 ``birefjax/data/profile_tables/``; formats and errors:
 ``papers/profile-tables.md``. ``[check]``: independent slab walks against the
 tables and the diffusion profiles with the issue's pass criteria
@@ -16,6 +21,7 @@ tables without building any.
 """
 
 import dataclasses
+import json
 import os
 import time
 
@@ -33,6 +39,8 @@ class TablesSection:
     streams: int = param(0, doc="lane sets of the walk (0: one per device; else a multiple of the device count, see [run] devices)", ge=0)
     folder: str = param("../runs/profile_tables", doc="output folder of the tables, relative to the config file (empty: the run folder)")
     build: bool = param(True, doc="build (or keep) the grid's tables; false: build nothing, only run [check]")
+    few_photons: int = param(0, doc="photons of each table's few-interaction supplement (0: none): a second baseline run stopped at few_k_max interactions, merged into the k < few_k_max columns", ge=0)
+    few_k_max: int = param(64, doc="interactions at which the supplement's photons stop (2 ... 64: every k below is an exact column)", ge=2, le=64)
 
     def validate(self):
         if any(not (0.0 <= g < 1.0) for g in self.g_values):
@@ -65,6 +73,7 @@ class Config(ExperimentConfig):
 
 
 SMOKE = {"tables.g_values": [0.0, 0.5], "tables.eta_values": [1.0, 1.4], "tables.n_photons": 2048,
+         "tables.few_photons": 2048, "tables.few_k_max": 16,
          "tables.batch": 256, "tables.folder": "", "check.n_photons": 1024, "check.albedo_prime": [0.9],
          "check.g_eta": [[0.25, 1.2]], "check.n_annuli": 3, "check.batch": 256}
 HOST_DEVICES = True
@@ -75,6 +84,13 @@ def table_key(seed, g, eta):
     import jax
 
     return jax.random.fold_in(jax.random.key(seed), round(g * 1000) * 10_000 + round(eta * 1000))
+
+
+def few_key(seed, g, eta, k_max):
+    """The PRNG key of one grid point's few-interaction supplement."""
+    import jax
+
+    return jax.random.fold_in(table_key(seed, g, eta), 1_000_000 + k_max)
 
 
 def _same_settings(path, n_photons, seed, k_max):
@@ -118,12 +134,28 @@ def run(cfg, ctx):
             tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
                                       k_max=k_max, batch=t.batch, streams=t.streams or None, progress=False, seed=cfg.seed)
             save_profile_table(tab, path)
+        few_done = t.few_photons == 0 or (tab.few_n_photons == t.few_photons and tab.few_k_max == t.few_k_max
+                                          and json.loads(tab.few_provenance).get("seed") == cfg.seed)
+        if not few_done:
+            # the supplement's own file (resumable on its own), then merged into the table
+            few_path = folder / "few_interaction" / path.name
+            few = _same_settings(few_path, t.few_photons, cfg.seed, t.few_k_max)
+            if few is None:
+                few_path.parent.mkdir(parents=True, exist_ok=True)
+                few = build_profile_table(few_key(cfg.seed, g, eta, t.few_k_max), g=g, eta=eta, n_photons=t.few_photons,
+                                          k_max=t.few_k_max, batch=t.batch, streams=t.streams or None, progress=False,
+                                          seed=cfg.seed)
+                save_profile_table(few, few_path)
+            tab = tab.with_few_interaction(few)
+            save_profile_table(tab, path)
+            skipped = False
         dt = time.perf_counter() - t0
         ctx.timings.add("tables.build_s", dt)
         prov = tab.provenance_dict
         rows.append({
             "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
             "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
+            "few_n_photons": tab.few_n_photons, "few_k_max": tab.few_k_max,
             "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
             "streams": prov.get("streams"), "devices": prov.get("devices"),
             "loadavg": os.getloadavg()[0],
@@ -188,6 +220,7 @@ def _check(cfg, ctx, folder):
     rows = []
     cases = [(a, g, e) for g, e in c.g_eta for a in c.albedo_prime]
     table_photons = int(load_grid(fold).tables[0].n_photons)
+    table_few_photons = int(load_grid(fold).tables[0].few_n_photons)
     for i, (alb, g, eta) in enumerate(ctx.progress(cases, desc="check", total=len(cases))):
         try:
             check_table_range(g, eta, folder=fold)
@@ -210,6 +243,7 @@ def _check(cfg, ctx, folder):
         row = {"albedo_prime": alb, "g": g, "eta": eta, "n_photons": c.n_photons, "mc_s": mc_s,
                "mc_total": Rd, "mc_total_stderr": Rd_e, "mc_rel_stderr_max": float(np.max(err / ref)),
                "mc_annulus_rel_stderr": ref_rel.tolist(), "table_photons": table_photons,
+               "table_few_photons": table_few_photons,
                "photon_ratio": c.n_photons / table_photons, "table_annulus_rel_noise": tab_noise.tolist(),
                "noise_ratio": (tab_noise / ref_rel) ** 2, "min_noise_ratio": None}
         row["min_noise_ratio"] = float(np.min(row["noise_ratio"]))

@@ -101,7 +101,8 @@ def build_profile_table(
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(counts > 0, h[..., 2] / (counts * w0), 0.0)
         var = np.where(counts > 0, np.maximum(h[..., 3] / (counts * w0) - mean * mean, 0.0), 0.0)
-    truncated = int(round(float(res.truncated) * n_photons / w0))
+    # the truncated weight is a float tally: its rounding may exceed the photons left over by one
+    truncated = min(int(round(float(res.truncated) * n_photons / w0)), int(n_photons) - int(counts.sum()))
     from ..runs import git_revision, package_versions
 
     provenance = {

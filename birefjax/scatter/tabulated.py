@@ -52,6 +52,7 @@ NaN gradient):
   tables' k = 1 column remains as its Monte Carlo check.
 """
 
+import dataclasses
 import functools
 import io
 import json
@@ -101,6 +102,15 @@ class ProfileTable(eqx.Module):
       ``k_max`` interactions (counted in no bin).
     - ``provenance``: JSON text (seed, git revision, package versions,
       walk settings, build time).
+    - Few-interaction supplement (optional, ``few_n_photons`` = 0 without):
+      ``few_counts`` (n_ρ, ``few_k_max`` − 1) exits with k = 1 … K_f − 1 of a
+      second, independent baseline run of ``few_n_photons`` photons stopped
+      at K_f = ``few_k_max`` interactions (those exits are complete: a photon
+      leaving after k < K_f interactions never reached its K_f-th), with its
+      ``few_truncated`` and ``few_provenance``. Its columns must be width-1
+      k bins; they are merged with the base run's by photon count
+      (:attr:`merged_counts` over :attr:`column_photons`), the columns beyond
+      come from the base run alone. ``counts`` stays the base run's.
     """
 
     g: float = eqx.field(static=True)
@@ -114,23 +124,70 @@ class ProfileTable(eqx.Module):
     k_offset_mean: np.ndarray
     k_offset_var: np.ndarray
     provenance: str = eqx.field(static=True, default="{}")
+    few_n_photons: int = eqx.field(static=True, default=0)
+    few_truncated: int = eqx.field(static=True, default=0)
+    few_k_max: int = eqx.field(static=True, default=0)
+    few_counts: np.ndarray | None = None
+    few_provenance: str = eqx.field(static=True, default="{}")
 
     # ------------------------------------------------------------ summaries
     @property
+    def n_few_columns(self) -> int:
+        """k columns the supplement covers (0 without one)."""
+        return 0 if self.few_counts is None else int(np.shape(self.few_counts)[1])
+
+    @property
+    def column_photons(self) -> np.ndarray:
+        """(n_k,) entering photons behind each k column: the base run's,
+        plus the supplement's in its columns."""
+        n = np.full(len(self.k_edges) - 1, float(self.n_photons))
+        n[: self.n_few_columns] += self.few_n_photons
+        return n
+
+    @property
+    def merged_counts(self) -> np.ndarray:
+        """(n_ρ, n_k) exits of the base run with the supplement's added in its columns."""
+        c = np.array(self.counts, np.int64)
+        if self.n_few_columns:
+            c[:, : self.n_few_columns] += np.asarray(self.few_counts, np.int64)
+        return c
+
+    @property
     def single_counts(self) -> np.ndarray:
-        """Exits after exactly one interaction, per ρ̃ bin."""
+        """Exits after exactly one interaction, per ρ̃ bin (base run)."""
         return self.counts[:, 0]
 
     @property
     def fractions(self) -> np.ndarray:
-        """Exit probability per entering photon and (ρ̃, k) bin."""
-        return self.counts / self.n_photons
+        """Exit probability per entering photon and (ρ̃, k) bin (both runs)."""
+        return self.merged_counts / self.column_photons
 
     @property
     def fraction_stderr(self) -> np.ndarray:
         """Binomial standard error of :attr:`fractions`."""
         p = self.fractions
-        return np.sqrt(p * (1 - p) / self.n_photons)
+        return np.sqrt(p * (1 - p) / self.column_photons)
+
+    def with_few_interaction(self, supplement: "ProfileTable") -> "ProfileTable":
+        """This table with ``supplement`` (another baseline run of the same
+        (g, η) and ρ̃ bins, stopped at K_f = ``supplement.k_max`` ≤ 65 — every
+        k < K_f a column of its own) as its few-interaction supplement; a
+        supplement already there is replaced."""
+        kf = int(supplement.k_max)
+        ks = np.asarray(self.k_edges)
+        if abs(supplement.g - self.g) > 1e-9 or abs(supplement.eta - self.eta) > 1e-9:
+            raise ValueError(f"supplement built for g = {supplement.g}, eta = {supplement.eta}")
+        if supplement.rho_edges.shape != self.rho_edges.shape or np.any(supplement.rho_edges != self.rho_edges):
+            raise ValueError("supplement has other rho bins")
+        if not (2 <= kf < len(ks) and np.array_equal(ks[:kf], np.arange(1, kf + 1))):
+            raise ValueError(f"supplement k_max = {kf}: every k below it must be a column of its own")
+        if np.any(np.asarray(supplement.counts)[:, kf - 1:] != 0):
+            raise ValueError("supplement has exits at k >= its k_max")
+        return dataclasses.replace(
+            self, few_counts=np.asarray(supplement.counts, np.int64)[:, : kf - 1],
+            few_n_photons=int(supplement.n_photons), few_truncated=int(supplement.truncated), few_k_max=kf,
+            few_provenance=supplement.provenance,
+        )
 
     @property
     def truncated_fraction(self) -> float:
@@ -160,6 +217,10 @@ class ProfileTable(eqx.Module):
             truncated=np.int64(self.truncated),
             k_max=np.int64(self.k_max),
             provenance=np.array(self.provenance),
+            **({} if self.few_counts is None else dict(
+                few_counts=np.asarray(self.few_counts, np.int64), few_n_photons=np.int64(self.few_n_photons),
+                few_truncated=np.int64(self.few_truncated), few_k_max=np.int64(self.few_k_max),
+                few_provenance=np.array(self.few_provenance))),
         )
         return buf.getvalue()
 
@@ -177,11 +238,18 @@ class ProfileTable(eqx.Module):
             raise InputError(f"profile table lacks {', '.join(missing)}", path=path)
         if str(d["format"]) != FORMAT:
             raise InputError(f"profile table format {str(d['format'])!r}, expected {FORMAT!r}", path=path)
+        few = ("few_counts", "few_n_photons", "few_truncated", "few_k_max", "few_provenance")
+        have = [k for k in few if k in d]
+        if have and len(have) != len(few):
+            raise InputError(f"profile table lacks {', '.join(k for k in few if k not in d)}", path=path)
+        extra = dict(few_counts=d["few_counts"], few_n_photons=int(d["few_n_photons"]),
+                     few_truncated=int(d["few_truncated"]), few_k_max=int(d["few_k_max"]),
+                     few_provenance=str(d["few_provenance"])) if have else {}
         t = cls(
             g=float(d["g"]), eta=float(d["eta"]), rho_edges=d["rho_edges"], k_edges=d["k_edges"],
             counts=d["counts"], k_offset_mean=d["k_offset_mean"], k_offset_var=d["k_offset_var"],
             n_photons=int(d["n_photons"]), truncated=int(d["truncated"]), k_max=int(d["k_max"]),
-            provenance=str(d["provenance"]),
+            provenance=str(d["provenance"]), **extra,
         )
         problem = t._consistency_problem()
         if problem:
@@ -206,6 +274,15 @@ class ProfileTable(eqx.Module):
             return "k_max outside the k bins"
         if self.n_photons < 1 or np.any(self.counts < 0) or self.counts.sum() + self.truncated > self.n_photons:
             return "counts do not fit n_photons"
+        if self.few_counts is not None:
+            kf = self.few_k_max
+            if not (2 <= kf < len(self.k_edges) and np.array_equal(self.k_edges[:kf], np.arange(1, kf + 1))):
+                return f"few_k_max = {kf} does not match width-1 k columns"
+            if np.shape(self.few_counts) != (nr, kf - 1):
+                return f"few_counts has shape {np.shape(self.few_counts)}, expected {(nr, kf - 1)}"
+            if self.few_n_photons < 1 or np.any(self.few_counts < 0) \
+                    or self.few_counts.sum() + self.few_truncated > self.few_n_photons:
+                return "few_counts do not fit few_n_photons"
         return None
 
 
@@ -252,18 +329,28 @@ def _pooled_starts(counts, min_count):
     return np.asarray(starts)
 
 
+def _effective_exits(C, inv_n, axis=None):
+    """Exits a bin (or the whole part) is worth in relative noise when its k
+    columns rest on different photon counts: (Σ c/N)² / Σ c/N² (= Σ c for
+    one N; the criterion of :data:`MIN_BIN_COUNT`)."""
+    s1, s2 = np.sum(C * inv_n, axis=axis), np.sum(C * inv_n * inv_n, axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(s2 > 0, s1 * s1 / np.where(s2 > 0, s2, 1.0), 0.0)
+
+
 def _one_table(t, cols, min_count):
     """(counts, mean, var, ρ̃ edges) of one table's part, sparse bins pooled
     (counts add; k moments combine exactly: mean of means, var = E[v + m²] − mean²)."""
     rho = np.asarray(t.rho_edges, np.float64)
-    C = np.asarray(t.counts, np.float64)[:, cols]
+    C = np.asarray(t.merged_counts, np.float64)[:, cols]
     M = np.asarray(t.k_offset_mean, np.float64)[:, cols]
     V = np.asarray(t.k_offset_var, np.float64)[:, cols]
     if min_count <= 0:
         return C, M, V, rho
     n_fin = rho.size - 2
-    need = min(min_count, max(25.0, C.sum() / 16))
-    st = _pooled_starts(C.sum(-1), need)
+    inv_n = 1.0 / t.column_photons[cols]
+    need = min(min_count, max(25.0, _effective_exits(C, inv_n) / 16))
+    st = _pooled_starts(_effective_exits(C, inv_n, axis=-1), need)
     pool = lambda x: np.concatenate([np.add.reduceat(x[:n_fin], st, axis=0), x[n_fin:]], axis=0)
     s1, s2, C = pool(C * M), pool(C * (V + M * M)), pool(C)
     safe = np.maximum(C, 1)
@@ -287,7 +374,7 @@ def _arrays(tables, dtype, part="total", min_count=0) -> _Arrays:
         width = np.concatenate([[0.0], np.log(hi[1:] / lo[1:])])
         area = np.log(np.pi * (hi**2 - lo**2))
         with np.errstate(divide="ignore"):
-            lc = np.where(C > 0, np.log(np.maximum(C, 1)) - math.log(t.n_photons), -np.inf)
+            lc = np.where(C > 0, np.log(np.maximum(C, 1)) - np.log(t.column_photons[cols]), -np.inf)
         front = lambda x, v, pad=pad: np.concatenate([np.full((pad,) + x.shape[1:], v), x])
         out["lc"].append(front(lc, -np.inf))
         out["m"].append(front(M, 0.0))

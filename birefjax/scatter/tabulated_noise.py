@@ -29,7 +29,6 @@ model's noise to the data's σ in quadrature (``birefjax.fit``).
 """
 
 import functools
-import math
 
 import jax
 import jax.numpy as jnp
@@ -51,8 +50,11 @@ _COLUMNS = {"total": slice(None), "single": slice(0, 1), "multiple": slice(1, No
 
 @functools.lru_cache(maxsize=16)
 def _noise_arrays(folder, dtype_name, part):
-    """(grid, log c/N (T, n_ρ−1, n_k), k_lo, mean, var, log ρ̃ nodes, log N (T,))
-    of the finite annuli of every grid table, for the k columns of ``part``."""
+    """(grid, log c/N_k (T, n_ρ−1, n_k), k_lo, mean, var, log ρ̃ nodes,
+    log N_k (T, n_k), supplement mask (T, n_k), N_b (T,), N_s (T,)) of the
+    finite annuli of every grid table, for the k columns of ``part``: counts
+    merged over the base run (N_b photons) and the few-interaction supplement
+    (N_s photons, its columns N_k = N_b + N_s)."""
     grid = load_grid(folder)
     cols = _COLUMNS[part]
     t0 = grid.tables[0]
@@ -60,36 +62,55 @@ def _noise_arrays(folder, dtype_name, part):
     hi, lo = rho[1:-1], rho[:-2]
     node = np.log(np.concatenate([[hi[0] / 2], np.sqrt(lo[1:] * hi[1:])]))
     dt = np.dtype(dtype_name)
+    log_ncol = np.stack([np.log(t.column_photons[cols]) for t in grid.tables])
     with np.errstate(divide="ignore"):
-        lc = np.stack([np.where(t.counts[:-1, cols] > 0, np.log(np.maximum(t.counts[:-1, cols], 1)) - math.log(t.n_photons),
-                                -np.inf) for t in grid.tables])
+        lc = np.stack([np.where(c > 0, np.log(np.maximum(c, 1)), -np.inf) for c in
+                       (t.merged_counts[:-1, cols] for t in grid.tables)]) - log_ncol[:, None, :]
     mean = np.stack([np.asarray(t.k_offset_mean, np.float64)[:-1, cols] for t in grid.tables])
     var = np.stack([np.asarray(t.k_offset_var, np.float64)[:-1, cols] for t in grid.tables])
-    log_n = np.array([math.log(t.n_photons) for t in grid.tables])
+    few = np.stack([t.column_photons[cols] > t.n_photons for t in grid.tables])
+    n_b = np.array([float(t.n_photons) for t in grid.tables])
+    n_s = np.array([float(t.few_n_photons) for t in grid.tables])
     k_lo = np.asarray(t0.k_edges[:-1], np.float64)[cols]
     f = lambda x: np.asarray(x, dt)
-    return grid, f(lc), f(k_lo), f(mean), f(var), f(node), f(log_n)
+    return grid, f(lc), f(k_lo), f(mean), f(var), f(node), f(log_ncol), few, f(n_b), f(n_s)
 
 
-def _log_moment(lc, k_lo, mean, var, ln_a, j):
-    """log Σ_k (c/N) ⟨a^{jk}⟩ per annulus (…, n_ρ−1); −inf for an empty one."""
+def _log_moment(lc, k_lo, mean, var, ln_a, j, extra=None, mask=None):
+    """log Σ_k (c/N) ⟨a^{jk}⟩ per annulus (…, n_ρ−1), each column's term
+    plus ``extra`` (…, n_k) and only the columns of ``mask``; −1e30 for an
+    empty sum."""
     la = j * ln_a[..., None, None]
     terms = lc + k_lo * la + jnp.minimum(mean * la + 0.5 * var * la * la, 0)
+    if extra is not None:
+        terms = terms + extra[..., None, :]
     big_neg = jnp.asarray(-1e30, terms.dtype)
-    terms = jnp.where(jnp.isfinite(terms), terms, big_neg)
+    keep = jnp.isfinite(terms) if mask is None else jnp.isfinite(terms) & mask[..., None, :]
+    terms = jnp.where(keep, terms, big_neg)
     return jax.nn.logsumexp(terms, axis=-1)
 
 
 def _log_rel2_at(arrs, ln_a):
     """log of the squared relative error per annulus (…, n_ρ−1) of the tables
-    ``arrs`` (leading axis) at ln a (…,): the equation of the module docstring."""
-    lc, k_lo, mean, var, log_n = arrs
+    ``arrs`` (leading axis) at ln a (…,). Per-photon scores of the two runs:
+    a base photon that exits in the annulus after k interactions scores
+    a^k/N_k, a supplement photon a^k/N_k in the supplement's columns, so
+
+    var = Σ_k p_k ⟨a^{2k}⟩/N_k − N_b (S_f/N + S_r/N_b)² − N_s (S_f/N)²,
+
+    with S_f, S_r the sums S₁ over the supplement's columns and the rest and
+    N = N_b + N_s (the module docstring's equation when N_s = 0)."""
+    lc, k_lo, mean, var, log_ncol, few, n_b, n_s = arrs
     l1 = _log_moment(lc, k_lo, mean, var, ln_a, 1)
-    l2 = _log_moment(lc, k_lo, mean, var, ln_a, 2)
-    n = jnp.exp(log_n)[..., None]
+    l2 = _log_moment(lc, k_lo, mean, var, ln_a, 2, extra=-log_ncol)
+    l1f = _log_moment(lc, k_lo, mean, var, ln_a, 1, mask=few)
     empty = l1 < -1e29
-    ratio = jnp.exp(jnp.where(empty, 0.0, l2 - 2 * l1))  # N S2 / S1²
-    rel2 = jnp.where(empty, 1.0, jnp.clip((ratio - 1) / n, 0.0, 1.0))
+    f_few = jnp.exp(jnp.where(empty | (l1f < -1e29), -1e30, l1f - l1))  # S_f / S₁
+    nb, ns = n_b[..., None], n_s[..., None]
+    n = nb + ns
+    rel2 = (jnp.exp(jnp.where(empty, 0.0, l2 - 2 * l1)) - (f_few * nb / n + (1 - f_few)) ** 2 / nb
+            - ns * (f_few / n) ** 2)
+    rel2 = jnp.where(empty, 1.0, jnp.clip(rel2, 0.0, 1.0))
     return jnp.log(jnp.maximum(rel2, jnp.finfo(rel2.dtype).tiny))
 
 
@@ -105,11 +126,11 @@ def _noise_grid(folder, dtype_name, part):
     hit = _GRID_CACHE.get(key)
     if hit is not None and hit[0] is arrs[0]:
         return hit[1]
-    grid, lc, k_lo, mean, var, node, log_n = arrs
+    grid, lc, k_lo, mean, var, node, log_ncol, few, n_b, n_s = arrs
     with jax.ensure_compile_time_eval():
         ln_a = jnp.asarray(_ln_a_of_v(v_nodes()), np.dtype(dtype_name))
-        one = lambda f: jax.vmap(lambda la: _log_rel2_at((f[0], k_lo, f[1], f[2], f[3]), la))(ln_a)
-        vals = np.asarray(jax.lax.map(one, tuple(jnp.asarray(x) for x in (lc, mean, var, log_n))))
+        one = lambda f: jax.vmap(lambda la: _log_rel2_at((f[0], k_lo, f[1], f[2], *f[3:]), la))(ln_a)
+        vals = np.asarray(jax.lax.map(one, tuple(jnp.asarray(x) for x in (lc, mean, var, log_ncol, few, n_b, n_s))))
     out = vals.reshape(-1, vals.shape[-1])
     _GRID_CACHE[key] = (grid, out)
     return out
