@@ -41,8 +41,8 @@ NaN gradient):
   mean over the annulus = R̃(ρ̃_c)·2 sinh(qt/2)/(q sinh t), q = p + 2,
   t = ln(ρ̃_hi/ρ̃_lo)); below the disc's node the disc average is used, beyond
   the last annulus the log decays linearly in ρ̃ with the last slope.
-- Between grid tables: bilinear in (g, η) of log R (profiles) or of R_d
-  (totals), each corner evaluated at the same (σa, σs′) with its own g.
+- Between grid tables: bilinear in (g, η) of log R (profiles) and of
+  log R_d (totals), each corner evaluated at the same (σa, σs′) with its own g.
 - Single scattering (k = 1) is not read from the tables: it is the exact
   integral of :mod:`birefjax.scatter.single_profile`, evaluated at the
   requested (g, η) (its k = 1 tallies are sparse — 0.1–15 % of the exits —
@@ -726,7 +726,7 @@ def tabulated_total(albedo_prime, eta, *, g=0.0, part="total", folder=None):
     Photons stopped at ``k_max`` are missing: at most
     ``truncated_fraction · a^k_max`` (≤ 2·10⁻⁴ for albedo′ ≤ 0.999 on the
     shipped tables, see ``papers/profile-tables.md``). ``part`` as in
-    :func:`tabulated_profile`; g and η as there (bilinear in (g, η) of R_d).
+    :func:`tabulated_profile`; g and η as there (bilinear in (g, η) of log R_d).
     Broadcasts.
     """
     from .tabulated_grid import interp_grid, total_from_grid
@@ -775,11 +775,10 @@ def tabulated_total_exact(albedo_prime, eta, *, g=0.0, part="total", folder=None
 
     def one(al, e, gg):
         idx, gc, w = _corners(grid, A, gg, e)
-        tot = jnp.zeros_like(gc)
-        if part != "single":
+        tot = jnp.zeros((), gc.dtype)
+        if part != "single":  # log-bilinear over the corner tables, as the profiles
             ln_a = _ln_albedo(1 - al, al / (1 - gc))
-            tot = tot + jnp.exp(jax.nn.logsumexp(_log_bin_probability(_take_tables(A, idx), ln_a), axis=-1))
-        tot = jnp.sum(w * tot)
+            tot = tot + jnp.exp(jnp.sum(w * jax.nn.logsumexp(_log_bin_probability(_take_tables(A, idx), ln_a), axis=-1)))
         if part != "multiple":  # exact single scattering at (g, η): a ∫2πρ̃F₁
             tot = tot + _single_total(K, al, e, gg)
         return tot

@@ -24,7 +24,7 @@ node it is constant. Then $R(r) = \sigma_t^2 \tilde R(\sigma_t r; a)$; the
 g, for the multiple part; the exact single scattering at the requested g, η)
 and the part sums are those of the exact evaluator. Totals
 $R_d(v)$ are sampled on the same v nodes (1-D Catmull–Rom in log R_d,
-bilinear in R_d between grid tables).
+log-bilinear in R_d between grid tables, as the profiles).
 
 Measured interpolation error against the exact sum and speed:
 ``papers/profile-tables.md``.
@@ -342,17 +342,19 @@ def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g, corners=
 
 
 def total_from_grid(G: InterpGrid, grid, albedo_prime, eta, g):
-    """R_d from the precomputed totals (bilinear in R_d over the 4 corner
-    tables, each at its own g; σt′ = 1), elementwise."""
+    """R_d from the precomputed totals (log-bilinear over the 4 corner
+    tables, each at its own g, as the profiles; σt′ = 1), elementwise."""
     albedo_prime, eta, g = jnp.broadcast_arrays(albedo_prime, eta, g)
     vals = jnp.asarray(G.rows)
     out = jnp.zeros_like(albedo_prime)
     for part in range(G.n_parts):
+        log_rd = jnp.zeros_like(albedo_prime)
         for t, gc, w in _corner_tables(grid, g, eta):
             jv, wv, dwv_ex = _v_cubic(G.n_v, _v_of(1 - albedo_prime, albedo_prime / (1 - gc)))
             row = (t + part * G.n_tables) * G.n_v + jv - 1
             P = _windows(vals, row, jnp.zeros_like(row), (4, 1))[..., 0]
-            out = out + w * jnp.exp(jnp.sum((wv + dwv_ex) * P, axis=-1))
+            log_rd = log_rd + w * jnp.sum((wv + dwv_ex) * P, axis=-1)
+        out = out + jnp.exp(log_rd)
     if G.single is not None:  # exact single scattering at (g, η)
         out = out + _single_total(G.single, albedo_prime, eta, g)
     return out
