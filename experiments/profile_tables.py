@@ -32,14 +32,14 @@ from birefjax.config import ExperimentConfig, param, section
 class TablesSection:
     """The (g, η) grid and the photons per table."""
 
-    g_values: tuple[float, ...] = param((0.0, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95), doc="HG mean cosines of the grid", nonempty=True)
-    eta_values: tuple[float, ...] = param((1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8), doc="relative indices n_medium/n_outside of the grid", nonempty=True)
+    g_values: tuple[float, ...] = param((0.0, 0.15, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95), doc="HG mean cosines of the grid", nonempty=True)
+    eta_values: tuple[float, ...] = param((1.0, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8), doc="relative indices n_medium/n_outside of the grid", nonempty=True)
     n_photons: int = param(200_000, doc="photons per table", ge=1)
     batch: int = param(1024, doc="photon lanes per stream", ge=1)
     streams: int = param(0, doc="lane sets of the walk (0: one per device; else a multiple of the device count, see [run] devices)", ge=0)
     folder: str = param("../runs/profile_tables", doc="output folder of the tables, relative to the config file (empty: the run folder)")
     build: bool = param(True, doc="build (or keep) the grid's tables; false: build nothing, only run [check]")
-    few_photons: int = param(0, doc="photons of each table's few-interaction supplement (0: none): a second baseline run stopped at few_k_max interactions, merged into the k < few_k_max columns", ge=0)
+    few_photons: int = param(4_000_000, doc="photons of each table's few-interaction supplement (0: none): a second baseline run stopped at few_k_max interactions, merged into the k < few_k_max columns", ge=0)
     few_k_max: int = param(64, doc="interactions at which the supplement's photons stop (2 ... 64: every k below is an exact column)", ge=2, le=64)
 
     def validate(self):

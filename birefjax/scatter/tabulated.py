@@ -170,7 +170,7 @@ class ProfileTable(eqx.Module):
 
     def with_few_interaction(self, supplement: "ProfileTable") -> "ProfileTable":
         """This table with ``supplement`` (another baseline run of the same
-        (g, η) and ρ̃ bins, stopped at K_f = ``supplement.k_max`` ≤ 65 — every
+        (g, η) and ρ̃ bins, stopped at K_f = ``supplement.k_max`` ≤ 64 — every
         k < K_f a column of its own) as its few-interaction supplement; a
         supplement already there is replaced."""
         kf = int(supplement.k_max)

@@ -125,16 +125,37 @@ def radial_table(sigma_a, sigma_s_prime, *, g=0.0, part="multiple", folder=None,
     built inside the caller's trace, differentiable in them). ``part`` as in
     :func:`birefjax.scatter.tabulated_profile`; g must lie on the table grid
     (checked when concrete)."""
-    A, inv_h, grid = _log_rows(sigma_a, sigma_s_prime, g, lambda gr, dt: jnp.asarray(gr.eta_values, dt), part, folder, n)
+    from .tabulated import load_grid
+
+    nodes = lattice_eta(tuple(float(v) for v in load_grid(folder).eta_values))
+    A, inv_h, grid = _log_rows(sigma_a, sigma_s_prime, g, lambda gr, dt: jnp.asarray(nodes, dt), part, folder, n)
     return RadialTable(a_da=_pack(A[:-1], inv_h).ravel(), d_dd=_pack(A[1:] - A[:-1], inv_h).ravel(), inv_h=inv_h,
-                       eta_nodes=tuple(float(v) for v in grid.eta_values), n=n)
+                       eta_nodes=nodes, n=n)
+
+
+@functools.cache
+def lattice_eta(eta_nodes: tuple) -> tuple:
+    """The η rows of a :class:`RadialTable`: the grid's η nodes, or, when they
+    all lie on an even lattice of their smallest spacing (the shipped grid:
+    1.0, 1.05, 1.1, 1.2, …, 1.8 on steps of 0.05), every lattice point. A
+    lattice point between two grid nodes is sampled from the grid (whose
+    profile is log-linear in η there), so the table is the same function and
+    η's cell is one multiply per pair instead of a search."""
+    v = np.asarray(eta_nodes, np.float64)
+    if v.size < 3:
+        return tuple(eta_nodes)
+    h = float(np.min(np.diff(v)))
+    steps = (v - v[0]) / h
+    if h <= 0 or not np.allclose(steps, np.round(steps), rtol=0, atol=1e-6) or steps[-1] > 64:
+        return tuple(eta_nodes)
+    return tuple(float(x) for x in v[0] + h * np.arange(int(round(steps[-1])) + 1))
 
 
 def radial_at_eta(sigma_a, sigma_s_prime, eta, *, g=0.0, part="multiple", folder=None, n=N_NODES) -> RadialAtEta:
     """The :class:`RadialAtEta` of scalar (σa, σs′, g) at one scalar η
     (clamped to the table grid; traced values allowed), sampled directly
     from the grid at η (the tables' log-linear η weights, as
-    :class:`RadialTable` blends them, at one ninth of its work): what a pair
+    :class:`RadialTable` blends them, one row instead of all of them): what a pair
     loop reads when every sample shares η."""
     def at(grid, dt):
         e = jnp.clip(jnp.asarray(eta, dt), grid.eta_values[0], grid.eta_values[-1])

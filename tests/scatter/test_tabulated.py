@@ -235,6 +235,21 @@ def test_total_against_adding_doubling(albedo_prime, eta):
         assert abs(got - ref) < 3 * 0.5 * se + 3e-3 * ref, (g, got, ref)
 
 
+@pytest.mark.parametrize("albedo_prime,g,eta", [(0.5, 0.142, 1.489), (0.8, 0.102, 1.485), (0.9, 0.224, 1.224),
+                                                (0.5, 0.082, 1.591)])
+def test_total_between_grid_points_against_adding_doubling(albedo_prime, g, eta):
+    """Between grid tables (4 corners, g < 0.3) against iadpython adding-doubling
+    with 32 quadrature points, within 0.5 % (the issue's R_d target). Measured
+    +0.06, −0.18, −0.28, −0.32 %; before the grid gained its g = 0.15 row these
+    were −1.38, −0.95, −0.78, −0.85 % (papers/profile-tables.md)."""
+    a = albedo_prime / (albedo_prime + (1 - albedo_prime) * (1 - g))
+    ur1 = iadpython.Sample(a=a, b=1e4, g=g, n=eta, n_above=1.0, n_below=1.0, quad_pts=32).rt()[0]
+    r_sp = ((eta - 1) / (eta + 1)) ** 2
+    ref = (float(ur1) - r_sp) / (1 - r_sp)
+    got = float(tabulated_total(albedo_prime, eta, g=g))
+    assert abs(got / ref - 1) < 5e-3, (got, ref)
+
+
 def test_profile_against_independent_monte_carlo(key):
     """R(r) and R_d against a direct slab walk (other seed, σa > 0), g and η
     between grid points: annuli of 0.05 ≤ r σt′ ≤ 20, |z| < 4 with both
