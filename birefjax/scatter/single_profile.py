@@ -135,6 +135,23 @@ def _axis(lo, hi, step):
     return np.linspace(lo, hi, n) if n > 1 else np.asarray([lo])
 
 
+def _cached_kernel_values(gs, es):
+    """:func:`single_kernel_values` of the node arrays, through the on-disk
+    array cache (:mod:`birefjax._array_cache`; keyed on the nodes and the
+    source of this module, of ``birefjax.optics`` (Fresnel) and ``_numerics``)."""
+    from .._array_cache import cached_arrays, digest, source_digest
+
+    key = {"g": digest(np.asarray(gs, np.float64)), "eta": digest(np.asarray(es, np.float64)),
+           "src": source_digest(__name__, "birefjax.optics", "birefjax._numerics")}
+
+    def build():
+        x, log_f, slope, total = single_kernel_values(gs, es)
+        return {"x": x, "log_f": log_f, "slope": slope, "total": total}
+
+    d = cached_arrays("single-kernel", key, build)
+    return d["x"], d["log_f"], d["slope"], d["total"]
+
+
 @functools.lru_cache(maxsize=8)
 def kernel_grid(g_lo, g_hi, eta_lo, eta_hi, dtype_name) -> SingleKernelGrid:
     """The single-scattering kernel on nodes uniform in u = −ln(1 − g) and
@@ -143,7 +160,7 @@ def kernel_grid(g_lo, g_hi, eta_lo, eta_hi, dtype_name) -> SingleKernelGrid:
     mu = lambda e: math.sqrt(max(1.0 - 1.0 / (e * e), 0.0))
     us, ms = _axis(-math.log1p(-g_lo), -math.log1p(-g_hi), U_STEP), _axis(mu(eta_lo), mu(eta_hi), MU_STEP)
     gs, es = -np.expm1(-us), 1.0 / np.sqrt(1.0 - ms * ms)
-    x, log_f, slope, total = single_kernel_values(gs, es)
+    x, log_f, slope, total = _cached_kernel_values(gs, es)
     rho = np.exp(x)
     mu_c = np.sqrt(np.maximum(1.0 - 1.0 / es**2, 0.0))
     tc = np.sqrt((1 + mu_c) / (1 - mu_c))[None, :, None]

@@ -30,7 +30,9 @@ Measured interpolation error against the exact sum and speed:
 ``papers/profile-tables.md``.
 """
 
+import functools
 import math
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -130,6 +132,33 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is grid:
         return hit[1]
+    from .._array_cache import cached_arrays, source_digest
+
+    cache_key = {"tables": tables_digest(grid.folder), "dtype": dtype_name, "part": part, "kind": kind,
+                 "src": source_digest(__name__, "birefjax.scatter.tabulated")}
+    d = cached_arrays("table-grid", cache_key, lambda: _build_rows(grid, folder, dtype_name, part, kind))
+    rows, x0, hx, n_parts = d["rows"], d["x0"], d["hx"], int(d["n_parts"])
+    v = v_nodes()
+    dtype = jnp.dtype(dtype_name)
+    out = InterpGrid(rows=np.asarray(rows, dtype), x0=np.asarray(x0, dtype), hx=np.asarray(hx, dtype),
+                     n_v=v.size, n_x=rows.shape[-1] - (kind != "total"), n_parts=n_parts, n_tables=len(grid.tables),
+                     single=_single_grid(folder, dtype_name) if part != "multiple" else None)
+    _CACHE[key] = (grid, out)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def tables_digest(folder) -> str:
+    """Digest of the table files (names and bytes) of a loaded grid's folder:
+    the key of everything precomputed from them."""
+    from .._array_cache import digest
+
+    files = sorted(Path(folder).glob("g*_eta*.npz"))
+    return digest(*[x for f in files for x in (f.name, f.read_bytes())])
+
+
+def _build_rows(grid, folder, dtype_name, part, kind):
+    """The rows of :func:`interp_grid` (float64 numpy dict; see there)."""
     dtype = jnp.dtype(dtype_name)
     v = v_nodes()
     T = len(grid.tables)
@@ -165,11 +194,8 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
                 x0.append(first - h)
                 hx.append(h)
             rows, x0, hx, n_parts = np.concatenate(rows), np.concatenate(x0), np.concatenate(hx), len(parts)
-    out = InterpGrid(rows=np.asarray(rows, dtype), x0=np.asarray(x0, dtype), hx=np.asarray(hx, dtype),
-                     n_v=v.size, n_x=rows.shape[-1] - (kind != "total"), n_parts=n_parts, n_tables=T,
-                     single=_single_grid(folder, dtype_name) if part != "multiple" else None)
-    _CACHE[key] = (grid, out)
-    return out
+    return {"rows": np.asarray(rows, np.float64), "x0": np.asarray(x0, np.float64), "hx": np.asarray(hx, np.float64),
+            "n_parts": np.asarray(n_parts)}
 
 
 def _windows(array2d, row, col, size):

@@ -126,11 +126,21 @@ def _noise_grid(folder, dtype_name, part):
     hit = _GRID_CACHE.get(key)
     if hit is not None and hit[0] is arrs[0]:
         return hit[1]
+    from .._array_cache import cached_arrays, source_digest
+    from .tabulated_grid import tables_digest
+
     grid, lc, k_lo, mean, var, node, log_ncol, few, n_b, n_s = arrs
-    with jax.ensure_compile_time_eval():
-        ln_a = jnp.asarray(_ln_a_of_v(v_nodes()), np.dtype(dtype_name))
-        one = lambda f: jax.vmap(lambda la: _log_rel2_at((f[0], k_lo, f[1], f[2], *f[3:]), la))(ln_a)
-        vals = np.asarray(jax.lax.map(one, tuple(jnp.asarray(x) for x in (lc, mean, var, log_ncol, few, n_b, n_s))))
+
+    def build():
+        with jax.ensure_compile_time_eval():
+            ln_a = jnp.asarray(_ln_a_of_v(v_nodes()), np.dtype(dtype_name))
+            one = lambda f: jax.vmap(lambda la: _log_rel2_at((f[0], k_lo, f[1], f[2], *f[3:]), la))(ln_a)
+            vals = np.asarray(jax.lax.map(one, tuple(jnp.asarray(x) for x in (lc, mean, var, log_ncol, few, n_b, n_s))))
+        return {"vals": vals}
+
+    cache_key = {"tables": tables_digest(grid.folder), "dtype": dtype_name, "part": part,
+                 "src": source_digest(__name__, "birefjax.scatter.tabulated", "birefjax.scatter.tabulated_grid")}
+    vals = cached_arrays("table-noise", cache_key, build)["vals"]
     out = vals.reshape(-1, vals.shape[-1])
     _GRID_CACHE[key] = (grid, out)
     return out
