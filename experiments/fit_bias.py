@@ -14,6 +14,8 @@ entering power like the models; ``pbd_total``, which
 models single scattering too, only against the total), and for each window
 of radii in ``fit_ranges`` (all radii, and r ≥ 1 transport mean free path as
 spatially resolved measurements usually do).
+Each model is averaged over the MC annuli (``annulus_average``, default on:
+``fit_profile(..., r_edges=...)``), as the MC tallies are annulus means.
 
 Outputs: ``fit_bias.json`` and ``fit_bias.md`` (markdown table).
 """
@@ -38,6 +40,7 @@ class BiasSection:
     r_max: float = param(10.0, doc="outer edge of the last annulus", unit="mm", gt=0)
     fit_ranges: tuple[tuple[float, float], ...] = param(((0.0, 10.0), (1.0, 10.0)), doc="[r_lo, r_hi] windows of annulus centres fitted", unit="mm", ge=0, nonempty=True)
     models: tuple[str, ...] = param(("dipole", "better_dipole", "pbd", "pbd_total"), doc="profile models (dipole, better_dipole, pbd, pbd_total, mc_table, mc_table_total; g and eta fixed to the setup)", nonempty=True)
+    annulus_average: bool = param(True, doc="fit each model averaged over the MC annuli (fit_profile r_edges=, 4 Gauss-Legendre nodes per annulus in ln r); false: the model at each annulus' geometric centre (biased by the bins' width: sigma_a +2.4 % at albedo' 0.99 for 30 bins over 0.05-10 mm)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +96,8 @@ def run(cfg, ctx):
             keep = (centres >= r_lo) & (centres <= r_hi) & (y > 0) & (s > 0)
             fixed = {"eta": b.eta, "g": b.g} if model in ("pbd_total", "mc_table", "mc_table_total") else {"eta": b.eta}
             # a mask (not a slice) keeps one array shape: one compile per model
-            f = fit_profile(centres, np.where(keep, y, 0.0), np.where(keep, s, 1.0), model=model, fixed=fixed, mask=keep)
+            f = fit_profile(centres, np.where(keep, y, 0.0), np.where(keep, s, 1.0), model=model, fixed=fixed, mask=keep,
+                            r_edges=edges if b.annulus_average else None)
             ctx.timings.add("fit.wall_s", f.time_s)
             rows.append({
                 "model": model, "albedo": alpha, "data": data_name, "r_range": [r_lo, r_hi], "n_points": int(keep.sum()),

@@ -33,7 +33,7 @@ class TablesSection:
     """The (g, η) grid and the photons per table."""
 
     g_values: tuple[float, ...] = param((0.0, 0.15, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95), doc="HG mean cosines of the grid", nonempty=True)
-    eta_values: tuple[float, ...] = param((1.0, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8), doc="relative indices n_medium/n_outside of the grid", nonempty=True)
+    eta_values: tuple[float, ...] = param((1.0, 1.025, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8), doc="relative indices n_medium/n_outside of the grid", nonempty=True)
     n_photons: int = param(200_000, doc="photons per table", ge=1)
     batch: int = param(1024, doc="photon lanes per stream", ge=1)
     streams: int = param(0, doc="lane sets of the walk (0: one per device; else a multiple of the device count, see [run] devices)", ge=0)

@@ -75,7 +75,8 @@ def _dtype_of(R):
 
 def fit_profile(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma_s_prime"), fixed=None,
                 init=None, bounds=None, priors=None, solver: str = "lm", max_steps: int = 256,
-                rtol: float | None = None, atol: float | None = None, mask=None, path=None) -> FitResult:
+                rtol: float | None = None, atol: float | None = None, mask=None, path=None,
+                r_edges=None, nodes_per_annulus: int = 4) -> FitResult:
     """Fit a radial reflectance profile R(r) (mm⁻², r in mm).
 
     **Arguments:**
@@ -93,6 +94,11 @@ def fit_profile(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma_
       ``"dogleg"``, ``"bfgs"``; ``mask``: optional bool (n,), False drops a
       point (weight 0) without changing the array shape, so windows of the
       same grid share one compile.
+    - ``r_edges``: optional (n + 1,) annulus edges (mm) when each R is the
+      average over an annulus (a Monte Carlo tally, an image's radial
+      average): the model is averaged over each annulus
+      (:func:`birefjax.fit.annuli.annulus_averaged`, ``nodes_per_annulus``
+      Gauss–Legendre nodes in ln r) instead of taken at ``r_mm``.
 
     **Returns:** :class:`FitResult` with ``.params`` (mm⁻¹), ``.stderr``,
     ``.covariance``, ``.correlation``, ``.reduced_chi2``, ``.success``,
@@ -109,6 +115,13 @@ def fit_profile(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma_
     dtype = _dtype_of(R)
     prof = validate_profile(r_mm, R, sigma, path=path)
     m = get_model(model)
+    if r_edges is not None:
+        from .annuli import annulus_averaged
+
+        if np.shape(r_edges) != (prof.r_mm.size + 1,):
+            raise InputError(f"r_edges has shape {np.shape(r_edges)}, expected ({prof.r_mm.size + 1},) for "
+                             f"{prof.r_mm.size} radii", key="r_edges", path=path)
+        m = annulus_averaged(m, r_edges, nodes_per_annulus)
     spec, fixed = _spec_and_fixed(m, tuple(free), fixed, bounds, priors)
     y = jnp.asarray(prof.R, dtype=dtype)
     s = None if prof.sigma is None else jnp.asarray(prof.sigma, dtype=dtype)

@@ -159,10 +159,11 @@ G_SHIPPED = tuple(float(g) for g in GRID.g_values)
 
 
 def test_shipped_grid_complete_for_its_g_rows():
-    """Every shipped g row has all ten η = 1.0, 1.05, 1.1 … 1.8 tables (the
-    extra node at 1.05 and the g = 0.15 row: interpolation errors of R_d up
-    to −1.4 % in those cells without them, papers/profile-tables.md)."""
-    assert list(np.round(GRID.eta_values, 2)) == [1.0, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8]
+    """Every shipped g row has all eleven η = 1.0, 1.025, 1.05, 1.1 … 1.8 tables
+    (the extra nodes at 1.025 and 1.05 and the g = 0.15 row: interpolation
+    errors of R_d up to −1.4 % in those cells without them,
+    papers/profile-tables.md)."""
+    assert list(np.round(GRID.eta_values, 3)) == [1.0, 1.025, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8]
     assert list(np.round(GRID.g_values, 2)) == [0.0, 0.15, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95]
     assert GRID.present.all()
     assert 0.0 in G_SHIPPED

@@ -142,12 +142,14 @@ def test_tree_gather_through_the_radial_kernel_matches_the_dense_exact_gather():
 
 
 def test_lattice_eta_rows():
-    """The pair-loop table's η rows: the shipped uneven grid (1.0, 1.05, 1.1, …)
-    becomes its 0.05 lattice (17 rows, one multiply per η cell); a grid off
-    any lattice of its smallest step keeps its own nodes."""
+    """The pair-loop table's η rows: the shipped uneven grid (1.0, 1.025, 1.05,
+    1.1, …) becomes its 0.025 lattice (33 rows, one multiply per η cell); a
+    grid off any lattice of its smallest step keeps its own nodes."""
+    from birefjax.scatter.tabulated import load_grid
     from birefjax.scatter.tabulated_radial import _uniform_eta, lattice_eta
 
-    rows = lattice_eta((1.0, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8))
-    assert len(rows) == 17 and _uniform_eta(rows) is not None
-    np.testing.assert_allclose(rows, np.linspace(1.0, 1.8, 17), atol=1e-12)
+    rows = lattice_eta((1.0, 1.025, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8))
+    assert len(rows) == 33 and _uniform_eta(rows) is not None
+    np.testing.assert_allclose(rows, np.linspace(1.0, 1.8, 33), atol=1e-12)
+    assert lattice_eta(tuple(float(v) for v in load_grid().eta_values)) == rows
     assert lattice_eta((1.0, 1.1, 1.25)) == (1.0, 1.1, 1.25)
