@@ -127,19 +127,37 @@ def radial_table(sigma_a, sigma_s_prime, *, g=0.0, part="multiple", folder=None,
     (checked when concrete)."""
     from .tabulated import load_grid
 
-    nodes = lattice_eta(tuple(float(v) for v in load_grid(folder).eta_values))
-    A, inv_h, grid = _log_rows(sigma_a, sigma_s_prime, g, lambda gr, dt: jnp.asarray(nodes, dt), part, folder, n)
+    grid_eta = tuple(float(v) for v in load_grid(folder).eta_values)
+    nodes = lattice_eta(grid_eta)
+    A, inv_h, grid = _log_rows(sigma_a, sigma_s_prime, g, lambda gr, dt: jnp.asarray(grid_eta, dt), part, folder, n)
+    if nodes != grid_eta:  # lattice rows between grid nodes: the grid's own log-linear weights (exact for a part)
+        A = _materialised(jnp.asarray(_lattice_weights(grid_eta, nodes), A.dtype) @ A, inv_h)
     return RadialTable(a_da=_pack(A[:-1], inv_h).ravel(), d_dd=_pack(A[1:] - A[:-1], inv_h).ravel(), inv_h=inv_h,
                        eta_nodes=nodes, n=n)
+
+
+@functools.cache
+def _lattice_weights(grid_eta: tuple, lattice: tuple) -> np.ndarray:
+    """(len(lattice), len(grid_eta)) linear-interpolation weights of each
+    lattice η between its two grid nodes (one 1 on a node)."""
+    v = np.asarray(grid_eta, np.float64)
+    W = np.zeros((len(lattice), v.size))
+    for k, e in enumerate(lattice):
+        i = int(np.clip(np.searchsorted(v, e + 1e-12, side="right") - 1, 0, v.size - 2))
+        t = float(np.clip((e - v[i]) / (v[i + 1] - v[i]), 0.0, 1.0))
+        W[k, i] += 1 - t
+        W[k, i + 1] += t
+    return W
 
 
 @functools.cache
 def lattice_eta(eta_nodes: tuple) -> tuple:
     """The η rows of a :class:`RadialTable`: the grid's η nodes, or, when they
     all lie on an even lattice of their smallest spacing (the shipped grid:
-    1.0, 1.05, 1.1, 1.2, …, 1.8 on steps of 0.05), every lattice point. A
-    lattice point between two grid nodes is sampled from the grid (whose
-    profile is log-linear in η there), so the table is the same function and
+    1.0, 1.025, 1.05, 1.1, 1.2, …, 1.8 on steps of 0.025), every lattice
+    point. The rows are evaluated at the grid nodes only and blended
+    log-linearly to the lattice points between them (the grid's own weights
+    in η), so the table is the same function as one on the grid nodes and
     η's cell is one multiply per pair instead of a search."""
     v = np.asarray(eta_nodes, np.float64)
     if v.size < 3:
