@@ -213,12 +213,12 @@ def test_precomputed_grid_matches_exact_table_sum(part):
         assert float(tabulated_total(ap, eta, g=g, part=part)) == pytest.approx(t_want, rel=1e-4)
 
 
-def iad_halfspace_total(albedo_prime, g, eta):
+def iad_halfspace_total(albedo_prime, g, eta, quad_pts=16):
     """Half-space diffuse reflectance per entering photon from adding-doubling
     (iadpython; UR1 includes the specular reflection R_sp, removed and
     divided out: per entering = (UR1 − R_sp)/(1 − R_sp))."""
     a = albedo_prime / (albedo_prime + (1 - albedo_prime) * (1 - g))
-    s = iadpython.Sample(a=a, b=1e4, g=g, n=eta, n_above=1.0, n_below=1.0, quad_pts=16)
+    s = iadpython.Sample(a=a, b=1e4, g=g, n=eta, n_above=1.0, n_below=1.0, quad_pts=quad_pts)
     ur1, _, _, _ = s.rt()
     r_sp = ((eta - 1) / (eta + 1)) ** 2
     return (float(ur1) - r_sp) / (1 - r_sp)
@@ -243,10 +243,7 @@ def test_total_between_grid_points_against_adding_doubling(albedo_prime, g, eta)
     with 32 quadrature points, within 0.5 % (the issue's R_d target). Measured
     +0.06, −0.18, −0.28, −0.32 %; before the grid gained its g = 0.15 row these
     were −1.38, −0.95, −0.78, −0.85 % (papers/profile-tables.md)."""
-    a = albedo_prime / (albedo_prime + (1 - albedo_prime) * (1 - g))
-    ur1 = iadpython.Sample(a=a, b=1e4, g=g, n=eta, n_above=1.0, n_below=1.0, quad_pts=32).rt()[0]
-    r_sp = ((eta - 1) / (eta + 1)) ** 2
-    ref = (float(ur1) - r_sp) / (1 - r_sp)
+    ref = iad_halfspace_total(albedo_prime, g, eta, quad_pts=32)
     got = float(tabulated_total(albedo_prime, eta, g=g))
     assert abs(got / ref - 1) < 5e-3, (got, ref)
 
