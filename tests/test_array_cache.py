@@ -1,11 +1,11 @@
-"""The on-disk cache of precomputed arrays (birefjax._array_cache): a hit
+"""The on-disk cache of precomputed arrays (birefjax.array_cache): a hit
 returns what the build returned, a changed key or a corrupt file rebuilds,
 BIREFJAX_CACHE=0 writes nothing; the single-scattering kernel values through
 it equal the direct computation."""
 
 import numpy as np
 
-from birefjax import _array_cache as AC
+from birefjax import array_cache as AC
 
 
 def test_hit_miss_corrupt_and_off(tmp_path, monkeypatch):

@@ -12,7 +12,8 @@ room                  may import (birefjax rooms)
 ``errors``            —
 ``optics``            ``_numerics``, ``errors``
 ``medium``            ``_numerics``, ``errors``
-``scatter``           ``optics``, ``medium``, ``data`` (package data), ``_numerics``, ``errors``
+``scatter``           ``optics``, ``medium``, ``data`` (package data), ``array_cache``, ``_numerics``, ``errors``
+``array_cache``       ``cache`` (its folder and off switch; the standard library, numpy, jax)
 ``materials``         ``medium``, ``_numerics``, ``errors``
 ``geometry``          ``optics``, ``medium``, ``io``, ``runs``, ``_numerics``, ``errors``
                       — never ``render``, ``fit``, ``scene``, ``montecarlo``
@@ -58,7 +59,8 @@ FLOORS = {
     "_npz": {"errors"},
     "optics": {"_numerics", "errors"},
     "medium": {"_numerics", "errors"},
-    "scatter": {"optics", "medium", "data", "_numerics", "_npz", "errors"},
+    "scatter": {"optics", "medium", "data", "array_cache", "_numerics", "_npz", "errors"},
+    "array_cache": {"cache"},
     "materials": {"medium", "_numerics", "errors"},
     "geometry": {"optics", "medium", "io", "runs", "_numerics", "_npz", "errors"},
 }

@@ -137,9 +137,9 @@ def _axis(lo, hi, step):
 
 def _cached_kernel_values(gs, es):
     """:func:`single_kernel_values` of the node arrays, through the on-disk
-    array cache (:mod:`birefjax._array_cache`; keyed on the nodes and the
+    array cache (:mod:`birefjax.array_cache`; keyed on the nodes and the
     source of this module, of ``birefjax.optics`` (Fresnel) and ``_numerics``)."""
-    from .._array_cache import cached_arrays, digest, source_digest
+    from ..array_cache import cached_arrays, digest, source_digest
 
     key = {"g": digest(np.asarray(gs, np.float64)), "eta": digest(np.asarray(es, np.float64)),
            "src": source_digest(__name__, "birefjax.optics", "birefjax._numerics")}

@@ -132,7 +132,7 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is grid:
         return hit[1]
-    from .._array_cache import cached_arrays, source_digest
+    from ..array_cache import cached_arrays, source_digest
 
     cache_key = {"tables": tables_digest(grid.folder), "dtype": dtype_name, "part": part, "kind": kind,
                  "src": source_digest(__name__, "birefjax.scatter.tabulated")}
@@ -151,7 +151,7 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
 def tables_digest(folder) -> str:
     """Digest of the table files (names and bytes) of a loaded grid's folder:
     the key of everything precomputed from them."""
-    from .._array_cache import digest
+    from ..array_cache import digest
 
     files = sorted(Path(folder).glob("g*_eta*.npz"))
     return digest(*[x for f in files for x in (f.name, f.read_bytes())])

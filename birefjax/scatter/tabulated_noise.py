@@ -126,7 +126,7 @@ def _noise_grid(folder, dtype_name, part):
     hit = _GRID_CACHE.get(key)
     if hit is not None and hit[0] is arrs[0]:
         return hit[1]
-    from .._array_cache import cached_arrays, source_digest
+    from ..array_cache import cached_arrays, source_digest
     from .tabulated_grid import tables_digest
 
     grid, lc, k_lo, mean, var, node, log_ncol, few, n_b, n_s = arrs
