@@ -171,7 +171,7 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
                  init=None, bounds=None, priors=None, solver: str = "lm", max_steps: int = 256,
                  rtol: float | None = None, atol: float | None = None, chunk_size: int = 32,
                  linear_solver: str = "qr", fast_steps: int | None = None, devices=None,
-                 compaction: int | None = COMPACTION) -> BatchFitResult:
+                 compaction: int | None = COMPACTION, r_edges=None, nodes_per_annulus: int = 4) -> BatchFitResult:
     """Fit B profiles ``R`` (B, n) on a shared grid ``r_mm`` (n,) (or (B, n)) in one compile.
 
     Chunks of ``chunk_size`` lanes run as one vmapped solve each (``lax.map``
@@ -191,6 +191,8 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
     in chunks k× smaller, so a batch costs about its median lane's steps
     rather than its slowest lane's (same iterates per lane;
     :mod:`birefjax.fit.lanes`); ``None``: each chunk runs to its slowest lane.
+    ``r_edges`` (n + 1,): the profiles are annulus averages over these
+    shared edges (mm), as in :func:`fit_profile`.
     """
     Rb = jnp.asarray(R)
     dtype = _dtype_of(R)
@@ -212,6 +214,13 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
             raise InputError("sigma must be finite and > 0", key="sigma")
         sigma = sg
     m = get_model(model)
+    if r_edges is not None:
+        from .annuli import annulus_averaged
+
+        if np.shape(r_edges) != (Rb.shape[1] + 1,):
+            raise InputError(f"r_edges has shape {np.shape(r_edges)}, expected ({Rb.shape[1] + 1},) for "
+                             f"profiles of {Rb.shape[1]} points", key="r_edges")
+        m = annulus_averaged(m, r_edges, nodes_per_annulus)
     spec, fixed = _spec_and_fixed(m, tuple(free), fixed, bounds, priors)
     return fit_batch(m, jnp.asarray(r, dtype=dtype), Rb, sigma, spec=spec, fixed=fixed, init=init,
                      settings=_settings(dtype, solver, max_steps, rtol, atol, linear_solver),

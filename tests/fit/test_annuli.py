@@ -51,3 +51,20 @@ def test_fit_of_annulus_means_is_unbiased():
     assert abs(float(point.params["sigma_a"]) / sa - 1) > 5e-3
     with pytest.raises(InputError, match="r_edges"):
         fit_profile(centres, y, s, model="dipole", fixed={"eta": eta}, r_edges=edges[:-1])
+
+
+def test_batch_fit_of_annulus_means():
+    """fit_profiles with shared r_edges: three annulus-mean dipole profiles
+    (α′ = 0.5, 0.9, 0.99) come back within 1e-3 in σa and σs′."""
+    from birefjax.fit import fit_profiles
+
+    eta = 1.3
+    edges = np.geomspace(0.05, 10.0, 31)
+    centres = np.sqrt(edges[1:] * edges[:-1])
+    nodes, w = annulus_nodes(edges, 16)
+    truth = [(0.5, 0.5), (0.1, 0.9), (0.01, 0.99)]
+    Y = np.stack([np.sum(w * np.asarray(dipole_profile(nodes, sa, sp, eta), np.float64), axis=-1) for sa, sp in truth])
+    res = fit_profiles(centres, Y, 0.01 * Y, model="dipole", fixed={"eta": eta}, r_edges=edges, chunk_size=4)
+    for b, (sa, sp) in enumerate(truth):
+        assert abs(float(res.params["sigma_a"][b]) / sa - 1) < 1e-3, (b, res.params)
+        assert abs(float(res.params["sigma_s_prime"][b]) / sp - 1) < 1e-3, (b, res.params)
