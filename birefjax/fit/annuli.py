@@ -46,12 +46,18 @@ def annulus_nodes(r_edges, n_nodes: int = 4):
     return nodes, weights / weights.sum(axis=-1, keepdims=True)
 
 
-def annulus_averaged(model: ForwardModel, r_edges, n_nodes: int = 4) -> ForwardModel:
+def annulus_averaged(model: ForwardModel, r_edges, n_nodes: int = 4, *, n_points: int | None = None,
+                     path=None) -> ForwardModel:
     """``model`` predicting the area average of R over each annulus of
     ``r_edges`` (n + 1 edges for n data points, mm); its ``x`` (the data's
     radii) only sets the closed-form start and the model's own noise, which
-    are taken at the given radii. Cached per (model, edges, nodes), so
-    repeated fits on one grid compile once."""
+    are taken at the given radii. ``n_points``: the data's length, checked
+    against the edges (an ``InputError`` naming ``r_edges`` and ``path``).
+    The nodes are constants of the model: cached per (model, edges, nodes),
+    so repeated fits on one grid compile once, and other edges compile anew."""
+    if n_points is not None and np.shape(r_edges) != (n_points + 1,):
+        raise InputError(f"r_edges has shape {np.shape(r_edges)}, expected ({n_points + 1},) for {n_points} points",
+                         key="r_edges", path=path)
     nodes, weights = annulus_nodes(r_edges, n_nodes)
     grid_key = (nodes.tobytes(), int(n_nodes))
     import jax.numpy as jnp

@@ -118,10 +118,7 @@ def fit_profile(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma_
     if r_edges is not None:
         from .annuli import annulus_averaged
 
-        if np.shape(r_edges) != (prof.r_mm.size + 1,):
-            raise InputError(f"r_edges has shape {np.shape(r_edges)}, expected ({prof.r_mm.size + 1},) for "
-                             f"{prof.r_mm.size} radii", key="r_edges", path=path)
-        m = annulus_averaged(m, r_edges, nodes_per_annulus)
+        m = annulus_averaged(m, r_edges, nodes_per_annulus, n_points=prof.r_mm.size, path=path)
     spec, fixed = _spec_and_fixed(m, tuple(free), fixed, bounds, priors)
     y = jnp.asarray(prof.R, dtype=dtype)
     s = None if prof.sigma is None else jnp.asarray(prof.sigma, dtype=dtype)
@@ -217,10 +214,7 @@ def fit_profiles(r_mm, R, sigma=None, *, model="dipole", free=("sigma_a", "sigma
     if r_edges is not None:
         from .annuli import annulus_averaged
 
-        if np.shape(r_edges) != (Rb.shape[1] + 1,):
-            raise InputError(f"r_edges has shape {np.shape(r_edges)}, expected ({Rb.shape[1] + 1},) for "
-                             f"profiles of {Rb.shape[1]} points", key="r_edges")
-        m = annulus_averaged(m, r_edges, nodes_per_annulus)
+        m = annulus_averaged(m, r_edges, nodes_per_annulus, n_points=Rb.shape[1])
     spec, fixed = _spec_and_fixed(m, tuple(free), fixed, bounds, priors)
     return fit_batch(m, jnp.asarray(r, dtype=dtype), Rb, sigma, spec=spec, fixed=fixed, init=init,
                      settings=_settings(dtype, solver, max_steps, rtol, atol, linear_solver),

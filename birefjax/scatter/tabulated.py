@@ -83,6 +83,12 @@ def table_filename(g, eta) -> str:
     return f"g{float(g):.2f}_eta{float(eta):.2f}.npz"
 
 
+def _width_one_columns(k_edges, k_f) -> bool:
+    """Whether every k = 1 … k_f − 1 is a k column of its own (k_f ≥ 2)."""
+    ks = np.asarray(k_edges)
+    return 2 <= k_f < len(ks) and np.array_equal(ks[:k_f], np.arange(1, k_f + 1))
+
+
 class ProfileTable(eqx.Module):
     r"""Tallies of one baseline slab Monte Carlo run (σa = 0, σt = 1, half-space).
 
@@ -174,12 +180,11 @@ class ProfileTable(eqx.Module):
         k < K_f a column of its own) as its few-interaction supplement; a
         supplement already there is replaced."""
         kf = int(supplement.k_max)
-        ks = np.asarray(self.k_edges)
         if abs(supplement.g - self.g) > 1e-9 or abs(supplement.eta - self.eta) > 1e-9:
             raise ValueError(f"supplement built for g = {supplement.g}, eta = {supplement.eta}")
         if supplement.rho_edges.shape != self.rho_edges.shape or np.any(supplement.rho_edges != self.rho_edges):
             raise ValueError("supplement has other rho bins")
-        if not (2 <= kf < len(ks) and np.array_equal(ks[:kf], np.arange(1, kf + 1))):
+        if not _width_one_columns(self.k_edges, kf):
             raise ValueError(f"supplement k_max = {kf}: every k below it must be a column of its own")
         if np.any(np.asarray(supplement.counts)[:, kf - 1:] != 0):
             raise ValueError("supplement has exits at k >= its k_max")
@@ -276,7 +281,7 @@ class ProfileTable(eqx.Module):
             return "counts do not fit n_photons"
         if self.few_counts is not None:
             kf = self.few_k_max
-            if not (2 <= kf < len(self.k_edges) and np.array_equal(self.k_edges[:kf], np.arange(1, kf + 1))):
+            if not _width_one_columns(self.k_edges, kf):
                 return f"few_k_max = {kf} does not match width-1 k columns"
             if np.shape(self.few_counts) != (nr, kf - 1):
                 return f"few_counts has shape {np.shape(self.few_counts)}, expected {(nr, kf - 1)}"

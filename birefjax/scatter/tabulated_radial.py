@@ -163,8 +163,10 @@ def lattice_eta(eta_nodes: tuple) -> tuple:
     if v.size < 3:
         return tuple(eta_nodes)
     h = float(np.min(np.diff(v)))
+    if h <= 0:
+        return tuple(eta_nodes)
     steps = (v - v[0]) / h
-    if h <= 0 or not np.allclose(steps, np.round(steps), rtol=0, atol=1e-6) or steps[-1] > 64:
+    if not np.allclose(steps, np.round(steps), rtol=0, atol=1e-6) or steps[-1] > 64:
         return tuple(eta_nodes)
     return tuple(float(x) for x in v[0] + h * np.arange(int(round(steps[-1])) + 1))
 
