@@ -82,6 +82,13 @@ class Medium(eqx.Module):
         vals = tuple(jnp.broadcast_to(getattr(self, f), shape) for f in _CHANNEL_FIELDS)
         return eqx.tree_at(lambda m: tuple(getattr(m, f) for f in _CHANNEL_FIELDS), self, vals)
 
+    def channel(self, i) -> "Medium":
+        """Channel ``i`` of this medium: a grey medium whose per-channel fields
+        are those of :meth:`channels` at index ``i`` (values copied, not
+        recomputed); the optic axis as is."""
+        m = self.channels()
+        return eqx.tree_at(lambda m: tuple(getattr(m, f) for f in _CHANNEL_FIELDS), m, tuple(getattr(m, f)[i] for f in _CHANNEL_FIELDS))
+
     def with_indices(self, n_o, delta_n) -> "Medium":
         """This medium with ``n_o`` and ``delta_n`` replaced (e.g. one band of
         a dispersive medium); nothing else is recomputed."""

@@ -111,15 +111,12 @@ def run(cfg, ctx):
         if cfg.montecarlo.enabled:
             from birefjax.montecarlo import simulate_slab
 
-            ax = np.asarray(mc.optic_axis, float) * np.array([1.0, 1.0, -1.0])
-            kw = dict(n_o=mc.n_o, n_e=mc.n_o + mc.delta_n, optic_axis=tuple(ax)) if mc.delta_n != 0 else {}
             r_edges = np.linspace(0, b.half_width, b.pixels // 2 + 1)
             with ctx.timings.timed(f"{name}.montecarlo_s"):
                 mcr = simulate_slab(
-                    jax.random.fold_in(jax.random.key(cfg.seed), hash(name) % 1000), n_photons=cfg.montecarlo.n_photons,
-                    sigma_a=float(mc.sigma_a[0]), sigma_s=float(mc.sigma_s[0]), g=mc.g, eta=mc.n_o / mc.n_outside,
+                    jax.random.fold_in(jax.random.key(cfg.seed), hash(name) % 1000), med.channel(0), n_photons=cfg.montecarlo.n_photons,
                     thickness=math.inf, r_edges=r_edges, incidence_deg=b.incidence_deg, map_half_width=b.half_width,
-                    map_pixels=b.pixels, progress=False, **kw,
+                    map_pixels=b.pixels, progress=False,
                 )
             mc_map = np.asarray(mcr.surface_map)
             mc_single = np.asarray(mcr.single_surface_map)

@@ -171,11 +171,12 @@ def _montecarlo(cfg, ctx, counts, math):
     import jax
     import numpy as np
 
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
 
     b = cfg.bench
     out, mc = {}, {}
-    kw = dict(sigma_a=0.01, sigma_s=1.0, g=0.8, eta=1.4, thickness=math.inf, r_edges=np.geomspace(0.01, 20, 21),
+    kw = dict(medium=Medium(0.01, 1.0, 0.8, n_o=1.4), thickness=math.inf, r_edges=np.geomspace(0.01, 20, 21),
               map_pixels=8, batch=b.batch, streams=b.streams, progress=False)
     for d in counts:
         warm = lambda d=d: simulate_slab(jax.random.key(cfg.seed), n_photons=b.batch * b.streams, devices=d, **kw)

@@ -98,11 +98,11 @@ def run(cfg, ctx):
     n_warm = min(b.batch * b.streams, b.n_photons)
     load0 = os.getloadavg()
 
+    medium = Medium(**mat, n_o=1.4)
     slab = lambda k, n: simulate_slab(
-        k, n_photons=n, **mat, eta=1.4, thickness=math.inf, r_edges=r_edges, flush_every=b.slab_flush_every, **knobs
+        k, medium, n_photons=n, thickness=math.inf, r_edges=r_edges, flush_every=b.slab_flush_every, **knobs
     )
     cube = box_mesh((b.cube_mm,) * 3, center=(0.0, 0.0, b.cube_mm / 2))
-    medium = Medium(**mat, n_o=1.4)
     beam = PencilBeam((0.0, 0.0, -1.0), (0.0, 0.0, 1.0))
     fe = b.mesh_flush_every or None
     mesh = lambda k, n, **kw: simulate_mesh(

@@ -71,10 +71,11 @@ def run(cfg, ctx):
     import jax
     import numpy as np
 
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
 
     b = cfg.bench
-    case = dict(sigma_a=0.01, sigma_s=10.0, g=0.9, eta=1.4, thickness=math.inf, r_edges=np.linspace(0.0, 5.0, 51))
+    case = dict(medium=Medium(0.01, 10.0, 0.9, n_o=1.4), thickness=math.inf, r_edges=np.linspace(0.0, 5.0, 51))
     knobs = dict(batch=b.batch, streams=b.streams, flush_every=b.flush_every)
     key = jax.random.key(cfg.seed)
     load0 = os.getloadavg()

@@ -208,7 +208,9 @@ def _candidates(cfg, ctx):
 
     from birefjax import optics, scatter
     from birefjax.materials import birefringence
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
+    from birefjax.optics.frame import beam_direction, to_walk_frame
     from birefjax.viz import figure, savefig
 
     b = cfg.boundary
@@ -225,20 +227,22 @@ def _candidates(cfg, ctx):
         n_o, dn = (float(v) for v in birefringence(mat, b.wavelength_nm))
         for ib, inc in enumerate(b.incidence_deg):
             th = math.radians(inc)
-            d_in = jnp.asarray([math.sin(th), 0.0, math.cos(th)])
+            d_in = to_walk_frame(beam_direction(th))  # the walk's frame, as AXES
             nz = jnp.asarray([0.0, 0.0, 1.0])
             for ia, axis_name in enumerate(b.axes):
                 axis = AXES[axis_name]
                 case = f"{mat}/{axis_name}/{inc:g}deg"
                 k = jax.random.fold_in(key, 1000 * im + 100 * ib + ia)
-                common = dict(n_photons=b.n_photons // b.n_batches, sigma_a=sa, sigma_s=ss, g=0.0, eta=n_o, thickness=math.inf,
-                              r_edges=r_edges, incidence_deg=inc, optic_axis=axis, n_o=n_o, map_pixels=4, progress=False)
+                # AXES are in the walk's frame (z into the slab); the Medium takes the renderer's
+                slab = lambda n_e, axis=axis, n_o=n_o: Medium(sa, ss, 0.0, n_o=n_o, delta_n=n_e - n_o, optic_axis=to_walk_frame(axis))
+                common = dict(n_photons=b.n_photons // b.n_batches, birefringent=True, thickness=math.inf,
+                              r_edges=r_edges, incidence_deg=inc, map_pixels=4, progress=False)
                 ms = lambda m: (m.total_reflectance - m.single_reflectance, m.profile_values - m.single_profile_values)
                 batches = []
                 t0 = time.perf_counter()
                 for j in range(b.n_batches):  # same key for both runs of a batch: correlated noise
                     kj = jax.random.fold_in(k, j)
-                    batches.append((ms(simulate_slab(kj, n_e=n_o + dn, **common)), ms(simulate_slab(kj, n_e=n_o, **common))))
+                    batches.append((ms(simulate_slab(kj, slab(n_o + dn), **common)), ms(simulate_slab(kj, slab(n_o), **common))))
                 ctx.timings.add(f"{case}.mc_wall_s", time.perf_counter() - t0)
                 Rb = float(np.mean([x[0][0] for x in batches]))
                 Ri = float(np.mean([x[1][0] for x in batches]))
@@ -331,6 +335,7 @@ def _transport(cfg, ctx):
     from birefjax.materials import birefringence
     from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
+    from birefjax.optics.frame import beam_direction, to_walk_frame
     from birefjax.render import RenderSettings, beam_spot_maps
 
     b, t = cfg.boundary, cfg.transport
@@ -346,14 +351,16 @@ def _transport(cfg, ctx):
         n_o, dn = (float(v) for v in birefringence(mat, b.wavelength_nm))
         for ib, inc in enumerate(b.incidence_deg):
             th = math.radians(inc)
-            d_mc = jnp.asarray([math.sin(th), 0.0, math.cos(th)])
+            d_mc = to_walk_frame(beam_direction(th))
             for ia, axis_name in enumerate(b.axes):
                 axis = AXES[axis_name]
                 case = f"{mat}/{axis_name}/{inc:g}deg"
+                ax_model = to_walk_frame(jnp.asarray(axis))  # AXES: walk frame → renderer frame
+                med = Medium.from_reduced(sa, ss, 0.0, n_o=n_o, delta_n=dn, optic_axis=ax_model, n_outside=1.0)
                 t0 = time.perf_counter()
-                mc = simulate_slab(jax.random.fold_in(key, 1000 * im + 100 * ib + ia), n_photons=t.n_photons, sigma_a=sa, sigma_s=ss,
-                                   g=0.0, eta=n_o, thickness=math.inf, r_edges=r_edges, incidence_deg=inc, n_o=n_o, n_e=n_o + dn,
-                                   optic_axis=axis, map_half_width=t.half_width, map_pixels=t.map_pixels, batch=t.batch, progress=False)
+                mc = simulate_slab(jax.random.fold_in(key, 1000 * im + 100 * ib + ia), med, n_photons=t.n_photons, birefringent=True,
+                                   thickness=math.inf, r_edges=r_edges, incidence_deg=inc, map_half_width=t.half_width,
+                                   map_pixels=t.map_pixels, batch=t.batch, progress=False)
                 ctx.timings.add("transport.mc_s", time.perf_counter() - t0)
                 ms = mc.profile_values - mc.single_profile_values
                 ms_e = np.hypot(mc.profile_errors, mc.single_profile_errors)  # bound (the parts are correlated)
@@ -368,9 +375,7 @@ def _transport(cfg, ctx):
                        "mc_ms_total_stderr": ms_tot_e, "mc_resolved_annuli": int(res.sum()),
                        "mc_map_noise_rel_l2": {k: float(np.linalg.norm(maps_e[k]) / np.linalg.norm(maps_mc[k])) for k in maps_mc},
                        "profiles": {}}
-                ax_model = jnp.asarray([axis[0], axis[1], -axis[2]])
-                med = Medium.from_reduced(sa, ss, 0.0, n_o=n_o, delta_n=dn, optic_axis=ax_model, n_outside=1.0)
-                d_model = jnp.asarray([math.sin(th), 0.0, -math.cos(th)])
+                d_model = beam_direction(th)
                 for prof_name in t.profiles:
                     f = scatter.profile(prof_name)
                     prow = {}

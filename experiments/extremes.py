@@ -103,6 +103,7 @@ def _montecarlo(cfg, ctx, dtypes):
     import jax
 
     from birefjax.extremes import count_non_finite
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
     mc = cfg.montecarlo
     cases = [
@@ -116,19 +117,21 @@ def _montecarlo(cfg, ctx, dtypes):
     ]
     if mc.birefringent:
         for dn in cfg.grid.delta_n:
-            cases.append(dict(name=f"biref_dn{dn:g}", sigma_a=0.1, sigma_s=1.0, g=0.0, incidence_deg=45.0, n_o=1.5, n_e=1.5 + dn, optic_axis=(1.0, 0.0, 1.0)))
+            # axis (1, 0, 1) of the walk's frame (z into the slab) = (1, 0, −1) in the renderer's
+            cases.append(dict(name=f"biref_dn{dn:g}", sigma_a=0.1, sigma_s=1.0, g=0.0, incidence_deg=45.0, delta_n=(1.5 + dn) - 1.5,
+                              optic_axis=(1.0, 0.0, -1.0)))
     out = {}
     old = jax.config.jax_enable_x64
     try:
         for dt in dtypes:
             jax.config.update("jax_enable_x64", dt == "float64")
             for c in ctx.progress(cases, desc=f"montecarlo {dt}"):
-                kw = {k: v for k, v in c.items() if k != "name"}
                 t0 = time.perf_counter()
                 try:
-                    r = simulate_slab(jax.random.key(cfg.seed), n_photons=mc.n_photons, eta=1.5, thickness=2.0,
-                                      r_edges=np.linspace(0.0, 2.0, 5), map_pixels=4, batch=mc.n_photons,
-                                      max_iterations=mc.max_iterations, dtype=dt, **kw)
+                    med = Medium(c["sigma_a"], c["sigma_s"], c["g"], n_o=1.5, delta_n=c.get("delta_n", 0.0), optic_axis=c.get("optic_axis", (0.0, 0.0, 1.0)))
+                    r = simulate_slab(jax.random.key(cfg.seed), med, n_photons=mc.n_photons, birefringent="optic_axis" in c, thickness=2.0,
+                                      r_edges=np.linspace(0.0, 2.0, 5), incidence_deg=c.get("incidence_deg", 0.0), map_pixels=4,
+                                      batch=mc.n_photons, max_iterations=mc.max_iterations, dtype=dt)
                 except Exception as e:
                     out[f"{c['name']}.{dt}"] = {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:300]}", "non_finite": 0}
                     continue

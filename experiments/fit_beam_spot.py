@@ -368,6 +368,7 @@ def transport_fits(cfg, ctx, dtype, key):
     import numpy as np
 
     from birefjax.fit.beam_spot import fit_beam_spot, optic_axis_from_angles
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
     from birefjax.render import RenderSettings
     from birefjax.viz import figure as make_figure
@@ -381,14 +382,12 @@ def transport_fits(cfg, ctx, dtype, key):
     fig, ax = make_figure(len(mats), 1 + len(t.profiles), figsize=(4.6 * (1 + len(t.profiles)), 3.9 * len(mats)),
                           squeeze=False, layout="constrained")
     for i, (name, truth) in enumerate(mats.items()):
-        c = np.asarray(optic_axis_from_angles(truth["axis_theta"], truth["axis_phi"]), np.float64)
+        med = Medium(truth["sigma_a"], truth["sigma_s_prime"] / (1 - truth["g"]), truth["g"], n_o=truth["n_o"], delta_n=truth["delta_n"],
+                     optic_axis=optic_axis_from_angles(truth["axis_theta"], truth["axis_phi"]), n_outside=truth["n_outside"])
         with ctx.timings.timed(f"transport.{name}.mc_s"):
-            mc = simulate_slab(jax.random.fold_in(key, 100 + i), n_photons=t.n_photons, sigma_a=truth["sigma_a"],
-                               sigma_s=truth["sigma_s_prime"] / (1 - truth["g"]), g=truth["g"], eta=truth["n_o"],
-                               thickness=math.inf, r_edges=np.linspace(0.0, g.half_width, 9), incidence_deg=g.incidence_deg,
-                               eta_out=truth["n_outside"], n_o=truth["n_o"], n_e=truth["n_o"] + truth["delta_n"],
-                               optic_axis=(c[0], c[1], -c[2]), map_half_width=g.half_width, map_pixels=g.pixels,
-                               batch=t.batch, progress=False)
+            mc = simulate_slab(jax.random.fold_in(key, 100 + i), med, n_photons=t.n_photons, birefringent=True, thickness=math.inf,
+                               r_edges=np.linspace(0.0, g.half_width, 9), incidence_deg=g.incidence_deg,
+                               map_half_width=g.half_width, map_pixels=g.pixels, batch=t.batch, progress=False)
         y = np.asarray(mc.surface_map, np.float64)
         s = np.maximum(np.asarray(mc.surface_map_errors, np.float64), t.sigma_floor * y.max())
         init = {n: 1.25 * float(truth[n]) for n in free}

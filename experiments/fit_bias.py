@@ -67,6 +67,7 @@ def run(cfg, ctx):
     import numpy as np
 
     from birefjax.fit import fit_profile
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
 
     b = cfg.bias
@@ -77,8 +78,8 @@ def run(cfg, ctx):
         ssp = alpha * b.sigma_t_prime
         sa = (1 - alpha) * b.sigma_t_prime
         with ctx.timings.timed("montecarlo.wall_s"):
-            res = simulate_slab(jax.random.key(cfg.seed + i), n_photons=b.n_photons, sigma_a=sa, sigma_s=ssp / (1 - b.g),
-                                g=b.g, eta=b.eta, thickness=float("inf"), r_edges=edges)
+            res = simulate_slab(jax.random.key(cfg.seed + i), Medium(sa, ssp / (1 - b.g), b.g, n_o=b.eta), n_photons=b.n_photons,
+                                thickness=float("inf"), r_edges=edges)
         # MC tallies are per incident photon; the diffusion profiles are per unit
         # power that entered the slab: divide by the transmitted fraction 1 − R_spec.
         enter = 1.0 - float(res.specular)

@@ -47,13 +47,23 @@ SMOKE = {"reference.n_photons": 2000, "reference.n_radial": 20, "reference.map_p
 # one XLA CPU device per core, so the walk's two streams run concurrently
 HOST_DEVICES = True
 
-_AXIS_45 = (math.sqrt(0.5), 0.0, math.sqrt(0.5))
+_AXIS_45 = (math.sqrt(0.5), 0.0, -math.sqrt(0.5))  # renderer frame (outward normal +z): 45° into the slab
+_MEDIUM = ("sigma_a", "sigma_s", "g", "n_o", "delta_n", "optic_axis")
 CASES = {
-    "mcml_standard": dict(sigma_a=0.01, sigma_s=10.0, g=0.9, eta=1.4, thickness=math.inf),
-    "seed_isotropic": dict(sigma_a=0.014, sigma_s=0.7, g=0.0, eta=1.61, thickness=math.inf, incidence_deg=30.0),
-    "seed_birefringent": dict(sigma_a=0.014, sigma_s=0.7, g=0.0, eta=1.61, thickness=math.inf, incidence_deg=30.0, n_o=1.61, n_e=1.64, optic_axis=_AXIS_45),
-    "calcite": dict(sigma_a=0.014, sigma_s=0.7, g=0.0, eta=1.658, thickness=math.inf, incidence_deg=30.0, n_o=1.658, n_e=1.486, optic_axis=_AXIS_45),
+    "mcml_standard": dict(sigma_a=0.01, sigma_s=10.0, g=0.9, n_o=1.4, thickness=math.inf),
+    "seed_isotropic": dict(sigma_a=0.014, sigma_s=0.7, g=0.0, n_o=1.61, thickness=math.inf, incidence_deg=30.0),
+    "seed_birefringent": dict(sigma_a=0.014, sigma_s=0.7, g=0.0, n_o=1.61, delta_n=1.64 - 1.61, optic_axis=_AXIS_45, thickness=math.inf,
+                              incidence_deg=30.0),
+    "calcite": dict(sigma_a=0.014, sigma_s=0.7, g=0.0, n_o=1.658, delta_n=1.486 - 1.658, optic_axis=_AXIS_45, thickness=math.inf,
+                    incidence_deg=30.0),
 }
+
+
+def _medium_and_beam(case):
+    """A case → (its :class:`~birefjax.medium.Medium`, the other simulate_slab keywords)."""
+    from birefjax.medium import Medium
+
+    return Medium(**{k: v for k, v in case.items() if k in _MEDIUM}), {k: v for k, v in case.items() if k not in _MEDIUM}
 
 
 def run(cfg, ctx):
@@ -73,9 +83,10 @@ def run(cfg, ctx):
     fig, ax = figure(figsize=(6, 4))
     for i, name in enumerate(ref.cases):
         t0 = time.perf_counter()
+        medium, beam = _medium_and_beam(CASES[name])
         res = simulate_slab(
-            jax.random.fold_in(key, i), n_photons=ref.n_photons, r_edges=r_edges,
-            map_half_width=ref.map_half_width, map_pixels=ref.map_pixels, progress=not ctx.quiet and ref.n_photons >= 200_000, **CASES[name],
+            jax.random.fold_in(key, i), medium, n_photons=ref.n_photons, r_edges=r_edges,
+            map_half_width=ref.map_half_width, map_pixels=ref.map_pixels, progress=not ctx.quiet and ref.n_photons >= 200_000, **beam,
         )
         wall = time.perf_counter() - t0
         ctx.timings.add(f"{name}.wall_s", wall)

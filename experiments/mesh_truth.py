@@ -403,9 +403,8 @@ def _plates(cfg, ctx, key):
         k = jax.random.fold_in(key, 100 + i)
         pm = simulate_mesh(k, plate, medium, n_photons=cfg.plates.photons, source=PencilBeam((0.0, 0.0, 1.0), (0.0, 0.0, -1.0)),
                            r_edges=r_edges)
-        biref = {} if m.delta_n == 0 else {"n_o": m.n_o, "n_e": m.n_o + m.delta_n, "optic_axis": m.optic_axis}
-        sl = simulate_slab(jax.random.fold_in(k, 1), n_photons=cfg.plates.photons, sigma_a=sa, sigma_s=ss, g=m.g,
-                           eta=m.n_o / m.n_outside, eta_out=m.n_outside, thickness=d, r_edges=r_edges, **biref)
+        # the plate's top face is z = 0 with the beam along −z: the renderer's frame, so the same Medium
+        sl = simulate_slab(jax.random.fold_in(k, 1), medium, n_photons=cfg.plates.photons, thickness=d, r_edges=r_edges)
         nz = plate.face_normals()[:, 2]
         pf, pe = pm.face_exitance * pm.face_areas, pm.face_exitance_errors * pm.face_areas
         part = lambda sel, pf=pf, pe=pe: (float(np.sum(pf[sel])), float(np.sqrt(np.sum(pe[sel] ** 2))))
@@ -461,9 +460,7 @@ def _probe(cfg, ctx, key, mesh):
     pm = simulate_mesh(k, mesh, _grey(cfg, m.delta_n), n_photons=cfg.probe.photons,
                        source=PencilBeam(cfg.probe.origin, cfg.probe.direction), r_edges=r_edges,
                        batch=cfg.mc.batch, streams=cfg.mc.streams)
-    biref = {} if m.delta_n == 0 else {"n_o": m.n_o, "n_e": m.n_o + m.delta_n, "optic_axis": m.optic_axis}
-    sl = simulate_slab(jax.random.fold_in(k, 1), n_photons=cfg.probe.photons, sigma_a=m.sigma_a[0], sigma_s=m.sigma_s[0], g=m.g,
-                       eta=m.n_o / m.n_outside, eta_out=m.n_outside, thickness=math.inf, r_edges=r_edges, **biref)
+    sl = simulate_slab(jax.random.fold_in(k, 1), _grey(cfg, m.delta_n), n_photons=cfg.probe.photons, thickness=math.inf, r_edges=r_edges)
     return {"photons": cfg.probe.photons, "mesh_R": float(pm.total_reflectance), "mesh_R_err": float(pm.total_reflectance_stderr),
             "slab_R": float(sl.total_reflectance), "slab_R_err": float(sl.total_reflectance_stderr),
             "r_edges_mm": r_edges.tolist(), "mesh_profile": pm.profile_values.tolist(), "mesh_profile_err": pm.profile_errors.tolist(),

@@ -204,6 +204,7 @@ def _check(cfg, ctx, folder):
 
     from birefjax import scatter
     from birefjax.errors import InputError
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
     from birefjax.scatter.tabulated import (
         check_table_range,
@@ -229,8 +230,8 @@ def _check(cfg, ctx, folder):
             continue
         sa, sp = 1.0 - alb, alb
         t0 = time.perf_counter()
-        res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 1), i), n_photons=c.n_photons,
-                            sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta, thickness=math.inf,
+        res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 1), i), Medium(sa, sp / (1 - g), g, n_o=eta), n_photons=c.n_photons,
+                            thickness=math.inf,
                             r_edges=edges, map_pixels=1, batch=c.batch, progress=False)
         mc_s = time.perf_counter() - t0
         ctx.timings.add("check.mc_s", mc_s)

@@ -166,15 +166,11 @@ def _mc_truth(cfg, ctx):
 
     from birefjax.montecarlo import simulate_slab
 
-    m = cfg.medium
     b = cfg.beam.beam
-    ax = np.asarray(m.optic_axis, np.float64)
-    ax_mc = (float(ax[0]), float(ax[1]), float(-ax[2]))  # MC frame: z into the slab
     t0 = time.perf_counter()
-    r = simulate_slab(jax.random.key(cfg.seed), n_photons=cfg.beam.n_photons, sigma_a=float(m.sigma_a[0]), sigma_s=float(m.sigma_s[0]),
-                      g=m.g, eta=m.n_o, thickness=math.inf, r_edges=np.linspace(0.0, b.half_width_mm, 13), incidence_deg=b.incidence_deg,
-                      eta_out=m.n_outside, n_o=m.n_o, n_e=m.n_o + m.delta_n, optic_axis=ax_mc, map_half_width=b.half_width_mm,
-                      map_pixels=b.pixels, batch=cfg.beam.mc_batch)
+    r = simulate_slab(jax.random.key(cfg.seed), cfg.medium.to_medium().channel(0), n_photons=cfg.beam.n_photons, birefringent=True,
+                      thickness=math.inf, r_edges=np.linspace(0.0, b.half_width_mm, 13), incidence_deg=b.incidence_deg,
+                      map_half_width=b.half_width_mm, map_pixels=b.pixels, batch=cfg.beam.mc_batch)
     wall = time.perf_counter() - t0
     total = np.asarray(r.surface_map, np.float64)
     single = np.asarray(r.single_surface_map, np.float64)

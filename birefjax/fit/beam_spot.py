@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from birefjax.errors import InputError
+from birefjax.optics.frame import beam_direction, optic_axis_from_angles
 
 from .models import ForwardModel
 from .solve import FitResult
@@ -60,18 +61,6 @@ map per unit incident power)."""
 STUCK_SIGMA = 1.0
 DEFAULTS = {"axis_phi": 0.0, "g": 0.0, "n_outside": 1.0, "power": 1.0}
 TERMS = ("total", "single_o", "single_e", "multiple")
-
-
-def optic_axis_from_angles(theta, phi):
-    """Unit optic axis c = (sin θ cos φ, sin θ sin φ, cos θ) (radians; +z is
-    the outward surface normal)."""
-    st = jnp.sin(theta)
-    return jnp.stack([st * jnp.cos(phi), st * jnp.sin(phi), jnp.cos(theta) + 0 * phi])
-
-
-def beam_direction(incidence):
-    """Unit beam direction d = (sin i, 0, −cos i) (towards +x, into z < 0)."""
-    return jnp.stack([jnp.sin(incidence), 0 * incidence, -jnp.cos(incidence)])
 
 
 def wrap_axis_angles(theta, phi=None):
@@ -119,7 +108,7 @@ def beam_spot_model(settings=None, *, term: str = "total", supersample: int = 1)
             p["sigma_a"], p["sigma_s_prime"], p["g"], n_o=p["n_o"], delta_n=p["delta_n"],
             optic_axis=optic_axis_from_angles(p["axis_theta"], p["axis_phi"]), n_outside=p["n_outside"],
         )
-        maps = beam_spot_maps(beam_direction(p["incidence"]), med, xs, ys, st, supersample=ss)
+        maps = beam_spot_maps(beam_direction(jnp.asarray(p["incidence"])), med, xs, ys, st, supersample=ss)
         return p["power"] * jnp.ravel(maps[term])
 
     return ForwardModel(fn, PARAMS, dict(DEFAULTS), None, name=f"beam_spot_{term}")

@@ -194,10 +194,11 @@ def _birefringent_model(profile_name: str = "dipole") -> ForwardModel:
     axis_theta, axis_phi, g); all but σa, σs′ fixed by default (n_o = 1.3,
     Δn = 0, axis along the normal, g = 0)."""
     from birefjax import scatter
+    from birefjax.optics.frame import optic_axis_from_angles
 
     def fn(p, r):
         th, ph = p["axis_theta"], p["axis_phi"]
-        axis = jnp.stack([jnp.sin(th) * jnp.cos(ph), jnp.sin(th) * jnp.sin(ph), jnp.cos(th)])
+        axis = optic_axis_from_angles(th, ph)
         normal = jnp.zeros_like(axis).at[2].set(1.0)
         return scatter.birefringent_profile(r, p["sigma_a"], p["sigma_s_prime"], p["n_o"], p["delta_n"], axis, normal,
                                             profile_name=profile_name, g=p.get("g", 0.0))

@@ -31,7 +31,7 @@ from ..medium import Medium
 from . import _kernel as K
 from ._direct_only import DirectOnlyBoundary
 from ._mesh_boundary import DIRECTIONAL, OFFSET_ULPS, PENCIL, MeshBoundary, MeshParams
-from .slab import _mean_and_stderr, merge_streams, run_streams
+from .slab import _grey, _mean_and_stderr, merge_streams, run_streams
 
 
 class PencilBeam(eqx.Module):
@@ -128,13 +128,6 @@ class MeshResult(eqx.Module):
         """(specular + R + A + lost + leaked − roulette_net) / incident (= 1)."""
         total = self.specular + self.total_reflectance + self.absorbed + self.lost + self.leaked - self.roulette_net
         return total / self.incident
-
-
-def _grey(medium: Medium, name):
-    v = np.asarray(getattr(medium, name), np.float64)
-    if v.size != 1:
-        raise InputError(f"medium.{name}: simulate_mesh runs one channel; pass a grey medium (medium.channels / one band)")
-    return float(v.reshape(()))
 
 
 def _check_source(source, mesh: Mesh, bvh):
@@ -291,8 +284,8 @@ def simulate_mesh(
     validate_mesh(mesh)
     if not isinstance(medium, Medium):
         raise InputError(f"medium: expected a birefjax.medium.Medium, got {type(medium).__name__}")
-    sa, ss, g = _grey(medium, "sigma_a"), _grey(medium, "sigma_s"), _grey(medium, "g")
-    n_o, dn, n_out = _grey(medium, "n_o"), _grey(medium, "delta_n"), _grey(medium, "n_outside")
+    sa, ss, g = _grey(medium, "sigma_a", "simulate_mesh"), _grey(medium, "sigma_s", "simulate_mesh"), _grey(medium, "g", "simulate_mesh")
+    n_o, dn, n_out = _grey(medium, "n_o", "simulate_mesh"), _grey(medium, "delta_n", "simulate_mesh"), _grey(medium, "n_outside", "simulate_mesh")
     if not (sa >= 0 and ss >= 0 and sa + ss > 0 and abs(g) < 1 and n_o > 0 and n_out > 0 and n_o + dn > 0):
         raise InputError("medium: need sigma_a, sigma_s >= 0 (not both 0), |g| < 1 and positive indices")
     if fresnel_method not in ("exact", "isotropic"):

@@ -12,6 +12,8 @@ estimates with standard errors. Model choices are documented in
 import dataclasses
 import math
 import sys
+import warnings
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -20,7 +22,9 @@ import numpy as np
 
 from .._numerics import as_float
 from ..errors import InputError
+from ..medium import Medium
 from ..optics import fresnel_dielectric, refract_ordinary
+from ..optics.frame import beam_direction, to_walk_frame
 from ..optics.fresnel import fresnel_split
 from ..optics.uniaxial import refract_extraordinary
 from ..parallel import (
@@ -135,21 +139,86 @@ def _mean_and_stderr(s1, s2, n):
     return mean, np.sqrt(var / n)
 
 
+_LEGACY = ("sigma_a", "sigma_s", "g", "eta", "eta_out", "n_o", "n_e", "optic_axis")
+
+
+def _grey(medium: Medium, name, fn="simulate_slab"):
+    """The one value of a grey medium's field ``name`` (exact, as a float)."""
+    v = np.asarray(getattr(medium, name), np.float64)
+    if v.size != 1:
+        raise InputError(f"medium.{name}: {fn} runs one channel; pass a grey medium (medium.channel(i) / one band)")
+    return float(v.reshape(()))
+
+
+class _WalkMedium(NamedTuple):
+    """The slab's medium as the walk takes it (frame: z into the slab).
+
+    ``eta`` the relative index of an isotropic boundary; ``n_o``, ``delta_n``,
+    ``n_out`` absolute indices and ``axis`` (float64 unit vector, walk frame)
+    of a uniaxial one (``axis`` None: isotropic walk)."""
+
+    sigma_a: float
+    sigma_s: float
+    g: float
+    eta: float
+    n_o: float
+    delta_n: float
+    n_out: float
+    axis: np.ndarray | None
+    dtype: object  # the walk's default float dtype
+
+
+def _unit_axis(axis):
+    a = np.asarray(axis, np.float64)
+    if a.shape != (3,) or not np.linalg.norm(a) > 0:
+        raise ValueError("optic_axis must be a nonzero 3-vector")
+    return a / np.linalg.norm(a)
+
+
+def _walk_medium(medium: Medium, birefringent) -> _WalkMedium:
+    """A grey :class:`~birefjax.medium.Medium` (renderer frame: outward
+    normal +z) → the walk's medium: the optic axis mirrored into the walk
+    frame (:func:`birefjax.optics.frame.to_walk_frame`) and re-normalised in
+    float64; the uniaxial walk when ``birefringent`` (None: when Δn ≠ 0)."""
+    if not isinstance(medium, Medium):
+        raise InputError(f"medium: expected a birefjax.medium.Medium, got {type(medium).__name__}")
+    v = {f: _grey(medium, f) for f in ("sigma_a", "sigma_s", "g", "n_o", "delta_n", "n_outside")}
+    bire = v["delta_n"] != 0.0 if birefringent is None else bool(birefringent)
+    axis = _unit_axis(to_walk_frame(np.asarray(medium.optic_axis, np.float64))) if bire else None
+    return _WalkMedium(v["sigma_a"], v["sigma_s"], v["g"], v["n_o"] / v["n_outside"], v["n_o"], v["delta_n"], v["n_outside"], axis,
+                       medium.sigma_s.dtype)
+
+
+def _legacy_walk_medium(kw) -> _WalkMedium:
+    """The pre-Medium keywords (``sigma_a, sigma_s, g, eta, eta_out, n_o, n_e,
+    optic_axis``; axis already in the walk frame) → the walk's medium, as the
+    old signature read them."""
+    unknown = set(kw) - set(_LEGACY)
+    if unknown:
+        raise TypeError(f"simulate_slab() got unexpected keyword arguments {sorted(unknown)}")
+    bire = [kw.get(k) is not None for k in ("n_o", "n_e", "optic_axis")]
+    if any(bire) and not all(bire):
+        raise ValueError("give all of n_o, n_e and optic_axis for a birefringent slab, or none")
+    missing = [k for k in ("sigma_a", "sigma_s", "g") + (() if all(bire) else ("eta",)) if k not in kw]
+    if missing:
+        raise TypeError(f"simulate_slab() without a medium needs the keywords {missing}")
+    dtype = as_float(kw["sigma_s"]).dtype
+    if not all(bire):
+        return _WalkMedium(kw["sigma_a"], kw["sigma_s"], kw["g"], kw["eta"], 0.0, 0.0, 1.0, None, dtype)
+    n_o, n_e = float(kw["n_o"]), float(kw["n_e"])
+    return _WalkMedium(kw["sigma_a"], kw["sigma_s"], kw["g"], 1.0, n_o, n_e - n_o, kw.get("eta_out", 1.0),
+                       _unit_axis(kw["optic_axis"]), dtype)
+
+
 def simulate_slab(
     key,
+    medium: Medium | None = None,
     *,
     n_photons,
-    sigma_a,
-    sigma_s,
-    g,
-    eta,
-    thickness,
     r_edges,
+    thickness=math.inf,
     incidence_deg=0.0,
-    eta_out=1.0,
-    n_o=None,
-    n_e=None,
-    optic_axis=None,
+    birefringent=None,
     map_half_width=None,
     map_pixels=64,
     batch=2048,
@@ -166,6 +235,7 @@ def simulate_slab(
     tally_r_edges=None,
     tally_k_edges=None,
     k_max=None,
+    **legacy,
 ) -> SlabResult:
     r"""Photon-packet Monte Carlo for a slab under a pencil beam.
 
@@ -179,23 +249,31 @@ def simulate_slab(
     its whole weight; after a reflection a fresh free path is drawn
     (exact by memorylessness of the exponential).
 
-    **Arguments** (mm, mm⁻¹, keyword-only):
+    Frame (:mod:`birefjax.optics.frame`): the medium and the beam are given
+    in the renderer's frame — lit face z = 0 with outward normal +z, the
+    slab below it, beam d = (sin i, 0, −cos i) — so a ``Medium`` and a beam
+    that :func:`birefjax.render.beam_spot_maps` renders are passed as they
+    are. (The walk itself runs in the mirrored frame with z into the slab;
+    the mirror changes no x, y: ``r_edges`` and the maps are the renderer's.)
+
+    **Arguments** (mm, mm⁻¹):
 
     - ``key``: a JAX PRNG key; the same key and settings give the same result.
-    - ``n_photons``: incident photons.
-    - ``sigma_a``, ``sigma_s``: absorption and scattering coefficients; ``g``
-      the HG mean cosine.
-    - ``eta``: relative index n_slab / n_outside of the (isotropic) slab; the
-      same ambient medium is on both sides.
-    - ``thickness``: slab thickness in mm, ``math.inf`` for a half-space.
+    - ``medium``: a grey :class:`birefjax.medium.Medium` (one channel:
+      ``medium.channel(i)``): σa, σs, g, n_o, Δn, optic axis (renderer frame)
+      and ``n_outside``, the isotropic ambient index on both faces.
+    - ``n_photons``: incident photons (keyword-only, like everything below).
     - ``r_edges``: increasing radii (mm) of the annuli of the profile R(r).
-    - ``incidence_deg``: polar angle of the beam (in the x–z plane, towards +x).
-    - ``eta_out``: absolute index of the ambient medium; used only with a
-      birefringent boundary, where ``n_o``, ``n_e`` are absolute indices.
-    - ``n_o``, ``n_e``, ``optic_axis``: give all three for a birefringent
-      (uniaxial) slab; ``eta`` is then unused.
+    - ``thickness``: slab thickness in mm, ``math.inf`` (default) for a half-space.
+    - ``incidence_deg``: polar angle of the beam from the normal (degrees, in
+      the x–z plane, towards +x).
+    - ``birefringent``: the uniaxial walk (o and e modes, the exact uniaxial
+      boundary) or the isotropic one (relative index n_o / n_outside); None
+      (default): uniaxial when Δn ≠ 0. ``True`` at Δn = 0 runs the uniaxial
+      walk of an isotropic medium (a control).
     - ``map_half_width`` (default ``r_edges[-1]``), ``map_pixels``: the surface
-      map covers ``[-h, h]²`` on a ``map_pixels²`` grid.
+      map covers ``[-h, h]²`` on a ``map_pixels²`` grid
+      (:func:`birefjax.optics.frame.map_edges`).
     - ``batch``: photon lanes run in lock-step; ``chunk_photons``: photons
       launched per jitted call (default ``16 * batch``); ``streams``: lane
       sets (each its own key ``fold_in(key, i)``; one set: ``key`` itself),
@@ -214,8 +292,8 @@ def simulate_slab(
     - ``fresnel_method``: birefringent faces, ``"exact"`` (boundary solve,
       :func:`birefjax.optics.fresnel.fresnel_exit`) or ``"isotropic"`` (its
       documented approximation).
-    - ``dtype``: float dtype of the walk (default from the inputs / x64 flag);
-      the tallies are summed in float64 on the host.
+    - ``dtype``: float dtype of the walk (default the medium's); the tallies
+      are summed in float64 on the host.
     - ``tally_r_edges`` (mm), ``tally_k_edges`` (increasing integers ≥ 1):
       give both to tally lit-face exits by radius and interaction count k
       (see :class:`SlabResult`); a photon whose interaction count reaches
@@ -223,8 +301,35 @@ def simulate_slab(
       and booked as truncated.
       Without them the walk is the plain one (same compiled code and result).
 
+    Deprecated (one release): the old form without a medium, with keywords
+    ``sigma_a, sigma_s, g, eta`` (isotropic, relative index) and, for a
+    uniaxial slab, ``n_o, n_e, optic_axis, eta_out`` with the axis in the
+    walk's frame (z into the slab); it warns and gives the same tallies.
+
     **Returns:** :class:`SlabResult`.
     """
+    if medium is None or not isinstance(medium, Medium) and legacy:
+        if medium is not None:
+            raise TypeError("simulate_slab(key, medium, ...): medium must be a birefjax.medium.Medium")
+        warnings.warn("simulate_slab(key, sigma_a=, sigma_s=, g=, eta=, n_o=, n_e=, optic_axis=, ...) is deprecated: pass "
+                      "a Medium in the renderer's frame, simulate_slab(key, medium, n_photons=..., r_edges=...)",
+                      DeprecationWarning, stacklevel=2)
+        wm = _legacy_walk_medium(legacy)
+    else:
+        if legacy:
+            raise TypeError(f"simulate_slab() got a medium and the old keywords {sorted(legacy)}: give one or the other")
+        wm = _walk_medium(medium, birefringent)
+    return _simulate(key, wm, n_photons=n_photons, r_edges=r_edges, thickness=thickness, incidence_deg=incidence_deg,
+                     map_half_width=map_half_width, map_pixels=map_pixels, batch=batch, chunk_photons=chunk_photons,
+                     weight_threshold=weight_threshold, roulette_chance=roulette_chance, max_iterations=max_iterations,
+                     flush_every=flush_every, fresnel_method=fresnel_method, streams=streams, devices=devices,
+                     progress=progress, dtype=dtype, tally_r_edges=tally_r_edges, tally_k_edges=tally_k_edges, k_max=k_max)
+
+
+def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_deg, map_half_width, map_pixels, batch,
+              chunk_photons, weight_threshold, roulette_chance, max_iterations, flush_every, fresnel_method, streams,
+              devices, progress, dtype, tally_r_edges, tally_k_edges, k_max) -> SlabResult:
+    """:func:`simulate_slab` on the walk's medium ``wm`` (walk frame)."""
     n_photons = int(n_photons)
     if n_photons < 1:
         raise ValueError(f"n_photons must be >= 1, got {n_photons}")
@@ -235,10 +340,7 @@ def simulate_slab(
         raise ValueError(f"incidence_deg must be in [0, 90), got {incidence_deg}")
     if not (float(thickness) > 0):
         raise ValueError(f"thickness must be > 0 (mm), got {thickness}")
-    bire = [v is not None for v in (n_o, n_e, optic_axis)]
-    if any(bire) and not all(bire):
-        raise ValueError("give all of n_o, n_e and optic_axis for a birefringent slab, or none")
-    birefringent = all(bire)
+    birefringent = wm.axis is not None
     if fresnel_method not in ("exact", "isotropic"):
         raise ValueError(f"fresnel_method must be 'exact' or 'isotropic', got {fresnel_method!r}")
     if (tally_r_edges is None) != (tally_k_edges is None):
@@ -255,7 +357,7 @@ def simulate_slab(
         k_max = int(tk[-1] if k_max is None else k_max)
         if not 1 <= k_max <= tk[-1]:
             raise ValueError(f"k_max must be in [1, tally_k_edges[-1]], got {k_max}")
-    dtype = jnp.dtype(dtype) if dtype is not None else as_float(sigma_s).dtype
+    dtype = jnp.dtype(dtype) if dtype is not None else jnp.dtype(wm.dtype)
     batch = int(min(batch, n_photons))
     chunk_photons = int(chunk_photons or 16 * batch)
     h = float(map_half_width) if map_half_width is not None else float(r_edges_np[-1])
@@ -274,16 +376,12 @@ def simulate_slab(
         tally_k=tk.size - 1 if tally else 0,
     )
     f = lambda x: jnp.asarray(x, dtype)
-    theta_i = math.radians(float(incidence_deg))
-    d_in = f([math.sin(theta_i), 0.0, math.cos(theta_i)])
-    normal = f([0.0, 0.0, 1.0])
+    d_in = to_walk_frame(beam_direction(math.radians(float(incidence_deg)), dtype))
+    normal = f([0.0, 0.0, 1.0])  # walk frame: into the slab
     if birefringent:
-        axis = np.asarray(optic_axis, np.float64)
-        if axis.shape != (3,) or not np.linalg.norm(axis) > 0:
-            raise ValueError("optic_axis must be a nonzero 3-vector")
-        axis = f(axis / np.linalg.norm(axis))
+        axis = f(wm.axis)
         # the walk works in (n_o, Δn): Δn formed in float64 before the cast
-        n_o_, dn_, n_out = f(n_o), f(float(n_e) - float(n_o)), f(eta_out)
+        n_o_, dn_, n_out = f(wm.n_o), f(wm.delta_n), f(wm.n_out)
         split = fresnel_split(d_in, normal, axis, n_out, n_o_, delta_n=dn_)
         k_o = refract_ordinary(d_in, normal, n_out, n_o_).direction
         ext = refract_extraordinary(d_in, normal, axis, n_out, n_o_, delta_n=dn_)
@@ -294,6 +392,7 @@ def simulate_slab(
         p_e = float(split.T_e) / t_sum if t_sum > 0 else 0.0
         eta_iso = f(1.0)
     else:
+        eta = wm.eta
         axis, n_o_, dn_, n_out = normal, f(eta), f(0.0), f(1.0)
         specular = float(fresnel_dielectric(d_in[2], f(1.0), f(eta)).R)
         k_o = refract_ordinary(d_in, normal, f(1.0), f(eta)).direction
@@ -301,7 +400,7 @@ def simulate_slab(
         p_e = 0.0
         eta_iso = f(eta)
     params = K.Params(
-        sigma_a=f(sigma_a), sigma_s=f(sigma_s), g=f(g), eta=eta_iso,
+        sigma_a=f(wm.sigma_a), sigma_s=f(wm.sigma_s), g=f(wm.g), eta=eta_iso,
         thickness=f(float(thickness)), r_edges=f(r_edges_np), map_half_width=f(h),
         launch_k=launch_k, launch_s=launch_s, launch_weight=f(1 - specular),
         launch_p_e=f(p_e), n_o=n_o_, delta_n=dn_, n_out=n_out, optic_axis=axis,

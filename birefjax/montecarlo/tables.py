@@ -17,6 +17,7 @@ import time
 import jax
 import numpy as np
 
+from ..medium import Medium
 from ..scatter.tabulated import ProfileTable
 from .slab import simulate_slab
 
@@ -91,7 +92,7 @@ def build_profile_table(
     walk_rho[-1] = 1e30
     t0 = time.time()
     res = simulate_slab(
-        key, n_photons=n_photons, sigma_a=0.0, sigma_s=1.0, g=g, eta=eta, thickness=math.inf,
+        key, Medium(0.0, 1.0, g, n_o=eta), n_photons=n_photons, thickness=math.inf,
         r_edges=[0.0, 1.0], map_pixels=1, batch=batch, streams=streams, devices=devices, progress=progress,
         dtype=dtype, tally_r_edges=walk_rho, tally_k_edges=ks, k_max=k_max,
     )

@@ -13,6 +13,11 @@ from .exit import exit_ordinary as exit_ordinary
 from .exit import internal_index_vector as internal_index_vector
 from .exit import internal_ray_towards as internal_ray_towards
 from .exit import reflect_internal as reflect_internal
+from .frame import beam_direction as beam_direction
+from .frame import map_edges as map_edges
+from .frame import optic_axis_from_angles as optic_axis_from_angles
+from .frame import pixel_centres as pixel_centres
+from .frame import to_walk_frame as to_walk_frame
 from .fresnel import FresnelDielectric as FresnelDielectric
 from .fresnel import FresnelExit as FresnelExit
 from .fresnel import FresnelSplit as FresnelSplit

@@ -1,8 +1,9 @@
 """A pencil beam on a flat slab: its direction, the surface-map grid, the
 refracted o and e rays, and the beam-spot maps through the compile cache.
 
-Frame (as :func:`birefjax.render.beam_spot_maps`): the medium fills z < 0,
-the beam comes in along d = (sin θ, 0, −cos θ) and hits the origin.
+Frame (:mod:`birefjax.optics.frame`, as :func:`birefjax.render.beam_spot_maps`):
+the medium fills z < 0, the beam comes in along d = (sin θ, 0, −cos θ) and
+hits the origin.
 """
 
 import math
@@ -15,19 +16,19 @@ BEAM_MAP_KEYS = ("single_o", "single_e", "multiple", "total", "T_o", "T_e", "R_s
 
 
 def beam_direction(incidence_deg: float, dtype=None):
-    """Unit beam direction d = (sin θ, 0, −cos θ) for incidence θ from the normal +z."""
-    import jax.numpy as jnp
+    """Unit beam direction d = (sin θ, 0, −cos θ) for incidence θ (degrees)
+    from the normal +z (:func:`birefjax.optics.frame.beam_direction`)."""
+    from ..optics.frame import beam_direction as direction
 
-    t = math.radians(incidence_deg)
-    return jnp.asarray([math.sin(t), 0.0, -math.cos(t)], dtype)
+    return direction(math.radians(incidence_deg), dtype)
 
 
 def pixel_centres(half_width: float, pixels: int, dtype=None):
-    """``(pixels,)`` centres of ``pixels`` equal cells covering [−h, h] (mm)."""
-    import jax.numpy as jnp
+    """``(pixels,)`` centres of ``pixels`` equal cells covering [−h, h] (mm)
+    (:func:`birefjax.optics.frame.pixel_centres`)."""
+    from ..optics.frame import pixel_centres as centres
 
-    h = 2 * half_width / pixels
-    return jnp.asarray(-half_width + h * (np.arange(pixels) + 0.5), dtype)
+    return centres(half_width, pixels, dtype)
 
 
 def _beam_program(d, medium, xs, settings):

@@ -26,6 +26,7 @@ from birefjax.errors import InputError
 from birefjax.geometry import DirectionalLight, Mesh, box_mesh, sphere_mesh
 from birefjax.medium import Medium
 from birefjax.montecarlo import PencilBeam, simulate_mesh, simulate_slab
+from birefjax.optics.frame import to_walk_frame
 
 R_EDGES = np.linspace(0.0, 2.0, 21)  # as test_slab.py
 SLAB_STATIC = dict(batch=1024, map_pixels=32)
@@ -50,7 +51,7 @@ def cube_and_slab():
     key = jax.random.key(20261219)
     m = mesh_run(key, 10_000, dtype=jnp.float32)
     s = simulate_slab(
-        jax.random.fold_in(key, 1), n_photons=10_000, **ISO, eta=ETA, thickness=math.inf, r_edges=R_EDGES,
+        jax.random.fold_in(key, 1), Medium(**ISO, n_o=ETA), n_photons=10_000, thickness=math.inf, r_edges=R_EDGES,
         dtype=jnp.float32, **SLAB_STATIC,
     )
     return m, s
@@ -195,9 +196,11 @@ def test_birefringent_cube_reproduces_birefringent_slab():
     axis = (0.3, 0.2, 0.9)
     med = Medium(**ISO, n_o=1.658, delta_n=1.486 - 1.658, optic_axis=axis)
     m = mesh_run(key, 6_000, medium=med)
+    # the cube is lit from below (world z into the medium): the slab's Medium
+    # takes the renderer's frame, the same crystal mirrored in z
     s = simulate_slab(
-        jax.random.fold_in(key, 1), n_photons=6_000, **ISO, eta=1.0, thickness=math.inf, r_edges=R_EDGES,
-        n_o=1.658, n_e=1.486, optic_axis=axis, **SLAB_STATIC,
+        jax.random.fold_in(key, 1), Medium(**ISO, n_o=1.658, delta_n=1.486 - 1.658, optic_axis=to_walk_frame(axis)),
+        n_photons=6_000, thickness=math.inf, r_edges=R_EDGES, **SLAB_STATIC,
     )
     assert abs(zdiff(m.total_reflectance, m.total_reflectance_stderr, s.total_reflectance, s.total_reflectance_stderr)) < Z_MAX
     assert abs(zdiff(m.single_reflectance, m.single_reflectance_stderr, s.single_reflectance, s.single_reflectance_stderr)) < Z_MAX
@@ -253,7 +256,7 @@ def test_thin_plate_against_slab_and_adding_doubling(key, n_transport):
     t = n_transport * l_star
     plate = box_mesh((40.0, 40.0, t), center=(0.0, 0.0, t / 2))
     m = mesh_run(key, 10_000, mesh=plate)
-    s = simulate_slab(jax.random.fold_in(key, 1), n_photons=10_000, **ISO, eta=ETA, thickness=t, r_edges=R_EDGES,
+    s = simulate_slab(jax.random.fold_in(key, 1), Medium(**ISO, n_o=ETA), n_photons=10_000, thickness=t, r_edges=R_EDGES,
                       **SLAB_STATIC)
     nz = plate.face_normals()[:, 2]
     per_face = m.face_exitance * m.face_areas

@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 from scipy import integrate
 
+from birefjax.errors import InputError
+from birefjax.medium import Medium
 from birefjax.montecarlo import simulate_slab
 from birefjax.montecarlo._kernel import rotate_direction
 from birefjax.optics import fresnel_dielectric
@@ -27,9 +29,14 @@ STATIC = dict(batch=1024, map_pixels=32)
 Z_MAX = 3.0
 
 
-def run(key, n, **kw):
+def run(key, n, medium, **kw):
     kw.setdefault("r_edges", R_EDGES)
-    return simulate_slab(key, n_photons=n, **STATIC, **kw)
+    return simulate_slab(key, medium, n_photons=n, **STATIC, **kw)
+
+
+def iso(sigma_a, sigma_s, g, eta):
+    """An isotropic slab medium of relative index ``eta`` (air outside)."""
+    return Medium(sigma_a, sigma_s, g, n_o=eta)
 
 
 def z(value, ref, err):
@@ -52,7 +59,7 @@ def test_van_de_hulst_matched_slab(key):
     R_d = 0.09739, T_t = 0.66096 — the case MCML was validated on (Wang,
     Jacques & Zheng 1995, Table 4: 0.09734 ± 0.00035, 0.66096 ± 0.00020).
     20 000 photons."""
-    r = run(key, 20_000, sigma_a=0.1, sigma_s=0.9, g=0.75, eta=1.0, thickness=2.0)
+    r = run(key, 20_000, iso(0.1, 0.9, 0.75, 1.0), thickness=2.0)
     assert abs(z(r.total_reflectance, 0.09739, r.total_reflectance_stderr)) < Z_MAX
     assert abs(z(r.total_transmittance, 0.66096, r.total_transmittance_stderr)) < Z_MAX
     assert float(r.specular) == 0.0
@@ -73,7 +80,7 @@ def test_against_adding_doubling(key, albedo, tau, g, n):
     against adding-doubling computed with iadpython (16 quadrature points),
     20 000 photons, σt = 1 mm⁻¹."""
     R_ref, T_ref = iad_reference(albedo, tau, g, n)
-    r = run(key, 20_000, sigma_a=1 - albedo, sigma_s=albedo, g=g, eta=n, thickness=tau)
+    r = run(key, 20_000, iso(1 - albedo, albedo, g, n), thickness=tau)
     assert abs(z(r.total_reflectance, R_ref, r.total_reflectance_stderr)) < Z_MAX
     if math.isinf(tau):
         assert float(r.total_transmittance) == 0.0
@@ -86,7 +93,7 @@ def test_energy_conservation_per_batch(key):
     """specular + R + T + A + lost − roulette_net = 1 for the batch (exact
     bookkeeping of every weight change, float rounding only); roulette is
     unbiased: its net weight is 0 within its spread."""
-    r = run(key, 5_000, sigma_a=0.05, sigma_s=5.0, g=0.8, eta=1.4, thickness=3.0)
+    r = run(key, 5_000, iso(0.05, 5.0, 0.8, 1.4), thickness=3.0)
     tol = 1e-5 if jnp.zeros(()).dtype == jnp.float32 else 1e-10  # walk precision
     assert abs(float(r.energy_balance) - 1.0) < tol
     assert float(r.lost) == 0.0
@@ -116,7 +123,7 @@ def test_single_scattering_total(key, g):
     internal re-reflection can end a once-scattered path there), 20 000
     photons, albedo 0.5, η = 1.4."""
     ref = single_reflectance_exact(0.5, g, 1.4)
-    r = run(key, 20_000, sigma_a=0.5, sigma_s=0.5, g=g, eta=1.4, thickness=math.inf)
+    r = run(key, 20_000, iso(0.5, 0.5, g, 1.4), thickness=math.inf)
     assert abs(z(r.single_reflectance, ref, r.single_reflectance_stderr)) < Z_MAX
 
 
@@ -125,7 +132,7 @@ def test_single_scattering_profile_vs_pbd(key):
     term (``pbd_single_profile``, per entering photon), averaged over each
     annulus with scipy; annuli with enough counts, |z| < 3 each."""
     sa, ss, g, eta = 0.5, 0.5, 0.3, 1.4
-    r = run(key, 40_000, sigma_a=sa, sigma_s=ss, g=g, eta=eta, thickness=math.inf)
+    r = run(key, 40_000, iso(sa, ss, g, eta), thickness=math.inf)
     t_in = 1 - float(r.specular)
     f = lambda x: 2 * math.pi * x * float(pbd_single_profile(jnp.asarray(x), sa, ss, g, eta, n_samples=400))
     for i in range(0, 12, 2):
@@ -137,7 +144,7 @@ def test_single_scattering_profile_vs_pbd(key):
 def test_profile_and_map_integrate_to_total(key):
     """R(r) and R(x, y) are densities per mm²: summed over their cells they
     give the reflectance that falls inside the grid (≤ the total)."""
-    r = run(key, 5_000, sigma_a=0.3, sigma_s=3.0, g=0.5, eta=1.3, thickness=math.inf)
+    r = run(key, 5_000, iso(0.3, 3.0, 0.5, 1.3), thickness=math.inf)
     area = np.pi * np.diff(R_EDGES**2)
     inside_r = float(np.sum(r.profile_values * area))
     pix = np.diff(r.map_edges)[0] ** 2
@@ -151,7 +158,7 @@ def test_profile_and_map_integrate_to_total(key):
 def test_same_key_same_result(key):
     """Reproducible from the key (with two concurrent streams: 3 000 photons
     over batch 1024); another key gives another sample."""
-    kw = dict(sigma_a=0.2, sigma_s=2.0, g=0.5, eta=1.4, thickness=1.0)
+    kw = dict(medium=iso(0.2, 2.0, 0.5, 1.4), thickness=1.0)
     a = run(key, 3_000, **kw)
     b = run(key, 3_000, **kw)
     c = run(jax.random.key(7), 3_000, **kw)
@@ -183,13 +190,15 @@ def test_rotation_matches_hg_direction_sampler():
 
 def test_bad_inputs(key):
     with pytest.raises(ValueError):
-        run(key, 10, sigma_a=0.1, sigma_s=1.0, g=0.0, eta=1.4, thickness=1.0, r_edges=[1.0, 0.5])
+        run(key, 10, iso(0.1, 1.0, 0.0, 1.4), thickness=1.0, r_edges=[1.0, 0.5])
+    with pytest.raises(TypeError):  # a medium and an old keyword
+        run(key, 10, iso(0.1, 1.0, 0.0, 1.4), thickness=1.0, n_o=1.5)
+    with pytest.raises(InputError):
+        run(key, 10, Medium([0.1, 0.2], 1.0), thickness=1.0)  # not grey
     with pytest.raises(ValueError):
-        run(key, 10, sigma_a=0.1, sigma_s=1.0, g=0.0, eta=1.4, thickness=1.0, n_o=1.5)
+        run(key, 10, iso(0.1, 1.0, 0.0, 1.4), thickness=-1.0)
     with pytest.raises(ValueError):
-        run(key, 10, sigma_a=0.1, sigma_s=1.0, g=0.0, eta=1.4, thickness=-1.0)
-    with pytest.raises(ValueError):
-        run(key, 10, sigma_a=0.1, sigma_s=1.0, g=0.0, eta=1.4, thickness=1.0, incidence_deg=90.0)
+        run(key, 10, iso(0.1, 1.0, 0.0, 1.4), thickness=1.0, incidence_deg=90.0)
 
 
 # ------------------------------------------------------------------ birefringent boundary
@@ -202,13 +211,13 @@ def test_zero_birefringence_equals_isotropic(key):
     exact exit/internal-reflection solve, o/e re-emission) is statistically
     the isotropic one: R, T and the single tally, tilted axis, 30° beam,
     20 000 photons each, independent keys."""
-    kw = dict(sigma_a=0.1, sigma_s=0.9, g=0.75, eta=1.5, thickness=2.0, incidence_deg=30.0)
-    iso = run(key, 20_000, **kw)
-    bi = run(jax.random.key(11), 20_000, **kw, n_o=1.5, n_e=1.5, optic_axis=(0.3, 0.2, 0.9))
-    assert abs(float(iso.specular) - float(bi.specular)) < 1e-5
+    kw = dict(thickness=2.0, incidence_deg=30.0)
+    iso_ = run(key, 20_000, iso(0.1, 0.9, 0.75, 1.5), **kw)
+    bi = run(jax.random.key(11), 20_000, Medium(0.1, 0.9, 0.75, n_o=1.5, optic_axis=(0.3, 0.2, 0.9)), birefringent=True, **kw)
+    assert abs(float(iso_.specular) - float(bi.specular)) < 1e-5
     for name in ("total_reflectance", "total_transmittance", "single_reflectance"):
-        a, b = getattr(iso, name), getattr(bi, name)
-        ea, eb = getattr(iso, name + "_stderr"), getattr(bi, name + "_stderr")
+        a, b = getattr(iso_, name), getattr(bi, name)
+        ea, eb = getattr(iso_, name + "_stderr"), getattr(bi, name + "_stderr")
         assert abs(float(a - b)) < Z_MAX * math.hypot(float(ea), float(eb)), name
     assert abs(float(bi.energy_balance) - 1) < 1e-5
 
@@ -219,15 +228,20 @@ def test_calcite_walkoff_spot(key):
     Calcite, optic axis at 45° in the x–z plane, normal beam, 1 mm slab of
     weakly scattering crystal: the unscattered e-ray crosses along its
     Poynting vector and leaves the far face displaced by d·tan ρ
-    (|ρ| = 6.23° at θ = 45°, Born & Wolf §15.3; ≈ −0.109 mm), the o-ray at
-    the origin. The transmission map shows both spots where predicted, and
-    the e-spot carries the e share of the entering light."""
-    ax = (math.sqrt(0.5), 0.0, math.sqrt(0.5))
+    (|ρ| = 6.23° at θ = 45°, Born & Wolf §15.3; ≈ −0.109 mm for the axis
+    (1, 0, −1)/√2 of the renderer's frame), the o-ray at the origin. The
+    transmission map shows both spots where predicted (so the walk's frame
+    flip of the axis is right), and the e-spot carries the e share of the
+    entering light."""
+    ax = (math.sqrt(0.5), 0.0, -math.sqrt(0.5))  # renderer frame: outward normal +z, slab below
     d = 1.0
-    r = run(key, 2048, sigma_a=0.0, sigma_s=0.02, g=0.0, eta=1.658, thickness=d, map_half_width=0.4, optic_axis=ax, **CALCITE)
-    e = refract_extraordinary(jnp.asarray([0.0, 0.0, 1.0]), jnp.asarray([0.0, 0.0, 1.0]), jnp.asarray(ax), 1.0, CALCITE["n_o"], CALCITE["n_e"])
-    x_pred = d * float(e.ray[0] / e.ray[2])
-    rho = math.atan2(float(e.ray[0]), float(e.ray[2]))
+    med = Medium(0.0, 0.02, 0.0, n_o=CALCITE["n_o"], delta_n=CALCITE["n_e"] - CALCITE["n_o"], optic_axis=ax)
+    r = run(key, 2048, med, thickness=d, map_half_width=0.4)
+    down = jnp.asarray([0.0, 0.0, -1.0])
+    e = refract_extraordinary(down, down, jnp.asarray(ax), 1.0, CALCITE["n_o"], CALCITE["n_e"])
+    x_pred = d * float(e.ray[0] / -e.ray[2])
+    assert x_pred < -0.1
+    rho = math.atan2(float(e.ray[0]), float(-e.ray[2]))
     assert abs(abs(math.degrees(rho)) - 6.23) < 0.02  # textbook walk-off, calcite 45°
     edges = r.map_edges
     col = r.transmission_map.sum(axis=0) * np.diff(edges)[0] ** 2  # T per pixel column
@@ -250,7 +264,7 @@ def test_tally_off_path_unchanged_and_sums_match(key):
     """With a K_max no photon reaches, the tally run is the plain walk (same
     key → the same R, T, A to rounding: the tally draws no random numbers),
     its bins sum to R, and its k = 1 column is the single-scattering tally."""
-    kw = dict(sigma_a=0.2, sigma_s=2.0, g=0.5, eta=1.4, thickness=3.0)
+    kw = dict(medium=iso(0.2, 2.0, 0.5, 1.4), thickness=3.0)
     plain = run(key, 4_000, **kw)
     tal = run(key, 4_000, **kw, tally_r_edges=TALLY_R, tally_k_edges=TALLY_K)
     assert float(tal.truncated) == 0.0
@@ -271,7 +285,7 @@ def test_truncation_booked_in_energy_identity(key):
     """σa = 0 half-space, K_max = 16: every photon either leaves through the
     lit face (with k < 16, at its entering weight) or is stopped and booked as
     truncated; specular + R + truncated = 1 (energy identity), no roulette."""
-    r = run(key, 4_000, sigma_a=0.0, sigma_s=1.0, g=0.0, eta=1.3, thickness=math.inf,
+    r = run(key, 4_000, iso(0.0, 1.0, 0.0, 1.3), thickness=math.inf,
             tally_r_edges=TALLY_R, tally_k_edges=TALLY_K, k_max=16)
     assert float(r.truncated) > 0.05
     assert float(r.roulette_net) == 0.0
@@ -282,10 +296,33 @@ def test_truncation_booked_in_energy_identity(key):
 
 
 def test_tally_bad_inputs(key):
-    kw = dict(n_photons=10, sigma_a=0.0, sigma_s=1.0, g=0.0, eta=1.0, thickness=1.0, r_edges=R_EDGES)
+    kw = dict(n_photons=10, thickness=1.0, r_edges=R_EDGES)
     with pytest.raises(ValueError, match="both"):
-        simulate_slab(key, **kw, tally_r_edges=TALLY_R)
+        simulate_slab(key, iso(0.0, 1.0, 0.0, 1.0), **kw, tally_r_edges=TALLY_R)
     with pytest.raises(ValueError, match="integers"):
-        simulate_slab(key, **kw, tally_r_edges=TALLY_R, tally_k_edges=[0, 1, 2])
+        simulate_slab(key, iso(0.0, 1.0, 0.0, 1.0), **kw, tally_r_edges=TALLY_R, tally_k_edges=[0, 1, 2])
     with pytest.raises(ValueError, match="k_max"):
-        simulate_slab(key, **kw, tally_r_edges=TALLY_R, tally_k_edges=TALLY_K, k_max=1 << 21)
+        simulate_slab(key, iso(0.0, 1.0, 0.0, 1.0), **kw, tally_r_edges=TALLY_R, tally_k_edges=TALLY_K, k_max=1 << 21)
+
+
+# ------------------------------------------------------------------ the deprecated keyword form
+def test_deprecated_keywords_warn_and_match_the_medium_form(key):
+    """The old form (no medium; σa, σs, g, η keywords; n_o, n_e and an axis
+    in the walk's frame, z into the slab) warns and gives bit-identical
+    tallies to the Medium form with the mirrored axis (renderer frame), for
+    an isotropic and a tilted-axis birefringent slab under an oblique beam
+    (the 45° axis, which normalises to the same unit vector either way; in
+    general the Medium's normalisation in its dtype can move an axis by an ulp)."""
+    h = math.sqrt(0.5)
+    kw = dict(thickness=1.5, incidence_deg=20.0, map_pixels=4)
+    old_new = [
+        (dict(sigma_a=0.05, sigma_s=1.5, g=0.3, eta=1.33), iso(0.05, 1.5, 0.3, 1.33)),
+        (dict(sigma_a=0.02, sigma_s=1.0, g=0.0, eta=1.0, eta_out=1.25, n_o=1.544, n_e=1.553, optic_axis=(h, 0.0, h)),
+         Medium(0.02, 1.0, 0.0, n_o=1.544, delta_n=1.553 - 1.544, optic_axis=(h, 0.0, -h), n_outside=1.25)),
+    ]
+    for old, medium in old_new:
+        with pytest.warns(DeprecationWarning, match="Medium"):
+            a = simulate_slab(key, n_photons=600, r_edges=R_EDGES, batch=256, **old, **kw)
+        b = simulate_slab(key, medium, n_photons=600, r_edges=R_EDGES, batch=256, **kw)
+        for name in ("total_reflectance", "total_transmittance", "specular", "profile_values", "surface_map", "transmission_map"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)

@@ -20,12 +20,13 @@ parallel.initialize_distributed(parallel.distributed_settings(None))
 from _synthetic import noisy_dipole_profiles, sphere_points  # noqa: E402
 
 from birefjax.fit import fit_profiles  # noqa: E402
+from birefjax.medium import Medium  # noqa: E402
 from birefjax.montecarlo import simulate_slab  # noqa: E402
 from birefjax.render import build_sample_tree, gather_tree, plan_tree_gather  # noqa: E402
 
 out = {"processes": jax.process_count(), "process": jax.process_index(), "global": jax.device_count(),
        "local": jax.local_device_count()}
-mc = simulate_slab(jax.random.key(3), n_photons=2000, sigma_a=0.1, sigma_s=1.0, g=0.5, eta=1.4, thickness=2.0,
+mc = simulate_slab(jax.random.key(3), Medium(0.1, 1.0, 0.5, n_o=1.4), n_photons=2000, thickness=2.0,
                    r_edges=np.linspace(0, 4, 5), map_pixels=4, batch=128, streams=2, devices=2, progress=False)
 out["mc_n_devices"] = mc.n_devices
 out["mc"] = [np.asarray(getattr(mc, f)).tolist() for f in ("total_reflectance", "total_transmittance", "absorbed",

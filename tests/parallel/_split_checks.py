@@ -27,9 +27,10 @@ def same(a, b):
 
 
 # ---- Monte Carlo: 4 lane sets on 1 and 4 devices; the default, one set per device
+from birefjax.medium import Medium  # noqa: E402
 from birefjax.montecarlo import build_profile_table, simulate_slab  # noqa: E402
 
-kw = dict(n_photons=4000, sigma_a=0.1, sigma_s=1.0, g=0.5, eta=1.4, thickness=2.0, r_edges=np.linspace(0, 4, 5),
+kw = dict(medium=Medium(0.1, 1.0, 0.5, n_o=1.4), n_photons=4000, thickness=2.0, r_edges=np.linspace(0, 4, 5),
           map_pixels=4, batch=256, progress=False)
 mc = {d: simulate_slab(jax.random.key(3), streams=4, devices=d, **kw) for d in (1, 4)}
 fields = ("total_reflectance", "total_transmittance", "absorbed", "profile_values", "surface_map", "transmission_map")

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
+from birefjax.medium import Medium
 from birefjax.montecarlo import simulate_slab
 from birefjax.scatter import single_profile as S
 from birefjax.scatter.tabulated import load_grid, tabulated_profile, tabulated_total
@@ -94,7 +95,7 @@ def test_single_part_between_grid_points_against_monte_carlo(key):
     interaction (σa = 0, 400 000 photons): annuli of 0.05 … 5 mfp, |z| < 4."""
     for g, eta in ((0.85, 1.55), (0.6, 1.35)):
         edges = np.geomspace(0.05, 5.0, 7)
-        res = simulate_slab(key, n_photons=400_000, sigma_a=0.0, sigma_s=1.0, g=g, eta=eta, thickness=math.inf,
+        res = simulate_slab(key, Medium(0.0, 1.0, g, n_o=eta), n_photons=400_000, thickness=math.inf,
                             r_edges=[0.0, 1.0], map_pixels=1, batch=1024, tally_r_edges=np.concatenate([edges, [1e30]]),
                             tally_k_edges=[1, 2, 3], k_max=2)
         w = 1 - float(res.specular)

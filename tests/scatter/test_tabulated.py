@@ -16,6 +16,7 @@ import pytest
 from scipy import integrate
 
 from birefjax.errors import InputError
+from birefjax.medium import Medium
 from birefjax.montecarlo import default_k_edges, default_rho_edges, simulate_slab
 from birefjax.scatter import tabulated as T
 from birefjax.scatter.tabulated import (
@@ -256,7 +257,7 @@ def test_profile_against_independent_monte_carlo(key):
     eta, sa, sp = 1.35, 0.05, 1.0
     st_p = sa + sp
     edges = np.geomspace(0.05, 20.0, 9) / st_p
-    res = simulate_slab(key, n_photons=30_000, sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta,
+    res = simulate_slab(key, Medium(sa, sp / (1 - g), g, n_o=eta), n_photons=30_000,
                         thickness=math.inf, r_edges=edges, map_pixels=1, batch=1024)
     w = 1 - float(res.specular)
     for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
@@ -306,7 +307,7 @@ def test_fit_models_recover_parameters_from_independent_monte_carlo(key):
     # centre stands for the annulus average within 0.1 % (×1.5-wide annuli
     # biased σa by +6 %, ≈ 4 σ, measured)
     edges = np.geomspace(0.1, 15.0, 41)
-    res = simulate_slab(key, n_photons=40_000, sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta,
+    res = simulate_slab(key, Medium(sa, sp / (1 - g), g, n_o=eta), n_photons=40_000,
                         thickness=math.inf, r_edges=edges, map_pixels=1, batch=1024)
     w = 1 - float(res.specular)
     r = np.sqrt(edges[1:] * edges[:-1])
