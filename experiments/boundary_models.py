@@ -113,31 +113,6 @@ AXES = {"normal": (0.0, 0.0, 1.0), "tilt45": (math.sqrt(0.5), 0.0, math.sqrt(0.5
 CANDIDATES = ("mix", "fdr_mix", "exact_mix", "half", "entry_split", "principal")
 
 
-def _exact_fdr_modes(n_o, delta_n, axis, n_out, n_nodes=48):
-    """(F_o, F_e): (1/π)∫_H (R_o + R_e)(ŝ) μ dω of an internal o / e wave with ray ŝ (fresnel_exit)."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from birefjax import optics
-
-    x, w = np.polynomial.legendre.leggauss(n_nodes)
-    mu, wmu = 0.5 * (x + 1), 0.5 * w
-    phi = (np.arange(n_nodes) + 0.5) * 2 * np.pi / n_nodes
-    M, P = np.meshgrid(mu, phi, indexing="ij")
-    W = np.outer(wmu, np.full(n_nodes, 2 * np.pi / n_nodes)).ravel()
-    st = np.sqrt(1 - M.ravel() ** 2)
-    rays = jnp.asarray(np.stack([st * np.cos(P.ravel()), st * np.sin(P.ravel()), M.ravel()], axis=1))
-    N = jnp.asarray([0.0, 0.0, 1.0])
-    c = jnp.asarray(axis)
-
-    def F(mode):
-        ex = jax.vmap(lambda s_: optics.fresnel_exit(s_, N, c, n_o, None, n_out, mode, delta_n=delta_n))(rays)
-        return float(jnp.sum(W * M.ravel() * (ex.R_o + ex.R_e)) / np.pi)
-
-    return F("o"), F("e")
-
-
 def _candidate_modes(name, n_o, delta_n, axis, n_out, T_o, T_e):
     """(etas, weights) of one candidate (weights sum to 1)."""
     import jax.numpy as jnp
@@ -157,8 +132,9 @@ def _candidate_modes(name, n_o, delta_n, axis, n_out, T_o, T_e):
             lo, hi = (mid, hi) if float(scatter.fdr_exact(mid)) < float(target) else (lo, mid)
         return [0.5 * (lo + hi)], [1.0]
     if name == "exact_mix":
-        f_o, f_e = _exact_fdr_modes(n_o, delta_n, axis, n_out)
-        f_iso = 0.5 * sum(_exact_fdr_modes(n_o, 0.0, axis, n_out))
+        nz = (0.0, 0.0, 1.0)
+        f_o, f_e = (float(f) for f in scatter.internal_diffuse_reflectance(n_o, delta_n, axis, nz, n_out))
+        f_iso = 0.5 * sum(float(f) for f in scatter.internal_diffuse_reflectance(n_o, 0.0, axis, nz, n_out))
         # quadrature bias removed: at Δn = 0 the target is F_dr(η_o) exactly
         target = float(scatter.fdr_exact(eta_o)) + 0.5 * (f_o + f_e) - f_iso
         lo, hi = 1.0, 3.0
@@ -173,18 +149,6 @@ def _candidate_modes(name, n_o, delta_n, axis, n_out, T_o, T_e):
     if name == "principal":
         return [eta_o, (n_o + delta_n) / n_out], [w_o, w_e]
     raise ValueError(name)
-
-
-def _annulus_mean(f, r_edges):
-    """Area-weighted mean of f(r) over each annulus (8-point Gauss–Legendre in r)."""
-    import numpy as np
-
-    x, w = np.polynomial.legendre.leggauss(8)
-    a, b = r_edges[:-1, None], r_edges[1:, None]
-    r = 0.5 * (b - a) * (x + 1) + a
-    vals = np.asarray(f(r.ravel())).reshape(r.shape)
-    num = np.sum(0.5 * (b - a) * w * r * vals, axis=1)
-    return num / (0.5 * (b[:, 0] ** 2 - a[:, 0] ** 2))
 
 
 def run(cfg, ctx):
@@ -211,6 +175,7 @@ def _candidates(cfg, ctx):
     from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
     from birefjax.optics.frame import beam_direction, to_walk_frame
+    from birefjax.scene import annulus_means, chi2_per_bin
     from birefjax.viz import figure, savefig
 
     b = cfg.boundary
@@ -256,7 +221,7 @@ def _candidates(cfg, ctx):
                 sp_i = optics.fresnel_split(d_in, nz, jnp.asarray(axis), 1.0, n_o, delta_n=0.0)
                 T_b, T_i = float(sp_b.T_o + sp_b.T_e), float(sp_i.T_o + sp_i.T_e)
                 iso_tot = T_i * float(scatter.profile_total(b.profile, sa, ss, n_o))
-                iso_prof = T_i * _annulus_mean(lambda r, n=n_o: f_prof(jnp.asarray(r), sa, ss, n), r_edges)
+                iso_prof = T_i * annulus_means(lambda r, n=n_o: f_prof(jnp.asarray(r), sa, ss, n), r_edges)
                 row = {"n_o": n_o, "delta_n": dn, "T_biref": T_b, "T_iso": T_i,
                        "mc": {"ms_total_biref": Rb, "ms_total_iso": Ri, "change": Rb - Ri, "change_stderr": err_tot},
                        "models": {}}
@@ -267,10 +232,8 @@ def _candidates(cfg, ctx):
                     else:
                         etas, ws = _candidate_modes(cand, n_o, dn, axis, 1.0, float(sp_b.T_o), float(sp_b.T_e))
                     tot = T_b * sum(float(w) * float(scatter.profile_total(b.profile, sa, ss, e)) for e, w in zip(etas, ws, strict=True))
-                    prof = T_b * sum(float(w) * _annulus_mean(lambda r, e=e: f_prof(jnp.asarray(r), sa, ss, e), r_edges) for e, w in zip(etas, ws, strict=True))
-                    dprof = (prof - iso_prof) - (pb - pi)
-                    ok = err_prof > 0
-                    chi2 = float(np.mean((dprof[ok] / err_prof[ok]) ** 2)) if ok.any() else float("nan")
+                    prof = T_b * sum(float(w) * annulus_means(lambda r, e=e: f_prof(jnp.asarray(r), sa, ss, e), r_edges) for e, w in zip(etas, ws, strict=True))
+                    chi2 = chi2_per_bin(prof - iso_prof, pb - pi, err_prof)
                     row["models"][cand] = {
                         "etas": [float(e) for e in etas], "weights": [float(w) for w in ws],
                         "ms_total": tot, "change": tot - iso_tot, "change_minus_mc": (tot - iso_tot) - (Rb - Ri),
@@ -286,7 +249,7 @@ def _candidates(cfg, ctx):
                     axs[im % 2].errorbar(rc, pb - pi, err_prof, fmt=".", label=f"MC {case}")
                     for cand in candidates:
                         e_, w_ = row["models"][cand]["etas"], row["models"][cand]["weights"]
-                        prof = T_b * sum(w * _annulus_mean(lambda r, e=e: f_prof(jnp.asarray(r), sa, ss, e), r_edges) for e, w in zip(e_, w_, strict=True))
+                        prof = T_b * sum(w * annulus_means(lambda r, e=e: f_prof(jnp.asarray(r), sa, ss, e), r_edges) for e, w in zip(e_, w_, strict=True))
                         axs[im % 2].plot(rc, prof - iso_prof, label=cand)
                     axs[im % 2].set_title(case, fontsize=8)
     # summary: rms over cases of (model change − MC change), in units of the MC change bound
@@ -307,12 +270,6 @@ def _candidates(cfg, ctx):
     out = {"cases": results, "summary": summary, "profile": b.profile, "n_photons": b.n_photons}
     ctx.write_json("boundary_models.json", out)
     return out
-
-
-def _rel_l2(model, ref):
-    import numpy as np
-
-    return float(np.linalg.norm(model - ref) / max(np.linalg.norm(ref), 1e-300))
 
 
 def _transport(cfg, ctx):
@@ -337,6 +294,7 @@ def _transport(cfg, ctx):
     from birefjax.montecarlo import simulate_slab
     from birefjax.optics.frame import beam_direction, to_walk_frame
     from birefjax.render import RenderSettings, beam_spot_maps
+    from birefjax.scene import annulus_means, profile_agreement, rel_l2
 
     b, t = cfg.boundary, cfg.transport
     sa, ss = b.sigma_a, b.sigma_s
@@ -382,16 +340,13 @@ def _transport(cfg, ctx):
                     for mixing in t.mixings:
                         modes = scatter.boundary_modes(n_o, dn, jnp.asarray(axis), nz, 1.0, T_o=sp.T_o, T_e=sp.T_e, mixing=mixing)
                         fm = lambda r, modes=modes, f=f: scatter.modes_profile(f, jnp.asarray(r), sa, ss, modes)
-                        model = T * _annulus_mean(fm, r_edges)
+                        model = T * annulus_means(fm, r_edges)
                         tot = T * float(scatter.modes_total(prof_name, sa, ss, modes))
-                        rel = model / ms - 1
-                        ok = np.abs(model - ms) <= np.maximum(t.rel_tol * np.abs(ms), 2 * ms_e)
+                        a = profile_agreement(model, ms, ms_e, resolved=res, rel_tol=t.rel_tol, z_tol=2.0)
                         prow[mixing] = {"etas": np.asarray(modes.eta).tolist(), "weights": np.asarray(modes.weight).tolist(),
-                                        "profile_rel_err": rel.tolist(),
-                                        "max_abs_rel_err_resolved": float(np.max(np.abs(rel[res]), initial=0.0)),
-                                        "rms_rel_err_resolved": float(np.sqrt(np.mean(rel[res] ** 2))) if res.any() else None,
-                                        "rms_z_resolved": float(np.sqrt(np.mean(((model - ms) / ms_e)[res] ** 2))) if res.any() else None,
-                                        "annuli_passed": int(ok.sum()), "annuli": int(ok.size),
+                                        "profile_rel_err": a["rel_err"], "max_abs_rel_err_resolved": a["resolved_max_abs_rel_err"],
+                                        "rms_rel_err_resolved": a["resolved_rms_rel_err"], "rms_z_resolved": a["resolved_rms_z"],
+                                        "annuli_passed": a["n_passed"], "annuli": a["n_bins"],
                                         "ms_total": tot, "ms_total_rel_err": tot / ms_tot - 1, "ms_total_z": (tot - ms_tot) / ms_tot_e}
                         if mixing == t.mixings[0]:
                             prow[mixing]["profile"] = model.tolist()
@@ -404,7 +359,7 @@ def _transport(cfg, ctx):
                         mod = np.asarray(maps[k], np.float64)
                         good = maps_e[k] <= t.resolved_rel * np.abs(maps_mc[k])
                         mrel = mod / np.where(good, maps_mc[k], 1.0) - 1
-                        mrow[k] = {"rel_l2": _rel_l2(mod, maps_mc[k]), "resolved_pixels": int(good.sum()),
+                        mrow[k] = {"rel_l2": rel_l2(mod, maps_mc[k]), "resolved_pixels": int(good.sum()),
                                    "max_abs_rel_err_resolved": float(np.max(np.abs(mrel[good]), initial=0.0)),
                                    "rms_rel_err_resolved": float(np.sqrt(np.mean(mrel[good] ** 2))) if good.any() else None}
                     prow["map"] = mrow

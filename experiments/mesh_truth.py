@@ -390,6 +390,7 @@ def _plates(cfg, ctx, key):
 
     from birefjax.geometry import slab_mesh
     from birefjax.montecarlo import PencilBeam, simulate_mesh, simulate_slab
+    from birefjax.scene import plate_prediction
 
     m = cfg.medium
     sa, ss = m.sigma_a[0], m.sigma_s[0]
@@ -411,7 +412,7 @@ def _plates(cfg, ctx, key):
         R, Re = part(nz > 0.5)
         T, Te = part(nz < -0.5)
         side, _ = part(np.abs(nz) <= 0.5)
-        ren_R, ren_T = _dipole_through(cfg, d)
+        ren_R, ren_T = plate_prediction(_grey(cfg, 0.0), d, cfg.render.profile)
         row = {"thickness_l": tau, "thickness_mm": d, "mesh_R": R, "mesh_R_err": Re, "mesh_T": T, "mesh_T_err": Te, "mesh_side": side,
                "slab_R": float(sl.total_reflectance), "slab_R_err": float(sl.total_reflectance_stderr),
                "slab_T": float(sl.total_transmittance), "slab_T_err": float(sl.total_transmittance_stderr),
@@ -422,28 +423,6 @@ def _plates(cfg, ctx, key):
         ctx.log(f"mesh_truth: plate {tau:g} l* ({d:.2f} mm): R mesh {R:.4f}±{Re:.4f} slab {row['slab_R']:.4f}±{row['slab_R_err']:.4f}; "
                 f"T mesh {T:.4f}±{Te:.4f} slab {row['slab_T']:.4f}±{row['slab_T_err']:.4f}; renderer dipole R {ren_R:.4f} T {ren_T:.4f}")
     return rows
-
-
-def _dipole_through(cfg, d):
-    """The renderer's view of a normal pencil beam on a wall of thickness d:
-    R = T_entry(0) c ∫ R_d(ρ) 2πρ dρ on the lit face, T = T_entry(0) c ∫
-    R_d(√(ρ² + d²)) 2πρ dρ on the far face (its gather uses Euclidean
-    distances; profile = ``render.profile``, η = n_o / n_outside)."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    from birefjax.render import exit_law_norm, resolve_profile
-
-    m = cfg.medium
-    eta = m.n_o / m.n_outside
-    rho = np.concatenate([[0.0], np.geomspace(1e-5, 400.0, 6000)])
-    prof = resolve_profile(cfg.render.profile)
-    sp = m.sigma_s[0] * (1 - m.g)
-    f = lambda r: np.asarray(prof(jnp.asarray(r), m.sigma_a[0], sp, eta, g=m.g), np.float64)
-    t_in = 1 - ((eta - 1) / (eta + 1)) ** 2
-    c = float(exit_law_norm(_grey(cfg, 0.0), jnp.asarray([[0.0, 0.0, 1.0]]), birefringent=False)[0])
-    integ = lambda vals: float(np.trapezoid(vals * 2 * np.pi * rho, rho))
-    return t_in * c * integ(f(rho)), t_in * c * integ(f(np.sqrt(rho**2 + d * d)))
 
 
 def _probe(cfg, ctx, key, mesh):

@@ -172,14 +172,6 @@ def run(cfg, ctx):
     return out
 
 
-def _annulus_mean(f, lo, hi, n=64):
-    import numpy as np
-
-    x = np.geomspace(lo, hi, n + 1)
-    m = 0.5 * (x[1:] + x[:-1])
-    return float(np.sum(np.asarray(f(m)) * 2 * np.pi * m * np.diff(x)) / (np.pi * (hi * hi - lo * lo)))
-
-
 def _check(cfg, ctx, folder):
     """Independent slab MC (absorbing, its own seed) against the tables and
     the diffusion profiles: annulus averages over 0.05 ≤ r σt′ ≤ 20 and R_d,
@@ -212,6 +204,7 @@ def _check(cfg, ctx, folder):
         tabulated_profile,
         tabulated_total,
     )
+    from birefjax.scene import annulus_means, profile_agreement
 
     c = cfg.check
     fold = None if folder is None else str(folder)
@@ -257,19 +250,14 @@ def _check(cfg, ctx, folder):
         resolved = err <= 0.1 * ref
         row["resolved_annuli"] = resolved.tolist()
         for name, f in evals.items():
-            vals = np.array([_annulus_mean(f, lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)])
-            rel = vals / ref - 1
-            z = (vals - ref) / err
-            passed = np.abs(vals - ref) <= np.maximum(c.rel_tol * ref, c.z_tol * err)
+            a = profile_agreement(annulus_means(f, edges), ref, err, resolved=resolved, rel_tol=c.rel_tol, z_tol=c.z_tol)
             if name == "mc_table":
                 tot = float(tabulated_total(alb, eta, g=g, folder=fold))
             else:
                 tot = float(scatter.profile_total(name, sa, sp, eta))
-            row[name] = {"annulus_rel_err": rel.tolist(), "max_abs_rel_err": float(np.max(np.abs(rel))),
-                         "max_abs_z": float(np.max(np.abs(z))),
-                         "resolved_max_abs_rel_err": float(np.max(np.abs(rel[resolved]), initial=0.0)),
-                         "resolved_rms_z": float(np.sqrt(np.mean(z[resolved] ** 2))) if resolved.any() else None,
-                         "annulus_pass": passed.tolist(), "annuli_passed": int(passed.sum()),
+            row[name] = {"annulus_rel_err": a["rel_err"], "max_abs_rel_err": a["max_abs_rel_err"], "max_abs_z": a["max_abs_z"],
+                         "resolved_max_abs_rel_err": a["resolved_max_abs_rel_err"], "resolved_rms_z": a["resolved_rms_z"],
+                         "annulus_pass": a["passed"], "annuli_passed": a["n_passed"],
                          "total": tot, "total_rel_err": tot / Rd - 1, "total_z": (tot - Rd) / Rd_e,
                          "total_pass": bool(abs(tot / Rd - 1) <= c.total_rel_tol)}
         rows.append(row)

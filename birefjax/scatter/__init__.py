@@ -11,6 +11,7 @@ from .boundary import MIXINGS as MIXINGS
 from .boundary import BoundaryModes as BoundaryModes
 from .boundary import boundary_modes as boundary_modes
 from .boundary import effective_extraordinary_index as effective_extraordinary_index
+from .boundary import internal_diffuse_reflectance as internal_diffuse_reflectance
 from .boundary import mode_etas as mode_etas
 from .boundary import modes_profile as modes_profile
 from .boundary import modes_total as modes_total

@@ -49,6 +49,7 @@ __all__ = [
     "BoundaryModes",
     "boundary_modes",
     "effective_extraordinary_index",
+    "internal_diffuse_reflectance",
     "mode_etas",
     "modes_profile",
     "modes_total",
@@ -109,6 +110,50 @@ def effective_extraordinary_index(n_o, delta_n, optic_axis, normal, *, n_mu=12, 
     sq = jnp.sqrt(1 - x)
     excess = n_o * x / (sq * (1 + sq))
     return n_o + jnp.sum(w * mu * excess) / jnp.sum(w * mu)
+
+
+def _host_frame(normal):
+    """(t1, t2, N) float64: an orthonormal frame around the unit ``normal``
+    (numpy; exact axes for a coordinate normal)."""
+    N = np.asarray(normal, np.float64)
+    N = N / np.linalg.norm(N)
+    e = np.eye(3)[int(np.argmin(np.abs(N)))]
+    t1 = e - np.dot(e, N) * N
+    t1 /= np.linalg.norm(t1)
+    return t1, np.cross(N, t1), N
+
+
+def internal_diffuse_reflectance(n_o, delta_n, optic_axis, normal_out, n_outside=1.0, *, n_nodes=48):
+    r"""Diffuse internal reflectance of each mode at a crystal → isotropic face:
+
+    $F_b = \frac1\pi\int_H \big(R_o + R_e\big)(\hat s)\,\mu\,d\omega$,   b ∈ {o, e},
+
+    for an internal b-wave whose ray ŝ runs over the outgoing hemisphere H
+    (μ = ŝ·``normal_out``, ``normal_out`` the face's outward normal), R_o and
+    R_e the energy reflected into the o and e waves by the exact uniaxial
+    exit solve (:func:`birefjax.optics.fresnel_exit`, TIR included). At
+    Δn = 0 both equal the isotropic $F_{dr}(n_o/n_{outside})$ (Egan &
+    Hilgeman; :func:`birefjax.scatter.fdr_exact`) up to the quadrature error.
+    It measures what the boundary does to a diffuse o or e population — the
+    quantity the two ``mixing`` limits of :func:`boundary_modes` average in
+    different ways. Quadrature: Gauss–Legendre in μ × midpoint in φ,
+    ``n_nodes`` each (the hemisphere nodes of
+    :func:`effective_extraordinary_index`); the directions are formed in
+    float64 on the host (``normal_out`` concrete). Returns ``(F_o, F_e)``."""
+    from ..optics import fresnel_exit
+
+    M, P, W = _hemisphere_nodes(int(n_nodes), int(n_nodes))
+    st = np.sqrt(1 - M**2)
+    t1, t2, N = _host_frame(normal_out)
+    rays = jnp.asarray((st * np.cos(P))[:, None] * t1 + (st * np.sin(P))[:, None] * t2 + M[:, None] * N)
+    n_out = jnp.asarray(N)
+    c = jnp.asarray(optic_axis)
+
+    def F(mode):
+        ex = jax.vmap(lambda s_: fresnel_exit(s_, n_out, c, n_o, None, n_outside, mode, delta_n=delta_n))(rays)
+        return jnp.sum(W * M * (ex.R_o + ex.R_e)) / np.pi
+
+    return F("o"), F("e")
 
 
 def mode_etas(n_o, delta_n, optic_axis, normal, n_outside=1.0, **kw):

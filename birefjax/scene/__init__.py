@@ -20,7 +20,10 @@ render settings, sample set and beam, and the comparisons the studies make.
   :func:`rel_max`, :func:`centroid`, :func:`block_mean`,
   :func:`pareto_front`, :func:`cheapest_within`, :func:`recommendations`,
   :func:`greedy_minimal_model`, :func:`term_report`,
-  :func:`predicted_separation`.
+  :func:`predicted_separation`; Monte Carlo vs model per radial bin:
+  :func:`annulus_means`, :func:`z_scores`, :func:`chi2_per_bin`,
+  :func:`profile_agreement`.
+- Plates (:mod:`birefjax.scene.plate`): :func:`plate_prediction`.
 
 Importing this package imports only the sections (no JAX); the builders
 import JAX when called.
@@ -40,18 +43,23 @@ from .build import load_scene_config as load_scene_config
 from .build import render_settings as render_settings
 from .build import render_with_cost as render_with_cost
 from .build import spectral_medium as spectral_medium
+from .compare import annulus_means as annulus_means
 from .compare import block_mean as block_mean
 from .compare import centroid as centroid
 from .compare import cheapest_within as cheapest_within
+from .compare import chi2_per_bin as chi2_per_bin
 from .compare import greedy_minimal_model as greedy_minimal_model
 from .compare import high_frequency_energy as high_frequency_energy
 from .compare import pareto_front as pareto_front
 from .compare import predicted_separation as predicted_separation
+from .compare import profile_agreement as profile_agreement
 from .compare import recommendations as recommendations
 from .compare import rel_l2 as rel_l2
 from .compare import rel_max as rel_max
 from .compare import term_report as term_report
+from .compare import z_scores as z_scores
 from .density import CoarseSamplesWarning as CoarseSamplesWarning
+from .plate import plate_prediction as plate_prediction
 from .sections import RGB_NM as RGB_NM
 from .sections import BeamConfig as BeamConfig
 from .sections import CameraConfig as CameraConfig

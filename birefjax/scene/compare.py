@@ -2,7 +2,10 @@
 block means, the Pareto front of (cost, error) and the greedy minimal model.
 
 Pure numpy (float64 on the host), used by the studies that compare model
-variants (model_requirements, speed_accuracy, delta_n_sweep).
+variants (model_requirements, speed_accuracy, delta_n_sweep), and the
+Monte Carlo against a model per radial bin (:func:`annulus_means`,
+:func:`z_scores`, :func:`chi2_per_bin`, :func:`profile_agreement`;
+boundary_models, profile_tables).
 """
 
 import math
@@ -10,17 +13,21 @@ import math
 import numpy as np
 
 __all__ = [
+    "annulus_means",
     "block_mean",
     "centroid",
+    "chi2_per_bin",
     "cheapest_within",
     "greedy_minimal_model",
     "high_frequency_energy",
     "pareto_front",
     "predicted_separation",
+    "profile_agreement",
     "recommendations",
     "rel_l2",
     "rel_max",
     "term_report",
+    "z_scores",
 ]
 
 
@@ -219,3 +226,53 @@ def high_frequency_energy(image, mask) -> float:
     res, ref = (img - smooth)[inner], img[inner]
     den = float(np.sqrt(np.sum(ref**2)))
     return float(np.sqrt(np.sum(res**2))) / den if den > 0 else 0.0
+
+
+def annulus_means(f, r_edges, n_nodes: int = 8) -> np.ndarray:
+    r"""Area means $\bar f_i = \int_{r_i}^{r_{i+1}} f(r)\,2\pi r\,dr / \pi(r_{i+1}^2 - r_i^2)$
+    of a radial profile ``f`` (a callable on an array of radii, mm) over the
+    annuli of ``r_edges`` (mm; what a Monte Carlo tally or an azimuthal
+    average measures), float64 ``(n,)``. The quadrature is the fits' own
+    (:func:`birefjax.fit.annuli.annulus_nodes`: Gauss–Legendre in ln r,
+    ``n_nodes`` per annulus; in r on an inner disc)."""
+    from ..fit.annuli import annulus_nodes
+
+    nodes, weights = annulus_nodes(r_edges, n_nodes)
+    vals = np.asarray(f(nodes.ravel()), np.float64).reshape(nodes.shape)
+    return np.sum(weights * vals, axis=-1)
+
+
+def z_scores(model, ref, err) -> np.ndarray:
+    """(model − ref) / err per bin (float64; err the reference's standard error)."""
+    model, ref, err = (np.asarray(v, np.float64) for v in (model, ref, err))
+    return (model - ref) / err
+
+
+def chi2_per_bin(model, ref, err) -> float:
+    """mean over the bins with err > 0 of ((model − ref) / err)²; nan when none."""
+    model, ref, err = (np.asarray(v, np.float64) for v in (model, ref, err))
+    ok = err > 0
+    return float(np.mean(((model[ok] - ref[ok]) / err[ok]) ** 2)) if ok.any() else float("nan")
+
+
+def profile_agreement(model, ref, err, *, resolved, rel_tol: float, z_tol: float) -> dict:
+    """A model's annulus means against a Monte Carlo reference ``ref ± err``
+    per bin, with ``resolved`` the bins the reference resolves (bool mask):
+
+    - ``rel_err`` (model/ref − 1, list), ``z`` (:func:`z_scores`, list);
+    - ``max_abs_rel_err``, ``max_abs_z`` over all bins;
+    - ``resolved_max_abs_rel_err`` (0 when none), ``resolved_rms_rel_err``,
+      ``resolved_rms_z`` (None when none) over the resolved bins;
+    - ``passed`` (list): |model − ref| ≤ max(rel_tol·|ref|, z_tol·err);
+      ``n_passed``, ``n_bins``."""
+    model, ref, err = (np.asarray(v, np.float64) for v in (model, ref, err))
+    res = np.asarray(resolved, bool)
+    rel = model / ref - 1
+    z = (model - ref) / err
+    ok = np.abs(model - ref) <= np.maximum(rel_tol * np.abs(ref), z_tol * err)
+    return {"rel_err": rel.tolist(), "z": z.tolist(),
+            "max_abs_rel_err": float(np.max(np.abs(rel))), "max_abs_z": float(np.max(np.abs(z))),
+            "resolved_max_abs_rel_err": float(np.max(np.abs(rel[res]), initial=0.0)),
+            "resolved_rms_rel_err": float(np.sqrt(np.mean(rel[res] ** 2))) if res.any() else None,
+            "resolved_rms_z": float(np.sqrt(np.mean(z[res] ** 2))) if res.any() else None,
+            "passed": ok.tolist(), "n_passed": int(ok.sum()), "n_bins": int(ok.size)}

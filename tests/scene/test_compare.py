@@ -116,3 +116,38 @@ def test_block_mean_and_recommendations():
             {"variant": "fast", "run_s": 0.1, "rel_l2_total": 0.3}]
     rec = recommendations(rows, (0.01, 0.05, 0.2, 0.5))
     assert [None if v is None else v["variant"] for v in rec.values()] == ["slow", "mid", "mid", "fast"]
+
+
+# ------------------------------------------------------------------ Monte Carlo vs model per radial bin
+def test_annulus_means_against_scipy():
+    """Area means of e^{−r}/(1 + r) over an inner disc and two annuli
+    against scipy quad of ∫ f 2πr dr / π(r₁² − r₀²)."""
+    from scipy import integrate
+
+    from birefjax.scene import annulus_means
+
+    f = lambda r: np.exp(-r) / (1 + r)
+    edges = np.array([0.0, 0.5, 1.3, 4.0])
+    got = annulus_means(f, edges)
+    ref = [integrate.quad(lambda r: f(r) * 2 * math.pi * r, a, b)[0] / (math.pi * (b * b - a * a)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    np.testing.assert_allclose(got, ref, rtol=1e-7)
+
+
+def test_z_chi2_and_agreement_hand_worked():
+    """model (1.0625, 2, 2.75) vs ref (1, 2, 3) ± (1/16, 1/8, 1/8): z = (1, 0, −2),
+    χ²/bin = 5/3; with rel_tol 5 % and z_tol 1.5 the first two pass
+    (1/16 ≤ max(0.05, 3/32), 0), the third fails (1/4 > max(0.15, 3/16));
+    resolved = the first two."""
+    from birefjax.scene import chi2_per_bin, profile_agreement, z_scores
+
+    m, r, e = np.array([1.0625, 2.0, 2.75]), np.array([1.0, 2.0, 3.0]), np.array([0.0625, 0.125, 0.125])
+    np.testing.assert_array_equal(z_scores(m, r, e), [1.0, 0.0, -2.0])
+    assert chi2_per_bin(m, r, e) == pytest.approx(5 / 3)
+    assert math.isnan(chi2_per_bin(m, r, np.zeros(3)))
+    a = profile_agreement(m, r, e, resolved=[True, True, False], rel_tol=0.05, z_tol=1.5)
+    assert a["passed"] == [True, True, False] and a["n_passed"] == 2 and a["n_bins"] == 3
+    assert a["max_abs_z"] == 2.0 and a["max_abs_rel_err"] == pytest.approx(0.25 / 3)
+    assert a["resolved_max_abs_rel_err"] == 0.0625
+    assert a["resolved_rms_z"] == pytest.approx(math.sqrt(0.5))
+    assert a["resolved_rms_rel_err"] == pytest.approx(0.0625 / math.sqrt(2))
+    assert profile_agreement(m, r, e, resolved=[False] * 3, rel_tol=0.05, z_tol=1.5)["resolved_rms_z"] is None
