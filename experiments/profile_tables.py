@@ -108,12 +108,56 @@ def _same_settings(path, n_photons, seed, k_max):
     return t if ok else None
 
 
-def run(cfg, ctx):
+def _table(cfg, ctx, path, shown, g, eta):
+    """Build (or keep, when ``path`` holds the same settings) the table of
+    (g, η) and its few-interaction supplement; its row of the results."""
     from birefjax.montecarlo import (
         build_profile_table,
         default_k_max,
         save_profile_table,
     )
+
+    t = cfg.tables
+    k_max = default_k_max(g)
+    t0 = time.perf_counter()
+    tab = _same_settings(path, t.n_photons, cfg.seed, k_max)
+    skipped = tab is not None
+    if not skipped:
+        tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
+                                  k_max=k_max, batch=t.batch, streams=t.streams or None, progress=False, seed=cfg.seed)
+        save_profile_table(tab, path)
+    few_done = t.few_photons == 0 or (tab.few_n_photons == t.few_photons and tab.few_k_max == t.few_k_max
+                                      and json.loads(tab.few_provenance).get("seed") == cfg.seed)
+    if not few_done:
+        # the supplement's own file (resumable on its own), then merged into the table
+        few_path = path.parent / "few_interaction" / path.name
+        few = _same_settings(few_path, t.few_photons, cfg.seed, t.few_k_max)
+        if few is None:
+            few_path.parent.mkdir(parents=True, exist_ok=True)
+            few = build_profile_table(few_key(cfg.seed, g, eta, t.few_k_max), g=g, eta=eta, n_photons=t.few_photons,
+                                      k_max=t.few_k_max, batch=t.batch, streams=t.streams or None, progress=False,
+                                      seed=cfg.seed)
+            save_profile_table(few, few_path)
+        tab = tab.with_few_interaction(few)
+        save_profile_table(tab, path)
+        skipped = False
+    dt = time.perf_counter() - t0
+    ctx.timings.add("tables.build_s", dt)
+    prov = tab.provenance_dict
+    row = {
+        "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
+        "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
+        "few_n_photons": tab.few_n_photons, "few_k_max": tab.few_k_max,
+        "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
+        "streams": prov.get("streams"), "devices": prov.get("devices"),
+        "loadavg": os.getloadavg()[0],
+    }
+    ctx.log(f"table g={g:.2f} eta={eta:.2f}: {'kept' if skipped else f'built in {dt:.0f} s'}, "
+            f"truncated {tab.truncated_fraction:.4f}, {row['bytes'] / 1024:.0f} KiB")
+    return row
+
+
+def run(cfg, ctx):
     from birefjax.scatter.tabulated import table_filename
 
     t = cfg.tables
@@ -125,43 +169,7 @@ def run(cfg, ctx):
     rows = []
     bar = ctx.progress(grid, desc="tables", total=len(grid))
     for g, eta in bar:
-        path = folder / table_filename(g, eta)
-        k_max = default_k_max(g)
-        t0 = time.perf_counter()
-        tab = _same_settings(path, t.n_photons, cfg.seed, k_max)
-        skipped = tab is not None
-        if not skipped:
-            tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
-                                      k_max=k_max, batch=t.batch, streams=t.streams or None, progress=False, seed=cfg.seed)
-            save_profile_table(tab, path)
-        few_done = t.few_photons == 0 or (tab.few_n_photons == t.few_photons and tab.few_k_max == t.few_k_max
-                                          and json.loads(tab.few_provenance).get("seed") == cfg.seed)
-        if not few_done:
-            # the supplement's own file (resumable on its own), then merged into the table
-            few_path = folder / "few_interaction" / path.name
-            few = _same_settings(few_path, t.few_photons, cfg.seed, t.few_k_max)
-            if few is None:
-                few_path.parent.mkdir(parents=True, exist_ok=True)
-                few = build_profile_table(few_key(cfg.seed, g, eta, t.few_k_max), g=g, eta=eta, n_photons=t.few_photons,
-                                          k_max=t.few_k_max, batch=t.batch, streams=t.streams or None, progress=False,
-                                          seed=cfg.seed)
-                save_profile_table(few, few_path)
-            tab = tab.with_few_interaction(few)
-            save_profile_table(tab, path)
-            skipped = False
-        dt = time.perf_counter() - t0
-        ctx.timings.add("tables.build_s", dt)
-        prov = tab.provenance_dict
-        rows.append({
-            "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
-            "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
-            "few_n_photons": tab.few_n_photons, "few_k_max": tab.few_k_max,
-            "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
-            "streams": prov.get("streams"), "devices": prov.get("devices"),
-            "loadavg": os.getloadavg()[0],
-        })
-        ctx.log(f"table g={g:.2f} eta={eta:.2f}: {'kept' if skipped else f'built in {dt:.0f} s'}, "
-                f"truncated {tab.truncated_fraction:.4f}, {rows[-1]['bytes'] / 1024:.0f} KiB")
+        rows.append(_table(cfg, ctx, folder / table_filename(g, eta), shown, g, eta))
     out = {"folder": str(shown), "tables": rows, "total_bytes": sum(r["bytes"] for r in rows),
            "n_built": sum(not r["skipped"] for r in rows)}
     if cfg.check.n_photons > 0:

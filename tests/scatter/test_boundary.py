@@ -116,10 +116,12 @@ def test_register_profile_one_liner_and_static_knobs():
 
 
 def test_internal_diffuse_reflectance_isotropic_limit():
-    """At Δn = 0 both modes' diffuse internal reflectance (exact exit solve,
-    48² nodes) is F_dr = 2∫₀¹ R_F(μ) μ dμ of the unpolarised Fresnel law
-    from inside (scipy quad, split at the critical angle); for calcite the
-    two modes differ and lie between F_dr(n_e) and F_dr(n_o)."""
+    """At Δn = 0 the mode average ½(F_o + F_e) of the diffuse internal
+    reflectance (exact exit solve, 48² nodes) is F_dr = 2∫₀¹ R_F(μ) μ dμ of
+    the unpolarised Fresnel law from inside (scipy quad, split at the
+    critical angle); each mode alone is one polarisation (s-like / p-like
+    about the axis), so F_o ≠ F_e even there. For calcite the mode average
+    lies between F_dr(n_e) and F_dr(n_o)."""
     from scipy import integrate
 
     from birefjax.optics import fresnel_dielectric
@@ -130,9 +132,9 @@ def test_internal_diffuse_reflectance_isotropic_limit():
     f = lambda mu: 2 * float(fresnel_dielectric(mu, n, 1.0).R) * mu
     ref = integrate.quad(f, 0, mu_c)[0] + integrate.quad(f, mu_c, 1)[0]
     F_o, F_e = (float(x) for x in internal_diffuse_reflectance(n, 0.0, (0.3, 0.0, 0.9), (0.0, 0.0, 1.0)))
-    assert abs(F_o - ref) < 2e-3 and abs(F_e - ref) < 2e-3, (F_o, F_e, ref)
+    assert abs(0.5 * (F_o + F_e) - ref) < 2e-3 and abs(F_o - F_e) > 1e-3, (F_o, F_e, ref)
     n_o, n_e = 1.658, 1.486
     F_o, F_e = (float(x) for x in internal_diffuse_reflectance(n_o, n_e - n_o, (0.0, 0.0, 1.0), (0.0, 0.0, 1.0)))
     hi = 2 * integrate.quad(lambda mu: float(fresnel_dielectric(mu, n_o, 1.0).R) * mu, 0, 1, points=[np.sqrt(1 - 1 / n_o**2)])[0]
     lo = 2 * integrate.quad(lambda mu: float(fresnel_dielectric(mu, n_e, 1.0).R) * mu, 0, 1, points=[np.sqrt(1 - 1 / n_e**2)])[0]
-    assert lo - 2e-3 < F_e < F_o < hi + 2e-3, (lo, F_e, F_o, hi)
+    assert lo - 2e-3 < 0.5 * (F_o + F_e) < hi + 2e-3, (lo, F_e, F_o, hi)
