@@ -292,7 +292,7 @@ def _transport(cfg, ctx):
     from birefjax.materials import birefringence
     from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
-    from birefjax.optics.frame import beam_direction, to_walk_frame
+    from birefjax.optics.frame import beam_direction, map_edges, to_walk_frame
     from birefjax.render import RenderSettings, beam_spot_maps
     from birefjax.scene import annulus_means, profile_agreement, rel_l2
 
@@ -300,7 +300,7 @@ def _transport(cfg, ctx):
     sa, ss = b.sigma_a, b.sigma_s
     r_edges = np.linspace(0.0, t.r_max, t.n_radial + 1)
     rc = 0.5 * (r_edges[1:] + r_edges[:-1])
-    px = np.linspace(-t.half_width, t.half_width, t.map_pixels + 1)
+    px = map_edges(t.half_width, t.map_pixels)  # the MC's map bins
     pc = jnp.asarray(0.5 * (px[1:] + px[:-1]))
     nz = jnp.asarray([0.0, 0.0, 1.0])
     key = jax.random.fold_in(jax.random.key(cfg.seed), 7)
