@@ -258,7 +258,7 @@ def _check(cfg, ctx, folder):
         resolved = err <= 0.1 * ref
         row["resolved_annuli"] = resolved.tolist()
         for name, f in evals.items():
-            a = profile_agreement(annulus_means(f, edges), ref, err, resolved=resolved, rel_tol=c.rel_tol, z_tol=c.z_tol)
+            a = profile_agreement(annulus_means(f, edges, 32), ref, err, resolved=resolved, rel_tol=c.rel_tol, z_tol=c.z_tol)
             if name == "mc_table":
                 tot = float(tabulated_total(alb, eta, g=g, folder=fold))
             else:
