@@ -108,12 +108,56 @@ def _same_settings(path, n_photons, seed, k_max):
     return t if ok else None
 
 
-def run(cfg, ctx):
+def _table(cfg, ctx, path, shown, g, eta):
+    """Build (or keep, when ``path`` holds the same settings) the table of
+    (g, η) and its few-interaction supplement; its row of the results."""
     from birefjax.montecarlo import (
         build_profile_table,
         default_k_max,
         save_profile_table,
     )
+
+    t = cfg.tables
+    k_max = default_k_max(g)
+    t0 = time.perf_counter()
+    tab = _same_settings(path, t.n_photons, cfg.seed, k_max)
+    skipped = tab is not None
+    if not skipped:
+        tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
+                                  k_max=k_max, batch=t.batch, streams=t.streams or None, progress=False, seed=cfg.seed)
+        save_profile_table(tab, path)
+    few_done = t.few_photons == 0 or (tab.few_n_photons == t.few_photons and tab.few_k_max == t.few_k_max
+                                      and json.loads(tab.few_provenance).get("seed") == cfg.seed)
+    if not few_done:
+        # the supplement's own file (resumable on its own), then merged into the table
+        few_path = path.parent / "few_interaction" / path.name
+        few = _same_settings(few_path, t.few_photons, cfg.seed, t.few_k_max)
+        if few is None:
+            few_path.parent.mkdir(parents=True, exist_ok=True)
+            few = build_profile_table(few_key(cfg.seed, g, eta, t.few_k_max), g=g, eta=eta, n_photons=t.few_photons,
+                                      k_max=t.few_k_max, batch=t.batch, streams=t.streams or None, progress=False,
+                                      seed=cfg.seed)
+            save_profile_table(few, few_path)
+        tab = tab.with_few_interaction(few)
+        save_profile_table(tab, path)
+        skipped = False
+    dt = time.perf_counter() - t0
+    ctx.timings.add("tables.build_s", dt)
+    prov = tab.provenance_dict
+    row = {
+        "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
+        "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
+        "few_n_photons": tab.few_n_photons, "few_k_max": tab.few_k_max,
+        "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
+        "streams": prov.get("streams"), "devices": prov.get("devices"),
+        "loadavg": os.getloadavg()[0],
+    }
+    ctx.log(f"table g={g:.2f} eta={eta:.2f}: {'kept' if skipped else f'built in {dt:.0f} s'}, "
+            f"truncated {tab.truncated_fraction:.4f}, {row['bytes'] / 1024:.0f} KiB")
+    return row
+
+
+def run(cfg, ctx):
     from birefjax.scatter.tabulated import table_filename
 
     t = cfg.tables
@@ -125,43 +169,7 @@ def run(cfg, ctx):
     rows = []
     bar = ctx.progress(grid, desc="tables", total=len(grid))
     for g, eta in bar:
-        path = folder / table_filename(g, eta)
-        k_max = default_k_max(g)
-        t0 = time.perf_counter()
-        tab = _same_settings(path, t.n_photons, cfg.seed, k_max)
-        skipped = tab is not None
-        if not skipped:
-            tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
-                                      k_max=k_max, batch=t.batch, streams=t.streams or None, progress=False, seed=cfg.seed)
-            save_profile_table(tab, path)
-        few_done = t.few_photons == 0 or (tab.few_n_photons == t.few_photons and tab.few_k_max == t.few_k_max
-                                          and json.loads(tab.few_provenance).get("seed") == cfg.seed)
-        if not few_done:
-            # the supplement's own file (resumable on its own), then merged into the table
-            few_path = folder / "few_interaction" / path.name
-            few = _same_settings(few_path, t.few_photons, cfg.seed, t.few_k_max)
-            if few is None:
-                few_path.parent.mkdir(parents=True, exist_ok=True)
-                few = build_profile_table(few_key(cfg.seed, g, eta, t.few_k_max), g=g, eta=eta, n_photons=t.few_photons,
-                                          k_max=t.few_k_max, batch=t.batch, streams=t.streams or None, progress=False,
-                                          seed=cfg.seed)
-                save_profile_table(few, few_path)
-            tab = tab.with_few_interaction(few)
-            save_profile_table(tab, path)
-            skipped = False
-        dt = time.perf_counter() - t0
-        ctx.timings.add("tables.build_s", dt)
-        prov = tab.provenance_dict
-        rows.append({
-            "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
-            "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
-            "few_n_photons": tab.few_n_photons, "few_k_max": tab.few_k_max,
-            "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
-            "streams": prov.get("streams"), "devices": prov.get("devices"),
-            "loadavg": os.getloadavg()[0],
-        })
-        ctx.log(f"table g={g:.2f} eta={eta:.2f}: {'kept' if skipped else f'built in {dt:.0f} s'}, "
-                f"truncated {tab.truncated_fraction:.4f}, {rows[-1]['bytes'] / 1024:.0f} KiB")
+        rows.append(_table(cfg, ctx, folder / table_filename(g, eta), shown, g, eta))
     out = {"folder": str(shown), "tables": rows, "total_bytes": sum(r["bytes"] for r in rows),
            "n_built": sum(not r["skipped"] for r in rows)}
     if cfg.check.n_photons > 0:
@@ -170,14 +178,6 @@ def run(cfg, ctx):
     ctx.write_json("profile_tables.json", out)
     print(f"profile tables: {len(rows)} in {shown} ({out['n_built']} built), {out['total_bytes'] / 1e6:.2f} MB")
     return out
-
-
-def _annulus_mean(f, lo, hi, n=64):
-    import numpy as np
-
-    x = np.geomspace(lo, hi, n + 1)
-    m = 0.5 * (x[1:] + x[:-1])
-    return float(np.sum(np.asarray(f(m)) * 2 * np.pi * m * np.diff(x)) / (np.pi * (hi * hi - lo * lo)))
 
 
 def _check(cfg, ctx, folder):
@@ -204,6 +204,7 @@ def _check(cfg, ctx, folder):
 
     from birefjax import scatter
     from birefjax.errors import InputError
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
     from birefjax.scatter.tabulated import (
         check_table_range,
@@ -211,6 +212,7 @@ def _check(cfg, ctx, folder):
         tabulated_profile,
         tabulated_total,
     )
+    from birefjax.scene import annulus_means, profile_agreement
 
     c = cfg.check
     fold = None if folder is None else str(folder)
@@ -229,8 +231,8 @@ def _check(cfg, ctx, folder):
             continue
         sa, sp = 1.0 - alb, alb
         t0 = time.perf_counter()
-        res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 1), i), n_photons=c.n_photons,
-                            sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta, thickness=math.inf,
+        res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 1), i), Medium(sa, sp / (1 - g), g, n_o=eta), n_photons=c.n_photons,
+                            thickness=math.inf,
                             r_edges=edges, map_pixels=1, batch=c.batch, progress=False)
         mc_s = time.perf_counter() - t0
         ctx.timings.add("check.mc_s", mc_s)
@@ -256,19 +258,14 @@ def _check(cfg, ctx, folder):
         resolved = err <= 0.1 * ref
         row["resolved_annuli"] = resolved.tolist()
         for name, f in evals.items():
-            vals = np.array([_annulus_mean(f, lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)])
-            rel = vals / ref - 1
-            z = (vals - ref) / err
-            passed = np.abs(vals - ref) <= np.maximum(c.rel_tol * ref, c.z_tol * err)
+            a = profile_agreement(annulus_means(f, edges, 32), ref, err, resolved=resolved, rel_tol=c.rel_tol, z_tol=c.z_tol)
             if name == "mc_table":
                 tot = float(tabulated_total(alb, eta, g=g, folder=fold))
             else:
                 tot = float(scatter.profile_total(name, sa, sp, eta))
-            row[name] = {"annulus_rel_err": rel.tolist(), "max_abs_rel_err": float(np.max(np.abs(rel))),
-                         "max_abs_z": float(np.max(np.abs(z))),
-                         "resolved_max_abs_rel_err": float(np.max(np.abs(rel[resolved]), initial=0.0)),
-                         "resolved_rms_z": float(np.sqrt(np.mean(z[resolved] ** 2))) if resolved.any() else None,
-                         "annulus_pass": passed.tolist(), "annuli_passed": int(passed.sum()),
+            row[name] = {"annulus_rel_err": a["rel_err"], "max_abs_rel_err": a["max_abs_rel_err"], "max_abs_z": a["max_abs_z"],
+                         "resolved_max_abs_rel_err": a["resolved_max_abs_rel_err"], "resolved_rms_z": a["resolved_rms_z"],
+                         "annulus_pass": a["passed"], "annuli_passed": a["n_passed"],
                          "total": tot, "total_rel_err": tot / Rd - 1, "total_z": (tot - Rd) / Rd_e,
                          "total_pass": bool(abs(tot / Rd - 1) <= c.total_rel_tol)}
         rows.append(row)
