@@ -74,32 +74,125 @@ def beam_entry(d, medium, *, birefringent: bool = True, fresnel: str = "exact") 
     return BeamEntry(ro.direction, re.ray, T_o, T_e, R)
 
 
-def single_scatter_exitance(x, y, ray, medium, *, n_samples: int):
-    """Once-scattered exitance at surface point (x, y, 0) per unit power
-    travelling along ``ray`` from the origin (mm⁻², shape of ``medium.sigma_t``).
+def _gauss_legendre(n: int, dtype):
+    """Gauss–Legendre nodes and weights on [0, 1] (numpy at trace time, ``n`` static)."""
+    import numpy as np
 
-    Midpoint rule in u = 1 − e^{−σt s} with ``n_samples`` points (static).
+    x, w = np.polynomial.legendre.leggauss(int(n))
+    return jnp.asarray(0.5 * (x + 1), dtype), jnp.asarray(0.5 * w, dtype)
+
+
+def escape_depth(x, y, ray, mu_c):
+    r"""The smallest ray parameter s ≥ 0 from which the once-scattered light can
+    leave at surface point (x, y, 0): the point P = s ŝ below it is seen at the
+    face cosine μ(s) = s|ŝ_z|/ℓ(s) ≥ μ_c (the critical cosine; escape cone).
+
+    μ(s) rises from 0 and tends to |ŝ_z| > μ_c (a refracted ray lies inside
+    the escape cone), crossing μ_c once: the positive root of
+    $s^2(\hat s_z^2-\mu_c^2) + 2\mu_c^2 c\,s - \mu_c^2 r^2 = 0$
+    (c = x ŝ_x + y ŝ_y, r² = x² + y²), in the form without cancellation."""
+    c = x * ray[0] + y * ray[1]
+    r2 = x * x + y * y
+    m2 = mu_c * mu_c
+    a = jnp.maximum(ray[2] * ray[2] - m2, jnp.finfo(jnp.result_type(r2)).tiny)
+    b = m2 * c
+    disc = jnp.sqrt(b * b + a * m2 * r2)
+    up = b + disc  # ≥ 0; the stable form for b ≥ 0
+    s_pos = m2 * r2 / jnp.where(up > 0, up, 1.0)
+    s_neg = (disc - b) / a
+    return jnp.where(b >= 0, jnp.where(up > 0, s_pos, 0.0), s_neg)
+
+
+def single_scatter_exitance(x, y, ray, medium, *, n_samples: int):
+    r"""Once-scattered exitance at surface point (x, y, 0) per unit power
+    travelling along ``ray`` from the origin (mm⁻², shape ``x.shape +
+    medium.sigma_t.shape``).
+
+    $M(x) = \int_{s_c}^\infty \sigma_s e^{-\sigma_t s}\,p(\hat s\cdot\omega)\,
+    e^{-\sigma_t\ell}\,T_{out}(\mu)\,\frac{\mu}{\ell^2}\,ds$ with P = s ŝ,
+    ℓ = |x − P| and s_c = :func:`escape_depth` (below it the light is totally
+    reflected). Quadrature: the equiangular-type substitution
+    s = c + h sinh t about the ray's closest approach c to x (h the distance
+    of x from the ray's line), which takes out the 1/ℓ² peak (ds/ℓ² =
+    dt/(h cosh t); cf. Kulla & Fajardo, "Importance sampling techniques for
+    path tracing in participating media", EGSR 2012, for the angular form),
+    then t = t_c + (t_max − t_c) v² (removes the square-root onset of T_out at
+    the critical angle) and ``n_samples`` Gauss–Legendre nodes in v ∈ [0, 1]
+    (static), over s ≤ s_c + 30/σt (e^{−30} of the integrand dropped).
+    Relative error against an adaptive quadrature (scipy ``quad``): ≲ 1e-3 at
+    8 nodes, ≲ 1e-5 at 16, for points 0.01–5 mm from the entry at 0° and 45°
+    (tests/render/test_slices.py). The integrand is finite everywhere; at the
+    entry point itself the exitance diverges like 1/|x| (integrable: pixel
+    averages in :func:`beam_spot_maps`).
     """
     from ..optics import fresnel_dielectric
     from ..scatter import hg_phase
 
-    dtype = ray.dtype
-    sigma_t = jnp.asarray(medium.sigma_t)
-    u = (jnp.arange(n_samples, dtype=dtype) + 0.5) / n_samples  # (N,)
-    # s per sample and channel: (N, ch) (scalar σt → (N,)).
-    s = -jnp.log1p(-u[:, None] if sigma_t.ndim else -u) / sigma_t
-    px = s * ray[0]
-    py = s * ray[1]
-    pz = s * ray[2]  # < 0
-    dx, dy, dz = x - px, y - py, -pz
-    l2 = dx * dx + dy * dy + dz * dz
-    ell = jnp.sqrt(l2)
-    mu = dz / ell
-    cos_scat = (dx * ray[0] + dy * ray[1] + dz * ray[2]) / ell
-    p = hg_phase(cos_scat, medium.g)
+    x = jnp.asarray(x)
+    y = jnp.asarray(y)
+    dtype = jnp.result_type(x, y, ray)
+    sigma_t = jnp.asarray(medium.sigma_t, dtype)
+    eta = jnp.asarray(medium.n_o / medium.n_outside, dtype)
+    mu_c = jnp.sqrt(jnp.maximum(1.0 - 1.0 / (eta * eta), 0.0))
+    chan = (None,) * sigma_t.ndim  # channel axes of σt, appended after the points
+    v, wv = _gauss_legendre(n_samples, dtype)
+    c = (x * ray[0] + y * ray[1])[..., None]  # closest approach along the ray
+    r2 = (x * x + y * y)[..., None]
+    tiny = jnp.asarray(1e-12, dtype)
+    h = jnp.sqrt(jnp.maximum(r2 - c * c, tiny * tiny))
+    s_c = escape_depth(x, y, ray, mu_c)[..., None]
+    c, r2, h, s_c = (q[(...,) + chan] for q in (c, r2, h, s_c))
+    t_c = jnp.arcsinh((s_c - c) / h)
+    t_max = jnp.arcsinh((s_c + 30.0 / sigma_t - c) / h)
+    span = t_max - t_c
+    vv = v[(...,) + chan]
+    t = t_c + span * vv * vv
+    dt = span * 2 * vv * wv[(...,) + chan]
+    s = c + h * jnp.sinh(t)
+    cosh = jnp.cosh(t)
+    ell = h * cosh
+    mu = jnp.clip(s * jnp.abs(ray[2]) / ell, 0.0, 1.0)
+    p = hg_phase(-jnp.tanh(t), medium.g)  # cos(ŝ, ω) = (c − s)/ℓ = −tanh t
     t_out = 1 - fresnel_dielectric(mu, medium.n_o, medium.n_outside).R
-    f = p * jnp.exp(-sigma_t * ell) * t_out * mu / l2
-    return medium.albedo * jnp.mean(f, axis=0)
+    f = p * jnp.exp(-sigma_t * (s + ell)) * t_out * mu / ell
+    n_ax = -1 - sigma_t.ndim
+    return jnp.asarray(medium.sigma_s, dtype) * jnp.sum(f * dt, axis=n_ax)
+
+
+def _duffy_nodes(x0, x1, y0, y1, q: int):
+    r"""Points and weights (÷ pixel area) of the pixel [x0, x1]×[y0, y1] for
+    integrands that peak like 1/|x| at the origin (the beam's entry point):
+    the pixel as the fan of four triangles (A, corner k, corner k+1) from its
+    point A nearest the origin, each by the Duffy map
+    x = A + u(C_k − A + w(C_{k+1} − C_k)), Jacobian 2|T_k| u, which cancels a
+    1/|x − A| singularity (Duffy, SIAM J. Numer. Anal. 19, 1260 (1982)) and
+    clusters the nodes towards the origin when it lies outside; u = v²
+    grades them further (the exitance also holds a log|x| term, which leaves
+    u log u after the Duffy map: algebraic convergence, 7e-4 at q = 8 without
+    the grading, 2e-6 with it); q×q Gauss–Legendre nodes in (v, w) per triangle. Returns ``(X, Y, W)`` of
+    shape ``x0.shape + (4 q²,)``; the weights are ≥ 0 and sum to 1."""
+    dtype = jnp.result_type(x0)
+    g, wg = _gauss_legendre(q, dtype)
+    V, Wd = jnp.meshgrid(g, g, indexing="ij")
+    WU = jnp.outer(wg, wg)
+    V, Wd, WU = V.reshape(-1), Wd.reshape(-1), WU.reshape(-1)
+    U, WU = V * V, WU * 2 * V  # u = v²: grades the nodes towards A (the u log u term of the exitance)
+    zero = jnp.zeros_like(x0)
+    px, py = jnp.clip(zero, x0, x1)[..., None], jnp.clip(zero, y0, y1)[..., None]
+    ax = jnp.stack([x0, x1, x1, x0], axis=-1) - px
+    ay = jnp.stack([y0, y0, y1, y1], axis=-1) - py
+    bx, by = jnp.roll(ax, -1, axis=-1), jnp.roll(ay, -1, axis=-1)
+    area2 = ax * by - ay * bx  # 2 |T_k| (counter-clockwise corners; 0 for a degenerate triangle)
+    X = px[..., None] + U * (ax[..., None] + Wd * (bx - ax)[..., None])
+    Y = py[..., None] + U * (ay[..., None] + Wd * (by - ay)[..., None])
+    W = area2[..., None] * U * WU
+    pix = ((x1 - x0) * (y1 - y0))[..., None, None]
+    shp = X.shape[:-2] + (-1,)
+    return X.reshape(shp), Y.reshape(shp), (W / pix).reshape(shp)
+
+
+NEAR_BLOCK = 4  # pixels per side around the entry point averaged with the Duffy fan
+NEAR_ORDER = 8  # Gauss–Legendre order per triangle side there (at least)
 
 
 def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=None, supersample: int = 1) -> dict:
@@ -110,36 +203,20 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
     1-D pixel-centre coordinates, mm; ``settings`` (``single_o``,
     ``single_e``, ``multiple``, ``samples_per_ray``, ``fresnel``, ``profile`` are used); ``profile_fn``
     ``(r, sigma_a, sigma_s_prime, eta, *, g=0.0) -> Rd`` (registry signature; default: the registry profile
-    named by ``settings.profile``); ``supersample`` (static): average over
-    ``supersample²`` points per pixel (uniform grids; the once-scattered
-    exitance has an integrable 1/ℓ² peak at the beam's path, which pixel
-    centres alone under-sample).
+    named by ``settings.profile``); ``supersample`` (static): 1 gives the
+    values at the pixel centres; s > 1 gives pixel averages (what the Monte
+    Carlo's ``surface_map`` bins hold; uniform grids): s × s Gauss–Legendre
+    points per pixel, and for the ``NEAR_BLOCK``² pixels around the entry
+    point, where the once-scattered exitance diverges like 1/|x|, the Duffy
+    fan of :func:`_duffy_nodes` with max(s, 4)² points per triangle.
 
     **Returns:** ``{"single_o", "single_e", "multiple", "total"}`` each of
     shape ``(len(ys), len(xs), ch)`` (absent terms are zeros), plus
     ``"R_specular"``, ``"T_o"``, ``"T_e"``.
     """
     ent = beam_entry(d, medium, birefringent=settings.single_e, fresnel=settings.fresnel)
-    X, Y = jnp.meshgrid(xs, ys, indexing="xy")
-    ss = int(supersample)
-    if ss > 1:
-        dx = (xs[-1] - xs[0]) / (xs.shape[0] - 1)
-        dy = (ys[-1] - ys[0]) / (ys.shape[0] - 1)
-        off = (jnp.arange(ss, dtype=X.dtype) + 0.5) / ss - 0.5
-        ox, oy = jnp.meshgrid(off, off, indexing="xy")
-        X = X[..., None] + dx * ox.reshape(-1)
-        Y = Y[..., None] + dy * oy.reshape(-1)
     ch_shape = jnp.shape(medium.sigma_t)
-    zeros = jnp.zeros(X.shape + ch_shape, dtype=X.dtype)
-    out = {"single_o": zeros, "single_e": zeros, "multiple": zeros}
-    one = lambda a, b, ray: single_scatter_exitance(a, b, ray, medium, n_samples=settings.samples_per_ray)
-    for _ in range(X.ndim):
-        one = jax.vmap(one, (0, 0, None))
-    pix = one
-    if settings.single_o:
-        out["single_o"] = ent.T_o * pix(X, Y, ent.ray_o)
-    if settings.single_e:
-        out["single_e"] = ent.T_e * pix(X, Y, ent.ray_e)
+    multiple = None
     if settings.multiple:
         from ..scatter import BoundaryModes, boundary_modes, modes_profile
 
@@ -147,7 +224,6 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
             from .image import resolve_profile
 
             profile_fn = resolve_profile(settings.profile)
-        r = jnp.sqrt(X * X + Y * Y)[..., None] if ch_shape else jnp.sqrt(X * X + Y * Y)
         if settings.single_e:
             normal = jnp.zeros_like(jnp.asarray(d)).at[2].set(1.0)
             modes = boundary_modes(medium.n_o, medium.delta_n, medium.optic_axis, normal, medium.n_outside, T_o=ent.T_o, T_e=ent.T_e)
@@ -156,11 +232,50 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
             eta_o = jnp.asarray(medium.n_o / medium.n_outside)
             modes = BoundaryModes(eta_o[..., None], jnp.ones_like(eta_o)[..., None])
             T = ent.T_o
-        out["multiple"] = T * modes_profile(profile_fn, r, medium.sigma_a, medium.sigma_s_prime, modes, g=medium.g)
-    if ss > 1:
-        # Average the sub-pixel axis (the last before the channels).
-        ax = 2
-        out = {k: jnp.mean(v, axis=ax) for k, v in out.items()}
+
+        def multiple(X, Y):
+            r = jnp.sqrt(X * X + Y * Y)[..., None] if ch_shape else jnp.sqrt(X * X + Y * Y)
+            return T * modes_profile(profile_fn, r, medium.sigma_a, medium.sigma_s_prime, modes, g=medium.g)
+
+    def terms(X, Y):
+        """The three maps at points (X, Y) of any shape: X.shape + ch."""
+        zeros = jnp.zeros(X.shape + ch_shape, dtype=X.dtype)
+        out = {"single_o": zeros, "single_e": zeros, "multiple": zeros}
+        n = settings.samples_per_ray
+        if settings.single_o:
+            out["single_o"] = ent.T_o * single_scatter_exitance(X, Y, ent.ray_o, medium, n_samples=n)
+        if settings.single_e:
+            out["single_e"] = ent.T_e * single_scatter_exitance(X, Y, ent.ray_e, medium, n_samples=n)
+        if multiple is not None:
+            out["multiple"] = multiple(X, Y)
+        return out
+
+    def averaged(X, Y, W):
+        """Σ_j W_j f(X_j, Y_j) over the last (node) axis of X, Y, W."""
+        Wc = W.reshape(W.shape + (1,) * len(ch_shape))
+        return {k: jnp.sum(v * Wc, axis=W.ndim - 1) for k, v in terms(X, Y).items()}
+
+    X, Y = jnp.meshgrid(xs, ys, indexing="xy")
+    ss = int(supersample)
+    if ss == 1:
+        out = terms(X, Y)
+    else:
+        dx = (xs[-1] - xs[0]) / (xs.shape[0] - 1)
+        dy = (ys[-1] - ys[0]) / (ys.shape[0] - 1)
+        g, wg = _gauss_legendre(ss, X.dtype)
+        ox, oy = jnp.meshgrid(g - 0.5, g - 0.5, indexing="xy")
+        W = jnp.broadcast_to(jnp.outer(wg, wg).reshape(-1), X.shape + (ss * ss,))
+        out = averaged(X[..., None] + dx * ox.reshape(-1), Y[..., None] + dy * oy.reshape(-1), W)
+        # the pixels around the entry point: 1/|x| singular, Duffy fan
+        bx, by = min(NEAR_BLOCK, xs.shape[0]), min(NEAR_BLOCK, ys.shape[0])
+        ix = jnp.clip(jnp.round((0 - xs[0]) / dx - 0.5 * (bx - 1)).astype(jnp.int32), 0, xs.shape[0] - bx)
+        iy = jnp.clip(jnp.round((0 - ys[0]) / dy - 0.5 * (by - 1)).astype(jnp.int32), 0, ys.shape[0] - by)
+        cx = jax.lax.dynamic_slice(xs, (ix,), (bx,))
+        cy = jax.lax.dynamic_slice(ys, (iy,), (by,))
+        CX, CY = jnp.meshgrid(cx, cy, indexing="xy")
+        near = averaged(*_duffy_nodes(CX - 0.5 * dx, CX + 0.5 * dx, CY - 0.5 * dy, CY + 0.5 * dy, max(ss, NEAR_ORDER)))
+        at = (iy, ix) + (0,) * len(ch_shape)
+        out = {k: jax.lax.dynamic_update_slice(v, near[k].astype(v.dtype), at) for k, v in out.items()}
     out["total"] = out["single_o"] + out["single_e"] + out["multiple"]
     out["R_specular"] = ent.R
     out["T_o"] = ent.T_o

@@ -1,10 +1,13 @@
 """Beam-spot slice maps.
 
 References:
-- once-scattered reflectance of a normally incident pencil beam on a
-  semi-infinite medium, R₁ = T_in (α/2) ∫₀¹ T_out(μ) μ/(μ + 1) dμ for an
-  isotropic phase function (integrate σs e^{−σt s} e^{−σt s/μ} over depth),
-  evaluated with scipy.integrate.quad — independent of the map quadrature;
+- once-scattered reflectance of a pencil beam entering a semi-infinite
+  medium at internal cosine μ₀, R₁ = T_in (α/2) ∫₀¹ T_out(μ) μ/(μ + μ₀) dμ for
+  an isotropic phase function (integrate σs e^{−σt z/μ₀}/μ₀ e^{−σt z/μ} over
+  depth; van de Hulst, *Multiple Light Scattering* (1980), ch. 12), evaluated
+  with scipy.integrate.quad — independent of the map quadrature;
+- the once-scattered exitance at a surface point as a 1-D adaptive
+  scipy.integrate.quad along the refracted ray (split at the critical angle);
 - the photon Monte Carlo surface map (birefjax.montecarlo.simulate_slab,
   MCML-style random walk) for the whole map.
 """
@@ -40,7 +43,7 @@ def test_single_scatter_total_matches_quadrature(x64):
     med = Medium(SEED["sigma_a"], SEED["sigma_s"], 0.0, SEED["n_o"], 0.0)
     ray = jnp.asarray([0.0, 0.0, -1.0])
     r = np.geomspace(1e-4, 300.0, 1500)
-    f = jax.jit(jax.vmap(lambda x: single_scatter_exitance(x, 0.0, ray, med, n_samples=4000)))
+    f = jax.jit(jax.vmap(lambda x: single_scatter_exitance(x, 0.0, ray, med, n_samples=32)))
     M = np.asarray(f(jnp.asarray(r)))
     lr = np.log(r)
     T_in = 1 - _fresnel_R(1.0, 1.0, SEED["n_o"])
@@ -49,6 +52,78 @@ def test_single_scatter_total_matches_quadrature(x64):
     alb = SEED["sigma_s"] / (SEED["sigma_a"] + SEED["sigma_s"])
     ref = T_in * alb / 2 * quad(lambda mu: (1 - _fresnel_R(mu, n, 1.0)) * mu / (mu + 1), 0, 1, limit=200)[0]
     assert abs(total / ref - 1) < 5e-3, (total, ref)
+
+
+def _hg(c, g):
+    return (1 - g * g) / (4 * math.pi * (1 + g * g - 2 * g * c) ** 1.5)
+
+
+def _quad_exitance(x, y, ray, sa, ss, g, n):
+    """Once-scattered exitance at (x, y, 0) by scipy quad along the ray (reference)."""
+    from scipy.integrate import quad
+
+    st = sa + ss
+    X = np.array([x, y, 0.0])
+    mu_c = math.sqrt(1 - 1 / n**2)
+
+    def f(s):
+        D = X - s * ray
+        ell = float(np.linalg.norm(D))
+        mu = D[2] / ell
+        return ss * math.exp(-st * (s + ell)) * _hg(float(D @ ray) / ell, g) * (1 - _fresnel_R(mu, n, 1.0)) * mu / ell**2
+
+    # the escape cone starts where μ(s) = μ_c: bisection
+    lo, hi = 0.0, 1e3
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        D = X - mid * ray
+        lo, hi = (mid, hi) if D[2] / np.linalg.norm(D) < mu_c else (lo, mid)
+    s_c = hi
+    near = s_c + 5 * math.hypot(x, y)
+    return quad(f, s_c, near, limit=400, epsabs=0, epsrel=1e-10)[0] + quad(f, near, s_c + 80 / st, limit=400, epsabs=0, epsrel=1e-10)[0]
+
+
+@pytest.mark.parametrize("incidence_deg", [0.0, 45.0])
+def test_single_scatter_points_match_adaptive_quadrature(x64, incidence_deg):
+    """Point values of the once-scattered exitance (0.01–5 mm from the entry,
+    up- and downstream, off the plane of incidence) against scipy quad:
+    within 1e-3 at 8 Gauss nodes and 2e-5 at 16 (the map quadrature used to be
+    a midpoint rule in 1 − e^{−σt s}: 0.4–1.8× the truth at 8 samples)."""
+    sa, ss, g, n = 0.014, 0.7, 0.3, 1.61
+    med = Medium(sa, ss, g, n, 0.0)
+    th = math.radians(incidence_deg)
+    sin_t = math.sin(th) / n
+    ray = np.array([sin_t, 0.0, -math.sqrt(1 - sin_t**2)])
+    pts = [(0.01, 0.0), (0.05, 0.0), (-0.05, 0.0), (0.3, 0.2), (-1.0, 0.5), (2.0, 0.0), (-3.0, -1.0), (0.0, 4.0)]
+    ref = np.array([_quad_exitance(x, y, ray, sa, ss, g, n) for x, y in pts])
+    X, Y = (jnp.asarray([p[i] for p in pts]) for i in (0, 1))
+    for n_samples, tol in ((8, 1e-3), (16, 2e-5)):
+        got = np.asarray(single_scatter_exitance(X, Y, jnp.asarray(ray), med, n_samples=n_samples))
+        np.testing.assert_allclose(got, ref, rtol=tol)
+
+
+@pytest.mark.parametrize("incidence_deg", [0.0, 45.0])
+def test_pixel_averaged_map_integrates_to_single_reflectance(x64, incidence_deg):
+    """Σ pixel averages × pixel area of a ±30 mm map (1 mm pixels: the entry
+    point at a pixel corner, where the exitance diverges like 1/|x|) equals
+    the once-scattered reflectance R₁ = T_in (α/2) ∫ T_out μ/(μ + μ₀) dμ of a
+    beam entering at internal cosine μ₀ (isotropic phase function; scipy
+    quad), within 2e-4; the centre values alone (supersample 1) are 2 % low."""
+    from scipy.integrate import quad
+
+    sa, ss, n = 0.014, 0.7, 1.61
+    med = Medium(sa, ss, 0.0, n, 0.0)
+    th = math.radians(incidence_deg)
+    d = jnp.asarray([math.sin(th), 0.0, -math.cos(th)])
+    edges = np.linspace(-30.0, 30.0, 61)
+    c = jnp.asarray(0.5 * (edges[1:] + edges[:-1]))
+    st = RenderSettings(samples_per_ray=16, multiple=False).for_medium(0.0)
+    mu0 = math.sqrt(1 - (math.sin(th) / n) ** 2)
+    T_in = 1 - _fresnel_R(math.cos(th), 1.0, n)
+    ref = T_in * ss / (sa + ss) / 2 * quad(lambda mu: (1 - _fresnel_R(mu, n, 1.0)) * mu / (mu + mu0), 0, 1, limit=200)[0]
+    got = {k: float(np.sum(np.asarray(beam_spot_maps(d, med, c, c, st, supersample=k)["single_o"]))) for k in (1, 3)}
+    assert got[3] == pytest.approx(ref, rel=2e-4)
+    assert got[1] / ref - 1 < -0.01
 
 
 @pytest.mark.single_pass
@@ -102,6 +177,35 @@ def test_beam_spot_vs_monte_carlo(capsys):
         print(f"\nbeam spot model/MC annular ratios at r = {np.round(r_mid, 2)} mm: {np.round(ratio, 3)}; in-map total ratio {tot:.3f}")
     assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
     assert abs(tot - 1) < 0.35  # measured 1.23 (20k photons): the dipole is high near the source
+
+
+def test_single_scatter_map_vs_monte_carlo_k1(capsys):
+    """The once-scattered map (pixel averages) against the walk's k = 1 map
+    (birefjax.montecarlo.simulate_slab, 200 000 photons, 45°, isotropic
+    boundary; 1 mm pixels): rel. L2 within 3 % plus the MC noise (measured 1.4 % at a noise of 1.7 %; the former midpoint quadrature was 0.20 off at 4·10⁶ photons,
+    papers/gao-xiao-single-scattering.md)."""
+    from birefjax.montecarlo import simulate_slab
+
+    h, px = 6.0, 12
+    med = Medium(jnp.float32(0.014), jnp.float32(0.7), 0.0, 1.61, 0.0)
+    th = math.radians(45)
+    d = jnp.asarray([math.sin(th), 0.0, -math.cos(th)], jnp.float32)
+    edges = np.linspace(-h, h, px + 1)
+    c = jnp.asarray(0.5 * (edges[1:] + edges[:-1]), jnp.float32)
+    maps = beam_spot_maps(d, med, c, c, RenderSettings(samples_per_ray=8, multiple=False).for_medium(0.0), supersample=3)
+    mc = simulate_slab(
+        jax.random.key(5), n_photons=200000, sigma_a=0.014, sigma_s=0.7, g=0.0, eta=1.61,
+        thickness=math.inf, r_edges=np.linspace(0, h, 7), incidence_deg=45.0,
+        map_half_width=h, map_pixels=px, progress=False, dtype=jnp.float32,
+    )
+    model = np.asarray(maps["single_o"], np.float64)
+    ref = np.asarray(mc.single_surface_map, np.float64)
+    noise = float(np.sqrt(np.sum(np.asarray(mc.single_surface_map_errors, np.float64) ** 2)) / np.linalg.norm(ref))
+    rel = float(np.linalg.norm(model - ref) / np.linalg.norm(ref))
+    with capsys.disabled():
+        print(f"\nsingle map vs MC k=1: rel L2 {rel:.4f} (MC noise {noise:.4f})")
+    assert noise < 0.02
+    assert rel < 0.03 + noise
 
 
 def test_fresnel_method_reaches_maps():
