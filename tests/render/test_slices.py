@@ -194,7 +194,7 @@ def test_single_scatter_map_vs_monte_carlo_k1(capsys):
     c = jnp.asarray(0.5 * (edges[1:] + edges[:-1]), jnp.float32)
     maps = beam_spot_maps(d, med, c, c, RenderSettings(samples_per_ray=8, multiple=False).for_medium(0.0), supersample=3)
     mc = simulate_slab(
-        jax.random.key(5), n_photons=200000, sigma_a=0.014, sigma_s=0.7, g=0.0, eta=1.61,
+        jax.random.key(5), Medium(0.014, 0.7, 0.0, n_o=1.61), n_photons=200000,
         thickness=math.inf, r_edges=np.linspace(0, h, 7), incidence_deg=45.0,
         map_half_width=h, map_pixels=px, progress=False, dtype=jnp.float32,
     )
