@@ -49,6 +49,7 @@ class BeamEntry(NamedTuple):
     T_o: jnp.ndarray
     T_e: jnp.ndarray | None
     R: jnp.ndarray
+    wave_e: jnp.ndarray | None = None  # unit wave normal of the e-wave (None: isotropic entry)
 
 
 def beam_entry(d, medium, *, birefringent: bool = True, fresnel: str = "exact") -> BeamEntry:
@@ -71,7 +72,8 @@ def beam_entry(d, medium, *, birefringent: bool = True, fresnel: str = "exact") 
 
     re = refract_extraordinary(d, normal_in, medium.optic_axis, medium.n_outside, medium.n_o, delta_n=medium.delta_n)
     T_o, T_e, R = fresnel_split(d, normal_in, medium.optic_axis, medium.n_outside, medium.n_o, delta_n=medium.delta_n, method=fresnel)
-    return BeamEntry(ro.direction, re.ray, T_o, T_e, R)
+    k_e = re.wave_normal / jnp.sqrt(jnp.sum(re.wave_normal * re.wave_normal))
+    return BeamEntry(ro.direction, re.ray, T_o, T_e, R, k_e)
 
 
 def _gauss_legendre(n: int, dtype):
@@ -103,7 +105,50 @@ def escape_depth(x, y, ray, mu_c):
     return jnp.where(b >= 0, jnp.where(up > 0, s_pos, 0.0), s_neg)
 
 
-def single_scatter_exitance(x, y, ray, medium, *, n_samples: int):
+def e_solid_angle_ratio(wave_normal, optic_axis, n_o, delta_n):
+    r"""dΩ_k/dΩ_s of the e-wave at unit wave normal k̂: the ray is
+    ŝ = Mk̂/|Mk̂| with M = n_o² I + Δ ĉĉᵀ (Δ = n_e² − n_o²,
+    :func:`birefjax.optics.ray_direction`), a linear map of the sphere, whose
+    solid angles scale as dΩ_s = det M /|Mk̂|³ dΩ_k; so
+    $|M\hat k|^3/(n_o^4 n_e^2)$ with $|M\hat k|^2 = n_o^4 + (2n_o^2\Delta + \Delta^2)(\hat k\cdot\hat c)^2$.
+    A density over wave normals (the phase function) times this ratio is the
+    density over ray directions."""
+    c = optic_axis / jnp.sqrt(jnp.sum(optic_axis * optic_axis))
+    no2 = n_o * n_o
+    Delta = delta_n * (2 * n_o + delta_n)
+    kc = jnp.sum(wave_normal * c, axis=-1)
+    mk2 = no2 * no2 + (2 * no2 * Delta + Delta * Delta) * kc * kc
+    return mk2 * jnp.sqrt(mk2) / (no2 * no2 * (no2 + Delta))
+
+
+def _mode_exit(omega, k_in, medium, fresnel_method):
+    r"""Σ_b ½ p(k̂_in·k̂_b(ω)) J_b(ω) T_b(ω) over the exit modes b ∈ {o, e} of
+    once-scattered light leaving along the internal ray ω (..., 3) through
+    the face z = 0 (the walk's re-emission: o or e with probability ½, the
+    Henyey–Greenstein law between wave normals, each mode leaving with its
+    own transmittance :func:`birefjax.optics.fresnel_exit`; J_o = 1,
+    J_e = :func:`e_solid_angle_ratio`)."""
+    from ..optics import fresnel_exit, wave_from_ray
+    from ..scatter import hg_phase
+
+    shape = omega.shape[:-1]
+    w = jnp.reshape(omega, (-1, 3))
+    up = jnp.zeros((3,), w.dtype).at[2].set(1.0)
+    axis, n_o, dn, n_out = medium.optic_axis, medium.n_o, medium.delta_n, medium.n_outside
+
+    def T(mode):
+        f = lambda r: fresnel_exit(r, up, axis, n_o, None, n_out, mode, delta_n=dn, method=fresnel_method).T
+        return jax.vmap(f)(w)
+
+    m_e = jax.vmap(lambda r: wave_from_ray(r, axis, n_o, delta_n=dn))(w)
+    k_e = m_e / jnp.sqrt(jnp.sum(m_e * m_e, axis=-1, keepdims=True))
+    p_o = hg_phase(jnp.clip(w @ k_in, -1.0, 1.0), medium.g)
+    p_e = hg_phase(jnp.clip(k_e @ k_in, -1.0, 1.0), medium.g) * e_solid_angle_ratio(k_e, axis, n_o, dn)
+    return jnp.reshape(0.5 * (p_o * T("o") + p_e * T("e")), shape)
+
+
+def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=None, exit_modes: bool = False,
+                            fresnel_method: str = "exact"):
     r"""Once-scattered exitance at surface point (x, y, 0) per unit power
     travelling along ``ray`` from the origin (mm⁻², shape ``x.shape +
     medium.sigma_t.shape``).
@@ -124,6 +169,15 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int):
     (tests/render/test_slices.py). The integrand is finite everywhere; at the
     entry point itself the exitance diverges like 1/|x| (integrable: pixel
     averages in :func:`beam_spot_maps`).
+
+    ``exit_modes`` (static): the uniaxial exit of the walk instead — the
+    scattered light leaves as o or e (½ each) with the phase function between
+    the incoming ``wave_normal`` (default ``ray``) and each mode's wave
+    normal, the e-ray's solid-angle ratio and each mode's transmittance
+    (:func:`_mode_exit`; ``fresnel_method`` "exact" or "isotropic" of
+    :func:`birefjax.optics.fresnel_exit`); the integration then starts at the
+    escape depth of the smaller of n_o, n_e. At Δn = 0 it equals the
+    isotropic form.
     """
     from ..optics import fresnel_dielectric
     from ..scatter import hg_phase
@@ -132,16 +186,19 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int):
     y = jnp.asarray(y)
     dtype = jnp.result_type(x, y, ray)
     sigma_t = jnp.asarray(medium.sigma_t, dtype)
-    eta = jnp.asarray(medium.n_o / medium.n_outside, dtype)
+    n_exit = jnp.minimum(medium.n_o, medium.n_o + medium.delta_n) if exit_modes else medium.n_o
+    eta = jnp.asarray(n_exit / medium.n_outside, dtype)
     mu_c = jnp.sqrt(jnp.maximum(1.0 - 1.0 / (eta * eta), 0.0))
     chan = (None,) * sigma_t.ndim  # channel axes of σt, appended after the points
     v, wv = _gauss_legendre(n_samples, dtype)
     c = (x * ray[0] + y * ray[1])[..., None]  # closest approach along the ray
     r2 = (x * x + y * y)[..., None]
-    tiny = jnp.asarray(1e-12, dtype)
-    h = jnp.sqrt(jnp.maximum(r2 - c * c, tiny * tiny))
+    h = jnp.sqrt(jnp.maximum(r2 - c * c, 0.0))
     s_c = escape_depth(x, y, ray, mu_c)[..., None]
     c, r2, h, s_c = (q[(...,) + chan] for q in (c, r2, h, s_c))
+    # on the ray's line (the entry point itself) the exitance diverges: take it
+    # 1e-6 mean free paths away, a finite, well-conditioned value
+    h = jnp.maximum(h, 1e-6 / sigma_t)
     t_c = jnp.arcsinh((s_c - c) / h)
     t_max = jnp.arcsinh((s_c + 30.0 / sigma_t - c) / h)
     span = t_max - t_c
@@ -152,9 +209,17 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int):
     cosh = jnp.cosh(t)
     ell = h * cosh
     mu = jnp.clip(s * jnp.abs(ray[2]) / ell, 0.0, 1.0)
-    p = hg_phase(-jnp.tanh(t), medium.g)  # cos(ŝ, ω) = (c − s)/ℓ = −tanh t
-    t_out = 1 - fresnel_dielectric(mu, medium.n_o, medium.n_outside).R
-    f = p * jnp.exp(-sigma_t * (s + ell)) * t_out * mu / ell
+    if exit_modes:
+        X3 = jnp.stack(jnp.broadcast_arrays(x[(...,) + (None,) * (s.ndim - x.ndim)],
+                                            y[(...,) + (None,) * (s.ndim - y.ndim)], jnp.zeros_like(s)), axis=-1)
+        D = X3 - s[..., None] * ray
+        omega = D / jnp.sqrt(jnp.sum(D * D, axis=-1, keepdims=True))
+        k_in = ray if wave_normal is None else jnp.asarray(wave_normal, dtype)
+        angular = _mode_exit(omega, k_in, medium, fresnel_method)
+    else:
+        p = hg_phase(-jnp.tanh(t), medium.g)  # cos(ŝ, ω) = (c − s)/ℓ = −tanh t
+        angular = p * (1 - fresnel_dielectric(mu, medium.n_o, medium.n_outside).R)
+    f = angular * jnp.exp(-sigma_t * (s + ell)) * mu / ell
     n_ax = -1 - sigma_t.ndim
     return jnp.asarray(medium.sigma_s, dtype) * jnp.sum(f * dt, axis=n_ax)
 
@@ -242,10 +307,12 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
         zeros = jnp.zeros(X.shape + ch_shape, dtype=X.dtype)
         out = {"single_o": zeros, "single_e": zeros, "multiple": zeros}
         n = settings.samples_per_ray
+        # with the e-ray traced the light also leaves through the uniaxial face (the walk's exit)
+        kw = dict(n_samples=n, exit_modes=settings.single_e)
         if settings.single_o:
-            out["single_o"] = ent.T_o * single_scatter_exitance(X, Y, ent.ray_o, medium, n_samples=n)
+            out["single_o"] = ent.T_o * single_scatter_exitance(X, Y, ent.ray_o, medium, **kw)
         if settings.single_e:
-            out["single_e"] = ent.T_e * single_scatter_exitance(X, Y, ent.ray_e, medium, n_samples=n)
+            out["single_e"] = ent.T_e * single_scatter_exitance(X, Y, ent.ray_e, medium, wave_normal=ent.wave_e, **kw)
         if multiple is not None:
             out["multiple"] = multiple(X, Y)
         return out

@@ -132,7 +132,7 @@ def test_birefringent_maps_at_zero_delta_n_equal_isotropic():
     axis = (0.6, 0.0, 0.8)
     med = Medium(jnp.float32(0.014), jnp.float32(0.7), 0.0, 1.61, 0.0, axis)
     d = jnp.asarray([math.sin(0.6), 0.0, -math.cos(0.6)], jnp.float32)
-    xs = jnp.linspace(-4, 4, 9, dtype=jnp.float32)
+    xs = jnp.linspace(-4, 4, 8, dtype=jnp.float32)  # not the entry point itself, where the single part diverges
     st = RenderSettings(samples_per_ray=16)
     a = beam_spot_maps(d, med, xs, xs, st)
     b = beam_spot_maps(d, med, xs, xs, st.for_medium(0.0))
@@ -206,6 +206,48 @@ def test_single_scatter_map_vs_monte_carlo_k1(capsys):
         print(f"\nsingle map vs MC k=1: rel L2 {rel:.4f} (MC noise {noise:.4f})")
     assert noise < 0.02
     assert rel < 0.03 + noise
+
+
+def test_e_solid_angle_ratio_against_mapped_triangles():
+    """dΩ_k/dΩ_s of the e-wave against an independent numpy estimate: map a
+    small spherical triangle of wave normals to rays (ŝ ∝ n_o² k̂ + Δ(k̂·ĉ)ĉ,
+    Born & Wolf §15.3) and compare the solid angles (area of the spherical
+    triangle by L'Huilier-free vector formula, Van Oosterom & Strackee 1983)."""
+    from birefjax.render.slices import e_solid_angle_ratio
+
+    def solid(a, b, c):
+        num = abs(np.dot(a, np.cross(b, c)))
+        den = 1 + np.dot(a, b) + np.dot(b, c) + np.dot(c, a)
+        return 2 * math.atan2(num, den)
+
+    n_o, dn = 1.658, -0.172
+    axis = np.array([0.6, 0.0, 0.8])
+    Delta = dn * (2 * n_o + dn)
+    ray = lambda k: (lambda v: v / np.linalg.norm(v))(n_o**2 * k + Delta * (k @ axis) * axis)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        k = rng.normal(size=3)
+        k /= np.linalg.norm(k)
+        u = np.cross(k, [0.3, 0.5, 0.8])
+        u /= np.linalg.norm(u)
+        v = np.cross(k, u)
+        eps = 1e-4
+        tri = [k, (k + eps * u) / np.linalg.norm(k + eps * u), (k + eps * v) / np.linalg.norm(k + eps * v)]
+        ratio = solid(*tri) / solid(*[ray(t) for t in tri])
+        got = float(e_solid_angle_ratio(jnp.asarray(k), jnp.asarray(axis), n_o, dn))
+        assert got == pytest.approx(ratio, rel=1e-3)
+
+
+@pytest.mark.single_pass
+def test_mode_exit_at_zero_delta_n_is_the_isotropic_exit():
+    """exit_modes (o/e re-emission through the uniaxial face) at Δn = 0 equals
+    the isotropic exit of index n_o (both halves see the same face)."""
+    med = Medium(jnp.float32(0.014), jnp.float32(0.7), 0.4, 1.61, 0.0, (0.6, 0.0, 0.8))
+    ray = jnp.asarray([0.4, 0.0, -math.sqrt(1 - 0.16)], jnp.float32)
+    xs = jnp.linspace(-3, 3, 12, dtype=jnp.float32)
+    a = single_scatter_exitance(xs, 0.3 * xs, ray, med, n_samples=8)
+    b = single_scatter_exitance(xs, 0.3 * xs, ray, med, n_samples=8, exit_modes=True)
+    np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=2e-5)
 
 
 def test_fresnel_method_reaches_maps():
