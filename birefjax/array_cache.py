@@ -1,9 +1,9 @@
 """Arrays computed once per machine and reused by later processes.
 
 Some evaluators precompute large tables at first use: the single-scattering
-kernel grid (:mod:`birefjax.scatter.single_profile`) and the interpolation
-grids of the Monte Carlo profile tables (:mod:`birefjax.scatter.tabulated_grid`,
-:mod:`birefjax.scatter.tabulated_noise`). They cost seconds per process and
+kernel grid (:mod:`birefjax.scatter.tables.single`) and the interpolation
+grids of the Monte Carlo profile tables (:mod:`birefjax.scatter.tables.interp`,
+:mod:`birefjax.scatter.tables.noise`). They cost seconds per process and
 depend only on their inputs and on the code that computes them, so they are
 kept as ``.npz`` files under ``$BIREFJAX_ARRAY_CACHE_DIR`` (default
 ``user_cache_root()/arrays``, beside the compiled programs of

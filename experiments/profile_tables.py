@@ -10,7 +10,7 @@ like 1/(1 − g)). With ``tables.few_photons`` > 0 each table gains a
 few-interaction supplement (a second baseline run stopped at
 ``few_k_max`` interactions, its own file under ``few_interaction/``,
 merged into the table's k < ``few_k_max`` columns;
-:meth:`birefjax.scatter.tabulated.ProfileTable.with_few_interaction`); a
+:meth:`birefjax.scatter.tables.ProfileTable.with_few_interaction`); a
 table whose supplement has the same photons, K_f and seed is kept. The shipped tables are copied from the folder into
 ``birefjax/data/profile_tables/``; formats and errors:
 ``papers/profile-tables.md``. ``[check]``: independent slab walks against the
@@ -114,7 +114,7 @@ def run(cfg, ctx):
         default_k_max,
         save_profile_table,
     )
-    from birefjax.scatter.tabulated import table_filename
+    from birefjax.scatter.tables import table_filename
 
     t = cfg.tables
     folder = ctx.resolve(t.folder) if t.folder else ctx.out_dir
@@ -205,7 +205,7 @@ def _check(cfg, ctx, folder):
     from birefjax import scatter
     from birefjax.errors import InputError
     from birefjax.montecarlo import simulate_slab
-    from birefjax.scatter.tabulated import (
+    from birefjax.scatter.tables import (
         check_table_range,
         load_grid,
         tabulated_profile,

@@ -39,19 +39,19 @@ def test_digests_follow_content():
     a = np.arange(4.0)
     assert AC.digest(a) == AC.digest(a.copy())
     assert AC.digest(a) != AC.digest(a.astype(np.float32)) != AC.digest(a[::-1].copy())
-    assert AC.source_digest("birefjax.scatter.single_profile") != AC.source_digest("birefjax.scatter.tabulated")
+    assert AC.source_digest("birefjax.scatter.tables.single") != AC.source_digest("birefjax.scatter.tables.interp")
     assert len(AC.source_digest("birefjax.optics")) == 64  # a package: every file under it
 
 
 def test_kernel_values_through_the_cache(tmp_path, monkeypatch):
-    from birefjax.scatter import single_profile as SP
+    from birefjax.scatter.tables import single as SP
 
     monkeypatch.setenv(AC.ENV_DIR, str(tmp_path))
     monkeypatch.delenv("BIREFJAX_CACHE", raising=False)
     gs, es = np.array([0.0, 0.5]), np.array([1.0, 1.4])
     direct = SP.single_kernel_values(gs, es)
     for _ in range(2):  # built, then read
-        got = SP._cached_kernel_values(gs, es)
+        got = SP.cached_kernel_values(gs, es)
         for x, y in zip(got, direct, strict=True):
             np.testing.assert_array_equal(x, y)
     assert len(list(tmp_path.glob("single-kernel-*.npz"))) == 1

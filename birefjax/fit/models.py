@@ -251,10 +251,10 @@ def _mc_table_model(part: str, name: str) -> ForwardModel:
     weight (one on a grid node)."""
     from birefjax.scatter import (
         coefficients_from_total_tabulated,
+        load_grid,
         tabulated_profile,
         tabulated_profile_noise,
     )
-    from birefjax.scatter.tabulated import load_grid
 
     grid = load_grid()
     gs = [float(v) for v, ok in zip(grid.g_values, grid.present.any(axis=1), strict=True) if ok]

@@ -11,7 +11,7 @@ run behind :func:`birefjax.scatter.tabulated_profile`) and
 ``papers/profile-tables.md``.
 """
 
-from ..scatter.tabulated import ProfileTable as ProfileTable
+from ..scatter.tables import ProfileTable as ProfileTable
 from .checks import check_mesh_source as check_mesh_source
 from .mesh import MeshResult as MeshResult
 from .mesh import PencilBeam as PencilBeam

@@ -2,7 +2,7 @@ r"""Profile tables from the slab walk: :func:`build_profile_table`.
 
 One baseline run of :func:`birefjax.montecarlo.simulate_slab` (σa = 0,
 σs = σt = 1 mm⁻¹, half-space, normal pencil beam) with its (radius,
-interaction-count) tally gives a :class:`birefjax.scatter.tabulated.ProfileTable`
+interaction-count) tally gives a :class:`birefjax.scatter.tables.ProfileTable`
 from which :func:`birefjax.scatter.tabulated_profile` rescales R(r) to every
 (σa, σs′) exactly (discrete scaled Monte Carlo: Graaff et al., Appl. Opt. 32,
 426 (1993); Kienle & Patterson, Phys. Med. Biol. 41, 2221 (1996)). With
@@ -17,7 +17,7 @@ import time
 import jax
 import numpy as np
 
-from ..scatter.tabulated import ProfileTable
+from ..scatter.tables import ProfileTable
 from .slab import simulate_slab
 
 RHO_PER_DECADE = 10  # log-spaced ρ̃ annuli per decade
@@ -79,7 +79,7 @@ def build_profile_table(
     number of sets, by default one per device); ``seed`` (an int) is recorded in the
     provenance.
 
-    **Returns:** :class:`birefjax.scatter.tabulated.ProfileTable`.
+    **Returns:** :class:`birefjax.scatter.tables.ProfileTable`.
     """
     rho = default_rho_edges() if rho_edges is None else np.asarray(rho_edges, np.float64)
     ks = default_k_edges() if k_edges is None else np.asarray(k_edges, np.int64)

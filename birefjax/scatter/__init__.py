@@ -1,4 +1,4 @@
-"""Scattering models: phase functions, the dipole family, single scattering.
+"""Scattering models: phase functions, the dipole family, single scattering, the profile tables.
 
 Units: mm, mm⁻¹; radiance outputs follow the conventions stated per function.
 All functions are pure, single-sample and dtype-generic; callers ``vmap``.
@@ -51,17 +51,19 @@ from .profiles import register_profile as register_profile
 from .single import planar_entry_distance as planar_entry_distance
 from .single import single_scattering as single_scattering
 from .single import single_scattering_birefringent as single_scattering_birefringent
-from .tabulated import tabulated_profile as tabulated_profile
-from .tabulated import tabulated_profile_exact as tabulated_profile_exact
-from .tabulated import tabulated_total as tabulated_total
-from .tabulated import tabulated_total_exact as tabulated_total_exact
-from .tabulated_inverse import (
-    albedo_from_total_tabulated as albedo_from_total_tabulated,
-)
-from .tabulated_inverse import (
+from .tables import ProfileTable as ProfileTable
+from .tables import TableGrid as TableGrid
+from .tables import albedo_from_total_tabulated as albedo_from_total_tabulated
+from .tables import check_table_range as check_table_range
+from .tables import (
     coefficients_from_total_tabulated as coefficients_from_total_tabulated,
 )
-from .tabulated_noise import tabulated_profile_noise as tabulated_profile_noise
+from .tables import load_grid as load_grid
+from .tables import tabulated_profile as tabulated_profile
+from .tables import tabulated_profile_exact as tabulated_profile_exact
+from .tables import tabulated_profile_noise as tabulated_profile_noise
+from .tables import tabulated_total as tabulated_total
+from .tables import tabulated_total_exact as tabulated_total_exact
 
 # The built-in profile names, "mc_table" (the tabulated Monte Carlo, multiple
 # part) included; the registry may grow later: :func:`profile_names`.

@@ -131,8 +131,7 @@ def test_dipole_on_transport_profile_is_inadequate(key):
     σa comes out many of its standard errors off and adequate is False with a
     note suggesting mc_table_total; the tabulated model on the same data is
     adequate and recovers σa, σs′ (the tables' noise is in its σ)."""
-    from birefjax.scatter import tabulated_profile
-    from birefjax.scatter.tabulated import load_grid
+    from birefjax.scatter import load_grid, tabulated_profile
 
     g = 0.9  # the issue's scenario, a shipped grid row
     assert np.any(np.isclose(load_grid().g_values, g))

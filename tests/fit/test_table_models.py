@@ -4,7 +4,7 @@ transform, fixed ones checked against it (issue 14: no silent extrapolation;
 under jit the tables would clamp a traced value). The start comes from the
 tabulated albedo inversion.
 
-References: the shipped table grid (``scatter.tabulated.load_grid``) for the
+References: the shipped table grid (``scatter.load_grid``) for the
 domain; noise-free profiles of the tables at a known g for the recovery and
 the bound (the truth is known, so the fitted g is checked against it).
 """
@@ -15,8 +15,7 @@ import pytest
 
 from birefjax.errors import InputError
 from birefjax.fit import fit_profile, fit_profiles, get_model
-from birefjax.scatter import tabulated_profile
-from birefjax.scatter.tabulated import load_grid
+from birefjax.scatter import load_grid, tabulated_profile
 
 GRID = load_grid()
 G_LO, G_HI = float(GRID.g_values[0]), float(GRID.g_values[-1])

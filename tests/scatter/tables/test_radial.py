@@ -1,4 +1,4 @@
-"""The 1-D radial table of one material (birefjax.scatter.tabulated_radial),
+"""The 1-D radial table of one material (birefjax.scatter.tables.radial),
 the renderer's pair-loop form of the "mc_table" profile.
 
 Reference: the exact per-call sum over every (ρ̃, k) bin of the four corner
@@ -19,8 +19,8 @@ from birefjax.scatter import (
     tabulated_profile,
     tabulated_profile_exact,
 )
-from birefjax.scatter.tabulated import load_grid
-from birefjax.scatter.tabulated_radial import (
+from birefjax.scatter.tables import (
+    load_grid,
     radial_at_eta,
     radial_eta_kernel,
     tabulated_radial,
@@ -145,11 +145,11 @@ def test_lattice_eta_rows():
     """The pair-loop table's η rows: the shipped uneven grid (1.0, 1.025, 1.05,
     1.1, …) becomes its 0.025 lattice (33 rows, one multiply per η cell); a
     grid off any lattice of its smallest step keeps its own nodes."""
-    from birefjax.scatter.tabulated import load_grid
-    from birefjax.scatter.tabulated_radial import _uniform_eta, lattice_eta
+    from birefjax.scatter.tables import lattice_eta, load_grid
+    from birefjax.scatter.tables.radial import uniform_eta
 
     rows = lattice_eta((1.0, 1.025, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8))
-    assert len(rows) == 33 and _uniform_eta(rows) is not None
+    assert len(rows) == 33 and uniform_eta(rows) is not None
     np.testing.assert_allclose(rows, np.linspace(1.0, 1.8, 33), atol=1e-12)
     assert lattice_eta(tuple(float(v) for v in load_grid().eta_values)) == rows
     assert lattice_eta((1.0, 1.1, 1.25)) == (1.0, 1.1, 1.25)

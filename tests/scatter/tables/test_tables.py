@@ -17,16 +17,17 @@ from scipy import integrate
 
 from birefjax.errors import InputError
 from birefjax.montecarlo import default_k_edges, default_rho_edges, simulate_slab
-from birefjax.scatter import tabulated as T
-from birefjax.scatter.tabulated import (
+from birefjax.scatter.tables import (
     ProfileTable,
     check_table_range,
     load_grid,
+    table_filename,
     tabulated_profile,
     tabulated_profile_exact,
     tabulated_total,
     tabulated_total_exact,
 )
+from birefjax.scatter.tables.bins import grid_arrays
 
 F64 = jnp.zeros(()).dtype == jnp.float64
 
@@ -44,10 +45,10 @@ def synthetic_table(counts, mean=None, var=None, *, g=0.0, eta=1.0, n=None, rho=
 
 
 def write(tmp_path, table):
-    p = tmp_path / T.table_filename(table.g, table.eta)
+    p = tmp_path / table_filename(table.g, table.eta)
     p.write_bytes(table.to_bytes())
-    T.load_grid.cache_clear()
-    T._grid_arrays.cache_clear()
+    load_grid.cache_clear()
+    grid_arrays.cache_clear()
     return p
 
 
@@ -190,7 +191,7 @@ def test_finite_values_and_gradients_at_extremes():
         assert np.isfinite(float(tot(a)))
 
 
-@pytest.mark.parametrize("part", ["multiple"])  # the single part is one function on both paths (test_single_profile)
+@pytest.mark.parametrize("part", ["multiple"])  # the single part is one function on both paths (tables/test_single.py)
 def test_precomputed_grid_matches_exact_table_sum(part):
     """The fast evaluation (log R̃ precomputed on a (ln ρ̃, ln σa/σs) grid,
     bicubic) against the exact per-call sum over every (ρ̃, k) bin (a different

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from birefjax.scatter import albedo_from_total_tabulated, tabulated_total
-from birefjax.scatter.tabulated import load_grid
+from birefjax.scatter.tables import load_grid
 
-from .test_tabulated import iad_halfspace_total
+from .test_tables import iad_halfspace_total
 
 GRID = load_grid()
 G_TOP = float(GRID.g_values[-1])

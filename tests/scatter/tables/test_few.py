@@ -14,9 +14,13 @@ import pytest
 
 from birefjax.errors import InputError
 from birefjax.montecarlo import default_k_edges, default_rho_edges
-from birefjax.scatter import tabulated as T
-from birefjax.scatter import tabulated_noise as TN
-from birefjax.scatter.tabulated import ProfileTable, load_grid, tabulated_total_exact
+from birefjax.scatter.tables import (
+    ProfileTable,
+    load_grid,
+    table_filename,
+    tabulated_total_exact,
+)
+from birefjax.scatter.tables.noise import log_rel2_at
 
 GRID = load_grid()
 
@@ -48,7 +52,7 @@ def test_supplement_merges_by_column_and_round_trips(tmp_path):
     np.testing.assert_array_equal(m.merged_counts[:, :15], base.counts[:, :15] + few_c[:, :15])
     np.testing.assert_array_equal(m.merged_counts[:, 15:], base.counts[:, 15:])
     np.testing.assert_array_equal(m.counts, base.counts)  # the base run stays as it was
-    p = tmp_path / T.table_filename(0.0, 1.0)
+    p = tmp_path / table_filename(0.0, 1.0)
     p.write_bytes(m.to_bytes())
     back = ProfileTable.load(p)
     assert (back.few_n_photons, back.few_truncated, back.few_k_max) == (50_000, 1000, 16)
@@ -93,7 +97,7 @@ def test_supplement_of_a_copy_leaves_totals_unchanged(tmp_path):
     totals = []
     for sub, tab in (("a", base), ("b", copy)):
         (tmp_path / sub).mkdir()
-        (tmp_path / sub / T.table_filename(t.g, t.eta)).write_bytes(tab.to_bytes())
+        (tmp_path / sub / table_filename(t.g, t.eta)).write_bytes(tab.to_bytes())
         alb = jnp.asarray([0.3, 0.9, 0.999])
         totals.append(np.asarray(tabulated_total_exact(alb, t.eta, g=t.g, folder=str(tmp_path / sub), part="multiple")))
     np.testing.assert_allclose(totals[1], totals[0], rtol=1e-5)
@@ -101,7 +105,7 @@ def test_supplement_of_a_copy_leaves_totals_unchanged(tmp_path):
 
 @pytest.mark.parametrize("n_s", [0, 6000])
 def test_merged_noise_formula_matches_repeated_draws(n_s):
-    """The variance of the merged per-annulus estimator (tabulated_noise's
+    """The variance of the merged per-annulus estimator (tables.noise's
     _log_rel2_at) against its spread over 2 000 repeated synthetic builds: a
     base run of 1 500 photons and a supplement of ``n_s`` photons stopped at
     K_f = 8, exits drawn from a known (annulus, k) law; a = 0.9. The measured
@@ -129,7 +133,7 @@ def test_merged_noise_formula_matches_repeated_draws(n_s):
     z = jnp.zeros((n_r, n_k))
     arrs = (jnp.asarray(np.log(p)), jnp.asarray(k * 1.0), z, z, jnp.asarray(np.log(n_col)),
             jnp.asarray(few_cols & (n_s > 0)), jnp.asarray(float(n_b)), jnp.asarray(float(n_s)))
-    pred = np.exp(np.asarray(TN._log_rel2_at(arrs, jnp.asarray(math.log(a)))))
+    pred = np.exp(np.asarray(log_rel2_at(arrs, jnp.asarray(math.log(a)))))
     np.testing.assert_allclose(pred, measured, rtol=0.10)
 
 

@@ -20,7 +20,7 @@ $\mathrm{rel}^2 = \sum_c w_c^2\,\mathrm{rel}_c^2$ (independent tables).
 Capped at 1 (an empty annulus). Raw annuli: where the evaluator pools sparse
 annuli (``papers/profile-tables.md``) this is an upper bound. Only the
 multiple part (k ≥ 2) is noisy: the evaluators take single scattering from
-its exact integral (:mod:`birefjax.scatter.single_profile`), so the noise of
+its exact integral (:mod:`birefjax.scatter.tables.single`), so the noise of
 ``part="total"`` is the multiple part's absolute noise over the total and
 ``part="single"`` has none.
 
@@ -34,18 +34,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._numerics import safe_sqrt
-from .tabulated import _check_static, _promote, load_grid
-from .tabulated_grid import (
-    _corner_tables,
-    _ln_a_of_v,
-    _v_cubic,
-    _v_of,
-    _windows,
-    v_nodes,
-)
-
-_COLUMNS = {"total": slice(None), "single": slice(0, 1), "multiple": slice(1, None)}
+from ..._numerics import promote_floats, safe_sqrt
+from ...array_cache import cached_arrays, source_digest
+from .bins import COLUMNS, annulus_log_nodes
+from .cubic import windows
+from .evaluate import tabulated_profile
+from .grid import check_request, corner_tables, load_grid, tables_digest
+from .interp import ln_a_of_v, v_cubic, v_nodes, v_of
 
 
 @functools.lru_cache(maxsize=16)
@@ -56,11 +51,9 @@ def _noise_arrays(folder, dtype_name, part):
     merged over the base run (N_b photons) and the few-interaction supplement
     (N_s photons, its columns N_k = N_b + N_s)."""
     grid = load_grid(folder)
-    cols = _COLUMNS[part]
+    cols = COLUMNS[part]
     t0 = grid.tables[0]
-    rho = np.asarray(t0.rho_edges, np.float64)
-    hi, lo = rho[1:-1], rho[:-2]
-    node = np.log(np.concatenate([[hi[0] / 2], np.sqrt(lo[1:] * hi[1:])]))
+    node = annulus_log_nodes(t0.rho_edges)
     dt = np.dtype(dtype_name)
     log_ncol = np.stack([np.log(t.column_photons[cols]) for t in grid.tables])
     with np.errstate(divide="ignore"):
@@ -90,7 +83,7 @@ def _log_moment(lc, k_lo, mean, var, ln_a, j, extra=None, mask=None):
     return jax.nn.logsumexp(terms, axis=-1)
 
 
-def _log_rel2_at(arrs, ln_a):
+def log_rel2_at(arrs, ln_a):
     """log of the squared relative error per annulus (…, n_ρ−1) of the tables
     ``arrs`` (leading axis) at ln a (…,). Per-photon scores of the two runs:
     a base photon that exits in the annulus after k interactions scores
@@ -119,27 +112,24 @@ _GRID_CACHE: dict = {}
 
 def _noise_grid(folder, dtype_name, part):
     """log rel² of every table (T·n_v, n_ρ−1) at the v = ln(σa/σs) nodes of
-    :func:`birefjax.scatter.tabulated_grid.v_nodes`, computed once per loaded
+    :func:`birefjax.scatter.tables.interp.v_nodes`, computed once per loaded
     table grid (the evaluation then interpolates it cubically in v)."""
     arrs = _noise_arrays(folder, dtype_name, part)
     key = (folder, dtype_name, part)
     hit = _GRID_CACHE.get(key)
     if hit is not None and hit[0] is arrs[0]:
         return hit[1]
-    from ..array_cache import cached_arrays, source_digest
-    from .tabulated_grid import tables_digest
-
     grid, lc, k_lo, mean, var, node, log_ncol, few, n_b, n_s = arrs
 
     def build():
         with jax.ensure_compile_time_eval():
-            ln_a = jnp.asarray(_ln_a_of_v(v_nodes()), np.dtype(dtype_name))
-            one = lambda f: jax.vmap(lambda la: _log_rel2_at((f[0], k_lo, f[1], f[2], *f[3:]), la))(ln_a)
+            ln_a = jnp.asarray(ln_a_of_v(v_nodes()), np.dtype(dtype_name))
+            one = lambda f: jax.vmap(lambda la: log_rel2_at((f[0], k_lo, f[1], f[2], *f[3:]), la))(ln_a)
             vals = np.asarray(jax.lax.map(one, tuple(jnp.asarray(x) for x in (lc, mean, var, log_ncol, few, n_b, n_s))))
         return {"vals": vals}
 
     cache_key = {"tables": tables_digest(grid.folder), "dtype": dtype_name, "part": part,
-                 "src": source_digest(__name__, "birefjax.scatter.tabulated", "birefjax.scatter.tabulated_grid")}
+                 "src": source_digest(__name__, *(f"{__package__}.{m}" for m in ("interp", "bins", "grid", "format")))}
     vals = cached_arrays("table-noise", cache_key, build)["vals"]
     out = vals.reshape(-1, vals.shape[-1])
     _GRID_CACHE[key] = (grid, out)
@@ -150,11 +140,11 @@ def _rel_var_one(arrs, rows_all, r, sigma_a, sigma_s_prime, eta, g):
     grid, node = arrs[0], arrs[5]
     n_v = rows_all.shape[0] // len(grid.tables)
     total = jnp.zeros(jnp.shape(r), r.dtype)
-    for t, gc, w in _corner_tables(grid, g, eta):
+    for t, gc, w in corner_tables(grid, g, eta):
         sigma_s = sigma_s_prime / (1 - gc)
         st = sigma_a + sigma_s
-        jv, wv, dwv_ex = _v_cubic(n_v, _v_of(sigma_a, sigma_s))
-        log_rel2 = jnp.einsum("k,kx->x", wv + dwv_ex, _windows(jnp.asarray(rows_all), t * n_v + jv - 1, jv, (4, rows_all.shape[1])))
+        jv, wv, dwv_ex = v_cubic(n_v, v_of(sigma_a, sigma_s))
+        log_rel2 = jnp.einsum("k,kx->x", wv + dwv_ex, windows(jnp.asarray(rows_all), t * n_v + jv - 1, jv, (4, rows_all.shape[1])))
         xq = jnp.log(jnp.maximum(st * r, jnp.finfo(st.dtype).tiny))
         total = total + w**2 * jnp.exp(jnp.interp(xq, jnp.asarray(node), log_rel2))
     return total
@@ -162,19 +152,17 @@ def _rel_var_one(arrs, rows_all, r, sigma_a, sigma_s_prime, eta, g):
 
 def tabulated_profile_noise(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", folder=None):
     r"""Relative standard error (unitless, ≥ 0, ≤ 1) of
-    :func:`birefjax.scatter.tabulated_profile` at the same arguments: the Monte
+    :func:`birefjax.scatter.tables.tabulated_profile` at the same arguments: the Monte
     Carlo noise of the tables it interpolates (module docstring for the
     equation). About 1 % near the peak of R(r) for the shipped 200 000-photon
     tables, more in the far tail and at the centre. Same arguments, grid
     checks and broadcasting as ``tabulated_profile``; finite for r ≥ 0.
     """
-    from .tabulated import tabulated_profile
-
-    _check_static(part, g, eta, folder)
-    r, sigma_a, sigma_s_prime, eta, g = _promote(r, sigma_a, sigma_s_prime, eta, g)
+    check_request(part, g, eta, folder)
+    r, sigma_a, sigma_s_prime, eta, g = promote_floats(r, sigma_a, sigma_s_prime, eta, g)
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, g.shape)
     shape = jnp.broadcast_shapes(r.shape, pshape)
-    if part == "single":  # exact (scatter.single_profile): no table noise
+    if part == "single":  # exact (tables.single): no table noise
         return jnp.zeros(shape, r.dtype)
     arrs = _noise_arrays(folder, jnp.dtype(r.dtype).name, "multiple")
     rows_all = _noise_grid(folder, jnp.dtype(r.dtype).name, "multiple")
@@ -191,4 +179,4 @@ def tabulated_profile_noise(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="tota
     return rel
 
 
-__all__ = ["tabulated_profile_noise"]
+__all__ = ["log_rel2_at", "tabulated_profile_noise"]

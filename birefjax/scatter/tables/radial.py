@@ -3,14 +3,14 @@ r"""The tabulated profile of one material as a dense 1-D table in r, for pair lo
 Inside one render the material of a channel (σa, σs′, g) is fixed; only r and
 the per-sample boundary index η_j vary from pair to pair. Between the η grid
 nodes of the Monte Carlo tables the profile is log-linear in η
-(:mod:`birefjax.scatter.tabulated`: log-bilinear in (g, η) over the corner
+(:mod:`birefjax.scatter.tables.evaluate`: log-bilinear in (g, η) over the corner
 tables), so for η in cell c = [η_c, η_{c+1}], t = (η − η_c)/(η_{c+1} − η_c),
 
 $$\log R(r;\eta) = A_c(r) + t\,\bigl(A_{c+1}(r) - A_c(r)\bigr),\qquad
 A_e(r) = \log R(r;\,\sigma_a, \sigma_s', g, \eta_e),$$
 
 exactly. :func:`radial_table` samples every $A_e$ once per material from
-:func:`birefjax.scatter.tabulated_grid.log_profile` (traced, so it stays
+:func:`birefjax.scatter.tables.interp.log_profile` (traced, so it stays
 differentiable in σa, σs′, g) on :data:`N_NODES` nodes uniform in
 $u = \sqrt{r}$ over $[0, \sqrt{r_{end}}]$ (fine near r = 0, where the
 profile varies on the scale of a mean free path, coarser in the smooth
@@ -36,9 +36,9 @@ Range: $r_{end} = \min(D/\sigma_{tr},\ \tilde\rho_{hi}/\sigma_{t,\max})$ with
 D = :data:`DECAY_EFOLDS` diffusion decay lengths (σtr = √(3σa σt′), Jensen
 et al. 2001) and ρ̃_hi the tables' last radius node; beyond r_end the table
 gives 0 (the profile there is below e^{−D} of its peak scale). The
-interpolation error against :func:`birefjax.scatter.tabulated_profile` is
+interpolation error against :func:`birefjax.scatter.tables.tabulated_profile` is
 measured in ``papers/profile-tables.md`` and tested
-(``tests/scatter/test_tabulated_radial.py``).
+(``tests/scatter/tables/test_radial.py``).
 """
 
 import functools
@@ -47,6 +47,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from ..._numerics import promote_floats
+from .grid import cell, check_request, load_grid
+from .interp import interp_grid, log_profile
 
 N_NODES = 4096  # u = √r nodes per η node
 DECAY_EFOLDS = 40.0  # r_end in diffusion decay lengths 1/σtr
@@ -90,12 +94,9 @@ def _r_end(G, sigma_a, sigma_s_prime, g):
 def _log_rows(sigma_a, sigma_s_prime, g, etas, part, folder, n):
     """A(u_k; η) for each η of ``etas`` (a function of the grid's η nodes):
     ``(rows (len, n), inv_h, grid)``."""
-    from .tabulated import _check_static, _promote, load_grid
-    from .tabulated_grid import interp_grid, log_profile
-
     grid = load_grid(folder)
-    _check_static(part, g, grid.eta_values[0], folder)
-    sigma_a, sigma_s_prime, g = _promote(sigma_a, sigma_s_prime, g)
+    check_request(part, g, grid.eta_values[0], folder)
+    sigma_a, sigma_s_prime, g = promote_floats(sigma_a, sigma_s_prime, g)
     dtype = sigma_a.dtype
     G = interp_grid(folder, jnp.dtype(dtype).name, part)
     r_end = _r_end(G, sigma_a, sigma_s_prime, g)
@@ -123,10 +124,8 @@ def _pack(x, like):
 def radial_table(sigma_a, sigma_s_prime, *, g=0.0, part="multiple", folder=None, n=N_NODES) -> RadialTable:
     """The :class:`RadialTable` of scalar (σa, σs′, g) (traced values allowed:
     built inside the caller's trace, differentiable in them). ``part`` as in
-    :func:`birefjax.scatter.tabulated_profile`; g must lie on the table grid
+    :func:`birefjax.scatter.tables.tabulated_profile`; g must lie on the table grid
     (checked when concrete)."""
-    from .tabulated import load_grid
-
     grid_eta = tuple(float(v) for v in load_grid(folder).eta_values)
     nodes = lattice_eta(grid_eta)
     A, inv_h, grid = _log_rows(sigma_a, sigma_s_prime, g, lambda gr, dt: jnp.asarray(grid_eta, dt), part, folder, n)
@@ -186,7 +185,7 @@ def radial_at_eta(sigma_a, sigma_s_prime, eta, *, g=0.0, part="multiple", folder
 
 
 @functools.cache
-def _uniform_eta(eta_nodes: tuple):
+def uniform_eta(eta_nodes: tuple):
     """(η_0, 1/Δη) when the η nodes are evenly spaced (the shipped grid), else None."""
     v = np.asarray(eta_nodes, np.float64)
     step = np.diff(v)
@@ -198,13 +197,11 @@ def _uniform_eta(eta_nodes: tuple):
 def _eta_cell(table: RadialTable, eta):
     """(cell index, t in the cell) of η on the table's η nodes, clamped to
     the grid: one multiply on an even grid (no search), else
-    :func:`birefjax.scatter.tabulated._cell`."""
+    :func:`birefjax.scatter.tables.grid.cell`."""
     eta = jnp.asarray(eta)
-    uni = _uniform_eta(table.eta_nodes)
+    uni = uniform_eta(table.eta_nodes)
     if uni is None:
-        from .tabulated import _cell
-
-        return _cell(np.asarray(table.eta_nodes), eta)
+        return cell(np.asarray(table.eta_nodes), eta)
     e0, inv = uni
     n_cells = len(table.eta_nodes) - 1
     x = jnp.clip((eta - e0) * inv, 0, n_cells)
@@ -261,7 +258,7 @@ def radial_eta_kernel(prof: RadialAtEta, r):
 
 
 def tabulated_radial(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="multiple", folder=None, n=N_NODES):
-    """:func:`birefjax.scatter.tabulated_profile` through the 1-D table
+    """:func:`birefjax.scatter.tables.tabulated_profile` through the 1-D table
     (same arguments; scalar material, ``r`` and ``eta`` broadcasting): for
     checks of the table and for callers that evaluate one material at many
     radii."""
@@ -301,5 +298,6 @@ def mc_table_radial_kernel(sigma_a, sigma_s_prime, *, g=0.0, eta=None, folder=No
     return kernel
 
 
-__all__ = ["N_NODES", "RadialAtEta", "RadialTable", "radial_at_eta", "radial_eta_kernel", "radial_pair_kernel",
-           "radial_sample_args", "radial_table", "tabulated_radial"]
+__all__ = ["DECAY_EFOLDS", "N_NODES", "RadialAtEta", "RadialTable", "lattice_eta", "mc_table_pair_kernel",
+           "mc_table_radial_kernel", "radial_at_eta", "radial_eta_kernel", "radial_pair_kernel", "radial_sample_args",
+           "radial_table", "tabulated_radial", "uniform_eta"]

@@ -1,6 +1,6 @@
 r"""Fast evaluation of the Monte Carlo tables: R̃(ρ̃; a) precomputed on a fixed grid.
 
-The exact table evaluation (:func:`birefjax.scatter.tabulated.tabulated_profile_exact`)
+The exact table evaluation (:func:`birefjax.scatter.tables.tabulated_profile_exact`)
 sums every (ρ̃, k) bin per (σa, σs′): $\tilde R(\tilde\rho; a) = \sum_k H(\tilde\rho, k)\,a^k$
 (Kienle & Patterson, Phys. Med. Biol. 41, 2221 (1996)). For one table that is a
 smooth function of two variables only, so it is sampled once per table at
@@ -30,27 +30,24 @@ Measured interpolation error against the exact sum and speed:
 ``papers/profile-tables.md``.
 """
 
-import functools
 import math
-from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tabulated import (
-    _Arrays,
-    _cell,
-    _grid_arrays,
-    _log_bin_probability,
-    _log_profile_at,
-    _log_profile_nodes,
-    _single_grid,
-    _single_total,
-    load_grid,
-    log_single_profile,
+from ...array_cache import cached_arrays, source_digest
+from .bins import (
+    BinArrays,
+    grid_arrays,
+    log_bin_probability,
+    log_profile_at,
+    log_profile_nodes,
 )
+from .cubic import bicubic, catmull_rom, cr_list, dot4, locate, safe_log, windows
+from .grid import corner_tables, load_grid, tables_digest
+from .single import log_single_profile, single_grid, single_part_total
 
 X_PER_DECADE = 40  # ln ρ̃ nodes per decade
 V_MIN, V_MAX, V_STEP = -21.0, 7.0, 0.25  # v = ln(σa/σs) nodes
@@ -83,34 +80,34 @@ def v_nodes():
     return V_MIN + V_STEP * np.arange(-1, n + 2)
 
 
-def _ln_a_of_v(v):
+def ln_a_of_v(v):
     """ln a for v = ln((1 − a)/a): −log(1 + eᵛ)."""
     return -np.logaddexp(0.0, v)
 
 
-def _exact_part_grid(A: _Arrays, ln_a, x):
+def _exact_part_grid(A: BinArrays, ln_a, x):
     """Exact log R̃ (T, n_v, n_x) of each stacked table of ``A`` at ln a
-    (n_v,) and ρ̃ = eˣ (x: (T, n_x), per table), the evaluator of ``tabulated``."""
+    (n_v,) and ρ̃ = eˣ (x: (T, n_x), per table), the exact evaluator of :mod:`.bins`."""
     k_lo = A.k_lo
 
     def one(fields):
         lc, m, var, area, node, width, pad, xt = fields
-        At = _Arrays(log_counts=lc, k_lo=k_lo, mean=m, var=var, log_area=area, log_node=node, log_width=width, n_pad=pad)
-        nodes, slopes = jax.vmap(lambda la: _log_profile_nodes(At, la))(ln_a)
-        return _log_profile_at(node[None, None, :], nodes[:, None, :], slopes[:, None, :], jnp.exp(xt)[None, :])
+        At = BinArrays(log_counts=lc, k_lo=k_lo, mean=m, var=var, log_area=area, log_node=node, log_width=width, n_pad=pad)
+        nodes, slopes = jax.vmap(lambda la: log_profile_nodes(At, la))(ln_a)
+        return log_profile_at(node[None, None, :], nodes[:, None, :], slopes[:, None, :], jnp.exp(xt)[None, :])
 
     fields = tuple(jnp.asarray(f) for f in (A.log_counts, A.mean, A.var, A.log_area, A.log_node, A.log_width, A.n_pad, x))
     return jax.lax.map(one, fields)
 
 
-def _exact_total_grid(A: _Arrays, ln_a):
+def _exact_total_grid(A: BinArrays, ln_a):
     """Exact log R_d (T, n_v) of each stacked table of ``A`` (raw bins)."""
     k_lo = A.k_lo
 
     def one(fields):
         lc, m, var = fields
-        At = _Arrays(log_counts=lc, k_lo=k_lo, mean=m, var=var, log_area=None, log_node=None, log_width=None, n_pad=None)
-        return jax.vmap(lambda la: jax.nn.logsumexp(_log_bin_probability(At, la), axis=-1))(ln_a)
+        At = BinArrays(log_counts=lc, k_lo=k_lo, mean=m, var=var, log_area=None, log_node=None, log_width=None, n_pad=None)
+        return jax.vmap(lambda la: jax.nn.logsumexp(log_bin_probability(At, la), axis=-1))(ln_a)
 
     return jax.lax.map(one, tuple(jnp.asarray(f) for f in (A.log_counts, A.mean, A.var)))
 
@@ -124,7 +121,7 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
     evaluation dtype, outside any trace); ``kind`` "profile" or "total". Only
     the multiple part has rows (``n_parts`` 1, or 0 for ``part="single"``);
     the single part is the exact integral (``single``: the kernel grid of
-    :mod:`birefjax.scatter.single_profile`, evaluated at the requested g, η),
+    :mod:`birefjax.scatter.tables.single`, evaluated at the requested g, η),
     which :func:`log_profile` returns as one more part, to be added after the
     (g, η) interpolation as the exact evaluator does."""
     grid = load_grid(folder)
@@ -132,29 +129,17 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is grid:
         return hit[1]
-    from ..array_cache import cached_arrays, source_digest
-
     cache_key = {"tables": tables_digest(grid.folder), "dtype": dtype_name, "part": part, "kind": kind,
-                 "src": source_digest(__name__, "birefjax.scatter.tabulated")}
+                 "src": source_digest(__name__, *(f"{__package__}.{m}" for m in ("bins", "grid", "format")))}
     d = cached_arrays("table-grid", cache_key, lambda: _build_rows(grid, folder, dtype_name, part, kind))
     rows, x0, hx, n_parts = d["rows"], d["x0"], d["hx"], int(d["n_parts"])
     v = v_nodes()
     dtype = jnp.dtype(dtype_name)
     out = InterpGrid(rows=np.asarray(rows, dtype), x0=np.asarray(x0, dtype), hx=np.asarray(hx, dtype),
                      n_v=v.size, n_x=rows.shape[-1] - (kind != "total"), n_parts=n_parts, n_tables=len(grid.tables),
-                     single=_single_grid(folder, dtype_name) if part != "multiple" else None)
+                     single=single_grid(folder, dtype_name) if part != "multiple" else None)
     _CACHE[key] = (grid, out)
     return out
-
-
-@functools.lru_cache(maxsize=8)
-def tables_digest(folder) -> str:
-    """Digest of the table files (names and bytes) of a loaded grid's folder:
-    the key of everything precomputed from them."""
-    from ..array_cache import digest
-
-    files = sorted(Path(folder).glob("g*_eta*.npz"))
-    return digest(*[x for f in files for x in (f.name, f.read_bytes())])
 
 
 def _build_rows(grid, folder, dtype_name, part, kind):
@@ -163,17 +148,17 @@ def _build_rows(grid, folder, dtype_name, part, kind):
     v = v_nodes()
     T = len(grid.tables)
     with jax.ensure_compile_time_eval():
-        ln_a = jnp.asarray(_ln_a_of_v(v), dtype)
+        ln_a = jnp.asarray(ln_a_of_v(v), dtype)
         if kind == "total":
             if part != "single":  # the tables' multiple part, raw bins
-                vals = np.asarray(_exact_total_grid(_grid_arrays(folder, dtype_name, "multiple")[1], ln_a), np.float64)
+                vals = np.asarray(_exact_total_grid(grid_arrays(folder, dtype_name, "multiple")[1], ln_a), np.float64)
                 rows, n_parts = vals.reshape(-1, 1), 1
             else:
                 rows, n_parts = np.zeros((1, 1)), 0
             x0, hx = np.zeros(T), np.ones(T)
         else:
             parts = ("multiple",) if part != "single" else ()
-            As = [_grid_arrays(folder, dtype_name, p, pooled=True)[1] for p in parts]
+            As = [grid_arrays(folder, dtype_name, p, pooled=True)[1] for p in parts]
             # the exact evaluator is constant below the last-but-one placeholder node
             # (placeholders repeat the first real node; zero slopes there)
             ends = [(np.asarray(A.log_node, np.float64)[np.arange(T), np.maximum(np.asarray(A.n_pad) - 2, 0)],
@@ -198,129 +183,18 @@ def _build_rows(grid, folder, dtype_name, part, kind):
             "n_parts": np.asarray(n_parts)}
 
 
-def _windows(array2d, row, col, size):
-    """``array2d[row:row+size[0], col:col+size[1]]`` for every element of the
-    (broadcasting, in-range) int arrays ``row``, ``col``: shape
-    ``broadcast shape + size``, one gather of whole windows (on this CPU a
-    window per index is several times cheaper than ``size`` scalar indices)."""
-    row, col = jnp.broadcast_arrays(row, col)
-    n_rows, n_cols = array2d.shape
-    idx = jnp.stack([jnp.clip(row, 0, n_rows - size[0]).ravel(), jnp.clip(col, 0, n_cols - size[1]).ravel()], axis=-1)
-    dn = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(), start_index_map=(0, 1))
-    return jax.lax.gather(array2d, idx, dn, size, mode="clip").reshape(row.shape + size)
-
-
-def _catmull_rom(t):
-    """Cubic-convolution weights (…, 4) of nodes i−1 … i+2 at t ∈ [0, 1] and their t-derivatives."""
-    t2, t3 = t * t, t * t * t
-    w = jnp.stack([(-t3 + 2 * t2 - t) / 2, (3 * t3 - 5 * t2 + 2) / 2, (-3 * t3 + 4 * t2 + t) / 2, (t3 - t2) / 2], axis=-1)
-    dw = jnp.stack([(-3 * t2 + 4 * t - 1) / 2, (9 * t2 - 10 * t) / 2, (-9 * t2 + 8 * t + 1) / 2, (3 * t2 - 2 * t) / 2], axis=-1)
-    return w, dw
-
-
-def _locate(q, start, h, n):
-    """Cell i (1 … n − 3, so nodes i−1 … i+2 exist), fraction t and the
-    clamped query of ``q`` on the uniform nodes start + h·j, j < n, whose
-    range (without ghosts) is [start + h, start + (n − 2) h]."""
-    lo, hi = start + h, start + (n - 2) * h
-    qc = jnp.clip(q, lo, hi)
-    s = (qc - start) / h
-    i = jnp.clip(jnp.floor(s), 1, n - 3)
-    return i.astype(jnp.int32), s - i, qc
-
-
-def _safe_log(x):
-    return jnp.log(jnp.maximum(x, jnp.finfo(x.dtype).tiny))
-
-
-def _v_of(sigma_a, sigma_s):
+def v_of(sigma_a, sigma_s):
     """v = ln(σa/σs), finite (and with finite gradients) at σa = 0 or σs = 0."""
-    return _safe_log(sigma_a) - _safe_log(sigma_s)
+    return safe_log(sigma_a) - safe_log(sigma_s)
 
 
-def _corner_tables(grid, g, eta):
-    """(flat table index, its g, weight) of the 4 corner tables, bilinear in (g, η)."""
-    ig, tg = _cell(grid.g_values, g)
-    ie, te = _cell(grid.eta_values, eta)
-    ng, ne = grid.g_values.size, grid.eta_values.size
-    gv = jnp.asarray(grid.g_values, g.dtype)
-    out = []
-    for gi, wg in ((ig, 1 - tg), (jnp.minimum(ig + 1, ng - 1), tg)):
-        for ei, we in ((ie, 1 - te), (jnp.minimum(ie + 1, ne - 1), te)):
-            out.append((gi * ne + ei, gv[gi], wg * we))
-    return out
-
-
-def static_corners(grid, g, eta):
-    """The corner list of :func:`_corner_tables` for concrete scalar g and η
-    (Python values, no tracer), without the corners of zero weight: one
-    table on a grid node, two on a grid line. None when g or η is traced or
-    not a scalar (then all 4 corners are evaluated)."""
-    from .tabulated import _is_concrete
-
-    if not (_is_concrete(g) and _is_concrete(eta)) or np.size(g) != 1 or np.size(eta) != 1:
-        return None
-    out = []
-    ne = grid.eta_values.size
-    for (gi, wg) in _cell_np(grid.g_values, float(np.asarray(g))):
-        for (ei, we) in _cell_np(grid.eta_values, float(np.asarray(eta))):
-            if wg * we > 0:
-                out.append((gi * ne + ei, float(grid.g_values[gi]), wg * we))
-    return out
-
-
-def _cell_np(values, x):
-    """[(index, weight)] of the linear interpolation of x on sorted ``values`` (clamped)."""
-    if values.size == 1:
-        return [(0, 1.0)]
-    i = int(np.clip(np.searchsorted(values, x, side="right") - 1, 0, values.size - 2))
-    t = float(np.clip((x - values[i]) / (values[i + 1] - values[i]), 0, 1))
-    return [(i, 1 - t), (i + 1, t)]
-
-
-def _v_cubic(n_v, v):
+def v_cubic(n_v, v):
     """Cell (1 … n_v − 3), Catmull–Rom weights of nodes cell−1 … cell+2 of
     :func:`v_nodes` (``n_v`` of them), and the weights' part that continues
     linearly above V_MAX, for v."""
-    jv, tv, _ = _locate(v, V_MIN - V_STEP, V_STEP, n_v)
-    wv, dwv = _catmull_rom(tv)
+    jv, tv, _ = locate(v, V_MIN - V_STEP, V_STEP, n_v)
+    wv, dwv = catmull_rom(tv)
     return jv, wv, dwv * (jnp.maximum(v - V_MAX, 0) / V_STEP)[..., None]
-
-
-def _dot4(w, P):
-    """Σ_k w[k] P[..., k] for the 4 taps (unrolled: no reduction for XLA to
-    hand to a library call, measured slower on CPU)."""
-    return w[0] * P[..., 0] + w[1] * P[..., 1] + w[2] * P[..., 2] + w[3] * P[..., 3]
-
-
-def _cr_list(t):
-    w, dw = _catmull_rom(t)
-    return [w[..., k] for k in range(4)], [dw[..., k] for k in range(4)]
-
-
-@jax.custom_jvp
-def _bicubic(P, tv, tx, ex):
-    """Catmull–Rom in both axes of the 4×4 windows ``P`` (…, 4 v, 4 x) at
-    fractions ``tv``, ``tx``, continued linearly in v by ``ex`` cells (above
-    V_MAX). Its derivative rule reuses the window (the table is a constant:
-    no tangent flows into P)."""
-    wv, dwv = _cr_list(tv)
-    wx, _ = _cr_list(tx)
-    Lk = jnp.stack([_dot4(wx, P[..., k, :]) for k in range(4)], axis=-1)
-    return _dot4(wv, Lk) + ex * _dot4(dwv, Lk)
-
-
-@_bicubic.defjvp
-def _bicubic_jvp(primals, tangents):
-    P, tv, tx, ex = primals
-    _, dtv, dtx, dex = tangents
-    wv, dwv = _cr_list(tv)
-    wx, dwx = _cr_list(tx)
-    Lk = jnp.stack([_dot4(wx, P[..., k, :]) for k in range(4)], axis=-1)
-    Dk = jnp.stack([_dot4(dwx, P[..., k, :]) for k in range(4)], axis=-1)
-    Lv = _dot4(dwv, Lk)
-    Lx = _dot4(wv, Dk) + ex * _dot4(dwv, Dk)
-    return _dot4(wv, Lk) + ex * Lv, Lv * (dtv + dex) + Lx * dtx
 
 
 def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g, corners=None):
@@ -332,14 +206,14 @@ def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g, corners=
     Per corner and part: what depends on the material only (v cell and
     weights, tail slope) at the parameters' shape, then per radius one 4×4
     window of the grid (a single gather) and the bicubic sum of
-    :func:`_bicubic`, whose derivative reuses that window (forward-mode
-    Jacobians gather nothing more). ``corners``: :func:`static_corners`
+    :func:`bicubic`, whose derivative reuses that window (forward-mode
+    Jacobians gather nothing more). ``corners``: :func:`~birefjax.scatter.tables.grid.static_corners`
     (concrete g and η: the zero-weight corner tables are skipped), or None."""
     sigma_a, sigma_s_prime, eta, g = jnp.broadcast_arrays(sigma_a, sigma_s_prime, eta, g)
     shape = jnp.broadcast_shapes(jnp.shape(r), sigma_a.shape)
     rows_all = jnp.asarray(G.rows)
     x0, hx = jnp.asarray(G.x0), jnp.asarray(G.hx)
-    corners = corners if corners is not None else _corner_tables(grid, g, eta)
+    corners = corners if corners is not None else corner_tables(grid, g, eta)
     out = []
     for part in range(G.n_parts):
         acc = jnp.zeros(shape, jnp.result_type(r, sigma_a))
@@ -347,20 +221,20 @@ def log_profile(G: InterpGrid, grid, r, sigma_a, sigma_s_prime, eta, g, corners=
             tp = t + part * G.n_tables
             sigma_s = sigma_s_prime / (1 - gc)
             st = sigma_a + sigma_s
-            v = _v_of(sigma_a, sigma_s)
-            jv, tv, _ = _locate(v, V_MIN - V_STEP, V_STEP, G.n_v)
+            v = v_of(sigma_a, sigma_s)
+            jv, tv, _ = locate(v, V_MIN - V_STEP, V_STEP, G.n_v)
             ex = jnp.maximum(v - V_MAX, 0) / V_STEP
             row = tp * G.n_v + jv - 1
-            wv, _ = _cr_list(tv)
-            S = jnp.minimum(_dot4(wv, _windows(rows_all, row, jnp.full_like(row, G.n_x), (4, 1))[..., 0]), 0)
+            wv, _ = cr_list(tv)
+            S = jnp.minimum(dot4(wv, windows(rows_all, row, jnp.full_like(row, G.n_x), (4, 1))[..., 0]), 0)
             rho = st * r
             x0t, hxt = x0[tp], hx[tp]
-            jx, tx, _ = _locate(_safe_log(rho), x0t, hxt, G.n_x)
-            P = _windows(rows_all, row, jx - 1, (4, 4))
-            L = _bicubic(P, jnp.broadcast_to(tv, shape), tx, jnp.broadcast_to(ex, shape))
+            jx, tx, _ = locate(safe_log(rho), x0t, hxt, G.n_x)
+            P = windows(rows_all, row, jx - 1, (4, 4))
+            L = bicubic(P, jnp.broadcast_to(tv, shape), tx, jnp.broadcast_to(ex, shape))
             rho_hi = jnp.exp(x0t + (G.n_x - 2) * hxt)
             L = L + jnp.maximum(rho - rho_hi, 0) * S  # tail linear in ρ̃ beyond the last node
-            acc = acc + w * (L + 2 * _safe_log(st))
+            acc = acc + w * (L + 2 * safe_log(st))
         out.append(acc)
     if G.single is not None:  # exact, at the requested (g, η)
         out.append(jnp.broadcast_to(log_single_profile(G.single, r, sigma_a, sigma_s_prime, eta, g), shape))
@@ -375,12 +249,16 @@ def total_from_grid(G: InterpGrid, grid, albedo_prime, eta, g):
     out = jnp.zeros_like(albedo_prime)
     for part in range(G.n_parts):
         log_rd = jnp.zeros_like(albedo_prime)
-        for t, gc, w in _corner_tables(grid, g, eta):
-            jv, wv, dwv_ex = _v_cubic(G.n_v, _v_of(1 - albedo_prime, albedo_prime / (1 - gc)))
+        for t, gc, w in corner_tables(grid, g, eta):
+            jv, wv, dwv_ex = v_cubic(G.n_v, v_of(1 - albedo_prime, albedo_prime / (1 - gc)))
             row = (t + part * G.n_tables) * G.n_v + jv - 1
-            P = _windows(vals, row, jnp.zeros_like(row), (4, 1))[..., 0]
+            P = windows(vals, row, jnp.zeros_like(row), (4, 1))[..., 0]
             log_rd = log_rd + w * jnp.sum((wv + dwv_ex) * P, axis=-1)
         out = out + jnp.exp(log_rd)
     if G.single is not None:  # exact single scattering at (g, η)
-        out = out + _single_total(G.single, albedo_prime, eta, g)
+        out = out + single_part_total(G.single, albedo_prime, eta, g)
     return out
+
+
+__all__ = ["V_MAX", "V_MIN", "V_STEP", "X_PER_DECADE", "InterpGrid", "interp_grid", "ln_a_of_v", "log_profile",
+           "total_from_grid", "v_cubic", "v_nodes", "v_of"]

@@ -6,7 +6,7 @@ The transport-exact counterpart of :func:`birefjax.scatter.albedo_from_total`
 
 $$R_d^{\rm tab}(\alpha';\,\eta, g) = \texttt{total},$$
 
-$R_d^{\rm tab}$ = :func:`birefjax.scatter.tabulated_total` (the scaled Monte
+$R_d^{\rm tab}$ = :func:`birefjax.scatter.tables.tabulated_total` (the scaled Monte
 Carlo sum $\sum_{\tilde\rho,k} P(\tilde\rho,k)\,a^k$ of Kienle & Patterson
 1996, strictly increasing in α′ because every $a^k$ is). Solved by bisection
 in the log domain $x = -\ln(1-\alpha')$ ∈ [0, ln 10⁴] (uniform relative
@@ -22,8 +22,8 @@ import math
 import jax
 import jax.numpy as jnp
 
-from .._numerics import as_float
-from .tabulated import tabulated_total
+from ..._numerics import promote_floats
+from .evaluate import tabulated_total
 
 # Largest albedo′ the inversion returns (x = ln 10⁴); the shipped tables are
 # supported to 0.999 (papers/profile-tables.md: K_max truncation beyond).
@@ -67,7 +67,7 @@ def _albedo_jvp(part, folder, primals, tangents):
 
 def albedo_from_total_tabulated(total, eta, *, g=0.0, part="total", folder=None):
     r"""Reduced albedo α′ = σs′/(σa + σs′) whose tabulated total diffuse
-    reflectance (:func:`birefjax.scatter.tabulated_total`, single + multiple
+    reflectance (:func:`birefjax.scatter.tables.tabulated_total`, single + multiple
     for ``part="total"``, per unit entering power) equals ``total``.
 
     Bisection in x = −ln(1 − α′) (module docstring), implicit gradients in
@@ -76,7 +76,7 @@ def albedo_from_total_tabulated(total, eta, *, g=0.0, part="total", folder=None)
     α′ = 1 − 10⁻⁴ returns that α′. g and η as in ``tabulated_total``
     (concrete values outside the grid raise ``InputError``). Broadcasts.
     """
-    total, eta, g = _promote(total, eta, g)
+    total, eta, g = promote_floats(total, eta, g)
     shape = jnp.broadcast_shapes(total.shape, eta.shape, g.shape)
     total, eta, g = (jnp.broadcast_to(x, shape) for x in (total, eta, g))
     top = tabulated_total(jnp.full(shape, ALBEDO_PRIME_MAX, total.dtype), eta, g=g, part=part, folder=folder)
@@ -92,16 +92,11 @@ def coefficients_from_total_tabulated(total, diffuse_mfp, eta, *, g=0.0, part="t
     σs′ = α′ σt′, σa = (1 − α′) σt′. A start for fits of the tabulated model
     (the far-field decay of the transport profile is close to, not exactly,
     the diffusion σtr)."""
-    total, diffuse_mfp, eta, g = _promote(total, diffuse_mfp, eta, g)
+    total, diffuse_mfp, eta, g = promote_floats(total, diffuse_mfp, eta, g)
     al = albedo_from_total_tabulated(total, eta, g=g, part=part, folder=folder)
     one_minus = 1 - al
     st = 1 / (diffuse_mfp * jnp.sqrt(3 * one_minus))
     return st * one_minus, st * al
-
-
-def _promote(*xs):
-    dtype = jnp.result_type(*[as_float(x) for x in xs])
-    return tuple(jnp.asarray(x, dtype) for x in xs)
 
 
 __all__ = ["ALBEDO_PRIME_MAX", "albedo_from_total_tabulated", "coefficients_from_total_tabulated"]

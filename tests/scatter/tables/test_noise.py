@@ -18,7 +18,7 @@ import pytest
 
 from birefjax.montecarlo import build_profile_table
 from birefjax.scatter import tabulated_profile, tabulated_profile_noise
-from birefjax.scatter.tabulated import load_grid, table_filename
+from birefjax.scatter.tables import load_grid, table_filename
 
 
 @pytest.mark.slow  # 17-38 s a dtype: CI time (run with -m slow)

@@ -28,9 +28,14 @@ K vanishes below the critical path t_c = √((1 + μ_c)/(1 − μ_c)),
 μ_c = √(1 − 1/η²). Quadrature: t = t_c + s, trapezoid in ln s over
 [10⁻¹², 10⁸] (the log domain keeps e^{−ρ t} finite for ρ up to 10⁴). F₁ ~ 1/ρ
 at the centre (its plane integral is finite). Host numpy, float64; the
-profile tables' evaluators (:mod:`birefjax.scatter.tabulated`) use these
+profile tables' evaluators (:mod:`birefjax.scatter.tables`) use these
 values instead of the tables' sparse, pooled k = 1 tallies (their
 measurement: ``papers/profile-tables.md``).
+
+This module also holds the single part as the table evaluators use it:
+:func:`single_grid` (the kernel over a table grid's (g, η) range),
+:func:`log_single_profile` (R₁(r) of a material) and
+:func:`single_part_total` (its R_d).
 """
 
 import functools
@@ -41,8 +46,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._numerics import safe_sqrt
-from ..optics import fresnel_dielectric
+from ..._numerics import safe_sqrt
+from ...array_cache import cached_arrays, digest, source_digest
+from ...optics import fresnel_dielectric
+from .bins import ln_albedo
+from .grid import bilinear_corners, load_grid
 
 RHO_LO, RHO_HI = 5e-4, 2e3  # mfp: range of the nodes (constant below, log-linear in ln ρ above)
 NODES_PER_DECADE = 40  # ln ρ nodes (cubic Hermite with the exact slopes)
@@ -135,12 +143,10 @@ def _axis(lo, hi, step):
     return np.linspace(lo, hi, n) if n > 1 else np.asarray([lo])
 
 
-def _cached_kernel_values(gs, es):
+def cached_kernel_values(gs, es):
     """:func:`single_kernel_values` of the node arrays, through the on-disk
     array cache (:mod:`birefjax.array_cache`; keyed on the nodes and the
     source of this module, of ``birefjax.optics`` (Fresnel) and ``_numerics``)."""
-    from ..array_cache import cached_arrays, digest, source_digest
-
     key = {"g": digest(np.asarray(gs, np.float64)), "eta": digest(np.asarray(es, np.float64)),
            "src": source_digest(__name__, "birefjax.optics", "birefjax._numerics")}
 
@@ -160,7 +166,7 @@ def kernel_grid(g_lo, g_hi, eta_lo, eta_hi, dtype_name) -> SingleKernelGrid:
     mu = lambda e: math.sqrt(max(1.0 - 1.0 / (e * e), 0.0))
     us, ms = _axis(-math.log1p(-g_lo), -math.log1p(-g_hi), U_STEP), _axis(mu(eta_lo), mu(eta_hi), MU_STEP)
     gs, es = -np.expm1(-us), 1.0 / np.sqrt(1.0 - ms * ms)
-    x, log_f, slope, total = _cached_kernel_values(gs, es)
+    x, log_f, slope, total = cached_kernel_values(gs, es)
     rho = np.exp(x)
     mu_c = np.sqrt(np.maximum(1.0 - 1.0 / es**2, 0.0))
     tc = np.sqrt((1 + mu_c) / (1 - mu_c))[None, :, None]
@@ -172,7 +178,8 @@ def kernel_grid(g_lo, g_hi, eta_lo, eta_hi, dtype_name) -> SingleKernelGrid:
         x0=float(x[0]), hx=float(x[1] - x[0]))
 
 
-def _cell(q, start, h, n):
+def _uniform_cell(q, start, h, n):
+    """Cell and fraction of q on the ``n`` uniform nodes start + h·i (clamped)."""
     if n == 1:
         return jnp.zeros(jnp.shape(q), jnp.int32), jnp.zeros_like(q)
     s = jnp.clip((q - start) / h, 0, n - 1)
@@ -181,11 +188,11 @@ def _cell(q, start, h, n):
 
 
 def _corners(K: SingleKernelGrid, g, eta):
+    """(i, j, weight) of the 4 kernel-grid nodes around (g, η), bilinear in (−ln(1 − g), μ_c(η))."""
     ng, ne = K.L.shape[:2]
-    ig, tg = _cell(-jnp.log1p(-g), K.u0, K.hu, ng)
-    ie, te = _cell(critical_cosine(eta), K.mu0, K.hmu, ne)
-    ig1, ie1 = jnp.minimum(ig + 1, ng - 1), jnp.minimum(ie + 1, ne - 1)
-    return ((ig, ie, (1 - tg) * (1 - te)), (ig, ie1, (1 - tg) * te), (ig1, ie, tg * (1 - te)), (ig1, ie1, tg * te))
+    ig, tg = _uniform_cell(-jnp.log1p(-g), K.u0, K.hu, ng)
+    ie, te = _uniform_cell(critical_cosine(eta), K.mu0, K.hmu, ne)
+    return tuple((i, j, w) for (i, j), w in bilinear_corners(ig, tg, ng, ie, te, ne))
 
 
 def kernel_at(K: SingleKernelGrid, g: float, eta: float) -> SingleKernelGrid:
@@ -216,7 +223,7 @@ def log_single_kernel(K: SingleKernelGrid, rho, g, eta):
     rho_c = jnp.maximum(rho, RHO_LO)
     xq = jnp.log(rho_c)
     x_hi = K.x0 + (n_x - 1) * K.hx
-    i, t = _cell(jnp.minimum(xq, x_hi), K.x0, K.hx, n_x)
+    i, t = _uniform_cell(jnp.minimum(xq, x_hi), K.x0, K.hx, n_x)
     t2, t3 = t * t, t * t * t
     h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + t) * K.hx, 3 * t2 - 2 * t3, (t3 - t2) * K.hx
     KL, KdL = jnp.asarray(K.L, rho.dtype), jnp.asarray(K.dL, rho.dtype)
@@ -237,5 +244,30 @@ def log_single_total(K: SingleKernelGrid, g, eta):
     return sum(w * T[ig, ie] for ig, ie, w in _corners(K, g, eta))
 
 
-__all__ = ["SingleKernelGrid", "critical_cosine", "critical_path", "kernel_at", "kernel_grid", "log_single_kernel", "log_single_total",
-           "single_kernel_values", "single_total"]
+# ---------------------------------------------------------------- the single part of the table evaluators
+def single_grid(folder, dtype_name) -> SingleKernelGrid:
+    """The exact single-scattering kernel over the (g, η) range of the table
+    grid of ``folder``."""
+    grid = load_grid(folder)
+    return kernel_grid(float(grid.g_values[0]), float(grid.g_values[-1]), float(grid.eta_values[0]),
+                       float(grid.eta_values[-1]), dtype_name)
+
+
+def single_part_total(K: SingleKernelGrid, albedo_prime, eta, g):
+    """a ∫2πρ̃F₁ dρ̃ at (g, η), σt′ = 1: the single-scattering R_d."""
+    return jnp.exp(ln_albedo(1 - albedo_prime, albedo_prime / (1 - g)) + log_single_total(K, g, eta))
+
+
+def log_single_profile(K: SingleKernelGrid, r, sigma_a, sigma_s_prime, eta, g):
+    r"""ln R₁(r) = ln a + 2 ln σt + ln F₁(σt r; g, η), mm⁻², per entering power:
+    the exact single scattering at the requested (g, η), σs = σs′/(1 − g)
+    (:func:`log_single_kernel`; ``K`` its kernel grid). Broadcasts."""
+    sigma_s = sigma_s_prime / (1 - g)
+    st = sigma_a + sigma_s
+    st_safe = jnp.where(st > 0, st, jnp.ones_like(st))
+    return ln_albedo(sigma_a, sigma_s) + 2 * jnp.log(st_safe) + log_single_kernel(K, st_safe * r, g, eta)
+
+
+__all__ = ["SingleKernelGrid", "cached_kernel_values", "critical_cosine", "critical_path", "kernel_at", "kernel_grid",
+           "log_single_kernel", "log_single_profile", "log_single_total", "single_grid", "single_kernel_values",
+           "single_part_total", "single_total"]

@@ -1,0 +1,241 @@
+r"""The table file: one baseline slab Monte Carlo run, tallied by exit radius and interaction count.
+
+A :class:`ProfileTable` is what :func:`birefjax.montecarlo.build_profile_table`
+writes and what the evaluators of :mod:`birefjax.scatter.tables` read: the
+exits of one half-space run without absorption (σa = 0, σt = 1, normal pencil
+beam) for one (g, η), binned by radius in mean free paths ρ̃ = σt r and by the
+number of interactions k before the exit, with the k moments per bin that the
+a^k sums need (Kienle & Patterson, Phys. Med. Biol. 41, 2221 (1996)). This
+module is the format only: fields, the ``.npz`` bytes, their checks (numpy;
+no evaluation, no JAX arithmetic). Format description and the shipped runs:
+``papers/profile-tables.md``.
+"""
+
+import dataclasses
+import io
+import json
+from pathlib import Path
+
+import equinox as eqx
+import numpy as np
+
+from ..._npz import read_npz
+from ...errors import InputError
+
+FORMAT = "birefjax-profile-table/1"
+
+
+def table_filename(g, eta) -> str:
+    """File name of the table for HG mean cosine ``g`` and relative index ``eta``."""
+    return f"g{float(g):.2f}_eta{float(eta):.2f}.npz"
+
+
+def width_one_columns(k_edges, k_f) -> bool:
+    """Whether every k = 1 … k_f − 1 is a k column of its own (k_f ≥ 2)."""
+    ks = np.asarray(k_edges)
+    return 2 <= k_f < len(ks) and np.array_equal(ks[:k_f], np.arange(1, k_f + 1))
+
+
+class ProfileTable(eqx.Module):
+    r"""Tallies of one baseline slab Monte Carlo run (σa = 0, σt = 1, half-space).
+
+    Fields (numpy; lengths in mean free paths 1/σt):
+
+    - ``g``, ``eta``: HG mean cosine and relative index n_slab / n_outside.
+    - ``rho_edges`` (n_ρ + 1,): 0, then log-spaced radii, last ``inf``
+      (bin 0 the inner disc, bin n_ρ − 1 the outer annulus).
+    - ``k_edges`` (n_k + 1,) integers: interactions before the exit,
+      ``k_edges[j] ≤ k < k_edges[j+1]``; ``k_edges[:2] == [1, 2]`` so column 0
+      is the single-scattering part.
+    - ``counts`` (n_ρ, n_k): exits per bin (each carries the entering weight:
+      σa = 0 and no roulette).
+    - ``k_offset_mean``, ``k_offset_var`` (n_ρ, n_k): mean and variance of
+      k − k_edges[j] over the bin's exits (0 for empty and width-1 bins).
+    - ``n_photons``: entering photons; ``truncated``: photons stopped at
+      ``k_max`` interactions (counted in no bin).
+    - ``provenance``: JSON text (seed, git revision, package versions,
+      walk settings, build time).
+    - Few-interaction supplement (optional, ``few_n_photons`` = 0 without):
+      ``few_counts`` (n_ρ, ``few_k_max`` − 1) exits with k = 1 … K_f − 1 of a
+      second, independent baseline run of ``few_n_photons`` photons stopped
+      at K_f = ``few_k_max`` interactions (those exits are complete: a photon
+      leaving after k < K_f interactions never reached its K_f-th), with its
+      ``few_truncated`` and ``few_provenance``. Its columns must be width-1
+      k bins; they are merged with the base run's by photon count
+      (:attr:`merged_counts` over :attr:`column_photons`), the columns beyond
+      come from the base run alone. ``counts`` stays the base run's.
+    """
+
+    g: float = eqx.field(static=True)
+    eta: float = eqx.field(static=True)
+    n_photons: int = eqx.field(static=True)
+    truncated: int = eqx.field(static=True)
+    k_max: int = eqx.field(static=True)
+    rho_edges: np.ndarray
+    k_edges: np.ndarray
+    counts: np.ndarray
+    k_offset_mean: np.ndarray
+    k_offset_var: np.ndarray
+    provenance: str = eqx.field(static=True, default="{}")
+    few_n_photons: int = eqx.field(static=True, default=0)
+    few_truncated: int = eqx.field(static=True, default=0)
+    few_k_max: int = eqx.field(static=True, default=0)
+    few_counts: np.ndarray | None = None
+    few_provenance: str = eqx.field(static=True, default="{}")
+
+    # ------------------------------------------------------------ summaries
+    @property
+    def n_few_columns(self) -> int:
+        """k columns the supplement covers (0 without one)."""
+        return 0 if self.few_counts is None else int(np.shape(self.few_counts)[1])
+
+    @property
+    def column_photons(self) -> np.ndarray:
+        """(n_k,) entering photons behind each k column: the base run's,
+        plus the supplement's in its columns."""
+        n = np.full(len(self.k_edges) - 1, float(self.n_photons))
+        n[: self.n_few_columns] += self.few_n_photons
+        return n
+
+    @property
+    def merged_counts(self) -> np.ndarray:
+        """(n_ρ, n_k) exits of the base run with the supplement's added in its columns."""
+        c = np.array(self.counts, np.int64)
+        if self.n_few_columns:
+            c[:, : self.n_few_columns] += np.asarray(self.few_counts, np.int64)
+        return c
+
+    @property
+    def single_counts(self) -> np.ndarray:
+        """Exits after exactly one interaction, per ρ̃ bin (base run)."""
+        return self.counts[:, 0]
+
+    @property
+    def fractions(self) -> np.ndarray:
+        """Exit probability per entering photon and (ρ̃, k) bin (both runs)."""
+        return self.merged_counts / self.column_photons
+
+    @property
+    def fraction_stderr(self) -> np.ndarray:
+        """Binomial standard error of :attr:`fractions`."""
+        p = self.fractions
+        return np.sqrt(p * (1 - p) / self.column_photons)
+
+    def with_few_interaction(self, supplement: "ProfileTable") -> "ProfileTable":
+        """This table with ``supplement`` (another baseline run of the same
+        (g, η) and ρ̃ bins, stopped at K_f = ``supplement.k_max`` ≤ 64 — every
+        k < K_f a column of its own) as its few-interaction supplement; a
+        supplement already there is replaced."""
+        kf = int(supplement.k_max)
+        if abs(supplement.g - self.g) > 1e-9 or abs(supplement.eta - self.eta) > 1e-9:
+            raise ValueError(f"supplement built for g = {supplement.g}, eta = {supplement.eta}")
+        if supplement.rho_edges.shape != self.rho_edges.shape or np.any(supplement.rho_edges != self.rho_edges):
+            raise ValueError("supplement has other rho bins")
+        if not width_one_columns(self.k_edges, kf):
+            raise ValueError(f"supplement k_max = {kf}: every k below it must be a column of its own")
+        if np.any(np.asarray(supplement.counts)[:, kf - 1:] != 0):
+            raise ValueError("supplement has exits at k >= its k_max")
+        return dataclasses.replace(
+            self, few_counts=np.asarray(supplement.counts, np.int64)[:, : kf - 1],
+            few_n_photons=int(supplement.n_photons), few_truncated=int(supplement.truncated), few_k_max=kf,
+            few_provenance=supplement.provenance,
+        )
+
+    @property
+    def truncated_fraction(self) -> float:
+        """Share of entering photons stopped at ``k_max`` interactions. Their
+        contribution to R_d at albedo a is at most ``truncated_fraction · a^k_max``."""
+        return self.truncated / self.n_photons
+
+    @property
+    def provenance_dict(self) -> dict:
+        return json.loads(self.provenance)
+
+    # ------------------------------------------------------------ file format
+    def to_bytes(self) -> bytes:
+        """The ``.npz`` (compressed) file content; :meth:`load` reads it back."""
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf,
+            format=np.array(FORMAT),
+            g=np.float64(self.g),
+            eta=np.float64(self.eta),
+            rho_edges=np.asarray(self.rho_edges, np.float64),
+            k_edges=np.asarray(self.k_edges, np.int64),
+            counts=np.asarray(self.counts, np.int64),
+            k_offset_mean=np.asarray(self.k_offset_mean, np.float32),
+            k_offset_var=np.asarray(self.k_offset_var, np.float32),
+            n_photons=np.int64(self.n_photons),
+            truncated=np.int64(self.truncated),
+            k_max=np.int64(self.k_max),
+            provenance=np.array(self.provenance),
+            **({} if self.few_counts is None else dict(
+                few_counts=np.asarray(self.few_counts, np.int64), few_n_photons=np.int64(self.few_n_photons),
+                few_truncated=np.int64(self.few_truncated), few_k_max=np.int64(self.few_k_max),
+                few_provenance=np.array(self.few_provenance))),
+        )
+        return buf.getvalue()
+
+    @classmethod
+    def load(cls, path, *, g=None, eta=None) -> "ProfileTable":
+        """Read a table file; with ``g``/``eta`` given, check it was built
+        for them. A missing, unreadable or inconsistent file, or one built
+        for other settings, raises a one-line :class:`InputError` naming it."""
+        path = Path(path)
+        d = read_npz(path, "profile table file")
+        need = ("format", "g", "eta", "rho_edges", "k_edges", "counts", "k_offset_mean", "k_offset_var",
+                "n_photons", "truncated", "k_max", "provenance")
+        missing = [k for k in need if k not in d]
+        if missing:
+            raise InputError(f"profile table lacks {', '.join(missing)}", path=path)
+        if str(d["format"]) != FORMAT:
+            raise InputError(f"profile table format {str(d['format'])!r}, expected {FORMAT!r}", path=path)
+        few = ("few_counts", "few_n_photons", "few_truncated", "few_k_max", "few_provenance")
+        have = [k for k in few if k in d]
+        if have and len(have) != len(few):
+            raise InputError(f"profile table lacks {', '.join(k for k in few if k not in d)}", path=path)
+        extra = dict(few_counts=d["few_counts"], few_n_photons=int(d["few_n_photons"]),
+                     few_truncated=int(d["few_truncated"]), few_k_max=int(d["few_k_max"]),
+                     few_provenance=str(d["few_provenance"])) if have else {}
+        t = cls(
+            g=float(d["g"]), eta=float(d["eta"]), rho_edges=d["rho_edges"], k_edges=d["k_edges"],
+            counts=d["counts"], k_offset_mean=d["k_offset_mean"], k_offset_var=d["k_offset_var"],
+            n_photons=int(d["n_photons"]), truncated=int(d["truncated"]), k_max=int(d["k_max"]),
+            provenance=str(d["provenance"]), **extra,
+        )
+        problem = t._consistency_problem()
+        if problem:
+            raise InputError(f"inconsistent profile table: {problem}", path=path)
+        for name, want, got in (("g", g, t.g), ("eta", eta, t.eta)):
+            if want is not None and abs(float(want) - got) > 1e-9:
+                raise InputError(f"profile table built for {name} = {got}, expected {float(want)}", path=path)
+        return t
+
+    def _consistency_problem(self):
+        nr, nk = len(self.rho_edges) - 1, len(self.k_edges) - 1
+        if nr < 3 or nk < 2:
+            return "too few bins"
+        for name in ("counts", "k_offset_mean", "k_offset_var"):
+            if np.shape(getattr(self, name)) != (nr, nk):
+                return f"{name} has shape {np.shape(getattr(self, name))}, expected {(nr, nk)}"
+        if self.rho_edges[0] != 0 or not np.isinf(self.rho_edges[-1]) or np.any(np.diff(self.rho_edges) <= 0):
+            return "rho_edges must rise from 0 to inf"
+        if list(self.k_edges[:2]) != [1, 2] or np.any(np.diff(self.k_edges) <= 0):
+            return "k_edges must start 1, 2 and increase"
+        if not 1 <= self.k_max <= self.k_edges[-1]:
+            return "k_max outside the k bins"
+        if self.n_photons < 1 or np.any(self.counts < 0) or self.counts.sum() + self.truncated > self.n_photons:
+            return "counts do not fit n_photons"
+        if self.few_counts is not None:
+            kf = self.few_k_max
+            if not width_one_columns(self.k_edges, kf):
+                return f"few_k_max = {kf} does not match width-1 k columns"
+            if np.shape(self.few_counts) != (nr, kf - 1):
+                return f"few_counts has shape {np.shape(self.few_counts)}, expected {(nr, kf - 1)}"
+            if self.few_n_photons < 1 or np.any(self.few_counts < 0) \
+                    or self.few_counts.sum() + self.few_truncated > self.few_n_photons:
+                return "few_counts do not fit few_n_photons"
+        return None
+
+
+__all__ = ["FORMAT", "ProfileTable", "table_filename", "width_one_columns"]
