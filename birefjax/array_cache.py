@@ -1,7 +1,7 @@
 """Arrays computed once per machine and reused by later processes.
 
 Some evaluators precompute large tables at first use: the single-scattering
-kernel grid (:mod:`birefjax.scatter.tables.single`) and the interpolation
+kernel grid (:mod:`birefjax.scatter.tables.single_part`) and the interpolation
 grids of the Monte Carlo profile tables (:mod:`birefjax.scatter.tables.interp`,
 :mod:`birefjax.scatter.tables.noise`). They cost seconds per process and
 depend only on their inputs and on the code that computes them, so they are

@@ -39,12 +39,12 @@ def test_digests_follow_content():
     a = np.arange(4.0)
     assert AC.digest(a) == AC.digest(a.copy())
     assert AC.digest(a) != AC.digest(a.astype(np.float32)) != AC.digest(a[::-1].copy())
-    assert AC.source_digest("birefjax.scatter.tables.single") != AC.source_digest("birefjax.scatter.tables.interp")
+    assert AC.source_digest("birefjax.scatter.tables.single_part") != AC.source_digest("birefjax.scatter.tables.interp")
     assert len(AC.source_digest("birefjax.optics")) == 64  # a package: every file under it
 
 
 def test_kernel_values_through_the_cache(tmp_path, monkeypatch):
-    from birefjax.scatter.tables import single as SP
+    from birefjax.scatter.tables import single_part as SP
 
     monkeypatch.setenv(AC.ENV_DIR, str(tmp_path))
     monkeypatch.delenv("BIREFJAX_CACHE", raising=False)

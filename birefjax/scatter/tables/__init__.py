@@ -9,22 +9,22 @@ layers that import one way, format ← builder ← evaluator (as pbrt-v4 keeps
 apart; the Monte Carlo that *writes* the files is
 :func:`birefjax.montecarlo.build_profile_table`, never imported here):
 
-====================  ==========================================================
-module                holds (imports only the modules above it)
-====================  ==========================================================
-:mod:`.format`        :class:`ProfileTable`, the ``.npz`` file (numpy)
-:mod:`.grid`          :class:`TableGrid`, :func:`load_grid`, range checks, the
-                      cell weights between grid tables (JAX and numpy twin)
-:mod:`.bins`          exact bin sums of one table (aᵏ moments, radius nodes)
-:mod:`.single`        the exact single-scattering part (k = 1)
-:mod:`.exact`         the exact evaluator (reference)
-:mod:`.cubic`         Catmull–Rom kernels on uniform nodes (generic)
-:mod:`.interp`        the precomputed (ln ρ̃, ln σa/σs) grids and their lookup
-:mod:`.evaluate`      :func:`tabulated_profile`, :func:`tabulated_total`
-:mod:`.radial`        the 1-D per-material table of the renderer's pair loops
-:mod:`.noise`         the tables' own Monte Carlo noise
-:mod:`.inverse`       albedo′ from R_d
-====================  ==========================================================
+======================  ========================================================
+module                  holds (imports only the modules above it)
+======================  ========================================================
+:mod:`.format`          :class:`ProfileTable`, the ``.npz`` file (numpy)
+:mod:`.grid`            :class:`TableGrid`, :func:`load_grid`, range checks, the
+                        cell weights between grid tables (JAX and numpy twin)
+:mod:`.bins`            exact bin sums of one table (aᵏ moments, radius nodes)
+:mod:`.single_part`     the exact single-scattering part (k = 1)
+:mod:`.exact`           the exact evaluator (reference)
+:mod:`.cubic`           Catmull–Rom kernels on uniform nodes (generic)
+:mod:`.interp`          the precomputed (ln ρ̃, ln σa/σs) grids and their lookup
+:mod:`.evaluate`        :func:`tabulated_profile`, :func:`tabulated_total`
+:mod:`.radial`          the 1-D per-material table of the renderer's pair loops
+:mod:`.noise`           the tables' own Monte Carlo noise
+:mod:`.inverse`         albedo′ from R_d
+======================  ========================================================
 
 This ``__init__`` re-exports the public names and registers the profile
 ``"mc_table"`` (multiple part; :func:`mc_table_profile`,
@@ -66,15 +66,15 @@ from .radial import radial_pair_kernel as radial_pair_kernel
 from .radial import radial_sample_args as radial_sample_args
 from .radial import radial_table as radial_table
 from .radial import tabulated_radial as tabulated_radial
-from .single import SingleKernelGrid as SingleKernelGrid
-from .single import critical_cosine as critical_cosine
-from .single import critical_path as critical_path
-from .single import kernel_at as kernel_at
-from .single import kernel_grid as kernel_grid
-from .single import log_single_kernel as log_single_kernel
-from .single import log_single_total as log_single_total
-from .single import single_kernel_values as single_kernel_values
-from .single import single_total as single_total
+from .single_part import SingleKernelGrid as SingleKernelGrid
+from .single_part import critical_cosine as critical_cosine
+from .single_part import critical_path as critical_path
+from .single_part import kernel_at as kernel_at
+from .single_part import kernel_grid as kernel_grid
+from .single_part import log_single_kernel as log_single_kernel
+from .single_part import log_single_total as log_single_total
+from .single_part import single_kernel_values as single_kernel_values
+from .single_part import single_total as single_total
 
 register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",),
                  pair_kernel=mc_table_pair_kernel, radial_kernel=mc_table_radial_kernel)

@@ -28,7 +28,7 @@ The evaluator reads the precomputed grids of
 - Between grid tables: bilinear in (g, η) of log R (profiles) and of
   log R_d (totals), each corner evaluated at the same (σa, σs′) with its own g.
 - Single scattering (k = 1) is not read from the tables: it is the exact
-  integral of :mod:`birefjax.scatter.tables.single`, evaluated at the
+  integral of :mod:`birefjax.scatter.tables.single_part`, evaluated at the
   requested (g, η) (its k = 1 tallies are sparse — 0.1–15 % of the exits —
   and its log-bilinear interpolation at fixed σs′ was 5–50 % off near the
   source between grid points, because R₁ falls like e^{−σt r t_c} with
@@ -48,7 +48,7 @@ import numpy as np
 from ..._numerics import promote_floats
 from .grid import check_request, load_grid, static_corners
 from .interp import interp_grid, log_profile, total_from_grid
-from .single import kernel_at
+from .single_part import kernel_at
 
 
 def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", folder=None):
@@ -68,7 +68,7 @@ def tabulated_profile(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="total", fo
     mm⁻¹ (σs′ ≥ 0, σa + σs′ > 0); ``eta`` relative index n_medium/n_outside;
     ``g`` HG mean cosine (the tables' phase function); ``part`` (static):
     ``"total"``, ``"multiple"`` (k ≥ 2 interactions, from the tables) or
-    ``"single"`` (k = 1, the exact integral of :mod:`birefjax.scatter.tables.single`
+    ``"single"`` (k = 1, the exact integral of :mod:`birefjax.scatter.tables.single_part`
     at the requested g and η);
     ``folder`` (static) another table folder (default: the shipped tables).
     ``r`` broadcasts against the (broadcast) material parameters.

@@ -3,7 +3,7 @@ r"""The exact evaluator: every (ρ̃, k) bin of the 4 corner tables summed per c
 $R(r) = \sigma_t^2\,\tilde R(\sigma_t r;\,a)$ with R̃ the bin sums of
 :mod:`birefjax.scatter.tables.bins`, log-bilinear in (g, η) over the corner
 tables (each at the same (σa, σs′) with its own g, σs = σs′/(1 − g_corner)),
-plus the exact single scattering of :mod:`birefjax.scatter.tables.single`
+plus the exact single scattering of :mod:`birefjax.scatter.tables.single_part`
 at the requested (g, η). Slow (4 × 65 × 159 terms per part and point): it
 defines what the fast evaluator (:mod:`birefjax.scatter.tables.evaluate`)
 interpolates and is the reference its tests compare against.
@@ -22,7 +22,12 @@ from .bins import (
     take_tables,
 )
 from .grid import check_request, corner_tables, load_grid
-from .single import SingleKernelGrid, log_single_profile, single_grid, single_part_total
+from .single_part import (
+    SingleKernelGrid,
+    log_single_profile,
+    single_grid,
+    single_part_total,
+)
 
 
 def _stacked_corners(grid, g, eta):
@@ -34,7 +39,7 @@ def _profile_one(arrays, grid, r, sigma_a, sigma_s_prime, eta, g):
     """Scalar (σa, σs′, η, g), r of any shape → R(r), mm⁻², summed over the
     parts in ``arrays`` (the multiple part's pooled
     :class:`~birefjax.scatter.tables.bins.BinArrays`, or the kernel grid of
-    :mod:`birefjax.scatter.tables.single` for the exact single scattering):
+    :mod:`birefjax.scatter.tables.single_part` for the exact single scattering):
     the total is single + multiple, each interpolated on its own nodes (so
     the parts add up)."""
     return sum(_part_profile(A, grid, r, sigma_a, sigma_s_prime, eta, g) for A in arrays)
@@ -42,7 +47,7 @@ def _profile_one(arrays, grid, r, sigma_a, sigma_s_prime, eta, g):
 
 def _part_profile(A, grid, r, sigma_a, sigma_s_prime, eta, g):
     """One part: the single part exactly at (g, η) (``A`` the kernel grid of
-    :mod:`birefjax.scatter.tables.single`); the multiple part log-bilinear
+    :mod:`birefjax.scatter.tables.single_part`); the multiple part log-bilinear
     over the 4 corner tables, each at the same (σa, σs′) with its own g
     (σs = σs′/(1 − g_corner))."""
     if isinstance(A, SingleKernelGrid):

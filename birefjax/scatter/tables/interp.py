@@ -47,7 +47,7 @@ from .bins import (
 )
 from .cubic import bicubic, catmull_rom, cr_list, dot4, locate, safe_log, windows
 from .grid import corner_tables, load_grid, tables_digest
-from .single import log_single_profile, single_grid, single_part_total
+from .single_part import log_single_profile, single_grid, single_part_total
 
 X_PER_DECADE = 40  # ln ρ̃ nodes per decade
 V_MIN, V_MAX, V_STEP = -21.0, 7.0, 0.25  # v = ln(σa/σs) nodes
@@ -121,7 +121,7 @@ def interp_grid(folder, dtype_name, part, kind="profile") -> InterpGrid:
     evaluation dtype, outside any trace); ``kind`` "profile" or "total". Only
     the multiple part has rows (``n_parts`` 1, or 0 for ``part="single"``);
     the single part is the exact integral (``single``: the kernel grid of
-    :mod:`birefjax.scatter.tables.single`, evaluated at the requested g, η),
+    :mod:`birefjax.scatter.tables.single_part`, evaluated at the requested g, η),
     which :func:`log_profile` returns as one more part, to be added after the
     (g, η) interpolation as the exact evaluator does."""
     grid = load_grid(folder)

@@ -20,7 +20,7 @@ $\mathrm{rel}^2 = \sum_c w_c^2\,\mathrm{rel}_c^2$ (independent tables).
 Capped at 1 (an empty annulus). Raw annuli: where the evaluator pools sparse
 annuli (``papers/profile-tables.md``) this is an upper bound. Only the
 multiple part (k ≥ 2) is noisy: the evaluators take single scattering from
-its exact integral (:mod:`birefjax.scatter.tables.single`), so the noise of
+its exact integral (:mod:`birefjax.scatter.tables.single_part`), so the noise of
 ``part="total"`` is the multiple part's absolute noise over the total and
 ``part="single"`` has none.
 
@@ -162,7 +162,7 @@ def tabulated_profile_noise(r, sigma_a, sigma_s_prime, eta, *, g=0.0, part="tota
     r, sigma_a, sigma_s_prime, eta, g = promote_floats(r, sigma_a, sigma_s_prime, eta, g)
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, g.shape)
     shape = jnp.broadcast_shapes(r.shape, pshape)
-    if part == "single":  # exact (tables.single): no table noise
+    if part == "single":  # exact (tables.single_part): no table noise
         return jnp.zeros(shape, r.dtype)
     arrs = _noise_arrays(folder, jnp.dtype(r.dtype).name, "multiple")
     rows_all = _noise_grid(folder, jnp.dtype(r.dtype).name, "multiple")

@@ -12,9 +12,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[3]
 PKG = ROOT / "birefjax" / "scatter" / "tables"
-# bottom to top: format ← grid ← bins ← single ← exact; cubic (generic) ← interp
+# bottom to top: format ← grid ← bins ← single_part ← exact; cubic (generic) ← interp
 # ← evaluate ← radial, noise ← inverse ← __init__ (public names, registration)
-LAYERS = ("format", "grid", "bins", "single", "exact", "cubic", "interp", "evaluate", "radial", "noise", "inverse",
+LAYERS = ("format", "grid", "bins", "single_part", "exact", "cubic", "interp", "evaluate", "radial", "noise", "inverse",
           "__init__")
 PREFIX = "birefjax.scatter.tables"
 

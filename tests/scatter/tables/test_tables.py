@@ -191,7 +191,7 @@ def test_finite_values_and_gradients_at_extremes():
         assert np.isfinite(float(tot(a)))
 
 
-@pytest.mark.parametrize("part", ["multiple"])  # the single part is one function on both paths (tables/test_single.py)
+@pytest.mark.parametrize("part", ["multiple"])  # the single part is one function on both paths (tables/test_single_part.py)
 def test_precomputed_grid_matches_exact_table_sum(part):
     """The fast evaluation (log R̃ precomputed on a (ln ρ̃, ln σa/σs) grid,
     bicubic) against the exact per-call sum over every (ρ̃, k) bin (a different

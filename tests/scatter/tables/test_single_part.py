@@ -18,7 +18,7 @@ from scipy import integrate
 
 from birefjax.montecarlo import simulate_slab
 from birefjax.scatter.tables import load_grid, tabulated_profile, tabulated_total
-from birefjax.scatter.tables import single as S
+from birefjax.scatter.tables import single_part as S
 from tests.scatter.test_dipole import (
     _fr_internal_np,  # Born & Wolf, written out in numpy
 )
