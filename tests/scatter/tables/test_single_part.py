@@ -18,8 +18,8 @@ from scipy import integrate
 
 from birefjax.medium import Medium
 from birefjax.montecarlo import simulate_slab
-from birefjax.scatter import single_profile as S
-from birefjax.scatter.tabulated import load_grid, tabulated_profile, tabulated_total
+from birefjax.scatter.tables import load_grid, tabulated_profile, tabulated_total
+from birefjax.scatter.tables import single_part as S
 from tests.scatter.test_dipole import (
     _fr_internal_np,  # Born & Wolf, written out in numpy
 )
