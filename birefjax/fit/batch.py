@@ -90,7 +90,7 @@ class BatchFitResult:
     def correlation(self):
         sd = np.sqrt(np.clip(np.einsum("bii->bi", self.covariance), 0, None))
         with np.errstate(divide="ignore", invalid="ignore"):
-            return self.covariance / (sd[:, :, None] * sd[:, None, :])
+            return np.clip(self.covariance / (sd[:, :, None] * sd[:, None, :]), -1.0, 1.0)
 
 
 COMPACTION = 8  # default: a chunk hands its lanes on when ≤ 1/8 of them still iterate

@@ -14,8 +14,11 @@ the weighted residuals in *physical* coordinates, by ``jax.jacfwd``, and
     Cov(θ̂) = χ²_red (JᵀJ)⁻¹      (σ not given: relative weights 1/|y_i|,
                                    scale estimated from the scatter)
 
-solved with ``lineax`` (pseudo-inverse by SVD, so a rank-deficient problem
-gives finite numbers and a ``singular`` flag rather than NaN). Standard errors
+computed from the SVD of J with unit-norm columns (a pseudo-inverse with a
+relative cutoff, :func:`covariance_from_jacobian`: independent of the
+parameters' units and of float32 round-off in JᵀJ, so a rank-deficient or
+ill-conditioned problem gives finite numbers and a ``singular`` flag rather
+than NaN or a σ 10⁹× too small). Standard errors
 are √diag Cov, correlations Cov_ij/(σ_i σ_j), χ²_red = χ²/(n − p).
 (Press et al., Numerical Recipes, §15.5-15.6.)
 
@@ -158,6 +161,38 @@ def solve_one(u0, fixed: dict, x, y, w, *, spec: ParamSpec, model: ForwardModel,
     return lane_summary(sol.value, sol.result._value, sol.stats["num_steps"], fixed, x, y, w, eps, spec=spec, model=model)
 
 
+def covariance_from_jacobian(J):
+    """``(Cov, cond)`` from the weighted-residual Jacobian J (n, p), rank-revealing.
+
+    With the columns scaled to unit norm, J = Jₙ D (D = diag ‖J_j‖), and the
+    thin SVD Jₙ = U S Vᵀ,
+
+        Cov = (JᵀJ)⁺ = D⁻¹ V S⁻² Vᵀ D⁻¹,
+
+    keeping the singular values above ``max(n, p) · eps · s₀`` (the usual
+    relative cutoff of a pseudo-inverse). Scaling first makes the result
+    independent of the parameters' units, and the SVD of J (not of JᵀJ) does
+    not square the condition number: forming JᵀJ in float32 for σa = 100,
+    σs′ = 0.001 lost the small direction and gave σ 10⁹× too small (issue 29).
+    Cov is symmetric positive semi-definite by construction. ``cond`` = s₀/s_min
+    of Jₙ (∞ with a zero column: a parameter without influence), the
+    ``singular`` test of :func:`finalize`. (Golub & Van Loan, *Matrix
+    Computations*, §5.5; Press et al., *Numerical Recipes* §15.4.)
+    """
+    cn = jnp.sqrt(jnp.sum(J * J, axis=0))
+    tiny = jnp.finfo(J.dtype).tiny
+    dead = jnp.any(cn <= tiny)
+    scale = jnp.where(cn > tiny, cn, 1.0)
+    _, s, vt = jnp.linalg.svd(J / scale, full_matrices=False)
+    cutoff = max(J.shape) * jnp.finfo(J.dtype).eps * s[0]
+    inv_s2 = jnp.where(s > cutoff, 1.0 / jnp.where(s > cutoff, s, 1.0) ** 2, 0.0)
+    vs = vt.T / scale[:, None]  # D⁻¹ V
+    cov = jnp.matmul(vs * inv_s2, vs.T, precision=jax.lax.Precision.HIGHEST)
+    cov = 0.5 * (cov + cov.T)
+    cond = jnp.where(dead, jnp.inf, s[0] / jnp.maximum(s[-1], tiny))
+    return cov, cond
+
+
 def lane_summary(u, result, steps, fixed: dict, x, y, w, eps, *, spec: ParamSpec, model: ForwardModel):
     """Everything a fit reports about its solution ``u`` (pure, vmappable).
 
@@ -178,21 +213,11 @@ def lane_summary(u, result, steps, fixed: dict, x, y, w, eps, *, spec: ParamSpec
     jac_op = lx.JacobianLinearOperator(lambda th, _: resid_theta(th), theta, jac="fwd")
     J = lx.materialise(jac_op).as_matrix()
     r_hat = resid_theta(theta)
-    JtJ = jnp.matmul(J.T, J, precision=jax.lax.Precision.HIGHEST)
-    normal = lx.MatrixLinearOperator(JtJ, lx.positive_semidefinite_tag)
-    eye = jnp.eye(spec.n_free, dtype=JtJ.dtype)
-    cov = jax.vmap(lambda e: lx.linear_solve(normal, e, lx.SVD(), throw=False).value)(eye)
+    cov, cond = covariance_from_jacobian(J)
     # Remaining Gauss–Newton step at the solution, in units of the standard
     # errors: an optimality measure independent of the solver's own test.
     delta = cov @ jnp.matmul(J.T, r_hat, precision=jax.lax.Precision.HIGHEST)
     sd = jnp.sqrt(jnp.maximum(jnp.diagonal(cov), jnp.finfo(cov.dtype).tiny))
-    # Conditioning of J with unit-norm columns (unit-free: the correlation
-    # structure, not the parameters' scales); a zero column is singular.
-    cn = jnp.sqrt(jnp.sum(J * J, axis=0))
-    dead = jnp.any(cn <= jnp.finfo(J.dtype).tiny)
-    Jn = J / jnp.where(cn > 0, cn, 1.0)
-    s = jnp.linalg.svd(Jn, compute_uv=False)
-    cond = jnp.where(dead, jnp.inf, s[0] / jnp.maximum(s[-1], jnp.finfo(s.dtype).tiny))
     return {
         "u": u,
         "theta": theta,
@@ -325,7 +350,7 @@ def finalize(out: dict, spec: ParamSpec, fixed: dict, start: dict, *, relative: 
         cov = cov * (red if np.isfinite(red) else np.nan)
     sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
-        corr = cov / np.outer(sd, sd)
+        corr = np.clip(cov / np.outer(sd, sd), -1.0, 1.0)  # |ρ| ≤ 1 (Cauchy–Schwarz); round-off aside
     code = int(out["result"])
     converged = bool(converged_from(code, out["gn_step_sigma"]))
     at_bound = {
