@@ -10,9 +10,13 @@ is converted with the table's ``g`` as
     σs = σs′ / (1 − g)
 
 (the similarity relation, e.g. Jensen et al. 2001, "A practical model for
-subsurface light transport", SIGGRAPH, §2). An ``adequate`` flag (top level,
-in ``[fit]`` or in ``[medium]``) saying that the fitted model did not describe
-its data makes the export warn; a missing flag is "unknown".
+subsurface light transport", SIGGRAPH, §2). The fit's verdict, ``adequate``
+and ``success`` (top level, in ``[fit]`` — where ``fitted_medium_toml`` writes
+them — or in ``[medium]``): ``adequate = false`` (the fitted model did not
+describe its data) or ``success = false`` (the solver did not converge, a
+parameter stopped at a bound, or the Jacobian was singular) makes the export
+warn and say why (``[fit].adequacy_note`` / ``[fit].message``); a missing flag
+is "unknown".
 
 What each format gets (channels are birefjax's R, G, B bands; one band is
 written to all three):
@@ -69,6 +73,9 @@ class ExportMaterial:
     n_outside: float
     adequate: bool | None  # None: the file does not say
     source: str = ""
+    success: bool | None = None  # None: the file does not say
+    why: str = ""  # the file's [fit].message (why it did not succeed)
+    note: str = ""  # the file's [fit].adequacy_note (why it is not adequate)
     defaults: tuple[str, ...] = ()  # [medium] keys the file left to MediumConfig's defaults
 
     @property
@@ -89,8 +96,12 @@ class ExportMaterial:
     def warnings(self) -> list[str]:
         """What the export cannot carry or should not be trusted for."""
         out = []
+        if self.success is False:
+            why = f" ({self.why})" if self.why else ""
+            out.append(f"{self.source}: the fit did not succeed{why}; exporting its values anyway")
         if self.adequate is False:
-            out.append(f"{self.source}: the fit was not adequate (its model does not describe the data); "
+            note = f": {self.note}" if self.note else ""
+            out.append(f"{self.source}: the fit was not adequate (its model does not describe the data){note}; "
                        "exporting its values anyway")
         if self.delta_n != 0:
             out.append(f"{self.source}: delta_n = {self.delta_n:g} and the optic axis cannot be expressed in "
@@ -107,12 +118,14 @@ def _rgb(values, key, path) -> tuple[float, float, float]:
     raise InputError(f"the export writes RGB: give 1 or 3 bands, got {len(v)}", path=path, key=key)
 
 
-def _adequate(raw: dict, medium: dict, path):
-    where = [("adequate", raw), ("fit.adequate", raw.get("fit")), ("medium.adequate", medium)]
+def _adequate(raw: dict, medium: dict, path, flag: str = "adequate"):
+    """The file's ``adequate`` (or ``success``) flag: False if any place says
+    false, None where none says."""
+    where = [(flag, raw), (f"fit.{flag}", raw.get("fit")), (f"medium.{flag}", medium)]
     found = None
     for key, table in where:
-        if isinstance(table, dict) and "adequate" in table:
-            value = table["adequate"]
+        if isinstance(table, dict) and flag in table:
+            value = table[flag]
             if not isinstance(value, bool):
                 raise InputError(f"must be true or false, got {value!r}", path=path, key=key)
             found = value if found is None else (found and value)
@@ -134,7 +147,10 @@ def load_material(path) -> ExportMaterial:
         raise InputError("no [medium] table (expected the material TOML that fit_profile writes)", path=path,
                          key="medium")
     adequate = _adequate(raw, medium, path)
-    table = {k: v for k, v in medium.items() if k != "adequate"}
+    success = _adequate(raw, medium, path, "success")
+    fit = raw.get("fit") if isinstance(raw.get("fit"), dict) else {}
+    text = lambda k: " ".join(fit[k].split()) if isinstance(fit.get(k), str) else ""
+    table = {k: v for k, v in medium.items() if k not in ("adequate", "success")}
     if "sigma_s_prime" in table:
         if "sigma_s" in table:
             raise InputError("give sigma_s or sigma_s_prime, not both", path=path, key="medium.sigma_s_prime")
@@ -154,7 +170,8 @@ def load_material(path) -> ExportMaterial:
         sigma_s=_rgb(mc.sigma_s, "medium.sigma_s", path),
         g=float(mc.g), n_o=float(mc.n_o), delta_n=float(mc.delta_n),
         optic_axis=tuple(float(x) for x in mc.optic_axis), n_outside=float(mc.n_outside),
-        adequate=adequate, source=str(path),
+        adequate=adequate, source=str(path), success=success,
+        why=text("message") if success is False else "", note=text("adequacy_note") if adequate is False else "",
         defaults=tuple(f.name for f in dataclasses.fields(MediumConfig) if f.name not in table),
     )
 
@@ -173,9 +190,12 @@ def _summary(m: ExportMaterial, scene_unit: str, fmt: str) -> list[str]:
     """Comment lines shared by both formats (no leading comment marker)."""
     adequate = {True: "true", False: "FALSE (the fitted model does not describe its data)",
                 None: "unknown (the file has no `adequate` flag)"}[m.adequate]
+    success = {True: "true", False: f"FALSE (the fit did not succeed{': ' + m.why if m.why else ''})",
+               None: "unknown (the file has no `success` flag)"}[m.success]
     lines = [
         f"birefjax material export ({fmt}) of {m.source}",
         f"fit adequate: {adequate}",
+        f"fit success: {success}",
         "birefjax units: mm^-1 for sigma_a, sigma_s; channels R, G, B = birefjax's RGB bands",
         f"scene unit: 1 {scene_unit} = {_num(SCENE_UNITS_MM[scene_unit])} mm; per-scene-unit coefficients = "
         f"mm^-1 values x {_num(SCENE_UNITS_MM[scene_unit])} (through the format's `scale`)",
@@ -296,6 +316,8 @@ def export_material(path, to: str, *, out=None, scene_unit: str = "mm", name: st
     target = None if out == "-" else Path(out) if out is not None else path.with_suffix(FORMATS[to])
     if target is not None and target.resolve() == path.resolve():
         raise InputError("is the material file itself; give another --out", path=target)
+    if target is not None and target.is_dir():
+        raise InputError("is a folder; give a file name to --out", path=target)
     if target is not None and target.exists() and not overwrite:
         raise InputError("exists; pass --overwrite to replace it", path=target)
     material = load_material(path)

@@ -23,6 +23,7 @@ from .errors import InputError
 from .io.atomic import atomic_path as atomic_path
 from .io.atomic import atomic_write_bytes as atomic_write_bytes
 from .io.atomic import atomic_write_text as atomic_write_text
+from .io.atomic import umask_mode
 
 PACKAGES = (
     "birefjax",
@@ -281,8 +282,12 @@ def prepare_run_dir(final_dir: Path, overwrite: bool) -> Path:
             "run directory already exists; pass --overwrite to replace it or --out to choose another",
             path=final_dir,
         )
+    if final_dir.exists() and not final_dir.is_dir():
+        raise InputError("exists and is not a folder; give another --out", path=final_dir)
     final_dir.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{final_dir.name}.partial-", dir=final_dir.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final_dir.name}.partial-", dir=final_dir.parent))
+    os.chmod(tmp, umask_mode(0o777))  # mkdtemp's 0700 → what mkdir would give
+    return tmp
 
 
 def commit_run_dir(tmp_dir: Path, final_dir: Path):

@@ -265,3 +265,54 @@ def test_fit_profile_run_exports(tmp_path, capsys, monkeypatch):
     sigma_s = rep["params"]["sigma_s_prime"] / (1 - 0.8)
     np.testing.assert_allclose(albedo * scale, sigma_s, rtol=1e-6)
     np.testing.assert_allclose(scale - albedo * scale, rep["params"]["sigma_a"], rtol=1e-5)
+
+
+def test_the_fit_verdict_travels_as_keys(tmp_path, capsys):
+    """Issue 29 item 2: ``fitted_medium_toml`` writes ``[fit]`` with
+    ``success``/``adequate`` as keys; export warns for either being false and
+    says why (the solver's message, the adequacy note); a file without the
+    keys still exports ("unknown")."""
+    from types import SimpleNamespace
+
+    from birefjax.fit import fitted_medium_toml, medium_table
+
+    med = medium_table(sigma_a=0.03, sigma_s_prime=0.7, g=0.0, n_o=1.3, delta_n=0.0, optic_axis=(0, 0, 1),
+                       n_outside=1.0)
+    fit = SimpleNamespace(success=False, message="nonlinear_max_steps_reached", reduced_chi2=812.0, adequate=False,
+                          adequacy_note="the model 'dipole' does not describe the data", free=("sigma_a",),
+                          params={"sigma_a": 0.03}, stderr={"sigma_a": 1e-3})
+    p = tmp_path / "fitted_medium.toml"
+    p.write_text(fitted_medium_toml(med, fit, experiment="fit_profile", model="dipole"))
+    raw = tomllib.loads(p.read_text())
+    assert raw["fit"]["success"] is False and raw["fit"]["adequate"] is False
+    rc, out, err = _export([p, "--to", "pbrt", "--out", "-"], capsys)
+    lines = err.strip().splitlines()
+    assert rc == 0 and len(lines) == 2
+    assert "did not succeed (nonlinear_max_steps_reached)" in lines[0]
+    assert "not adequate" in lines[1] and "does not describe the data" in lines[1]
+    assert "fit success: FALSE" in out and "fit adequate: FALSE" in out
+    ok = SimpleNamespace(**{**vars(fit), "success": True, "message": "successful", "adequate": True})
+    p.write_text(fitted_medium_toml(med, ok, experiment="fit_profile", model="dipole"))
+    rc, out, err = _export([p, "--to", "mitsuba", "--out", "-"], capsys)
+    assert rc == 0 and err == "" and "fit success: true" in out and "fit adequate: true" in out
+    old = tmp_path / "old.toml"
+    old.write_text(FITTED)
+    rc, out, err = _export([old, "--to", "pbrt", "--out", "-"], capsys)
+    assert rc == 0 and err == "" and "fit success: unknown" in out and "fit adequate: unknown" in out
+
+
+def test_out_folder_and_file_modes(tmp_path, capsys):
+    """Issue 29 item 7: ``--out DIR --overwrite`` is one line and exit 2 (no
+    traceback); the written file has the umask's mode (not mkstemp's 0600)."""
+    import os
+
+    mat = _material(tmp_path)
+    (tmp_path / "somewhere").mkdir()
+    rc, _, err = _export([mat, "--to", "pbrt", "--out", tmp_path / "somewhere", "--overwrite"], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "is a folder" in err
+    old = os.umask(0o022)
+    try:
+        rc, _, _ = _export([mat, "--to", "pbrt", "--out", tmp_path / "m.pbrt"], capsys)
+    finally:
+        os.umask(old)
+    assert rc == 0 and (tmp_path / "m.pbrt").stat().st_mode & 0o777 == 0o644

@@ -10,7 +10,17 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "umask_mode"]
+
+
+def umask_mode(mode: int = 0o666) -> int:
+    """``mode`` less the process's umask: what ``open()`` / ``mkdir()`` would
+    give a new file (0o666) or folder (0o777). ``tempfile`` makes its files
+    0600 and folders 0700; results are chmod-ed to this so that others can
+    read an exported material where the umask allows it."""
+    old = os.umask(0o022)
+    os.umask(old)
+    return mode & ~old
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:
@@ -19,6 +29,7 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        os.chmod(tmp, umask_mode(0o666))  # mkstemp's 0600 → what open() would give
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)
