@@ -27,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, RunFailed
 
 EPILOG = """\
 examples:
@@ -241,8 +241,12 @@ def preflight(mod, cfg, config_path: Path):
     config, the experiment's ``check_inputs`` and ``estimate_memory`` hooks.
     Raises :class:`InputError` (one line)."""
     from . import config as C
+    from .scene import preflight as scene_checks
 
     C.check_files(cfg, config_path)
+    scene_checks.check_profiles(cfg, config_path)
+    scene_checks.check_table_media(cfg, config_path)
+    check_devices(mod, cfg, config_path)
     hook = getattr(mod, "check_inputs", None)
     if callable(hook):
         hook(cfg, config_path)
@@ -257,6 +261,21 @@ def preflight(mod, cfg, config_path: Path):
                 f"{what} {need / 2**30:.3g} GiB of memory, this machine has {have / 2**30:.3g} GiB available",
                 path=config_path, key=key,
             )
+
+
+def check_devices(mod, cfg, config_path=None):
+    """``run.devices`` no more than this machine has (what :func:`start_devices`
+    would refuse after the run started). Skipped for a multi-host run, whose
+    backend must not start before ``jax.distributed.initialize``."""
+    from . import parallel
+
+    if not cfg.run.devices or parallel.distributed_settings(cfg.run) is not None:
+        return
+    use_host_devices(mod)
+    try:
+        parallel.resolve_devices(cfg.run.devices, key="run.devices")
+    except InputError as e:
+        raise InputError(str(e), path=config_path) from None
 
 
 def setup_cache(cfg) -> dict:
@@ -499,9 +518,14 @@ def main(argv=None) -> int:
             "schema": cmd_schema, "info": cmd_info, "export": cmd_export, "list": cmd_list,
         }[args.command](args)
     except InputError as e:
-        # one line, whatever the message holds (a quoted key may contain a newline)
+        # one line, whatever the message holds (a quoted key may contain a newline),
+        # on a line of its own (a progress bar left open by the error is cleared first)
+        _close_progress_bars()
         print(f"birefjax: error: {' '.join(str(e).splitlines())}", file=sys.stderr)
         return 2
+    except RunFailed as e:
+        print(f"birefjax: error: {' '.join(str(e).splitlines())} (no partial run was kept)", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("birefjax: interrupted; no partial run was kept", file=sys.stderr)
         return 130
@@ -514,6 +538,16 @@ def main(argv=None) -> int:
         print(f"birefjax: error: {getattr(args, 'config', '')}: ran out of memory ({first}); "
               "reduce the image size or sample counts (no partial run was kept)", file=sys.stderr)
         return 2
+
+
+def _close_progress_bars():
+    """Close the tqdm bars an exception left open (``leave=False`` bars clear
+    their line), so that an error is not glued to a bar on stderr."""
+    tqdm = sys.modules.get("tqdm")
+    if tqdm is None:
+        return
+    for bar in list(tqdm.tqdm._instances):
+        bar.close()
 
 
 def _is_out_of_memory(e: BaseException) -> bool:

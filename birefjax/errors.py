@@ -23,3 +23,8 @@ class InputError(ValueError):
 
 class ConfigError(InputError):
     """A config file (or a ``--set`` override) is malformed or out of range."""
+
+
+class RunFailed(RuntimeError):
+    """A part of a run (a section of an experiment) failed on valid input: the
+    CLI prints this one line and exits 1, and no run folder is kept."""

@@ -56,7 +56,7 @@ class CheckSection:
     every albedo′ × (g, η) case whose tables are in the folder."""
 
     n_photons: int = param(0, doc="photons per independent MC case (0: no check)", ge=0)
-    albedo_prime: tuple[float, ...] = param((0.3, 0.9, 0.99), doc="reduced albedos σs′/σt′ of the cases", nonempty=True)
+    albedo_prime: tuple[float, ...] = param((0.3, 0.9, 0.99), doc="reduced albedos σs′/σt′ of the cases (0 < α′ < 1)", nonempty=True, gt=0, lt=1)
     g_eta: tuple[tuple[float, float], ...] = param(((0.0, 1.0), (0.5, 1.4), (0.85, 1.33), (0.9, 1.55)), doc="(g, η) of the cases (between grid points too)", nonempty=True)
     n_annuli: int = param(8, doc="log-spaced annuli of r σt′ in [0.05, 20]", ge=1)
     batch: int = param(1024, doc="photon lanes per stream of the check runs", ge=1)

@@ -433,13 +433,60 @@ def cup_section(cfg, ctx):
     return out
 
 
+TRUTH_FIELDS = ("face_exitance", "face_exitance_errors", "single_face_exitance", "single_face_exitance_errors",
+                "centroids", "normals", "areas", "n_photons", "delta_n")
+
+
+def read_cup_truth(p, delta_n: float) -> dict:
+    """The arrays of a ``truth_*.npz`` of ``mesh_truth`` (numpy only): a file
+    that does not open, lacks a field of :data:`TRUTH_FIELDS`, has per-face
+    arrays of different lengths or another (or no finite) ``delta_n`` than
+    the cup raises a one-line :class:`InputError` naming ``cup.truth_file``."""
+    import zipfile
+
+    from birefjax.errors import InputError
+
+    key = "cup.truth_file"
+    try:
+        with np.load(p, allow_pickle=False) as f:
+            if not hasattr(f, "files"):
+                raise ValueError("an .npy array, not an .npz archive")
+            z = {k: np.asarray(f[k]) for k in f.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
+        raise InputError(f"cannot read the mesh MC truth ({type(e).__name__}: {' '.join(str(e).split())})",
+                         path=p, key=key) from None
+    missing = [k for k in TRUTH_FIELDS if k not in z]
+    if missing:
+        raise InputError(f"not a mesh_truth file: no {', '.join(missing)}", path=p, key=key)
+    n = {k: z[k].shape[0] if z[k].ndim else None for k in TRUTH_FIELDS[:7]}
+    if len(set(n.values())) != 1 or z["centroids"].shape[1:] != (3,) or z["normals"].shape[1:] != (3,):
+        raise InputError(f"per-face arrays disagree in shape ({', '.join(f'{k} {z[k].shape}' for k in n)})", path=p, key=key)
+    dn = float(z["delta_n"])
+    if not (math.isfinite(dn) and abs(dn - delta_n) <= 1e-12):
+        raise InputError(f"the truth was computed with delta_n = {dn}, the cup has {delta_n}", path=p, key=key)
+    return z
+
+
+def check_inputs(cfg, config_path):
+    """Preflight (numpy only): the cup's scene config and ``cup.truth_file``
+    (opened, every field there, Δn that of the cup)."""
+    from pathlib import Path
+
+    c = cfg.cup
+    if not (c.enabled and c.truth_file):
+        return
+    base = Path(config_path).resolve().parent
+    ccfg = load_scene_config(base / c.config)
+    p = Path(c.truth_file).expanduser()
+    read_cup_truth(p if p.is_absolute() else base / p, ccfg.medium.delta_n)
+
+
 def _cup_truth(cfg, ctx, ccfg):
     """The mesh MC truth of the cup section: loaded from ``cup.truth_file``
     or run once here (``cup.truth_photons``, the section's cup, the scene's
     light, per unit irradiance); None when neither."""
     import jax
 
-    from birefjax.errors import InputError
     from birefjax.geometry import DirectionalLight
     from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_mesh
@@ -449,13 +496,7 @@ def _cup_truth(cfg, ctx, ccfg):
     c = cfg.cup
     if c.truth_file:
         p = ctx.resolve(c.truth_file)
-        try:
-            z = dict(np.load(p))
-        except (OSError, ValueError) as e:
-            raise InputError(f"cannot read the mesh MC truth ({e})", path=p, key="cup.truth_file") from None
-        if abs(float(z.get("delta_n", np.nan)) - ccfg.medium.delta_n) > 1e-12:
-            raise InputError(f"the truth was computed with delta_n = {float(z.get('delta_n', np.nan))}, the cup has {ccfg.medium.delta_n}",
-                             path=p, key="cup.truth_file")
+        z = read_cup_truth(p, ccfg.medium.delta_n)
         src = {"source": str(p), "photons": int(z["n_photons"])}
     elif c.truth_photons > 0:
         mesh = build_mesh(ccfg.scene, ctx.resolve)
@@ -567,9 +608,12 @@ def run(cfg, ctx):
     if cfg.cup.enabled:
         try:
             res["cup"] = cup_section(cfg, ctx)
-        except Exception as e:  # keep the other sections' results
-            ctx.log(f"speed_accuracy: cup section failed: {type(e).__name__}: {e}")
-            res["cup_error"] = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
+        except Exception as e:  # a section that fails fails the run (one line, no run folder)
+            from birefjax.errors import InputError, RunFailed
+
+            if isinstance(e, InputError):
+                raise
+            raise RunFailed(f"speed_accuracy: the cup section failed ({type(e).__name__}: {' '.join(str(e).split())[:300]})") from e
     if "cup" in res:
         mc_cols = ("mc_err_multiple", "mc_ratio_multiple", "mc_err_single", "mc_ratio_single")
         md += [_md_table("Cup vs high-setting reference render (rel_*) and vs the mesh Monte Carlo per face group (mc_*)", res["cup"]["rows"], mc_cols),
@@ -580,8 +624,6 @@ def run(cfg, ctx):
     ctx.write_json("speed_accuracy.json", res)
     summary = {k: {"pareto": v.get("pareto"), "recommendations": v.get("recommendations"), "errors": v.get("errors")}
                for k, v in res.items() if isinstance(v, dict)}
-    if "cup_error" in res:
-        summary["cup_error"] = res["cup_error"]
     if "beam" in res:
         summary["beam"]["mc_noise_rel_l2"] = res["beam"]["mc_noise_rel_l2"]
     return summary

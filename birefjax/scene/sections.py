@@ -60,6 +60,12 @@ class MediumConfig:
             return "sigma_s", f"has {len(self.sigma_s)} bands but sigma_a has {len(self.sigma_a)}"
         if not self.n_e >= 1:
             return "delta_n", f"n_e = n_o + delta_n = {self.n_e:g} must be >= 1"
+        n = max(len(self.sigma_a), len(self.sigma_s))
+        for i in range(n):
+            a, s = self.sigma_a[min(i, len(self.sigma_a) - 1)], self.sigma_s[min(i, len(self.sigma_s) - 1)]
+            if not a + s > 0:
+                return "sigma_s", (f"sigma_a + sigma_s = 0 in band {i}: a medium that neither absorbs nor scatters "
+                                   "has no subsurface transport (diffusion profiles are 0/0)")
         return None
 
     def to_medium(self, dtype=None):

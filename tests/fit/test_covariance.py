@@ -56,7 +56,7 @@ def test_covariance_is_scale_free_and_flags_rank_deficiency():
     Jn = rng.standard_normal((30, 2)).astype(np.float32)
     scales = np.array([1e-4, 1e4], np.float32)
     cov, cond = covariance_from_jacobian(jnp.asarray(Jn * scales))
-    ref = np.linalg.inv((Jn.astype(np.float64).T @ Jn)) / np.outer(scales, scales)
+    ref = np.linalg.inv(Jn.astype(np.float64).T @ Jn) / np.outer(scales, scales)
     np.testing.assert_allclose(np.asarray(cov, np.float64), ref, rtol=1e-4)
     assert float(cond) < 10
     # two proportional columns: rank 1 → a huge condition number (the fit's `singular` flag)
