@@ -236,6 +236,48 @@ def image_memory_lower_bound(cfg) -> tuple[int, str] | None:
     return best
 
 
+# Photon counts: a practical ceiling per key (above it a run takes weeks at
+# the measured rates) and the nominal rate of check's time estimate (the slab
+# walk's 6 450 photons/s measured on a 2-core CPU, issue 29; a mesh walk is
+# ~10x slower, an accelerator much faster).
+MAX_PHOTONS = 10**10
+NOMINAL_PHOTONS_PER_S = 6450.0
+
+
+def photon_counts(cfg, prefix: str = "") -> list[tuple[str, int]]:
+    """``[(dotted key, value)]`` of every integer field whose name ends in ``photons``."""
+    import dataclasses
+
+    out = []
+    for f in dataclasses.fields(cfg):
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            out.extend(photon_counts(v, key))
+        elif f.name.endswith("photons") and isinstance(v, int) and not isinstance(v, bool):
+            out.append((key, v))
+    return out
+
+
+def _duration(s: float) -> str:
+    for unit, n in (("days", 86400), ("h", 3600), ("min", 60)):
+        if s >= n:
+            return f"{s / n:.3g} {unit}"
+    return f"{s:.2g} s"
+
+
+def photon_estimate(cfg) -> str | None:
+    """check's line on the Monte Carlo a config asks for (None without photons)."""
+    counts = [(k, v) for k, v in photon_counts(cfg) if v > 0]
+    if not counts:
+        return None
+    total = sum(v for _, v in counts)
+    big = max(counts, key=lambda kv: kv[1])
+    return (f"Monte Carlo: {total:.3g} photons over its photon keys (largest {big[0]} = {big[1]:.3g}; an experiment may run a key for several cases), at least "
+            f"{_duration(total / NOMINAL_PHOTONS_PER_S)} at a nominal {NOMINAL_PHOTONS_PER_S:.0f} photons/s "
+            "(the slab walk on a 2-core CPU; a mesh walk is ~10x slower)")
+
+
 def preflight(mod, cfg, config_path: Path):
     """Every check that needs no computation: input files named by the
     config, the experiment's ``check_inputs`` and ``estimate_memory`` hooks.
@@ -244,6 +286,11 @@ def preflight(mod, cfg, config_path: Path):
     from .scene import preflight as scene_checks
 
     C.check_files(cfg, config_path)
+    for key, n in photon_counts(cfg):
+        if n > MAX_PHOTONS:
+            raise InputError(f"{n:.3g} photons is more than {MAX_PHOTONS:.0e} (about "
+                             f"{_duration(n / NOMINAL_PHOTONS_PER_S)} at {NOMINAL_PHOTONS_PER_S:.0f} photons/s)",
+                             path=config_path, key=key)
     scene_checks.check_profiles(cfg, config_path)
     scene_checks.check_table_media(cfg, config_path)
     check_devices(mod, cfg, config_path)
@@ -414,6 +461,9 @@ def cmd_check(args) -> int:
     mod, cfg = resolve_config(args.config, args.overrides, args.smoke)
     preflight(mod, cfg, args.config)
     print(f"ok: {args.config} ({cfg.experiment})")
+    mc = photon_estimate(cfg)
+    if mc:
+        print(f"  {mc}")
     return 0
 
 
@@ -447,6 +497,8 @@ def _cache_lines(path=None) -> list[str]:
 def cmd_cache(args) -> int:
     from . import cache
 
+    if args.dir is not None and args.dir.exists() and not args.dir.is_dir():
+        raise InputError("is not a folder (the cache folder holds compiled programs)", path=args.dir, key="--dir")
     if args.action == "info":
         print("\n".join(_cache_lines(args.dir)))
         return 0

@@ -266,6 +266,8 @@ def parse_override(item: str):
         raise ConfigError(f"--set expects KEY=VALUE, got {item!r}", key="--set")
     key, text = item.split("=", 1)
     key = key.strip()
+    if not key or any(not part.strip() for part in key.split(".")):
+        raise ConfigError(f"--set expects KEY=VALUE with a dotted key (e.g. render.width=64), got {item!r}", key="--set")
     try:
         value = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:

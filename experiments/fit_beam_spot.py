@@ -321,7 +321,7 @@ def run(cfg, ctx):
         line = ", ".join(f"{n} = {fit.params[n]:.5g} ± {fit.stderr[n]:.2g}" + (f" (true {truth[n]:.5g})" if truth else "") for n in free)
         ctx.log(f"{name}: {line}; χ²_red = {fit.reduced_chi2:.3f}; {fit.message}; {len(r.minima)} minima")
         if not fit.success:
-            ctx.log(f"WARNING {name}: fit not successful ({fit.message}); values are reported but marked")
+            ctx.log(f"WARNING {name}: fit not successful ({fit.why_not}); values are reported but marked")
         elif not r.reliable:
             ctx.log(f"WARNING {name}: fit converged but is not reliable (see warnings); values are reported but marked")
         for w in r.warnings:

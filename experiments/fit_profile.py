@@ -218,8 +218,7 @@ def run(cfg, ctx):
     if spot is not None:
         report["image"] = spot.meta
     if not res.success:
-        why = res.message if not res.converged else "stopped at a bound: " + ", ".join(k for k, v in res.at_bound.items() if v)
-        ctx.log(f"fit_profile: WARNING fit not successful ({why}); values are written but marked success=false")
+        ctx.log(f"fit_profile: WARNING fit not successful ({res.why_not}); values are written but marked success=false")
     if res.adequate is False:
         ctx.log(f"fit_profile: WARNING {res.adequacy_note}; values are written but marked adequate=false")
     if fc.bootstrap:

@@ -97,15 +97,45 @@ def _same_settings(path, n_photons, seed, k_max):
     from birefjax.errors import InputError
     from birefjax.montecarlo import ProfileTable, default_k_edges, default_rho_edges
 
+    if not path.exists():
+        return None
     try:
         t = ProfileTable.load(path)
-    except InputError:
-        return None
+    except InputError as e:  # never rebuilt over without a word
+        raise InputError(f"a file in the way of a table is not a readable profile table ({e}); delete it to "
+                         "have it rebuilt", key="tables.folder") from None
     prov = t.provenance_dict
     ok = (t.n_photons == n_photons and prov.get("seed") == seed and t.k_max == k_max
           and t.k_edges.shape == default_k_edges().shape and (t.k_edges == default_k_edges()).all()
           and t.rho_edges.shape == default_rho_edges().shape and (t.rho_edges == default_rho_edges()).all())
     return t if ok else None
+
+
+def check_inputs(cfg, config_path):
+    """Preflight: ``tables.folder`` is a folder (or absent), every table file
+    already there opens (a corrupt one is refused, never overwritten without a
+    word), and a ``check.folder`` other than "" / "shipped" holds tables."""
+    from pathlib import Path
+
+    from birefjax.errors import InputError
+    from birefjax.scatter.tabulated import table_filename
+
+    base = Path(config_path).resolve().parent
+    t = cfg.tables
+    if t.folder:
+        folder = base / t.folder
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"{folder} is not a folder", path=config_path, key="tables.folder")
+        if t.build:
+            for g in t.g_values:
+                for eta in t.eta_values:
+                    for p in (folder / table_filename(g, eta), folder / "few_interaction" / table_filename(g, eta)):
+                        _same_settings(p, t.n_photons, cfg.seed, 0)
+    c = cfg.check
+    if c.n_photons > 0 and c.folder not in ("", "shipped"):
+        folder = base / c.folder
+        if not folder.is_dir() or not any(folder.glob("g*_eta*.npz")):
+            raise InputError(f"{folder} holds no profile tables (g*_eta*.npz)", path=config_path, key="check.folder")
 
 
 def run(cfg, ctx):

@@ -22,41 +22,65 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
   :func:`adequacy`, :data:`ADEQUACY_P_VALUE`).
 """
 
-from .adequacy import ADEQUACY_P_VALUE as ADEQUACY_P_VALUE
-from .adequacy import adequacy as adequacy
-from .adequacy import chi2_p_value as chi2_p_value
-from .api import bootstrap as bootstrap
-from .api import fit_bands as fit_bands
-from .api import fit_model as fit_model
-from .api import fit_profile as fit_profile
-from .api import fit_profiles as fit_profiles
-from .api import profile_likelihood as profile_likelihood
-from .batch import BatchFitResult as BatchFitResult
-from .beam_spot import fit_beam_spot as fit_beam_spot
-from .data import Profile as Profile
-from .data import load_profile as load_profile
-from .data import save_profile_csv as save_profile_csv
-from .data import synthetic_profile as synthetic_profile
-from .data import validate_profile as validate_profile
-from .material import fitted_medium_toml as fitted_medium_toml
-from .material import medium_table as medium_table
-from .models import ForwardModel as ForwardModel
-from .models import get_model as get_model
-from .models import register_model as register_model
-from .params import ParamSpec as ParamSpec
-from .params import Transform as Transform
-from .params import make_spec as make_spec
-from .params import power_law as power_law
-from .solve import SOLVERS as SOLVERS
-from .solve import FitResult as FitResult
-from .solve import fit as fit
-from .solve import result_name as result_name
-from .spot_image import BeamSpot as BeamSpot
-from .spot_image import SpotImageConfig as SpotImageConfig
-from .spot_image import intensity_centroid as intensity_centroid
-from .spot_image import load_beam_spot as load_beam_spot
-from .spot_image import load_spot_image as load_spot_image
-from .spot_image import radial_average as radial_average
+# Names load lazily (PEP 562): importing ``birefjax.fit`` (e.g. for the
+# numpy-only data readers a config check uses, :mod:`.data`, :mod:`.spot_image`)
+# does not import JAX; the first use of a solver-side name does.
+import importlib
+import importlib.util
+
+_EXPORTS = {
+    "ADEQUACY_P_VALUE": "adequacy",
+    "adequacy": "adequacy",
+    "chi2_p_value": "adequacy",
+    "bootstrap": "api",
+    "fit_bands": "api",
+    "fit_model": "api",
+    "fit_profile": "api",
+    "fit_profiles": "api",
+    "profile_likelihood": "api",
+    "BatchFitResult": "batch",
+    "fit_beam_spot": "beam_spot",
+    "Profile": "data",
+    "load_profile": "data",
+    "save_profile_csv": "data",
+    "synthetic_profile": "data",
+    "validate_profile": "data",
+    "fitted_medium_toml": "material",
+    "medium_table": "material",
+    "ForwardModel": "models",
+    "get_model": "models",
+    "register_model": "models",
+    "ParamSpec": "params",
+    "Transform": "params",
+    "make_spec": "params",
+    "power_law": "params",
+    "SOLVERS": "solve",
+    "FitResult": "solve",
+    "fit": "solve",
+    "result_name": "solve",
+    "BeamSpot": "spot_image",
+    "SpotImageConfig": "spot_image",
+    "intensity_centroid": "spot_image",
+    "load_beam_spot": "spot_image",
+    "load_spot_image": "spot_image",
+    "radial_average": "spot_image",
+}
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        if importlib.util.find_spec(f"{__name__}.{name}") is not None:
+            return importlib.import_module(f"{__name__}.{name}")  # a submodule, e.g. birefjax.fit.spot_image
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
+
 
 __all__ = [
     "fit_profile", "fit_model", "fit_profiles", "fit_bands", "bootstrap", "profile_likelihood", "fit",

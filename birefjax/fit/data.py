@@ -64,20 +64,20 @@ def validate_profile(r_mm, R, sigma=None, *, path=None, min_points: int = 3) -> 
     for name, a in (("r_mm", r), ("R", y), ("sigma", s)):
         if a is not None and not np.all(np.isfinite(a)):
             i = int(np.flatnonzero(~np.isfinite(a))[0])
-            raise InputError(f"{name} has a non-finite value ({a[i]}) at row {i}", path=path)
+            raise InputError(f"{name} has a non-finite value ({a[i]}) at point {i + 1} (counting from 1)", path=path)
     if np.any(r < 0):
         i = int(np.flatnonzero(r < 0)[0])
-        raise InputError(f"negative radius r_mm = {r[i]} at row {i}", path=path)
+        raise InputError(f"negative radius r_mm = {r[i]} at point {i + 1} (counting from 1)", path=path)
     d = np.diff(r)
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0]) + 1
-        raise InputError(f"r_mm must be strictly increasing (row {i}: {r[i]} after {r[i - 1]})", path=path)
+        raise InputError(f"r_mm must be strictly increasing (point {i + 1}, counting from 1: {r[i]} after {r[i - 1]})", path=path)
     if s is not None and np.any(s <= 0):
         i = int(np.flatnonzero(s <= 0)[0])
-        raise InputError(f"sigma must be > 0 (row {i}: {s[i]})", path=path)
+        raise InputError(f"sigma must be > 0 (point {i + 1}, counting from 1: {s[i]})", path=path)
     if s is None and np.any(y < 0):
         i = int(np.flatnonzero(y < 0)[0])
-        raise InputError(f"negative R = {y[i]} at row {i} without sigma (give a sigma column)", path=path)
+        raise InputError(f"negative R = {y[i]} at point {i + 1} (counting from 1) without sigma (give a sigma column)", path=path)
     if not np.any(y != 0):
         raise InputError("R is zero everywhere", path=path)
     return Profile(r, y, s, None if path is None else str(path))

@@ -28,8 +28,9 @@ def medium_table(*, sigma_a, sigma_s_prime, g, n_o, delta_n, optic_axis, n_outsi
 def verdict_table(fit, *, experiment: str, model: str) -> dict:
     """The ``[fit]`` table: the fit's verdict as TOML keys. ``adequate`` is
     left out when the fit has no goodness-of-fit test (no σ: "unknown")."""
+    why = getattr(fit, "why_not", None) if not fit.success else None  # FitResult.why_not; a bare verdict may lack it
     table = {"experiment": str(experiment), "model": str(model), "success": bool(fit.success),
-             "message": str(fit.message)}
+             "message": str(why or fit.message)}
     if fit.adequate is not None:
         table["adequate"] = bool(fit.adequate)
         if fit.adequate is False and fit.adequacy_note:
@@ -45,7 +46,8 @@ def fitted_medium_toml(medium: dict, fit, *, experiment: str, model: str, notes=
     (:attr:`~birefjax.fit.FitResult.adequacy_note`), one
     ``# name = value +- stderr`` line per free parameter and any ``notes``
     lines (warnings), then ``[fit]`` (:func:`verdict_table`) and ``[medium]``."""
-    header = (f"# fitted by birefjax {experiment}: success={fit.success} ({fit.message}); "
+    why = getattr(fit, "why_not", None) if not fit.success else None
+    header = (f"# fitted by birefjax {experiment}: success={fit.success} ({why or fit.message}); "
               f"chi2_red={fit.reduced_chi2:.4g}; adequate={fit.adequate}; model={model}\n"
               + (f"# WARNING: {fit.adequacy_note}\n" if fit.adequate is False else "")
               + "".join(f"# {k} = {fit.params[k]:.6g} +- {fit.stderr[k]:.3g}\n" for k in fit.free)

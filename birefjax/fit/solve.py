@@ -292,6 +292,26 @@ class FitResult:
     model_noise: np.ndarray | None = None
 
     @property
+    def why_not(self) -> str | None:
+        """Why ``success`` is False, in words (None when it is True): not
+        converged (the solver's message), stopped at a bound (which), a
+        singular Jacobian, or non-finite values."""
+        if self.success:
+            return None
+        reasons = []
+        if not self.converged:
+            reasons.append(f"not converged ({self.message})")
+        bound = [k for k, v in self.at_bound.items() if v]
+        if bound:
+            reasons.append(f"stopped at a bound: {', '.join(bound)}")
+        if self.singular:
+            reasons.append("singular Jacobian: the free parameters are not determined by these data")
+        vals = [self.params[n] for n in self.free] + [self.stderr[n] for n in self.free]
+        if not np.all(np.isfinite(vals)):
+            reasons.append("non-finite values or standard errors")
+        return "; ".join(reasons) or self.message
+
+    @property
     def adequacy_note(self) -> str | None:
         """One line for reports when the fit is inadequate (else None)."""
         if self.adequate is not False:
@@ -326,12 +346,13 @@ class FitResult:
             "adequate": self.adequate,
             "chi2_p_value": self.p_value,
             "adequacy_note": self.adequacy_note,
+            "why_not_success": self.why_not,
             "model_noise_added": self.model_noise is not None,
         }
 
     def __repr__(self):
         vals = ", ".join(f"{n}={self.params[n]:.5g}±{self.stderr[n]:.2g}" for n in self.free)
-        flag = "ok" if self.success else f"NOT OK ({self.message}{', at bound' if self.stopped_at_bound else ''})"
+        flag = "ok" if self.success else f"NOT OK ({self.why_not})"
         if self.adequate is False:
             flag += f", INADEQUATE MODEL (χ² p={self.p_value:.2g}: errors are not the uncertainty)"
         return f"FitResult({vals}; χ²_red={self.reduced_chi2:.3g}, steps={self.steps}, {flag})"

@@ -80,6 +80,11 @@ def _channel(img, channel, path):
     names = [n for n in chans if n != "sigma"]
     if channel is None:
         channel = names[0] if len(names) == 1 else next((c for c in ("Y", "R") if c in chans), None)
+        colour = [c for c in ("R", "G", "B") if c in chans]
+        if channel == "R" and len(colour) > 1 and any(not np.array_equal(chans[c], chans["R"]) for c in colour):
+            # a colour image: taking R silently would fit one colour of it as if it were the intensity
+            raise InputError(f"a colour image ({', '.join(colour)} differ) and no Y channel: give the channel "
+                             "to fit (e.g. channel = \"G\"), or store one intensity channel", path=path)
         if channel is None:
             raise InputError(f"several channels and none is Y or R: give the channel ({', '.join(sorted(chans))})", path=path)
     if channel not in chans:
@@ -174,6 +179,12 @@ def load_beam_spot(path, *, channel: str | None = None, pixel_size_mm: float | N
     else:
         dark_arr = np.broadcast_to(np.asarray(dark, np.float64), raw.shape)
     signal = raw - dark_arr - float(dark_level)
+    if not np.any(signal > 0):
+        what = "the image is 0 everywhere" if not np.any(raw) else (
+            f"the image minus the dark frame and dark_level = {float(dark_level):g} is <= 0 everywhere "
+            f"(values {float(raw.min()):g} to {float(raw.max()):g})")
+        raise InputError(f"no pixel above the dark level: {what}; check the file, the channel, dark and dark_level",
+                         path=path)
 
     sat = img.full_scale if saturation is None else float(saturation)
     usable = np.ones(raw.shape, bool) if sat is None else (raw < sat) & (dark_arr < sat)

@@ -444,7 +444,7 @@ def load_mesh(path, *, validate: bool = True, weld: bool = True) -> Mesh:
 
 def _edge_example(edges, mask, limit=1):
     idx = np.flatnonzero(mask)[:limit]
-    return ", ".join(f"({int(a)}, {int(b)})" for a, b in edges[idx])
+    return ", ".join(f"({int(a) + 1}, {int(b) + 1})" for a, b in edges[idx]) + ", counting from 1"
 
 
 def validate_mesh(mesh: Mesh, path=None, *, rel_area_tol: float = 1e-12) -> Mesh:
@@ -467,9 +467,12 @@ def validate_mesh(mesh: Mesh, path=None, *, rel_area_tol: float = 1e-12) -> Mesh
     bad_v = ~np.all(np.isfinite(v), axis=1)
     if bad_v.any():
         i = int(np.flatnonzero(bad_v)[0])
-        raise InputError(f"{int(bad_v.sum())} vertices are NaN or infinite (e.g. vertex {i})", path=path)
+        raise InputError(f"{int(bad_v.sum())} vertices are NaN or infinite (e.g. vertex {i + 1}, counting from 1)", path=path)
     if f.min() < 0 or f.max() >= v.shape[0]:
-        raise InputError(f"face index out of range (mesh has {v.shape[0]} vertices)", path=path)
+        j = int(np.flatnonzero(np.any((f < 0) | (f >= v.shape[0]), axis=1))[0])
+        k = int(f[j][(f[j] < 0) | (f[j] >= v.shape[0])][0])
+        raise InputError(f"face index out of range: face {j + 1} refers to vertex {k + 1} but the mesh has "
+                         f"{v.shape[0]} vertices (faces and vertices counted from 1, in the file's order)", path=path)
     rep = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
     diag2 = float(np.sum((v.max(0) - v.min(0)) ** 2))
     area = mesh.face_areas()
@@ -477,7 +480,7 @@ def validate_mesh(mesh: Mesh, path=None, *, rel_area_tol: float = 1e-12) -> Mesh
     if degenerate.any():
         i = int(np.flatnonzero(degenerate)[0])
         raise InputError(
-            f"{int(degenerate.sum())} degenerate faces (zero area or repeated vertex; e.g. face {i})",
+            f"{int(degenerate.sum())} degenerate faces (zero area or repeated vertex; e.g. face {i + 1}, counting from 1)",
             path=path,
         )
     sorted_f = np.sort(f, axis=1)

@@ -14,7 +14,14 @@ from .image import IMAGE_SUFFIXES as IMAGE_SUFFIXES
 from .image import ImageFile as ImageFile
 from .image import is_image_path as is_image_path
 from .image import read_image as read_image
-from .png import srgb_encode as srgb_encode
 from .png import write_png as write_png
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "read_exr", "write_exr", "read_image", "ImageFile", "IMAGE_SUFFIXES", "is_image_path", "srgb_encode", "write_png"]
+
+
+def __getattr__(name):
+    if name == "srgb_encode":  # birefjax.color.srgb_encode, loaded lazily (it imports JAX)
+        from ..color import srgb_encode
+
+        return srgb_encode
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

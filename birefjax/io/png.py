@@ -9,16 +9,25 @@ from pathlib import Path
 
 import numpy as np
 
-from ..color import srgb_encode
 from .atomic import atomic_path
 
-__all__ = ["srgb_encode", "to_uint8", "write_png"]
+__all__ = ["srgb_encode", "to_uint8", "write_png"]  # noqa: F822 (srgb_encode: the lazy re-export below)
+
+
+def __getattr__(name):
+    if name == "srgb_encode":  # the re-export, loaded lazily (birefjax.color imports JAX)
+        from ..color import srgb_encode
+
+        return srgb_encode
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def to_uint8(linear, *, exposure: float = 1.0, encode: bool = True) -> np.ndarray:
     """Scale by ``exposure``, sRGB-encode (unless ``encode=False``) and quantise."""
     x = np.asarray(linear, dtype=np.float64) * exposure
     x = np.clip(np.nan_to_num(x, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    from ..color import srgb_encode  # JAX loads on first use, not with birefjax.io
+
     v = srgb_encode(x) if encode else x
     return np.round(v * 255.0).astype(np.uint8)
 

@@ -151,7 +151,7 @@ class RenderConfig:
     max_mesh_samples: int = param(1048576, doc="cap on the derived sample count (warns when the medium asks for more)", ge=16)
     sample_set: str = param("centroids", doc="'centroids' (each face cut into k² sub-triangles, their centroids: deterministic, F·k² points; forced count: k = max(1, round(√(n_mesh_samples/F))), so at least one per face: smaller requests give F points; derived: k = ⌈√(largest face area)/spacing⌉) or 'stratified' (random, birefjax.geometry.sample_mesh)")
     gather: str = param("auto", doc="multiple-scattering gather: 'dense' (every pixel sums every lit sample), 'tree' (hierarchical, Jensen & Buhler 2002 §4: far sample clusters as one point; birefjax.render.gather_tree) or 'auto' (the tree from birefjax.render.gather_plan.TREE_MIN_LIT_SAMPLES lit samples up, where it was measured faster)")
-    gather_accuracy: float = param(0.2, doc="tree gather: ε of the far-cluster criterion ρ²/d_min² < ε (smaller: more accurate, slower)", gt=0)
+    gather_accuracy: float = param(0.2, doc="tree gather: ε of the far-cluster criterion ρ²/d_min² < ε (smaller: more accurate, slower; at most 1: a cluster as wide as its distance is no approximation)", gt=0, le=1)
     gather_query_block: int = param(0, doc="tree gather: shading points per walk (Morton-ordered blocks); 0 = chosen from the visible points' spacing and the tree's leaf size (birefjax.render.default_query_block)", ge=0)
     fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
     single: bool = param(True, doc="render single scattering")
