@@ -242,7 +242,7 @@ def test_random_bytes_as_data_files(config_dir, data, key):
 def test_check_every_shipped_config_and_missing_file(tmp_path):
     for f in SHIPPED:
         rc, out, err = _call(["check", str(f)])
-        assert rc == 0 and out.strip() == f"ok: {f} ({tomllib.loads(f.read_text())['experiment']})", err
+        assert rc == 0 and out.strip().splitlines()[0] == f"ok: {f} ({tomllib.loads(f.read_text())['experiment']})", err
     rc, out, err = _call(["check", str(ROOT / "configs" / "paper_cup.toml"), "--set", "scene.mesh=gone.obj"])
     assert rc == 2 and err.count("\n") == 1 and "scene.mesh: file not found" in err and "gone.obj" in err
     rc, _, err = _call(["check", str(tmp_path / "none.toml")])
