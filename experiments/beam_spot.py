@@ -146,9 +146,18 @@ def run(cfg, ctx):
     return results
 
 
+MAP_LABELS = {"single_o": "single scattering, o-ray", "single_e": "single scattering, e-ray",
+              "multiple": "multiple scattering", "total": "total (model)", "mc_total": "Monte Carlo total"}
+DECADES = 4  # the maps' colour range below the row's 99.5th percentile of the total
+
+
 def figure_maps(ctx, cfg, maps_all):
-    """One row per material: log10 maps (one shared colour scale and bar per
-    row; the Monte Carlo map only when it ran) and the line profile y = 0."""
+    """One row per material: log10 maps (one colour scale per row, its bar
+    says so; the Monte Carlo map only when it ran; a map that is 0 everywhere
+    says so instead of a blank panel) and the line profile y = 0 (each term
+    drawn where it is > 0: the single-scattering terms end where the
+    refracted beam leaves the line; the plot's floor is DECADES below the
+    peak, said in its legend)."""
     import numpy as np
 
     from birefjax.render import line_profile
@@ -164,14 +173,25 @@ def figure_maps(ctx, cfg, maps_all):
         maps, cx, cy = maps_all[name]
         mc = materials[name]
         vmax = float(np.percentile(maps["total"], 99.5))
+        top = np.log10(vmax) if vmax > 0 else 0.0
+        im = None
         for j, k in enumerate(cols):
             a = ax[i, j]
-            if k in maps:
-                im = a.imshow(np.log10(np.maximum(maps[k], 1e-8)), extent=(-h, h, -h, h), origin="lower", vmin=np.log10(vmax) - 4, vmax=np.log10(vmax), cmap="magma")
-            else:
+            if k not in maps:
                 a.set_axis_off()
-            a.set_title(k, fontsize=8)
-            a.set_xticks([-h / 2, 0.0, h / 2])  # no labels at the panel edges, where neighbours meet
+                continue
+            if np.any(maps[k] > 0):
+                im = a.imshow(np.log10(np.maximum(maps[k], 1e-300)), extent=(-h, h, -h, h), origin="lower",
+                              vmin=top - DECADES, vmax=top, cmap="magma")
+            else:
+                a.set_xlim(-h, h)
+                a.set_ylim(-h, h)
+                a.text(0, 0, "0 everywhere", ha="center", va="center", fontsize=8)
+            a.set_title(MAP_LABELS.get(k, k), fontsize=8)
+            a.set_xticks([-h, 0.0, h], [f"{-h:g}", "0", f"{h:g}"])
+            for lab, ha in zip(a.get_xticklabels(), ("left", "center", "right"), strict=True):
+                lab.set_ha(ha)  # edge labels inside their panel, clear of the neighbour's
+            a.set_yticks([-h, 0.0, h])
             a.tick_params(labelsize=7)
             if i == len(names) - 1:
                 a.set_xlabel("x (mm)", fontsize=8)
@@ -179,19 +199,31 @@ def figure_maps(ctx, cfg, maps_all):
                 a.set_ylabel(f"{name}\ny (mm)", fontsize=8)
             else:
                 a.set_yticklabels([])
-        cb = fig.colorbar(im, ax=list(ax[i, : len(cols)]), shrink=0.85, pad=0.01)
-        cb.set_label("log10 R (mm⁻²)", fontsize=7)
-        cb.ax.tick_params(labelsize=7)
+        n_maps = sum(k in maps and np.any(maps[k] > 0) for k in cols)
+        if im is not None:
+            cb = fig.colorbar(im, ax=list(ax[i, : len(cols)]), shrink=0.85, pad=0.01)
+            cb.set_label(f"log10 R (mm⁻²), one scale for the {n_maps} maps of this row", fontsize=7)
+            cb.ax.tick_params(labelsize=7)
         a = ax[i, -1]
+        floor = vmax * 10.0**-DECADES if vmax > 0 else None
         for k, style in (("total", "-"), ("single_o", "--"), ("single_e", ":"), ("multiple", "-."), ("mc_total", "o")):
             if k in maps:
                 x, v = line_profile(maps[k], cx, cy, axis="x", at=0.0)
-                a.semilogy(x, np.maximum(v, 1e-10), style, ms=3, label=k)
+                v = np.where(v > 0, v, np.nan)  # a log axis has no 0: the curve ends where the term does
+                if np.any(np.isfinite(v)):
+                    a.semilogy(x, v, style, ms=3, label=MAP_LABELS.get(k, k))
+        if floor is not None:
+            a.set_ylim(bottom=floor)
+            a.plot([], [], " ", label=f"floor: {DECADES} decades below the peak; terms drawn where > 0")
+        a.set_xlim(-h, h)
         a.set_title(f"{name}: n_o = {mc.n_o:g}, Δn = {mc.delta_n:+g}; line y = 0", fontsize=8)
         a.set_xlabel("x (mm)", fontsize=8)
         a.set_ylabel("R (mm⁻²)", fontsize=8)
         a.tick_params(labelsize=7)
-        a.legend(fontsize=7)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=6, loc="upper left")
+        else:
+            a.text(0.5, 0.5, "every term is 0 on this line", transform=a.transAxes, ha="center", fontsize=8)
     b = cfg.beam
     fig.suptitle(f"Beam spot on a semi-infinite slab, {b.incidence_deg:g}° incidence, {b.profile} profile, {b.pixels}² pixels"
                  + ("" if "mc_total" in cols else " (Monte Carlo off)"), fontsize=9)

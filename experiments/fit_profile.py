@@ -149,31 +149,77 @@ def _medium_table(params: dict, cfg) -> dict:
     }
 
 
-def _plot(path, r, y, s, f, title, meta):
+PARAM_UNITS = {"sigma_a": "mm⁻¹", "sigma_s_prime": "mm⁻¹", "sigma_s": "mm⁻¹", "sigma_t": "mm⁻¹"}
+PARAM_SYMBOLS = {"sigma_a": "σa", "sigma_s_prime": "σs′", "sigma_s": "σs", "sigma_t": "σt", "eta": "η", "g": "g"}
+
+
+def fit_title(res, model: str, truth: dict | None) -> str:
+    """fit.png's title: each free parameter as value ± σ with its unit (and
+    the truth of a synthetic run), χ²_red, and the verdict in words."""
+    parts = []
+    for n in res.free:
+        unit = PARAM_UNITS.get(n, "")
+        t = f" (truth {truth[n]:.4g})" if truth and n in truth else ""
+        parts.append(f"{PARAM_SYMBOLS.get(n, n)} = {res.params[n]:.4g} ± {res.stderr[n]:.2g}{' ' + unit if unit else ''}{t}")
+    verdict = "fit ok" if res.success else f"FIT NOT OK: {res.why_not}"
+    if res.adequate is False:
+        verdict += f"; MODEL INADEQUATE (χ² p = {res.p_value:.2g}: errors are not the uncertainty)"
+    fixed = ", ".join(f"{PARAM_SYMBOLS.get(k, k)} = {v:.4g}" for k, v in res.params.items() if k not in res.free)
+    return (f"model {model}: " + "; ".join(parts) + f"\nχ²_red = {res.reduced_chi2:.3g} ({res.dof} dof); {verdict}"
+            + (f"\nfixed: {fixed}" if fixed else ""))
+
+
+def _plot(path, r, y, s, f, title, meta, likelihood=None):
+    """fit.png: data and model on log axes (non-positive data, which a log
+    axis cannot show, are marked at the bottom and counted in the legend),
+    residuals, and the profile-likelihood scan Δχ²(value) when one was run."""
     import textwrap
 
     import numpy as np
 
     from birefjax.viz import figure, plain_log_ticks, savefig
 
-    fig, (a0, a1) = figure(2, 1, figsize=(6, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    rows = 3 if likelihood else 2
+    fig, axes = figure(rows, 1, figsize=(6.4, 8.4 if likelihood else 6.4), layout="constrained",
+                       gridspec_kw={"height_ratios": [3, 1, 1.6][:rows]})
+    a0, a1 = axes[0], axes[1]
+    a1.sharex(a0)
+    pos = y > 0
     if s is not None:
-        a0.errorbar(r, y, yerr=s, fmt="o", ms=3, label="data")
+        a0.errorbar(r[pos], y[pos], yerr=s[pos], fmt="o", ms=3, label="data")
     else:
-        a0.plot(r, y, "o", ms=3, label="data")
+        a0.plot(r[pos], y[pos], "o", ms=3, label="data")
     a0.plot(r, f, "-", label="model")
     a0.set_xscale("log")
     a0.set_yscale("log")
+    if not pos.all():
+        floor = a0.get_ylim()[0]
+        a0.plot(r[~pos], np.full((~pos).sum(), floor), "v", color="C3", ms=5, clip_on=False,
+                label=f"{int((~pos).sum())} data ≤ 0 (not on a log axis; in the residuals)")
     a0.set_ylabel("R(r)  [mm⁻²]")
-    a0.set_title(textwrap.fill(title, 90), fontsize=8)
-    a0.legend()
+    a0.set_title("\n".join(textwrap.fill(line, 95) for line in title.splitlines()), fontsize=7.5)
+    a0.legend(fontsize=7)
     res = (y - f) / (s if s is not None else np.abs(f))
     a1.axhline(0, color="k", lw=0.5)
     a1.plot(r, res, "o", ms=3)
     a1.set_xscale("log")
     a1.set_xlabel("r  [mm]")
-    a1.set_ylabel("(data − model)/σ" if s is not None else "(data − model)/model")
+    a1.set_ylabel("(data − model)/σ" if s is not None else "(data − model)/model", fontsize=8)
     plain_log_ticks(a1, "x")
+    if likelihood:
+        a2 = axes[2]
+        v = np.asarray(likelihood["values"], np.float64)
+        c = np.asarray(likelihood["chi2"], np.float64)
+        name = likelihood["param"]
+        a2.plot(v, c - np.nanmin(c), "o-", ms=3, label="profile likelihood (others refitted)")
+        a2.axhline(1.0, color="gray", ls=":", label="Δχ² = 1 (68 % for one parameter)")
+        for k in ("lo", "hi"):
+            if np.isfinite(likelihood.get(k, np.nan)):
+                a2.axvline(likelihood[k], color="C3", lw=0.7)
+        unit = PARAM_UNITS.get(name, "")
+        a2.set_xlabel(f"{PARAM_SYMBOLS.get(name, name)}{'  [' + unit + ']' if unit else ''}")
+        a2.set_ylabel("χ² − min χ²")
+        a2.legend(fontsize=7)
     savefig(fig, path, metadata=meta)
 
 
@@ -240,7 +286,8 @@ def run(cfg, ctx):
     ctx.write_text("fitted_medium.toml", F.fitted_medium_toml(medium, res, experiment="fit_profile", model=fc.model))
     if sigma is not None and res.model_noise is not None:  # σ as fitted: the model's own noise added
         sigma = np.sqrt(np.asarray(sigma, np.float64) ** 2 + (res.model_noise * np.abs(prof.R)) ** 2)
-    _plot(ctx.path("fit.png"), prof.r_mm, prof.R, sigma, res.model_values, f"{fc.model}: {res!r}", {"source": source})
+    _plot(ctx.path("fit.png"), np.asarray(prof.r_mm), np.asarray(prof.R), sigma, np.asarray(res.model_values),
+          fit_title(res, fc.model, truth), {"source": source}, report.get("profile_likelihood"))
     ctx.log(f"fit_profile: {res!r}")
     return {"success": res.success, "adequate": res.adequate, "params": report["params"], "stderr": report["stderr"],
             "reduced_chi2": res.reduced_chi2, "message": res.message, "steps": res.steps}
