@@ -3,8 +3,13 @@
 Imports are lazy: ``birefjax --help`` starts no JAX. Every user-input problem
 (config, mesh, data file) ends as one line on stderr and exit code 2.
 
-Before a run (and in ``birefjax check``) the config is resolved and validated
-and every input file it names is checked (:func:`birefjax.config.check_files`);
+Before a run (and in ``birefjax check``, through the same :func:`preflight`)
+the config is resolved and validated, every input file it names is checked
+(:func:`birefjax.config.check_files`), photon counts are bounded
+(:data:`MAX_PHOTONS`), every diffusion profile it names is registered and,
+with ``"mc_table"``, every medium lies on the table grid
+(:mod:`birefjax.scene.preflight`), and ``run.devices`` is checked against the
+devices present;
 an experiment module may add its own checks with two optional hooks, called
 before any output folder exists and before JAX starts:
 
@@ -113,7 +118,8 @@ def _parser() -> argparse.ArgumentParser:
         "medium, or a Mitsuba 3 homogeneous medium + dielectric boundary. Coefficients are birefjax's "
         "mm^-1 with the renderer's `scale` set for --scene-unit; sigma_s = sigma_s'/(1-g) with the "
         "file's g. Neither format has a uniaxial medium: delta_n and the optic axis are dropped (said "
-        "in the output and on stderr). A fit marked `adequate = false` is exported with a warning.",
+        "in the output and on stderr). A fit marked `adequate = false` or `success = false` (its [fit] "
+        "table) is exported with a warning that says why.",
     )
     e.add_argument("material", type=Path, help="material TOML with a [medium] table")
     e.add_argument("--to", required=True, choices=["pbrt", "mitsuba"], help="target renderer's format")

@@ -274,3 +274,29 @@ def test_a_bad_data_file_is_refused_before_jax_loads(tmp_path):
         assert p.stdout.split() == ["False", "2"], (p.stdout, p.stderr)
         assert p.stderr.strip().count("\n") == 0 and "R has a non-finite value (nan) at point 2" in p.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_run_folder_and_files_respect_the_umask(tmp_path):
+    """Item 7: a run folder is what mkdir gives (0755 under umask 022), its files what open gives (0644)."""
+    import os
+
+    old = os.umask(0o022)
+    try:
+        rc, err = _cli(["run", CONFIGS / "hello.toml", "--quiet", "--out", tmp_path / "run", "--set", "cache=false"])
+    finally:
+        os.umask(old)
+    assert rc == 0, err
+    assert (tmp_path / "run").stat().st_mode & 0o777 == 0o755
+    assert (tmp_path / "run" / "run.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_an_error_is_not_glued_to_a_progress_bar():
+    """Item 6: an open (leave=False) bar is closed, clearing its line, before the error line."""
+    from tqdm import tqdm
+
+    buf = io.StringIO()
+    bar = tqdm(range(10), file=buf, leave=False, desc="tables")
+    next(iter(bar))
+    cli._close_progress_bars()
+    assert len(tqdm._instances) == 0
+    assert buf.getvalue().rstrip(" ").endswith("\r")  # the bar's line is blanked: the next print starts clean
