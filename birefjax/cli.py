@@ -250,19 +250,12 @@ MAX_PHOTONS = 10**10
 NOMINAL_PHOTONS_PER_S = 6450.0
 
 
-def photon_counts(cfg, prefix: str = "") -> list[tuple[str, int]]:
+def photon_counts(cfg) -> list[tuple[str, int]]:
     """``[(dotted key, value)]`` of every integer field whose name ends in ``photons``."""
-    import dataclasses
+    from .config import walk_fields
 
-    out = []
-    for f in dataclasses.fields(cfg):
-        key = f"{prefix}.{f.name}" if prefix else f.name
-        v = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(v):
-            out.extend(photon_counts(v, key))
-        elif f.name.endswith("photons") and isinstance(v, int) and not isinstance(v, bool):
-            out.append((key, v))
-    return out
+    return [(key, v) for key, f, v in walk_fields(cfg)
+            if f.name.endswith("photons") and isinstance(v, int) and not isinstance(v, bool)]
 
 
 def _duration(s: float) -> str:

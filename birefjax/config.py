@@ -384,6 +384,17 @@ def is_file_key(name: str, meta=None) -> bool:
     return name in FILE_KEY_NAMES or any(name.endswith("_" + n) for n in FILE_KEY_NAMES)
 
 
+def walk_fields(cfg, prefix: str = ""):
+    """Every field of a built config, nested sections included (a section
+    before its fields): ``(dotted key, dataclasses.Field, value)``."""
+    for f in dataclasses.fields(cfg):
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        v = getattr(cfg, f.name)
+        yield key, f, v
+        if dataclasses.is_dataclass(v):
+            yield from walk_fields(v, key)
+
+
 def named_files(cfg, prefix: str = "") -> list[tuple[str, str]]:
     """``[(dotted key, file name)]`` of every non-empty input-file value in a
     built config (see :func:`is_file_key`)."""

@@ -15,12 +15,12 @@ The grid is read from the table *file names* (``g<g>_eta<η>.npz``,
 and no JAX starts for the range check.
 """
 
-import dataclasses
 import math
 import re
 from importlib import resources
 from pathlib import Path
 
+from ..config import walk_fields
 from ..errors import ConfigError
 from .sections import MediumConfig
 
@@ -32,20 +32,11 @@ TABULATED_PROFILES = ("mc_table",)
 _TABLE_NAME = re.compile(r"^g(-?\d+(?:\.\d+)?)_eta(\d+(?:\.\d+)?)\.npz$")
 
 
-def _walk(cfg, prefix=""):
-    for f in dataclasses.fields(cfg):
-        key = f"{prefix}.{f.name}" if prefix else f.name
-        v = getattr(cfg, f.name)
-        yield key, f.name, v
-        if dataclasses.is_dataclass(v):
-            yield from _walk(v, key)
-
-
 def config_profiles(cfg) -> list[tuple[str, str]]:
     """``[(dotted key, profile name)]`` of every ``profile``/``profiles`` field."""
     out = []
-    for key, name, v in _walk(cfg):
-        if name in PROFILE_FIELDS:
+    for key, f, v in walk_fields(cfg):
+        if f.name in PROFILE_FIELDS:
             if isinstance(v, str):
                 out.append((key, v))
             elif isinstance(v, tuple):
@@ -55,7 +46,7 @@ def config_profiles(cfg) -> list[tuple[str, str]]:
 
 def config_media(cfg) -> list[tuple[str, MediumConfig]]:
     """``[(dotted key, section)]`` of every :class:`MediumConfig` in a config."""
-    return [(key, v) for key, _, v in _walk(cfg) if isinstance(v, MediumConfig)]
+    return [(key, v) for key, _, v in walk_fields(cfg) if isinstance(v, MediumConfig)]
 
 
 def shipped_table_grid(folder=None) -> tuple[list[float], list[float], set]:
