@@ -28,10 +28,13 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
 import importlib
 import importlib.util
 
+# eager: the function ``adequacy`` shares its name with its module, which an
+# import of the module would otherwise bind here (numpy-only at import time)
+from .adequacy import ADEQUACY_P_VALUE as ADEQUACY_P_VALUE
+from .adequacy import adequacy as adequacy
+from .adequacy import chi2_p_value as chi2_p_value
+
 _EXPORTS = {
-    "ADEQUACY_P_VALUE": "adequacy",
-    "adequacy": "adequacy",
-    "chi2_p_value": "adequacy",
     "bootstrap": "api",
     "fit_bands": "api",
     "fit_model": "api",

@@ -17,9 +17,7 @@ uncertainty: a fitted value can be many standard errors from the truth
 ``None``.
 """
 
-import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import gammaincc
 
 # Threshold of the χ² survival probability below which a fit is inadequate.
 ADEQUACY_P_VALUE = 1e-3
@@ -30,6 +28,9 @@ TABULATED_MODELS = ("mc_table", "mc_table_total")
 def chi2_p_value(chi2, dof):
     """χ² survival probability Q(ν/2, χ²/2) (numpy float64 array, the shape of
     the broadcast inputs); NaN where ν ≤ 0 or χ² is not finite."""
+    import jax.numpy as jnp  # here, not at import: birefjax.fit loads without JAX
+    from jax.scipy.special import gammaincc
+
     c = np.asarray(chi2, np.float64)
     d = np.asarray(dof, np.float64)
     c, d = np.broadcast_arrays(c, d)
