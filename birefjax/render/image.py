@@ -327,7 +327,7 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     other profiles through the generic :func:`birefjax.render.gather`, with
     the profile's registered pair-loop form where it has one
     (:func:`birefjax.scatter.profile_pair_kernel`; ``"mc_table"``: a 1-D
-    table in r built once per channel, :mod:`birefjax.scatter.tabulated_radial`;
+    table in r built once per channel, :mod:`birefjax.scatter.tables.radial`;
     with ``single_e`` off every sample shares η, and the hooks get it as a
     scalar: the table sampled at that η, one read per pair).
     With ``settings.gather == "tree"`` the same sums go through
