@@ -27,7 +27,7 @@ constants hoisted out of the pair loop for both paths. In one run, per M:
 - ``cup`` (``cup_width`` > 0): the multiple-scattering stage of the default
   cup scene (seed material, ``birefjax.scene.build_scene``) rendered with
   ``render.gather = "dense"`` and ``"tree"`` (both over the lit samples
-  only, ``birefjax.render.gather_plan``) for each of ``cup_samples``
+  only, ``birefjax.render.gather.lists``) for each of ``cup_samples``
   (0 = the count derived from the medium): gather compile and run time,
   relative L2 of the two images over the visible pixels.
 
@@ -381,7 +381,7 @@ def _profile_cup_rows(b, ctx):
     import jax.numpy as jnp
     import numpy as np
 
-    from birefjax.render.image import with_sample_tree
+    from birefjax.render import with_sample_tree
     from birefjax.scene import (
         build_scene,
         load_scene_config,

@@ -36,6 +36,7 @@ from .raycast import occluded as occluded
 from .raycast import occluded_many as occluded_many
 from .raycast import offset_origin as offset_origin
 from .samples import MeshSamples as MeshSamples
+from .samples import centroid_samples as centroid_samples
 from .samples import load_samples as load_samples
 from .samples import n_samples_for_spacing as n_samples_for_spacing
 from .samples import sample_mesh as sample_mesh

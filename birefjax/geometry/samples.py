@@ -22,6 +22,10 @@ Mitsuba 0.6 instead draws Poisson-disk (blue-noise) points with radius
 ``∝ ℓ'`` and pbrt-v2 dart-throws with ``A_i = π (d/2)²`` (biased unless
 renormalised: N such disks do not cover A exactly); here ``A_i = A / N`` exactly.
 
+**Centroids.** :func:`centroid_samples`: the deterministic alternative, a
+midpoint quadrature of the surface (each face cut into k² congruent
+sub-triangles, one sample at each centroid).
+
 **Files.** :func:`save_samples` / :func:`load_samples` write ``.npz`` with
 the arrays, any per-sample material maps (``attr_<name>``) and a JSON
 ``meta`` string (``n``, total area, spacing, user keys).
@@ -246,3 +250,30 @@ def load_samples(path, *, dtype=None, with_meta: bool = False):
         attrs,
     )
     return (s, meta) if with_meta else s
+
+
+def centroid_samples(mesh, n_target: int, *, dtype=None):
+    """A deterministic sample set on ``mesh`` itself: every face is cut into
+    k² congruent sub-triangles (k = round(√(n_target / F)), at least 1) and
+    each contributes its centroid, area A/k² and the face's outward normal —
+    a midpoint quadrature of the surface. Points lie exactly on the render
+    mesh (shadow rays start on its surface) and, unlike random points, show
+    no clumping noise in the gather. Returns ``birefjax.geometry.MeshSamples``
+    with about ``F k²`` points."""
+    F = mesh.n_faces
+    k = max(1, int(round(float(np.sqrt(n_target / F)))))
+    bary = []
+    for i in range(k):
+        for j in range(k - i):
+            bary.append(((i + 1 / 3) / k, (j + 1 / 3) / k))
+            if i + j <= k - 2:
+                bary.append(((i + 2 / 3) / k, (j + 2 / 3) / k))
+    uv = np.asarray(bary)  # (k², 2): weights of v1, v2
+    tris = mesh.triangles()  # (F, 3, 3)
+    w = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)  # (k², 3)
+    pts = np.einsum("sk,fkd->fsd", w, tris).reshape(-1, 3)
+    areas = np.repeat(mesh.face_areas() / (k * k), k * k)
+    normals = np.repeat(mesh.face_normals(), k * k, axis=0)
+    tri = np.repeat(np.arange(F, dtype=np.int32), k * k)
+    as_j = lambda a: jnp.asarray(a, dtype=dtype)
+    return MeshSamples(as_j(pts), as_j(normals), as_j(areas), jnp.asarray(tri), {})

@@ -3,12 +3,15 @@
 - :class:`PinholeCamera`, :func:`camera_rays` — primary rays.
 - :class:`RenderSettings` — static, hashable: which terms are traced.
 - :func:`gather` — Σ_j w_j Rd(|x_i − x_j|), chunked, memory bounded;
-  :func:`gather_dipole` — the classical-dipole case at full speed.
+  :func:`gather_dipole` — the classical-dipole case at full speed
+  (:mod:`birefjax.render.gather`: dense, tree build, moments, walk,
+  interaction lists and the one dispatcher :func:`gather_exitance`).
 - :func:`beam_spot_maps` — pencil-beam surface maps R(x, y) on a slab.
-- :class:`Scene`, :func:`render_image` — the cup image pass;
+- :class:`Scene`, :func:`render_image` — the cup image pass, the one
+  driver of the stages in :mod:`birefjax.render.stages`;
   :func:`with_sample_tree` attaches the cluster tree for ``gather="tree"``.
 - :func:`build_sample_tree`, :func:`gather_tree` — the hierarchical gather
-  (Jensen & Buhler 2002 §4, ``render.tree``); :func:`plan_tree_gather` →
+  (Jensen & Buhler 2002 §4, ``render.gather``); :func:`plan_tree_gather` →
   :class:`GatherPlan`, its interaction lists for concrete shading points.
 - :func:`truth_view`, :func:`write_truth_view`, :func:`exit_law_norm`,
   :func:`face_groups`, :func:`group_exitance`, :func:`compare_groups`,
@@ -21,10 +24,19 @@
 from .camera import PinholeCamera as PinholeCamera
 from .camera import camera_rays as camera_rays
 from .camera import pinhole_ray as pinhole_ray
-from .gather import gather as gather
+from .gather import DEFAULT_ACCURACY as DEFAULT_ACCURACY
+from .gather import GatherPlan as GatherPlan
+from .gather import SampleTree as SampleTree
+from .gather import build_sample_tree as build_sample_tree
+from .gather import default_capacity as default_capacity
+from .gather import default_query_block as default_query_block
+from .gather import gather as gather  # the function: it shadows the subpackage name (import from birefjax.render.gather)
 from .gather import gather_compiler_options as gather_compiler_options
 from .gather import gather_dipole as gather_dipole
+from .gather import gather_exitance as gather_exitance
 from .gather import gather_numpy as gather_numpy
+from .gather import gather_tree as gather_tree
+from .gather import plan_tree_gather as plan_tree_gather
 from .image import Scene as Scene
 from .image import render_image as render_image
 from .image import resolve_profile as resolve_profile
@@ -39,14 +51,6 @@ from .spectral import bands_to_srgb as bands_to_srgb
 from .spectral import bands_to_srgb_matrix as bands_to_srgb_matrix
 from .spectral import dispersive_medium as dispersive_medium
 from .spectral import light_spectrum as light_spectrum
-from .tree import DEFAULT_ACCURACY as DEFAULT_ACCURACY
-from .tree import GatherPlan as GatherPlan
-from .tree import SampleTree as SampleTree
-from .tree import build_sample_tree as build_sample_tree
-from .tree import default_capacity as default_capacity
-from .tree import default_query_block as default_query_block
-from .tree import gather_tree as gather_tree
-from .tree import plan_tree_gather as plan_tree_gather
 from .truth import TruthView as TruthView
 from .truth import compare_groups as compare_groups
 from .truth import exit_law_norm as exit_law_norm

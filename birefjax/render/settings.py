@@ -45,7 +45,7 @@ class RenderSettings:
     - ``fresnel``: o/e energy split, ``"exact"`` boundary solve or the cheap
       ``"projected"`` model (``birefjax.optics.fresnel_split`` methods).
     - ``footprint``: spread each sample's profile over its area, energy
-      kept (:func:`birefjax.render.image.footprint_profile`); off = the
+      kept (:func:`birefjax.render.stages.footprint_profile`); off = the
       plain point sum.
     - ``gather``: ``"dense"`` (every shading point sums every lit sample,
       :func:`birefjax.render.gather_dipole` / :func:`birefjax.render.gather`),
@@ -53,12 +53,12 @@ class RenderSettings:
       2002 §4: far clusters as one point, over the scene's
       ``sample_tree``, built once per sample set, with interaction lists
       built once per camera and light) or ``"auto"`` (default): the tree
-      from :data:`birefjax.render.gather_plan.TREE_MIN_LIT_SAMPLES` lit
+      from :data:`birefjax.render.gather.TREE_MIN_LIT_SAMPLES` lit
       samples up, the dense gather below (the measured crossover,
       papers/jensen-buhler-2002.md, "Measured: tree vs dense"); resolved
       by :func:`birefjax.render.render_image` on the host.
     - ``gather_accuracy``: ε of the tree's far-field criterion ρ²/d_min² < ε
-      (:mod:`birefjax.render.tree`); unused by the dense gather.
+      (:mod:`birefjax.render.gather.tree`); unused by the dense gather.
     - ``gather_query_block``: shading points per tree walk (Morton-ordered
       blocks; ``gather_tree(query_block=)``); 0: chosen by
       :func:`birefjax.render.default_query_block` from the visible points

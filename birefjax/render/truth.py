@@ -263,10 +263,10 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
     channel): ``(multiple, single)`` numpy ``(K,)``.
 
     ``multiple`` = c(n) M(x) (module docstring: the hemispherical integral of
-    $L_{ms}$), M from :func:`birefjax.render.image.multiple_scattering` with
+    $L_{ms}$), M from :func:`birefjax.render.stages.multiple_scattering` with
     the scene's sample set and shadowed irradiance; ``single`` = ∫ (L_o +
     L_e) cos θ dω of the single-scattering term
-    (:func:`birefjax.render.image.shade_surface`, shadow test from each
+    (:func:`birefjax.render.stages.shade_surface`, shadow test from each
     point) by an ``n_mu`` × ``n_phi`` quadrature (0 when single scattering is
     off). ``law_norm`` (K,): c(n), default :func:`exit_law_norm`."""
     from ..geometry import occluded_many, offset_origin

@@ -15,6 +15,7 @@ from .boundary import mode_etas as mode_etas
 from .boundary import modes_profile as modes_profile
 from .boundary import modes_total as modes_total
 from .dipole import A_coefficient as A_coefficient
+from .dipole import DipoleProfile as DipoleProfile
 from .dipole import albedo_from_total as albedo_from_total
 from .dipole import coefficients_from_total as coefficients_from_total
 from .dipole import dipole_optical as dipole_optical
@@ -31,6 +32,9 @@ from .phase import hg_pdf_direction as hg_pdf_direction
 from .phase import hg_phase as hg_phase
 from .phase import sample_hg_cos as sample_hg_cos
 from .phase import sample_hg_direction as sample_hg_direction
+from .profile_base import FunctionProfile as FunctionProfile
+from .profile_base import PairKernel as PairKernel
+from .profile_base import Profile as Profile
 from .profiles import RegisteredProfile as RegisteredProfile
 from .profiles import better_dipole_profile as better_dipole_profile
 from .profiles import better_dipole_total as better_dipole_total

@@ -28,6 +28,7 @@ import numpy as np
 
 from .._numerics import promote_floats, safe_sqrt
 from ..optics import fresnel_dielectric
+from .profile_base import PairKernel, Profile
 
 __all__ = [
     "fdr",
@@ -43,6 +44,7 @@ __all__ = [
     "dipole_total",
     "albedo_from_total",
     "coefficients_from_total",
+    "DipoleProfile",
 ]
 
 _INV_4PI = 0.25 / np.pi
@@ -317,3 +319,41 @@ def coefficients_from_total(total, diffuse_mfp, eta, *, exact_fdr=False):
     x = _x_from_total(jnp.clip(total, 0.0, 1.0), A)
     st = 1 / (diffuse_mfp * x)
     return st * x * x / 3, st * (1 - x * x / 3)
+
+
+class DipoleProfile(Profile):
+    r"""The classical dipole as a registered profile (``"dipole"``; final).
+
+    Value :func:`dipole_profile` (g enters only through σs′), total
+    :func:`dipole_total`. Its kernels hoist the material and per-sample
+    work out of the pair loop: $R_d(r) = s\,\hat R((r\sigma_t')^2; \mu, \hat z_v)$
+    with s = σt′²α′/(4π) folded into the weights, μ once per material and
+    ẑ_v(η_j) as the per-sample argument (:func:`dipole_optical_constants`),
+    the pair evaluating only :func:`dipole_optical` (no branch, no square
+    root of the distance in the dense gather). The tree gather averages ẑ_v
+    per cluster. Knob ``exact_fdr`` (static): the quadrature F_dr.
+    """
+
+    def value(self, r, sigma_a, sigma_s_prime, eta, *, g=0.0, exact_fdr=False):
+        del g  # diffusion depends on g only through σs′
+        return dipole_profile(r, sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
+
+    def total(self, sigma_a, sigma_s_prime, eta, *, g=0.0, exact_fdr=False):
+        del g
+        return dipole_total(sigma_s_prime / (sigma_a + sigma_s_prime), eta, exact_fdr=exact_fdr)
+
+    def pair_kernel(self, sigma_a, sigma_s_prime, eta, *, g=0.0, exact_fdr=False) -> PairKernel:
+        del g
+        sigma_a, sigma_s_prime, eta = _promote(sigma_a, sigma_s_prime, eta)
+        scale, st, mu, zv = dipole_optical_constants(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
+        st2 = st * st
+        return PairKernel(lambda r2, zj: dipole_optical(r2 * st2, mu, zj), (zv,), scale, squared=True)
+
+    def radial_kernel(self, sigma_a, sigma_s_prime, eta, *, g=0.0, exact_fdr=False) -> PairKernel:
+        del g
+        sigma_a, sigma_s_prime, eta = _promote(sigma_a, sigma_s_prime, eta)
+        scale, st, mu, zv = dipole_optical_constants(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
+        return PairKernel(lambda r, zj: dipole_optical((r * st) ** 2, mu, zj), (zv,), scale)
+
+
+DIPOLE = DipoleProfile("dipole", ("exact_fdr",))

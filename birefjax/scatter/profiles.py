@@ -33,7 +33,6 @@ Equation → function map: ``papers/jensen2001.md``.
 import functools
 import inspect
 from collections.abc import Callable
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -42,8 +41,9 @@ import numpy as np
 from .._numerics import norm, safe_sqrt
 from ..errors import InputError
 from ..optics import fresnel_dielectric
-from .dipole import RHO_MAX, _promote, dipole_profile, dipole_total, fresnel_moment
+from .dipole import DIPOLE, RHO_MAX, _promote, fresnel_moment
 from .phase import hg_phase
+from .profile_base import FunctionProfile, Profile
 
 __all__ = [
     "better_dipole_profile",
@@ -217,31 +217,22 @@ def pbd_profile(r, sigma_a, sigma_s, g, eta, *, n_samples=100, single=True, n_no
     return ms + pbd_single_profile(r, sigma_a, sigma_s, g, eta, n_samples=n_samples)
 
 
-class RegisteredProfile(NamedTuple):
-    """One entry of the profile registry (:func:`register_profile`)."""
+# The registry's entries are profile objects (:class:`birefjax.scatter.Profile`); the old name stays.
+RegisteredProfile = Profile
 
-    name: str
-    fn: Callable  # f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r), mm⁻²
-    total: Callable | None  # t(sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> ∫ 2πr R dr, or None (quadrature)
-    static_knobs: tuple[str, ...]  # keyword knobs that jit wrappers must treat as static
-    # optional pair-loop form for one material: k(sigma_a, sigma_s_prime, eta_per_sample, *, g) ->
-    # (kernel(r2, *args), args), args per sample; see register_profile
-    pair_kernel: Callable | None = None
-    # optional material-hoisted form with eta as the pair argument: k(sigma_a, sigma_s_prime, *, g, eta=None) ->
-    # kernel(r, eta) (the tree gather, whose per-sample eta is aggregated per cluster); kernel(r) for a scalar eta
-    radial_kernel: Callable | None = None
+_REGISTRY: dict[str, Profile] = {}
 
 
-_REGISTRY: dict[str, RegisteredProfile] = {}
-
-
-def register_profile(name: str, fn: Callable, *, total: Callable | None = None, static_knobs: tuple[str, ...] = (),
+def register_profile(name: str, fn: Callable | Profile, *, total: Callable | None = None, static_knobs: tuple[str, ...] = (),
                      pair_kernel: Callable | None = None, radial_kernel: Callable | None = None) -> Callable:
     r"""Register a radial profile under ``name`` (returns ``fn``).
 
+    ``fn`` is a :class:`~birefjax.scatter.Profile` (registered as it is; the
+    keywords must then be left out) or a function
     ``fn(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r)`` in mm⁻²
     per unit power entering (r in mm, coefficients in mm⁻¹, η = n/n_outside,
-    g the medium's HG mean cosine; a diffusion profile ignores g).
+    g the medium's HG mean cosine; a diffusion profile ignores g), wrapped
+    in a :class:`~birefjax.scatter.FunctionProfile` with:
     ``total(sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs)``: its plane
     integral $\int_0^\infty 2\pi r R\,dr$ in closed form (default: the
     log-radius quadrature of :func:`profile_total`). ``static_knobs``: the
@@ -254,21 +245,26 @@ def register_profile(name: str, fn: Callable, *, total: Callable | None = None, 
     material, ``eta`` one value per sample): ``(kernel, args)`` with
     ``kernel(r2, *args)`` the same profile at squared distances r2 (mm²) for
     samples with per-sample ``args`` (arrays of eta's shape), whatever depends
-    on the material alone computed once by the hook; the renderer's gather
-    uses it (:func:`profile_pair_kernel`).
+    on the material alone computed once by the hook; the renderer's dense
+    gather uses it (:meth:`Profile.pair_kernel`).
     A scalar ``eta`` (every sample shares it) may return ``args = ()``.
     ``radial_kernel(sigma_a, sigma_s_prime, *, g=0.0, eta=None)`` (optional;
     scalar material): ``kernel(r, eta)``, the same profile with the
     material-only work done once and η a (broadcasting) pair argument; the
     tree gather uses it, since it aggregates η per cluster
-    (:func:`profile_radial_kernel`); with a scalar ``eta`` (every sample
+    (:meth:`Profile.radial_kernel`); with a scalar ``eta`` (every sample
     shares it), ``kernel(r)`` at that η.
     The name is then accepted everywhere a profile name is (``scatter``,
     ``RenderSettings.profile``, ``render.beam_spot_maps``, ``fit`` models).
     """
     if not isinstance(name, str) or not name:
         raise InputError(f"profile name must be a non-empty string, got {name!r}", key="profile")
-    _REGISTRY[name] = RegisteredProfile(name, fn, total, tuple(static_knobs), pair_kernel, radial_kernel)
+    if isinstance(fn, Profile):
+        if total is not None or static_knobs or pair_kernel is not None or radial_kernel is not None:
+            raise InputError(f"register_profile({name!r}): a Profile object carries its own total, knobs and kernels", key="profile")
+        _REGISTRY[name] = fn
+    else:
+        _REGISTRY[name] = FunctionProfile(name, tuple(static_knobs), fn, total, pair_kernel, radial_kernel)
     return fn
 
 
@@ -323,76 +319,55 @@ def _albedo_total(fn):
     return t
 
 
-register_profile("dipole", _diffusion(dipole_profile), total=_albedo_total(dipole_total), static_knobs=("exact_fdr",))
+register_profile("dipole", DIPOLE)
 register_profile("better_dipole", _diffusion(better_dipole_profile), total=_albedo_total(better_dipole_total), static_knobs=("n_nodes",))
 register_profile("pbd", _diffusion(pbd_ms_profile), static_knobs=("n_samples", "n_nodes"))
 
 
-def profile(name):
-    """The profile function registered under ``name`` (built in: ``"dipole"``,
-    ``"better_dipole"``, ``"pbd"``, ``"mc_table"`` (:mod:`.tabulated`); more via
-    :func:`register_profile`).
+def profile(name) -> Profile:
+    """The profile registered under ``name``: a :class:`~birefjax.scatter.Profile`
+    (built in: ``"dipole"``, ``"better_dipole"``, ``"pbd"``, ``"mc_table"``
+    (:mod:`.tabulated`); more via :func:`register_profile`).
 
-    Signature ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs)`` → mm⁻²
-    (module docstring lists the knobs). Unknown names raise :class:`birefjax.errors.InputError`.
+    Callable with the registry's signature ``f(r, sigma_a, sigma_s_prime, eta,
+    *, g=0.0, **knobs)`` → mm⁻² (module docstring lists the knobs); also
+    ``.total``, ``.pair_kernel``, ``.radial_kernel``, ``.static_knobs``.
+    Unknown names raise :class:`birefjax.errors.InputError`.
     """
-    return _entry(name).fn
-
-
-def profile_pair_kernel(name):
-    """The pair-loop hook registered with profile ``name``
-    (:func:`register_profile`), or None."""
-    return _entry(name).pair_kernel
-
-
-def profile_radial_kernel(name):
-    """The material-hoisted ``kernel(r, eta)`` hook registered with profile
-    ``name`` (:func:`register_profile`; ``hook(σa, σs′, g=…, eta=η)`` with a
-    scalar η gives ``kernel(r)``), or None."""
-    return _entry(name).radial_kernel
-
-
-def _entry(name) -> RegisteredProfile:
     try:
         return _REGISTRY[name]
     except (KeyError, TypeError):
         raise InputError(f"unknown diffusion profile {name!r}; choose one of {', '.join(_REGISTRY)}", key="profile") from None
 
 
-@functools.lru_cache(maxsize=4)
-def _log_nodes(n_per_decade, lo, hi):
-    # composite Gauss–Legendre on log ρ over [10^lo, 10^hi], 8 nodes per panel
-    x, w = np.polynomial.legendre.leggauss(8)
-    edges = np.linspace(lo, hi, int((hi - lo) * n_per_decade) + 1)
-    t = (0.5 * (edges[1:, None] - edges[:-1, None]) * (x[None] + 1) + edges[:-1, None]).ravel()
-    wt = (0.5 * (edges[1:, None] - edges[:-1, None]) * w[None]).ravel()
-    rho = 10.0**t
-    return rho, wt * rho * np.log(10.0)  # dρ = ρ ln10 dt
+def profile_pair_kernel(name):
+    """The registered pair-loop hook ``(σa, σs′, η, *, g) -> (kernel(r2, *args), args)``
+    of profile ``name`` (:func:`register_profile`), or None. Kept for old
+    callers: the gathers ask :meth:`Profile.pair_kernel`."""
+    return getattr(profile(name), "pair_hook", None)
+
+
+def profile_radial_kernel(name):
+    """The registered material-hoisted hook ``(σa, σs′, *, g, eta=None) ->
+    kernel(r, eta)`` (or ``kernel(r)`` for a scalar η) of profile ``name``
+    (:func:`register_profile`), or None. Kept for old callers: the gathers
+    ask :meth:`Profile.radial_kernel`."""
+    return getattr(profile(name), "radial_hook", None)
 
 
 @profile_jit(static_argnums=(0,))
 def profile_total(name, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs):
     r"""Total diffuse reflectance $\int_0^\infty 2\pi r R(r)\,dr$ of a registered profile.
 
-    The registered closed form when there is one (``"dipole"``:
+    The profile's closed form when it has one (``"dipole"``:
     :func:`dipole_total`; ``"better_dipole"``: :func:`better_dipole_total`);
     otherwise (``"pbd"``) composite Gauss–Legendre in log(r σt′) over
-    [1e-6, 1e4] (relative error < 1e-4 for σa/σt′ ≥ 1e-4, tested against
-    scipy quad; for weaker absorption the tail beyond 1e4 mean free paths is
-    missed). ``g`` is passed to the profile (diffusion ignores it).
+    [1e-6, 1e4] (:func:`birefjax.scatter.profile_base.quadrature_total`:
+    relative error < 1e-4 for σa/σt′ ≥ 1e-4, tested against scipy quad; for
+    weaker absorption the tail beyond 1e4 mean free paths is missed). ``g``
+    is passed to the profile (diffusion ignores it).
     """
-    e = _entry(name)
-    if e.total is not None:
-        return e.total(sigma_a, sigma_s_prime, eta, g=g, **knobs)
-    sigma_a, sigma_s_prime, eta = _promote(sigma_a, sigma_s_prime, eta)
-    st = sigma_a + sigma_s_prime
-    rho, w = _log_nodes(6, -6.0, 4.0)
-    dtype = jnp.result_type(st)
-    rho = jnp.asarray(rho, dtype)
-    w = jnp.asarray(w, dtype)
-    # R(r) dr 2πr with r = ρ/σt′: the σt′² of R cancels.
-    vals = jax.vmap(lambda x: e.fn(x / st, sigma_a, sigma_s_prime, eta, g=g, **knobs))(rho)
-    return jnp.sum(w * 2 * np.pi * rho * vals, axis=0) / (st * st)
+    return profile(name).total(sigma_a, sigma_s_prime, eta, g=g, **knobs)
 
 
 def fresnel_transmittance_in(cos_theta, eta):

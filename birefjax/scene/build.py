@@ -86,7 +86,7 @@ def build_mesh(scene, resolve=None):
 def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None):
     """The mesh sample set of the multiple-scattering gather, from
     ``render.sample_set``: ``"centroids"`` (deterministic,
-    :func:`birefjax.render.image.centroid_samples`) or ``"stratified"``
+    :func:`birefjax.geometry.centroid_samples`) or ``"stratified"``
     (:func:`birefjax.geometry.sample_mesh` with the key
     ``fold_in(key(seed), 1)``). Returns ``birefjax.geometry.MeshSamples``.
 
@@ -131,7 +131,7 @@ def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None):
             n = render.max_mesh_samples
             target = None  # the cap was warned about; no second warning
     if render.sample_set == "centroids":
-        from ..render.image import centroid_samples
+        from ..geometry import centroid_samples
 
         samples = centroid_samples(mesh, n, dtype=dtype)
     else:
@@ -193,7 +193,7 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         background=background,
     )
     if cfg.render.multiple and cfg.render.gather in ("tree", "auto"):
-        from ..render.image import with_sample_tree
+        from ..render import with_sample_tree
 
         with _timed(timings, "sample_tree.build_s"):
             scene = with_sample_tree(scene)

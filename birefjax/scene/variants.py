@@ -45,7 +45,7 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
     variants, band_totals, gather_pairs = {}, {}, {}
     vis = irr = None
     if render.multiple and render.gather in ("tree", "auto"):
-        from ..render.image import with_sample_tree
+        from ..render import with_sample_tree
 
         scene = with_sample_tree(scene)  # once for both variants and the re-render (geometry only)
     for name, bire in zip(VARIANTS, (True, False), strict=True):

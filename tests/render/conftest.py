@@ -8,10 +8,14 @@ import pytest
 
 
 def make_scene(delta_n=0.03, *, segments=24, rings=3, size=16, n_samples=600, dtype=jnp.float32, sigma_s=0.7):
-    from birefjax.geometry import DirectionalLight, build_bvh, cup_mesh
+    from birefjax.geometry import (
+        DirectionalLight,
+        build_bvh,
+        centroid_samples,
+        cup_mesh,
+    )
     from birefjax.medium import Medium
     from birefjax.render import PinholeCamera, Scene
-    from birefjax.render.image import centroid_samples
 
     mesh = cup_mesh(60.0, 30.0, 3.0, 4.0, segments, rings)
     bvh = build_bvh(mesh, dtype=dtype)
@@ -33,7 +37,7 @@ def surface_inputs(small_scene):
     """64 visible surface points of the small scene: (x, n, d, lit)."""
     import numpy as np
 
-    from birefjax.render.image import primary_visibility
+    from birefjax.render.stages import primary_visibility
 
     scene, _ = small_scene
     vis = jax.jit(lambda b, c, l: primary_visibility(b, c, l, block=256))(scene.bvh, scene.camera, scene.light.to_light)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from birefjax.render import RenderSettings, render_image
-from birefjax.render.image import shade_surface
+from birefjax.render.stages import shade_surface
 from tests.render.conftest import make_scene
 
 SETTINGS = RenderSettings(samples_per_ray=4, fresnel="projected")

@@ -25,14 +25,10 @@ import numpy as np
 import pytest
 
 from birefjax import optics, scatter
-from birefjax.geometry import DirectionalLight, build_bvh, slab_mesh
+from birefjax.geometry import DirectionalLight, build_bvh, centroid_samples, slab_mesh
 from birefjax.medium import Medium
 from birefjax.render import PinholeCamera, RenderSettings, Scene, beam_spot_maps
-from birefjax.render.image import (
-    centroid_samples,
-    irradiance_stage,
-    multiple_scattering,
-)
+from birefjax.render.stages import irradiance_stage, multiple_scattering
 
 N_O, DN = 1.658, -0.172  # calcite at 589 nm (Ghosh 1999)
 

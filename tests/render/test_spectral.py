@@ -24,7 +24,6 @@ import pytest
 from birefjax.geometry import DirectionalLight
 from birefjax.materials import birefringence, indices
 from birefjax.render import RenderSettings, render_image
-from birefjax.render.image import shade_surface
 from birefjax.render.spectral import (
     band_label,
     band_wavelengths,
@@ -35,6 +34,7 @@ from birefjax.render.spectral import (
     rgb_to_bands_radiance,
     rgb_values_to_bands,
 )
+from birefjax.render.stages import shade_surface
 
 SETTINGS = RenderSettings(samples_per_ray=4, fresnel="projected")
 WL = band_wavelengths(8)
@@ -115,7 +115,7 @@ def test_grey_sigma_with_per_band_indices(small_scene, surface_inputs):
     bands (entry split and η per band) as the same medium with σ and the
     light repeated per band: the channel count follows the indices too
     (render.single.medium_channels)."""
-    from birefjax.render.image import irradiance_stage, multiple_scattering
+    from birefjax.render.stages import irradiance_stage, multiple_scattering
 
     scene, _ = small_scene
     x, n, d, lit = _points(surface_inputs, k=16)

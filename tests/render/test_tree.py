@@ -1,4 +1,4 @@
-"""Hierarchical gather (render.tree) against the dense sum.
+"""Hierarchical gather (render.gather) against the dense sum.
 
 Reference: the dense gather ``render.gather`` (the flat sum of Jensen & Buhler
 2002 over every sample, itself checked against a NumPy double loop in
@@ -185,8 +185,8 @@ def test_plan_partitions_the_lit_samples_and_meets_the_criterion(setup):
     per-query computation in NumPy: for every query the far nodes and near
     leaves cover each active sample exactly once and no inactive-only node,
     and every far node meets ρ²/d_min² < ε for that query (Jensen & Buhler's
-    ΔΩ criterion in the conservative form of render.tree)."""
-    from birefjax.render.tree import plan_tree_gather
+    ΔΩ criterion in the conservative form of render.gather)."""
+    from birefjax.render import plan_tree_gather
 
     s, q, _ = setup
     tree = build_sample_tree(s, leaf_size=LEAF)
@@ -224,7 +224,7 @@ def test_plan_with_active_samples_matches_dense(dtype, setup):
     the result equals the dense sum over all samples (zeros included) within
     the stated 1e-3, in one compiled program for new weights; a plan of other
     points is refused."""
-    from birefjax.render.tree import plan_tree_gather
+    from birefjax.render import plan_tree_gather
 
     s, q, w = setup
     active = s[:, 0] > 0.0

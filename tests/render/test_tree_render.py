@@ -67,7 +67,7 @@ def test_tree_gather_with_a_registry_profile(cup):
     import jax
     import jax.numpy as jnp
 
-    from birefjax.render.image import irradiance_stage, multiple_scattering
+    from birefjax.render.stages import irradiance_stage, multiple_scattering
 
     scene = cup
     x = scene.samples.points[::17][:200] + 0.01 * scene.samples.normals[::17][:200]
@@ -112,7 +112,7 @@ def test_tree_gather_mc_table_one_eta_hook(cup):
     import jax.numpy as jnp
 
     from birefjax import scatter
-    from birefjax.render.image import irradiance_stage, multiple_scattering
+    from birefjax.render.stages import irradiance_stage, multiple_scattering
 
     scene = cup
     x = scene.samples.points[::17][:200] + 0.01 * scene.samples.normals[::17][:200]

@@ -158,7 +158,8 @@ def gather_dipole(
     the material or on a sample (α′σt′²/4π folded into the weights, μ, and
     ẑ_v(η_j) per sample) is computed once, outside the pair loop, and the
     pair kernel is :func:`birefjax.scatter.dipole_optical` of the squared
-    optical distance (r²σt′², no square root of r, no branch).
+    optical distance (r²σt′², no square root of r, no branch): the kernel of
+    :meth:`birefjax.scatter.DipoleProfile.pair_kernel`.
 
     **Arguments:** as :func:`gather`, plus ``sigma_a``, ``sigma_s_prime``
     (scalars, mm⁻¹; ``jax.vmap`` over channels) and ``eta``: the relative
@@ -171,22 +172,16 @@ def gather_dipole(
     prefers). Differs from ``dipole_profile`` only beyond ρ = rσt′ = 1e9,
     where that returns exactly 0 and this keeps the (≤ 1e-27) tail.
     """
-    from .._numerics import promote_floats
-    from ..scatter import dipole_optical, dipole_optical_constants
+    from ...scatter import DipoleProfile
 
-    sigma_a, sigma_s_prime, eta = promote_floats(sigma_a, sigma_s_prime, eta)
-    scale, st, mu, zv = dipole_optical_constants(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
-    st2 = st * st
-    w = weights * scale
-    m = sample_points.shape[0]
-    if jnp.ndim(zv) == 0:
-        prof = lambda r2: dipole_optical(r2 * st2, mu, zv)
-        args = ()
+    k = DipoleProfile("dipole", ("exact_fdr",)).pair_kernel(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
+    (zv,) = k.args
+    if jnp.ndim(zv) == 0:  # one η for every sample: ẑ_v closed over, no per-sample argument
+        fn, args = (lambda r2: k.fn(r2, zv)), ()
     else:
-        prof = lambda r2, zj: dipole_optical(r2 * st2, mu, zj)
-        args = (jnp.broadcast_to(zv, (m,)),)
+        fn, args = k.fn, k.per_sample(sample_points.shape[0])
     return gather(
-        query_points, sample_points, w, prof, chunk_queries=chunk_queries, chunk_samples=chunk_samples,
+        query_points, sample_points, k.weigh(weights), fn, chunk_queries=chunk_queries, chunk_samples=chunk_samples,
         sample_args=args, squared_distance=True,
     )
 
