@@ -212,3 +212,37 @@ def test_profiles_extremes_finite(dtype):
         assert all_finite(val) and all_finite(grad), f.__name__
     a = jnp.asarray([0.0, 1e-7, 0.5, 1 - 1e-7, 1.0], dtype)
     assert all_finite(jax.jit(jax.vmap(jax.value_and_grad(lambda x: better_dipole_total(x, eta))))(a))
+
+
+def test_every_registered_profile_is_a_profile_object():
+    """The one interface (scatter.Profile): every registered profile, the
+    dipole included, answers value, total, pair kernel and radial kernel;
+    each kernel (its weight scale, per-sample arguments and distance form
+    applied as a gather does) gives the value at a scalar η and at per-sample
+    η, within the tables' 1-D interpolation (3e-3) and to rounding for the
+    others; the dipole's kernels hoist its constants (a weight scale, ẑ_v
+    per sample)."""
+    from birefjax.scatter import DipoleProfile, PairKernel, Profile
+
+    r = jnp.asarray([0.0, 0.05, 0.3, 1.0, 4.0])
+    eta = jnp.asarray([1.0, 1.3, 1.61])
+    sa, sp = 0.02, 0.8
+    assert isinstance(profile("dipole"), DipoleProfile)
+    for name in PROFILE_NAMES:
+        p = profile(name)
+        assert isinstance(p, Profile) and p.name == name and isinstance(p.static_knobs, tuple)
+        want = np.asarray(p.value(r[:, None], sa, sp, eta[None, :]))
+        np.testing.assert_array_equal(np.asarray(p(r[:, None], sa, sp, eta[None, :])), want)
+        assert float(p.total(sa, sp, 1.3)) == pytest.approx(float(profile_total(name, sa, sp, 1.3)), rel=1e-6)
+        tol = 3e-3 if name == "mc_table" else 2e-5
+        for kind in ("pair_kernel", "radial_kernel"):
+            for e in (eta, eta[1]):
+                k = getattr(p, kind)(sa, sp, e, g=0.0)
+                assert isinstance(k, PairKernel)
+                d = r[:, None] ** 2 if k.squared else r[:, None]
+                args = tuple(a[None, :] for a in k.per_sample(e.size))
+                got = np.asarray(k.weigh(jnp.ones(e.size)) * k.fn(d, *args))
+                ref = want if e.ndim else want[:, 1:2]
+                np.testing.assert_allclose(got, np.broadcast_to(ref, got.shape), rtol=tol, atol=1e-7 * ref.max(), err_msg=f"{name} {kind} {e}")
+    k = profile("dipole").pair_kernel(sa, sp, eta)
+    assert k.weight_scale is not None and k.squared and k.args[0].shape == eta.shape

@@ -172,9 +172,9 @@ def gather_dipole(
     prefers). Differs from ``dipole_profile`` only beyond ρ = rσt′ = 1e9,
     where that returns exactly 0 and this keeps the (≤ 1e-27) tail.
     """
-    from ...scatter import DipoleProfile
+    from ...scatter.dipole import DIPOLE
 
-    k = DipoleProfile("dipole", ("exact_fdr",)).pair_kernel(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
+    k = DIPOLE.pair_kernel(sigma_a, sigma_s_prime, eta, exact_fdr=exact_fdr)
     (zv,) = k.args
     if jnp.ndim(zv) == 0:  # one η for every sample: ẑ_v closed over, no per-sample argument
         fn, args = (lambda r2: k.fn(r2, zv)), ()
