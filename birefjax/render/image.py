@@ -30,8 +30,9 @@ from .stages import (
 
 
 def resolve_profile(name: str):
-    """The registered profile ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> Rd``
-    called ``name`` (:func:`birefjax.scatter.profile`; unknown names raise
+    """The registered :class:`birefjax.scatter.Profile` called ``name``
+    (:func:`birefjax.scatter.profile`; callable as ``f(r, sigma_a,
+    sigma_s_prime, eta, *, g=0.0, **knobs) -> Rd``; unknown names raise
     :class:`birefjax.errors.InputError`)."""
     from ..scatter import profile
 

@@ -2,6 +2,12 @@
 
 Units: mm, mm⁻¹; radiance outputs follow the conventions stated per function.
 All functions are pure, single-sample and dtype-generic; callers ``vmap``.
+
+Radial profiles are objects with one interface (:class:`Profile`: value,
+total, pair kernel, radial kernel, static knobs; :mod:`.profile_base`):
+:func:`profile` returns the registered one (``"dipole"`` a
+:class:`DipoleProfile`, the others :class:`FunctionProfile` of their
+functions), and the renderer's gathers sum the :class:`PairKernel` it gives.
 """
 
 from .birefringent import birefringent_profile as birefringent_profile

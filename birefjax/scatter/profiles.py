@@ -17,7 +17,9 @@ Every profile here is *multiple scattering only* (α′² weighting: light
 scattered at least twice) unless said otherwise; add the exact single
 scattering (:mod:`birefjax.scatter.single` or :func:`pbd_single_profile`).
 
-Common signature of the registry (:func:`profile`, :func:`register_profile`):
+The registry (:func:`profile`, :func:`register_profile`) holds profile
+objects (:class:`birefjax.scatter.Profile`: value, total, pair and radial
+kernels, static knobs), each callable with the common signature
 ``f(r, sigma_a, sigma_s_prime, eta, *, g=0.0, **knobs) -> R(r)`` in mm⁻², with
 r in mm and coefficients in mm⁻¹; ``g`` is the medium's HG mean cosine, which
 the diffusion profiles here ignore (they see it only through σs′) and a
