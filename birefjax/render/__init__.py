@@ -5,7 +5,9 @@
 - :func:`gather` — Σ_j w_j Rd(|x_i − x_j|), chunked, memory bounded;
   :func:`gather_dipole` — the classical-dipole case at full speed
   (:mod:`birefjax.render.gather`: dense, tree build, moments, walk,
-  interaction lists and the one dispatcher :func:`gather_exitance`).
+  interaction lists and the one dispatcher :func:`gather_exitance`; the
+  name ``render.gather`` is the function, so import the subpackage's
+  names with ``from birefjax.render.gather import …``).
 - :func:`beam_spot_maps` — pencil-beam surface maps R(x, y) on a slab.
 - :class:`Scene`, :func:`render_image` — the cup image pass, the one
   driver of the stages in :mod:`birefjax.render.stages`;
@@ -30,7 +32,7 @@ from .gather import SampleTree as SampleTree
 from .gather import build_sample_tree as build_sample_tree
 from .gather import default_capacity as default_capacity
 from .gather import default_query_block as default_query_block
-from .gather import gather as gather  # the function: it shadows the subpackage name (import from birefjax.render.gather)
+from .gather import gather as gather
 from .gather import gather_compiler_options as gather_compiler_options
 from .gather import gather_dipole as gather_dipole
 from .gather import gather_exitance as gather_exitance

@@ -165,3 +165,23 @@ def test_gather_dipole_grads_and_extremes(x64):
 
         v, g = jax.jit(jax.vmap(jax.value_and_grad(fq)))(jnp.asarray(media, dt))
         assert np.all(np.isfinite(np.asarray(v))) and np.all(np.isfinite(np.asarray(g))), (dt, v, g)
+
+
+def test_footprint_profile_keeps_the_plane_integral_per_sample_eta(x64):
+    """The footprint-spread profile (render.stages.footprint_profile, a
+    scatter.Profile) takes η per sample (E_b per η, one column each) and keeps
+    ∫ K 2πr dr = ∫ R_d 2πr dr for each (trapezoid on a log grid, float64);
+    each column equals the spread profile at that sample's scalar η."""
+    from birefjax.render.stages import footprint_profile
+    from birefjax.scatter import Profile, profile
+
+    dip = profile("dipole")
+    k = footprint_profile(dip, 0.3)
+    assert isinstance(k, Profile)
+    eta = jnp.asarray([1.0, 1.3, 1.6])
+    r = jnp.asarray(np.concatenate([[0.0], np.geomspace(1e-5, 400.0, 40000)]))
+    K = np.asarray(k(r[:, None], 0.02, 0.9, eta[None, :]))
+    R = np.asarray(dip(r[:, None], 0.02, 0.9, eta[None, :]))
+    ring = 2 * np.pi * np.asarray(r)[:, None]
+    np.testing.assert_allclose(np.trapezoid(K * ring, r, axis=0), np.trapezoid(R * ring, r, axis=0), rtol=1e-4)
+    np.testing.assert_allclose(K[:, 1], np.asarray(k(r, 0.02, 0.9, eta[1])), rtol=1e-12)
