@@ -36,20 +36,20 @@ def gather_exitance(x, sample_points, weights, profile, sigma_a, sigma_s_prime, 
 
     ``profile``: a :class:`birefjax.scatter.Profile`; ``eta``: a scalar (every
     sample shares it) or ``(M,)``. ``settings`` (a
-    :class:`~birefjax.render.RenderSettings`): ``gather`` (``"dense"`` or
-    ``"tree"``), the dense chunk sizes, the tree's ε and query block.
+    :class:`~birefjax.render.RenderSettings`): ``gather`` (``"tree"``; else,
+    ``"auto"`` unresolved included, the dense sum), the dense chunk sizes, the tree's ε and query block.
     ``tree``: the :class:`SampleTree` of ``sample_points`` (tree only);
     ``plan``: its interaction lists for ``x`` (None: the in-program walk when
     ``x`` is traced); ``devices``: where the lists' blocks run (None: one).
     """
     m = sample_points.shape[0]
-    if settings.gather == "dense":
-        k = profile.pair_kernel(sigma_a, sigma_s_prime, eta, g=g)
-        return gather(x, sample_points, k.weigh(weights), k.fn, sample_args=k.per_sample(m), squared_distance=k.squared,
-                      chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples)
-    k = profile.radial_kernel(sigma_a, sigma_s_prime, eta, g=g)
-    return gather_tree(x, tree, k.weigh(weights), k.fn, sample_args=k.per_sample(m), accuracy=settings.gather_accuracy,
-                       query_block=settings.gather_query_block or None, plan=plan, devices=devices or 1)
+    if settings.gather == "tree":
+        k = profile.radial_kernel(sigma_a, sigma_s_prime, eta, g=g)
+        return gather_tree(x, tree, k.weigh(weights), k.fn, sample_args=k.per_sample(m), accuracy=settings.gather_accuracy,
+                           query_block=settings.gather_query_block or None, plan=plan, devices=devices or 1)
+    k = profile.pair_kernel(sigma_a, sigma_s_prime, eta, g=g)
+    return gather(x, sample_points, k.weigh(weights), k.fn, sample_args=k.per_sample(m), squared_distance=k.squared,
+                  chunk_queries=settings.chunk_queries, chunk_samples=settings.chunk_samples)
 
 
 def lit_subset(scene, irradiance, lit):
