@@ -126,29 +126,43 @@ def _mode_exit(omega, k_in, medium, fresnel_method):
     once-scattered light leaving along the internal ray ω (..., 3) through
     the face z = 0 (the walk's re-emission: o or e with probability ½, the
     Henyey–Greenstein law between wave normals, each mode leaving with its
-    own transmittance :func:`birefjax.optics.fresnel_exit`; J_o = 1,
-    J_e = :func:`e_solid_angle_ratio`)."""
-    from ..optics import fresnel_exit, wave_from_ray
+    own transmittance; J_o = 1, J_e = :func:`e_solid_angle_ratio`).
+    ``fresnel_method`` "isotropic": T_b = 1 − F(k̂_b·ẑ; |m_b| → n_outside),
+    the unpolarised Fresnel factor of the mode's phase index at its
+    wave-normal angle (``birefjax.optics.fresnel_exit(method="isotropic")``,
+    written element-wise); "exact": the full o/e boundary solve of
+    :func:`birefjax.optics.fresnel_exit` (10× the cost; the same maps within
+    the walk's noise for the seed material and calcite,
+    papers/gao-xiao-single-scattering.md)."""
+    from ..optics import fresnel_dielectric, fresnel_exit, wave_from_ray
     from ..scatter import hg_phase
 
     shape = omega.shape[:-1]
     w = jnp.reshape(omega, (-1, 3))
-    up = jnp.zeros((3,), w.dtype).at[2].set(1.0)
     axis, n_o, dn, n_out = medium.optic_axis, medium.n_o, medium.delta_n, medium.n_outside
-
-    def T(mode):
-        f = lambda r: fresnel_exit(r, up, axis, n_o, None, n_out, mode, delta_n=dn, method=fresnel_method).T
-        return jax.vmap(f)(w)
-
     m_e = jax.vmap(lambda r: wave_from_ray(r, axis, n_o, delta_n=dn))(w)
-    k_e = m_e / jnp.sqrt(jnp.sum(m_e * m_e, axis=-1, keepdims=True))
+    n_e = jnp.sqrt(jnp.sum(m_e * m_e, axis=-1))
+    k_e = m_e / n_e[:, None]
+    if fresnel_method == "exact":
+        up = jnp.zeros((3,), w.dtype).at[2].set(1.0)
+
+        def T(mode):
+            f = lambda r: fresnel_exit(r, up, axis, n_o, None, n_out, mode, delta_n=dn, method="exact").T
+            return jax.vmap(f)(w)
+
+        T_o, T_e = T("o"), T("e")
+    elif fresnel_method == "isotropic":
+        T_o = 1 - fresnel_dielectric(w[:, 2], n_o, n_out).R
+        T_e = 1 - fresnel_dielectric(k_e[:, 2], n_e, n_out).R
+    else:
+        raise ValueError(f"fresnel_method must be 'exact' or 'isotropic', got {fresnel_method!r}")
     p_o = hg_phase(jnp.clip(w @ k_in, -1.0, 1.0), medium.g)
     p_e = hg_phase(jnp.clip(k_e @ k_in, -1.0, 1.0), medium.g) * e_solid_angle_ratio(k_e, axis, n_o, dn)
-    return jnp.reshape(0.5 * (p_o * T("o") + p_e * T("e")), shape)
+    return jnp.reshape(0.5 * (p_o * T_o + p_e * T_e), shape)
 
 
 def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=None, exit_modes: bool = False,
-                            fresnel_method: str = "exact"):
+                            fresnel_method: str = "isotropic"):
     r"""Once-scattered exitance at surface point (x, y, 0) per unit power
     travelling along ``ray`` from the origin (mm⁻², shape ``x.shape +
     medium.sigma_t.shape``).
@@ -174,7 +188,7 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=No
     scattered light leaves as o or e (½ each) with the phase function between
     the incoming ``wave_normal`` (default ``ray``) and each mode's wave
     normal, the e-ray's solid-angle ratio and each mode's transmittance
-    (:func:`_mode_exit`; ``fresnel_method`` "exact" or "isotropic" of
+    (:func:`_mode_exit`; ``fresnel_method`` "isotropic" or "exact" as in
     :func:`birefjax.optics.fresnel_exit`); the integration then starts at the
     escape depth of the smaller of n_o, n_e. At Δn = 0 it equals the
     isotropic form.
@@ -256,7 +270,7 @@ def _duffy_nodes(x0, x1, y0, y1, q: int):
     return X.reshape(shp), Y.reshape(shp), (W / pix).reshape(shp)
 
 
-NEAR_BLOCK = 4  # pixels per side around the entry point averaged with the Duffy fan
+NEAR_BLOCK = 2  # pixels per side around the entry point averaged with the Duffy fan (the four that touch it)
 NEAR_ORDER = 8  # Gauss–Legendre order per triangle side there (at least)
 
 
