@@ -224,7 +224,7 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         # dense gather: the points split over the devices here; the tree's interaction lists: their query
         # blocks split inside gather_tree (each device sums whole blocks; several processes: all their devices)
         ms = _on_devices(multiple_scattering, devs, (True, True, False)) if plan is None else multiple_scattering
-        multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.T_view, girr, plan=plan,
+        multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.exit_law, girr, plan=plan,
                           devices=None if plan is None else devs, compiler_options=gather_compiler_options())
         note_devices("render.gather", len(devs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)

@@ -108,7 +108,8 @@ class SurfaceShading(NamedTuple):
     specular: jnp.ndarray
     single_o: jnp.ndarray
     single_e: jnp.ndarray
-    T_view: jnp.ndarray  # 1 − R of the view ray (both modes), for the exit of S_d
+    T_view: jnp.ndarray  # 1 − R of the view ray (both modes)
+    exit_law: jnp.ndarray  # T_view / c(n): the normalised exit law of S_d (birefjax.render.exit_law)
 
 
 def _environment(scene, omega):
@@ -131,9 +132,12 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
     med = scene.medium
     ch = jnp.broadcast_shapes(med.channel_shape, jnp.shape(scene.light.irradiance))
 
+    from .exit_law import exit_law_at
     from .single import single_scatter_view, view_split
 
-    def one(xi, ni, di, li):
+    c = exit_law_at(med, n, birefringent=settings.single_e, fresnel=settings.fresnel)  # (K,) + R.shape
+
+    def one(xi, ni, di, li, ci):
         R = view_split(med, di, ni, birefringent=settings.single_e, fresnel=settings.fresnel).R
         zeros = jnp.zeros(ch, xi.dtype)
         spec = zeros
@@ -147,9 +151,9 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
             s_o = jnp.broadcast_to(jnp.where(li, s_o, 0), ch)
             s_e = jnp.broadcast_to(jnp.where(li, s_e, 0), ch)
         T_view = jnp.broadcast_to(1 - R, ch)
-        return SurfaceShading(spec, s_o, s_e, T_view)
+        return SurfaceShading(spec, s_o, s_e, T_view, jnp.broadcast_to((1 - R) / ci, ch))
 
-    return jax.vmap(one)(x, n, d, lit)
+    return jax.vmap(one)(x, n, d, lit, c)
 
 
 
@@ -248,6 +252,11 @@ def sample_boundary(scene: Scene, settings: RenderSettings, n_o=None, delta_n=No
 
 def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None, plan=None, devices=None):
     """Stage 4: L_ms(x) = (1/π) T_view Σ_j (T_o,j + T_e,j) E_j A_j Σ_k w_jk Rd(|x − x_j|; η_jk).
+
+    ``T_view``: the exit law's angular factor; :func:`render_image` passes
+    :attr:`SurfaceShading.exit_law` = T/c(n), normalised so that the rendered
+    exitance is the profile's (:mod:`birefjax.render.exit_law`); 1 gives
+    π × M per unit light.
 
     ``E_lit`` ``(M, ch_medium)``: max(n·ω, 0) V per unit light irradiance at
     each sample before the surface (:func:`irradiance_stage`; the light's

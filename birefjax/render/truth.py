@@ -8,28 +8,28 @@ for a directional light), after the exit Fresnel transmission — every
 crossing of the surface, whatever direction. The renderer draws *radiance*:
 its multiple-scattering term is
 
-$$L_{ms}(x, \omega) = \tfrac{1}{\pi}\, T(\omega; n)\, M(x),\qquad
+$$L_{ms}(x, \omega) = \frac{T(\omega; n)}{\pi\,c(n)}\, M(x),\qquad
 M(x) = \sum_j T_j E_j A_j R_d(|x - x_j|)$$
 
 (Jensen, Marschner, Levoy & Hanrahan, SIGGRAPH 2001, the S_d term), with
 $T(\omega; n) = 1 - R(\omega; n)$ the view ray's Fresnel transmission at
-the shading normal (:func:`birefjax.render.single.view_split`). Its angular
-law integrates to
+the shading normal (:func:`birefjax.render.single.view_split`) and
 
 $$c(n) = \tfrac{1}{\pi}\int_{2\pi} T(\omega; n)\cos\theta\, d\omega
        = 1 - \bar r(n)$$
 
-($\bar r$: the hemispherical Fresnel reflectance from outside), so the
-exitance the renderer's image implies is $c\,M$. The truth image spreads the
-MC exitance over directions with the renderer's own angular law, normalised
-so that it integrates back to E_f (the exit Fresnel is *not* applied a second
-time):
+($\bar r$: the hemispherical Fresnel reflectance from outside) the exit
+law's normalisation (:mod:`birefjax.render.exit_law`), so the exitance the
+renderer's image implies is M itself. The truth image spreads the MC
+exitance over directions with the same angular law, normalised so that it
+integrates back to E_f (the exit Fresnel is *not* applied a second time):
 
 $$L_{truth}(\text{pixel}) = E_f\, \frac{T(\omega_{view}; n_s)}{\pi\, c(n_f)}$$
 
 with f the face the camera ray hits, $n_s$ the renderer's shading normal
 there and $n_f$ the face's geometric normal (the MC's). Hence, pixel by
-pixel, $L_{ms}/L_{truth} = c(n_f) M / E_f$: the ratio of the exitances.
+pixel, $L_{ms}/L_{truth} = (c(n_f)/c(n_s))\, M / E_f$: the ratio of the
+exitances (c(n_s) = c(n_f) for an isotropic medium).
 
 Compared: the exitance (angle-integrated) per face or face group. Not
 compared: the angular distribution of the leaving light (the truth image
@@ -50,6 +50,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .exit_law import exit_law_norm, hemisphere_quadrature, outgoing_directions
+
 __all__ = [
     "TruthView",
     "exit_law_norm",
@@ -61,51 +63,6 @@ __all__ = [
     "truth_view",
     "write_truth_view",
 ]
-
-
-def _hemisphere(n_mu: int, n_phi: int, dtype):
-    """Quadrature of ∫_{2π} f cos θ dω: nodes (μ, φ) and weights w with
-    Σ w = π (Gauss–Legendre in μ on [0, 1], midpoints in φ)."""
-    x, wx = np.polynomial.legendre.leggauss(int(n_mu))
-    mu, wmu = 0.5 * (x + 1), 0.5 * wx
-    phi = (np.arange(int(n_phi)) + 0.5) * (2 * np.pi / int(n_phi))
-    M, P = np.meshgrid(mu, phi, indexing="ij")
-    W = (wmu * mu)[:, None] * np.full(phi.shape, 2 * np.pi / int(n_phi))[None, :]
-    return tuple(jnp.asarray(a.reshape(-1), dtype) for a in (M, P, W))
-
-
-def _tangents(n):
-    a = jnp.where(jnp.abs(n[0]) < 0.9, jnp.array([1.0, 0.0, 0.0], n.dtype), jnp.array([0.0, 1.0, 0.0], n.dtype))
-    u = jnp.cross(n, a)
-    u = u / jnp.linalg.norm(u)
-    return u, jnp.cross(n, u)
-
-
-def _outgoing(n, mu, phi):
-    """Unit outgoing directions (K, 3) about the normal ``n`` (3,)."""
-    u, v = _tangents(n)
-    st = jnp.sqrt(jnp.maximum(1 - mu * mu, 0))
-    return mu[:, None] * n + (st * jnp.cos(phi))[:, None] * u + (st * jnp.sin(phi))[:, None] * v
-
-
-def exit_law_norm(medium, normals, *, birefringent: bool, fresnel: str = "exact", n_mu: int = 16, n_phi: int = 16):
-    r"""$c(n) = \frac1\pi\int_{2\pi}(1 - R(\omega; n))\cos\theta\,d\omega$ per
-    normal ``(F, 3)`` → ``(F,)``: the hemispherical integral of the
-    renderer's exit law (:func:`birefjax.render.single.view_split`; the o/e
-    split at the optic axis when ``birefringent``). Isotropic: $1 - \bar r$,
-    $\bar r = 2\int_0^1 R_F(\mu)\mu\,d\mu$ (the diffuse Fresnel reflectance
-    from outside; ≈ 0.092 at n = 1.5)."""
-    from .single import view_split
-
-    normals = jnp.asarray(normals)
-    mu, phi, w = _hemisphere(n_mu, n_phi, normals.dtype)
-
-    def one(n):
-        d = -_outgoing(n, mu, phi)
-        R = jax.vmap(lambda di: view_split(medium, di, n, birefringent=birefringent, fresnel=fresnel).R)(d)
-        return jnp.sum(w * (1 - jnp.reshape(R, (R.shape[0], -1))[:, 0])) / jnp.pi
-
-    return jax.lax.map(one, normals, batch_size=256)
 
 
 class TruthView(NamedTuple):
@@ -262,13 +219,15 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
     ``normals`` ``(K, 3)``, per unit light irradiance (grey: the first
     channel): ``(multiple, single)`` numpy ``(K,)``.
 
-    ``multiple`` = c(n) M(x) (module docstring: the hemispherical integral of
-    $L_{ms}$), M from :func:`birefjax.render.stages.multiple_scattering` with
+    ``multiple`` = M(x) (module docstring: the hemispherical integral of
+    $L_{ms}$, exit law normalised), M from :func:`birefjax.render.stages.multiple_scattering` with
     the scene's sample set and shadowed irradiance; ``single`` = ∫ (L_o +
     L_e) cos θ dω of the single-scattering term
     (:func:`birefjax.render.stages.shade_surface`, shadow test from each
     point) by an ``n_mu`` × ``n_phi`` quadrature (0 when single scattering is
-    off). ``law_norm`` (K,): c(n), default :func:`exit_law_norm`."""
+    off). ``law_norm`` is accepted for compatibility and not used: the
+    renderer's exit law is normalised (:mod:`birefjax.render.exit_law`), so
+    its exitance no longer carries c(n)."""
     from ..geometry import occluded_many, offset_origin
     from .image import irradiance_stage, multiple_scattering, shade_surface
 
@@ -276,24 +235,22 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
     n = jnp.asarray(normals, x.dtype)
     E0 = np.asarray(jnp.reshape(jnp.asarray(scene.light.irradiance), (-1,))[0], np.float64)
     ch = jnp.broadcast_shapes(scene.medium.channel_shape, jnp.shape(scene.light.irradiance))
-    c = (exit_law_norm(scene.medium, n, birefringent=settings.single_e, fresnel=settings.fresnel)
-         if law_norm is None else jnp.asarray(law_norm, x.dtype))
     ms = np.zeros(x.shape[0])
     if settings.multiple:
         one = jnp.ones((x.shape[0],) + tuple(ch), x.dtype)
         M = multiple_scattering(scene, settings, x, one, irradiance_stage(scene)) * jnp.pi  # (K, ch): M × E
-        ms = np.asarray(jnp.reshape(M, (M.shape[0], -1))[:, 0] * c, np.float64) / E0
+        ms = np.asarray(jnp.reshape(M, (M.shape[0], -1))[:, 0], np.float64) / E0
     ss = np.zeros(x.shape[0])
     if settings.single_o or settings.single_e:
         to_light = scene.light.to_light
         org = jax.vmap(lambda p, q: offset_origin(p, q, to_light, scale=scene.bvh.scale))(x, n)
         lit = ~occluded_many(scene.bvh, org, jnp.broadcast_to(to_light, x.shape))
-        mu, phi, w = _hemisphere(n_mu, n_phi, x.dtype)
+        mu, phi, w = hemisphere_quadrature(n_mu, n_phi, x.dtype)
         st = settings.replace(specular=False)
 
         def point(args):
             xi, ni, li = args
-            d = -_outgoing(ni, mu, phi)
+            d = -outgoing_directions(ni, mu, phi)
             k = d.shape[0]
             sh = shade_surface(scene, st, jnp.broadcast_to(xi, (k, 3)), jnp.broadcast_to(ni, (k, 3)), d, jnp.broadcast_to(li, (k,)))
             L = jnp.reshape(sh.single_o + sh.single_e, (k, -1))[:, 0]

@@ -4,13 +4,14 @@ The renderer's gather joins an entry and an exit point by their Euclidean
 distance, so for a wall of thickness d it lights the far face with the
 semi-infinite profile at $\sqrt{\rho^2 + d^2}$:
 
-$R = T_{in}\,c\int_0^\infty R_d(\rho)\,2\pi\rho\,d\rho$,
-$T = T_{in}\,c\int_0^\infty R_d(\sqrt{\rho^2 + d^2})\,2\pi\rho\,d\rho$,
+$R = T_{in}\int_0^\infty R_d(\rho)\,2\pi\rho\,d\rho$,
+$T = T_{in}\int_0^\infty R_d(\sqrt{\rho^2 + d^2})\,2\pi\rho\,d\rho$,
 
 with $T_{in} = 1 - R_F(0)$ the normal-incidence Fresnel transmittance
-(:func:`birefjax.optics.fresnel_dielectric`), $c$ the exit law's
-normalisation (:func:`birefjax.render.exit_law_norm`) and $R_d$ the
-registered profile at η = n_o / n_outside (:func:`birefjax.render.resolve_profile`).
+(:func:`birefjax.optics.fresnel_dielectric`) and $R_d$ the
+registered profile at η = n_o / n_outside (:func:`birefjax.render.resolve_profile`);
+the renderer's exit law is normalised (:mod:`birefjax.render.exit_law`), so
+its exitance is the profile's, with no factor c(n).
 The plate Monte Carlo (``experiments/mesh_truth.py``) measures how far this
 view is from the truth.
 """
@@ -28,7 +29,7 @@ def plate_prediction(medium, thickness, profile="dipole", *, rho_max=400.0, n_rh
     import jax.numpy as jnp
 
     from ..optics import fresnel_dielectric
-    from ..render import exit_law_norm, resolve_profile
+    from ..render import resolve_profile
 
     v = lambda name: float(np.asarray(getattr(medium, name), np.float64).reshape(()))
     eta = v("n_o") / v("n_outside")
@@ -38,7 +39,6 @@ def plate_prediction(medium, thickness, profile="dipole", *, rho_max=400.0, n_rh
     prof = resolve_profile(profile)
     f = lambda r: np.asarray(prof(jnp.asarray(r), sa, sp, eta, g=g), np.float64)
     t_in = 1 - float(fresnel_dielectric(1.0, 1.0, eta).R)
-    c = float(exit_law_norm(medium.with_indices(medium.n_o, 0.0), jnp.asarray([[0.0, 0.0, 1.0]]), birefringent=False)[0])
     integ = lambda vals: float(np.trapezoid(vals * 2 * np.pi * rho, rho))
     d = float(thickness)
-    return t_in * c * integ(f(rho)), t_in * c * integ(f(np.sqrt(rho**2 + d * d)))
+    return t_in * integ(f(rho)), t_in * integ(f(np.sqrt(rho**2 + d * d)))
