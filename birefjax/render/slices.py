@@ -121,9 +121,9 @@ def e_solid_angle_ratio(wave_normal, optic_axis, n_o, delta_n):
     return mk2 * jnp.sqrt(mk2) / (no2 * no2 * (no2 + Delta))
 
 
-def _mode_exit(omega, k_in, medium, fresnel_method):
-    r"""Σ_b ½ p(k̂_in·k̂_b(ω)) J_b(ω) T_b(ω) over the exit modes b ∈ {o, e} of
-    once-scattered light leaving along the internal ray ω (..., 3) through
+def _mode_exit(omega, k_in, medium, fresnel_method, mode: str):
+    r"""½ p(k̂_in·k̂_b(ω)) J_b(ω) T_b(ω) for exit mode ``mode`` = b ∈ {"o", "e"}
+    of once-scattered light leaving along the internal ray ω (..., 3) through
     the face z = 0 (the walk's re-emission: o or e with probability ½, the
     Henyey–Greenstein law between wave normals, each mode leaving with its
     own transmittance; J_o = 1, J_e = :func:`e_solid_angle_ratio`).
@@ -137,28 +137,55 @@ def _mode_exit(omega, k_in, medium, fresnel_method):
     from ..optics import fresnel_dielectric, fresnel_exit, wave_from_ray
     from ..scatter import hg_phase
 
+    if fresnel_method not in ("exact", "isotropic"):
+        raise ValueError(f"fresnel_method must be 'exact' or 'isotropic', got {fresnel_method!r}")
     shape = omega.shape[:-1]
     w = jnp.reshape(omega, (-1, 3))
     axis, n_o, dn, n_out = medium.optic_axis, medium.n_o, medium.delta_n, medium.n_outside
-    m_e = jax.vmap(lambda r: wave_from_ray(r, axis, n_o, delta_n=dn))(w)
-    n_e = jnp.sqrt(jnp.sum(m_e * m_e, axis=-1))
-    k_e = m_e / n_e[:, None]
+    if mode == "o":
+        k, n_phase, J = w, n_o, 1.0
+    else:
+        m_e = jax.vmap(lambda r: wave_from_ray(r, axis, n_o, delta_n=dn))(w)
+        n_phase = jnp.sqrt(jnp.sum(m_e * m_e, axis=-1))
+        k = m_e / n_phase[:, None]
+        J = e_solid_angle_ratio(k, axis, n_o, dn)
     if fresnel_method == "exact":
         up = jnp.zeros((3,), w.dtype).at[2].set(1.0)
-
-        def T(mode):
-            f = lambda r: fresnel_exit(r, up, axis, n_o, None, n_out, mode, delta_n=dn, method="exact").T
-            return jax.vmap(f)(w)
-
-        T_o, T_e = T("o"), T("e")
-    elif fresnel_method == "isotropic":
-        T_o = 1 - fresnel_dielectric(w[:, 2], n_o, n_out).R
-        T_e = 1 - fresnel_dielectric(k_e[:, 2], n_e, n_out).R
+        T = jax.vmap(lambda r: fresnel_exit(r, up, axis, n_o, None, n_out, mode, delta_n=dn, method="exact").T)(w)
     else:
-        raise ValueError(f"fresnel_method must be 'exact' or 'isotropic', got {fresnel_method!r}")
-    p_o = hg_phase(jnp.clip(w @ k_in, -1.0, 1.0), medium.g)
-    p_e = hg_phase(jnp.clip(k_e @ k_in, -1.0, 1.0), medium.g) * e_solid_angle_ratio(k_e, axis, n_o, dn)
-    return jnp.reshape(0.5 * (p_o * T_o + p_e * T_e), shape)
+        T = 1 - fresnel_dielectric(k[:, 2], n_phase, n_out).R
+    p = hg_phase(jnp.clip(k @ k_in, -1.0, 1.0), medium.g)
+    return jnp.reshape(0.5 * p * J * T, shape)
+
+
+def e_escape_depth(x, y, ray, medium, s0, *, iterations: int = 6):
+    r"""Where on the ray P = s ŝ the e-wave towards (x, y, 0) starts to leave:
+    the root of |m_t(ω(s))|² = n_outside² (m the e-wave's index vector for the
+    ray direction ω = (x − P)/|x − P|, :func:`birefjax.optics.wave_from_ray`;
+    m_t its part along the face), by ``iterations`` Newton steps from ``s0``
+    (the o-wave's :func:`escape_depth`, the root at Δn = 0), kept ≥ 0. Lets
+    the e-exit integral start at its own critical angle, so that the map is
+    smooth in Δn and the optic axis (a critical angle inside a quadrature
+    interval is a square-root kink that moves with them)."""
+    from ..optics import wave_from_ray
+
+    axis, n_o, dn, n_out = medium.optic_axis, medium.n_o, medium.delta_n, medium.n_outside
+
+    def G(s, px, py):
+        D = jnp.stack([px - s * ray[0], py - s * ray[1], -s * ray[2]])
+        m = wave_from_ray(D / jnp.sqrt(jnp.sum(D * D)), axis, n_o, delta_n=dn)
+        return m[0] * m[0] + m[1] * m[1] - n_out * n_out
+
+    def newton(s, px, py):
+        for _ in range(iterations):
+            g, dg = jax.jvp(lambda q: G(q, px, py), (s,), (jnp.ones_like(s),))
+            step = jnp.where(jnp.abs(dg) > 0, g / jnp.where(jnp.abs(dg) > 0, dg, 1.0), 0.0)
+            s = jnp.maximum(s - step, 0.0)
+        return s
+
+    shape = jnp.shape(s0)
+    xb, yb, sb = (jnp.broadcast_to(q, shape).reshape(-1) for q in (x, y, s0))
+    return jax.vmap(newton)(sb, xb, yb).reshape(shape)
 
 
 def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=None, exit_modes: bool = False,
@@ -189,9 +216,9 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=No
     the incoming ``wave_normal`` (default ``ray``) and each mode's wave
     normal, the e-ray's solid-angle ratio and each mode's transmittance
     (:func:`_mode_exit`; ``fresnel_method`` "isotropic" or "exact" as in
-    :func:`birefjax.optics.fresnel_exit`); the integration then starts at the
-    escape depth of the smaller of n_o, n_e. At Δn = 0 it equals the
-    isotropic form.
+    :func:`birefjax.optics.fresnel_exit`); each mode's integral starts at its
+    own critical angle (:func:`escape_depth`, :func:`e_escape_depth`). At
+    Δn = 0 it equals the isotropic form.
     """
     from ..optics import fresnel_dielectric
     from ..scatter import hg_phase
@@ -200,42 +227,53 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=No
     y = jnp.asarray(y)
     dtype = jnp.result_type(x, y, ray)
     sigma_t = jnp.asarray(medium.sigma_t, dtype)
-    n_exit = jnp.minimum(medium.n_o, medium.n_o + medium.delta_n) if exit_modes else medium.n_o
-    eta = jnp.asarray(n_exit / medium.n_outside, dtype)
+    eta = jnp.asarray(medium.n_o / medium.n_outside, dtype)
     mu_c = jnp.sqrt(jnp.maximum(1.0 - 1.0 / (eta * eta), 0.0))
     chan = (None,) * sigma_t.ndim  # channel axes of σt, appended after the points
     v, wv = _gauss_legendre(n_samples, dtype)
+    vv, wvv = v[(...,) + chan], wv[(...,) + chan]
     c = (x * ray[0] + y * ray[1])[..., None]  # closest approach along the ray
     r2 = (x * x + y * y)[..., None]
     h = jnp.sqrt(jnp.maximum(r2 - c * c, 0.0))
-    s_c = escape_depth(x, y, ray, mu_c)[..., None]
-    c, r2, h, s_c = (q[(...,) + chan] for q in (c, r2, h, s_c))
+    s_o = escape_depth(x, y, ray, mu_c)
+    c, h = (q[(...,) + chan] for q in (c, h))
     # on the ray's line (the entry point itself) the exitance diverges: take it
     # 1e-6 mean free paths away, a finite, well-conditioned value
     h = jnp.maximum(h, 1e-6 / sigma_t)
-    t_c = jnp.arcsinh((s_c - c) / h)
-    t_max = jnp.arcsinh((s_c + 30.0 / sigma_t - c) / h)
-    span = t_max - t_c
-    vv = v[(...,) + chan]
-    t = t_c + span * vv * vv
-    dt = span * 2 * vv * wv[(...,) + chan]
-    s = c + h * jnp.sinh(t)
-    cosh = jnp.cosh(t)
-    ell = h * cosh
-    mu = jnp.clip(s * jnp.abs(ray[2]) / ell, 0.0, 1.0)
-    if exit_modes:
-        X3 = jnp.stack(jnp.broadcast_arrays(x[(...,) + (None,) * (s.ndim - x.ndim)],
-                                            y[(...,) + (None,) * (s.ndim - y.ndim)], jnp.zeros_like(s)), axis=-1)
-        D = X3 - s[..., None] * ray
-        omega = D / jnp.sqrt(jnp.sum(D * D, axis=-1, keepdims=True))
-        k_in = ray if wave_normal is None else jnp.asarray(wave_normal, dtype)
-        angular = _mode_exit(omega, k_in, medium, fresnel_method)
-    else:
-        p = hg_phase(-jnp.tanh(t), medium.g)  # cos(ŝ, ω) = (c − s)/ℓ = −tanh t
-        angular = p * (1 - fresnel_dielectric(mu, medium.n_o, medium.n_outside).R)
-    f = angular * jnp.exp(-sigma_t * (s + ell)) * mu / ell
     n_ax = -1 - sigma_t.ndim
-    return jnp.asarray(medium.sigma_s, dtype) * jnp.sum(f * dt, axis=n_ax)
+
+    def integral(s_c, angular):
+        """∫_{s_c} σs e^{−σt(s+ℓ)} A μ/ℓ² ds on the sinh/v² Gauss nodes; ``angular(t, s, μ, ω)``."""
+        s_c = s_c[..., None][(...,) + chan]
+        t_c = jnp.arcsinh((s_c - c) / h)
+        span = jnp.arcsinh((s_c + 30.0 / sigma_t - c) / h) - t_c
+        t = t_c + span * vv * vv
+        dt = span * 2 * vv * wvv
+        s = c + h * jnp.sinh(t)
+        ell = h * jnp.cosh(t)
+        mu = jnp.clip(s * jnp.abs(ray[2]) / ell, 0.0, 1.0)
+        omega = None
+        if exit_modes:
+            X3 = jnp.stack(jnp.broadcast_arrays(x[(...,) + (None,) * (s.ndim - x.ndim)],
+                                                y[(...,) + (None,) * (s.ndim - y.ndim)], jnp.zeros_like(s)), axis=-1)
+            D = X3 - s[..., None] * ray
+            omega = D / jnp.sqrt(jnp.sum(D * D, axis=-1, keepdims=True))
+        f = angular(t, s, mu, omega) * jnp.exp(-sigma_t * (s + ell)) * mu / ell
+        return jnp.sum(f * dt, axis=n_ax)
+
+    if exit_modes:
+        k_in = ray if wave_normal is None else jnp.asarray(wave_normal, dtype)
+        o = integral(s_o, lambda t, s, mu, w: _mode_exit(w, k_in, medium, fresnel_method, "o"))
+        s_e = e_escape_depth(x, y, ray, medium, s_o)
+        e = integral(s_e, lambda t, s, mu, w: _mode_exit(w, k_in, medium, fresnel_method, "e"))
+        total = o + e
+    else:
+        def iso(t, s, mu, w):
+            p = hg_phase(-jnp.tanh(t), medium.g)  # cos(ŝ, ω) = (c − s)/ℓ = −tanh t
+            return p * (1 - fresnel_dielectric(mu, medium.n_o, medium.n_outside).R)
+
+        total = integral(s_o, iso)
+    return jnp.asarray(medium.sigma_s, dtype) * total
 
 
 def _duffy_nodes(x0, x1, y0, y1, q: int):
