@@ -24,11 +24,11 @@ import io
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write_bytes
 from .cache import cache_disabled_by_env, user_cache_root
 
 ENV_DIR = "BIREFJAX_ARRAY_CACHE_DIR"
@@ -94,17 +94,9 @@ def cached_arrays(name: str, key, build) -> dict:
         pass
     out = build()
     try:
-        folder.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in out.items()})
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}-", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(buf.getvalue())
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        atomic_write_bytes(path, buf.getvalue())
     except OSError:  # a read-only or full disk only costs the time
         pass
     return out

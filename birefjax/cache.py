@@ -31,13 +31,19 @@ on disk), counted in this process from the moment the cache is enabled;
 ``misses`` = requests − hits (programs compiled afresh), ``written`` counts
 the ``/jax/compilation_cache/cache_misses`` event (a miss stored to disk).
 
+Beside the persistent cache, :func:`compile_cached` keeps the programs a
+process compiled ahead of time, keyed on the function, its static arguments
+and its arrays' shapes and dtypes, so new array values (material, light)
+never recompile within a run (:func:`compile_cache_info` counts them).
+
 This module imports only the standard library at load; JAX is imported when
-the cache is enabled or its counts are read.
+a cache is enabled, a program compiled or the counts are read.
 """
 
 import contextlib
 import os
 import threading
+import time
 from pathlib import Path
 
 ENV_SWITCH = "BIREFJAX_CACHE"
@@ -208,7 +214,7 @@ def record_run_stats(folder, hits: int, misses: int, label: str = "") -> dict:
     import json
     import time
 
-    from .runs import atomic_write_text
+    from .atomic import atomic_write_text
 
     folder = Path(folder)
     d = _read_stats(folder)
@@ -264,3 +270,54 @@ def clear_cache(path=None) -> dict:
         freed += size
         removed += p.name.endswith(_ENTRY_SUFFIX)
     return {"dir": str(folder), "removed": removed, "bytes": freed}
+
+
+# The ahead-of-time compile cache: one per process, keyed by
+# (function, static arguments, array shapes/dtypes, compiler options).
+_COMPILED: dict = {}
+_COMPILE_STATS = {"hits": 0, "misses": 0, "compile_s": 0.0}
+
+
+def compile_cached(fn, *args, compiler_options=None, **kw):
+    """Ahead-of-time compile ``fn(*args, **kw)`` once, keyed.
+
+    Array leaves of ``(args, kw)`` are traced, everything else is static
+    (as ``equinox.filter_jit`` splits them). The compiled program is cached
+    on (``fn``, the static parts, the arrays' shapes and dtypes,
+    ``compiler_options``, the x64 flag), so new array values (material, light) never
+    recompile. Returns ``(call, compile_s)``: ``call()`` runs the program
+    on these arguments; ``compile_s`` is the lowering + compile time, 0.0
+    when the program came from the cache. Hits, misses and total compile
+    time: :func:`compile_cache_info`.
+    """
+    import equinox as eqx
+    import jax
+
+    dyn, stat = eqx.partition((args, kw), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(stat)
+    sig = tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(dyn))
+    opts = dict(compiler_options or {})
+    # x64 changes how Python scalars and weak types lower: part of the key.
+    key = (fn, treedef, tuple(leaves), sig, tuple(sorted(opts.items())), bool(jax.config.jax_enable_x64))
+    compile_s = 0.0
+    compiled = _COMPILED.get(key)
+    if compiled is None:
+        def program(dyn):
+            a, k = eqx.combine(dyn, stat)
+            return fn(*a, **k)
+
+        t0 = time.perf_counter()
+        compiled = jax.jit(program).lower(dyn).compile(compiler_options=opts or None)
+        compile_s = time.perf_counter() - t0
+        _COMPILED[key] = compiled
+        _COMPILE_STATS["misses"] += 1
+        _COMPILE_STATS["compile_s"] += compile_s
+    else:
+        _COMPILE_STATS["hits"] += 1
+    return (lambda: compiled(dyn)), compile_s
+
+
+def compile_cache_info() -> dict:
+    """``{"programs", "hits", "misses", "compile_s"}`` of :func:`compile_cached`
+    in this process."""
+    return {"programs": len(_COMPILED), **_COMPILE_STATS}

@@ -3,9 +3,14 @@
 Imports are lazy: ``birefjax --help`` starts no JAX. Every user-input problem
 (config, mesh, data file) ends as one line on stderr and exit code 2.
 
+An experiment module is checked once, at load, against the contract of
+:mod:`birefjax.experiment` (``Config`` and ``run``; optional ``SMOKE``,
+``HOST_DEVICES`` and two hooks); the CLI then reads the resulting
+:class:`~birefjax.experiment.ExperimentSpec`, never the module.
+
 Before a run (and in ``birefjax check``) the config is resolved and validated
 and every input file it names is checked (:func:`birefjax.config.check_files`);
-an experiment module may add its own checks with two optional hooks, called
+an experiment module may add its own checks with its two optional hooks, called
 before any output folder exists and before JAX starts:
 
 - ``check_inputs(cfg, config_path)``: validate data-file contents (raise
@@ -150,7 +155,11 @@ def experiments_dirs(config_path: Path | None = None) -> list[Path]:
 
 
 def load_experiment(name: str, config_path: Path | None = None):
-    """Import ``experiments/<name>.py`` (by path) and return the module."""
+    """Import ``experiments/<name>.py`` (by path), check it against the
+    experiment contract and return its
+    :class:`~birefjax.experiment.ExperimentSpec`."""
+    from .experiment import checked_experiment
+
     if not name.replace("_", "").isalnum():
         raise InputError(f"experiment name {name!r} is not a valid module name", key="experiment")
     for d in experiments_dirs(config_path):
@@ -162,16 +171,13 @@ def load_experiment(name: str, config_path: Path | None = None):
             mod = importlib.util.module_from_spec(spec)
             sys.modules[spec.name] = mod
             spec.loader.exec_module(mod)
-            for attr in ("Config", "run"):
-                if not hasattr(mod, attr):
-                    raise InputError(f"experiment module has no {attr!r}", path=f)
-            return mod
+            return checked_experiment(mod, name, f)
     where = ", ".join(str(d) for d in experiments_dirs(config_path)) or "no experiments/ folder found"
     raise InputError(f"unknown experiment {name!r} (looked in {where})", path=config_path, key="experiment")
 
 
 def resolve_config(config_path: Path, overrides, smoke: bool):
-    """Read, override and validate a config. Returns (module, cfg)."""
+    """Read, override and validate a config. Returns (ExperimentSpec, cfg)."""
     from . import config as C
 
     raw = C.read_toml(config_path)
@@ -183,7 +189,7 @@ def resolve_config(config_path: Path, overrides, smoke: bool):
     if not isinstance(name, str) or not name:
         raise InputError("missing `experiment = \"...\"`", path=config_path, key="experiment")
     mod = load_experiment(name, config_path)
-    smoke_over = list(getattr(mod, "SMOKE", {}).items()) if smoke else []
+    smoke_over = list(mod.SMOKE.items()) if smoke else []
     smoke_over = [(k.split("."), v) for k, v in smoke_over]
     raw = C.apply_overrides(raw, smoke_over)
     raw = C.apply_overrides(raw, overrides)
@@ -243,10 +249,10 @@ def preflight(mod, cfg, config_path: Path):
     from . import config as C
 
     C.check_files(cfg, config_path)
-    hook = getattr(mod, "check_inputs", None)
+    hook = mod.check_inputs
     if callable(hook):
         hook(cfg, config_path)
-    estimate = getattr(mod, "estimate_memory", None)
+    estimate = mod.estimate_memory
     found = estimate(cfg) if callable(estimate) else image_memory_lower_bound(cfg)
     if found is not None:
         need, key = found
@@ -299,7 +305,7 @@ def use_host_devices(mod):
     the Monte Carlo walk) get one XLA CPU device per core. Must run before
     JAX starts its backend; an XLA_FLAGS setting of the user's wins."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if getattr(mod, "HOST_DEVICES", False) and "host_platform_device_count" not in flags:
+    if mod.HOST_DEVICES and "host_platform_device_count" not in flags:
         n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
@@ -459,7 +465,7 @@ def cmd_schema(args) -> int:
         path = Path(name)
         name = C.read_toml(path).get("experiment", "")
     mod = load_experiment(name, path)
-    print(f"experiment {name}: {(mod.__doc__ or '').strip().splitlines()[0] if mod.__doc__ else ''}")
+    print(f"experiment {name}: {mod.doc.splitlines()[0] if mod.doc else ''}")
     print("\n".join(C.describe(mod.Config)))
     return 0
 

@@ -1,5 +1,12 @@
 """Run records: atomic outputs, provenance and timings.
 
+The pieces live on lower floors so that the library can use them without the
+run machinery: atomic writes (:mod:`birefjax.atomic`), provenance
+(:mod:`birefjax.provenance`), stage timings (:mod:`birefjax.timing`) and the
+in-process compile cache (:mod:`birefjax.cache`); this module holds the run
+folder and the :class:`RunContext` an experiment receives, and re-exports the
+first three.
+
 A run is built in a temporary sibling directory and renamed into place only
 when it succeeds, so a failed or interrupted run never touches an earlier
 result, and an existing run directory is replaced only with ``overwrite``.
@@ -7,36 +14,39 @@ Every file written through :class:`RunContext` is itself atomic
 (temp file + ``os.replace``).
 """
 
-import contextlib
 import dataclasses
 import json
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from .atomic import atomic_path as atomic_path
+from .atomic import atomic_write_bytes as atomic_write_bytes
+from .atomic import atomic_write_text as atomic_write_text
 from .errors import InputError
-from .io.atomic import atomic_path as atomic_path
-from .io.atomic import atomic_write_bytes as atomic_write_bytes
-from .io.atomic import atomic_write_text as atomic_write_text
+from .provenance import PACKAGES as PACKAGES
+from .provenance import git_revision as git_revision
+from .provenance import jax_environment as jax_environment
+from .provenance import package_versions as package_versions
+from .timing import Timings as Timings
 
-PACKAGES = (
-    "birefjax",
-    "jax",
-    "jaxlib",
-    "equinox",
-    "optimistix",
-    "lineax",
-    "numpy",
-    "colour-science",
-    "matplotlib",
-    "OpenEXR",
-    "trimesh",
-)
+# Moved to birefjax.cache / birefjax.timing (issue 24): importable from here
+# for one release, with a DeprecationWarning.
+_MOVED = {"compile_cached": "cache", "compile_cache_info": "cache", "time_jit": "timing", "run_compiled": "timing"}
+
+
+def __getattr__(name):
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(f"birefjax.runs.{name} moved to birefjax.{_MOVED[name]}.{name}", DeprecationWarning, stacklevel=2)
+        return getattr(importlib.import_module(f"birefjax.{_MOVED[name]}"), name)
+    raise AttributeError(f"module 'birefjax.runs' has no attribute {name!r}")
 
 
 def _json_default(x):
@@ -57,154 +67,6 @@ def to_json(obj) -> str:
 
 def atomic_write_json(path, obj) -> Path:
     return atomic_write_text(path, to_json(obj) + "\n")
-
-
-def package_versions() -> dict:
-    from importlib import metadata
-
-    out = {}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
-def git_revision(where=None) -> dict:
-    """``{"commit": sha or None, "dirty": bool or None}`` of the checkout
-    holding ``where`` (default: this package's source)."""
-    where = Path(where or Path(__file__).resolve().parent)
-    try:
-        sha = subprocess.run(
-            ["git", "-C", str(where), "rev-parse", "HEAD"],
-            capture_output=True, text=True, timeout=5, check=True,
-        ).stdout.strip()
-        status = subprocess.run(
-            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True, text=True, timeout=5, check=True,
-        ).stdout
-        return {"commit": sha, "dirty": bool(status.strip())}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-
-
-def jax_environment() -> dict:
-    import jax
-
-    return {
-        "backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-        "x64": bool(jax.config.jax_enable_x64),
-        "default_float": str(jax.numpy.zeros(()).dtype),
-        "prng_impl": str(jax.config.jax_default_prng_impl),
-        "XLA_FLAGS": os.environ.get("XLA_FLAGS"),
-    }
-
-
-class Timings:
-    """Named stage timings; compile and run are kept apart by convention
-    (``<stage>.compile_s`` and ``<stage>.run_s``)."""
-
-    def __init__(self):
-        self.values: dict[str, float] = {}
-
-    def add(self, name: str, seconds: float):
-        self.values[name] = self.values.get(name, 0.0) + float(seconds)
-
-    @contextlib.contextmanager
-    def timed(self, name: str):
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.add(name, time.perf_counter() - t0)
-
-    def total(self, suffix: str) -> float:
-        return sum(v for k, v in self.values.items() if k.endswith(suffix))
-
-
-# The ahead-of-time compile cache: one per process, keyed by
-# (function, static arguments, array shapes/dtypes, compiler options).
-_COMPILED: dict = {}
-_COMPILE_STATS = {"hits": 0, "misses": 0, "compile_s": 0.0}
-
-
-def compile_cached(fn, *args, compiler_options=None, **kw):
-    """Ahead-of-time compile ``fn(*args, **kw)`` once, keyed.
-
-    Array leaves of ``(args, kw)`` are traced, everything else is static
-    (as ``equinox.filter_jit`` splits them). The compiled program is cached
-    on (``fn``, the static parts, the arrays' shapes and dtypes,
-    ``compiler_options``, the x64 flag), so new array values (material, light) never
-    recompile. Returns ``(call, compile_s)``: ``call()`` runs the program
-    on these arguments; ``compile_s`` is the lowering + compile time, 0.0
-    when the program came from the cache. Hits, misses and total compile
-    time: :func:`compile_cache_info`.
-    """
-    import equinox as eqx
-    import jax
-
-    dyn, stat = eqx.partition((args, kw), eqx.is_array)
-    leaves, treedef = jax.tree_util.tree_flatten(stat)
-    sig = tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(dyn))
-    opts = dict(compiler_options or {})
-    # x64 changes how Python scalars and weak types lower: part of the key.
-    key = (fn, treedef, tuple(leaves), sig, tuple(sorted(opts.items())), bool(jax.config.jax_enable_x64))
-    compile_s = 0.0
-    compiled = _COMPILED.get(key)
-    if compiled is None:
-        def program(dyn):
-            a, k = eqx.combine(dyn, stat)
-            return fn(*a, **k)
-
-        t0 = time.perf_counter()
-        compiled = jax.jit(program).lower(dyn).compile(compiler_options=opts or None)
-        compile_s = time.perf_counter() - t0
-        _COMPILED[key] = compiled
-        _COMPILE_STATS["misses"] += 1
-        _COMPILE_STATS["compile_s"] += compile_s
-    else:
-        _COMPILE_STATS["hits"] += 1
-    return (lambda: compiled(dyn)), compile_s
-
-
-def compile_cache_info() -> dict:
-    """``{"programs", "hits", "misses", "compile_s"}`` of :func:`compile_cached`
-    in this process."""
-    return {"programs": len(_COMPILED), **_COMPILE_STATS}
-
-
-def time_jit(fn, *args, name: str | None = None, timings: Timings | None = None, repeat: int = 1,
-             compiler_options=None):
-    """Compile ``fn(*args)`` through :func:`compile_cached` and run it.
-
-    Returns ``(output, compile_s, run_s)`` with the run time the best of
-    ``repeat`` blocked calls (``compile_s`` = 0 when the program was cached).
-    If ``timings`` and ``name`` are given, records ``name.compile_s`` and
-    ``name.run_s``.
-    """
-    call, compile_s = compile_cached(fn, *args, compiler_options=compiler_options)
-    return run_compiled(lambda *_: call(), compile_s=compile_s, name=name, timings=timings, repeat=repeat)
-
-
-def run_compiled(compiled, *args, compile_s: float = 0.0, name: str | None = None,
-                 timings: Timings | None = None, repeat: int = 1):
-    """Run an already compiled program ``repeat`` times (blocked) and return
-    ``(output, compile_s, best run_s)``; records both in ``timings`` when
-    ``name`` is given (``compile_s`` = 0 for a cached program)."""
-    import jax
-
-    best = float("inf")
-    out = None
-    for _ in range(max(1, repeat)):
-        t1 = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t1)
-    if timings is not None and name:
-        timings.add(f"{name}.compile_s", compile_s)
-        timings.add(f"{name}.run_s", best)
-    return out, compile_s, best
 
 
 @dataclasses.dataclass

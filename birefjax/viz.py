@@ -6,7 +6,7 @@ Figures are saved atomically with the run's provenance in the PNG metadata.
 import json
 import math
 
-from .runs import atomic_path
+from .atomic import atomic_path
 
 
 def figure(*args, **kwargs):

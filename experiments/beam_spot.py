@@ -15,7 +15,7 @@ import dataclasses
 import math
 
 from birefjax.config import ExperimentConfig, param, section
-from birefjax.scene import MediumConfig
+from birefjax.scene import MediumConfig, build_medium
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,7 +89,7 @@ def run(cfg, ctx):
     results = {}
     maps_all = {}
     for name, mc in (("seed", cfg.seed_material), ("calcite", cfg.calcite)):
-        med = mc.to_medium()
+        med = build_medium(mc)
         with ctx.timings.timed(f"{name}.model_s"):
             maps, c, st = model_maps(med, b.incidence_deg, b.half_width, b.pixels, b.samples, b.profile, b.supersample, b.fresnel)
             maps = jax.block_until_ready(maps)

@@ -260,8 +260,8 @@ def _cup(cfg, ctx, counts):
 
     from birefjax.config import build
     from birefjax.render import render_image
-    from birefjax.runs import Timings
     from birefjax.scene import SceneSections, build_scene, render_settings
+    from birefjax.timing import Timings
 
     b = cfg.bench
     raw = {"experiment": "bench_devices", "camera": {"width": b.cup_width, "height": b.cup_width},

@@ -135,9 +135,10 @@ def run(cfg, ctx):
     import jax.numpy as jnp
     import numpy as np
 
+    from birefjax.cache import compile_cached
     from birefjax.render import gather, gather_compiler_options, gather_dipole
-    from birefjax.runs import compile_cached, run_compiled
     from birefjax.scatter import dipole_profile
+    from birefjax.timing import run_compiled
 
     b = cfg.bench
     n, m = b.n_queries, b.n_samples

@@ -115,6 +115,7 @@ def run(cfg, ctx):
     import jax.numpy as jnp
     import numpy as np
 
+    from birefjax.cache import compile_cached
     from birefjax.geometry import (
         build_bvh,
         cup_mesh_for_faces,
@@ -122,7 +123,7 @@ def run(cfg, ctx):
         intersect_many,
     )
     from birefjax.geometry.bvh import traverse
-    from birefjax.runs import compile_cached, run_compiled, time_jit
+    from birefjax.timing import run_compiled, time_jit
 
     b = cfg.bench
     rng = np.random.default_rng(cfg.seed)

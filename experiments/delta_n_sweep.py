@@ -40,6 +40,7 @@ from birefjax.scene import (
     BeamConfig,
     MediumConfig,
     beam_maps,
+    build_medium,
     build_scene,
     centroid,
     load_scene_config,
@@ -129,7 +130,7 @@ def _settings(cfg, **kw):
 def _medium(cfg, dtype, *, n_o=None, delta_n=None, axis=None):
     mc = cfg.medium
     mc = dataclasses.replace(mc, **{k: v for k, v in dict(n_o=n_o, delta_n=delta_n, optic_axis=axis).items() if v is not None})
-    return mc.to_medium(dtype)
+    return build_medium(mc, dtype)
 
 
 def _rays(medium, beam):

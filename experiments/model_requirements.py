@@ -31,6 +31,7 @@ from birefjax.scene import (
     BeamConfig,
     MediumConfig,
     beam_maps,
+    build_medium,
     build_scene,
     load_scene_config,
     refracted_rays,
@@ -132,7 +133,7 @@ def _energy_fractions(maps, terms):
 
 
 def beam_scene_report(cfg, scene, ctx, dtype):
-    med = scene.medium.to_medium(dtype)
+    med = build_medium(scene.medium, dtype)
     full_st = _settings(cfg)
 
     def evaluate(dropped):
@@ -163,7 +164,7 @@ def delta_n_sweep(cfg, ctx, dtype):
     for mag in cfg.sweep.delta_n:
         for sign in (1.0, -1.0):
             mc = dataclasses.replace(base.medium, delta_n=sign * mag)
-            med = mc.to_medium(dtype)
+            med = build_medium(mc, dtype)
             full, c_f, r_f = beam_maps(med, base.beam, full_st, repeat=cfg.repeat)
             iso, c_i, r_i = beam_maps(med, base.beam, iso_st, repeat=cfg.repeat)
             rows.append({"delta_n": sign * mag, "rel_l2": rel_l2(iso["total"], full["total"]),

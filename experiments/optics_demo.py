@@ -54,7 +54,7 @@ def run(cfg, ctx):
     import numpy as np
 
     from birefjax.optics import fresnel_split, refract_extraordinary, walkoff_between
-    from birefjax.runs import time_jit
+    from birefjax.timing import time_jit
     from birefjax.viz import figure, savefig
 
     s = cfg.sweep

@@ -126,8 +126,8 @@ def write_images(ctx, cfg, pair):
 
     from birefjax.config import to_dict
     from birefjax.io import write_exr, write_png
+    from birefjax.provenance import package_versions
     from birefjax.render.spectral import band_label
-    from birefjax.runs import package_versions
 
     variants, band_totals, wl = pair["variants"], pair["band_totals"], pair["wavelengths_nm"]
     spectral = wl is not None

@@ -52,6 +52,7 @@ from birefjax.scene import (
     MediumConfig,
     beam_maps,
     block_mean,
+    build_medium,
     build_scene,
     load_scene_config,
     pareto_front,
@@ -225,7 +226,7 @@ def beam_section(cfg, ctx):
     ctx.timings.add("beam.montecarlo.run_s", mc_info["wall_s"])
 
     def medium(dtype):
-        return cfg.medium.to_medium(dtype)
+        return build_medium(cfg.medium, dtype)
 
     base = dict(samples_per_ray=8, profile="dipole", fresnel="exact")
     variants = []
@@ -306,7 +307,7 @@ def bands_section(cfg, ctx):
         run = comp = 0.0
         for w in wls:
             n_o, dn = (float(v) for v in birefringence(bc.material, float(w)))
-            med = dataclasses.replace(cfg.medium, n_o=n_o, delta_n=dn).to_medium(dtype)
+            med = build_medium(dataclasses.replace(cfg.medium, n_o=n_o, delta_n=dn), dtype)
             m, c_s, r_s = beam_maps(med, cfg.beam.beam, st, repeat=cfg.repeat)
             maps.append(np.asarray(m["total"]).reshape(m["total"].shape[:2] + (-1,)).sum(-1))
             run += r_s

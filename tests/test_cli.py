@@ -2,6 +2,7 @@
 atomic non-overwriting runs. The CLI is run in-process through ``main``,
 except where start-up behaviour (no JAX import) is the point."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -15,6 +16,14 @@ from birefjax.cli import load_experiment, main, resolve_config
 
 ROOT = Path(__file__).resolve().parent.parent
 HELLO = ROOT / "configs" / "hello.toml"
+
+
+def _use_hello(monkeypatch, **members):
+    """Make the CLI load the hello experiment with ``members`` replaced (its
+    checked :class:`~birefjax.experiment.ExperimentSpec`, frozen)."""
+    spec = dataclasses.replace(load_experiment("hello"), **members)
+    monkeypatch.setattr("birefjax.cli.load_experiment", lambda *a, **k: spec)
+    return spec
 
 
 @pytest.fixture(autouse=True)
@@ -79,14 +88,12 @@ def test_negative_coefficient_exits_2_naming_field(tmp_path, capsys):
 
 def test_failed_run_leaves_no_directory(tmp_path, monkeypatch):
     """An exception inside the experiment must not leave a half-written run."""
-    mod = load_experiment("hello")
 
     def boom(cfg, ctx):
         ctx.write_json("partial.json", {})
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(mod, "run", boom)
-    monkeypatch.setattr("birefjax.cli.load_experiment", lambda *a, **k: mod)
+    _use_hello(monkeypatch, run=boom)
     with pytest.raises(RuntimeError):
         main(["run", str(HELLO), "--out", str(tmp_path / "r"), "--quiet"])
     assert list(tmp_path.iterdir()) == []
@@ -275,14 +282,12 @@ def test_estimate_memory_hook_refuses_before_any_folder(tmp_path, monkeypatch):
     memory: one line naming the key, exit 2, no output folder."""
     from birefjax import cli
 
-    mod = load_experiment("hello")
-    monkeypatch.setattr(mod, "estimate_memory", lambda cfg: (math.inf, "camera.width"), raising=False)
-    monkeypatch.setattr("birefjax.cli.load_experiment", lambda *a, **k: mod)
+    _use_hello(monkeypatch, estimate_memory=lambda cfg: (math.inf, "camera.width"))
     rc, out, err = _call(["run", str(HELLO), "--quiet", "--out", str(tmp_path / "r")])
     assert rc == 2 and f"{HELLO}: camera.width: needs about inf GiB of memory" in err and len(err.splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
     assert cli.available_memory_bytes() > 2**20
-    monkeypatch.setattr(mod, "estimate_memory", lambda cfg: (1024, "camera.width"))
+    _use_hello(monkeypatch, estimate_memory=lambda cfg: (1024, "camera.width"))
     assert _call(["check", str(HELLO)])[0] == 0
 
 
@@ -309,18 +314,16 @@ def test_xla_out_of_memory_is_one_line_and_leaves_no_folder(tmp_path, monkeypatc
     import jax
     import jax.numpy as jnp
 
-    mod = load_experiment("hello")
 
     def oom(cfg, ctx):
         ctx.write_json("partial.json", {})
         jnp.zeros((2**41,), jnp.float32).block_until_ready()
 
-    monkeypatch.setattr(mod, "run", oom)
-    monkeypatch.setattr("birefjax.cli.load_experiment", lambda *a, **k: mod)
+    _use_hello(monkeypatch, run=oom)
     rc, out, err = _call(["run", str(HELLO), "--quiet", "--out", str(tmp_path / "r")])
     assert rc == 2 and len(err.splitlines()) == 1 and "ran out of memory (RESOURCE_EXHAUSTED" in err
     assert list(tmp_path.iterdir()) == []
-    monkeypatch.setattr(mod, "run", lambda cfg, ctx: (_ for _ in ()).throw(jax.errors.JaxRuntimeError("INTERNAL: other")))
+    _use_hello(monkeypatch, run=lambda cfg, ctx: (_ for _ in ()).throw(jax.errors.JaxRuntimeError("INTERNAL: other")))
     with pytest.raises(jax.errors.JaxRuntimeError):
         main(["run", str(HELLO), "--quiet", "--out", str(tmp_path / "r")])
     assert list(tmp_path.iterdir()) == []

@@ -7,7 +7,7 @@ violation (tests/scene/test_extremes.py).
 
 import numpy as np
 
-from ..runs import time_jit
+from ..timing import time_jit
 
 __all__ = [
     "FRACTION_FIELDS",
@@ -130,7 +130,7 @@ def evaluate_case(case, dtype_name: str, inputs64: dict):
     """``(values, grads, compile_s, run_s)`` for one case in one dtype: the
     kernel vmapped over its grid and ``jax.grad`` of the sum of its
     finite-by-contract float outputs w.r.t. ``case.diff``, vmapped too,
-    compiled ahead of time (:func:`birefjax.runs.compile_cached`)."""
+    compiled ahead of time (:func:`birefjax.cache.compile_cached`)."""
     import jax
     import jax.numpy as jnp
 

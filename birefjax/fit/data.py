@@ -147,7 +147,7 @@ def save_profile_csv(path, profile: Profile):
     cols = [profile.r_mm, profile.R] + ([profile.sigma] if profile.sigma is not None else [])
     head = f"{R_COL},{R_UNIT_COL}" + (",sigma_per_mm2" if profile.sigma is not None else "")
     body = "\n".join(",".join(f"{v:.10g}" for v in row) for row in zip(*cols, strict=True))
-    from birefjax.runs import atomic_write_text
+    from ..atomic import atomic_write_text
 
     atomic_write_text(path, head + "\n" + body + "\n")
 

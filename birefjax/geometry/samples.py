@@ -181,7 +181,7 @@ def sample_mesh_spacing(key, mesh: Mesh, spacing_mm: float, *, dtype=None) -> Me
 def save_samples(path, samples: MeshSamples, **meta) -> Path:
     """Write ``samples`` to ``path`` (``.npz``, atomic). ``meta`` keys (JSON-able)
     are stored with ``n``, the total area and the format tag."""
-    from ..io.atomic import atomic_write_bytes
+    from ..atomic import atomic_write_bytes
 
     path = Path(path)
     info = {

@@ -5,9 +5,9 @@ Layer 4 (``io``): imports numpy, OpenEXR, Pillow and tifffile lazily; never impo
 the physics layers.
 """
 
-from .atomic import atomic_path as atomic_path
-from .atomic import atomic_write_bytes as atomic_write_bytes
-from .atomic import atomic_write_text as atomic_write_text
+from ..atomic import atomic_path as atomic_path
+from ..atomic import atomic_write_bytes as atomic_write_bytes
+from ..atomic import atomic_write_text as atomic_write_text
 from .exr import read_exr as read_exr
 from .exr import write_exr as write_exr
 from .image import IMAGE_SUFFIXES as IMAGE_SUFFIXES

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import InputError
-from .atomic import atomic_path
 
 # Header keys owned by OpenEXR itself (not user attributes).
 _STANDARD_KEYS = frozenset(

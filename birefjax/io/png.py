@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..color import srgb_encode
-from .atomic import atomic_path
 
 __all__ = ["srgb_encode", "to_uint8", "write_png"]
 

@@ -103,7 +103,7 @@ def build_profile_table(
         var = np.where(counts > 0, np.maximum(h[..., 3] / (counts * w0) - mean * mean, 0.0), 0.0)
     # the truncated weight is a float tally: its rounding may exceed the photons left over by one
     truncated = min(int(round(float(res.truncated) * n_photons / w0)), int(n_photons) - int(counts.sum()))
-    from ..runs import git_revision, package_versions
+    from ..provenance import git_revision, package_versions
 
     provenance = {
         "n_photons": int(n_photons), "seed": seed, "key_data": np.asarray(jax.random.key_data(key)).tolist(),
@@ -125,6 +125,6 @@ def build_profile_table(
 def save_profile_table(table: ProfileTable, path):
     """Write ``table`` as a compressed ``.npz`` atomically (temp file + rename);
     :meth:`ProfileTable.load` reads it. Returns the path."""
-    from ..runs import atomic_write_bytes
+    from ..atomic import atomic_write_bytes
 
     return atomic_write_bytes(path, table.to_bytes())

@@ -465,9 +465,9 @@ def compile_stage(fn, *args, compiler_options=None, **kw):
     else static, as ``eqx.filter_jit`` would). Returns ``(call, compile_s)``
     where ``call()`` runs the compiled program on these arguments; the
     program comes from the library's one keyed cache
-    (:func:`birefjax.runs.compile_cached`), so new array values (material,
+    (:func:`birefjax.cache.compile_cached`), so new array values (material,
     light) never recompile."""
-    from ..runs import compile_cached
+    from ..cache import compile_cached
 
     return compile_cached(fn, *args, compiler_options=compiler_options, **kw)
 
@@ -527,7 +527,7 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     and ``irradiance`` (reusable by a second variant with the same camera,
     mesh and light).
 
-    Stage timings go to ``timings`` (a :class:`birefjax.runs.Timings`) as
+    Stage timings go to ``timings`` (a :class:`birefjax.timing.Timings`) as
     ``{prefix}{stage}.compile_s`` / ``.run_s``. ``fast_compile``: compile
     the shading stage with :data:`FAST_COMPILE_OPTIONS` (for small images,
     where compile dominates; the BVH passes and the gather keep full

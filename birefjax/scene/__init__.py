@@ -5,7 +5,8 @@ render settings, sample set and beam, and the comparisons the studies make.
   :class:`MediumConfig`, :class:`SceneConfig` (mesh, light, background),
   :class:`CameraConfig`, :class:`RenderConfig`, :class:`BeamConfig`, and
   :class:`SceneSections` (an experiment config with all four scene sections).
-- Builders (:mod:`birefjax.scene.build`): :func:`build_medium`,
+- Builders (:mod:`birefjax.scene.build`): :func:`build_medium` (a
+  :class:`MediumConfig` → :class:`~birefjax.medium.Medium`),
   :func:`spectral_medium`, :func:`build_camera`, :func:`build_mesh`,
   :func:`build_samples`, :func:`build_scene`, :func:`render_settings`,
   :func:`render_with_cost`, :func:`load_scene_config`.
@@ -22,8 +23,11 @@ render settings, sample set and beam, and the comparisons the studies make.
   :func:`greedy_minimal_model`, :func:`term_report`,
   :func:`predicted_separation`.
 
-Importing this package imports only the sections (no JAX); the builders
-import JAX when called.
+Importing this package loads no JAX (the sections are standard library,
+the comparisons numpy); the builders import JAX when called. The R, G, B
+wavelengths that spread 3 values over bands are
+``birefjax.render.spectral.RGB_PRIMARY_WAVELENGTHS_NM`` (``scene.RGB_NM``, the
+old name, still reads it, with a DeprecationWarning).
 """
 
 from .beam import beam_direction as beam_direction
@@ -36,6 +40,7 @@ from .build import build_medium as build_medium
 from .build import build_mesh as build_mesh
 from .build import build_samples as build_samples
 from .build import build_scene as build_scene
+from .build import check_dispersion as check_dispersion
 from .build import load_scene_config as load_scene_config
 from .build import render_settings as render_settings
 from .build import render_with_cost as render_with_cost
@@ -52,7 +57,6 @@ from .compare import rel_l2 as rel_l2
 from .compare import rel_max as rel_max
 from .compare import term_report as term_report
 from .density import CoarseSamplesWarning as CoarseSamplesWarning
-from .sections import RGB_NM as RGB_NM
 from .sections import BeamConfig as BeamConfig
 from .sections import CameraConfig as CameraConfig
 from .sections import MediumConfig as MediumConfig
@@ -61,3 +65,15 @@ from .sections import SceneConfig as SceneConfig
 from .sections import SceneSections as SceneSections
 from .variants import pair_timings as pair_timings
 from .variants import render_birefringence_pair as render_birefringence_pair
+
+
+def __getattr__(name):
+    if name == "RGB_NM":  # one definition: render.spectral (issue 24)
+        import warnings
+
+        from ..render.spectral import RGB_PRIMARY_WAVELENGTHS_NM
+
+        warnings.warn("birefjax.scene.RGB_NM is birefjax.render.spectral.RGB_PRIMARY_WAVELENGTHS_NM",
+                      DeprecationWarning, stacklevel=2)
+        return RGB_PRIMARY_WAVELENGTHS_NM
+    raise AttributeError(f"module 'birefjax.scene' has no attribute {name!r}")

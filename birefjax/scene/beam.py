@@ -42,12 +42,13 @@ def beam_maps(medium, beam, settings, *, timings=None, name=None, repeat=1):
     (a :class:`~birefjax.scene.BeamConfig`) as a numpy dict
     (``single_o, single_e, multiple, total, T_o, T_e, R_specular``), with
     ``(maps, compile_s, run_s)``. The program comes from
-    :func:`birefjax.runs.compile_cached` (keyed by settings, shapes, dtypes:
+    :func:`birefjax.cache.compile_cached` (keyed by settings, shapes, dtypes:
     new material values never recompile; ``compile_s`` = 0 when cached);
     ``run_s`` is the best of ``repeat`` blocked calls."""
     import jax
 
-    from ..runs import compile_cached, run_compiled
+    from ..cache import compile_cached
+    from ..timing import run_compiled
 
     dtype = medium.sigma_a.dtype
     d = beam_direction(beam.incidence_deg, dtype)

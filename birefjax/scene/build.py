@@ -3,7 +3,8 @@ mesh, sample set, :class:`~birefjax.render.PinholeCamera`,
 :class:`~birefjax.render.Scene` and :class:`~birefjax.render.RenderSettings`.
 
 Spectral media: σ given as 3 RGB values is interpolated linearly in λ between
-:data:`~birefjax.scene.sections.RGB_NM` (``render.spectral.rgb_values_to_bands``)
+the R, G, B primaries (``render.spectral.rgb_values_to_bands``,
+``RGB_PRIMARY_WAVELENGTHS_NM``)
 and the indices follow the crystal dispersion of
 :func:`birefjax.materials.dispersive_medium`.
 """
@@ -12,7 +13,7 @@ import contextlib
 import dataclasses
 import math
 
-from .sections import RGB_NM, MediumConfig
+from .sections import MediumConfig, RenderConfig, SceneSections, add_check
 
 __all__ = [
     "build_camera",
@@ -20,6 +21,7 @@ __all__ = [
     "build_mesh",
     "build_samples",
     "build_scene",
+    "check_dispersion",
     "load_scene_config",
     "render_settings",
     "render_with_cost",
@@ -45,18 +47,46 @@ def build_medium(medium: MediumConfig, dtype=None):
     )
 
 
+def check_dispersion(render: RenderConfig):
+    """``[render]`` in spectral mode with a crystal: the band range (and, in
+    ``"shape"`` mode, ``reference_nm``) must lie inside the crystal's fitted
+    range (:func:`birefjax.materials.crystal`). Returns ``(key, message)``
+    or None; run by ``RenderConfig.validate`` at config load
+    (:func:`birefjax.scene.sections.add_check`)."""
+    if render.color != "spectral" or render.dispersion == "none":
+        return None
+    from ..errors import InputError
+    from ..materials import crystal
+
+    lo, hi = render.range_nm
+    try:
+        c = crystal(render.dispersion)
+    except InputError as e:
+        return "dispersion", str(e)
+    clo, chi = c.range_nm
+    if lo < clo or hi > chi:
+        return "range_nm", f"{lo:g}-{hi:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm ({c.source})"
+    if render.dispersion_mode == "shape" and not clo <= render.reference_nm <= chi:
+        return "reference_nm", f"{render.reference_nm:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm"
+    return None
+
+
+add_check(RenderConfig, check_dispersion)
+
+
 def spectral_medium(medium: MediumConfig, render, dtype=None):
     """``(wavelengths_nm, Medium)`` at ``render.bands`` band centres over
     ``render.range_nm`` with per-band ``n_o``, ``delta_n`` (the crystal
     ``render.dispersion`` in ``render.dispersion_mode``, or the same indices
-    in every band) and σa, σs (3 values: RGB at :data:`RGB_NM`, linear in λ)."""
+    in every band) and σa, σs (3 values: RGB at
+    ``render.spectral.RGB_PRIMARY_WAVELENGTHS_NM``, linear in λ)."""
     from ..materials import dispersive_medium
     from ..render.spectral import band_wavelengths, rgb_values_to_bands
 
     wl = band_wavelengths(render.bands, render.range_nm)
     base = build_medium(dataclasses.replace(
-        medium, sigma_a=tuple(rgb_values_to_bands(medium.sigma_a, wl, RGB_NM)),
-        sigma_s=tuple(rgb_values_to_bands(medium.sigma_s, wl, RGB_NM))), dtype)
+        medium, sigma_a=tuple(rgb_values_to_bands(medium.sigma_a, wl)),
+        sigma_s=tuple(rgb_values_to_bands(medium.sigma_s, wl))), dtype)
     crystal = None if render.dispersion == "none" else render.dispersion
     med = dispersive_medium(base, wl, crystal=crystal, reference_nm=render.reference_nm,
                             mode="none" if crystal is None else render.dispersion_mode)
@@ -236,7 +266,6 @@ def load_scene_config(path, overrides: dict | None = None, cls=None):
     not declare (e.g. another experiment's ``[output]``) are left out; the
     rest is checked strictly (ConfigError naming the file and key)."""
     from .. import config as C
-    from .sections import SceneSections
 
     cls = SceneSections if cls is None else cls
     raw = C.read_toml(path)
@@ -259,7 +288,7 @@ def render_with_cost(scene, settings, *, block: int = 2048, cache: dict | None =
     time per stage is kept (the first call's compile time). ``fast_compile``
     as in :func:`birefjax.render.render_image`."""
     from ..render import render_image
-    from ..runs import Timings
+    from ..timing import Timings
 
     cache = {} if cache is None else cache
     tv = None

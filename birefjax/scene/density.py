@@ -28,6 +28,8 @@ import warnings
 
 import numpy as np
 
+from .sections import MediumConfig
+
 __all__ = ["CoarseSamplesWarning", "centroid_subdivision", "check_spacing", "reduced_mean_free_path", "spacing_target"]
 
 
@@ -38,13 +40,17 @@ class CoarseSamplesWarning(UserWarning):
 def reduced_mean_free_path(medium) -> float:
     """ℓ′_min = 1 / max over channels of σt′ = σa + σs(1 − g), mm.
 
-    ``medium``: a :class:`birefjax.medium.Medium` (``sigma_t_prime``) or a
-    :class:`~birefjax.scene.MediumConfig` (σa, σs tuples, g)."""
-    if hasattr(medium, "sigma_t_prime"):
-        st = np.asarray(medium.sigma_t_prime, np.float64)
-    else:
+    ``medium``: a :class:`~birefjax.scene.MediumConfig` (σa, σs tuples, g)
+    or a :class:`birefjax.medium.Medium` (``sigma_t_prime``)."""
+    if isinstance(medium, MediumConfig):
         sa, ss = np.asarray(medium.sigma_a, np.float64), np.asarray(medium.sigma_s, np.float64)
         st = sa + ss * (1.0 - float(medium.g))
+    else:
+        from ..medium import Medium
+
+        if not isinstance(medium, Medium):
+            raise TypeError(f"need a MediumConfig or a Medium, got {type(medium).__name__}")
+        st = np.asarray(medium.sigma_t_prime, np.float64)
     smax = float(np.max(st))
     if not smax > 0:
         return math.inf  # no extinction: nothing to resolve

@@ -10,9 +10,12 @@ ranges, each section checks what is physical as a whole in ``validate``
 dielectrics; a camera whose eye sits on its look-at point or whose up vector
 is parallel to the view direction has no image plane).
 
-This module imports only the standard library and :mod:`birefjax.config`
-(schemas load before JAX starts); the builders are in
-:mod:`birefjax.scene.build`.
+A pure schema: this module imports only the standard library and
+:mod:`birefjax.config` (schemas load before JAX or numpy start); what needs
+the library's physics (a :class:`~birefjax.medium.Medium` from
+:class:`MediumConfig`, a crystal's dispersion range) is in
+:mod:`birefjax.scene.build` (:func:`~birefjax.scene.build.build_medium`,
+:func:`~birefjax.scene.build.check_render_config`).
 """
 
 import dataclasses
@@ -25,16 +28,10 @@ __all__ = [
     "BeamConfig",
     "CameraConfig",
     "MediumConfig",
-    "RGB_NM",
     "RenderConfig",
     "SceneConfig",
     "SceneSections",
 ]
-
-# Nominal wavelengths (nm) of the R, G, B channels used to spread 3-valued
-# coefficients over spectral bands (birefjax.render.spectral.RGB_PRIMARY_WAVELENGTHS_NM).
-RGB_NM = (612.0, 549.0, 465.0)
-
 
 @dataclasses.dataclass(frozen=True)
 class MediumConfig:
@@ -61,12 +58,6 @@ class MediumConfig:
         if not self.n_e >= 1:
             return "delta_n", f"n_e = n_o + delta_n = {self.n_e:g} must be >= 1"
         return None
-
-    def to_medium(self, dtype=None):
-        """The :class:`birefjax.medium.Medium` of this section (σ per band)."""
-        from .build import build_medium
-
-        return build_medium(self, dtype)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +86,32 @@ class SceneConfig:
         if len(self.light_irradiance) not in (1, 3):
             return "light_irradiance", "give 1 or 3 (RGB) values"
         return None
+
+
+# Checks of a section that need the library's physics (a crystal's fitted
+# wavelength range) are added by the module that has it
+# (birefjax.scene.build, which birefjax.scene imports, so they are in place
+# whenever a section is used); ``validate`` runs them after its own, so this
+# schema stays standard-library only and imports nothing of the physics.
+_ADDED_CHECKS: dict[type, list] = {}
+
+
+def add_check(cls, check):
+    """Run ``check(section) -> (key, message) | None`` in ``cls.validate``
+    after the section's own checks (once per function)."""
+    checks = _ADDED_CHECKS.setdefault(cls, [])
+    if check not in checks:
+        checks.append(check)
+    return check
+
+
+def run_added_checks(section):
+    """The first problem the added checks of ``type(section)`` report, or None."""
+    for check in _ADDED_CHECKS.get(type(section), ()):
+        problem = check(section)
+        if problem:
+            return problem
+    return None
 
 
 def _sub(a, b):
@@ -180,20 +197,7 @@ class RenderConfig:
         lo, hi = self.range_nm
         if not hi > lo:
             return "range_nm", f"must be increasing, got {list(self.range_nm)}"
-        if self.dispersion != "none":
-            from ..errors import InputError
-            from ..materials import crystal
-
-            try:
-                c = crystal(self.dispersion)
-            except InputError as e:
-                return "dispersion", str(e)
-            clo, chi = c.range_nm
-            if lo < clo or hi > chi:
-                return "range_nm", f"{lo:g}-{hi:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm ({c.source})"
-            if self.dispersion_mode == "shape" and not clo <= self.reference_nm <= chi:
-                return "reference_nm", f"{self.reference_nm:g} nm is outside the {c.name} dispersion range {clo:g}-{chi:g} nm"
-        return None
+        return run_added_checks(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -222,7 +226,7 @@ class SceneSections(ExperimentConfig):
             for key in ("sigma_a", "sigma_s"):
                 k = len(getattr(m, key))
                 if k not in (1, 3, r.bands):
-                    return f"medium.{key}", (f"give 1, 3 (RGB, interpolated linearly in λ between {RGB_NM} nm) or {r.bands} "
+                    return f"medium.{key}", (f"give 1, 3 (RGB, interpolated linearly in λ between the R, G, B primary wavelengths of birefjax.render.spectral) or {r.bands} "
                                              f"(one per band) values in spectral mode, got {k}")
             if len(self.scene.light_irradiance) != 1:
                 return "scene.light_irradiance", "give 1 value (a scale) in spectral mode: the light's spectrum is render.light_spectrum"

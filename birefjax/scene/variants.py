@@ -35,7 +35,7 @@ def render_birefringence_pair(scene, render, *, timings=None, log=None):
 
     from ..render import render_image
     from ..render.spectral import band_wavelengths, bands_to_srgb
-    from ..runs import Timings
+    from ..timing import Timings
     from .build import render_settings
 
     log = log or (lambda msg: None)

@@ -17,7 +17,6 @@ import pytest
 from birefjax.config import build
 from birefjax.errors import ConfigError
 from birefjax.render import RenderSettings, render_image, with_sample_tree
-from birefjax.runs import Timings
 from birefjax.scene import (
     RenderConfig,
     SceneSections,
@@ -26,6 +25,7 @@ from birefjax.scene import (
     render_settings,
     render_with_cost,
 )
+from birefjax.timing import Timings
 from tests.render.conftest import make_scene
 
 # Multiple scattering only: the dense and tree renders differ in nothing else.

@@ -1,4 +1,4 @@
-"""birefjax.runs.compile_cached: one keyed ahead-of-time compile cache.
+"""birefjax.cache.compile_cached: one keyed ahead-of-time compile cache.
 
 Reference: the values of ``jax.jit(f)`` (JAX's own dispatch) on the same
 inputs; a second call with new values and the same shapes must not compile
@@ -10,7 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birefjax.runs import compile_cache_info, compile_cached, time_jit
+from birefjax.cache import compile_cache_info, compile_cached
+from birefjax.timing import time_jit
 
 
 def _poly(x, scale, *, power):
@@ -34,7 +35,7 @@ def test_hits_and_misses():
 
 
 def test_time_jit_records_compile_and_run_apart():
-    from birefjax.runs import Timings
+    from birefjax.timing import Timings
 
     t = Timings()
     f = lambda x: jnp.sin(x) ** 2  # noqa: E731

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from birefjax.geometry import box_mesh
-from birefjax.scene import MediumConfig, RenderConfig, build_samples
+from birefjax.scene import MediumConfig, RenderConfig, build_medium, build_samples
 from birefjax.scene.density import CoarseSamplesWarning, reduced_mean_free_path
 
 SEED = MediumConfig()  # σa = 0.014, σs = 0.7, g = 0
@@ -29,8 +29,8 @@ def test_mean_free_path_smallest_over_channels():
     # RGB: the densest channel (σt′ = 0.014 + 1.0) sets ℓ′; g reduces σs.
     assert reduced_mean_free_path(MediumConfig(sigma_a=(0.014,), sigma_s=(0.7, 1.0, 0.5))) == pytest.approx(1 / 1.014)
     assert reduced_mean_free_path(MediumConfig(g=0.5)) == pytest.approx(1 / (0.014 + 0.35))
-    assert SEED.to_medium().sigma_t_prime.shape == (1,)
-    assert reduced_mean_free_path(SEED.to_medium()) == pytest.approx(1 / 0.714, rel=1e-6)
+    assert build_medium(SEED).sigma_t_prime.shape == (1,)
+    assert reduced_mean_free_path(build_medium(SEED)) == pytest.approx(1 / 0.714, rel=1e-6)
 
 
 def test_derived_counts_match_the_hand_computation(cube):

@@ -95,7 +95,7 @@ def test_run_case_counts_ieee_non_finite_values_and_gradients():
     import jax.numpy as jnp
 
     from birefjax.extremes import Case, run_case
-    from birefjax.runs import Timings
+    from birefjax.timing import Timings
 
     case = Case("log", "test", lambda p: {"v": jnp.log(p["x"])}, {"x": np.array([1.0, 0.0, -1.0])},
                 [{"x": "1"}, {"x": "0"}, {"x": "-1"}], ("x",))

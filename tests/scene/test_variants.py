@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from birefjax.config import build
-from birefjax.runs import Timings
 from birefjax.scene import (
     SceneSections,
     build_scene,
     pair_timings,
     render_birefringence_pair,
 )
+from birefjax.timing import Timings
 
 
 def _cfg(delta_n):
