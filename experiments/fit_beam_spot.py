@@ -191,6 +191,7 @@ def measured_case(cfg, ctx, model, dtype):
     import numpy as np
 
     from birefjax.errors import InputError
+    from birefjax.fit import least_squares_scale
     from birefjax.fit.beam_spot import synthetic_beam_spot
 
     spot = check_inputs(cfg, ctx.config_path)
@@ -207,8 +208,7 @@ def measured_case(cfg, ctx, model, dtype):
     if not unit:
         # the map is linear in power: its least-squares value at the start parameters
         f = np.asarray(synthetic_beam_spot(jax.random.key(0), dict(fixed, power=1.0), xs, ys, noise="none", model=model)[0])
-        w2 = np.where(ok, 1.0 if s is None else 1.0 / s**2, 0.0)
-        unit = float((w2 * y * f).sum() / max((w2 * f * f).sum(), 1e-300))
+        unit = least_squares_scale(y, f, sigma=s, usable=ok)
         if not unit > 0:
             raise InputError(f"the image does not look like the model at the start values (least-squares power {unit:.3g})",
                              path=spot.source)
@@ -272,9 +272,8 @@ def _grid(cfg):
 def run(cfg, ctx):
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
-    from birefjax.fit.beam_spot import beam_spot_model, fit_beam_spot
+    from birefjax.fit.beam_spot import beam_spot_model
     from birefjax.render import RenderSettings
 
     g = cfg.grid
@@ -282,69 +281,13 @@ def run(cfg, ctx):
     model = beam_spot_model(st, supersample=g.supersample)
     dtype = jnp.zeros(()).dtype
     key = jax.random.key(cfg.seed)
-    free = tuple(cfg.fit.free)
     noise = dict(noise=cfg.noise.model, photons=cfg.noise.photons, rel_sigma=cfg.noise.rel_sigma, floor=cfg.noise.floor)
-    report = {"grid": dataclasses.asdict(g), "noise": dataclasses.asdict(cfg.noise), "free": list(free), "materials": {}}
+    report = {"grid": dataclasses.asdict(g), "noise": dataclasses.asdict(cfg.noise), "free": list(cfg.fit.free), "materials": {}}
     cases = [measured_case(cfg, ctx, model, dtype)] if cfg.data.path else synthetic_cases(cfg, model, dtype, key, noise)
     panels = {}
     for i, case in enumerate(cases):
-        name, truth, y, s, xs, ys = case["name"], case["truth"], case["y"], case["s"], case["xs"], case["ys"]
-        k = jax.random.fold_in(key, i)
-        # the first material's fit includes the one compile; the second reuses it
-        with ctx.timings.timed(f"{name}.fit_{'incl_compile' if i == 0 else 'run'}_s"):
-            r = fit_beam_spot(y, xs, ys, s, incidence_deg=g.incidence_deg, free=free, fixed=case["fixed"], init=case["init"],
-                              settings=st, supersample=g.supersample, n_tilt_starts=cfg.fit.tilt_starts,
-                              ambiguity_dchi2=cfg.fit.ambiguity_dchi2, mask=case["mask"])
-        fit = r.fit
-        rec = {
-            "fitted": {n: fit.params[n] for n in free},
-            "stderr": {n: fit.stderr[n] for n in free},
-            "correlation": np.asarray(fit.correlation).tolist(), "reduced_chi2": fit.reduced_chi2, "chi2": fit.chi2,
-            "dof": fit.dof, "adequate": fit.adequate, "chi2_p_value": fit.p_value, "adequacy_note": fit.adequacy_note,
-            "success": fit.success, "reliable": r.reliable, "result": fit.result, "message": fit.message, "steps": fit.steps,
-            "time_s": fit.time_s, "minima": r.minima, "ambiguous": r.ambiguous, "warnings": r.warnings, "branches": r.branches,
-            "n_o": fit.params["n_o"],
-            "degrees": {n: {"fitted": math.degrees(fit.params[n]), "stderr": math.degrees(fit.stderr[n]),
-                            **({"true": math.degrees(truth[n])} if truth else {})} for n in free if n.startswith("axis_")},
-        }
-        if truth:
-            rec.update({"true": {n: truth[n] for n in free}, "delta_n_true": truth["delta_n"],
-                        "pull": {n: (fit.params[n] - truth[n]) / fit.stderr[n] if fit.stderr[n] > 0 else None for n in free}})
-            # how far an intensity centroid (what [data] uses without entry_px) lies from the true entry point
-            rec["centroid_offset_mm"] = _centroid_offset(cfg, np.asarray(y, np.float64), np.asarray(xs, np.float64))
-            ctx.log(f"{name}: intensity centroid of the map (pixels >= {cfg.data.centroid_threshold:g} max) at "
-                    f"x = {rec['centroid_offset_mm'][0]:+.3f} mm, y = {rec['centroid_offset_mm'][1]:+.3f} mm from the entry point")
-        else:
-            rec["image"] = case["image"]
-            rec["power_data_units"] = {"value": fit.params["power"] * case["image"]["power_unit"],
-                                       "stderr": fit.stderr.get("power", 0.0) * case["image"]["power_unit"]}
-        line = ", ".join(f"{n} = {fit.params[n]:.5g} ± {fit.stderr[n]:.2g}" + (f" (true {truth[n]:.5g})" if truth else "") for n in free)
-        ctx.log(f"{name}: {line}; χ²_red = {fit.reduced_chi2:.3f}; {fit.message}; {len(r.minima)} minima")
-        if not fit.success:
-            ctx.log(f"WARNING {name}: fit not successful ({fit.message}); values are reported but marked")
-        elif not r.reliable:
-            ctx.log(f"WARNING {name}: fit converged but is not reliable (see warnings); values are reported but marked")
-        for w in r.warnings:
-            ctx.log(f"WARNING {name}: {w}")
-        if fit.adequate is False:
-            ctx.log(f"WARNING {name}: {fit.adequacy_note}")
-        ctx.write_text("fitted_medium.toml" if truth is None else f"fitted_medium_{name}.toml", _material_toml(cfg, fit, r, name))
-        model_map = np.asarray(fit.model_values, np.float64).reshape(y.shape)
-        usable = np.ones(y.shape, bool) if case["mask"] is None else np.asarray(case["mask"])
-        sig = np.asarray(s, np.float64) if s is not None else np.abs(model_map)
-        panels[name] = {"data": np.asarray(y, np.float64), "model": model_map, "sigma": sig, "usable": usable,
-                        "extent": _extent(np.asarray(xs), np.asarray(ys)), "truth": truth}
-        if cfg.scan.theta_points:
-            with ctx.timings.timed(f"{name}.scan_s"):
-                rec["theta_scan"] = theta_scan(cfg, model, truth or fit.params, (xs, ys), y, s, fit, usable)
-            panels[name]["scan"] = rec["theta_scan"]
-        if cfg.coverage.draws and truth:
-            with ctx.timings.timed(f"{name}.coverage_s"):
-                rec["coverage"] = coverage(cfg, model, truth, xs, jax.random.fold_in(k, 1), free, noise, init_from=fit.params)
-            cv = rec["coverage"]
-            ctx.log(f"{name}: coverage over {cv['n_ok']}/{cv['draws']} draws: "
-                    + ", ".join(f"{n} {cv['within_1sigma'][n]:.0%} within 1σ (pull sd {cv['pull_sd'][n]:.2f})" for n in free))
-        report["materials"][name] = rec
+        report["materials"][case["name"]], panels[case["name"]] = fit_case(cfg, ctx, case, i, jax.random.fold_in(key, i),
+                                                                           model, st, noise)
     figure(ctx, cfg, panels)
     if cfg.transport.n_photons > 0 and not cfg.data.path:
         report["transport"] = transport_fits(cfg, ctx, dtype, key)
@@ -354,6 +297,90 @@ def run(cfg, ctx):
                    "ambiguous": m["ambiguous"],
                    **({"coverage": m["coverage"]["within_1sigma"]} if "coverage" in m else {})}
             for name, m in report["materials"].items()}
+
+
+def fit_case(cfg, ctx, case, i, k, model, st, noise):
+    """Fit one case (multi-start), log it, write its material, and add the
+    tilt scan and the coverage check when asked. Returns ``(record, panel)``."""
+    import jax
+    import numpy as np
+
+    from birefjax.fit import beam_spot_coverage
+    from birefjax.fit.beam_spot import fit_beam_spot
+
+    g, free = cfg.grid, tuple(cfg.fit.free)
+    name, truth, y, s, xs, ys = case["name"], case["truth"], case["y"], case["s"], case["xs"], case["ys"]
+    # the first material's fit includes the one compile; the second reuses it
+    with ctx.timings.timed(f"{name}.fit_{'incl_compile' if i == 0 else 'run'}_s"):
+        r = fit_beam_spot(y, xs, ys, s, incidence_deg=g.incidence_deg, free=free, fixed=case["fixed"], init=case["init"],
+                          settings=st, supersample=g.supersample, n_tilt_starts=cfg.fit.tilt_starts,
+                          ambiguity_dchi2=cfg.fit.ambiguity_dchi2, mask=case["mask"])
+    fit = r.fit
+    rec = fit_record(cfg, ctx, case, r)
+    _log_fit(ctx, name, free, truth, r)
+    ctx.write_text("fitted_medium.toml" if truth is None else f"fitted_medium_{name}.toml", _material_toml(cfg, fit, r, name))
+    model_map = np.asarray(fit.model_values, np.float64).reshape(y.shape)
+    usable = np.ones(y.shape, bool) if case["mask"] is None else np.asarray(case["mask"])
+    sig = np.asarray(s, np.float64) if s is not None else np.abs(model_map)
+    panel = {"data": np.asarray(y, np.float64), "model": model_map, "sigma": sig, "usable": usable,
+             "extent": _extent(np.asarray(xs), np.asarray(ys)), "truth": truth}
+    if cfg.scan.theta_points:
+        with ctx.timings.timed(f"{name}.scan_s"):
+            rec["theta_scan"] = theta_scan(cfg, model, truth or fit.params, (xs, ys), y, s, fit, usable)
+        panel["scan"] = rec["theta_scan"]
+    if cfg.coverage.draws and truth:
+        with ctx.timings.timed(f"{name}.coverage_s"):
+            # lanes started at the best fit of the first map: every lane on the same branch
+            rec["coverage"] = cv = beam_spot_coverage(jax.random.fold_in(k, 1), model, truth, xs, ys, draws=cfg.coverage.draws,
+                                                      free=free, init=fit.params, chunk_size=cfg.coverage.chunk, **noise)
+        ctx.log(f"{name}: coverage over {cv['n_ok']}/{cv['draws']} draws: "
+                + ", ".join(f"{n} {cv['within_1sigma'][n]:.0%} within 1σ (pull sd {cv['pull_sd'][n]:.2f})" for n in free))
+    return rec, panel
+
+
+def fit_record(cfg, ctx, case, r):
+    """The JSON record of one case's fit (true values, pulls and the centroid
+    offset for a synthetic map; the calibration for an image)."""
+    import numpy as np
+
+    free, fit, truth, name = tuple(cfg.fit.free), r.fit, case["truth"], case["name"]
+    rec = {
+        "fitted": {n: fit.params[n] for n in free},
+        "stderr": {n: fit.stderr[n] for n in free},
+        "correlation": np.asarray(fit.correlation).tolist(), "reduced_chi2": fit.reduced_chi2, "chi2": fit.chi2,
+        "dof": fit.dof, "adequate": fit.adequate, "chi2_p_value": fit.p_value, "adequacy_note": fit.adequacy_note,
+        "success": fit.success, "reliable": r.reliable, "result": fit.result, "message": fit.message, "steps": fit.steps,
+        "time_s": fit.time_s, "minima": r.minima, "ambiguous": r.ambiguous, "warnings": r.warnings, "branches": r.branches,
+        "n_o": fit.params["n_o"],
+        "degrees": {n: {"fitted": math.degrees(fit.params[n]), "stderr": math.degrees(fit.stderr[n]),
+                        **({"true": math.degrees(truth[n])} if truth else {})} for n in free if n.startswith("axis_")},
+    }
+    if truth:
+        rec.update({"true": {n: truth[n] for n in free}, "delta_n_true": truth["delta_n"],
+                    "pull": {n: (fit.params[n] - truth[n]) / fit.stderr[n] if fit.stderr[n] > 0 else None for n in free}})
+        # how far an intensity centroid (what [data] uses without entry_px) lies from the true entry point
+        rec["centroid_offset_mm"] = _centroid_offset(cfg, np.asarray(case["y"], np.float64), np.asarray(case["xs"], np.float64))
+        ctx.log(f"{name}: intensity centroid of the map (pixels >= {cfg.data.centroid_threshold:g} max) at "
+                f"x = {rec['centroid_offset_mm'][0]:+.3f} mm, y = {rec['centroid_offset_mm'][1]:+.3f} mm from the entry point")
+    else:
+        rec["image"] = case["image"]
+        rec["power_data_units"] = {"value": fit.params["power"] * case["image"]["power_unit"],
+                                   "stderr": fit.stderr.get("power", 0.0) * case["image"]["power_unit"]}
+    return rec
+
+
+def _log_fit(ctx, name, free, truth, r):
+    fit = r.fit
+    line = ", ".join(f"{n} = {fit.params[n]:.5g} ± {fit.stderr[n]:.2g}" + (f" (true {truth[n]:.5g})" if truth else "") for n in free)
+    ctx.log(f"{name}: {line}; χ²_red = {fit.reduced_chi2:.3f}; {fit.message}; {len(r.minima)} minima")
+    if not fit.success:
+        ctx.log(f"WARNING {name}: fit not successful ({fit.message}); values are reported but marked")
+    elif not r.reliable:
+        ctx.log(f"WARNING {name}: fit converged but is not reliable (see warnings); values are reported but marked")
+    for w in r.warnings:
+        ctx.log(f"WARNING {name}: {w}")
+    if fit.adequate is False:
+        ctx.log(f"WARNING {name}: {fit.adequacy_note}")
 
 
 def transport_fits(cfg, ctx, dtype, key):
@@ -455,67 +482,23 @@ def _extent(xs, ys):
 def theta_scan(cfg, model, ref, x, y, s, fit, usable):
     """χ²(θ) minimised over a Δn grid of ±2|Δn| of ``ref`` (the truth, or the fit
     for measured data; other parameters at their fitted/fixed values; masked
-    pixels left out; without σ, weights 1/|model|)."""
-    import jax
+    pixels left out; without σ, weights 1/|model|): :func:`birefjax.fit.chi2_grid`."""
     import jax.numpy as jnp
     import numpy as np
+
+    from birefjax.fit import chi2_grid
 
     dt = x[0].dtype
     dn = abs(ref["delta_n"])
     dns = np.linspace(-2 * dn, 2 * dn, cfg.scan.delta_n_points)
     ths = np.linspace(-math.pi / 2, math.pi / 2, cfg.scan.theta_points + 1)[1:]
-    base = {k: jnp.asarray(v, dt) for k, v in fit.params.items()}
-    yv = jnp.ravel(y)
     sv = jnp.ravel(s) if s is not None else jnp.maximum(jnp.abs(jnp.asarray(fit.model_values, dt)), 1e-30)
     wv = jnp.asarray(np.ravel(usable), dt) / sv
-
-    def chi2(d, t):
-        p = dict(base, delta_n=d, axis_theta=t)
-        return jnp.sum(((model.fn(p, x) - yv) * wv) ** 2)
-
-    f = jax.jit(jax.vmap(jax.vmap(chi2, (None, 0)), (0, None)))
-    grid = np.asarray(f(jnp.asarray(dns, dt), jnp.asarray(ths, dt)), np.float64)
+    grid = chi2_grid(model, fit.params, x, y, wv, delta_n=dns, axis_theta=ths)
     prof = grid.min(0)
     return {"theta_deg": np.degrees(ths).tolist(), "chi2_min_over_delta_n": prof.tolist(),
             "delta_n_at_min": dns[grid.argmin(0)].tolist(), "chi2_best_fit": fit.chi2,
             "theta_fit": fit.params["axis_theta"]}
-
-
-def coverage(cfg, model, truth, cj, key, free, noise, *, init_from):
-    """Fraction of 1σ intervals holding the truth over ``draws`` Poisson maps,
-    all fitted in one batched compile (lanes started at the best fit of the
-    first map; every lane on the same branch)."""
-    import jax
-    import numpy as np
-
-    from birefjax.fit.batch import fit_batch
-    from birefjax.fit.beam_spot import STUCK_SIGMA, synthetic_beam_spot
-    from birefjax.fit.params import make_spec
-    from birefjax.fit.solve import SolveSettings, default_tolerances
-
-    n = cfg.coverage.draws
-    keys = jax.random.split(key, n)
-    Y, S = jax.vmap(lambda k: synthetic_beam_spot(k, truth, cj, cj, model=model, **noise))(keys)
-    Y, S = Y.reshape(n, -1), S.reshape(n, -1)
-    fixed = {k: v for k, v in truth.items() if k not in free}
-    spec = make_spec(model.names, free, fixed)
-    rtol, atol = default_tolerances(Y.dtype)
-    res = fit_batch(model, (cj, cj), Y, S, spec=spec, fixed=fixed, init={k: init_from[k] for k in free},
-                    settings=SolveSettings(rtol=rtol, atol=atol), chunk_size=min(cfg.coverage.chunk, n))
-    # a lane that "converged" with a remaining GN step > 1σ stopped at a kink, not a minimum
-    stuck = res.success & ~(np.asarray(res.optimality) <= STUCK_SIGMA)
-    ok = res.success & ~stuck
-    out = {"draws": n, "n_ok": int(ok.sum()), "n_stuck": int(stuck.sum()), "time_s": res.time_s, "within_1sigma": {}, "pull_sd": {}, "pull_mean": {},
-           "mean_stderr": {}, "sd_of_estimates": {}}
-    for k in free:
-        v, e = res.params[k][ok], res.stderr[k][ok]
-        z = (v - truth[k]) / e
-        out["within_1sigma"][k] = float(np.mean(np.abs(z) <= 1))
-        out["pull_sd"][k] = float(np.std(z, ddof=1)) if z.size > 1 else float("nan")
-        out["pull_mean"][k] = float(np.mean(z))
-        out["mean_stderr"][k] = float(np.mean(e))
-        out["sd_of_estimates"][k] = float(np.std(v, ddof=1)) if v.size > 1 else float("nan")
-    return out
 
 
 def figure(ctx, cfg, panels):

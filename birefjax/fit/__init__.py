@@ -19,7 +19,10 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
 - output: :func:`fitted_medium_toml`, :func:`medium_table` (the ``[medium]`` TOML).
 - models: :class:`ForwardModel`, :func:`get_model`, :func:`register_model`.
 - goodness of fit: ``FitResult.adequate`` (:func:`chi2_p_value`,
-  :func:`adequacy`, :data:`ADEQUACY_P_VALUE`).
+  :func:`adequacy`, :data:`ADEQUACY_P_VALUE`); χ² on a parameter grid
+  (:func:`chi2_grid`); coverage of the 1σ intervals over noise draws
+  (:func:`interval_coverage`, :func:`beam_spot_coverage`).
+- linear scale of a model map (a power's start value): :func:`least_squares_scale`.
 """
 
 from .adequacy import ADEQUACY_P_VALUE as ADEQUACY_P_VALUE
@@ -33,6 +36,8 @@ from .api import fit_profiles as fit_profiles
 from .api import profile_likelihood as profile_likelihood
 from .batch import BatchFitResult as BatchFitResult
 from .beam_spot import fit_beam_spot as fit_beam_spot
+from .coverage import beam_spot_coverage as beam_spot_coverage
+from .coverage import interval_coverage as interval_coverage
 from .data import Profile as Profile
 from .data import load_profile as load_profile
 from .data import save_profile_csv as save_profile_csv
@@ -47,6 +52,8 @@ from .params import ParamSpec as ParamSpec
 from .params import Transform as Transform
 from .params import make_spec as make_spec
 from .params import power_law as power_law
+from .scan import chi2_grid as chi2_grid
+from .scan import least_squares_scale as least_squares_scale
 from .solve import SOLVERS as SOLVERS
 from .solve import FitResult as FitResult
 from .solve import fit as fit
@@ -65,4 +72,5 @@ __all__ = [
     "get_model", "register_model", "ParamSpec", "Transform", "make_spec", "power_law", "SOLVERS",
     "result_name", "SpotImageConfig", "load_spot_image", "intensity_centroid",
     "fitted_medium_toml", "medium_table", "ADEQUACY_P_VALUE", "adequacy", "chi2_p_value",
+    "chi2_grid", "least_squares_scale", "interval_coverage", "beam_spot_coverage",
 ]
