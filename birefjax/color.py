@@ -1,9 +1,13 @@
-"""Spectral bands → CIE XYZ → linear sRGB → display sRGB.
+"""Spectral bands → CIE XYZ → linear sRGB → display sRGB, and colour differences.
 
 Matrices are built once with colour-science in numpy (CIE 1931 2° observer,
 D65 illuminant, sRGB primaries), outside any jitted code, and applied as plain
 arrays (``spectra @ M``), so rendering code stays pure JAX. colour is imported
 lazily (only when a matrix is built).
+
+Colour difference: :func:`delta_e_ab` is CIE 1976 ΔE*ab, the Euclidean
+distance in CIELAB (CIE 15:2004 §8.2.1; :func:`xyz_to_lab`, colour-science's
+``XYZ_to_Lab`` with the CIE 1931 2° D65 white point).
 
 Convention: band values are reflectance-like factors sampled at evenly spaced
 band centres; XYZ is normalised so a perfect white (all bands 1) has Y = 1.
@@ -28,6 +32,8 @@ __all__ = [
     "srgb_encode",
     "srgb_decode",
     "spectral_to_srgb",
+    "xyz_to_lab",
+    "delta_e_ab",
 ]
 
 _CMFS = "CIE 1931 2 Degree Standard Observer"
@@ -137,3 +143,23 @@ def spectral_to_srgb(spectra, matrix, *, display=True):
     M = jnp.asarray(matrix, dtype=spectra.dtype)
     rgb = jnp.matmul(spectra, M, precision="highest")
     return srgb_encode(rgb) if display else rgb
+
+
+def xyz_to_lab(xyz, *, white_y: float = 1.0) -> np.ndarray:
+    r"""CIE XYZ → CIELAB (``(..., 3)`` numpy), the XYZ first divided by
+    ``white_y`` (the luminance taken as L* = 100) and clipped at 0:
+    $L^* = 116 f(Y/Y_n) - 16$, $a^* = 500 (f(X/X_n) - f(Y/Y_n))$,
+    $b^* = 200 (f(Y/Y_n) - f(Z/Z_n))$ with the D65 white $(X_n, Y_n, Z_n)$
+    of the CIE 1931 2° observer (colour-science ``XYZ_to_Lab``)."""
+    import colour
+
+    return colour.XYZ_to_Lab(np.clip(np.asarray(xyz) / white_y, 0, None))
+
+
+def delta_e_ab(xyz_1, xyz_2, *, white_y: float = 1.0) -> np.ndarray:
+    r"""CIE 1976 colour difference $\Delta E^*_{ab} = \lVert \mathrm{Lab}_1 -
+    \mathrm{Lab}_2 \rVert$ of two ``(..., 3)`` XYZ arrays (numpy, ``(...)``
+    out) through :func:`xyz_to_lab` with the same ``white_y``. ΔE*ab ≈ 2.3
+    is a just-noticeable difference (Sharma 2003, *Digital Color Imaging
+    Handbook*, ch. 1)."""
+    return np.linalg.norm(xyz_to_lab(xyz_1, white_y=white_y) - xyz_to_lab(xyz_2, white_y=white_y), axis=-1)

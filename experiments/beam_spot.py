@@ -15,7 +15,14 @@ import dataclasses
 import math
 
 from birefjax.config import ExperimentConfig, param, section
-from birefjax.scene import MediumConfig, build_medium
+from birefjax.scene import BeamConfig as SceneBeam
+from birefjax.scene import (
+    MediumConfig,
+    beam_maps,
+    build_medium,
+    centroid,
+    pixel_centres,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,89 +68,95 @@ class Config(ExperimentConfig):
 SMOKE = {"beam.pixels": 24, "beam.samples": 16, "beam.supersample": 2, "montecarlo.enabled": False}
 
 
-def model_maps(medium, incidence_deg, half_width, pixels, samples, profile, supersample=1, fresnel="exact"):
-    """The model maps (jitted) on pixel centres of a ``pixels²`` grid."""
-    import jax
-    import jax.numpy as jnp
+def model_maps(cfg, medium):
+    """The model maps of ``medium`` on the ``[beam]`` grid (:func:`birefjax.scene.beam_maps`),
+    each (pixels, pixels) float64 (first channel), the pixel centres and the
+    compile + run time (s)."""
+    import numpy as np
 
-    from birefjax.render import RenderSettings, beam_spot_maps
+    from birefjax.render import RenderSettings
 
-    dtype = medium.sigma_t.dtype
-    th = math.radians(incidence_deg)
-    d = jnp.asarray([math.sin(th), 0.0, -math.cos(th)], dtype)
-    edges = jnp.linspace(-half_width, half_width, pixels + 1, dtype=dtype)
-    c = 0.5 * (edges[1:] + edges[:-1])
-    st = RenderSettings(samples_per_ray=samples, profile=profile, fresnel=fresnel).for_medium(float(medium.delta_n))
-    f = jax.jit(lambda m: beam_spot_maps(d, m, c, c, st, supersample=supersample))
-    return f(medium), c, st
+    b = cfg.beam
+    grid = SceneBeam(incidence_deg=b.incidence_deg, half_width_mm=b.half_width, pixels=b.pixels)
+    st = RenderSettings(samples_per_ray=b.samples, profile=b.profile, fresnel=b.fresnel).for_medium(float(medium.delta_n))
+    maps, compile_s, run_s = beam_maps(medium, grid, st, supersample=b.supersample)
+    maps = {k: np.asarray(v, np.float64) for k, v in maps.items()}
+    for k in ("single_o", "single_e", "multiple", "total"):
+        maps[k] = maps[k].reshape(maps[k].shape[:2] + (-1,))[..., 0]
+    c = np.asarray(pixel_centres(b.half_width, b.pixels, medium.sigma_t.dtype))
+    return maps, c, compile_s + run_s
 
 
 def run(cfg, ctx):
-    import jax
     import numpy as np
 
     from birefjax.io import write_exr
-    from birefjax.render import radial_profile
 
     b = cfg.beam
     results = {}
     maps_all = {}
     for name, mc in (("seed", cfg.seed_material), ("calcite", cfg.calcite)):
         med = build_medium(mc)
-        with ctx.timings.timed(f"{name}.model_s"):
-            maps, c, st = model_maps(med, b.incidence_deg, b.half_width, b.pixels, b.samples, b.profile, b.supersample, b.fresnel)
-            maps = jax.block_until_ready(maps)
-        maps = {k: np.asarray(v, np.float64) for k, v in maps.items()}
-        for k in ("single_o", "single_e", "multiple", "total"):
-            maps[k] = maps[k].reshape(maps[k].shape[:2] + (-1,))[..., 0]
+        maps, c, model_s = model_maps(cfg, med)
+        ctx.timings.add(f"{name}.model_s", model_s)
         px = (2 * b.half_width / b.pixels) ** 2
         res = {
             "n_o": mc.n_o, "delta_n": mc.delta_n,
             "T_o": float(np.ravel(maps["T_o"])[0]), "T_e": float(np.ravel(maps["T_e"])[0]), "R_specular": float(np.ravel(maps["R_specular"])[0]),
             "model_in_map": {k: float(maps[k].sum() * px) for k in ("single_o", "single_e", "multiple", "total")},
         }
-        cx, cy = np.asarray(c), np.asarray(c)
         # Centroids of the single-scattering o and e maps: the e spot walks off.
-        X, Y = np.meshgrid(cx, cy, indexing="xy")
         for k in ("single_o", "single_e"):
-            w = maps[k]
-            res[f"{k}_centroid_mm"] = [float((w * X).sum() / max(w.sum(), 1e-300)), float((w * Y).sum() / max(w.sum(), 1e-300))]
+            res[f"{k}_centroid_mm"] = [float(v) for v in centroid(maps[k], c, c)]
         if cfg.montecarlo.enabled:
-            from birefjax.montecarlo import simulate_slab
-
-            ax = np.asarray(mc.optic_axis, float) * np.array([1.0, 1.0, -1.0])
-            kw = dict(n_o=mc.n_o, n_e=mc.n_o + mc.delta_n, optic_axis=tuple(ax)) if mc.delta_n != 0 else {}
-            r_edges = np.linspace(0, b.half_width, b.pixels // 2 + 1)
-            with ctx.timings.timed(f"{name}.montecarlo_s"):
-                mcr = simulate_slab(
-                    jax.random.fold_in(jax.random.key(cfg.seed), hash(name) % 1000), n_photons=cfg.montecarlo.n_photons,
-                    sigma_a=float(mc.sigma_a[0]), sigma_s=float(mc.sigma_s[0]), g=mc.g, eta=mc.n_o / mc.n_outside,
-                    thickness=math.inf, r_edges=r_edges, incidence_deg=b.incidence_deg, map_half_width=b.half_width,
-                    map_pixels=b.pixels, progress=False, **kw,
-                )
-            mc_map = np.asarray(mcr.surface_map)
-            mc_single = np.asarray(mcr.single_surface_map)
-            maps["mc_total"], maps["mc_single"] = mc_map, mc_single
-            res["mc"] = {
-                "n_photons": cfg.montecarlo.n_photons,
-                "total_reflectance": float(mcr.total_reflectance), "stderr": float(mcr.total_reflectance_stderr),
-                "single_reflectance": float(mcr.single_reflectance), "in_map": float(mc_map.sum() * px),
-                "single_in_map": float(mc_single.sum() * px),
-            }
-            # Measured model − MC difference (annuli 1–h mm around the spot, where both are well resolved).
-            edges = np.linspace(1.0, b.half_width, 8)
-            r_mid, m_model = radial_profile(maps["total"], cx, cy, edges)
-            _, m_mc = radial_profile(mc_map, cx, cy, edges)
-            res["radial_model_over_mc"] = {f"{r:.2f}": float(a / bb) if bb > 0 else None for r, a, bb in zip(r_mid, m_model, m_mc, strict=True)}
-            res["total_in_map_model_over_mc"] = res["model_in_map"]["total"] / max(res["mc"]["in_map"], 1e-300)
-            res["single_in_map_model_over_mc"] = (res["model_in_map"]["single_o"] + res["model_in_map"]["single_e"]) / max(res["mc"]["single_in_map"], 1e-300)
+            res.update(montecarlo_comparison(cfg, ctx, name, mc, maps, c, px))
         results[name] = res
-        maps_all[name] = (maps, cx, cy)
+        maps_all[name] = (maps, c, c)
         write_exr(ctx.path(f"beam_spot_{name}.exr"), {k: v for k, v in maps.items() if np.ndim(v) == 2},
                   {"birefjax_config": {"beam": dataclasses.asdict(b), "medium": dataclasses.asdict(mc)}, "units": "exitance per unit incident power, mm^-2"})
     figure_maps(ctx, cfg, maps_all)
     ctx.write_json("beam_spot.json", results)
     return results
+
+
+def montecarlo_comparison(cfg, ctx, name, mc, maps, c, px):
+    """The photon Monte Carlo's surface map of the same slab (``maps["mc_total"]``,
+    ``maps["mc_single"]`` added) and its ratios to the model."""
+    import jax
+    import numpy as np
+
+    from birefjax.montecarlo import simulate_slab
+    from birefjax.render import radial_profile
+
+    b = cfg.beam
+    ax = np.asarray(mc.optic_axis, float) * np.array([1.0, 1.0, -1.0])
+    kw = dict(n_o=mc.n_o, n_e=mc.n_o + mc.delta_n, optic_axis=tuple(ax)) if mc.delta_n != 0 else {}
+    r_edges = np.linspace(0, b.half_width, b.pixels // 2 + 1)
+    with ctx.timings.timed(f"{name}.montecarlo_s"):
+        mcr = simulate_slab(
+            jax.random.fold_in(jax.random.key(cfg.seed), hash(name) % 1000), n_photons=cfg.montecarlo.n_photons,
+            sigma_a=float(mc.sigma_a[0]), sigma_s=float(mc.sigma_s[0]), g=mc.g, eta=mc.n_o / mc.n_outside,
+            thickness=math.inf, r_edges=r_edges, incidence_deg=b.incidence_deg, map_half_width=b.half_width,
+            map_pixels=b.pixels, progress=False, **kw,
+        )
+    mc_map = np.asarray(mcr.surface_map)
+    mc_single = np.asarray(mcr.single_surface_map)
+    maps["mc_total"], maps["mc_single"] = mc_map, mc_single
+    res = {"mc": {
+        "n_photons": cfg.montecarlo.n_photons,
+        "total_reflectance": float(mcr.total_reflectance), "stderr": float(mcr.total_reflectance_stderr),
+        "single_reflectance": float(mcr.single_reflectance), "in_map": float(mc_map.sum() * px),
+        "single_in_map": float(mc_single.sum() * px),
+    }}
+    model_in_map = {k: float(maps[k].sum() * px) for k in ("single_o", "single_e", "total")}
+    # Measured model − MC difference (annuli 1–h mm around the spot, where both are well resolved).
+    edges = np.linspace(1.0, b.half_width, 8)
+    r_mid, m_model = radial_profile(maps["total"], c, c, edges)
+    _, m_mc = radial_profile(mc_map, c, c, edges)
+    res["radial_model_over_mc"] = {f"{r:.2f}": float(a / bb) if bb > 0 else None for r, a, bb in zip(r_mid, m_model, m_mc, strict=True)}
+    res["total_in_map_model_over_mc"] = model_in_map["total"] / max(res["mc"]["in_map"], 1e-300)
+    res["single_in_map_model_over_mc"] = (model_in_map["single_o"] + model_in_map["single_e"]) / max(res["mc"]["single_in_map"], 1e-300)
+    return res
 
 
 def figure_maps(ctx, cfg, maps_all):

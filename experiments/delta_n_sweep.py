@@ -353,11 +353,10 @@ def cup_difference(cfg, ctx, dtype):
 
 def colour_shift(cfg, ctx, dtype):
     """Beam spot in spectral bands: dispersive indices vs constant ones."""
-    import colour
-
     from birefjax.color import (
         bands_to_linear_srgb_matrix,
         bands_to_xyz_matrix,
+        delta_e_ab,
         spectral_to_srgb,
     )
     from birefjax.materials import birefringence
@@ -391,8 +390,7 @@ def colour_shift(cfg, ctx, dtype):
         xy = {k: v[..., :2] / np.maximum(v.sum(-1, keepdims=True), 1e-30) for k, v in XYZ.items()}
     bright = S["constant"].sum(-1) > 1e-3 * S["constant"].sum(-1).max()
     dxy = np.linalg.norm(xy["dispersive"] - xy["constant"], axis=-1)
-    lab = {k: colour.XYZ_to_Lab(np.clip(v / max(float(XYZ["constant"][..., 1].max()), 1e-30), 0, None)) for k, v in XYZ.items()}
-    dE = np.linalg.norm(lab["dispersive"] - lab["constant"], axis=-1)
+    dE = delta_e_ab(XYZ["dispersive"], XYZ["constant"], white_y=max(float(XYZ["constant"][..., 1].max()), 1e-30))
     out["delta_xy_max"] = float(dxy[bright].max())
     out["delta_xy_mean"] = float(dxy[bright].mean())
     out["delta_E76_max"] = float(dE[bright].max())

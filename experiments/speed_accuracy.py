@@ -484,13 +484,10 @@ def _cup_mc_errors(scene, st, truth, c):
     """Renderer exitance per face group vs the MC truth: ``mc_err_*`` (area-
     weighted mean |renderer/MC − 1| over groups with MC noise ≤
     ``truth_max_noise``), ``mc_ratio_*``, ``mc_groups``."""
+    from birefjax.geometry import triangle_geometry
     from birefjax.render import compare_groups, face_groups, renderer_exitance
 
-    tri = np.asarray(scene.bvh.tri_verts, np.float64)
-    cen = tri.mean(axis=1)
-    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    nrm = cr / np.linalg.norm(cr, axis=1, keepdims=True)
-    area = 0.5 * np.linalg.norm(cr, axis=1)
+    cen, nrm, area = triangle_geometry(scene.bvh.tri_verts)
     nh, na = c.truth_groups
     g_r, ng = face_groups(cen, nrm, n_height=nh, n_angle=na, z_range=truth["z_range"])
     g_t, _ = face_groups(truth["centroids"], truth["normals"], n_height=nh, n_angle=na, z_range=truth["z_range"])

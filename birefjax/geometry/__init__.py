@@ -8,6 +8,7 @@ sampling and irradiance are jitted JAX functions of one ray / one sample
 from .bvh import BVH as BVH
 from .bvh import build_bvh as build_bvh
 from .bvh import traverse_many as traverse_many
+from .faces import triangle_geometry as triangle_geometry
 from .irradiance import DirectionalLight as DirectionalLight
 from .irradiance import Incidence as Incidence
 from .irradiance import PointLight as PointLight

@@ -30,18 +30,19 @@ def pixel_centres(half_width: float, pixels: int, dtype=None):
     return jnp.asarray(-half_width + h * (np.arange(pixels) + 0.5), dtype)
 
 
-def _beam_program(d, medium, xs, settings):
+def _beam_program(d, medium, xs, settings, supersample=1):
     from ..render import beam_spot_maps
 
-    out = beam_spot_maps(d, medium, xs, xs, settings)
+    out = beam_spot_maps(d, medium, xs, xs, settings, supersample=supersample)
     return {k: out[k] for k in BEAM_MAP_KEYS}
 
 
-def beam_maps(medium, beam, settings, *, timings=None, name=None, repeat=1):
+def beam_maps(medium, beam, settings, *, supersample: int = 1, timings=None, name=None, repeat=1):
     """Surface maps of :func:`birefjax.render.beam_spot_maps` for ``beam``
     (a :class:`~birefjax.scene.BeamConfig`) as a numpy dict
     (``single_o, single_e, multiple, total, T_o, T_e, R_specular``), with
-    ``(maps, compile_s, run_s)``. The program comes from
+    ``(maps, compile_s, run_s)``; ``supersample`` sub-pixel points per side
+    averaged per pixel. The program comes from
     :func:`birefjax.cache.compile_cached` (keyed by settings, shapes, dtypes:
     new material values never recompile; ``compile_s`` = 0 when cached);
     ``run_s`` is the best of ``repeat`` blocked calls."""
@@ -53,7 +54,7 @@ def beam_maps(medium, beam, settings, *, timings=None, name=None, repeat=1):
     dtype = medium.sigma_a.dtype
     d = beam_direction(beam.incidence_deg, dtype)
     xs = pixel_centres(beam.half_width_mm, beam.pixels, dtype)
-    call, compile_s = compile_cached(_beam_program, d, medium, xs, settings)
+    call, compile_s = compile_cached(_beam_program, d, medium, xs, settings, supersample=int(supersample))
     out, compile_s, best = run_compiled(call, compile_s=compile_s, name=name, timings=timings, repeat=repeat)
     return jax.tree_util.tree_map(np.asarray, out), compile_s, best
 
