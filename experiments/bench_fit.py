@@ -94,13 +94,29 @@ def _numpy_dipole(r, sigma_a, sigma_s_prime, eta):
 
 
 def run(cfg, ctx):
+    b = cfg.bench
+    data = synthetic_set(cfg)
+    modes = {
+        "vmap_lm": dict(chunk_size=b.n_profiles, linear_solver="qr", compaction=None),
+        "chunked_lm": dict(chunk_size=b.chunk_size, linear_solver="cholesky", compaction=b.compaction or None),
+        "fast": dict(chunk_size=b.chunk_size, linear_solver="cholesky", fast_steps=b.fast_steps, compaction=b.compaction or None),
+    }
+    modes = {k: v for k, v in modes.items() if k in b.modes}
+    out = {"n_profiles": b.n_profiles, "n_points": b.n_points, "dtype": str(data["rj"].dtype), "modes": {}}
+    results = time_modes(cfg, ctx, data, modes, out)
+    out["models"] = time_models(cfg, ctx, data, modes, out)
+    scipy_baseline(cfg, ctx, data, results, out)
+    ctx.write_json("bench_fit.json", out)
+    return out
+
+
+def synthetic_set(cfg):
+    """B dipole profiles with log-uniform σa, σs′ (noise ``rel_sigma``): the shared data of every mode."""
     import jax
     import jax.numpy as jnp
     import numpy as np
-    import scipy.optimize
 
-    from birefjax.fit import fit_profiles, synthetic_profile
-    from birefjax.scatter import dipole_profile
+    from birefjax.fit import synthetic_profile
 
     b = cfg.bench
     B = b.n_profiles
@@ -116,29 +132,34 @@ def run(cfg, ctx):
     gen = jax.jit(jax.vmap(lambda k, a, s: synthetic_profile(k, "dipole", {"sigma_a": a, "sigma_s_prime": s, "eta": b.eta}, rj, rel_sigma=b.rel_sigma)))
     Y, S = gen(keys, jnp.asarray(sa, dtype), jnp.asarray(ssp, dtype))
     Y, S = jax.block_until_ready((Y, S))
+    return {"sa": sa, "ssp": ssp, "r": r, "rj": rj, "keys": keys, "Y": Y, "S": S}
 
-    modes = {
-        "vmap_lm": dict(chunk_size=B, linear_solver="qr", compaction=None),
-        "chunked_lm": dict(chunk_size=b.chunk_size, linear_solver="cholesky", compaction=b.compaction or None),
-        "fast": dict(chunk_size=b.chunk_size, linear_solver="cholesky", fast_steps=b.fast_steps, compaction=b.compaction or None),
-    }
-    modes = {k: v for k, v in modes.items() if k in b.modes}
-    out = {"n_profiles": B, "n_points": b.n_points, "dtype": str(dtype), "modes": {}}
+
+def _timed_fits(cfg, *args, **kw):
+    """(result, compile s, fastest run s, median run s): one compiling call, then `repeats` timed ones."""
+    import numpy as np
+
+    from birefjax.fit import fit_profiles
+
+    t0 = time.perf_counter()
+    fit_profiles(*args, **kw)
+    first = time.perf_counter() - t0
+    runs = [fit_profiles(*args, **kw) for _ in range(cfg.bench.repeats)]
+    ts = [r.time_s for r in runs]
+    return runs[int(np.argmin(ts))], max(first - min(ts), 0.0), min(ts), float(np.median(ts))
+
+
+def time_modes(cfg, ctx, data, modes, out):
+    """The dipole fits of every batch mode (out["modes"]); returns the results per mode."""
+    import numpy as np
+
+    b = cfg.bench
+    B = b.n_profiles
     results = {}
-
-    def timed(*args, **kw):
-        """(result, compile s, fastest run s, median run s): one compiling call, then `repeats` timed ones."""
-        t0 = time.perf_counter()
-        fit_profiles(*args, **kw)
-        first = time.perf_counter() - t0
-        runs = [fit_profiles(*args, **kw) for _ in range(b.repeats)]
-        ts = [r.time_s for r in runs]
-        return runs[int(np.argmin(ts))], max(first - min(ts), 0.0), min(ts), float(np.median(ts))
-
     for name, kw in modes.items():
-        res, comp, run_s, run_med = timed(rj, Y, S, fixed={"eta": b.eta}, **kw)
+        res, comp, run_s, run_med = _timed_fits(cfg, data["rj"], data["Y"], data["S"], fixed={"eta": b.eta}, **kw)
         results[name] = res
-        pull = (res.params["sigma_a"] - sa) / res.stderr["sigma_a"]
+        pull = (res.params["sigma_a"] - data["sa"]) / res.stderr["sigma_a"]
         m = {
             "compile_s": comp,
             "run_s": run_s,
@@ -156,28 +177,39 @@ def run(cfg, ctx):
         out["modes"][name] = m
         ctx.log(f"{name:11s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s (median {run_med:.3f}), {m['fits_per_s']:.0f} fits/s, "
                 f"success {m['success_fraction']:.4f}, steps med/max {m['steps_median']:.0f}/{m['steps_max']}")
+    return results
 
-    # Other models (e.g. the Monte Carlo table) on the same data, same mode,
-    # as a ratio to the dipole's fits/s in this run: the "dipole" of `models`
-    # when it is listed before them (timed the same way, just before), else
-    # the chunked_lm mode above (timed first after its compile, which on this
-    # machine has run up to ×3 slower than the same fit timed again).
+
+def time_models(cfg, ctx, data, modes, out):
+    """Other models (e.g. the Monte Carlo table) on the same data, same mode,
+    as a ratio to the dipole's fits/s in this run: the "dipole" of `models`
+    when it is listed before them (timed the same way, just before), else
+    the chunked_lm mode (timed first after its compile, which on this
+    machine has run up to ×3 slower than the same fit timed again)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.fit import synthetic_profile
+
+    b = cfg.bench
+    B, rj, dtype = b.n_profiles, data["rj"], data["rj"].dtype
     base = out["modes"].get("chunked_lm") or next(iter(out["modes"].values()))
-    out["models"] = {}
+    models = {}
     for model in b.models:
         kw = dict(modes.get("chunked_lm", next(iter(modes.values()))))
         fixed = {"eta": b.eta, "g": 0.0} if model.startswith("mc_table") else {"eta": b.eta}
-        Ym, Sm = Y, S
+        Ym, Sm = data["Y"], data["S"]
         if b.own_data:
             own = jax.jit(jax.vmap(lambda k, a, s, model=model, fixed=fixed: synthetic_profile(
                 k, model, {"sigma_a": a, "sigma_s_prime": s, **fixed}, rj, rel_sigma=b.rel_sigma)))
-            Ym, Sm = jax.block_until_ready(own(keys, jnp.asarray(sa, dtype), jnp.asarray(ssp, dtype)))
-        res, comp, run_s, run_med = timed(rj, Ym, Sm, fixed=fixed, model=model, **kw)
+            Ym, Sm = jax.block_until_ready(own(data["keys"], jnp.asarray(data["sa"], dtype), jnp.asarray(data["ssp"], dtype)))
+        res, comp, run_s, run_med = _timed_fits(cfg, rj, Ym, Sm, fixed=fixed, model=model, **kw)
         m = {"compile_s": comp, "run_s": run_s, "run_median_s": run_med, "fits_per_s": B / run_s,
              "ratio_to_dipole": (B / run_s) / base["fits_per_s"], "success_fraction": float(res.success.mean()),
              "steps_median": float(np.median(res.steps)), "steps_max": int(np.max(res.steps)),
              "median_reduced_chi2": float(np.nanmedian(res.reduced_chi2)), "own_data": bool(b.own_data)}
-        out["models"][model] = m
+        models[model] = m
         if model == "dipole":
             base = m
         ctx.timings.add(f"{model}.compile_s", m["compile_s"])
@@ -185,13 +217,26 @@ def run(cfg, ctx):
         ctx.log(f"{model:15s} compile {m['compile_s']:.1f} s, run {m['run_s']:.3f} s (median {run_med:.3f}), {m['fits_per_s']:.0f} fits/s "
                 f"= {m['ratio_to_dipole']:.2f}× the dipole's, success {m['success_fraction']:.4f}, "
                 f"steps med/max {m['steps_median']:.0f}/{m['steps_max']}, χ²_red median {m['median_reduced_chi2']:.3g}")
+    return models
 
-    # scipy baseline on a subset, same data and starts.
+
+def scipy_baseline(cfg, ctx, data, results, out):
+    """scipy's MINPACK LM on a subset, same data and starts (out["scipy"]) and
+    each mode's speed-up and agreement against it."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import scipy.optimize
+
+    from birefjax.scatter import dipole_profile
+
+    b = cfg.bench
+    B, r, sa, ssp = b.n_profiles, data["r"], data["sa"], data["ssp"]
     n_sp = min(b.scipy_subset, B)
     idx = np.linspace(0, B - 1, n_sp).astype(int)
     start = next(iter(results.values())).start
     twin_err = float(np.max(np.abs(_numpy_dipole(r, sa[0], ssp[0], b.eta) / np.asarray(dipole_profile(jnp.asarray(r, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32), sa[0], ssp[0], b.eta), np.float64) - 1)))
-    Yn, Sn = np.asarray(Y, np.float64), np.asarray(S, np.float64)
+    Yn, Sn = np.asarray(data["Y"], np.float64), np.asarray(data["S"], np.float64)
     sp_vals, sp_ok = np.zeros((n_sp, 2)), np.zeros(n_sp, bool)
     t0 = time.perf_counter()
     for j, i in enumerate(idx):
@@ -215,5 +260,3 @@ def run(cfg, ctx):
     ctx.log(f"scipy loop  {n_sp} fits in {sp_s:.2f} s → {sp_rate:.0f} fits/s (extrapolated to {B}: {B / sp_rate:.1f} s)")
     for name, m in out["modes"].items():
         ctx.log(f"{name:11s} {m['speedup_vs_scipy']:.1f}× scipy; median |Δ| vs scipy {m['median_rel_diff_vs_scipy']:.2e}")
-    ctx.write_json("bench_fit.json", out)
-    return out

@@ -132,100 +132,30 @@ def run(cfg, ctx):
     import jax
 
     jax.config.update("jax_enable_x64", True)  # float64 rows; float32 arrays stay float32
-    import jax.numpy as jnp
     import numpy as np
 
-    from birefjax.cache import compile_cached
-    from birefjax.render import gather, gather_compiler_options, gather_dipole
-    from birefjax.scatter import dipole_profile
-    from birefjax.timing import run_compiled
+    from birefjax.render import gather_compiler_options
 
     b = cfg.bench
     n, m = b.n_queries, b.n_samples
     pairs = n * m
-    rng = np.random.default_rng(cfg.seed)
-    # Points in a 80 × 80 × 60 mm box (the cup's extent), weights in [0, 1),
-    # per-sample η around the seed's 1.61 (the birefringent boundary's spread).
-    qn = rng.random((n, 3)) * np.array([80.0, 80.0, 60.0])
-    sn = rng.random((m, 3)) * np.array([80.0, 80.0, 60.0])
-    wn = rng.random(m)
-    eta_n = ETA + 0.03 * rng.random(m)
+    pts = _random_points(cfg)
     consts = textbook_constants()
     fast = gather_compiler_options()
     load0 = os.getloadavg()
 
     t0 = time.perf_counter()
-    ref64 = _numpy_gather(qn, sn, wn, consts)
+    ref64 = _numpy_gather(pts["q"], pts["s"], pts["w"], consts)
     ref_s = time.perf_counter() - t0
-    # gather_dipole with per-sample η has its own float64 NumPy reference.
-    ref64_eta = None
-
-    def jax_row(label, fn, args, opts):
-        # One warm-up call, then the best of `repeat` (compile timed apart).
-        call, compile_s = compile_cached(fn, *args, compiler_options=opts)
-        jax.block_until_ready(call())
-        out, _, best = run_compiled(call, repeat=b.repeat)
-        return dict(impl=label, compile_s=compile_s, run_s=best, out=np.asarray(out))
-
     rows = []
-    steps = [dt for dt in b.dtypes]
-    for dt in ctx.progress(steps, desc="dtypes"):
-        npd = np.dtype(dt)
-        qa, sa, wa = qn.astype(npd), sn.astype(npd), wn.astype(npd)
-        t0 = time.perf_counter()
-        out_np = _numpy_gather(qa, sa, wa, consts)
-        rows.append(dict(dtype=dt, impl="numpy", compile_s=None, run_s=time.perf_counter() - t0, out=out_np, ref="textbook"))
-        if b.c_baseline:
-            for r in _c_rows(ctx, qa, sa, wa, consts, b.repeat):
-                rows.append(dict(r, dtype=dt, ref="textbook"))
-        q, s, w, et = (jnp.asarray(a, dtype=dt) for a in (qn, sn, wn, eta_n))
-        sig_a, sig_sp = jnp.asarray(SIGMA_A, dt), jnp.asarray(SIGMA_SP, dt)
-        lib = lambda q, s, w, et, a=sig_a, b=sig_sp: gather_dipole(q, s, w, a, b, et)
-        for label, opts in (("gather_dipole (renderer: YNNPACK off)", fast), ("gather_dipole, default XLA options", {})):
-            rows.append(dict(jax_row(label, lib, (q, s, w, et), opts), dtype=dt, ref="eta"))
-        k = tuple(jnp.asarray(v, dt) for v in consts)
-        prof = lambda r, k=k: textbook_dipole(jnp, r, *k)
-        for opts_label, opts in (("YNN off", fast), ("default", {})):
-            for cq, cs in b.chunks:
-                fn = lambda q, s, w, cq=cq, cs=cs, prof=prof: gather(q, s, w, prof, chunk_queries=cq, chunk_samples=cs)
-                rows.append(dict(jax_row(f"gather+textbook q{cq} s{cs} ({opts_label})", fn, (q, s, w), opts), dtype=dt, ref="textbook"))
-            libp = lambda q, s, w, et, a=sig_a, b=sig_sp: gather(q, s, w, lambda dist, e: dipole_profile(dist, a, b, e), chunk_queries=16, chunk_samples=65536, sample_args=(et,))
-            rows.append(dict(jax_row(f"gather+scatter.dipole_profile q16 s65536 ({opts_label})", libp, (q, s, w, et), opts), dtype=dt, ref="eta"))
-            if n * m <= 2**27:  # the naive version materialises N × M values
-                naive = lambda q, s, w, prof=prof: (prof(jnp.linalg.norm(q[:, None, :] - s[None, :, :], axis=-1)) * w).sum(-1)
-                rows.append(dict(jax_row(f"naive broadcast ({opts_label})", naive, (q, s, w), opts), dtype=dt, ref="textbook"))
-        if ref64_eta is None and dt == "float64":
-            ref64_eta = next(r["out"] for r in rows if r["dtype"] == "float64" and r["impl"].startswith("gather+scatter.dipole_profile") and "YNN off" in r["impl"]).astype(np.float64)
-    if ref64_eta is None:  # float32 only: per-sample-η reference in NumPy float64
-        from birefjax.scatter.dipole import A_coefficient
-
-        zv = np.asarray(A_coefficient(jnp.asarray(eta_n)))
-        st = SIGMA_A + SIGMA_SP
-        zvm = (1 + 4 * zv / 3) / st
-        ref64_eta = np.empty(n)
-        for a in range(0, n, 256):
-            blk = qn[a : a + 256]
-            r2 = ((blk[:, None, :] - sn[None]) ** 2).sum(-1)
-            dr, dv = np.sqrt(r2 + 1 / st**2), np.sqrt(r2 + zvm**2)
-            strr = math.sqrt(3 * SIGMA_A * st)
-            R = consts[0] * ((1 + strr * dr) * np.exp(-strr * dr) / (st * dr**3) + zvm * (1 + strr * dv) * np.exp(-strr * dv) / dv**3)
-            ref64_eta[a : a + 256] = (R * wn).sum(1)
-
-    np_rate = {}
-    c_rate = {}
-    for r in rows:
-        ref = ref64 if r.pop("ref") == "textbook" else ref64_eta
-        out = r.pop("out").astype(np.float64)
-        r["max_rel_err_vs_numpy_f64"] = float(np.max(np.abs(out - ref) / np.abs(ref)))
-        r["pairs_per_s"] = pairs / r["run_s"]
-        if r["impl"] == "numpy":
-            np_rate[r["dtype"]] = r["pairs_per_s"]
-        if r["impl"].startswith("C/OpenMP -O3"):
-            c_rate[r["dtype"]] = r["pairs_per_s"]
-    for r in rows:
-        r["ratio_vs_numpy"] = r["pairs_per_s"] / np_rate[r["dtype"]]
-        r["ratio_vs_c"] = r["pairs_per_s"] / c_rate[r["dtype"]] if r["dtype"] in c_rate else None
-
+    for dt in ctx.progress(list(b.dtypes), desc="dtypes"):
+        rows += _dtype_rows(cfg, ctx, dt, pts, consts, fast)
+    # gather_dipole with per-sample η has its own float64 reference: the float64
+    # library row, or (float32 only) NumPy float64.
+    ref64_eta = next((r["out"] for r in rows if r["dtype"] == "float64" and r["impl"].startswith("gather+scatter.dipole_profile")
+                      and "YNN off" in r["impl"]), None)
+    ref64_eta = _numpy_eta_reference(pts, consts) if ref64_eta is None else ref64_eta.astype(np.float64)
+    np_rate, c_rate = _rates(rows, ref64, ref64_eta, pairs)
     lib_rows = {r["dtype"]: r for r in rows if r["impl"].startswith("gather_dipole (renderer")}
     summary = {
         dt: {
@@ -252,6 +182,125 @@ def run(cfg, ctx):
         "loadavg_after": os.getloadavg(),
     }
     ctx.write_json("bench_gather.json", result)
+    _write_table(cfg, ctx, rows, summary, load0)
+    return {"summary": summary, "meets_target_f32": result["meets_target_f32"], "loadavg_before": load0}
+
+
+def _random_points(cfg):
+    """Points in a 80 × 80 × 60 mm box (the cup's extent), weights in [0, 1),
+    per-sample η around the seed's 1.61 (the birefringent boundary's spread)."""
+    import numpy as np
+
+    b = cfg.bench
+    rng = np.random.default_rng(cfg.seed)
+    qn = rng.random((b.n_queries, 3)) * np.array([80.0, 80.0, 60.0])
+    sn = rng.random((b.n_samples, 3)) * np.array([80.0, 80.0, 60.0])
+    wn = rng.random(b.n_samples)
+    eta_n = ETA + 0.03 * rng.random(b.n_samples)
+    return {"q": qn, "s": sn, "w": wn, "eta": eta_n}
+
+
+def _dtype_rows(cfg, ctx, dt, pts, consts, fast):
+    """Every implementation's row at one dtype (NumPy, C, the library's gathers, the naive broadcast)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.render import gather, gather_dipole
+    from birefjax.scatter import dipole_profile
+
+    b = cfg.bench
+    n, m = b.n_queries, b.n_samples
+    qn, sn, wn, eta_n = pts["q"], pts["s"], pts["w"], pts["eta"]
+    rows = []
+    npd = np.dtype(dt)
+    qa, sa, wa = qn.astype(npd), sn.astype(npd), wn.astype(npd)
+    t0 = time.perf_counter()
+    out_np = _numpy_gather(qa, sa, wa, consts)
+    rows.append(dict(dtype=dt, impl="numpy", compile_s=None, run_s=time.perf_counter() - t0, out=out_np, ref="textbook"))
+    if b.c_baseline:
+        for r in _c_rows(ctx, qa, sa, wa, consts, b.repeat):
+            rows.append(dict(r, dtype=dt, ref="textbook"))
+    q, s, w, et = (jnp.asarray(a, dtype=dt) for a in (qn, sn, wn, eta_n))
+    sig_a, sig_sp = jnp.asarray(SIGMA_A, dt), jnp.asarray(SIGMA_SP, dt)
+    lib = lambda q, s, w, et, a=sig_a, b=sig_sp: gather_dipole(q, s, w, a, b, et)
+    for label, opts in (("gather_dipole (renderer: YNNPACK off)", fast), ("gather_dipole, default XLA options", {})):
+        rows.append(dict(_jax_row(cfg, label, lib, (q, s, w, et), opts), dtype=dt, ref="eta"))
+    k = tuple(jnp.asarray(v, dt) for v in consts)
+    prof = lambda r, k=k: textbook_dipole(jnp, r, *k)
+    for opts_label, opts in (("YNN off", fast), ("default", {})):
+        for cq, cs in b.chunks:
+            fn = lambda q, s, w, cq=cq, cs=cs, prof=prof: gather(q, s, w, prof, chunk_queries=cq, chunk_samples=cs)
+            rows.append(dict(_jax_row(cfg, f"gather+textbook q{cq} s{cs} ({opts_label})", fn, (q, s, w), opts), dtype=dt, ref="textbook"))
+        libp = lambda q, s, w, et, a=sig_a, b=sig_sp: gather(q, s, w, lambda dist, e: dipole_profile(dist, a, b, e), chunk_queries=16, chunk_samples=65536, sample_args=(et,))
+        rows.append(dict(_jax_row(cfg, f"gather+scatter.dipole_profile q16 s65536 ({opts_label})", libp, (q, s, w, et), opts), dtype=dt, ref="eta"))
+        if n * m <= 2**27:  # the naive version materialises N × M values
+            naive = lambda q, s, w, prof=prof: (prof(jnp.linalg.norm(q[:, None, :] - s[None, :, :], axis=-1)) * w).sum(-1)
+            rows.append(dict(_jax_row(cfg, f"naive broadcast ({opts_label})", naive, (q, s, w), opts), dtype=dt, ref="textbook"))
+    return rows
+
+
+def _jax_row(cfg, label, fn, args, opts):
+    """One warm-up call, then the best of `repeat` (compile timed apart)."""
+    import jax
+    import numpy as np
+
+    from birefjax.cache import compile_cached
+    from birefjax.timing import run_compiled
+
+    call, compile_s = compile_cached(fn, *args, compiler_options=opts)
+    jax.block_until_ready(call())
+    out, _, best = run_compiled(call, repeat=cfg.bench.repeat)
+    return dict(impl=label, compile_s=compile_s, run_s=best, out=np.asarray(out))
+
+
+def _numpy_eta_reference(pts, consts):
+    """The per-sample-η dipole gather in NumPy float64 (for float32-only runs)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.scatter.dipole import A_coefficient
+
+    qn, sn, wn = pts["q"], pts["s"], pts["w"]
+    n = qn.shape[0]
+    zv = np.asarray(A_coefficient(jnp.asarray(pts["eta"])))
+    st = SIGMA_A + SIGMA_SP
+    zvm = (1 + 4 * zv / 3) / st
+    ref64_eta = np.empty(n)
+    for a in range(0, n, 256):
+        blk = qn[a : a + 256]
+        r2 = ((blk[:, None, :] - sn[None]) ** 2).sum(-1)
+        dr, dv = np.sqrt(r2 + 1 / st**2), np.sqrt(r2 + zvm**2)
+        strr = math.sqrt(3 * SIGMA_A * st)
+        R = consts[0] * ((1 + strr * dr) * np.exp(-strr * dr) / (st * dr**3) + zvm * (1 + strr * dv) * np.exp(-strr * dv) / dv**3)
+        ref64_eta[a : a + 256] = (R * wn).sum(1)
+    return ref64_eta
+
+
+def _rates(rows, ref64, ref64_eta, pairs):
+    """Error against the float64 references, pairs/s, and the ratios to NumPy and C (in place)."""
+    import numpy as np
+
+    np_rate = {}
+    c_rate = {}
+    for r in rows:
+        ref = ref64 if r.pop("ref") == "textbook" else ref64_eta
+        out = r.pop("out").astype(np.float64)
+        r["max_rel_err_vs_numpy_f64"] = float(np.max(np.abs(out - ref) / np.abs(ref)))
+        r["pairs_per_s"] = pairs / r["run_s"]
+        if r["impl"] == "numpy":
+            np_rate[r["dtype"]] = r["pairs_per_s"]
+        if r["impl"].startswith("C/OpenMP -O3"):
+            c_rate[r["dtype"]] = r["pairs_per_s"]
+    for r in rows:
+        r["ratio_vs_numpy"] = r["pairs_per_s"] / np_rate[r["dtype"]]
+        r["ratio_vs_c"] = r["pairs_per_s"] / c_rate[r["dtype"]] if r["dtype"] in c_rate else None
+    return np_rate, c_rate
+
+
+def _write_table(cfg, ctx, rows, summary, load0):
+    b = cfg.bench
+    n, m = b.n_queries, b.n_samples
+    pairs = n * m
     lines = [f"gather N={n} M={m} ({pairs / 1e6:.1f} Mpair), best of {b.repeat}, load {load0[0]:.1f}",
              f"{'impl':58s} {'dtype':8s} {'Mpair/s':>8s} {'xNumPy':>7s} {'xC':>6s} {'compile s':>9s} {'rel.err':>8s}"]
     for r in rows:
@@ -266,4 +315,3 @@ def run(cfg, ctx):
     ctx.write_text("bench_gather.txt", text + "\n")
     if not ctx.quiet:
         print(text)
-    return {"summary": summary, "meets_target_f32": result["meets_target_f32"], "loadavg_before": load0}

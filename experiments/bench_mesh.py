@@ -86,7 +86,7 @@ def run(cfg, ctx):
     import jax
     import numpy as np
 
-    from birefjax.geometry import box_mesh, cup_mesh
+    from birefjax.geometry import box_mesh
     from birefjax.medium import Medium
     from birefjax.montecarlo import PencilBeam, simulate_mesh, simulate_slab
 
@@ -116,33 +116,8 @@ def run(cfg, ctx):
     ctx.timings.add("mesh.run_s", m["run_s"])
     ratio = m["photons_per_s"] / s["photons_per_s"]
     ql = dict(query_lanes=b.query_lanes) if b.query_lanes else {}
-    bvh = bvh_alt = None
-    if b.bvh_photons > 0:
-        runs = []
-        for name, leaf in (("mesh_bvh", b.bvh_leaf_size), ("mesh_bvh_alt", b.bvh_leaf_size_alt)):
-            if leaf <= 0:
-                runs.append(None)
-                continue
-            r_res, r = _timed(lambda k, n, leaf=leaf: mesh(k, n, max_planes=0, leaf_size=leaf, **ql), n_warm, b.bvh_photons, key)
-            r.update(ratio_over_slab=r["photons_per_s"] / s["photons_per_s"], leaf_size=leaf, leaked=float(r_res.leaked))
-            ctx.timings.add(f"{name}.compile_s", r["compile_s"])
-            ctx.timings.add(f"{name}.run_s", r["run_s"])
-            runs.append(r)
-        bvh, bvh_alt = runs
-    cup = None
-    if b.cup_photons > 0:
-        cm = cup_mesh()
-        z = 0.5 * float(cm.bounds[0, 2] + cm.bounds[1, 2])
-        x_out = float(cm.bounds[1, 0])
-        cup_beam = PencilBeam((x_out + 5.0, 0.0, z), (-1.0, 0.0, 0.0))
-        cup_medium = Medium(**CUP_MATERIAL, n_o=CUP_N)
-        cup_fn = lambda k, n: simulate_mesh(k, cm, cup_medium, n_photons=n, source=cup_beam,
-                                            flush_every=fe, leaf_size=b.bvh_leaf_size, **knobs, **ql)
-        cup_res, cup = _timed(cup_fn, n_warm, b.cup_photons, key)
-        cup.update(n_faces=cm.n_faces, material="seed Table II: " + str(CUP_MATERIAL) + f", n={CUP_N}",
-                   specular=float(cup_res.specular), leaked=float(cup_res.leaked), leaf_size=b.bvh_leaf_size)
-        ctx.timings.add("cup.compile_s", cup["compile_s"])
-        ctx.timings.add("cup.run_s", cup["run_s"])
+    bvh, bvh_alt = _bvh_runs(cfg, ctx, mesh, s, n_warm, key, ql) if b.bvh_photons > 0 else (None, None)
+    cup = _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql) if b.cup_photons > 0 else None
     out = {
         "case": f"n=1.4, mu_a=0.01, mu_s=10 /mm, g=0.9, normal pencil beam; cube {b.cube_mm} mm vs semi-infinite slab",
         "dtype": str(jax.numpy.zeros(()).dtype),
@@ -163,6 +138,50 @@ def run(cfg, ctx):
         "loadavg_after": os.getloadavg(),
     }
     ctx.write_json("bench_mesh.json", out)
+    _print_summary(cfg, out, load0)
+    return out
+
+
+def _bvh_runs(cfg, ctx, mesh, s, n_warm, key, ql):
+    """The cube through the BVH path (no plane set) at the two leaf sizes: ``(run, run_alt)`` (None when a leaf size is 0)."""
+    b = cfg.bench
+    runs = []
+    for name, leaf in (("mesh_bvh", b.bvh_leaf_size), ("mesh_bvh_alt", b.bvh_leaf_size_alt)):
+        if leaf <= 0:
+            runs.append(None)
+            continue
+        r_res, r = _timed(lambda k, n, leaf=leaf: mesh(k, n, max_planes=0, leaf_size=leaf, **ql), n_warm, b.bvh_photons, key)
+        r.update(ratio_over_slab=r["photons_per_s"] / s["photons_per_s"], leaf_size=leaf, leaked=float(r_res.leaked))
+        ctx.timings.add(f"{name}.compile_s", r["compile_s"])
+        ctx.timings.add(f"{name}.run_s", r["run_s"])
+        runs.append(r)
+    return tuple(runs)
+
+
+def _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql):
+    """The default cup (seed material) lit by a horizontal pencil beam on its outer wall."""
+    from birefjax.geometry import cup_mesh
+    from birefjax.medium import Medium
+    from birefjax.montecarlo import PencilBeam, simulate_mesh
+
+    b = cfg.bench
+    cm = cup_mesh()
+    z = 0.5 * float(cm.bounds[0, 2] + cm.bounds[1, 2])
+    x_out = float(cm.bounds[1, 0])
+    cup_beam = PencilBeam((x_out + 5.0, 0.0, z), (-1.0, 0.0, 0.0))
+    cup_medium = Medium(**CUP_MATERIAL, n_o=CUP_N)
+    cup_fn = lambda k, n: simulate_mesh(k, cm, cup_medium, n_photons=n, source=cup_beam,
+                                        flush_every=fe, leaf_size=b.bvh_leaf_size, **knobs, **ql)
+    cup_res, cup = _timed(cup_fn, n_warm, b.cup_photons, key)
+    cup.update(n_faces=cm.n_faces, material="seed Table II: " + str(CUP_MATERIAL) + f", n={CUP_N}",
+               specular=float(cup_res.specular), leaked=float(cup_res.leaked), leaf_size=b.bvh_leaf_size)
+    ctx.timings.add("cup.compile_s", cup["compile_s"])
+    ctx.timings.add("cup.run_s", cup["run_s"])
+    return cup
+
+
+def _print_summary(cfg, out, load0):
+    s, m, bvh, bvh_alt, cup, ratio = out["slab"], out["mesh"], out["mesh_bvh"], out["mesh_bvh_alt"], out["cup"], out["ratio_mesh_over_slab"]
     print(
         f"mesh MC: {m['photons_per_s']:.0f} photons/s (compile {m['compile_s']:.1f} s), slab "
         f"{s['photons_per_s']:.0f} photons/s (compile {s['compile_s']:.1f} s): ratio {ratio:.3f} "
@@ -173,4 +192,3 @@ def run(cfg, ctx):
         + (f"; cup {cup['photons_per_s']:.0f} photons/s" if cup else "")
         + f"; load {load0[0]:.1f}"
     )
-    return out

@@ -115,15 +115,8 @@ def run(cfg, ctx):
     import jax.numpy as jnp
     import numpy as np
 
-    from birefjax.cache import compile_cached
-    from birefjax.geometry import (
-        build_bvh,
-        cup_mesh_for_faces,
-        intersect,
-        intersect_many,
-    )
+    from birefjax.geometry import build_bvh, cup_mesh_for_faces
     from birefjax.geometry.bvh import traverse
-    from birefjax.timing import run_compiled, time_jit
 
     b = cfg.bench
     rng = np.random.default_rng(cfg.seed)
@@ -149,55 +142,85 @@ def run(cfg, ctx):
             if b.report_steps:
                 steps = np.asarray(steps_fn(bvh, oj, dj))
                 rec["rays"][kind] |= {"steps_mean": float(steps.mean()), "steps_max": int(steps.max())}
-        t_last = {}
-        for lanes in b.lanes:
-            if lanes > 0:
-                fn = lambda bvh, o, d, w=lanes: intersect_many(bvh, o, d, lanes=w).t
-            else:
-                fn = lambda bvh, o, d: jax.vmap(intersect, in_axes=(None, 0, 0))(bvh, o, d).t
-            _, compile_s = compile_cached(fn, bvh, *sets["camera"])  # same shapes for both sets
-            for kind, (oj, dj) in sets.items():
-                r = rec["rays"][kind]
-                t_hit, _, best = run_compiled(compile_cached(fn, bvh, oj, dj)[0], repeat=b.repeat)
-                name = f"{mesh.n_faces}.{kind}.{_mode(lanes)}"
-                ctx.timings.add(f"{name}.run_s", best)
-                r["modes"][_mode(lanes)] = {"compile_s": compile_s, "run_s": best, "rays_per_s": b.n_rays / best}
-                r["hit_fraction"] = float(jnp.mean(jnp.isfinite(t_hit)))
-                t_last[kind] = np.asarray(t_hit)
-                steps_txt = f" (steps mean {r['steps_mean']:.1f}, max {r['steps_max']})" if b.report_steps else ""
-                ctx.log(f"  {kind:6s} {_mode(lanes):10s}: compile {compile_s:.2f} s, run {best:.3f} s, "
-                        f"{b.n_rays / best:,.0f} rays/s{steps_txt}")
-            ctx.timings.add(f"{mesh.n_faces}.{_mode(lanes)}.compile_s", compile_s)
+        t_last = _time_lane_modes(cfg, ctx, mesh, bvh, sets, rec)
         out["meshes"].append(rec)
         if b.brute_force_rays and len(out["meshes"]) == 1:
-            nb = min(b.brute_force_rays, b.n_rays)
-            oj, dj = (x[:nb] for x in sets["random"])
-            tris = jnp.asarray(mesh.triangles(), dtype)
-            t_bf, bf_compile, bf_run = time_jit(lambda tr, o, d: _brute_force(tr, o, d, jnp, jax), tris, oj, dj)
-            t_bf = np.asarray(t_bf)
-            t_bvh = t_last["random"][:nb]
-            agree = float(np.mean(np.isclose(t_bf, t_bvh, rtol=1e-4, atol=1e-4) | (np.isinf(t_bf) & np.isinf(t_bvh))))
-            out["brute_force"] = {"n_faces": mesh.n_faces, "n_rays": nb, "compile_s": bf_compile, "run_s": bf_run,
-                                  "rays_per_s": nb / bf_run, "agreement_with_bvh": agree}
-            ctx.timings.add("brute_force.compile_s", bf_compile)
-            ctx.timings.add("brute_force.run_s", bf_run)
-            ctx.log(f"  brute force ({nb} random rays): {nb / bf_run:,.0f} rays/s, agreement with BVH {agree:.4f}")
-
-    # Growth of run time with triangle count (best mode per ray set).
+            out["brute_force"] = _brute_force_check(cfg, ctx, mesh, sets, t_last)
     if len(out["meshes"]) >= 2:
-        a, z = out["meshes"][0], out["meshes"][-1]
-        growth = {"faces_ratio": z["n_faces"] / a["n_faces"]}
-        for kind in ("camera", "random"):
-            ra = max(c["rays_per_s"] for c in a["rays"][kind]["modes"].values())
-            rz = max(c["rays_per_s"] for c in z["rays"][kind]["modes"].values())
-            growth[kind] = {"time_ratio": ra / rz, "loglog_slope": math.log(ra / rz) / math.log(growth["faces_ratio"])}
-        out["growth"] = growth
-        ctx.log(f"growth {a['n_faces']} → {z['n_faces']} faces (×{growth['faces_ratio']:.1f}): "
-                + ", ".join(f"{k} time ×{growth[k]['time_ratio']:.2f} (slope {growth[k]['loglog_slope']:.2f})" for k in ("camera", "random")))
-        if "brute_force" in out:
-            bfr = out["brute_force"]["rays_per_s"]
-            best_small = max(c["rays_per_s"] for c in a["rays"]["random"]["modes"].values())
-            out["speedup_vs_brute_force"] = best_small / bfr
-            ctx.log(f"BVH vs brute force on {a['n_faces']} faces (random rays): ×{best_small / bfr:.1f}")
+        _growth(ctx, out)
     ctx.write_json("bench_raycast.json", out)
     return out
+
+
+def _time_lane_modes(cfg, ctx, mesh, bvh, sets, rec):
+    """Each lane mode on each ray set (``rec["rays"][kind]["modes"]``); returns the last mode's hit distances per set."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.cache import compile_cached
+    from birefjax.geometry import intersect, intersect_many
+    from birefjax.timing import run_compiled
+
+    b = cfg.bench
+    t_last = {}
+    for lanes in b.lanes:
+        if lanes > 0:
+            fn = lambda bvh, o, d, w=lanes: intersect_many(bvh, o, d, lanes=w).t
+        else:
+            fn = lambda bvh, o, d: jax.vmap(intersect, in_axes=(None, 0, 0))(bvh, o, d).t
+        _, compile_s = compile_cached(fn, bvh, *sets["camera"])  # same shapes for both sets
+        for kind, (oj, dj) in sets.items():
+            r = rec["rays"][kind]
+            t_hit, _, best = run_compiled(compile_cached(fn, bvh, oj, dj)[0], repeat=b.repeat)
+            name = f"{mesh.n_faces}.{kind}.{_mode(lanes)}"
+            ctx.timings.add(f"{name}.run_s", best)
+            r["modes"][_mode(lanes)] = {"compile_s": compile_s, "run_s": best, "rays_per_s": b.n_rays / best}
+            r["hit_fraction"] = float(jnp.mean(jnp.isfinite(t_hit)))
+            t_last[kind] = np.asarray(t_hit)
+            steps_txt = f" (steps mean {r['steps_mean']:.1f}, max {r['steps_max']})" if b.report_steps else ""
+            ctx.log(f"  {kind:6s} {_mode(lanes):10s}: compile {compile_s:.2f} s, run {best:.3f} s, "
+                    f"{b.n_rays / best:,.0f} rays/s{steps_txt}")
+        ctx.timings.add(f"{mesh.n_faces}.{_mode(lanes)}.compile_s", compile_s)
+    return t_last
+
+
+def _brute_force_check(cfg, ctx, mesh, sets, t_last):
+    """Every triangle against every ray (the first ``brute_force_rays`` random rays): speed and agreement with the BVH."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.timing import time_jit
+
+    b = cfg.bench
+    nb = min(b.brute_force_rays, b.n_rays)
+    oj, dj = (x[:nb] for x in sets["random"])
+    tris = jnp.asarray(mesh.triangles(), oj.dtype)
+    t_bf, bf_compile, bf_run = time_jit(lambda tr, o, d: _brute_force(tr, o, d, jnp, jax), tris, oj, dj)
+    t_bf = np.asarray(t_bf)
+    t_bvh = t_last["random"][:nb]
+    agree = float(np.mean(np.isclose(t_bf, t_bvh, rtol=1e-4, atol=1e-4) | (np.isinf(t_bf) & np.isinf(t_bvh))))
+    ctx.timings.add("brute_force.compile_s", bf_compile)
+    ctx.timings.add("brute_force.run_s", bf_run)
+    ctx.log(f"  brute force ({nb} random rays): {nb / bf_run:,.0f} rays/s, agreement with BVH {agree:.4f}")
+    return {"n_faces": mesh.n_faces, "n_rays": nb, "compile_s": bf_compile, "run_s": bf_run,
+            "rays_per_s": nb / bf_run, "agreement_with_bvh": agree}
+
+
+def _growth(ctx, out):
+    """Growth of run time with triangle count (best mode per ray set), first to last mesh."""
+    a, z = out["meshes"][0], out["meshes"][-1]
+    growth = {"faces_ratio": z["n_faces"] / a["n_faces"]}
+    for kind in ("camera", "random"):
+        ra = max(c["rays_per_s"] for c in a["rays"][kind]["modes"].values())
+        rz = max(c["rays_per_s"] for c in z["rays"][kind]["modes"].values())
+        growth[kind] = {"time_ratio": ra / rz, "loglog_slope": math.log(ra / rz) / math.log(growth["faces_ratio"])}
+    out["growth"] = growth
+    ctx.log(f"growth {a['n_faces']} → {z['n_faces']} faces (×{growth['faces_ratio']:.1f}): "
+            + ", ".join(f"{k} time ×{growth[k]['time_ratio']:.2f} (slope {growth[k]['loglog_slope']:.2f})" for k in ("camera", "random")))
+    if "brute_force" in out:
+        bfr = out["brute_force"]["rays_per_s"]
+        best_small = max(c["rays_per_s"] for c in a["rays"]["random"]["modes"].values())
+        out["speedup_vs_brute_force"] = best_small / bfr
+        ctx.log(f"BVH vs brute force on {a['n_faces']} faces (random rays): ×{best_small / bfr:.1f}")

@@ -130,19 +130,10 @@ def _slope(ms, ts):
 
 
 def run(cfg, ctx):
-    import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from birefjax.render import (
-        DEFAULT_ACCURACY,
-        build_sample_tree,
-        gather_compiler_options,
-        gather_dipole,
-        gather_tree,
-        plan_tree_gather,
-    )
-    from birefjax.scatter import dipole_optical, dipole_optical_constants
+    from birefjax.render import DEFAULT_ACCURACY
 
     b = cfg.bench
     rng = np.random.default_rng(cfg.seed)
@@ -153,34 +144,86 @@ def run(cfg, ctx):
         out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
         ctx.write_json("bench_tree.json", out)
         return {"summary": _profile_summary(out["profiles"]), "loadavg_before": load0}
+    g = _setup(cfg, rng, dt)
+    sizes, trees = _size_rows(cfg, ctx, rng, g)
+    out = {"dtype": str(dt), "n_queries": b.n_queries, "radius_mm": b.radius, "leaf_size": b.leaf_size,
+           "default_accuracy": DEFAULT_ACCURACY, "sizes": sizes}  # fmt: skip
+    if len(sizes) >= 2:
+        ms = [r["n_samples"] for r in sizes]
+        out["slope_tree"] = _slope(ms, [r["tree_run_s"] for r in sizes])
+        out["slope_dense"] = _slope(ms, [r["dense_run_s"] for r in sizes])
+        ctx.log(f"log–log slope of run time vs M: tree {out['slope_tree']:.2f}, dense {out['slope_dense']:.2f}")
+    out["knob"] = _knob_rows(cfg, ctx, rng, g, trees)
+    if b.cup_width:
+        out["cup"] = _cup_rows(b, ctx, _rel_l2)
+    out["profiles"] = _profile_rows(b, ctx, rng)
+    out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
+    ctx.write_json("bench_tree.json", out)
+    summary = {k: out[k] for k in ("slope_tree", "slope_dense") if k in out}
+    summary["speedup_by_M"] = {r["n_samples"]: round(r["speedup"], 2) for r in sizes}
+    summary["rel_l2_by_M"] = {r["n_samples"]: r["rel_l2"] for r in sizes}
+    if "cup" in out:
+        summary["cup_speedup_by_samples"] = {r["n_samples"]: round(r["speedup"], 2) for r in out["cup"]}
+    summary.update(_profile_summary(out["profiles"]))
+    return {"summary": summary, "loadavg_before": load0}
+
+
+def _setup(cfg, rng, dt):
+    """Query points on the sphere, the dipole kernel and the dense reference gather."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.render import gather_compiler_options, gather_dipole
+    from birefjax.scatter import dipole_optical, dipole_optical_constants
+
+    b = cfg.bench
     qn = _sphere(b.n_queries, b.radius, rng, np)
     q = jnp.asarray(qn, dt)
     ne = min(b.error_queries, b.n_queries)
-    qe = q[:ne]
     sa, ss, eta = (jnp.asarray(v, dt) for v in (SIGMA_A, SIGMA_SP, ETA))
     # The dipole with its material constants hoisted out of the pair loop, as
     # gather_dipole does for the dense path (the same Rd(r), Jensen et al. 2001).
     scale, st, mu, zv = dipole_optical_constants(sa, ss, eta)
     prof = lambda r: scale * dipole_optical((r * st) ** 2, mu, zv)
-    fast = gather_compiler_options()
-
-    def timed(fn, args, opts=None):
-        t0 = time.perf_counter()
-        c = jax.jit(fn).lower(*args).compile(compiler_options=opts or None)
-        compile_s = time.perf_counter() - t0
-        out = jax.block_until_ready(c(*args))
-        best = math.inf
-        for _ in range(b.repeat):
-            t1 = time.perf_counter()
-            out = jax.block_until_ready(c(*args))
-            best = min(best, time.perf_counter() - t1)
-        return np.asarray(out), compile_s, best
-
-    def rel_l2(a, ref):
-        a, ref = np.asarray(a, np.float64), np.asarray(ref, np.float64)
-        return float(np.linalg.norm(a - ref) / np.linalg.norm(ref))
-
     dense_fn = lambda q, s, w: gather_dipole(q, s, w, sa, ss, eta, chunk_samples=s.shape[0])
+    return {"qn": qn, "q": q, "ne": ne, "qe": q[:ne], "prof": prof, "dense_fn": dense_fn,
+            "fast": gather_compiler_options(), "dt": dt}
+
+
+def _timed(cfg, fn, args, opts=None):
+    """(output, compile s, best run s of `repeat`) of ``jax.jit(fn)(*args)`` compiled ahead of time."""
+    import jax
+    import numpy as np
+
+    t0 = time.perf_counter()
+    c = jax.jit(fn).lower(*args).compile(compiler_options=opts or None)
+    compile_s = time.perf_counter() - t0
+    out = jax.block_until_ready(c(*args))
+    best = math.inf
+    for _ in range(cfg.bench.repeat):
+        t1 = time.perf_counter()
+        out = jax.block_until_ready(c(*args))
+        best = min(best, time.perf_counter() - t1)
+    return np.asarray(out), compile_s, best
+
+
+def _rel_l2(a, ref):
+    import numpy as np
+
+    a, ref = np.asarray(a, np.float64), np.asarray(ref, np.float64)
+    return float(np.linalg.norm(a - ref) / np.linalg.norm(ref))
+
+
+def _size_rows(cfg, ctx, rng, g):
+    """Tree vs dense gather at each sample count; returns the rows and the trees built."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.render import build_sample_tree, gather_tree, plan_tree_gather
+
+    b = cfg.bench
+    qn, q, ne, qe, prof, dense_fn, fast, dt = (g[k] for k in ("qn", "q", "ne", "qe", "prof", "dense_fn", "fast", "dt"))
     sizes = []
     trees = {}
     for m in ctx.progress(list(b.sample_counts), desc="sample counts"):
@@ -195,11 +238,11 @@ def run(cfg, ctx):
         plan_s = time.perf_counter() - t0
         qb = plan.query_block
         tree_fn = lambda q, tree, w, plan: gather_tree(q, tree, w, prof, return_overflow=True, plan=plan)
-        (out_t, over), tc, tt = timed(tree_fn, (q, tree, w, plan), fast)
+        (out_t, over), tc, tt = _timed(cfg, tree_fn, (q, tree, w, plan), fast)
         full = m <= b.dense_max_samples
-        out_d, dc, dtm = timed(dense_fn, (q if full else qe, s, w), fast)
+        out_d, dc, dtm = _timed(cfg, dense_fn, (q if full else qe, s, w), fast)
         dense_s = dtm if full else dtm * b.n_queries / ne
-        err = rel_l2(out_t if full else out_t[:ne], out_d)
+        err = _rel_l2(out_t if full else out_t[:ne], out_d)
         rec = dict(
             n_samples=m, n_leaves=tree.n_leaves, query_block=qb, build_s=build_s, plan_s=plan_s,
             far_per_query=plan.n_far / b.n_queries, near_leaves_per_query=plan.n_near / b.n_queries,
@@ -219,44 +262,35 @@ def run(cfg, ctx):
             f"{dense_s:.3f} s{' (extrapolated)' if not full else ''} → ×{dense_s / tt:.1f}, rel L2 {err:.2e}, "
             f"overflow {rec['overflow_max']}"
         )
-    out = {"dtype": str(dt), "n_queries": b.n_queries, "radius_mm": b.radius, "leaf_size": b.leaf_size,
-           "default_accuracy": DEFAULT_ACCURACY, "sizes": sizes}  # fmt: skip
-    if len(sizes) >= 2:
-        ms = [r["n_samples"] for r in sizes]
-        out["slope_tree"] = _slope(ms, [r["tree_run_s"] for r in sizes])
-        out["slope_dense"] = _slope(ms, [r["dense_run_s"] for r in sizes])
-        ctx.log(f"log–log slope of run time vs M: tree {out['slope_tree']:.2f}, dense {out['slope_dense']:.2f}")
+    return sizes, trees
 
-    # The accuracy knob at one M.
+
+def _knob_rows(cfg, ctx, rng, g, trees):
+    """The accuracy knob ε at one sample count (``knob_samples``)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax.render import build_sample_tree, gather_tree, plan_tree_gather
+
+    b = cfg.bench
+    qn, q, ne, qe, prof, dense_fn, fast, dt = (g[k] for k in ("qn", "q", "ne", "qe", "prof", "dense_fn", "fast", "dt"))
     km = b.knob_samples
     if km not in trees:
         sn = _sphere(km, b.radius, rng, np)
         wn = rng.uniform(0.5, 1.5, km) * (4 * math.pi * b.radius**2 / km)
         trees[km] = (build_sample_tree(sn, leaf_size=b.leaf_size, dtype=dt), jnp.asarray(sn, dt), jnp.asarray(wn, dt))
     tree, s, w = trees[km]
-    ref, _, _ = timed(dense_fn, (qe, s, w), fast)
+    ref, _, _ = _timed(cfg, dense_fn, (qe, s, w), fast)
     knob = []
     for eps in b.accuracies:
         plan = plan_tree_gather(qn, tree, accuracy=eps)
         fn = lambda q, tree, w, plan: gather_tree(q, tree, w, prof, return_overflow=True, plan=plan)
-        (o, over), tc, tt = timed(fn, (q, tree, w, plan), fast)
-        err = rel_l2(o[:ne], ref)
+        (o, over), tc, tt = _timed(cfg, fn, (q, tree, w, plan), fast)
+        err = _rel_l2(o[:ne], ref)
         knob.append(dict(accuracy=eps, far_per_query=plan.n_far / b.n_queries, near_leaves_per_query=plan.n_near / b.n_queries,
                          run_s=tt, compile_s=tc, rel_l2=err, overflow_max=int(np.max(over))))  # fmt: skip
         ctx.log(f"knob M={km} ε={eps}: {tt:.3f} s (compile {tc:.1f} s), rel L2 {err:.2e}")
-    out["knob"] = {"n_samples": km, "rows": knob}
-    if b.cup_width:
-        out["cup"] = _cup_rows(b, ctx, rel_l2)
-    out["profiles"] = _profile_rows(b, ctx, rng)
-    out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
-    ctx.write_json("bench_tree.json", out)
-    summary = {k: out[k] for k in ("slope_tree", "slope_dense") if k in out}
-    summary["speedup_by_M"] = {r["n_samples"]: round(r["speedup"], 2) for r in sizes}
-    summary["rel_l2_by_M"] = {r["n_samples"]: r["rel_l2"] for r in sizes}
-    if "cup" in out:
-        summary["cup_speedup_by_samples"] = {r["n_samples"]: round(r["speedup"], 2) for r in out["cup"]}
-    summary.update(_profile_summary(out["profiles"]))
-    return {"summary": summary, "loadavg_before": load0}
+    return {"n_samples": km, "rows": knob}
 
 
 def _profile_summary(p):

@@ -183,7 +183,6 @@ def run(cfg, ctx):
     import numpy as np
 
     from birefjax import fit as F
-    from birefjax.errors import InputError
 
     fc = cfg.fit
     spot = None
@@ -192,16 +191,7 @@ def run(cfg, ctx):
         source = prof.source
         truth = None
     else:
-        sc = cfg.synthetic
-        r = jnp.geomspace(sc.r_min, sc.r_max, sc.n_points)
-        truth = {"sigma_a": sc.sigma_a, "sigma_s_prime": sc.sigma_s_prime, "eta": sc.eta}
-        y, s = F.synthetic_profile(jax.random.key(cfg.seed), sc.model, truth, r, noise=sc.noise,
-                                   rel_sigma=sc.rel_sigma, photons=sc.photons)
-        if sc.noise == "poisson":
-            keep = np.asarray(y) > 0
-            r, y, s = r[keep], y[keep], s[keep]
-        prof = F.validate_profile(np.asarray(r), np.asarray(y), np.asarray(s), path="<synthetic>")
-        source = f"synthetic {sc.model} {truth} noise={sc.noise}"
+        prof, source, truth = synthetic_data(cfg)
     F.save_profile_csv(ctx.path("profile.csv"), prof)
     sigma = prof.sigma if fc.use_sigma else None
     if fc.use_sigma and prof.sigma is None:
@@ -226,16 +216,7 @@ def run(cfg, ctx):
         report["bootstrap"] = F.bootstrap(prof.r_mm, prof.R, sigma, key=jax.random.key(cfg.seed + 1), n_boot=fc.bootstrap,
                                           model=fc.model, free=fc.free, fixed=fc.fixed, solver=fc.solver)
     if fc.profile_param:
-        name = fc.profile_param
-        if name not in fc.free:
-            raise InputError(f"{name!r} is not a free parameter", key="fit.profile_param")
-        v0, e0 = res.params[name], res.stderr[name]
-        grid = np.linspace(v0 - 3 * e0, v0 + 3 * e0, fc.profile_points)
-        grid = grid[grid > 0]
-        pl = F.profile_likelihood(prof.r_mm, prof.R, sigma, name, grid, model=fc.model, free=fc.free, fixed=fc.fixed,
-                                  solver=fc.solver)
-        report["profile_likelihood"] = {"param": name, "values": pl["values"].tolist(), "chi2": np.asarray(pl["chi2"]).tolist(),
-                                        "lo": pl["lo"], "best": pl["best"], "hi": pl["hi"]}
+        report["profile_likelihood"] = profile_scan(cfg, prof, sigma, res)
     ctx.write_json("fit_report.json", report)
     medium = _medium_table(res.params, cfg)
     ctx.write_text("fitted_medium.toml", F.fitted_medium_toml(medium, res, experiment="fit_profile", model=fc.model))
@@ -245,3 +226,45 @@ def run(cfg, ctx):
     ctx.log(f"fit_profile: {res!r}")
     return {"success": res.success, "adequate": res.adequate, "params": report["params"], "stderr": report["stderr"],
             "reduced_chi2": res.reduced_chi2, "message": res.message, "steps": res.steps}
+
+
+def synthetic_data(cfg):
+    """``[synthetic]``: a noisy profile of the model at known values →
+    ``(Profile, source, truth)`` (Poisson: empty bins dropped)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax import fit as F
+
+    sc = cfg.synthetic
+    r = jnp.geomspace(sc.r_min, sc.r_max, sc.n_points)
+    truth = {"sigma_a": sc.sigma_a, "sigma_s_prime": sc.sigma_s_prime, "eta": sc.eta}
+    y, s = F.synthetic_profile(jax.random.key(cfg.seed), sc.model, truth, r, noise=sc.noise,
+                               rel_sigma=sc.rel_sigma, photons=sc.photons)
+    if sc.noise == "poisson":
+        keep = np.asarray(y) > 0
+        r, y, s = r[keep], y[keep], s[keep]
+    prof = F.validate_profile(np.asarray(r), np.asarray(y), np.asarray(s), path="<synthetic>")
+    return prof, f"synthetic {sc.model} {truth} noise={sc.noise}", truth
+
+
+def profile_scan(cfg, prof, sigma, res):
+    """χ² profile of ``fit.profile_param`` over ±3σ of its fitted value (the
+    other free parameters refitted at each point)."""
+    import numpy as np
+
+    from birefjax import fit as F
+    from birefjax.errors import InputError
+
+    fc = cfg.fit
+    name = fc.profile_param
+    if name not in fc.free:
+        raise InputError(f"{name!r} is not a free parameter", key="fit.profile_param")
+    v0, e0 = res.params[name], res.stderr[name]
+    grid = np.linspace(v0 - 3 * e0, v0 + 3 * e0, fc.profile_points)
+    grid = grid[grid > 0]
+    pl = F.profile_likelihood(prof.r_mm, prof.R, sigma, name, grid, model=fc.model, free=fc.free, fixed=fc.fixed,
+                              solver=fc.solver)
+    return {"param": name, "values": pl["values"].tolist(), "chi2": np.asarray(pl["chi2"]).tolist(),
+            "lo": pl["lo"], "best": pl["best"], "hi": pl["hi"]}
