@@ -177,10 +177,10 @@ def _module_exists(dotted: str) -> bool:
     return p.with_suffix(".py").is_file() or (p / "__init__.py").is_file()
 
 
-def _imports(path: Path):
-    """``[(module, name_or_None, lineno)]`` for every import in ``path``, with
-    relative imports resolved; ``from M import n`` yields ``(M, n)`` and, when
-    ``M.n`` is a module, ``(M.n, None)`` too."""
+def _import_statements(path: Path):
+    """``[(module, names or None, lineno)]``: every ``import M`` (names None)
+    and ``from M import names`` in ``path`` (anywhere: ``ast.walk``), relative
+    imports resolved, ``__future__`` left out."""
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     here = _module_name(path).split(".")
     package = here if _is_package(path) else here[:-1]
@@ -194,12 +194,21 @@ def _imports(path: Path):
                 mod = ".".join(base + ([node.module] if node.module else []))
             else:
                 mod = node.module or ""
-            if mod == "__future__":
-                continue
-            for a in node.names:
-                out.append((mod, a.name, node.lineno))
-                if mod.startswith("birefjax") and _module_exists(f"{mod}.{a.name}"):
-                    out.append((f"{mod}.{a.name}", None, node.lineno))
+            if mod != "__future__":
+                out.append((mod, [a.name for a in node.names], node.lineno))
+    return out
+
+
+def _imports(path: Path):
+    """``[(module, name_or_None, lineno)]`` for every import in ``path``, with
+    relative imports resolved; ``from M import n`` yields ``(M, n)`` and, when
+    ``M.n`` is a module, ``(M.n, None)`` too."""
+    out = []
+    for mod, names, line in _import_statements(path):
+        for n in names or [None]:
+            out.append((mod, n, line))
+            if n is not None and mod.startswith("birefjax") and _module_exists(f"{mod}.{n}"):
+                out.append((f"{mod}.{n}", None, line))
     return out
 
 
@@ -318,24 +327,13 @@ def test_scene_sections_is_a_pure_schema():
 def _import_edges(path: Path):
     """``[(module, lineno)]``: the birefjax modules ``path`` names in its
     imports, as the cycle rule of the module docstring reads them."""
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    here = _module_name(path).split(".")
-    package = here if _is_package(path) else here[:-1]
     out = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            out.extend((a.name, node.lineno) for a in node.names if _top(a.name) == "birefjax")
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package[: len(package) - node.level + 1]
-                mod = ".".join(base + ([node.module] if node.module else []))
-            else:
-                mod = node.module or ""
-            if _top(mod) != "birefjax":
-                continue
-            for a in node.names:
-                sub = f"{mod}.{a.name}"
-                out.append((sub if _module_exists(sub) else mod, node.lineno))
+    for mod, names, line in _import_statements(path):
+        if _top(mod) != "birefjax":
+            continue
+        for n in names or [None]:
+            sub = f"{mod}.{n}"
+            out.append((sub if n is not None and _module_exists(sub) else mod, line))
     return out
 
 
@@ -574,30 +572,30 @@ def test_probe_detector_finds_a_probe(tmp_path):
     assert len(found) == 2, found
 
 
-@pytest.mark.parametrize("room", sorted(STDLIB_AT_LOAD))
-def test_run_machinery_bottom_loads_no_numerics(room):
-    """Importing a room of the run machinery's bottom loads no JAX, numpy or colour."""
+def _loaded_in_fresh_interpreter(room: str, packages: set[str]) -> str:
+    """Which of ``packages`` ``import birefjax.<room>`` loads in a fresh interpreter (comma-separated)."""
     code = (
         f"import sys, birefjax.{room}\n"
-        "bad = sorted({m.split('.')[0] for m in sys.modules} & {'jax', 'numpy', 'equinox', 'colour', 'matplotlib'})\n"
+        f"bad = sorted({{m.split('.')[0] for m in sys.modules}} & set({sorted(packages)!r}))\n"
         "print(','.join(bad))\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert res.returncode == 0, res.stderr
-    assert res.stdout.strip() == "", f"birefjax.{room} loads {res.stdout.strip()}"
+    return res.stdout.strip()
+
+
+@pytest.mark.parametrize("room", sorted(STDLIB_AT_LOAD))
+def test_run_machinery_bottom_loads_no_numerics(room):
+    """Importing a room of the run machinery's bottom loads no JAX, numpy or colour."""
+    found = _loaded_in_fresh_interpreter(room, {"jax", "numpy", "equinox", "colour", "matplotlib"})
+    assert found == "", f"birefjax.{room} loads {found}"
 
 
 @pytest.mark.parametrize("room", ["optics", "scatter", "materials", "medium", "geometry", "montecarlo"])
 def test_lower_rooms_load_no_heavy_optional_packages(room):
     """Importing a lower room in a fresh interpreter loads no plotting, EXR or colour-science code."""
-    code = (
-        f"import sys, birefjax.{room}\n"
-        "bad = sorted({m.split('.')[0] for m in sys.modules} & {'matplotlib', 'OpenEXR', 'colour'})\n"
-        "print(','.join(bad))\n"
-    )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
-    assert res.returncode == 0, res.stderr
-    assert res.stdout.strip() == "", f"birefjax.{room} loads {res.stdout.strip()}"
+    found = _loaded_in_fresh_interpreter(room, {"matplotlib", "OpenEXR", "colour"})
+    assert found == "", f"birefjax.{room} loads {found}"
 
 
 def test_imports_include_function_level_ones(tmp_path):
