@@ -14,7 +14,10 @@ Subpackages are imported lazily so that ``import birefjax`` (and the CLI's
 - ``birefjax.render``     cameras, slices and images
 - ``birefjax.fit``        parameter fitting with optimistix
 - ``birefjax.color``      spectral bands → CIE XYZ → sRGB
-- ``birefjax.cache``      persistent compilation cache (``birefjax.enable_cache()``)
+- ``birefjax.cache``      compile caches: persistent (``birefjax.enable_cache()``) and in-process
+- ``birefjax.timing``     stage timings, compile and run apart
+- ``birefjax.atomic``     atomic file writes; ``birefjax.provenance`` git revision, versions
+- ``birefjax.experiment`` the contract between ``birefjax run`` and an experiment module
 - ``birefjax.export``     a material TOML → pbrt-v4 / Mitsuba 3 scene fragments
 """
 
@@ -38,6 +41,10 @@ _SUBMODULES = {
     "viz",
     "cache",
     "export",
+    "atomic",
+    "provenance",
+    "timing",
+    "experiment",
 }
 
 
