@@ -106,11 +106,13 @@ def add_check(cls, check):
 
 
 def run_added_checks(section):
-    """The first problem the added checks of ``type(section)`` report, or None."""
-    for check in _ADDED_CHECKS.get(type(section), ()):
-        problem = check(section)
-        if problem:
-            return problem
+    """The first problem the checks added to ``type(section)`` (or a class it
+    derives from) report, or None."""
+    for cls in type(section).__mro__:
+        for check in _ADDED_CHECKS.get(cls, ()):
+            problem = check(section)
+            if problem:
+                return problem
     return None
 
 

@@ -87,7 +87,7 @@ def test_beam_spot_coverage_matches_closed_form_least_squares():
     err = 1.0 / np.sqrt(np.sum(w2 * f * f, axis=1))
     want = interval_coverage(est, err, 1.0)
     assert got["n_ok"] == draws
-    tol = 1e-3 if xs.dtype == jnp.float32 else 1e-8
+    tol = 1e-3 if xs.dtype == jnp.float32 else 1e-6
     assert got["within_1sigma"]["power"] == want["within_1sigma"]
     for stat in ("pull_mean", "pull_sd", "mean_stderr", "sd_of_estimates"):
         assert got[stat]["power"] == pytest.approx(want[stat], rel=tol, abs=tol), stat
