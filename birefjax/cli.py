@@ -8,9 +8,14 @@ An experiment module is checked once, at load, against the contract of
 ``HOST_DEVICES`` and two hooks); the CLI then reads the resulting
 :class:`~birefjax.experiment.ExperimentSpec`, never the module.
 
-Before a run (and in ``birefjax check``) the config is resolved and validated
-and every input file it names is checked (:func:`birefjax.config.check_files`);
-an experiment module may add its own checks with its two optional hooks, called
+Before a run (and in ``birefjax check``, through the same :func:`preflight`)
+the config is resolved and validated, every input file it names is checked
+(:func:`birefjax.config.check_files`), photon counts are bounded
+(:data:`MAX_PHOTONS`), every diffusion profile it names is registered and,
+with ``"mc_table"``, every medium lies on the table grid
+(:mod:`birefjax.scene.preflight`), and ``run.devices`` is checked against the
+devices present;
+an experiment module may add its own checks with two optional hooks, called
 before any output folder exists and before JAX starts:
 
 - ``check_inputs(cfg, config_path)``: validate data-file contents (raise
@@ -32,7 +37,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, RunFailed
 
 EPILOG = """\
 examples:
@@ -118,7 +123,8 @@ def _parser() -> argparse.ArgumentParser:
         "medium, or a Mitsuba 3 homogeneous medium + dielectric boundary. Coefficients are birefjax's "
         "mm^-1 with the renderer's `scale` set for --scene-unit; sigma_s = sigma_s'/(1-g) with the "
         "file's g. Neither format has a uniaxial medium: delta_n and the optic axis are dropped (said "
-        "in the output and on stderr). A fit marked `adequate = false` is exported with a warning.",
+        "in the output and on stderr). A fit marked `adequate = false` or `success = false` (its [fit] "
+        "table) is exported with a warning that says why.",
     )
     e.add_argument("material", type=Path, help="material TOML with a [medium] table")
     e.add_argument("--to", required=True, choices=["pbrt", "mitsuba"], help="target renderer's format")
@@ -242,13 +248,57 @@ def image_memory_lower_bound(cfg) -> tuple[int, str] | None:
     return best
 
 
+# Photon counts: a practical ceiling per key (above it a run takes weeks at
+# the measured rates) and the nominal rate of check's time estimate (the slab
+# walk's 6 450 photons/s measured on a 2-core CPU, issue 29; a mesh walk is
+# ~10x slower, an accelerator much faster).
+MAX_PHOTONS = 10**10
+NOMINAL_PHOTONS_PER_S = 6450.0
+
+
+def photon_counts(cfg) -> list[tuple[str, int]]:
+    """``[(dotted key, value)]`` of every integer field whose name ends in ``photons``."""
+    from .config import walk_fields
+
+    return [(key, v) for key, f, v in walk_fields(cfg)
+            if f.name.endswith("photons") and isinstance(v, int) and not isinstance(v, bool)]
+
+
+def _duration(s: float) -> str:
+    for unit, n in (("days", 86400), ("h", 3600), ("min", 60)):
+        if s >= n:
+            return f"{s / n:.3g} {unit}"
+    return f"{s:.2g} s"
+
+
+def photon_estimate(cfg) -> str | None:
+    """check's line on the Monte Carlo a config asks for (None without photons)."""
+    counts = [(k, v) for k, v in photon_counts(cfg) if v > 0]
+    if not counts:
+        return None
+    total = sum(v for _, v in counts)
+    big = max(counts, key=lambda kv: kv[1])
+    return (f"Monte Carlo: {total:.3g} photons over its photon keys (largest {big[0]} = {big[1]:.3g}; an experiment may run a key for several cases), at least "
+            f"{_duration(total / NOMINAL_PHOTONS_PER_S)} at a nominal {NOMINAL_PHOTONS_PER_S:.0f} photons/s "
+            "(the slab walk on a 2-core CPU; a mesh walk is ~10x slower)")
+
+
 def preflight(mod, cfg, config_path: Path):
     """Every check that needs no computation: input files named by the
     config, the experiment's ``check_inputs`` and ``estimate_memory`` hooks.
     Raises :class:`InputError` (one line)."""
     from . import config as C
+    from .scene import preflight as scene_checks
 
     C.check_files(cfg, config_path)
+    for key, n in photon_counts(cfg):
+        if n > MAX_PHOTONS:
+            raise InputError(f"{n:.3g} photons is more than {MAX_PHOTONS:.0e} (about "
+                             f"{_duration(n / NOMINAL_PHOTONS_PER_S)} at {NOMINAL_PHOTONS_PER_S:.0f} photons/s)",
+                             path=config_path, key=key)
+    scene_checks.check_profiles(cfg, config_path)
+    scene_checks.check_table_media(cfg, config_path)
+    check_devices(mod, cfg, config_path)
     hook = mod.check_inputs
     if callable(hook):
         hook(cfg, config_path)
@@ -263,6 +313,21 @@ def preflight(mod, cfg, config_path: Path):
                 f"{what} {need / 2**30:.3g} GiB of memory, this machine has {have / 2**30:.3g} GiB available",
                 path=config_path, key=key,
             )
+
+
+def check_devices(mod, cfg, config_path=None):
+    """``run.devices`` no more than this machine has (what :func:`start_devices`
+    would refuse after the run started). Skipped for a multi-host run, whose
+    backend must not start before ``jax.distributed.initialize``."""
+    from . import parallel
+
+    if not cfg.run.devices or parallel.distributed_settings(cfg.run) is not None:
+        return
+    use_host_devices(mod)
+    try:
+        parallel.resolve_devices(cfg.run.devices, key="run.devices")
+    except InputError as e:
+        raise InputError(str(e), path=config_path) from None
 
 
 def setup_cache(cfg) -> dict:
@@ -401,6 +466,9 @@ def cmd_check(args) -> int:
     mod, cfg = resolve_config(args.config, args.overrides, args.smoke)
     preflight(mod, cfg, args.config)
     print(f"ok: {args.config} ({cfg.experiment})")
+    mc = photon_estimate(cfg)
+    if mc:
+        print(f"  {mc}")
     return 0
 
 
@@ -434,6 +502,8 @@ def _cache_lines(path=None) -> list[str]:
 def cmd_cache(args) -> int:
     from . import cache
 
+    if args.dir is not None and args.dir.exists() and not args.dir.is_dir():
+        raise InputError("is not a folder (the cache folder holds compiled programs)", path=args.dir, key="--dir")
     if args.action == "info":
         print("\n".join(_cache_lines(args.dir)))
         return 0
@@ -505,9 +575,14 @@ def main(argv=None) -> int:
             "schema": cmd_schema, "info": cmd_info, "export": cmd_export, "list": cmd_list,
         }[args.command](args)
     except InputError as e:
-        # one line, whatever the message holds (a quoted key may contain a newline)
+        # one line, whatever the message holds (a quoted key may contain a newline),
+        # on a line of its own (a progress bar left open by the error is cleared first)
+        _close_progress_bars()
         print(f"birefjax: error: {' '.join(str(e).splitlines())}", file=sys.stderr)
         return 2
+    except RunFailed as e:
+        print(f"birefjax: error: {' '.join(str(e).splitlines())} (no partial run was kept)", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("birefjax: interrupted; no partial run was kept", file=sys.stderr)
         return 130
@@ -520,6 +595,16 @@ def main(argv=None) -> int:
         print(f"birefjax: error: {getattr(args, 'config', '')}: ran out of memory ({first}); "
               "reduce the image size or sample counts (no partial run was kept)", file=sys.stderr)
         return 2
+
+
+def _close_progress_bars():
+    """Close the tqdm bars an exception left open (``leave=False`` bars clear
+    their line), so that an error is not glued to a bar on stderr."""
+    tqdm = sys.modules.get("tqdm")
+    if tqdm is None:
+        return
+    for bar in list(tqdm.tqdm._instances):
+        bar.close()
 
 
 def _is_out_of_memory(e: BaseException) -> bool:

@@ -266,6 +266,8 @@ def parse_override(item: str):
         raise ConfigError(f"--set expects KEY=VALUE, got {item!r}", key="--set")
     key, text = item.split("=", 1)
     key = key.strip()
+    if not key or any(not part.strip() for part in key.split(".")):
+        raise ConfigError(f"--set expects KEY=VALUE with a dotted key (e.g. render.width=64), got {item!r}", key="--set")
     try:
         value = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -380,6 +382,17 @@ def is_file_key(name: str, meta=None) -> bool:
     if declared is not None:
         return bool(declared)
     return name in FILE_KEY_NAMES or any(name.endswith("_" + n) for n in FILE_KEY_NAMES)
+
+
+def walk_fields(cfg, prefix: str = ""):
+    """Every field of a built config, nested sections included (a section
+    before its fields): ``(dotted key, dataclasses.Field, value)``."""
+    for f in dataclasses.fields(cfg):
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        v = getattr(cfg, f.name)
+        yield key, f, v
+        if dataclasses.is_dataclass(v):
+            yield from walk_fields(v, key)
 
 
 def named_files(cfg, prefix: str = "") -> list[tuple[str, str]]:

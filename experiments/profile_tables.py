@@ -10,7 +10,7 @@ like 1/(1 − g)). With ``tables.few_photons`` > 0 each table gains a
 few-interaction supplement (a second baseline run stopped at
 ``few_k_max`` interactions, its own file under ``few_interaction/``,
 merged into the table's k < ``few_k_max`` columns;
-:meth:`birefjax.scatter.tabulated.ProfileTable.with_few_interaction`); a
+:meth:`birefjax.scatter.tables.ProfileTable.with_few_interaction`); a
 table whose supplement has the same photons, K_f and seed is kept. The shipped tables are copied from the folder into
 ``birefjax/data/profile_tables/``; formats and errors:
 ``papers/profile-tables.md``. ``[check]``: independent slab walks against the
@@ -56,7 +56,7 @@ class CheckSection:
     every albedo′ × (g, η) case whose tables are in the folder."""
 
     n_photons: int = param(0, doc="photons per independent MC case (0: no check)", ge=0)
-    albedo_prime: tuple[float, ...] = param((0.3, 0.9, 0.99), doc="reduced albedos σs′/σt′ of the cases", nonempty=True)
+    albedo_prime: tuple[float, ...] = param((0.3, 0.9, 0.99), doc="reduced albedos σs′/σt′ of the cases (0 < α′ < 1)", nonempty=True, gt=0, lt=1)
     g_eta: tuple[tuple[float, float], ...] = param(((0.0, 1.0), (0.5, 1.4), (0.85, 1.33), (0.9, 1.55)), doc="(g, η) of the cases (between grid points too)", nonempty=True)
     n_annuli: int = param(8, doc="log-spaced annuli of r σt′ in [0.05, 20]", ge=1)
     batch: int = param(1024, doc="photon lanes per stream of the check runs", ge=1)
@@ -97,10 +97,13 @@ def _same_settings(path, n_photons, seed, k_max):
     from birefjax.errors import InputError
     from birefjax.montecarlo import ProfileTable, default_k_edges, default_rho_edges
 
+    if not path.exists():
+        return None
     try:
         t = ProfileTable.load(path)
-    except InputError:
-        return None
+    except InputError as e:  # never rebuilt over without a word
+        raise InputError(f"a file in the way of a table is not a readable profile table ({e}); delete it to "
+                         "have it rebuilt", key="tables.folder") from None
     prov = t.provenance_dict
     ok = (t.n_photons == n_photons and prov.get("seed") == seed and t.k_max == k_max
           and t.k_edges.shape == default_k_edges().shape and (t.k_edges == default_k_edges()).all()
@@ -108,13 +111,84 @@ def _same_settings(path, n_photons, seed, k_max):
     return t if ok else None
 
 
-def run(cfg, ctx):
+def check_inputs(cfg, config_path):
+    """Preflight: ``tables.folder`` is a folder (or absent), every table file
+    already there opens (a corrupt one is refused, never overwritten without a
+    word), and a ``check.folder`` other than "" / "shipped" holds tables."""
+    from pathlib import Path
+
+    from birefjax.errors import InputError
+    from birefjax.scatter.tables import table_filename
+
+    base = Path(config_path).resolve().parent
+    t = cfg.tables
+    if t.folder:
+        folder = base / t.folder
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"{folder} is not a folder", path=config_path, key="tables.folder")
+        if t.build:
+            for g in t.g_values:
+                for eta in t.eta_values:
+                    for p in (folder / table_filename(g, eta), folder / "few_interaction" / table_filename(g, eta)):
+                        _same_settings(p, t.n_photons, cfg.seed, 0)
+    c = cfg.check
+    if c.n_photons > 0 and c.folder not in ("", "shipped"):
+        folder = base / c.folder
+        if not folder.is_dir() or not any(folder.glob("g*_eta*.npz")):
+            raise InputError(f"{folder} holds no profile tables (g*_eta*.npz)", path=config_path, key="check.folder")
+
+
+def _table(cfg, ctx, path, shown, g, eta):
+    """Build (or keep, when ``path`` holds the same settings) the table of
+    (g, η) and its few-interaction supplement; its row of the results."""
     from birefjax.montecarlo import (
         build_profile_table,
         default_k_max,
         save_profile_table,
     )
-    from birefjax.scatter.tabulated import table_filename
+
+    t = cfg.tables
+    k_max = default_k_max(g)
+    t0 = time.perf_counter()
+    tab = _same_settings(path, t.n_photons, cfg.seed, k_max)
+    skipped = tab is not None
+    if not skipped:
+        tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
+                                  k_max=k_max, batch=t.batch, streams=t.streams or None, progress=False, seed=cfg.seed)
+        save_profile_table(tab, path)
+    few_done = t.few_photons == 0 or (tab.few_n_photons == t.few_photons and tab.few_k_max == t.few_k_max
+                                      and json.loads(tab.few_provenance).get("seed") == cfg.seed)
+    if not few_done:
+        # the supplement's own file (resumable on its own), then merged into the table
+        few_path = path.parent / "few_interaction" / path.name
+        few = _same_settings(few_path, t.few_photons, cfg.seed, t.few_k_max)
+        if few is None:
+            few_path.parent.mkdir(parents=True, exist_ok=True)
+            few = build_profile_table(few_key(cfg.seed, g, eta, t.few_k_max), g=g, eta=eta, n_photons=t.few_photons,
+                                      k_max=t.few_k_max, batch=t.batch, streams=t.streams or None, progress=False,
+                                      seed=cfg.seed)
+            save_profile_table(few, few_path)
+        tab = tab.with_few_interaction(few)
+        save_profile_table(tab, path)
+        skipped = False
+    dt = time.perf_counter() - t0
+    ctx.timings.add("tables.build_s", dt)
+    prov = tab.provenance_dict
+    row = {
+        "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
+        "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
+        "few_n_photons": tab.few_n_photons, "few_k_max": tab.few_k_max,
+        "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
+        "streams": prov.get("streams"), "devices": prov.get("devices"),
+        "loadavg": os.getloadavg()[0],
+    }
+    ctx.log(f"table g={g:.2f} eta={eta:.2f}: {'kept' if skipped else f'built in {dt:.0f} s'}, "
+            f"truncated {tab.truncated_fraction:.4f}, {row['bytes'] / 1024:.0f} KiB")
+    return row
+
+
+def run(cfg, ctx):
+    from birefjax.scatter.tables import table_filename
 
     t = cfg.tables
     folder = ctx.resolve(t.folder) if t.folder else ctx.out_dir
@@ -125,43 +199,7 @@ def run(cfg, ctx):
     rows = []
     bar = ctx.progress(grid, desc="tables", total=len(grid))
     for g, eta in bar:
-        path = folder / table_filename(g, eta)
-        k_max = default_k_max(g)
-        t0 = time.perf_counter()
-        tab = _same_settings(path, t.n_photons, cfg.seed, k_max)
-        skipped = tab is not None
-        if not skipped:
-            tab = build_profile_table(table_key(cfg.seed, g, eta), g=g, eta=eta, n_photons=t.n_photons,
-                                      k_max=k_max, batch=t.batch, streams=t.streams or None, progress=False, seed=cfg.seed)
-            save_profile_table(tab, path)
-        few_done = t.few_photons == 0 or (tab.few_n_photons == t.few_photons and tab.few_k_max == t.few_k_max
-                                          and json.loads(tab.few_provenance).get("seed") == cfg.seed)
-        if not few_done:
-            # the supplement's own file (resumable on its own), then merged into the table
-            few_path = folder / "few_interaction" / path.name
-            few = _same_settings(few_path, t.few_photons, cfg.seed, t.few_k_max)
-            if few is None:
-                few_path.parent.mkdir(parents=True, exist_ok=True)
-                few = build_profile_table(few_key(cfg.seed, g, eta, t.few_k_max), g=g, eta=eta, n_photons=t.few_photons,
-                                          k_max=t.few_k_max, batch=t.batch, streams=t.streams or None, progress=False,
-                                          seed=cfg.seed)
-                save_profile_table(few, few_path)
-            tab = tab.with_few_interaction(few)
-            save_profile_table(tab, path)
-            skipped = False
-        dt = time.perf_counter() - t0
-        ctx.timings.add("tables.build_s", dt)
-        prov = tab.provenance_dict
-        rows.append({
-            "g": g, "eta": eta, "file": str(shown / path.name), "bytes": os.path.getsize(path), "skipped": skipped,
-            "n_photons": tab.n_photons, "k_max": tab.k_max, "truncated_fraction": tab.truncated_fraction,
-            "few_n_photons": tab.few_n_photons, "few_k_max": tab.few_k_max,
-            "total_reflectance_baseline": prov.get("total_reflectance"), "build_s": prov.get("build_s"),
-            "streams": prov.get("streams"), "devices": prov.get("devices"),
-            "loadavg": os.getloadavg()[0],
-        })
-        ctx.log(f"table g={g:.2f} eta={eta:.2f}: {'kept' if skipped else f'built in {dt:.0f} s'}, "
-                f"truncated {tab.truncated_fraction:.4f}, {rows[-1]['bytes'] / 1024:.0f} KiB")
+        rows.append(_table(cfg, ctx, folder / table_filename(g, eta), shown, g, eta))
     out = {"folder": str(shown), "tables": rows, "total_bytes": sum(r["bytes"] for r in rows),
            "n_built": sum(not r["skipped"] for r in rows)}
     if cfg.check.n_photons > 0:
@@ -170,14 +208,6 @@ def run(cfg, ctx):
     ctx.write_json("profile_tables.json", out)
     print(f"profile tables: {len(rows)} in {shown} ({out['n_built']} built), {out['total_bytes'] / 1e6:.2f} MB")
     return out
-
-
-def _annulus_mean(f, lo, hi, n=64):
-    import numpy as np
-
-    x = np.geomspace(lo, hi, n + 1)
-    m = 0.5 * (x[1:] + x[:-1])
-    return float(np.sum(np.asarray(f(m)) * 2 * np.pi * m * np.diff(x)) / (np.pi * (hi * hi - lo * lo)))
 
 
 def _check(cfg, ctx, folder):
@@ -204,13 +234,15 @@ def _check(cfg, ctx, folder):
 
     from birefjax import scatter
     from birefjax.errors import InputError
+    from birefjax.medium import Medium
     from birefjax.montecarlo import simulate_slab
-    from birefjax.scatter.tabulated import (
+    from birefjax.scatter.tables import (
         check_table_range,
         load_grid,
         tabulated_profile,
         tabulated_total,
     )
+    from birefjax.scene import annulus_means, profile_agreement
 
     c = cfg.check
     fold = None if folder is None else str(folder)
@@ -229,8 +261,8 @@ def _check(cfg, ctx, folder):
             continue
         sa, sp = 1.0 - alb, alb
         t0 = time.perf_counter()
-        res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 1), i), n_photons=c.n_photons,
-                            sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta, thickness=math.inf,
+        res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 1), i), Medium(sa, sp / (1 - g), g, n_o=eta), n_photons=c.n_photons,
+                            thickness=math.inf,
                             r_edges=edges, map_pixels=1, batch=c.batch, progress=False)
         mc_s = time.perf_counter() - t0
         ctx.timings.add("check.mc_s", mc_s)
@@ -256,19 +288,14 @@ def _check(cfg, ctx, folder):
         resolved = err <= 0.1 * ref
         row["resolved_annuli"] = resolved.tolist()
         for name, f in evals.items():
-            vals = np.array([_annulus_mean(f, lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)])
-            rel = vals / ref - 1
-            z = (vals - ref) / err
-            passed = np.abs(vals - ref) <= np.maximum(c.rel_tol * ref, c.z_tol * err)
+            a = profile_agreement(annulus_means(f, edges, 32), ref, err, resolved=resolved, rel_tol=c.rel_tol, z_tol=c.z_tol)
             if name == "mc_table":
                 tot = float(tabulated_total(alb, eta, g=g, folder=fold))
             else:
                 tot = float(scatter.profile_total(name, sa, sp, eta))
-            row[name] = {"annulus_rel_err": rel.tolist(), "max_abs_rel_err": float(np.max(np.abs(rel))),
-                         "max_abs_z": float(np.max(np.abs(z))),
-                         "resolved_max_abs_rel_err": float(np.max(np.abs(rel[resolved]), initial=0.0)),
-                         "resolved_rms_z": float(np.sqrt(np.mean(z[resolved] ** 2))) if resolved.any() else None,
-                         "annulus_pass": passed.tolist(), "annuli_passed": int(passed.sum()),
+            row[name] = {"annulus_rel_err": a["rel_err"], "max_abs_rel_err": a["max_abs_rel_err"], "max_abs_z": a["max_abs_z"],
+                         "resolved_max_abs_rel_err": a["resolved_max_abs_rel_err"], "resolved_rms_z": a["resolved_rms_z"],
+                         "annulus_pass": a["passed"], "annuli_passed": a["n_passed"],
                          "total": tot, "total_rel_err": tot / Rd - 1, "total_z": (tot - Rd) / Rd_e,
                          "total_pass": bool(abs(tot / Rd - 1) <= c.total_rel_tol)}
         rows.append(row)

@@ -37,13 +37,12 @@ room                  may import (birefjax rooms)
                       ``parallel``, ``atomic``, ``_numerics``, ``errors``
 ``extremes``          ``render``, ``scatter``, ``geometry``, ``optics``, ``medium``,
                       ``timing``, ``_numerics``, ``errors``
-``scene``             ``render``, ``scatter``, ``geometry``, ``materials``, ``optics``,
+``scene``             ``fit``, ``render``, ``scatter``, ``geometry``, ``materials``, ``optics``,
                       ``medium``, ``color``, ``config``, ``cache``, ``timing``, ``_numerics``, ``errors``
 ``runs``              ``atomic``, ``provenance``, ``timing``, ``cache``, ``config``, ``errors``
 ``viz``               ``atomic`` (the one room importing matplotlib)
 ``export``            ``scene``, ``config``, ``io``, ``errors``
-``cli``               ``experiment``, ``runs``, ``export``, ``config``, ``cache``,
-                      ``parallel``, ``provenance``, ``errors``
+``cli``               every room (the top floor: the command and its preflight)
 ====================  =========================================================
 
 So the physics (optics … scene) never imports the run machinery (``runs``,
@@ -71,7 +70,9 @@ b`` (``b`` a module) → ``birefjax.a.b``; ``from birefjax.a import name``
 parent packages Python runs first are not edges: a package's ``__init__``
 importing its own submodules is its table of contents, not a circle, unless a
 submodule takes names from that ``__init__`` back (``from . import name``,
-``from birefjax.scene import x`` inside ``scene/``).
+``from birefjax.scene import x`` inside ``scene/``). Imports under
+``if TYPE_CHECKING:`` (annotations only, never run) are not edges either;
+the floors still count them.
 
 Further rules:
 
@@ -134,19 +135,17 @@ FLOORS = {
                "timing", "_numerics", "errors"},
     "fit": {"render", "scatter", "optics", "medium", "io", "config", "parallel", "atomic", "_numerics", "errors"},
     "extremes": {"render", "scatter", "geometry", "optics", "medium", "timing", "_numerics", "errors"},
-    "scene": {"render", "scatter", "geometry", "materials", "optics", "medium", "color", "config", "cache",
+    "scene": {"fit", "render", "scatter", "geometry", "materials", "optics", "medium", "color", "config", "cache",
               "timing", "_numerics", "errors"},
     "runs": {"atomic", "provenance", "timing", "cache", "config", "errors"},
     "viz": {"atomic"},
     "export": {"scene", "config", "io", "errors"},
-    "cli": {"experiment", "runs", "export", "config", "cache", "parallel", "provenance", "errors"},
 }
-# Import circles that another change of issue 24 removes (the profile tables
-# become one package, scatter/tables/, whose imports run one way). Remove an
-# entry when its circle is gone: test_pending_cycles_still_exist fails then.
-PENDING_CYCLES = {
-    frozenset({"birefjax.scatter.tabulated", "birefjax.scatter.tabulated_grid", "birefjax.scatter.tabulated_radial"}),
-}
+FLOORS["cli"] = set(FLOORS)  # the top floor: the command may use every room
+# Import circles known and about to be removed by another change (none now;
+# scatter.tabulated* was one until scatter/tables/). Remove an entry when its
+# circle is gone: test_pending_cycles_still_exist fails then.
+PENDING_CYCLES: set[frozenset] = set()
 
 
 def _library_files():
@@ -177,15 +176,28 @@ def _module_exists(dotted: str) -> bool:
     return p.with_suffix(".py").is_file() or (p / "__init__.py").is_file()
 
 
-def _import_statements(path: Path):
+def _type_checking_imports(tree) -> set[int]:
+    """ids of the import nodes inside ``if TYPE_CHECKING:`` blocks (never run)."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            out.update(id(n) for b in node.body for n in ast.walk(b) if isinstance(n, ast.Import | ast.ImportFrom))
+    return out
+
+
+def _import_statements(path: Path, *, executed_only: bool = False):
     """``[(module, names or None, lineno)]``: every ``import M`` (names None)
     and ``from M import names`` in ``path`` (anywhere: ``ast.walk``), relative
-    imports resolved, ``__future__`` left out."""
+    imports resolved, ``__future__`` left out; ``executed_only``: without the
+    ``if TYPE_CHECKING:`` ones (annotations only, never imported at run time)."""
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    skip = _type_checking_imports(tree) if executed_only else set()
     here = _module_name(path).split(".")
     package = here if _is_package(path) else here[:-1]
     out = []
     for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
         if isinstance(node, ast.Import):
             out.extend((a.name, None, node.lineno) for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -328,7 +340,7 @@ def _import_edges(path: Path):
     """``[(module, lineno)]``: the birefjax modules ``path`` names in its
     imports, as the cycle rule of the module docstring reads them."""
     out = []
-    for mod, names, line in _import_statements(path):
+    for mod, names, line in _import_statements(path, executed_only=True):
         if _top(mod) != "birefjax":
             continue
         for n in names or [None]:
@@ -412,7 +424,7 @@ def test_pending_cycles_still_exist():
 def test_cycle_detector_finds_a_cycle(tmp_path):
     """The cycle rule is live: a submodule taking a name from its package's
     __init__ that imports it back is a circle; the __init__ importing its
-    submodules alone is not; an in-function import counts."""
+    submodules alone is not; an in-function import counts; a TYPE_CHECKING one does not."""
     pkg = tmp_path / "birefjax" / "room"
     pkg.mkdir(parents=True)
     (tmp_path / "birefjax" / "__init__.py").write_text("")
@@ -420,6 +432,8 @@ def test_cycle_detector_finds_a_cycle(tmp_path):
     (pkg / "a.py").write_text("def f():\n    from . import g\n    return g\n")
     (pkg / "b.py").write_text("from .c import h\ndef g():\n    return h\n")
     (pkg / "c.py").write_text("def h():\n    from .b import g\n    return g\n")
+    (pkg / "d.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .e import E\nD = 1\n")
+    (pkg / "e.py").write_text("from .d import D\nE = D\n")
     global ROOT
     old, ROOT = ROOT, tmp_path
     try:

@@ -2,7 +2,7 @@ r"""Profile tables from the slab walk: :func:`build_profile_table`.
 
 One baseline run of :func:`birefjax.montecarlo.simulate_slab` (σa = 0,
 σs = σt = 1 mm⁻¹, half-space, normal pencil beam) with its (radius,
-interaction-count) tally gives a :class:`birefjax.scatter.tabulated.ProfileTable`
+interaction-count) tally gives a :class:`birefjax.scatter.tables.ProfileTable`
 from which :func:`birefjax.scatter.tabulated_profile` rescales R(r) to every
 (σa, σs′) exactly (discrete scaled Monte Carlo: Graaff et al., Appl. Opt. 32,
 426 (1993); Kienle & Patterson, Phys. Med. Biol. 41, 2221 (1996)). With
@@ -17,7 +17,8 @@ import time
 import jax
 import numpy as np
 
-from ..scatter.tabulated import ProfileTable
+from ..medium import Medium
+from ..scatter.tables import ProfileTable
 from .slab import simulate_slab
 
 RHO_PER_DECADE = 10  # log-spaced ρ̃ annuli per decade
@@ -79,7 +80,7 @@ def build_profile_table(
     number of sets, by default one per device); ``seed`` (an int) is recorded in the
     provenance.
 
-    **Returns:** :class:`birefjax.scatter.tabulated.ProfileTable`.
+    **Returns:** :class:`birefjax.scatter.tables.ProfileTable`.
     """
     rho = default_rho_edges() if rho_edges is None else np.asarray(rho_edges, np.float64)
     ks = default_k_edges() if k_edges is None else np.asarray(k_edges, np.int64)
@@ -91,7 +92,7 @@ def build_profile_table(
     walk_rho[-1] = 1e30
     t0 = time.time()
     res = simulate_slab(
-        key, n_photons=n_photons, sigma_a=0.0, sigma_s=1.0, g=g, eta=eta, thickness=math.inf,
+        key, Medium(0.0, 1.0, g, n_o=eta), n_photons=n_photons, thickness=math.inf,
         r_edges=[0.0, 1.0], map_pixels=1, batch=batch, streams=streams, devices=devices, progress=progress,
         dtype=dtype, tally_r_edges=walk_rho, tally_k_edges=ks, k_max=k_max,
     )

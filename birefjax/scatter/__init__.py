@@ -1,7 +1,13 @@
-"""Scattering models: phase functions, the dipole family, single scattering.
+"""Scattering models: phase functions, the dipole family, single scattering, the profile tables.
 
 Units: mm, mm⁻¹; radiance outputs follow the conventions stated per function.
 All functions are pure, single-sample and dtype-generic; callers ``vmap``.
+
+Radial profiles are objects with one interface (:class:`Profile`: value,
+total, pair kernel, radial kernel, static knobs; :mod:`.profile_base`):
+:func:`profile` returns the registered one (``"dipole"`` a
+:class:`DipoleProfile`, the others :class:`FunctionProfile` of their
+functions), and the renderer's gathers sum the :class:`PairKernel` it gives.
 """
 
 from .birefringent import birefringent_profile as birefringent_profile
@@ -11,10 +17,12 @@ from .boundary import MIXINGS as MIXINGS
 from .boundary import BoundaryModes as BoundaryModes
 from .boundary import boundary_modes as boundary_modes
 from .boundary import effective_extraordinary_index as effective_extraordinary_index
+from .boundary import internal_diffuse_reflectance as internal_diffuse_reflectance
 from .boundary import mode_etas as mode_etas
 from .boundary import modes_profile as modes_profile
 from .boundary import modes_total as modes_total
 from .dipole import A_coefficient as A_coefficient
+from .dipole import DipoleProfile as DipoleProfile
 from .dipole import albedo_from_total as albedo_from_total
 from .dipole import coefficients_from_total as coefficients_from_total
 from .dipole import dipole_optical as dipole_optical
@@ -31,6 +39,9 @@ from .phase import hg_pdf_direction as hg_pdf_direction
 from .phase import hg_phase as hg_phase
 from .phase import sample_hg_cos as sample_hg_cos
 from .phase import sample_hg_direction as sample_hg_direction
+from .profile_base import FunctionProfile as FunctionProfile
+from .profile_base import PairKernel as PairKernel
+from .profile_base import Profile as Profile
 from .profiles import RegisteredProfile as RegisteredProfile
 from .profiles import better_dipole_profile as better_dipole_profile
 from .profiles import better_dipole_total as better_dipole_total
@@ -51,17 +62,19 @@ from .profiles import register_profile as register_profile
 from .single import planar_entry_distance as planar_entry_distance
 from .single import single_scattering as single_scattering
 from .single import single_scattering_birefringent as single_scattering_birefringent
-from .tabulated import tabulated_profile as tabulated_profile
-from .tabulated import tabulated_profile_exact as tabulated_profile_exact
-from .tabulated import tabulated_total as tabulated_total
-from .tabulated import tabulated_total_exact as tabulated_total_exact
-from .tabulated_inverse import (
-    albedo_from_total_tabulated as albedo_from_total_tabulated,
-)
-from .tabulated_inverse import (
+from .tables import ProfileTable as ProfileTable
+from .tables import TableGrid as TableGrid
+from .tables import albedo_from_total_tabulated as albedo_from_total_tabulated
+from .tables import check_table_range as check_table_range
+from .tables import (
     coefficients_from_total_tabulated as coefficients_from_total_tabulated,
 )
-from .tabulated_noise import tabulated_profile_noise as tabulated_profile_noise
+from .tables import load_grid as load_grid
+from .tables import tabulated_profile as tabulated_profile
+from .tables import tabulated_profile_exact as tabulated_profile_exact
+from .tables import tabulated_profile_noise as tabulated_profile_noise
+from .tables import tabulated_total as tabulated_total
+from .tables import tabulated_total_exact as tabulated_total_exact
 
 # The built-in profile names, "mc_table" (the tabulated Monte Carlo, multiple
 # part) included; the registry may grow later: :func:`profile_names`.

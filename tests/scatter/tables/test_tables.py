@@ -16,17 +16,19 @@ import pytest
 from scipy import integrate
 
 from birefjax.errors import InputError
+from birefjax.medium import Medium
 from birefjax.montecarlo import default_k_edges, default_rho_edges, simulate_slab
-from birefjax.scatter import tabulated as T
-from birefjax.scatter.tabulated import (
+from birefjax.scatter.tables import (
     ProfileTable,
     check_table_range,
     load_grid,
+    table_filename,
     tabulated_profile,
     tabulated_profile_exact,
     tabulated_total,
     tabulated_total_exact,
 )
+from birefjax.scatter.tables.bins import grid_arrays
 
 F64 = jnp.zeros(()).dtype == jnp.float64
 
@@ -44,10 +46,10 @@ def synthetic_table(counts, mean=None, var=None, *, g=0.0, eta=1.0, n=None, rho=
 
 
 def write(tmp_path, table):
-    p = tmp_path / T.table_filename(table.g, table.eta)
+    p = tmp_path / table_filename(table.g, table.eta)
     p.write_bytes(table.to_bytes())
-    T.load_grid.cache_clear()
-    T._grid_arrays.cache_clear()
+    load_grid.cache_clear()
+    grid_arrays.cache_clear()
     return p
 
 
@@ -190,7 +192,7 @@ def test_finite_values_and_gradients_at_extremes():
         assert np.isfinite(float(tot(a)))
 
 
-@pytest.mark.parametrize("part", ["multiple"])  # the single part is one function on both paths (test_single_profile)
+@pytest.mark.parametrize("part", ["multiple"])  # the single part is one function on both paths (tables/test_single_part.py)
 def test_precomputed_grid_matches_exact_table_sum(part):
     """The fast evaluation (log R̃ precomputed on a (ln ρ̃, ln σa/σs) grid,
     bicubic) against the exact per-call sum over every (ρ̃, k) bin (a different
@@ -256,7 +258,7 @@ def test_profile_against_independent_monte_carlo(key):
     eta, sa, sp = 1.35, 0.05, 1.0
     st_p = sa + sp
     edges = np.geomspace(0.05, 20.0, 9) / st_p
-    res = simulate_slab(key, n_photons=30_000, sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta,
+    res = simulate_slab(key, Medium(sa, sp / (1 - g), g, n_o=eta), n_photons=30_000,
                         thickness=math.inf, r_edges=edges, map_pixels=1, batch=1024)
     w = 1 - float(res.specular)
     for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
@@ -306,7 +308,7 @@ def test_fit_models_recover_parameters_from_independent_monte_carlo(key):
     # centre stands for the annulus average within 0.1 % (×1.5-wide annuli
     # biased σa by +6 %, ≈ 4 σ, measured)
     edges = np.geomspace(0.1, 15.0, 41)
-    res = simulate_slab(key, n_photons=40_000, sigma_a=sa, sigma_s=sp / (1 - g), g=g, eta=eta,
+    res = simulate_slab(key, Medium(sa, sp / (1 - g), g, n_o=eta), n_photons=40_000,
                         thickness=math.inf, r_edges=edges, map_pixels=1, batch=1024)
     w = 1 - float(res.specular)
     r = np.sqrt(edges[1:] * edges[:-1])
