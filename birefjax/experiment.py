@@ -71,6 +71,7 @@ class ExperimentSpec:
     Config: type
     run: Callable
     doc: str = ""
+    module: types.ModuleType | None = None  # the loaded file (its own helpers, e.g. for tests)
     SMOKE: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     HOST_DEVICES: bool = False
     check_inputs: Callable | None = None
@@ -112,4 +113,4 @@ def checked_experiment(module: types.ModuleType, name: str, path) -> ExperimentS
         if value is not None:
             optional[attr] = dict(value) if attr == "SMOKE" else value
     return ExperimentSpec(name=name, path=path, Config=cfg_cls, run=members["run"],
-                          doc=(module.__doc__ or "").strip(), **optional)
+                          doc=(module.__doc__ or "").strip(), module=module, **optional)

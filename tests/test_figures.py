@@ -21,7 +21,7 @@ def _fake_fit(success=True):
 
 
 def test_fit_title_and_plot(tmp_path):
-    fp = cli.load_experiment("fit_profile", ROOT / "configs" / "fit_profile.toml")
+    fp = cli.load_experiment("fit_profile", ROOT / "configs" / "fit_profile.toml").module
     t = fp.fit_title(_fake_fit(), "dipole", {"sigma_a": 0.032, "sigma_s_prime": 0.74, "eta": 1.3})
     assert "σa = 0.0266 ± 0.0043 mm⁻¹ (truth 0.032)" in t and "σs′ = 0.815 ± 0.07 mm⁻¹ (truth 0.74)" in t
     assert "FitResult" not in t and "fixed: η = 1.3" in t and "fit ok" in t
@@ -37,7 +37,7 @@ def test_fit_title_and_plot(tmp_path):
 
 
 def test_beam_spot_figure_names_scales_and_zero_maps(tmp_path):
-    bs = cli.load_experiment("beam_spot", ROOT / "configs" / "beam_spot.toml")
+    bs = cli.load_experiment("beam_spot", ROOT / "configs" / "beam_spot.toml").module
     _, cfg = cli.resolve_config(ROOT / "configs" / "beam_spot.toml", [], True)
     n = cfg.beam.pixels
     c = np.linspace(-cfg.beam.half_width, cfg.beam.half_width, n)
