@@ -40,6 +40,7 @@ from birefjax.scene import (
     BeamConfig,
     MediumConfig,
     beam_maps,
+    build_medium,
     build_scene,
     centroid,
     load_scene_config,
@@ -129,7 +130,7 @@ def _settings(cfg, **kw):
 def _medium(cfg, dtype, *, n_o=None, delta_n=None, axis=None):
     mc = cfg.medium
     mc = dataclasses.replace(mc, **{k: v for k, v in dict(n_o=n_o, delta_n=delta_n, optic_axis=axis).items() if v is not None})
-    return mc.to_medium(dtype)
+    return build_medium(mc, dtype)
 
 
 def _rays(medium, beam):
@@ -352,11 +353,10 @@ def cup_difference(cfg, ctx, dtype):
 
 def colour_shift(cfg, ctx, dtype):
     """Beam spot in spectral bands: dispersive indices vs constant ones."""
-    import colour
-
     from birefjax.color import (
         bands_to_linear_srgb_matrix,
         bands_to_xyz_matrix,
+        delta_e_ab,
         spectral_to_srgb,
     )
     from birefjax.materials import birefringence
@@ -390,8 +390,7 @@ def colour_shift(cfg, ctx, dtype):
         xy = {k: v[..., :2] / np.maximum(v.sum(-1, keepdims=True), 1e-30) for k, v in XYZ.items()}
     bright = S["constant"].sum(-1) > 1e-3 * S["constant"].sum(-1).max()
     dxy = np.linalg.norm(xy["dispersive"] - xy["constant"], axis=-1)
-    lab = {k: colour.XYZ_to_Lab(np.clip(v / max(float(XYZ["constant"][..., 1].max()), 1e-30), 0, None)) for k, v in XYZ.items()}
-    dE = np.linalg.norm(lab["dispersive"] - lab["constant"], axis=-1)
+    dE = delta_e_ab(XYZ["dispersive"], XYZ["constant"], white_y=max(float(XYZ["constant"][..., 1].max()), 1e-30))
     out["delta_xy_max"] = float(dxy[bright].max())
     out["delta_xy_mean"] = float(dxy[bright].mean())
     out["delta_E76_max"] = float(dE[bright].max())

@@ -52,6 +52,7 @@ from birefjax.scene import (
     MediumConfig,
     beam_maps,
     block_mean,
+    build_medium,
     build_scene,
     load_scene_config,
     pareto_front,
@@ -168,7 +169,7 @@ def _mc_truth(cfg, ctx):
 
     b = cfg.beam.beam
     t0 = time.perf_counter()
-    r = simulate_slab(jax.random.key(cfg.seed), cfg.medium.to_medium().channel(0), n_photons=cfg.beam.n_photons, birefringent=True,
+    r = simulate_slab(jax.random.key(cfg.seed), build_medium(cfg.medium).channel(0), n_photons=cfg.beam.n_photons, birefringent=True,
                       thickness=math.inf, r_edges=np.linspace(0.0, b.half_width_mm, 13), incidence_deg=b.incidence_deg,
                       map_half_width=b.half_width_mm, map_pixels=b.pixels, batch=cfg.beam.mc_batch)
     wall = time.perf_counter() - t0
@@ -221,7 +222,7 @@ def beam_section(cfg, ctx):
     ctx.timings.add("beam.montecarlo.run_s", mc_info["wall_s"])
 
     def medium(dtype):
-        return cfg.medium.to_medium(dtype)
+        return build_medium(cfg.medium, dtype)
 
     base = dict(samples_per_ray=8, profile="dipole", fresnel="exact")
     variants = []
@@ -302,7 +303,7 @@ def bands_section(cfg, ctx):
         run = comp = 0.0
         for w in wls:
             n_o, dn = (float(v) for v in birefringence(bc.material, float(w)))
-            med = dataclasses.replace(cfg.medium, n_o=n_o, delta_n=dn).to_medium(dtype)
+            med = build_medium(dataclasses.replace(cfg.medium, n_o=n_o, delta_n=dn), dtype)
             m, c_s, r_s = beam_maps(med, cfg.beam.beam, st, repeat=cfg.repeat)
             maps.append(np.asarray(m["total"]).reshape(m["total"].shape[:2] + (-1,)).sum(-1))
             run += r_s
@@ -520,13 +521,10 @@ def _cup_mc_errors(scene, st, truth, c):
     """Renderer exitance per face group vs the MC truth: ``mc_err_*`` (area-
     weighted mean |renderer/MC − 1| over groups with MC noise ≤
     ``truth_max_noise``), ``mc_ratio_*``, ``mc_groups``."""
+    from birefjax.geometry import triangle_geometry
     from birefjax.render import compare_groups, face_groups, renderer_exitance
 
-    tri = np.asarray(scene.bvh.tri_verts, np.float64)
-    cen = tri.mean(axis=1)
-    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    nrm = cr / np.linalg.norm(cr, axis=1, keepdims=True)
-    area = 0.5 * np.linalg.norm(cr, axis=1)
+    cen, nrm, area = triangle_geometry(scene.bvh.tri_verts)
     nh, na = c.truth_groups
     g_r, ng = face_groups(cen, nrm, n_height=nh, n_angle=na, z_range=truth["z_range"])
     g_t, _ = face_groups(truth["centroids"], truth["normals"], n_height=nh, n_angle=na, z_range=truth["z_range"])

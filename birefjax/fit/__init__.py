@@ -19,7 +19,10 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
 - output: :func:`fitted_medium_toml`, :func:`medium_table` (the ``[medium]`` TOML).
 - models: :class:`ForwardModel`, :func:`get_model`, :func:`register_model`.
 - goodness of fit: ``FitResult.adequate`` (:func:`chi2_p_value`,
-  :func:`adequacy`, :data:`ADEQUACY_P_VALUE`).
+  :func:`adequacy`, :data:`ADEQUACY_P_VALUE`); χ² on a parameter grid
+  (:func:`chi2_grid`); coverage of the 1σ intervals over noise draws
+  (:func:`interval_coverage`, :func:`beam_spot_coverage`).
+- linear scale of a model map (a power's start value): :func:`least_squares_scale`.
 """
 
 # Names load lazily (PEP 562): importing ``birefjax.fit`` (e.g. for the
@@ -43,6 +46,10 @@ _EXPORTS = {
     "profile_likelihood": "api",
     "BatchFitResult": "batch",
     "fit_beam_spot": "beam_spot",
+    "beam_spot_coverage": "coverage",
+    "interval_coverage": "coverage",
+    "chi2_grid": "scan",
+    "least_squares_scale": "scan",
     "Profile": "data",
     "load_profile": "data",
     "save_profile_csv": "data",
@@ -92,4 +99,5 @@ __all__ = [
     "get_model", "register_model", "ParamSpec", "Transform", "make_spec", "power_law", "SOLVERS",
     "result_name", "SpotImageConfig", "load_spot_image", "intensity_centroid",
     "fitted_medium_toml", "medium_table", "ADEQUACY_P_VALUE", "adequacy", "chi2_p_value",
+    "chi2_grid", "least_squares_scale", "interval_coverage", "beam_spot_coverage",
 ]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
+from ..atomic import atomic_path
 
 __all__ = ["srgb_encode", "to_uint8", "write_png"]  # noqa: F822 (srgb_encode: the lazy re-export below)
 
