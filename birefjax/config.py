@@ -6,7 +6,8 @@ loader rejects unknown keys, wrong types and out-of-range values with a
 :class:`~birefjax.errors.ConfigError` naming the file and the dotted key path.
 ``--set a.b=VALUE`` overrides are parsed as TOML values.
 
-This module imports only the standard library (it runs before JAX starts).
+This module imports only the standard library and :mod:`birefjax.errors`
+(itself standard library only), so it runs before JAX starts.
 
 Schema conventions: lengths in mm, coefficients in mm⁻¹, angles in degrees
 where the name ends in ``_deg``, wavelengths in nm.
