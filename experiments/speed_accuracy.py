@@ -51,7 +51,6 @@ from birefjax.scene import (
     BeamConfig,
     MediumConfig,
     beam_maps,
-    block_mean,
     build_medium,
     build_scene,
     load_scene_config,
@@ -197,14 +196,12 @@ def _beam_variant(cfg, medium, settings, dtype_name, truth):
     jax.config.update("jax_enable_x64", dtype_name == "float64")
     try:
         med = medium(jnp.dtype(dtype_name))
-        fine = BeamConfig(b.incidence_deg, b.half_width_mm, b.pixels * s)
-        maps, c_s, r_s = beam_maps(med, fine, settings, repeat=cfg.repeat)
+        # pixel averages, as the MC bins hold them (Gauss points, and the Duffy fan at the entry pixels)
+        maps, c_s, r_s = beam_maps(med, b, settings, supersample=s, repeat=cfg.repeat)
     finally:
         jax.config.update("jax_enable_x64", old)
-    model = {
-        "single": block_mean(np.sum(maps["single_o"] + maps["single_e"], axis=-1) if maps["single_o"].ndim == 3 else maps["single_o"] + maps["single_e"], s),
-        "multiple": block_mean(np.sum(maps["multiple"], axis=-1) if maps["multiple"].ndim == 3 else maps["multiple"], s),
-    }
+    chan = lambda a: np.sum(a, axis=-1) if a.ndim == 3 else a
+    model = {"single": chan(maps["single_o"] + maps["single_e"]), "multiple": chan(maps["multiple"])}
     model["total"] = model["single"] + model["multiple"]
     row = {"compile_s": c_s, "run_s": r_s}
     for t in ("total", "single", "multiple"):
