@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .camera import PinholeCamera
 from .gather import gather_compiler_options
+from .scene import Scene
 from .settings import RenderSettings
 from .stages import (
     compact_indices,
@@ -37,36 +37,6 @@ def resolve_profile(name: str):
     from ..scatter import profile
 
     return profile(name)
-
-
-class Scene(eqx.Module):
-    """Everything a render needs besides the static settings.
-
-    - ``medium``: :class:`~birefjax.medium.Medium` (traced values).
-    - ``camera``: :class:`~birefjax.render.camera.PinholeCamera`.
-    - ``bvh``: ``birefjax.geometry.BVH`` of the translucent solid.
-    - ``samples``: ``birefjax.geometry.MeshSamples`` for the gather.
-    - ``light``: ``birefjax.geometry.DirectionalLight`` (``to_light``,
-      ``irradiance`` per channel).
-    - ``light_angular_radius``: radians; the light's disk as seen in the
-      specular reflection.
-    - ``background``: ``(ch,)`` radiance of the environment (seen directly and
-      in the specular reflection).
-    - ``sample_tree``: :class:`birefjax.render.SampleTree` of
-      ``samples.points`` for ``RenderSettings(gather="tree")`` (geometry
-      only: a new medium or light keeps it; :func:`with_sample_tree`), or
-      None. :func:`render_image` checks it against the points (fingerprint)
-      and builds it for that call when it is missing or stale.
-    """
-
-    medium: object
-    camera: PinholeCamera
-    bvh: object
-    samples: object
-    light: object
-    light_angular_radius: jnp.ndarray
-    background: jnp.ndarray
-    sample_tree: object = None
 
 
 def with_sample_tree(scene: Scene, *, leaf_size: int | None = None) -> Scene:

@@ -26,7 +26,7 @@ Radiance units: per unit light irradiance (the light's colour multiplies).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,10 +36,8 @@ from .._numerics import safe_normalize
 from ..errors import InputError
 from .camera import PinholeCamera, camera_rays
 from .gather import SampleTree
+from .scene import Scene
 from .settings import RenderSettings
-
-if TYPE_CHECKING:
-    from .image import Scene
 
 __all__ = ["Visibility", "SurfaceShading", "primary_visibility", "compact_indices", "shade_surface", "irradiance_stage",
            "sample_transmittance", "sample_boundary", "gathered_profile", "footprint_profile", "multiple_scattering",
