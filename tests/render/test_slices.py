@@ -141,6 +141,25 @@ def test_birefringent_maps_at_zero_delta_n_equal_isotropic():
     assert float(a["T_o"] + a["T_e"] + a["R_specular"]) == pytest.approx(1.0, abs=1e-5)
 
 
+def _spot_45(px, settings, key, n_photons, h=6.0):
+    """Model maps (pixel averages, supersample 3) and the slab walk's maps of
+    the seed material (Δn = 0) under a 45° beam on a ±h mm, px-pixel grid."""
+    from birefjax.montecarlo import simulate_slab
+
+    med = Medium(jnp.float32(0.014), jnp.float32(0.7), 0.0, 1.61, 0.0)
+    th = math.radians(45)
+    d = jnp.asarray([math.sin(th), 0.0, -math.cos(th)], jnp.float32)
+    edges = np.linspace(-h, h, px + 1)
+    c = jnp.asarray(0.5 * (edges[1:] + edges[:-1]), jnp.float32)
+    maps = beam_spot_maps(d, med, c, c, settings.for_medium(0.0), supersample=3)
+    mc = simulate_slab(
+        jax.random.key(key), Medium(0.014, 0.7, 0.0, n_o=1.61), n_photons=n_photons,
+        thickness=math.inf, r_edges=np.linspace(0, h, 7), incidence_deg=45.0,
+        map_half_width=h, map_pixels=px, progress=False, dtype=jnp.float32,
+    )
+    return maps, mc, c
+
+
 def test_beam_spot_vs_monte_carlo(capsys):
     """Model map (dipole + single) against the MC surface map at 45° incidence.
 
@@ -149,20 +168,8 @@ def test_beam_spot_vs_monte_carlo(capsys):
     within a factor 2 and the in-map totals within 35 % (measured: 1.52, 1.07, 0.87, 0.78 and 1.23). The measured
     ratios are printed (see papers/gao-xiao/rendering.md for a larger run).
     """
-    from birefjax.montecarlo import simulate_slab
-
     h, px = 6.0, 24
-    med = Medium(jnp.float32(0.014), jnp.float32(0.7), 0.0, 1.61, 0.0)
-    th = math.radians(45)
-    d = jnp.asarray([math.sin(th), 0.0, -math.cos(th)], jnp.float32)
-    edges = np.linspace(-h, h, px + 1)
-    c = jnp.asarray(0.5 * (edges[1:] + edges[:-1]), jnp.float32)
-    maps = beam_spot_maps(d, med, c, c, RenderSettings(samples_per_ray=32).for_medium(0.0), supersample=3)
-    mc = simulate_slab(
-        jax.random.key(3), Medium(0.014, 0.7, 0.0, n_o=1.61), n_photons=20000,
-        thickness=math.inf, r_edges=np.linspace(0, h, 7), incidence_deg=45.0,
-        map_half_width=h, map_pixels=px, progress=False, dtype=jnp.float32,
-    )
+    maps, mc, c = _spot_45(px, RenderSettings(samples_per_ray=32), 3, 20000, h)
     model = np.asarray(maps["total"])
     if model.ndim == 3:
         model = model[..., 0]
@@ -184,20 +191,7 @@ def test_single_scatter_map_vs_monte_carlo_k1(capsys):
     (birefjax.montecarlo.simulate_slab, 100 000 photons, 45°, isotropic
     boundary; 1 mm pixels): rel. L2 within 3 % plus the MC noise (measured 1.4 % at a noise of 1.7 % with 200 000 photons; the former midpoint quadrature was 0.20 off at 4·10⁶ photons,
     papers/gao-xiao-single-scattering.md)."""
-    from birefjax.montecarlo import simulate_slab
-
-    h, px = 6.0, 12
-    med = Medium(jnp.float32(0.014), jnp.float32(0.7), 0.0, 1.61, 0.0)
-    th = math.radians(45)
-    d = jnp.asarray([math.sin(th), 0.0, -math.cos(th)], jnp.float32)
-    edges = np.linspace(-h, h, px + 1)
-    c = jnp.asarray(0.5 * (edges[1:] + edges[:-1]), jnp.float32)
-    maps = beam_spot_maps(d, med, c, c, RenderSettings(samples_per_ray=8, multiple=False).for_medium(0.0), supersample=3)
-    mc = simulate_slab(
-        jax.random.key(5), Medium(0.014, 0.7, 0.0, n_o=1.61), n_photons=100000,
-        thickness=math.inf, r_edges=np.linspace(0, h, 7), incidence_deg=45.0,
-        map_half_width=h, map_pixels=px, progress=False, dtype=jnp.float32,
-    )
+    maps, mc, _ = _spot_45(12, RenderSettings(samples_per_ray=8, multiple=False), 5, 100000)
     model = np.asarray(maps["single_o"], np.float64)
     ref = np.asarray(mc.single_surface_map, np.float64)
     noise = float(np.sqrt(np.sum(np.asarray(mc.single_surface_map_errors, np.float64) ** 2)) / np.linalg.norm(ref))
