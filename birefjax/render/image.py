@@ -171,6 +171,12 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
         lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather.lists)
+        bounce = {}
+        if settings.bounces:  # light between surfaces (render.bounce): E_bounce at the samples it reaches
+            from .bounce import bounce_light
+
+            bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
+            lit = lit | lit_samples(bounce["E_bounce"])
         settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
         gscene, girr, plan = scene, irradiance, None
         if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
@@ -191,11 +197,13 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
                 timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
         else:
             gscene, girr = lit_subset(scene, irradiance, lit)
+            if bounce and not lit.all():
+                bounce["E_bounce"] = bounce["E_bounce"][jnp.asarray(np.flatnonzero(lit).astype(np.int32))]
         # dense gather: the points split over the devices here; the tree's interaction lists: their query
         # blocks split inside gather_tree (each device sums whole blocks; several processes: all their devices)
         ms = _on_devices(multiple_scattering, devs, (True, True, False)) if plan is None else multiple_scattering
         multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.exit_law, girr, plan=plan,
-                          devices=None if plan is None else devs, compiler_options=gather_compiler_options())
+                          devices=None if plan is None else devs, compiler_options=gather_compiler_options(), **bounce)
         note_devices("render.gather", len(devs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {

@@ -70,6 +70,13 @@ class RenderSettings:
       ``birefjax.render.gather_dipole`` at 16 × whole rows ran 410 Mpair/s
       in float32 vs 85–90 for scanned blocks (papers/gao-xiao/rendering.md).
       Memory per block: chunk_queries × min(M, chunk_samples) values.
+    - ``bounces``: light between surfaces (:mod:`birefjax.render.bounce`):
+      the sample set's exitance, seen by the other samples through the BVH,
+      enters again and is gathered; 0 (default) = only the light's own
+      irradiance (the program of old, nothing of the bounce traced), n =
+      n transport steps (the fixed-point iteration of E = E_light + 𝒯 M(E)).
+    - ``bounce_directions``: rays per sample for the bounce (cosine-weighted,
+      stratified; cast once per sample set, geometry only, cached on the host).
     """
 
     single_o: bool = True
@@ -87,6 +94,8 @@ class RenderSettings:
     gather_query_block: int = 0
     chunk_queries: int = 16
     chunk_samples: int = 65536
+    bounces: int = 0
+    bounce_directions: int = 32
 
     def __post_init__(self):
         if self.entry_distance not in ("planar", "mesh"):
@@ -99,6 +108,8 @@ class RenderSettings:
             raise ValueError(f"gather_accuracy must be > 0, got {self.gather_accuracy!r}")
         if self.gather_query_block < 0:
             raise ValueError(f"gather_query_block must be >= 0 (0: automatic), got {self.gather_query_block!r}")
+        if self.bounces < 0 or self.bounce_directions < 1:
+            raise ValueError(f"bounces must be >= 0 and bounce_directions >= 1, got {self.bounces!r}, {self.bounce_directions!r}")
         if self.samples_per_ray < 1 or self.n_mesh_samples < 0:
             raise ValueError("samples_per_ray must be >= 1 and n_mesh_samples >= 0")
         from ..scatter import profile

@@ -41,6 +41,7 @@ from .settings import RenderSettings
 
 __all__ = ["Visibility", "SurfaceShading", "primary_visibility", "compact_indices", "shade_surface", "irradiance_stage",
            "sample_transmittance", "sample_boundary", "gathered_profile", "footprint_profile", "multiple_scattering",
+           "gathered_exitance",
            "scatter_to_image"]
 
 
@@ -248,7 +249,8 @@ def sample_boundary(scene: Scene, settings: RenderSettings, n_o=None, delta_n=No
     return T_o + T_e, modes
 
 
-def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None, plan=None, devices=None):
+def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None, plan=None, devices=None,
+                        E_bounce=None):
     """Stage 4: L_ms(x) = (1/π) T_view Σ_j (T_o,j + T_e,j) E_j A_j Σ_k w_jk Rd(|x − x_j|; η_jk).
 
     ``T_view``: the exit law's angular factor; :func:`render_image` passes
@@ -288,7 +290,20 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     builds them on the host), else the in-program walk. ``devices``: where
     the lists' query blocks run (:func:`birefjax.render.gather_tree`; None:
     one device, the caller splits the points).
+
+    ``E_bounce`` ``(M, ch_medium)`` or None: light between
+    surfaces already through the entry boundary
+    (:func:`birefjax.render.bounce.bounce_irradiance`), added to each
+    sample's T_j E_j; left out, the program is today's.
     """
+    M = gathered_exitance(scene, settings, x, E_lit, profile_fn=profile_fn, plan=plan, devices=devices, E_bounce=E_bounce)
+    return T_view * (M * scene.light.irradiance) / jnp.pi
+
+
+def gathered_exitance(scene: Scene, settings: RenderSettings, x, E_lit, *, profile_fn=None, plan=None, devices=None, E_bounce=None):
+    """The gather of :func:`multiple_scattering` before the exit law and the
+    light's colour: M(x) ``(K, ch_medium)`` per unit light irradiance
+    (Σ_j (T_j E_j + E_bounce,j) A_j Σ_k w_jk Rd(|x − x_j|; η_jk))."""
     from .gather import gather_exitance
 
     med = scene.medium.channels(E_lit.shape[1:])
@@ -318,9 +333,10 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
 
     M = 0
     for k in range(modes.eta.shape[-1]):  # static: 1 (depolarised) or 2 (independent) modes
-        w = (E_lit * T * wk[k] * s.areas[:, None]).T  # (ch, M)
+        ET = E_lit * T if E_bounce is None else E_lit * T + E_bounce  # bounce light: the light's mode weights
+        w = (ET * wk[k] * s.areas[:, None]).T  # (ch, M)
         M = M + jax.vmap(one_material, in_axes=(0, 0, 0, 0, eta_axis))(w, med.sigma_a, med.sigma_s_prime, med.g, modes.eta[..., k]).T
-    return T_view * (M * scene.light.irradiance) / jnp.pi
+    return M
 
 
 def gathered_profile(settings: RenderSettings, areas, profile_fn=None):

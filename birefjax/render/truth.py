@@ -238,7 +238,13 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
     ms = np.zeros(x.shape[0])
     if settings.multiple:
         one = jnp.ones((x.shape[0],) + tuple(ch), x.dtype)
-        M = multiple_scattering(scene, settings, x, one, irradiance_stage(scene)) * jnp.pi  # (K, ch): M × E
+        E_lit = irradiance_stage(scene)
+        bounce = {}
+        if settings.bounces:  # light between surfaces (render.bounce)
+            from .bounce import bounce_light
+
+            bounce["E_bounce"] = bounce_light(scene, settings, E_lit)
+        M = multiple_scattering(scene, settings, x, one, E_lit, **bounce) * jnp.pi  # (K, ch): M × E
         ms = np.asarray(jnp.reshape(M, (M.shape[0], -1))[:, 0], np.float64) / E0
     ss = np.zeros(x.shape[0])
     if settings.single_o or settings.single_e:

@@ -255,6 +255,8 @@ def render_settings(render, delta_n, *, birefringent: bool = True):
         gather=r.gather,
         gather_accuracy=r.gather_accuracy,
         gather_query_block=r.gather_query_block,
+        bounces=r.bounces,
+        bounce_directions=r.bounce_directions,
     )
     return s.for_medium(delta_n if birefringent else 0.0)
 

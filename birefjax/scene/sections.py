@@ -173,6 +173,8 @@ class RenderConfig:
     gather_accuracy: float = param(0.2, doc="tree gather: ε of the far-cluster criterion ρ²/d_min² < ε (smaller: more accurate, slower; at most 1: a cluster as wide as its distance is no approximation)", gt=0, le=1)
     gather_query_block: int = param(0, doc="tree gather: shading points per walk (Morton-ordered blocks); 0 = chosen from the visible points' spacing and the tree's leaf size (birefjax.render.default_query_block)", ge=0)
     fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
+    bounces: int = param(0, doc="light between surfaces: transport steps of the sample set's exitance to the samples it reaches (visibility through the BVH, birefjax.render.bounce); 0 = the light's irradiance only", ge=0)
+    bounce_directions: int = param(32, doc="rays per sample for the light between surfaces (cosine-weighted, stratified; cast once per sample set)", ge=1)
     single: bool = param(True, doc="render single scattering")
     multiple: bool = param(True, doc="render multiple scattering")
     specular: bool = param(True, doc="render the specular reflection")

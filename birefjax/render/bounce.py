@@ -1,0 +1,237 @@
+r"""Light between surfaces: the sample set's exitance as irradiance of the samples it reaches.
+
+In a concave solid (the cup) light that leaves one wall enters another. The
+renderer's gather lights each sample j by the directional light only,
+T_j E_j. Here the exitance M_i of the sample set, gathered at the samples
+themselves (:func:`birefjax.render.stages.gathered_exitance`, the
+renderer's own gather with the samples as query points), leaves with the
+renderer's exit law (:mod:`birefjax.render.exit_law`)
+
+$$L(y, \omega) = \frac{T(\omega; n_y)}{\pi\,c(n_y)}\,M(y),$$
+
+and arrives at sample j from the surface point y(j, ω) its ray meets first
+(visibility through the BVH), through the entry boundary:
+
+$$E^{b}_j = \int_{2\pi} T(-\omega; n_j)\,L(y(j,\omega), -\omega)\,\cos\theta\,d\omega
+          \approx \frac{1}{K}\sum_{k=1}^{K} T(-\omega_k; n_j)\,
+          \frac{T(\omega_k; n_{y_k})}{c(n_{y_k})}\,M(y_k)$$
+
+with K cosine-weighted directions ω_k (pdf cos θ/π, so the π and the cosine
+cancel). T is the renderer's Fresnel transmission
+(:func:`birefjax.render.single.view_split`: the exact o/e split when the
+e-ray is traced, else isotropic at n_o) at both ends. The gather then runs
+with T_j E_j + E^b_j, the bounce light given the light's diffusion-mode
+weights (one depolarised mode: weight 1). ``bounces`` = n iterates
+E^{(b+1)} = E^b[M(T E + E^{(b)})], n transport steps (the Neumann series of
+the inter-reflection, truncated after n terms).
+
+Geometry (host, once per sample set and direction count, cached like the
+tree's interaction lists: a new material reuses it): K directions per sample
+from a Fibonacci lattice on the unit square (u_k = (k + ½)/K, v_k = {k φ⁻¹})
+with a per-sample Cranley–Patterson shift (fixed seed), mapped to the
+cosine-weighted hemisphere by Malley's method (μ = √(1 − u), φ = 2πv; Pharr,
+Jakob & Humphreys, *PBR* 3rd ed. §13.6.3); one ray each from the sample
+(offset off its face) through the BVH (:func:`birefjax.geometry.intersect_many`);
+a hit on the outside of a face takes the exitance of the nearest sample whose
+normal agrees with the hit face's (n·n > 0.5; scipy's k-d tree). What is
+material-dependent (the Fresnel factors, c, M) is traced and differentiable;
+the directions and hits are constants.
+
+Not included: single scattering of the bounce light (it enters the
+diffusion gather only), and the specular reflection between surfaces.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["BounceGeometry", "bounce_geometry", "cosine_lattice", "transport_coefficients", "transport",
+           "bounce_irradiance", "bounce_light"]
+
+GOLDEN = 0.6180339887498949  # φ⁻¹
+
+
+class BounceGeometry(NamedTuple):
+    """Rays from every sample (host-built, :func:`bounce_geometry`).
+
+    - ``directions`` ``(M, K, 3)``: unit ray directions (outward hemisphere of sample j).
+    - ``hit`` ``(M, K)`` bool: the ray meets the outside of a face.
+    - ``hit_normal`` ``(M, K, 3)``: the shading normal there (the sender's exit law).
+    - ``slot`` ``(M, K)`` int32: index into ``senders`` of the sample standing for the hit point (0 on a miss).
+    - ``senders`` ``(Q,)`` int32: the samples some ray reaches (the bounce gather's query points).
+    - ``receives`` ``(M,)`` bool: some ray of sample j hits.
+    """
+
+    directions: jax.Array
+    hit: jax.Array
+    hit_normal: jax.Array
+    slot: jax.Array
+    senders: jax.Array
+    receives: np.ndarray
+
+
+def cosine_lattice(n_directions: int, n_points: int, seed: int = 0):
+    """``(mu, phi)`` ``(n_points, n_directions)`` numpy: a Fibonacci lattice in
+    the unit square, shifted per point (Cranley–Patterson), mapped to
+    cosine-weighted directions (μ = cos θ = √(1 − u), φ = 2πv)."""
+    k = np.arange(int(n_directions))
+    u = (k + 0.5) / n_directions
+    v = np.mod(k * GOLDEN, 1.0)
+    shift = np.random.default_rng(seed).random((int(n_points), 2))
+    U = np.mod(u[None, :] + shift[:, :1], 1.0)
+    V = np.mod(v[None, :] + shift[:, 1:], 1.0)
+    return np.sqrt(1.0 - U), 2 * np.pi * V
+
+
+def _cast(bvh, points, normals, mu, phi):
+    from ..geometry import intersect_many, offset_origin
+    from .exit_law import outgoing_directions
+
+    d = jax.vmap(outgoing_directions)(normals, mu, phi)  # (M, K, 3)
+    o = jax.vmap(lambda p, n: offset_origin(p, n, n, scale=bvh.scale))(points, normals)
+    K = mu.shape[1]
+    h = intersect_many(bvh, jnp.repeat(o, K, axis=0), d.reshape(-1, 3))
+    front = h.hit & (jnp.sum(h.normal_geometric * d.reshape(-1, 3), axis=-1) < 0)
+    return d, front, h.point, h.normal_geometric, h.normal_shading
+
+
+_cast_jit = None
+_GEOMETRY: collections.OrderedDict = collections.OrderedDict()
+_GEOMETRY_CACHE_SIZE = 4
+
+
+def _fingerprint(*arrays) -> str:
+    h = hashlib.sha1()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(str((a.shape, a.dtype)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def bounce_geometry(bvh, samples, n_directions: int, *, seed: int = 0) -> BounceGeometry:
+    """:class:`BounceGeometry` of ``samples`` in ``bvh`` with ``n_directions``
+    rays per sample (host work; kept for the last few sample sets seen)."""
+    global _cast_jit
+    import equinox as eqx
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(samples.points)
+    nrm = np.asarray(samples.normals)
+    key = (_fingerprint(pts, nrm, bvh.tri_verts), int(n_directions), int(seed))
+    if key in _GEOMETRY:
+        _GEOMETRY.move_to_end(key)
+        return _GEOMETRY[key]
+    if _cast_jit is None:
+        _cast_jit = eqx.filter_jit(_cast)
+    mu, phi = cosine_lattice(n_directions, pts.shape[0], seed)
+    dt = samples.points.dtype
+    d, front, hp, hn_geo, hn_sh = (np.asarray(a) for a in
+                                   _cast_jit(bvh, samples.points, samples.normals, jnp.asarray(mu, dt), jnp.asarray(phi, dt)))
+    M, K = mu.shape
+    # the sample standing for each hit point: the nearest whose normal agrees with the hit face's
+    kq = min(8, M)
+    dist, nb = cKDTree(pts).query(hp[front], k=kq)
+    nb = nb.reshape(-1, kq)
+    agree = np.einsum("hkc,hc->hk", nrm[nb], hn_geo[front]) > 0.5
+    first = np.where(agree.any(axis=1), np.argmax(agree, axis=1), 0)
+    owner = np.zeros(M * K, np.int64)
+    owner[front] = nb[np.arange(nb.shape[0]), first]
+    senders, inverse = np.unique(owner[front], return_inverse=True)
+    if senders.size == 0:
+        senders = np.zeros(1, np.int64)
+    slot = np.zeros(M * K, np.int32)
+    slot[front] = inverse.reshape(-1)
+    geom = BounceGeometry(
+        directions=jnp.asarray(d, dt), hit=jnp.asarray(front.reshape(M, K)),
+        hit_normal=jnp.asarray(np.where(front[:, None], hn_sh, nrm.repeat(K, axis=0)).reshape(M, K, 3), dt),
+        slot=jnp.asarray(slot.reshape(M, K)), senders=jnp.asarray(senders.astype(np.int32)),
+        receives=front.reshape(M, K).any(axis=1))
+    _GEOMETRY[key] = geom
+    while len(_GEOMETRY) > _GEOMETRY_CACHE_SIZE:
+        _GEOMETRY.popitem(last=False)
+    return geom
+
+
+def transport_coefficients(medium, geom: BounceGeometry, receiver_normals, *, birefringent: bool, fresnel: str = "exact"):
+    r"""t_jk = T(−ω_k; n_j) T(ω_k; n_{y_k}) / (K c(n_{y_k})) ``(M, K, r)`` (0 on a
+    miss; r = 1, or the bands of a dispersive medium): E^b_j = Σ_k t_jk M(y_k)."""
+    from .exit_law import exit_law_at
+    from .single import view_split
+
+    d = geom.directions
+    M, K = d.shape[:2]
+    nj = jnp.broadcast_to(receiver_normals[:, None, :], d.shape).reshape(-1, 3)
+    ny = geom.hit_normal.reshape(-1, 3)
+    df = d.reshape(-1, 3)
+
+    def pair(args):
+        dk, a, b = args
+        t_in = 1 - view_split(medium, -dk, a, birefringent=birefringent, fresnel=fresnel).R
+        t_out = 1 - view_split(medium, dk, b, birefringent=birefringent, fresnel=fresnel).R
+        return t_in * t_out
+
+    tt = jax.lax.map(pair, (df, nj, ny), batch_size=8192)  # (M·K,) + R.shape
+    c = exit_law_at(medium, ny, birefringent=birefringent, fresnel=fresnel)
+    t = (tt / c).reshape(M, K, -1)
+    return jnp.where(geom.hit[..., None], t, 0) / K
+
+
+def transport(coefficients, geom: BounceGeometry, M_senders):
+    """E^b ``(M, ch)`` = Σ_k t_jk M(y_k) from the senders' exitance ``(Q, ch)``."""
+    return jnp.sum(coefficients * M_senders[geom.slot], axis=1)
+
+
+def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None, profile_fn=None, bounces=None):
+    r"""E^b ``(M, ch_medium)`` per unit light irradiance after ``bounces``
+    (default ``settings.bounces``) transport steps: M at the senders by
+    :func:`birefjax.render.stages.gathered_exitance` (``plan``: the tree's
+    interaction lists for ``scene.samples.points[geom.senders]``), then
+    :func:`transport`. Traced in the material; ``geom`` fixed."""
+    from .stages import gathered_exitance
+
+    med = scene.medium.channels(E_lit.shape[1:])
+    coef = transport_coefficients(med, geom, scene.samples.normals, birefringent=settings.single_e, fresnel=settings.fresnel)
+    x = scene.samples.points[geom.senders]
+    E_b = None
+    for _ in range(settings.bounces if bounces is None else bounces):
+        Mq = gathered_exitance(scene, settings, x, E_lit, profile_fn=profile_fn, plan=plan, E_bounce=E_b)
+        E_b = transport(coef, geom, Mq)
+    return E_b
+
+
+def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
+    """Host driver for :func:`birefjax.render.render_image` and
+    :func:`birefjax.render.renderer_exitance`: the geometry (cached; timed as
+    ``{prefix}bounce_geometry.build_s``), the senders' gather resolved
+    (``"auto"`` → tree or dense, tree and interaction lists built on the
+    host), the compiled stage (``{prefix}bounce.compile_s`` / ``.run_s``).
+    Returns E^b ``(M, ch_medium)``."""
+    import time
+
+    from .gather import cached_plan, choose_gather, default_query_block, lit_samples
+    from .image import _timed, with_sample_tree
+
+    t0 = time.perf_counter()
+    geom = bounce_geometry(scene.bvh, scene.samples, settings.bounce_directions)
+    if timings is not None:
+        timings.add(f"{prefix}bounce_geometry.build_s", time.perf_counter() - t0)
+    active = lit_samples(E_lit) | geom.receives
+    st = settings.replace(gather=choose_gather(settings, int(active.sum())))
+    plan = None
+    if st.gather == "tree":
+        scene = with_sample_tree(scene)
+        x = np.asarray(scene.samples.points)[np.asarray(geom.senders)]
+        if st.gather_query_block == 0:
+            st = st.replace(gather_query_block=default_query_block(x, scene.sample_tree))
+        plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
+    from .gather import gather_compiler_options
+
+    return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan,
+                  compiler_options=gather_compiler_options())
