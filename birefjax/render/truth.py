@@ -35,7 +35,9 @@ Compared: the exitance (angle-integrated) per face or face group. Not
 compared: the angular distribution of the leaving light (the truth image
 borrows the renderer's), specular reflection (the MC books it apart), the
 background. The MC includes inter-reflection (light leaving one wall and
-re-entering another); the renderer does not.
+re-entering another); the renderer only with ``settings.bounces`` > 0
+(:mod:`birefjax.render.bounce`, diffuse light between surfaces; not the
+specular reflection between them).
 
 Single scattering: the renderer's single-scattering radiance is not
 Lambertian, so its exitance is the hemispherical integral

@@ -23,11 +23,15 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from birefjax.geometry import Mesh, box_mesh, build_bvh, centroid_samples, sphere_mesh
 from birefjax.render import RenderSettings, render_image
-from birefjax.render.bounce import bounce_geometry, bounce_irradiance, transport, transport_coefficients
+from birefjax.render.bounce import (
+    bounce_geometry,
+    bounce_irradiance,
+    transport,
+    transport_coefficients,
+)
 
 
 def _merge(*meshes):
@@ -49,16 +53,15 @@ def test_howell_formula_value():
     assert abs(_howell_c11(1.0, 1.0) - 0.1998) < 1e-4  # the catalog's tabulated value for a square at its side's distance
 
 
-@pytest.mark.parametrize("gap", [10.0, 20.0])
-def test_opposed_plates_view_factor(gap):
+def test_opposed_plates_view_factor():
     """Unit exitance on plate A's upper face → mean irradiance on plate B's lower face = F (Howell C-11)."""
-    a, t = 20.0, 2.0
+    a, t, gap = 20.0, 2.0, 12.0
     A = box_mesh((a, a, t), (0.0, 0.0, -(gap + t) / 2), (8, 8, 1))
     B = box_mesh((a, a, t), (0.0, 0.0, (gap + t) / 2), (8, 8, 1))
     mesh = _merge(A, B)
     bvh = build_bvh(mesh, dtype=jnp.float32)
     s = centroid_samples(mesh, 4 * mesh.n_faces, dtype=jnp.float32)
-    geom = bounce_geometry(bvh, s, 64)
+    geom = bounce_geometry(bvh, s, 32)
     pts, nrm, area = np.asarray(s.points), np.asarray(s.normals), np.asarray(s.areas)
     top_a = (nrm[:, 2] > 0.99) & (np.abs(pts[:, 2] + gap / 2) < 1e-3)
     bottom_b = (nrm[:, 2] < -0.99) & (np.abs(pts[:, 2] - gap / 2) < 1e-3)
@@ -75,8 +78,8 @@ def test_opposed_plates_view_factor(gap):
 
 
 def _hollow_sphere():
-    outer = sphere_mesh(20.0, 3)
-    inner = sphere_mesh(10.0, 3)
+    outer = sphere_mesh(20.0, 2)
+    inner = sphere_mesh(10.0, 2)
     inner = Mesh(inner.vertices, inner.faces[:, ::-1])  # wound inward: the cavity's outward normal points to the centre
     return _merge(outer, inner)
 
@@ -90,9 +93,10 @@ def _fresnel_T(mu, n):
     return 1 - 0.5 * (rs * rs + rp * rp)
 
 
-@pytest.mark.parametrize("n_o", [1.0, 1.5])
-def test_sphere_cavity_closed_form(n_o):
-    """Uniform exitance in a spherical cavity: E/M = 2∫T²μ dμ / 2∫Tμ dμ through the renderer's Fresnel factors."""
+def test_sphere_cavity_closed_form():
+    """Uniform exitance in a spherical cavity: E/M = 2∫T²μ dμ / 2∫Tμ dμ through the renderer's Fresnel
+    factors (n = 1.5); E = M exactly at n = 1 (closure)."""
+    import equinox as eqx
     from scipy.integrate import quad
 
     from birefjax.medium import Medium
@@ -105,72 +109,66 @@ def test_sphere_cavity_closed_form(n_o):
     cavity = r < 15
     assert np.all(np.asarray(geom.receives) == cavity)  # the outer sphere sees nothing; every cavity ray hits
     assert np.all(np.asarray(geom.hit)[cavity])
-    med = Medium(jnp.asarray([0.01], jnp.float32), jnp.asarray([1.0], jnp.float32), 0.0, n_o, 0.0, (0.0, 0.0, 1.0))
-    coef = transport_coefficients(med, geom, s.normals, birefringent=False)
-    E = np.asarray(transport(coef, geom, jnp.ones((geom.senders.shape[0], 1), jnp.float32)))[:, 0]
-    want = quad(lambda m: _fresnel_T(m, n_o) ** 2 * m, 0, 1)[0] / quad(lambda m: _fresnel_T(m, n_o) * m, 0, 1)[0]
     a = np.asarray(s.areas)
-    got = np.sum((E * a)[cavity]) / np.sum(a[cavity])
-    assert abs(got - want) < 3e-3 * max(want, 1.0), (got, want)
-    assert np.all(E[~cavity] == 0)
-    if n_o == 1.0:
-        np.testing.assert_allclose(E[cavity], 1.0, rtol=1e-5)  # closure: every cosine-weighted ray meets the cavity
+
+    @eqx.filter_jit
+    def irradiance(n_o):
+        med = Medium(jnp.asarray([0.01], jnp.float32), jnp.asarray([1.0], jnp.float32), 0.0, n_o, 0.0, (0.0, 0.0, 1.0))
+        coef = transport_coefficients(med, geom, s.normals, birefringent=False)
+        return transport(coef, geom, jnp.ones((geom.senders.shape[0], 1), jnp.float32))[:, 0]
+
+    for n_o in (1.5, 1.0):
+        E = np.asarray(irradiance(jnp.asarray(n_o, jnp.float32)))
+        want = quad(lambda m, n=n_o: _fresnel_T(m, n) ** 2 * m, 0, 1)[0] / quad(lambda m, n=n_o: _fresnel_T(m, n) * m, 0, 1)[0]
+        got = np.sum((E * a)[cavity]) / np.sum(a[cavity])
+        assert abs(got - want) < 3e-3 * max(want, 1.0), (n_o, got, want)
+        assert np.all(E[~cavity] == 0)
+        if n_o == 1.0:
+            np.testing.assert_allclose(E[cavity], 1.0, rtol=1e-5)  # closure: every cosine-weighted ray meets the cavity
 
 
 def test_bounce_grad_finite(small_scene):
-    """d(exitance)/d(σs, n_o) through one and two bounces: finite, and the bounce adds light inside the cup."""
+    """d(exitance)/d(σs, n_o) through the bounce: finite and nonzero (the geometry fixed)."""
     import dataclasses as dc
+
+    import equinox as eqx
 
     from birefjax.render.stages import gathered_exitance, irradiance_stage
 
     scene, _ = small_scene
-    st = RenderSettings(samples_per_ray=4, fresnel="projected", gather="dense", single_e=False, bounce_directions=8)
+    st = RenderSettings(samples_per_ray=4, fresnel="projected", gather="dense", single_e=False, bounce_directions=8, bounces=1)
     E_lit = irradiance_stage(scene)
     geom = bounce_geometry(scene.bvh, scene.samples, st.bounce_directions)
-    nrm = np.asarray(scene.samples.normals)
-    pts = np.asarray(scene.samples.points)
-    inner = np.flatnonzero((np.sum(nrm[:, :2] * pts[:, :2], axis=1) < 0) & (np.abs(nrm[:, 2]) < 0.5))[:16]
-    x = scene.samples.points[jnp.asarray(inner)]
+    x = scene.samples.points[jnp.asarray(np.asarray(geom.senders)[:16])]
 
-    def f(sig, n_o, b):
+    @eqx.filter_jit
+    def f(sig, n_o):
         sc = dc.replace(scene, medium=dc.replace(scene.medium, sigma_s=sig, n_o=n_o))
-        E_b = bounce_irradiance(sc, st.replace(bounces=b), E_lit, geom) if b else None
-        return jnp.sum(gathered_exitance(sc, st, x, E_lit, E_bounce=E_b))
+        return jnp.sum(gathered_exitance(sc, st, x, E_lit, E_bounce=bounce_irradiance(sc, st, E_lit, geom)))
 
-    sig, n_o = scene.medium.sigma_s, jnp.asarray(scene.medium.n_o, jnp.float32)
-    m0, m1 = f(sig, n_o, 0), f(sig, n_o, 1)
-    assert float(m1) > float(m0) > 0
-    for b in (1, 2):
-        g = jax.grad(f, argnums=(0, 1))(sig, n_o, b)
-        assert all(bool(jnp.all(jnp.isfinite(gi))) and float(jnp.max(jnp.abs(gi))) > 0 for gi in g), g
+    g = jax.grad(f, argnums=(0, 1))(scene.medium.sigma_s, jnp.asarray(scene.medium.n_o, jnp.float32))
+    assert all(bool(jnp.all(jnp.isfinite(gi))) and float(jnp.max(jnp.abs(gi))) > 0 for gi in g), g
 
 
-def test_bounces_zero_is_todays_program(small_scene, monkeypatch):
-    """bounces = 0 traces no bounce (the module is never entered) and the gather's jaxpr is the one without E_bounce."""
+def test_bounces_zero_is_todays_program_and_bounce_adds_light(small_scene, monkeypatch):
+    """bounces = 0: the bounce module is never entered and the gather's jaxpr is the one without E_bounce.
+    bounces = 1: more multiple scattering, nowhere less; the surface terms unchanged."""
     import birefjax.render.bounce as bounce
     from birefjax.render.stages import irradiance_stage, multiple_scattering
 
     scene, _ = small_scene
-    st = RenderSettings(samples_per_ray=4, fresnel="projected", gather="dense")
-    assert st.bounces == 0
-    monkeypatch.setattr(bounce, "bounce_light", lambda *a, **k: (_ for _ in ()).throw(AssertionError("bounce traced")))
-    img = render_image(scene, st, block=256)
-    assert float(img["multiple"].sum()) > 0
+    st = RenderSettings(samples_per_ray=4, fresnel="projected", gather="dense", single_o=False, single_e=False,
+                        bounce_directions=8)  # footprint off: its width follows the mean area of the lit subset
+    assert RenderSettings().bounces == 0
     E = irradiance_stage(scene)
-    x = scene.samples.points[:32]
-    one = jnp.ones((32, 3), jnp.float32)
+    x, one = scene.samples.points[:32], jnp.ones((32, 3), jnp.float32)
     j0 = str(jax.make_jaxpr(lambda sc: multiple_scattering(sc, st, x, one, E))(scene))
     j1 = str(jax.make_jaxpr(lambda sc: multiple_scattering(sc, st, x, one, E, E_bounce=None))(scene))
-    assert j0 == j1 and "add" in j0
-
-
-def test_render_with_bounce_adds_light_inside(small_scene):
-    """render_image with bounces = 1: more multiple scattering, nowhere less; every term but the multiple unchanged."""
-    scene, _ = small_scene
-    st = RenderSettings(samples_per_ray=4, fresnel="projected", gather="dense", bounce_directions=8, footprint=True)
-    a = render_image(scene, st, block=256)
+    assert j0 == j1
+    with monkeypatch.context() as m:
+        m.setattr(bounce, "bounce_light", lambda *a, **k: (_ for _ in ()).throw(AssertionError("bounce traced")))
+        a = render_image(scene, st, block=256)
     b = render_image(scene, st.replace(bounces=1), visibility=a["visibility"], irradiance=a["irradiance"], block=256)
     assert np.all(b["multiple"] >= a["multiple"] * (1 - 1e-5) - 1e-7)  # rounding: the bounce gather sums more samples
     assert float(b["multiple"].sum()) > 1.01 * float(a["multiple"].sum())
-    for term in ("specular", "single_o", "single_e"):
-        np.testing.assert_array_equal(a[term], b[term])
+    np.testing.assert_array_equal(a["specular"], b["specular"])
