@@ -161,7 +161,8 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     j = jnp.asarray(idx)
     x, n, d, lit = vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j]
     shade = _on_devices(shade_surface, devs, (True, True, True, True))
-    sh = _timed(timings, f"{prefix}shade", shade, scene, settings, x, n, d, lit, compiler_options=fc)
+    surface = settings.replace(bounces=0, bounce_directions=RenderSettings.bounce_directions)  # one shading program for every bounce count
+    sh = _timed(timings, f"{prefix}shade", shade, scene, surface, x, n, d, lit, compiler_options=fc)
     note_devices("render.shade", len(devs))
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
