@@ -44,7 +44,6 @@ diffusion gather only), and the specular reflection between surfaces.
 from __future__ import annotations
 
 import collections
-import hashlib
 from typing import NamedTuple
 
 import jax
@@ -106,15 +105,6 @@ _GEOMETRY: collections.OrderedDict = collections.OrderedDict()
 _GEOMETRY_CACHE_SIZE = 4
 
 
-def _fingerprint(*arrays) -> str:
-    h = hashlib.sha1()
-    for a in arrays:
-        a = np.ascontiguousarray(np.asarray(a))
-        h.update(str((a.shape, a.dtype)).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
 def bounce_geometry(bvh, samples, n_directions: int, *, seed: int = 0) -> BounceGeometry:
     """:class:`BounceGeometry` of ``samples`` in ``bvh`` with ``n_directions``
     rays per sample (host work; kept for the last few sample sets seen)."""
@@ -122,9 +112,11 @@ def bounce_geometry(bvh, samples, n_directions: int, *, seed: int = 0) -> Bounce
     import equinox as eqx
     from scipy.spatial import cKDTree
 
+    from .gather.lists import _key  # the interaction lists' array fingerprint
+
     pts = np.asarray(samples.points)
     nrm = np.asarray(samples.normals)
-    key = (_fingerprint(pts, nrm, bvh.tri_verts), int(n_directions), int(seed))
+    key = (_key(pts, nrm, bvh.tri_verts), int(n_directions), int(seed))
     if key in _GEOMETRY:
         _GEOMETRY.move_to_end(key)
         return _GEOMETRY[key]
