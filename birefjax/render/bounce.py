@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["BounceGeometry", "bounce_geometry", "cosine_lattice", "transport_coefficients", "transport",
-           "bounce_irradiance", "bounce_light"]
+           "bounce_irradiance"]
 
 GOLDEN = 0.6180339887498949  # φ⁻¹
 
@@ -196,34 +196,3 @@ def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None
         Mq = gathered_exitance(scene, settings, x, E_lit, profile_fn=profile_fn, plan=plan, E_bounce=E_b)
         E_b = transport(coef, geom, Mq)
     return E_b
-
-
-def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
-    """Host driver for :func:`birefjax.render.render_image` and
-    :func:`birefjax.render.renderer_exitance`: the geometry (cached; timed as
-    ``{prefix}bounce_geometry.build_s``), the senders' gather resolved
-    (``"auto"`` → tree or dense, tree and interaction lists built on the
-    host), the compiled stage (``{prefix}bounce.compile_s`` / ``.run_s``).
-    Returns E^b ``(M, ch_medium)``."""
-    import time
-
-    from .gather import cached_plan, choose_gather, default_query_block, lit_samples
-    from .image import _timed, with_sample_tree
-
-    t0 = time.perf_counter()
-    geom = bounce_geometry(scene.bvh, scene.samples, settings.bounce_directions)
-    if timings is not None:
-        timings.add(f"{prefix}bounce_geometry.build_s", time.perf_counter() - t0)
-    active = lit_samples(E_lit) | geom.receives
-    st = settings.replace(gather=choose_gather(settings, int(active.sum())))
-    plan = None
-    if st.gather == "tree":
-        scene = with_sample_tree(scene)
-        x = np.asarray(scene.samples.points)[np.asarray(geom.senders)]
-        if st.gather_query_block == 0:
-            st = st.replace(gather_query_block=default_query_block(x, scene.sample_tree))
-        plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
-    from .gather import gather_compiler_options
-
-    return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan,
-                  compiler_options=gather_compiler_options())

@@ -174,8 +174,6 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather.lists)
         bounce = {}
         if settings.bounces:  # light between surfaces (render.bounce): E_bounce at the samples it reaches
-            from .bounce import bounce_light
-
             bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
             lit = lit | lit_samples(bounce["E_bounce"])
         settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
@@ -225,3 +223,38 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     out["n_devices"] = len(devs)
     out["gather_method"] = settings.gather if settings.multiple else None  # "auto" resolved
     return out
+
+
+def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
+    """Light between surfaces (:mod:`birefjax.render.bounce`), host driver for
+    :func:`render_image` and :func:`birefjax.render.renderer_exitance`: the geometry (cached; timed as
+    ``{prefix}bounce_geometry.build_s``), the senders' gather resolved
+    (``"auto"`` → tree or dense, tree and interaction lists built on the
+    host), the compiled stage (``{prefix}bounce.compile_s`` / ``.run_s``).
+    Returns E^b ``(M, ch_medium)``."""
+    import time
+
+    from .bounce import bounce_geometry, bounce_irradiance
+    from .gather import (
+        cached_plan,
+        choose_gather,
+        default_query_block,
+        gather_compiler_options,
+        lit_samples,
+    )
+
+    t0 = time.perf_counter()
+    geom = bounce_geometry(scene.bvh, scene.samples, settings.bounce_directions)
+    if timings is not None:
+        timings.add(f"{prefix}bounce_geometry.build_s", time.perf_counter() - t0)
+    active = lit_samples(E_lit) | geom.receives
+    st = settings.replace(gather=choose_gather(settings, int(active.sum())))
+    plan = None
+    if st.gather == "tree":
+        scene = with_sample_tree(scene)
+        x = np.asarray(scene.samples.points)[np.asarray(geom.senders)]
+        if st.gather_query_block == 0:
+            st = st.replace(gather_query_block=default_query_block(x, scene.sample_tree))
+        plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
+    return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan,
+                  compiler_options=gather_compiler_options())

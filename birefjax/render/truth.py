@@ -243,7 +243,7 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
         E_lit = irradiance_stage(scene)
         bounce = {}
         if settings.bounces:  # light between surfaces (render.bounce)
-            from .bounce import bounce_light
+            from .image import bounce_light
 
             bounce["E_bounce"] = bounce_light(scene, settings, E_lit)
         M = multiple_scattering(scene, settings, x, one, E_lit, **bounce) * jnp.pi  # (K, ch): M × E

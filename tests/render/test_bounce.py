@@ -153,7 +153,7 @@ def test_bounce_grad_finite(small_scene):
 def test_bounces_zero_is_todays_program_and_bounce_adds_light(small_scene, monkeypatch):
     """bounces = 0: the bounce module is never entered and the gather's jaxpr is the one without E_bounce.
     bounces = 1: more multiple scattering, nowhere less; the surface terms unchanged."""
-    import birefjax.render.bounce as bounce
+    import birefjax.render.image as image
     from birefjax.render.stages import irradiance_stage, multiple_scattering
 
     scene, _ = small_scene
@@ -166,7 +166,7 @@ def test_bounces_zero_is_todays_program_and_bounce_adds_light(small_scene, monke
     j1 = str(jax.make_jaxpr(lambda sc: multiple_scattering(sc, st, x, one, E, E_bounce=None))(scene))
     assert j0 == j1
     with monkeypatch.context() as m:
-        m.setattr(bounce, "bounce_light", lambda *a, **k: (_ for _ in ()).throw(AssertionError("bounce traced")))
+        m.setattr(image, "bounce_light", lambda *a, **k: (_ for _ in ()).throw(AssertionError("bounce traced")))
         a = render_image(scene, st, block=256)
     b = render_image(scene, st.replace(bounces=1), visibility=a["visibility"], irradiance=a["irradiance"], block=256)
     assert np.all(b["multiple"] >= a["multiple"] * (1 - 1e-5) - 1e-7)  # rounding: the bounce gather sums more samples
