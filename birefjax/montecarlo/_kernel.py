@@ -29,7 +29,8 @@ Boundary kinds: everything above is shared; what depends on the shape of
 the medium is one object, ``Static.boundary``, with the hooks ``flight``
 (free flight up to the boundary, in the step), ``resolve`` (boundary events
 of parked lanes, at the flush), ``bin_values``/``extra_columns`` (resolved
-tallies) and ``launch`` (new photons; a boundary may resolve its own
+tallies), ``init_record``/``record`` (optional per-exit records, None when
+off) and ``launch`` (new photons; a boundary may resolve its own
 events there). :data:`PLANES` (the default) is
 the slab: it fills ``0 < z < thickness`` (``thickness`` may be ``inf``);
 light arrives from ``z < 0`` and enters at the origin. The closed triangle
@@ -151,6 +152,9 @@ class Tallies(NamedTuple):
     # (tally_radial · tally_k + 1, N_HIST_COLUMNS) interaction tally, the
     # last row the dump; (1, N_HIST_COLUMNS) zeros when the tally is off
     hist: jnp.ndarray | None = None
+    # exit records of the boundary kind (None: recording off; the mesh's
+    # :class:`birefjax.montecarlo._mesh_boundary.ExitRecords`)
+    record: object = None
 
 
 def n_bins(static: Static) -> int:
@@ -489,6 +493,7 @@ def _flush(static: Static, p: Params, L: Lanes, t: Tallies, quota) -> tuple[Lane
     lane_sums = t.lane_sums + jnp.stack(cols, axis=1)
     idx, wv = geo.bin_values(static, p, L, top, bot, once, r_w, t_w)
     bins = t.bins.at[idx].add(jnp.stack([wv, wv * wv], axis=1), mode="drop")
+    record = geo.record(static, p, L, t.record)
 
     # launch new photons into free lanes while the quota lasts
     free = ended | (st == IDLE)
@@ -503,7 +508,7 @@ def _flush(static: Static, p: Params, L: Lanes, t: Tallies, quota) -> tuple[Lane
     )
     L = geo.launch(static, p, L, launch)
     L = L._replace(pos=_unstack(L.pos), k=_unstack(L.k), s=_unstack(L.s))
-    t = Tallies(lane_sums, bins, t.launched + jnp.sum(launch, dtype=jnp.int32), t.iterations, hist)
+    t = Tallies(lane_sums, bins, t.launched + jnp.sum(launch, dtype=jnp.int32), t.iterations, hist, record)
     return L, t
 
 
@@ -565,6 +570,13 @@ class _Planes:
 
     def extra_columns(self, static: Static, p: Params, L: Lanes) -> list:
         return []
+
+    def init_record(self, static: Static, dtype):
+        return None
+
+    def record(self, static: Static, p: Params, L: Lanes, record):
+        """Exit records of this flush (the slab records none)."""
+        return record
 
     def bin_values(self, static: Static, p: Params, L: Lanes, top, bot, once, r_w, t_w):
         """Flat bin indices and weights of this flush's exits."""
@@ -633,6 +645,7 @@ def run_chunk(static: Static, p: Params, lanes: Lanes, quota):
         launched=jnp.zeros((), jnp.int32),
         iterations=jnp.zeros((), jnp.int32),
         hist=jnp.zeros((n_hist(static), N_HIST_COLUMNS), dtype) if static.tally else None,
+        record=static.geometry.init_record(static, dtype),
     )
 
     def cond(carry):

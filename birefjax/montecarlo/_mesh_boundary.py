@@ -105,6 +105,24 @@ class MeshLanes(NamedTuple):
     crossed: jnp.ndarray  # (B,) bool: left the medium through ``face`` in this flush
     entered: jnp.ndarray  # (B,) bool: has been inside the medium
     entry: jnp.ndarray  # (3, B) first entry point, mm
+    # recording on (MeshBoundary.record_capacity > 0): the path length flown
+    # inside the medium by the current photon since its launch, over all its
+    # re-entries, mm; None when off
+    path_len: jnp.ndarray | None = None
+
+
+class ExitRecords(NamedTuple):
+    """Per-chunk buffer of outward crossings (recording on): the first
+    ``min(count, capacity)`` rows are this chunk's crossings in flush order
+    (lane order within a flush); ``count`` counts all of them, so
+    ``count - capacity`` > 0 is the overflow (those crossings are tallied but
+    not recorded)."""
+
+    face: jnp.ndarray  # (C,) int32 face of the crossing
+    k: jnp.ndarray  # (C,) int32 interactions of the photon so far
+    path_len: jnp.ndarray  # (C,) path length inside the medium so far, mm
+    w: jnp.ndarray  # (C,) weight booked on the face
+    count: jnp.ndarray  # () int32 crossings this chunk
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,6 +141,10 @@ class MeshBoundary:
     # lane refilling (0 = all lanes side by side, no refilling)
     query_lanes: int = 0
     n_extra_sums: int = 4
+    # > 0: record every outward crossing (face, k, path length, weight) in a
+    # per-chunk buffer of this many rows (``ExitRecords``); 0 = off, the walk
+    # is then exactly the plain one (no extra lane state, no buffer)
+    record_capacity: int = 0
 
     def n_bins(self, static) -> int:
         return 2 * static.n_radial + 2 * self.n_faces + 1
@@ -135,7 +157,36 @@ class MeshBoundary:
             ray_face=jnp.zeros((b,), jnp.int32), face=-jnp.ones((b,), jnp.int32),
             crossed=jnp.zeros((b,), bool), entered=jnp.zeros((b,), bool),
             entry=jnp.zeros((3, b), dtype),
+            path_len=z if self.record_capacity else None,
         )
+
+    def init_record(self, static, dtype):
+        c = self.record_capacity
+        if not c:
+            return None
+        zi = jnp.zeros((c,), jnp.int32)
+        return ExitRecords(face=zi, k=zi, path_len=jnp.zeros((c,), dtype), w=jnp.zeros((c,), dtype),
+                           count=jnp.zeros((), jnp.int32))
+
+    def record(self, static, p, L, record):
+        """Append this flush's outward crossings (the events ``bin_values``
+        books on faces) at positions ``count + cumsum``; rows past the
+        capacity are dropped and only counted."""
+        if record is None:
+            return None
+        crossed = L.extra.crossed
+        pos = record.count + jnp.cumsum(crossed, dtype=jnp.int32) - 1
+        idx = jnp.where(crossed, pos, self.record_capacity)  # out of range: dropped
+        put = lambda buf, v: buf.at[idx].set(v.astype(buf.dtype), mode="drop")
+        return ExitRecords(
+            face=put(record.face, L.extra.face), k=put(record.k, L.n_scatter),
+            path_len=put(record.path_len, L.extra.path_len), w=put(record.w, L.w),
+            count=record.count + jnp.sum(crossed, dtype=jnp.int32),
+        )
+
+    def _add_path(self, ex, move):
+        """Recording on: add the flown distance to the photon's path length."""
+        return ex if ex.path_len is None else ex._replace(path_len=ex.path_len + move)
 
     # ---------------------------------------------------------------- step
     def flight(self, static, p, L, step):
@@ -158,6 +209,7 @@ class MeshBoundary:
             ray_t=jnp.where(alive, -jnp.ones_like(ex.ray_t), ex.ray_t),
             face=jnp.where(hit, ex.ray_face, ex.face),
         )
+        ex = self._add_path(ex, move)
         L = L._replace(pos=(x + move * sx, y + move * sy, z + move * sz), status=status, extra=ex)
         return L, alive & ~hit & ~stop
 
@@ -186,7 +238,7 @@ class MeshBoundary:
         status = jnp.where(hit, K.AT_FACE, L.status)
         L = L._replace(
             pos=(x + move * sx, y + move * sy, z + move * sz), status=status,
-            extra=ex._replace(ray_face=jnp.where(hit, plane, ex.ray_face)),
+            extra=self._add_path(ex._replace(ray_face=jnp.where(hit, plane, ex.ray_face)), move),
         )
         return L, alive & ~hit
 
@@ -281,6 +333,7 @@ class MeshBoundary:
                 entered=jnp.where(launch, False, ex.entered),
                 skip=jnp.where(launch, 0, ex.skip),
                 crossed=jnp.zeros_like(ex.crossed),
+                path_len=None if ex.path_len is None else jnp.where(launch, 0, ex.path_len),
             ),
         )
         if self.n_planes:

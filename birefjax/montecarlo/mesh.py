@@ -216,7 +216,8 @@ def simulate_mesh(
     max_planes=32,
     reentry=True,
     query_lanes=None,
-) -> MeshResult:
+    record=False,
+):
     r"""Photon-packet Monte Carlo inside a closed triangle mesh.
 
     Transport as in :func:`birefjax.montecarlo.simulate_slab` (Wang, Jacques
@@ -273,8 +274,17 @@ def simulate_mesh(
     - ``query_lanes``: BVH path: the lanes that need a BVH query (nearest
       surface, ray casts) at a flush are queued and served by this many
       query slots with lane refilling (default ``batch // 8``). Speed only.
+    - ``record``: False (default): no records, the compiled walk is the plain
+      one. True or a positive int: also record every outward crossing (the
+      events of ``face_exitance``: face, interaction count k, path length L
+      inside the medium since launch, booked weight) in a per-chunk buffer of
+      that many rows per lane set (True: ``2·chunk_photons + batch``), for
+      :mod:`birefjax.montecarlo.replay`. Crossings beyond a buffer are tallied
+      but not recorded and counted in ``WalkRecord.overflow`` (a warning
+      says so). The tallies do not depend on it (bitwise).
 
-    **Returns:** :class:`MeshResult`.
+    **Returns:** :class:`MeshResult`; with ``record``: ``(MeshResult,
+    WalkRecord)`` (:class:`birefjax.montecarlo.replay.WalkRecord`).
     """
     n_photons = int(n_photons)
     if n_photons < 1:
@@ -311,6 +321,14 @@ def simulate_mesh(
     tu, tv = _tangents(direction)
     batch = int(min(batch, n_photons))
     chunk_photons = int(chunk_photons or 16 * batch)
+    if record is True:
+        capacity = 2 * chunk_photons + batch
+    elif record is False or record is None:
+        capacity = 0
+    elif isinstance(record, (int, np.integer)) and int(record) > 0:
+        capacity = int(record)
+    else:
+        raise ValueError(f"record must be a bool or a positive buffer size, got {record!r}")
     F = mesh.n_faces
     planes = convex_planes(mesh, int(max_planes))
     static = K.Static(
@@ -321,6 +339,7 @@ def simulate_mesh(
         boundary=(MeshBoundary if reentry else DirectOnlyBoundary)(
             n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1]),
             query_lanes=0 if planes is not None else _query_lanes(query_lanes, batch),
+            record_capacity=capacity,
         ),
     )
     f = lambda x: jnp.asarray(x, dtype)
@@ -345,7 +364,25 @@ def simulate_mesh(
         static, params, key, n_photons, chunk_photons, dtype, streams, progress, devices, "montecarlo.simulate_mesh"
     )
     lane_sums, bins, lost, iterations = merge_streams(outs, n_photons)
-    return _assemble(static, kind, n_photons, lane_sums, bins, r_edges_np, mesh.face_areas(), disk_area, lost, iterations, entry)
+    result = _assemble(static, kind, n_photons, lane_sums, bins, r_edges_np, mesh.face_areas(), disk_area, lost, iterations, entry)
+    if not capacity:
+        return result
+    from .replay import mesh_hash, walk_record_from_chunks
+
+    settings = dict(
+        batch=batch, chunk_photons=chunk_photons, weight_threshold=float(weight_threshold),
+        roulette_chance=float(roulette_chance), fresnel_method=fresnel_method, streams=streams, reentry=bool(reentry),
+        dtype=str(jnp.dtype(dtype)), max_planes=int(max_planes), record_capacity=capacity,
+        source=kind, direction=np.asarray(direction).tolist(),
+        origin=None if kind == DIRECTIONAL else np.asarray(origin).tolist(), mesh_sha256=mesh_hash(mesh),
+    )
+    chunks = [c for o in outs for c in o[5]]
+    rec = walk_record_from_chunks(
+        chunks, n_photons=n_photons, scale=disk_area, normalisation=result.normalisation, face_areas=result.face_areas,
+        sigma_a=sa, sigma_s=ss, g=g, n_o=n_o, delta_n=dn, n_outside=n_out, optic_axis=axis, settings=settings,
+        key=key, n_faces=F,
+    )
+    return result, rec
 
 
 def _assemble(static, kind, n, lane_sums, bins, r_edges, face_areas, scale, lost, iterations, entry) -> MeshResult:

@@ -493,8 +493,10 @@ def _run_streams(static, params, keys, shares, chunk_photons, dtype, bar, device
     (lanes carry over between chunks; a set's first call with quota 0
     drains it, later ones are empty). The sets are laid out over
     ``devices`` (``len(keys)`` a multiple of their count). Returns per set:
-    float64 sums, lost weight, steps and the interaction tally (None when
-    off); a set's numbers do not depend on the others."""
+    float64 sums, lost weight, steps, the interaction tally (None when
+    off) and the boundary's exit records (None when off: else a list of
+    per-chunk dicts of host arrays, the recorded rows only, and each chunk's
+    crossing count); a set's numbers do not depend on the others."""
     s = len(keys)
     lanes = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[K.init_lanes(static, k, dtype) for k in keys])
     if len(devices) > 1:
@@ -509,6 +511,7 @@ def _run_streams(static, params, keys, shares, chunk_photons, dtype, bar, device
     bins = np.zeros((s, K.n_bins(static), 2))
     hist = np.zeros((s, K.n_hist(static), K.N_HIST_COLUMNS)) if static.tally else None
     iterations = np.zeros(s, np.int64)
+    records = None
     remaining = np.asarray(shares, np.int64)
     drained = np.zeros(s, bool)
     while not drained.all():
@@ -519,6 +522,12 @@ def _run_streams(static, params, keys, shares, chunk_photons, dtype, bar, device
         if hist is not None:
             hist += to_host(t.hist).astype(np.float64)
         iterations += to_host(t.iterations)
+        if t.record is not None:
+            records = records if records is not None else [[] for _ in range(s)]
+            rec = {f: to_host(getattr(t.record, f)) for f in t.record._fields}
+            for i in range(s):
+                m = min(int(rec["count"][i]), rec["w"].shape[1])
+                records[i].append({f: (v[i] if f == "count" else v[i, :m]) for f, v in rec.items()})
         launched = to_host(t.launched).astype(np.int64)
         remaining -= launched
         drained |= quota == 0
@@ -527,7 +536,10 @@ def _run_streams(static, params, keys, shares, chunk_photons, dtype, bar, device
     busy = to_host(lanes.status) != K.IDLE
     w = to_host(lanes.w).astype(np.float64)
     lost = [float(np.sum(w[i][busy[i]])) for i in range(s)]
-    return [(lane_sums[i], bins[i], lost[i], int(iterations[i]), None if hist is None else hist[i]) for i in range(s)]
+    return [
+        (lane_sums[i], bins[i], lost[i], int(iterations[i]), None if hist is None else hist[i], None if records is None else records[i])
+        for i in range(s)
+    ]
 
 
 def _assemble(static, n, lane_sums, bins, r_edges, h, specular, lost, iterations) -> SlabResult:

@@ -1,0 +1,438 @@
+r"""Perturbation Monte Carlo replay of the mesh walk: a transport-exact
+forward model of a known mesh under a known light, for any (σa, σs) near a
+recorded one.
+
+The walk (:func:`birefjax.montecarlo.simulate_mesh`) is run once at
+(σa₀, σs₀) with ``record=True``: every outward crossing of the surface (the
+events its ``face_exitance`` tally books) is kept as a row — face f, the
+photon's interaction count k and path length L inside the medium since its
+launch (over all its earlier exits and re-entries), and the booked weight w.
+For another (σa, σs) with the same g, indices and optic axis, the row's
+weight becomes
+
+$$w' = w\,\Big(\frac{\sigma_s}{\sigma_{s0}}\Big)^{k}\,
+       e^{-(\sigma_t - \sigma_{t0})L},\qquad \sigma_t = \sigma_a + \sigma_s$$
+
+(perturbation Monte Carlo: Hayakawa, Spanier, Bevilacqua et al., *Opt.
+Lett.* 26, 1335 (2001); MCX's photon replay uses the same ratio). Why it is
+exact for this walk (``papers/replay.md``): a history with k interactions
+and in-medium path L has probability density σt₀^k e^{−σt₀L} × (terms that
+do not depend on σ: phase function, o/e choices, Fresnel choices, the
+geometry), and the walk books the weight (σs₀/σt₀)^k × (roulette factors),
+so density × weight = σs₀^k e^{−σt₀L} × C. The ratio above turns it into
+σs^k e^{−σtL} × C, the same product of the walk run at (σa, σs). Flights cut
+at a safe-ball rim or a face contribute their survival e^{−σt₀ s} and no
+σt₀ factor, which is why L sums every flown segment and k counts the
+interactions only. Roulette (survive with p, weight /p) is unbiased for
+any rule that looks at the past only, and it does: its factors stay in w.
+Birefringent media: σa and σs are the same for the o- and e-waves, so the
+density has the same form (the ray's path length in L) and the same law
+holds; the o/e and Fresnel choices do not depend on σ.
+
+The estimate is unbiased at every (σa, σs); its variance grows away from
+σ₀ (:func:`effective_sample_size`). Several records at different σs₀
+(nodes) can be given as a list: each query uses the node with the largest
+effective sample size of its re-weighted rows (see
+:func:`replay_face_exitance`).
+"""
+
+import hashlib
+import io
+import json
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._npz import read_npz
+from ..atomic import atomic_write_bytes
+from ..errors import InputError
+
+__all__ = [
+    "ReplayImageModel",
+    "WalkRecord",
+    "effective_sample_size",
+    "load_walk_record",
+    "merge_walk_records",
+    "record_mesh_walk",
+    "replay_face_exitance",
+    "save_walk_record",
+]
+
+_FORMAT = "birefjax.walk_record/1"
+_FLOATS = ("sigma_a0", "sigma_s0", "g", "n_o", "delta_n", "n_outside", "scale")
+
+
+class WalkRecord(eqx.Module):
+    """The outward crossings of one recorded mesh walk (numpy arrays; a
+    pytree: the arrays are leaves, the rest static).
+
+    - ``face`` (N,) int32, ``k`` (N,) int32 interactions, ``path_length``
+      (N,) mm inside the medium since launch, ``weight`` (N,) the weight
+      booked on the face (walk dtype); ``single`` (property): k = 1.
+    - ``face_areas`` (F,) mm².
+    - ``sigma_a0``, ``sigma_s0`` (mm⁻¹), ``g``, ``n_o``, ``delta_n``,
+      ``n_outside``, ``optic_axis``: the recorded medium (grey).
+    - ``n_photons``: photons launched; ``scale``: the weight unit per photon
+      (1 for a pencil beam; the launch disk's area, mm², for a directional
+      light); ``normalisation``: as :class:`MeshResult`'s. Exitance of face f
+      = scale · Σ_{rows on f} w / (n_photons · area_f).
+    - ``overflow``: crossings tallied but not recorded (buffer full; 0 for an
+      exact record); ``provenance``: JSON text (settings, key, mesh hash).
+    """
+
+    face: np.ndarray
+    k: np.ndarray
+    path_length: np.ndarray
+    weight: np.ndarray
+    face_areas: np.ndarray
+    sigma_a0: float = eqx.field(static=True)
+    sigma_s0: float = eqx.field(static=True)
+    g: float = eqx.field(static=True)
+    n_o: float = eqx.field(static=True)
+    delta_n: float = eqx.field(static=True)
+    n_outside: float = eqx.field(static=True)
+    optic_axis: tuple = eqx.field(static=True)
+    n_photons: int = eqx.field(static=True)
+    scale: float = eqx.field(static=True)
+    normalisation: str = eqx.field(static=True)
+    overflow: int = eqx.field(static=True)
+    provenance: str = eqx.field(static=True)
+
+    @property
+    def single(self):
+        """(N,) bool: once-scattered crossings (k = 1)."""
+        return self.k == 1
+
+    @property
+    def n_faces(self) -> int:
+        return int(np.shape(self.face_areas)[0])
+
+    @property
+    def n_records(self) -> int:
+        return int(np.shape(self.weight)[0])
+
+    def save(self, path):
+        return save_walk_record(path, self)
+
+
+def walk_record_from_chunks(chunks, *, n_photons, scale, normalisation, face_areas, sigma_a, sigma_s, g, n_o, delta_n,
+                            n_outside, optic_axis, settings, key, n_faces) -> WalkRecord:
+    """Host chunks of :func:`birefjax.montecarlo.slab._run_streams` (lane
+    sets in order, chunks in order) → :class:`WalkRecord`; warns when a
+    buffer overflowed."""
+    cat = lambda f, dt: np.concatenate([np.asarray(c[f], dt) for c in chunks]) if chunks else np.zeros(0, dt)
+    wdt = np.asarray(chunks[0]["w"]).dtype if chunks else np.float32
+    face, k = cat("face", np.int32), cat("k", np.int32)
+    path_length, weight = cat("path_len", wdt), cat("w", wdt)
+    total = int(sum(int(c["count"]) for c in chunks))
+    overflow = total - weight.size
+    if overflow:
+        warnings.warn(
+            f"record_mesh_walk: {overflow} of {total} crossings were not recorded (per-chunk buffer full); "
+            "raise record= (the buffer rows) or lower chunk_photons", RuntimeWarning, stacklevel=3,
+        )
+    try:
+        key_data = np.asarray(jax.random.key_data(key)).tolist()
+    except Exception:
+        key_data = np.asarray(key).tolist()
+    prov = dict(format=_FORMAT, settings=settings, key=key_data, crossings=total)
+    return WalkRecord(
+        face=face, k=k, path_length=path_length, weight=weight, face_areas=np.asarray(face_areas, np.float64),
+        sigma_a0=float(sigma_a), sigma_s0=float(sigma_s), g=float(g), n_o=float(n_o), delta_n=float(delta_n),
+        n_outside=float(n_outside), optic_axis=tuple(float(a) for a in np.asarray(optic_axis, np.float64)),
+        n_photons=int(n_photons), scale=float(scale), normalisation=str(normalisation), overflow=int(overflow),
+        provenance=json.dumps(prov, default=str),
+    )
+
+
+def mesh_hash(mesh) -> str:
+    """SHA-256 of a mesh's vertex (float64) and face (int64) arrays."""
+    h = hashlib.sha256(np.ascontiguousarray(mesh.vertices, np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
+    return h.hexdigest()
+
+
+def record_mesh_walk(key, mesh, medium, *, n_photons, source, record=True, **kwargs):
+    """Run :func:`birefjax.montecarlo.simulate_mesh` once with recording on.
+
+    ``record``: True (buffer of ``2·chunk_photons + batch`` rows per lane set
+    and chunk) or a buffer size; other keywords as :func:`simulate_mesh`.
+    Returns ``(MeshResult, WalkRecord)``; the MeshResult is bitwise the one
+    ``simulate_mesh`` gives without recording. The record's provenance holds
+    the settings, the key and the mesh's hash."""
+    from .mesh import simulate_mesh
+
+    if record is False or record is None:
+        raise ValueError("record_mesh_walk: record must be True or a positive buffer size")
+    return simulate_mesh(key, mesh, medium, n_photons=n_photons, source=source, record=record, **kwargs)
+
+
+# ---------------------------------------------------------------- files
+def save_walk_record(path, record: WalkRecord):
+    """Write ``record`` as an ``.npz`` archive (atomic: temp file + rename)."""
+    meta = {f: getattr(record, f) for f in (*_FLOATS, "n_photons", "normalisation", "overflow")}
+    meta["optic_axis"] = list(record.optic_axis)
+    arrays = dict(
+        format=np.asarray(_FORMAT), meta=np.asarray(json.dumps(meta)), provenance=np.asarray(record.provenance),
+        face=np.asarray(record.face, np.int32), k=np.asarray(record.k, np.int32),
+        path_length=np.asarray(record.path_length), weight=np.asarray(record.weight),
+        face_areas=np.asarray(record.face_areas, np.float64),
+    )
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def load_walk_record(path) -> WalkRecord:
+    """Read a record written by :func:`save_walk_record` (InputError naming
+    the file when it is missing, unreadable or not a walk record)."""
+    z = read_npz(path, "walk record")
+    need = ("format", "meta", "provenance", "face", "k", "path_length", "weight", "face_areas")
+    if any(n not in z for n in need) or str(z["format"]) != _FORMAT:
+        raise InputError(f"not a walk record ({_FORMAT})", path=path)
+    meta = json.loads(str(z["meta"]))
+    n = z["weight"].shape
+    if z["face"].shape != n or z["k"].shape != n or z["path_length"].shape != n:
+        raise InputError("walk record: face, k, path_length and weight differ in length", path=path)
+    return WalkRecord(
+        face=z["face"], k=z["k"], path_length=z["path_length"], weight=z["weight"], face_areas=z["face_areas"],
+        **{f: float(meta[f]) for f in _FLOATS}, optic_axis=tuple(meta["optic_axis"]),
+        n_photons=int(meta["n_photons"]), normalisation=str(meta["normalisation"]), overflow=int(meta["overflow"]),
+        provenance=str(z["provenance"]),
+    )
+
+
+def merge_walk_records(records) -> WalkRecord:
+    """Records of independent runs (other keys) of one walk setting, e.g.
+    chunks of a long recorded truth run one by one → one record of all their
+    photons (the rows concatenated, ``n_photons`` summed)."""
+    records = list(records)
+    if not records:
+        raise ValueError("merge_walk_records: no records")
+    r0 = records[0]
+    _check_compatible(records, what="merge_walk_records")
+    if any(r.sigma_a0 != r0.sigma_a0 or r.sigma_s0 != r0.sigma_s0 for r in records):
+        raise InputError("merge_walk_records: the records were walked at different (σa₀, σs₀); pass them as nodes instead")
+    cat = lambda f: np.concatenate([np.asarray(getattr(r, f)) for r in records])
+    prov = json.dumps(dict(format=_FORMAT, merged=[json.loads(r.provenance) for r in records]), default=str)
+    return WalkRecord(
+        face=cat("face"), k=cat("k"), path_length=cat("path_length"), weight=cat("weight"), face_areas=r0.face_areas,
+        sigma_a0=r0.sigma_a0, sigma_s0=r0.sigma_s0, g=r0.g, n_o=r0.n_o, delta_n=r0.delta_n, n_outside=r0.n_outside,
+        optic_axis=r0.optic_axis, n_photons=sum(r.n_photons for r in records), scale=r0.scale,
+        normalisation=r0.normalisation, overflow=sum(r.overflow for r in records), provenance=prov,
+    )
+
+
+def _check_compatible(records, what):
+    r0 = records[0]
+    for r in records[1:]:
+        same = (
+            r.n_faces == r0.n_faces and r.g == r0.g and r.n_o == r0.n_o and r.delta_n == r0.delta_n
+            and r.n_outside == r0.n_outside and r.optic_axis == r0.optic_axis and r.scale == r0.scale
+            and r.normalisation == r0.normalisation
+            and np.array_equal(np.asarray(r.face_areas), np.asarray(r0.face_areas))
+        )
+        if not same:
+            raise InputError(f"{what}: the records differ in mesh, source, g or indices")
+
+
+# ---------------------------------------------------------------- re-weighting
+def _contributions(record: WalkRecord, sigma_a, sigma_s, part):
+    r"""Re-weighted rows $w (\sigma_s/\sigma_{s0})^k e^{-(\sigma_t-\sigma_{t0})L}$
+    (exactly w at σ₀), zero outside ``part``."""
+    dtype = jnp.result_type(jnp.asarray(record.weight).dtype, jnp.asarray(sigma_a).dtype, jnp.asarray(sigma_s).dtype)
+    w = jnp.asarray(record.weight, dtype)
+    k = jnp.asarray(record.k)
+    L = jnp.asarray(record.path_length, dtype)
+    sa, ss = jnp.asarray(sigma_a, dtype), jnp.asarray(sigma_s, dtype)
+    d_st = (sa + ss) - jnp.asarray(record.sigma_a0 + record.sigma_s0, dtype)
+    log_ratio = jnp.log(ss / jnp.asarray(record.sigma_s0, dtype))
+    # k = 0 rows (no interaction) do not depend on σs: keep 0·log out of it
+    expo = jnp.where(k > 0, k.astype(dtype) * log_ratio, 0) - d_st * L
+    c = w * jnp.exp(expo)
+    if part == "single":
+        c = jnp.where(k == 1, c, 0)
+    elif part == "multiple":
+        c = jnp.where(k == 1, 0, c)
+    elif part != "all":
+        raise ValueError(f"part must be 'all', 'single' or 'multiple', got {part!r}")
+    return c
+
+
+def _face_moments(record, c):
+    face = jnp.asarray(record.face)
+    F = record.n_faces
+    s1 = jax.ops.segment_sum(c, face, num_segments=F)
+    s2 = jax.ops.segment_sum(c * c, face, num_segments=F)
+    return s1, s2
+
+
+def _one_node(record: WalkRecord, sigma_a, sigma_s, face_areas, part):
+    c = _contributions(record, sigma_a, sigma_s, part)
+    s1, s2 = _face_moments(record, c)
+    n = record.n_photons
+    area = jnp.asarray(record.face_areas if face_areas is None else face_areas, c.dtype)
+    unit = record.scale / area
+    mean = s1 / n
+    # the walk's own per-photon estimate (MeshResult's stderr): each crossing one sample
+    var = jnp.maximum(s2 / n - mean * mean, 0) * n / max(n - 1, 1) / n
+    total = jnp.sum(c)
+    ess = total * total / jnp.maximum(jnp.sum(c * c), jnp.finfo(c.dtype).tiny)
+    return unit * mean, unit * unit * var, ess
+
+
+def _as_nodes(records):
+    if isinstance(records, WalkRecord):
+        return [records]
+    nodes = list(records)
+    if not nodes or not all(isinstance(r, WalkRecord) for r in nodes):
+        raise InputError("records: expected a WalkRecord or a non-empty list of them")
+    _check_compatible(nodes, what="replay")
+    return nodes
+
+
+def replay_face_exitance(records, sigma_a, sigma_s, *, face_areas=None, part="all"):
+    r"""Face exitance of the recorded walk re-weighted to (σa, σs).
+
+    $E_f = \frac{\text{scale}}{n\,A_f}\sum_{i\in f} w_i
+    (\sigma_s/\sigma_{s0})^{k_i} e^{-(\sigma_t-\sigma_{t0})L_i}$
+    (module docstring; Hayakawa et al., Opt. Lett. 26, 1335 (2001)), in the
+    units of ``MeshResult.face_exitance`` (equal to it, to rounding, at
+    σ₀). Jittable; differentiable in ``sigma_a``, ``sigma_s`` (σs > 0;
+    scalars, mm⁻¹).
+
+    - ``records``: a :class:`WalkRecord`, or a list of records of one mesh,
+      source, g and indices at different (σa₀, σs₀) (nodes). Each query uses
+      the node whose re-weighted rows have the largest effective sample size
+      (:func:`effective_sample_size`, all faces): its relative variance of
+      the total exitance is ≈ 1/ESS, so this picks the least noisy node.
+      Nodes are not mixed: a multiple-importance combination would need each
+      node's roulette survival probabilities of every path, which the walk
+      does not record (roulette decisions depend on the weights, so on σ₀).
+    - ``face_areas``: (F,) mm² (default: the record's).
+    - ``part``: ``"all"`` (``face_exitance``), ``"single"`` (k = 1,
+      ``single_face_exitance``) or ``"multiple"`` (k ≠ 1).
+
+    **Returns:** ``(exitance (F,), variance (F,))``: variance = the squared
+    standard error of each face's value, as the walk computes its own (the
+    per-photon sample variance of the re-weighted rows / n, each crossing a
+    sample).
+    """
+    nodes = _as_nodes(records)
+    outs = [_one_node(r, sigma_a, sigma_s, face_areas, part) for r in nodes]
+    if len(outs) == 1:
+        return outs[0][0], outs[0][1]
+    best = jnp.argmax(jnp.stack([o[2] for o in outs]))
+    pick = lambda j: jnp.stack([o[j] for o in outs])[best]
+    return pick(0), pick(1)
+
+
+def effective_sample_size(records, sigma_a, sigma_s, *, part="all"):
+    r"""Kish effective sample size of the re-weighted rows,
+    $(\sum c_i)^2 / \sum c_i^2$, per face ``(F,)`` and over all faces ``()``
+    (for a list of nodes: of the node :func:`replay_face_exitance` uses).
+    Its ratio to the value at σ₀ shows how far the variance has grown; at
+    ESS → a few the replay says little."""
+    nodes = _as_nodes(records)
+    res = []
+    for r in nodes:
+        c = _contributions(r, sigma_a, sigma_s, part)
+        s1, s2 = _face_moments(r, c)
+        per = s1 * s1 / jnp.maximum(s2, jnp.finfo(c.dtype).tiny)
+        tot = jnp.sum(c) ** 2 / jnp.maximum(jnp.sum(c * c), jnp.finfo(c.dtype).tiny)
+        res.append((per, tot))
+    if len(res) == 1:
+        return res[0]
+    best = jnp.argmax(jnp.stack([t for _, t in res]))
+    return jnp.stack([p for p, _ in res])[best], jnp.stack([t for _, t in res])[best]
+
+
+# ---------------------------------------------------------------- camera image
+class ReplayImageModel(eqx.Module):
+    """A camera image of the replayed walk: ``law · E_f(σa, σs)[face]``.
+
+    ``face`` (H, W) int (−1: no mesh) and ``law`` (H, W) = T(ω_view; n_s) /
+    (π c(n_f)) are the arrays of :func:`birefjax.render.truth.truth_view`
+    (:meth:`from_truth_view`), so the image is the truth image of the
+    re-weighted exitance (same units as ``TruthView.radiance``). ``records``:
+    one record or node list (:func:`replay_face_exitance`).
+
+    ``render(medium)`` is the forward protocol of ``birefjax.fit.fit_image``
+    (``forward=``): traceable in ``medium.sigma_a`` and ``medium.sigma_s``
+    (= σs′/(1 − g)), per channel (each channel re-weights the same record).
+    g, n_o, Δn and n_outside must equal the recorded ones (an error, also
+    under ``jit``, through :func:`equinox.error_if`): the record is a walk at
+    that g and those indices, and the law was computed with them.
+    """
+
+    records: tuple
+    face: np.ndarray
+    law: np.ndarray
+    part: str = eqx.field(static=True, default="all")
+
+    def __init__(self, records, face, law, part="all"):
+        self.records = tuple(_as_nodes(records))
+        face = np.asarray(face)
+        law = np.asarray(law, np.float64)
+        if face.shape != law.shape or face.ndim != 2:
+            raise InputError("ReplayImageModel: face and law must be (H, W) arrays of one shape")
+        if np.any(face >= self.records[0].n_faces):
+            raise InputError("ReplayImageModel: face index beyond the record's faces (another mesh?)")
+        self.face = face.astype(np.int32)
+        self.law = law
+        self.part = part
+
+    @classmethod
+    def from_truth_view(cls, records, view, part="all"):
+        """From a :class:`birefjax.render.truth.TruthView` (its ``face`` and
+        ``law`` arrays; any object with those attributes)."""
+        return cls(records, view.face, view.law, part=part)
+
+    @property
+    def shape(self):
+        return self.face.shape
+
+    def _checked(self, medium):
+        r0 = self.records[0]
+        x = jnp.asarray(medium.sigma_a)
+        for name in ("g", "n_o", "delta_n", "n_outside"):
+            v = jnp.asarray(getattr(medium, name))
+            ref = getattr(r0, name)
+            tol = 1e-6 * max(abs(ref), 1.0)
+            try:
+                bad = bool(np.any(np.abs(np.asarray(v, np.float64) - ref) > tol))
+            except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+                x = eqx.error_if(x, jnp.any(jnp.abs(v - ref) > tol), f"ReplayImageModel: medium.{name} differs from the recorded {ref}")
+                continue
+            if bad:
+                raise InputError(f"ReplayImageModel: medium.{name} = {np.asarray(v)} but the record was walked at {ref}; "
+                                 "the replay re-weights σa and σs only (record another walk)")
+        return x
+
+    def face_exitance(self, medium):
+        """(ch, F) exitance and variance per channel of ``medium``."""
+        sa = self._checked(medium)
+        ss = jnp.asarray(medium.sigma_s)
+        sa, ss = jnp.broadcast_arrays(jnp.atleast_1d(sa), jnp.atleast_1d(ss))
+        f = lambda a, s: replay_face_exitance(self.records, a, s, part=self.part)
+        return jax.vmap(f)(sa.reshape(-1), ss.reshape(-1))
+
+    def _image(self, per_face, law):
+        m = self.face >= 0
+        fi = np.clip(self.face, 0, None)
+        vals = per_face.T[fi]  # (H, W, ch)
+        return jnp.where(m[..., None], jnp.asarray(law, vals.dtype)[..., None] * vals, 0)
+
+    def render(self, medium):
+        """(H, W, ch) image of the re-weighted walk for ``medium``."""
+        E, _ = self.face_exitance(medium)
+        return self._image(E, self.law)
+
+    def variance(self, medium):
+        """(H, W, ch) variance of :meth:`render` (the face tallies' squared
+        standard errors through the law; pixels of one face are correlated)."""
+        _, V = self.face_exitance(medium)
+        return self._image(V, self.law**2)
