@@ -4,6 +4,9 @@ Public entries: :func:`simulate_slab` → :class:`SlabResult`;
 :func:`simulate_mesh` (a closed triangle mesh; source :class:`PencilBeam` or
 :class:`birefjax.geometry.DirectionalLight`) → :class:`MeshResult`;
 :func:`check_mesh_source` (the same source checks in NumPy, for a preflight);
+:func:`record_mesh_walk` → (:class:`MeshResult`, :class:`WalkRecord`) and
+:func:`replay_face_exitance` / :class:`ReplayImageModel` (the walk
+re-weighted to new σa, σs: perturbation Monte Carlo, ``papers/replay.md``);
 :func:`build_profile_table` → :class:`ProfileTable` (the tabulated baseline
 run behind :func:`birefjax.scatter.tabulated_profile`) and
 :func:`save_profile_table`. Notes, model choices and validation:
@@ -16,6 +19,10 @@ from .checks import check_mesh_source as check_mesh_source
 from .mesh import MeshResult as MeshResult
 from .mesh import PencilBeam as PencilBeam
 from .mesh import simulate_mesh as simulate_mesh
+from .record import WalkRecord as WalkRecord
+from .replay import ReplayImageModel as ReplayImageModel
+from .replay import record_mesh_walk as record_mesh_walk
+from .replay import replay_face_exitance as replay_face_exitance
 from .slab import SlabResult as SlabResult
 from .slab import simulate_slab as simulate_slab
 from .tables import build_profile_table as build_profile_table
@@ -25,6 +32,7 @@ from .tables import default_rho_edges as default_rho_edges
 from .tables import save_profile_table as save_profile_table
 
 __all__ = [
-    "MeshResult", "PencilBeam", "ProfileTable", "SlabResult", "build_profile_table", "check_mesh_source", "default_k_edges", "default_k_max",
-    "default_rho_edges", "save_profile_table", "simulate_mesh", "simulate_slab",
+    "MeshResult", "PencilBeam", "ProfileTable", "ReplayImageModel", "SlabResult", "WalkRecord", "build_profile_table", "check_mesh_source",
+    "default_k_edges", "default_k_max", "default_rho_edges", "record_mesh_walk", "replay_face_exitance", "save_profile_table", "simulate_mesh",
+    "simulate_slab",
 ]

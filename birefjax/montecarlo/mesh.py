@@ -284,7 +284,7 @@ def simulate_mesh(
       says so). The tallies do not depend on it (bitwise).
 
     **Returns:** :class:`MeshResult`; with ``record``: ``(MeshResult,
-    WalkRecord)`` (:class:`birefjax.montecarlo.replay.WalkRecord`).
+    WalkRecord)`` (:class:`birefjax.montecarlo.record.WalkRecord`).
     """
     n_photons = int(n_photons)
     if n_photons < 1:
@@ -367,7 +367,7 @@ def simulate_mesh(
     result = _assemble(static, kind, n_photons, lane_sums, bins, r_edges_np, mesh.face_areas(), disk_area, lost, iterations, entry)
     if not capacity:
         return result
-    from .replay import mesh_hash, walk_record_from_chunks
+    from .record import mesh_hash, walk_record_from_chunks
 
     settings = dict(
         batch=batch, chunk_photons=chunk_photons, weight_threshold=float(weight_threshold),
