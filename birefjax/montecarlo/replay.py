@@ -79,8 +79,8 @@ def record_mesh_walk(key, mesh, medium, *, n_photons, source, record=True, **kwa
 # ---------------------------------------------------------------- re-weighting
 def _contributions(record: WalkRecord, sigma_a, sigma_s, part):
     r"""Re-weighted rows $w (\sigma_s/\sigma_{s0})^k e^{-(\sigma_t-\sigma_{t0})L}$
-    (exactly w at σ₀), zero outside ``part``."""
-    dtype = jnp.result_type(jnp.asarray(record.weight).dtype, jnp.asarray(sigma_a).dtype, jnp.asarray(sigma_s).dtype)
+    (exactly w at σ₀), zero outside ``part``; in the record's dtype."""
+    dtype = jnp.asarray(record.weight).dtype  # the record's (the walk's) precision
     w = jnp.asarray(record.weight, dtype)
     k = jnp.asarray(record.k)
     L = jnp.asarray(record.path_length, dtype)

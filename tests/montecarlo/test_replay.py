@@ -108,12 +108,14 @@ def test_replay_matches_an_independent_walk(recorded):
 
 def test_gradients_match_finite_differences(recorded):
     _, _, rec = recorded
-    total = jax.jit(lambda a, s: jnp.sum(replay_face_exitance(rec, a, s)[0] * jnp.asarray(CUBE.face_areas(), jnp.float32)))
-    ga, gs = jax.grad(total, argnums=(0, 1))(jnp.float32(SA1), jnp.float32(SS1))
+    dt = np.asarray(rec.weight).dtype
+    total = jax.jit(lambda a, s: jnp.sum(replay_face_exitance(rec, a, s)[0] * jnp.asarray(CUBE.face_areas(), dt)))
+    ga, gs = jax.grad(total, argnums=(0, 1))(jnp.asarray(SA1, dt), jnp.asarray(SS1, dt))
     assert np.isfinite(float(ga)) and np.isfinite(float(gs))
     for g, args in ((ga, lambda h: (SA1 + h, SS1)), (gs, lambda h: (SA1, SS1 + h))):
         h = 2e-3
-        fd = (float(total(*map(jnp.float32, args(h)))) - float(total(*map(jnp.float32, args(-h))))) / (2 * h)
+        at = lambda h: total(*(jnp.asarray(v, dt) for v in args(h)))
+        fd = (float(at(h)) - float(at(-h))) / (2 * h)
         assert abs(float(g) - fd) < 2e-2 * abs(fd) + 1e-4, (float(g), fd)
 
 
@@ -192,7 +194,7 @@ def test_image_model(recorded):
     with pytest.raises(InputError, match="g"):
         model.render(medium(g=0.5))
     with pytest.raises(Exception, match="recorded"):
-        jax.jit(lambda g: model.render(Medium(SA0, SS0, g, n_o=ETA)))(jnp.float32(0.5)).block_until_ready()
+        jax.jit(lambda g: model.render(Medium(SA0, SS0, g, n_o=ETA)))(jnp.asarray(0.5)).block_until_ready()
 
 
 @pytest.mark.slow
