@@ -77,7 +77,7 @@ def run(cfg, ctx):
     import jax.numpy as jnp
     import numpy as np
 
-    from birefjax.geometry import DirectionalLight, validate_mesh
+    from birefjax.geometry import DirectionalLight, build_bvh, validate_mesh
     from birefjax.montecarlo.replay import (
         ReplayImageModel,
         effective_sample_size,
@@ -87,7 +87,7 @@ def run(cfg, ctx):
         replay_face_exitance,
     )
     from birefjax.render import truth_view
-    from birefjax.scene import build_mesh, build_scene
+    from birefjax.scene import build_camera, build_mesh
 
     rc = cfg.record
     mesh = validate_mesh(build_mesh(cfg.scene, ctx.resolve))
@@ -129,10 +129,10 @@ def run(cfg, ctx):
     rec = merge_walk_records([load_walk_record(p) for p in done])
     rec.save(ctx.path("cup_record.npz"))
     dtype = jnp.zeros(()).dtype
-    scene, _ = build_scene(cfg, dtype=dtype, timings=ctx.timings, resolve=ctx.resolve)
+    bvh, camera = build_bvh(mesh, dtype=dtype), build_camera(cfg.camera, dtype)
     bire = medium.delta_n.item() != 0
     E0, V0 = replay_face_exitance(rec, rec.sigma_a0, rec.sigma_s0)
-    view = truth_view(scene.bvh, scene.camera, medium, np.asarray(E0), np.sqrt(np.asarray(V0)), face_normals=mesh.face_normals(),
+    view = truth_view(bvh, camera, medium, np.asarray(E0), np.sqrt(np.asarray(V0)), face_normals=mesh.face_normals(),
                       birefringent=bire, fresnel=cfg.render.fresnel)
     model = ReplayImageModel.from_truth_view(rec, view)
     q = cfg.replay
