@@ -97,7 +97,7 @@ def run(cfg, ctx):
     want = dict(sigma_a=medium.sigma_a.item(), sigma_s=medium.sigma_s.item(), photons=rc.photons_per_chunk, seed=cfg.seed,
                 batch=rc.batch, streams=rc.streams, n_faces=mesh.n_faces)
     key = jax.random.key(cfg.seed)
-    new, walk_s, walk_photons = 0, 0.0, 0
+    new, walk_s, walk_photons, times = 0, 0.0, 0, []
     for i in range(rc.chunks):
         path = folder / f"chunk_{i:04d}.npz"
         if path.is_file():
@@ -117,10 +117,14 @@ def run(cfg, ctx):
         rec = dataclasses.replace(rec, provenance=json.dumps(prov))
         rec.save(path)
         new, walk_s, walk_photons = new + 1, walk_s + dt, walk_photons + rc.photons_per_chunk
+        times.append(dt)
         ctx.log(f"replay_truth: chunk {i + 1}/{rc.chunks}: {rc.photons_per_chunk} photons in {dt:.1f} s "
                 f"({rc.photons_per_chunk / dt:.0f} photons/s incl. compile), {rec.n_records} crossings, overflow {rec.overflow}")
     done = [folder / f"chunk_{i:04d}.npz" for i in range(rc.chunks)]
-    out = {"chunks_new": new, "walk_s": walk_s, "photons_per_s": walk_photons / walk_s if walk_s else None,
+    # the first new chunk of a process compiles the walk (or loads it from the cache)
+    warm = rc.photons_per_chunk * (len(times) - 1) / sum(times[1:]) if len(times) > 1 else None
+    out = {"chunks_new": new, "walk_s": walk_s, "photons_per_s_incl_compile": walk_photons / walk_s if walk_s else None,
+           "photons_per_s_warm": warm,
            "chunks_done": sum(p.is_file() for p in done), "chunks": rc.chunks, "folder": str(folder)}
     if not all(p.is_file() for p in done):
         ctx.log(f"replay_truth: {out['chunks_done']}/{rc.chunks} chunks recorded; run the same command again to go on")
