@@ -114,7 +114,7 @@ def test_gradients_match_finite_differences(recorded):
     assert np.isfinite(float(ga)) and np.isfinite(float(gs))
     for g, args in ((ga, lambda h: (SA1 + h, SS1)), (gs, lambda h: (SA1, SS1 + h))):
         h = 2e-3
-        at = lambda h: total(*(jnp.asarray(v, dt) for v in args(h)))
+        at = lambda h, args=args: total(*(jnp.asarray(v, dt) for v in args(h)))
         fd = (float(at(h)) - float(at(-h))) / (2 * h)
         assert abs(float(g) - fd) < 2e-2 * abs(fd) + 1e-4, (float(g), fd)
 
