@@ -121,6 +121,45 @@ def e_solid_angle_ratio(wave_normal, optic_axis, n_o, delta_n):
     return mk2 * jnp.sqrt(mk2) / (no2 * no2 * (no2 + Delta))
 
 
+def _mode_exit_factor(mu, w_c, w_in, medium, k_in, mode: str, T=None):
+    r"""½ p(k̂_in·k̂_b) J_b T_b of exit mode ``mode`` = b ∈ {"o", "e"} for the
+    internal ray ω given by its dot products μ = ω·ẑ, ``w_c`` = ω·ĉ (ĉ the
+    unit optic axis) and ``w_in`` = ω·k̂_in (any matching shapes; the
+    element-wise form of :func:`_mode_exit`). The e-wave of ray ω has the index
+    vector m = Bω/√(ωᵀBω), B = n_e² I − Δĉĉᵀ (:func:`birefjax.optics.wave_from_ray`),
+    so with |Bω|² = n_e⁴ − Δ(2n_e² − Δ)(ω·ĉ)² its wave normal has
+    k̂·ẑ = (n_e²μ − Δ(ω·ĉ)ĉ_z)/|Bω|, k̂·k̂_in = (n_e²(ω·k̂_in) − Δ(ω·ĉ)(ĉ·k̂_in))/|Bω|,
+    k̂·ĉ = n_o²(ω·ĉ)/|Bω| (for J_e, :func:`e_solid_angle_ratio`) and the
+    phase index |m|² = |Bω|²/(n_e² − Δ(ω·ĉ)²). ``T`` (optional): the
+    transmittance, else the unpolarised Fresnel factor of the mode's phase
+    index at its wave-normal angle (``fresnel_method="isotropic"``)."""
+    from ..optics import fresnel_dielectric
+    from ..scatter import hg_phase
+
+    n_o, n_out = medium.n_o, medium.n_outside
+    if mode == "o":
+        if T is None:
+            T = 1 - fresnel_dielectric(mu, n_o, n_out).R
+        return 0.5 * hg_phase(jnp.clip(w_in, -1.0, 1.0), medium.g) * T
+    axis = jnp.asarray(medium.optic_axis)
+    c = axis / jnp.sqrt(jnp.sum(axis * axis))
+    dn = medium.delta_n
+    no2 = n_o * n_o
+    Delta = dn * (2 * n_o + dn)
+    ne2 = no2 + Delta
+    bw2 = ne2 * ne2 - Delta * (2 * ne2 - Delta) * w_c * w_c  # |Bω|²
+    inv_bw = jax.lax.rsqrt(bw2)
+    kz = (ne2 * mu - Delta * w_c * c[2]) * inv_bw
+    kin = (ne2 * w_in - Delta * w_c * jnp.dot(c, k_in)) * inv_bw
+    kc = no2 * w_c * inv_bw
+    mk2 = no2 * no2 + (2 * no2 * Delta + Delta * Delta) * kc * kc
+    J = mk2 * jnp.sqrt(mk2) / (no2 * no2 * ne2)
+    if T is None:
+        n_phase = jnp.sqrt(bw2 / (ne2 - Delta * w_c * w_c))
+        T = 1 - fresnel_dielectric(kz, n_phase, n_out).R
+    return 0.5 * hg_phase(jnp.clip(kin, -1.0, 1.0), medium.g) * J * T
+
+
 def _mode_exit(omega, k_in, medium, fresnel_method, mode: str):
     r"""½ p(k̂_in·k̂_b(ω)) J_b(ω) T_b(ω) for exit mode ``mode`` = b ∈ {"o", "e"}
     of once-scattered light leaving along the internal ray ω (..., 3) through
@@ -130,63 +169,72 @@ def _mode_exit(omega, k_in, medium, fresnel_method, mode: str):
     ``fresnel_method`` "isotropic": T_b = 1 − F(k̂_b·ẑ; |m_b| → n_outside),
     the unpolarised Fresnel factor of the mode's phase index at its
     wave-normal angle (``birefjax.optics.fresnel_exit(method="isotropic")``,
-    written element-wise); "exact": the full o/e boundary solve of
-    :func:`birefjax.optics.fresnel_exit` (10× the cost; the same maps within
-    the walk's noise for the seed material and calcite,
+    written element-wise, :func:`_mode_exit_factor`); "exact": the full o/e
+    boundary solve of :func:`birefjax.optics.fresnel_exit` (10× the cost; the
+    same maps within the walk's noise for the seed material and calcite,
     papers/gao-xiao-single-scattering.md)."""
-    from ..optics import fresnel_dielectric, fresnel_exit, wave_from_ray
-    from ..scatter import hg_phase
+    from ..optics import fresnel_exit
 
     if fresnel_method not in ("exact", "isotropic"):
         raise ValueError(f"fresnel_method must be 'exact' or 'isotropic', got {fresnel_method!r}")
-    shape = omega.shape[:-1]
-    w = jnp.reshape(omega, (-1, 3))
-    axis, n_o, dn, n_out = medium.optic_axis, medium.n_o, medium.delta_n, medium.n_outside
-    if mode == "o":
-        k, n_phase, J = w, n_o, 1.0
-    else:
-        m_e = jax.vmap(lambda r: wave_from_ray(r, axis, n_o, delta_n=dn))(w)
-        n_phase = jnp.sqrt(jnp.sum(m_e * m_e, axis=-1))
-        k = m_e / n_phase[:, None]
-        J = e_solid_angle_ratio(k, axis, n_o, dn)
+    axis = jnp.asarray(medium.optic_axis)
+    c = axis / jnp.sqrt(jnp.sum(axis * axis))
+    T = None
     if fresnel_method == "exact":
+        shape = omega.shape[:-1]
+        w = jnp.reshape(omega, (-1, 3))
         up = jnp.zeros((3,), w.dtype).at[2].set(1.0)
-        T = jax.vmap(lambda r: fresnel_exit(r, up, axis, n_o, None, n_out, mode, delta_n=dn, method="exact").T)(w)
-    else:
-        T = 1 - fresnel_dielectric(k[:, 2], n_phase, n_out).R
-    p = hg_phase(jnp.clip(k @ k_in, -1.0, 1.0), medium.g)
-    return jnp.reshape(0.5 * p * J * T, shape)
+        T = jax.vmap(lambda r: fresnel_exit(r, up, axis, medium.n_o, None, medium.n_outside, mode,
+                                            delta_n=medium.delta_n, method="exact").T)(w).reshape(shape)
+    return _mode_exit_factor(omega[..., 2], omega @ c, omega @ k_in, medium, k_in, mode, T)
 
 
-def e_escape_depth(x, y, ray, medium, s0, *, iterations: int = 4):
+def e_escape_depth(x, y, ray, medium, s0=None):
     r"""Where on the ray P = s ŝ the e-wave towards (x, y, 0) starts to leave:
     the root of |m_t(ω(s))|² = n_outside² (m the e-wave's index vector for the
-    ray direction ω = (x − P)/|x − P|, :func:`birefjax.optics.wave_from_ray`;
-    m_t its part along the face), by ``iterations`` Newton steps from ``s0``
-    (the o-wave's :func:`escape_depth`, the root at Δn = 0), kept ≥ 0 (4 steps:
-    within 1e-6 of the converged root for calcite at 45°, 1e-3 with 3). Lets
-    the e-exit integral start at its own critical angle, so that the map is
-    smooth in Δn and the optic axis (a critical angle inside a quadrature
-    interval is a square-root kink that moves with them)."""
-    from ..optics import wave_from_ray
+    ray direction ω ∝ D(s) = X − s ŝ, X = (x, y, 0),
+    :func:`birefjax.optics.wave_from_ray`; m_t its part along the face).
+    With m = BD/√(DᵀBD), B = n_e² I − Δĉĉᵀ, the condition is the quadratic
+    cone Dᵀ(BPB − n_out²B)D = 0 (P the projection on the face), and D is
+    linear in s: the root of a quadratic, $q(s) = As^2 + B_1 s + C$, taken in
+    the form without cancellation. q(0) ≥ 0 (a grazing wave is totally
+    reflected) and A = ŝᵀQŝ < 0 for a refracted ray (the reversed ray's
+    wave has the incident tangential index < n_out): one positive root, the
+    smallest s ≥ 0 from which the e-wave escapes (the o-wave's is
+    :func:`escape_depth`, the root at Δn = 0). Where no root exists (A ≥ 0:
+    light along the reversed ray cannot leave as an e-wave) ``s0`` (default
+    the o-wave's escape depth) is returned. Lets the e-exit integral start at
+    its own critical angle, so that the map is smooth in Δn and the optic
+    axis (a critical angle inside a quadrature interval is a square-root kink
+    that moves with them). (Until 2026-12-25: 4 Newton steps from the o-wave's
+    root, within 1e-6 of this root.)"""
+    from .._numerics import safe_sqrt
 
-    axis, n_o, dn, n_out = medium.optic_axis, medium.n_o, medium.delta_n, medium.n_outside
-
-    def G(s, px, py):
-        D = jnp.stack([px - s * ray[0], py - s * ray[1], -s * ray[2]])
-        m = wave_from_ray(D / jnp.sqrt(jnp.sum(D * D)), axis, n_o, delta_n=dn)
-        return m[0] * m[0] + m[1] * m[1] - n_out * n_out
-
-    def newton(s, px, py):
-        for _ in range(iterations):
-            g, dg = jax.jvp(lambda q: G(q, px, py), (s,), (jnp.ones_like(s),))
-            step = jnp.where(jnp.abs(dg) > 0, g / jnp.where(jnp.abs(dg) > 0, dg, 1.0), 0.0)
-            s = jnp.maximum(s - step, 0.0)
-        return s
-
-    shape = jnp.shape(s0)
-    xb, yb, sb = (jnp.broadcast_to(q, shape).reshape(-1) for q in (x, y, s0))
-    return jax.vmap(newton)(sb, xb, yb).reshape(shape)
+    x = jnp.asarray(x)
+    y = jnp.asarray(y)
+    axis = jnp.asarray(medium.optic_axis)
+    cv = axis / jnp.sqrt(jnp.sum(axis * axis))
+    n_o, dn, n_out = medium.n_o, medium.delta_n, medium.n_outside
+    Delta = dn * (2 * n_o + dn)
+    ne2 = n_o * n_o + Delta
+    n2 = n_out * n_out
+    Xc = x * cv[0] + y * cv[1]
+    Xr = x * ray[0] + y * ray[1]
+    rc = jnp.dot(ray, cv)
+    ax, ay = ne2 * x - Delta * Xc * cv[0], ne2 * y - Delta * Xc * cv[1]  # face part of B X
+    bx, by = ne2 * ray[0] - Delta * rc * cv[0], ne2 * ray[1] - Delta * rc * cv[1]  # face part of B ŝ
+    a = n2 * (ne2 - Delta * rc * rc) - bx * bx - by * by  # −A
+    b = 2 * n2 * (ne2 * Xr - Delta * Xc * rc) - 2 * (ax * bx + ay * by)  # B_1
+    cc = jnp.maximum(ax * ax + ay * ay - n2 * (ne2 * (x * x + y * y) - Delta * Xc * Xc), 0.0)  # C
+    ok = a > 0
+    a_s = jnp.where(ok, a, 1.0)
+    sq = safe_sqrt(b * b + 4 * a_s * cc)
+    den = sq - b
+    s = jnp.where(b >= 0, (b + sq) / (2 * a_s), 2 * cc / jnp.where(den > 0, den, 1.0))
+    if s0 is None:
+        eta = n_o / n_out
+        s0 = escape_depth(x, y, ray, jnp.sqrt(jnp.maximum(1.0 - 1.0 / (eta * eta), 0.0)))
+    return jnp.where(ok, jnp.maximum(s, 0.0), s0)
 
 
 def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=None, exit_modes: bool = False,
@@ -210,13 +258,15 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=No
     8 nodes, ≲ 1e-5 at 16, for points 0.01–5 mm from the entry at 0° and 45°
     (tests/render/test_slices.py). The integrand is finite everywhere; at the
     entry point itself the exitance diverges like 1/|x| (integrable: pixel
-    averages in :func:`beam_spot_maps`).
+    averages in :func:`beam_spot_maps`). Along the nodes s + ℓ = c + h eᵗ and
+    every direction cosine of ω = (X − sŝ)/ℓ is (X·a − s ŝ·a)/ℓ: the
+    integrand is element-wise in s and 1/ℓ.
 
     ``exit_modes`` (static): the uniaxial exit of the walk instead — the
     scattered light leaves as o or e (½ each) with the phase function between
     the incoming ``wave_normal`` (default ``ray``) and each mode's wave
     normal, the e-ray's solid-angle ratio and each mode's transmittance
-    (:func:`_mode_exit`; ``fresnel_method`` "isotropic" or "exact" as in
+    (:func:`_mode_exit_factor`; ``fresnel_method`` "isotropic" or "exact" as in
     :func:`birefjax.optics.fresnel_exit`); each mode's integral starts at its
     own critical angle (:func:`escape_depth`, :func:`e_escape_depth`). At
     Δn = 0 it equals the isotropic form.
@@ -224,6 +274,8 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=No
     from ..optics import fresnel_dielectric
     from ..scatter import hg_phase
 
+    if fresnel_method not in ("exact", "isotropic"):
+        raise ValueError(f"fresnel_method must be 'exact' or 'isotropic', got {fresnel_method!r}")
     x = jnp.asarray(x)
     y = jnp.asarray(y)
     dtype = jnp.result_type(x, y, ray)
@@ -242,34 +294,46 @@ def single_scatter_exitance(x, y, ray, medium, *, n_samples: int, wave_normal=No
     # 1e-6 mean free paths away, a finite, well-conditioned value
     h = jnp.maximum(h, 1e-6 / sigma_t)
     n_ax = -1 - sigma_t.ndim
+    rz = jnp.abs(ray[2])
+    pt = lambda q: jnp.asarray(q)[(...,) + (None,) * (1 + sigma_t.ndim)]  # a per-point value on the node axes
 
     def integral(s_c, angular):
-        """∫_{s_c} σs e^{−σt(s+ℓ)} A μ/ℓ² ds on the sinh/v² Gauss nodes; ``angular(t, s, μ, ω)``."""
+        """∫_{s_c} σs e^{−σt(s+ℓ)} A μ/ℓ² ds on the sinh/v² Gauss nodes; ``angular(t, s, μ, 1/ℓ)``."""
         s_c = s_c[..., None][(...,) + chan]
         t_c = jnp.arcsinh((s_c - c) / h)
         span = jnp.arcsinh((s_c + 30.0 / sigma_t - c) / h) - t_c
         t = t_c + span * vv * vv
         dt = span * 2 * vv * wvv
-        s = c + h * jnp.sinh(t)
-        ell = h * jnp.cosh(t)
-        mu = jnp.clip(s * jnp.abs(ray[2]) / ell, 0.0, 1.0)
-        omega = None
-        if exit_modes:
-            X3 = jnp.stack(jnp.broadcast_arrays(x[(...,) + (None,) * (s.ndim - x.ndim)],
-                                                y[(...,) + (None,) * (s.ndim - y.ndim)], jnp.zeros_like(s)), axis=-1)
-            D = X3 - s[..., None] * ray
-            omega = D / jnp.sqrt(jnp.sum(D * D, axis=-1, keepdims=True))
-        f = angular(t, s, mu, omega) * jnp.exp(-sigma_t * (s + ell)) * mu / ell
+        et = jnp.exp(t)
+        emt = 1 / et
+        s = c + 0.5 * h * (et - emt)  # c + h sinh t
+        inv_ell = 2 / (h * (et + emt))  # 1/(h cosh t)
+        mu = jnp.clip(s * rz * inv_ell, 0.0, 1.0)
+        f = angular(t, s, mu, inv_ell) * jnp.exp(-sigma_t * (c + h * et)) * mu * inv_ell
         return jnp.sum(f * dt, axis=n_ax)
 
     if exit_modes:
         k_in = ray if wave_normal is None else jnp.asarray(wave_normal, dtype)
-        o = integral(s_o, lambda t, s, mu, w: _mode_exit(w, k_in, medium, fresnel_method, "o"))
-        s_e = e_escape_depth(x, y, ray, medium, s_o)
-        e = integral(s_e, lambda t, s, mu, w: _mode_exit(w, k_in, medium, fresnel_method, "e"))
-        total = o + e
+        axis = jnp.asarray(medium.optic_axis)
+        cv = axis / jnp.sqrt(jnp.sum(axis * axis))
+
+        def cosines(s, inv_ell, a):
+            """ω·a at the nodes for a fixed vector a."""
+            return (pt(x * a[0] + y * a[1]) - s * jnp.dot(ray, a)) * inv_ell
+
+        def mode(b):
+            def angular(t, s, mu, inv_ell):
+                if fresnel_method == "exact":
+                    X3 = jnp.stack(jnp.broadcast_arrays(pt(x), pt(y), jnp.zeros_like(s)), axis=-1)
+                    omega = (X3 - s[..., None] * ray) * inv_ell[..., None]
+                    return _mode_exit(omega, k_in, medium, fresnel_method, b)
+                w_c = cosines(s, inv_ell, cv) if b == "e" else None
+                return _mode_exit_factor(mu, w_c, cosines(s, inv_ell, k_in), medium, k_in, b)
+            return angular
+
+        total = integral(s_o, mode("o")) + integral(e_escape_depth(x, y, ray, medium, s_o), mode("e"))
     else:
-        def iso(t, s, mu, w):
+        def iso(t, s, mu, inv_ell):
             p = hg_phase(-jnp.tanh(t), medium.g)  # cos(ŝ, ω) = (c − s)/ℓ = −tanh t
             return p * (1 - fresnel_dielectric(mu, medium.n_o, medium.n_outside).R)
 
@@ -311,6 +375,64 @@ def _duffy_nodes(x0, x1, y0, y1, q: int):
 
 NEAR_BLOCK = 2  # pixels per side around the entry point averaged with the Duffy fan (the four that touch it)
 NEAR_ORDER = 8  # Gauss–Legendre order per triangle side there (at least)
+FULL_BLOCK = 6  # pixels per side around the entry point with the full s × s rule; beyond, (s − 1)² points (≥ 2²)
+
+
+def _block_start(coords, step, b: int):
+    """Index of the first of ``b`` pixels (static) centred on the entry point x = 0."""
+    return jnp.clip(jnp.round((0 - coords[0]) / step - 0.5 * (b - 1)).astype(jnp.int32), 0, coords.shape[0] - b)
+
+
+def _pixel_averages(terms, xs, ys, ss: int, ch_shape) -> dict:
+    r"""Pixel averages of the maps ``terms(X, Y)`` on the uniform grid of
+    centres ``xs``, ``ys``: tensor Gauss–Legendre rules, of order ``ss`` on the
+    ``FULL_BLOCK``² pixels around the entry point and of order max(2, ss − 1)
+    beyond (the map is smooth there, on the scale of its distance r from the
+    entry: the order-q rule's error falls like (Δx/r)^{2q}; for the seed
+    material at 24 px over ±6 mm, 2 × 2 instead of 3 × 3 points moves pixels
+    ≥ 2.5 pixels from the entry by ≤ 2e-4 relative), and the Duffy fan
+    (:func:`_duffy_nodes`, max(ss, ``NEAR_ORDER``)² points per triangle) on
+    the ``NEAR_BLOCK``² pixels touching it, where the once-scattered exitance
+    diverges like 1/|x|. All points go through ``terms`` in one call."""
+    X, Y = jnp.meshgrid(xs, ys, indexing="xy")
+    dx = (xs[-1] - xs[0]) / (xs.shape[0] - 1)
+    dy = (ys[-1] - ys[0]) / (ys.shape[0] - 1)
+
+    def block(b: int):
+        """(start, centres CX, CY) of the b × b pixels around the entry point (static b, clipped to the grid)."""
+        bx, by = min(b, xs.shape[0]), min(b, ys.shape[0])
+        ix, iy = _block_start(xs, dx, bx), _block_start(ys, dy, by)
+        CX, CY = jnp.meshgrid(jax.lax.dynamic_slice(xs, (ix,), (bx,)), jax.lax.dynamic_slice(ys, (iy,), (by,)), indexing="xy")
+        return (iy, ix), CX, CY
+
+    def tensor(CX, CY, q: int):
+        """q × q Gauss–Legendre points and weights (÷ pixel area) of the pixels centred at CX, CY."""
+        g, wg = _gauss_legendre(q, X.dtype)
+        ox, oy = jnp.meshgrid(g - 0.5, g - 0.5, indexing="xy")
+        W = jnp.broadcast_to(jnp.outer(wg, wg).reshape(-1), CX.shape + (q * q,))
+        return CX[..., None] + dx * ox.reshape(-1), CY[..., None] + dy * oy.reshape(-1), W
+
+    q_far = max(2, ss - 1)
+    parts = [(None, tensor(X, Y, q_far))]  # (where in the map, (X, Y, W) with the nodes last)
+    if q_far < ss:
+        at, CX, CY = block(FULL_BLOCK)
+        parts.append((at, tensor(CX, CY, ss)))
+    at, CX, CY = block(NEAR_BLOCK)
+    parts.append((at, _duffy_nodes(CX - 0.5 * dx, CX + 0.5 * dx, CY - 0.5 * dy, CY + 0.5 * dy, max(ss, NEAR_ORDER))))
+    # one evaluation of all points (one trace of the integrands), then the weighted sums per part
+    vals = terms(jnp.concatenate([P[0].reshape(-1) for _, P in parts]), jnp.concatenate([P[1].reshape(-1) for _, P in parts]))
+    out, start = None, 0
+    for at, (PX, _, W) in parts:
+        n = PX.size
+        Wc = W.reshape(W.shape + (1,) * len(ch_shape))
+        avg = {k: jnp.sum(v[start:start + n].reshape(W.shape + ch_shape) * Wc, axis=W.ndim - 1) for k, v in vals.items()}
+        start += n
+        if out is None:
+            out = avg
+        else:
+            at = at + (0,) * len(ch_shape)
+            out = {k: jax.lax.dynamic_update_slice(v, avg[k].astype(v.dtype), at) for k, v in out.items()}
+    return out
 
 
 def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=None, supersample: int = 1) -> dict:
@@ -324,9 +446,11 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
     named by ``settings.profile``); ``supersample`` (static): 1 gives the
     values at the pixel centres; s > 1 gives pixel averages (what the Monte
     Carlo's ``surface_map`` bins hold; uniform grids): s × s Gauss–Legendre
-    points per pixel, and for the ``NEAR_BLOCK``² pixels around the entry
-    point, where the once-scattered exitance diverges like 1/|x|, the Duffy
-    fan of :func:`_duffy_nodes` with max(s, 4)² points per triangle.
+    points per pixel on the ``FULL_BLOCK``² pixels around the entry point and
+    max(2, s − 1)² beyond, where the map is smooth, and for the
+    ``NEAR_BLOCK``² pixels touching the entry point, where the once-scattered
+    exitance diverges like 1/|x|, the Duffy fan of :func:`_duffy_nodes` with
+    max(s, ``NEAR_ORDER``)² points per triangle (:func:`_pixel_averages`).
 
     **Returns:** ``{"single_o", "single_e", "multiple", "total"}`` each of
     shape ``(len(ys), len(xs), ch)`` (absent terms are zeros), plus
@@ -370,32 +494,12 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
             out["multiple"] = multiple(X, Y)
         return out
 
-    def averaged(X, Y, W):
-        """Σ_j W_j f(X_j, Y_j) over the last (node) axis of X, Y, W."""
-        Wc = W.reshape(W.shape + (1,) * len(ch_shape))
-        return {k: jnp.sum(v * Wc, axis=W.ndim - 1) for k, v in terms(X, Y).items()}
-
     X, Y = jnp.meshgrid(xs, ys, indexing="xy")
     ss = int(supersample)
     if ss == 1:
         out = terms(X, Y)
     else:
-        dx = (xs[-1] - xs[0]) / (xs.shape[0] - 1)
-        dy = (ys[-1] - ys[0]) / (ys.shape[0] - 1)
-        g, wg = _gauss_legendre(ss, X.dtype)
-        ox, oy = jnp.meshgrid(g - 0.5, g - 0.5, indexing="xy")
-        W = jnp.broadcast_to(jnp.outer(wg, wg).reshape(-1), X.shape + (ss * ss,))
-        out = averaged(X[..., None] + dx * ox.reshape(-1), Y[..., None] + dy * oy.reshape(-1), W)
-        # the pixels around the entry point: 1/|x| singular, Duffy fan
-        bx, by = min(NEAR_BLOCK, xs.shape[0]), min(NEAR_BLOCK, ys.shape[0])
-        ix = jnp.clip(jnp.round((0 - xs[0]) / dx - 0.5 * (bx - 1)).astype(jnp.int32), 0, xs.shape[0] - bx)
-        iy = jnp.clip(jnp.round((0 - ys[0]) / dy - 0.5 * (by - 1)).astype(jnp.int32), 0, ys.shape[0] - by)
-        cx = jax.lax.dynamic_slice(xs, (ix,), (bx,))
-        cy = jax.lax.dynamic_slice(ys, (iy,), (by,))
-        CX, CY = jnp.meshgrid(cx, cy, indexing="xy")
-        near = averaged(*_duffy_nodes(CX - 0.5 * dx, CX + 0.5 * dx, CY - 0.5 * dy, CY + 0.5 * dy, max(ss, NEAR_ORDER)))
-        at = (iy, ix) + (0,) * len(ch_shape)
-        out = {k: jax.lax.dynamic_update_slice(v, near[k].astype(v.dtype), at) for k, v in out.items()}
+        out = _pixel_averages(terms, xs, ys, ss, ch_shape)
     out["total"] = out["single_o"] + out["single_e"] + out["multiple"]
     out["R_specular"] = ent.R
     out["T_o"] = ent.T_o
