@@ -35,7 +35,9 @@ class RenderSettings:
       ``birefjax.scatter.profile_names()`` (``"dipole"`` = Jensen et al.
       2001); an unknown name raises :class:`birefjax.errors.InputError`.
     - ``entry_distance``: ``"planar"`` (Jensen's refracted planar estimate)
-      or ``"mesh"`` (ray cast from each sample towards the light).
+      or ``"mesh"`` (ray cast from each sample towards the light; also adds
+      the light that enters through the back face of the wall under a point,
+      single-scattering transmission, :func:`birefjax.render.single.wall_behind`).
     - ``n_mesh_samples``: the sample count the config asked for (0 = derived
       from the medium), a record only: the renderer never reads it. The
       gather runs over ``Scene.samples``, whose size is decided where the set

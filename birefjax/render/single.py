@@ -90,7 +90,27 @@ def mesh_entry_distance(bvh):
     return entry
 
 
-def single_scatter_view(scene, settings, x, n, d):
+def wall_behind(bvh, x, n, to_light):
+    """``(t, lit)``: the thickness of the wall under surface point ``x``
+    (outward unit normal ``n``), by a ray cast along −n to the first face it
+    leaves the solid through, and whether light along ``to_light`` reaches
+    that back face (it faces the light, and a shadow ray from it is free).
+    No such face (a miss, or one tilted more than 60° from −n: not a wall
+    with parallel faces) gives lit = False."""
+    from ..geometry import intersect, occluded, offset_origin
+
+    inward = -n
+    o = offset_origin(x, n, inward, scale=bvh.scale)
+    h = intersect(bvh, o, inward)
+    nb = h.normal_geometric
+    wall = h.hit & (jnp.dot(nb, inward) > 0.5)
+    ob = offset_origin(h.point, nb, to_light, scale=bvh.scale)
+    lit = wall & (jnp.dot(nb, to_light) > 0) & ~occluded(bvh, ob, to_light)
+    t = jnp.where(wall, jnp.dot(h.point - x, inward), jnp.ones_like(h.t))
+    return jnp.maximum(t, 0), lit
+
+
+def single_scatter_view(scene, settings, x, n, d, lit=None):
     """``(L_o, L_e)``: single-scattered radiance towards the camera at one
     pixel, split by the camera-side mode (o, e), per channel, for the light's
     ``irradiance``.
@@ -105,6 +125,16 @@ def single_scatter_view(scene, settings, x, n, d):
     ``settings.single_e`` off its static ``extraordinary=False`` path is used:
     no e-ray work is traced. ``"mesh"`` entry distances come from a ray cast
     through the scene's BVH (``birefjax.geometry.distance_to_surface``).
+
+    ``lit`` (optional): the shadow flag of x; the term for light entering at
+    x's own face is zeroed when it is False. With ``entry_distance="mesh"``
+    the light entering through the *back face* of the wall under x is added
+    (single-scattering transmission through a thin wall, e.g. the cup's far
+    side lit through its opening): :func:`wall_behind` finds the face and its
+    lit flag, and ``single_scattering_birefringent(..., thickness=t)`` gives
+    the term for a wall with parallel faces (closed form). The mesh walk's
+    once-scattered tally counts this light; the half-space term alone does
+    not (``papers/gao-xiao-single-scattering.md``, the cup).
     """
     from ..scatter import single_scattering_birefringent
 
@@ -119,13 +149,19 @@ def single_scatter_view(scene, settings, x, n, d):
     sig_a, sig_s = mc.sigma_a.reshape(-1), mc.sigma_s.reshape(-1)
     E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch).reshape(-1)
 
+    back = wall_behind(scene.bvh, x, n, light.to_light) if settings.entry_distance == "mesh" else None
+
     def one(a, s_, e, n_o, delta_n):
-        M = single_scattering_birefringent(
-            x, -d, n, light.to_light, a, s_, med.g, n_o, delta_n, med.optic_axis, med.n_outside,
-            irradiance=e, n_samples=settings.samples_per_ray, entry_distance=entry,
-            extraordinary=settings.single_e, fresnel_method=settings.fresnel, return_modes=True,
-        )
-        return jnp.sum(M, axis=0)  # (camera mode o, e)
+        kw = dict(irradiance=e, extraordinary=settings.single_e, fresnel_method=settings.fresnel, return_modes=True)
+        args = (x, -d, n, light.to_light, a, s_, med.g, n_o, delta_n, med.optic_axis, med.n_outside)
+        M = jnp.sum(single_scattering_birefringent(*args, n_samples=settings.samples_per_ray, entry_distance=entry, **kw), axis=0)
+        if lit is not None:
+            M = jnp.where(lit, M, jnp.zeros_like(M))
+        if back is not None:
+            t, lit_back = back
+            Mb = jnp.sum(single_scattering_birefringent(*args, thickness=t, **kw), axis=0)
+            M = M + jnp.where(lit_back, Mb, jnp.zeros_like(Mb))
+        return M  # (camera mode o, e)
 
     if not _dispersive(med):  # one index for all channels: closed over
         L = jax.vmap(lambda a, s_, e: one(a, s_, e, med.n_o, med.delta_n))(sig_a, sig_s, E)  # (ch, 2)

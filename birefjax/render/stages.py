@@ -146,9 +146,8 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
         s_o = zeros
         s_e = zeros
         if settings.single_o or settings.single_e:
-            s_o, s_e = single_scatter_view(scene, settings, xi, ni, di)
-            s_o = jnp.broadcast_to(jnp.where(li, s_o, 0), ch)
-            s_e = jnp.broadcast_to(jnp.where(li, s_e, 0), ch)
+            s_o, s_e = single_scatter_view(scene, settings, xi, ni, di, lit=li)
+            s_o, s_e = jnp.broadcast_to(s_o, ch), jnp.broadcast_to(s_e, ch)
         T_view = jnp.broadcast_to(1 - R, ch)
         return SurfaceShading(spec, s_o, s_e, T_view, jnp.broadcast_to((1 - R) / ci, ch))
 

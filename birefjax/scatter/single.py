@@ -87,13 +87,27 @@ def _check(sampling, radiometry):
         raise ValueError(f"radiometry must be 'physical' or 'jensen', got {radiometry!r}")
 
 
-def _ray_integral(x_o, normal, ray_c, ray_l, k_c, k_l, sigma_t, g, n_samples, sampling, jitter, entry_distance):
+def _ray_integral(x_o, normal, ray_c, ray_l, k_c, k_l, sigma_t, g, n_samples, sampling, jitter, entry_distance, thickness=None):
     r"""$\int_0^\infty p\,e^{-\sigma_t s}e^{-\sigma_t s'_i(s)}\,ds$ along camera ray ``ray_c``
-    for a light leg along ``ray_l`` (both unit, into the medium)."""
+    for a light leg along ``ray_l`` (both unit, into the medium).
+
+    ``thickness`` t (light entering through the parallel back face of a wall,
+    :func:`single_scattering_transmitted`): $s'_i = (t - s\mu_c)/\mu_l$ for
+    $s \le t/\mu_c$, in closed form
+    $p\,\frac{t}{\mu_c}\,\frac{e^{-a}-e^{-b}}{b-a}$, a = σt t/μ_l, b = σt t/μ_c."""
     dtype = jnp.result_type(sigma_t, ray_c)
     mu_c = jnp.abs(jnp.dot(ray_c, normal))
     mu_l = jnp.abs(jnp.dot(ray_l, normal))
     p = hg_phase(jnp.clip(-jnp.dot(k_l, k_c), -1.0, 1.0), g)
+    if thickness is not None:
+        tiny = jnp.finfo(dtype).tiny
+        a = sigma_t * thickness / jnp.maximum(mu_l, tiny)
+        d = sigma_t * thickness * (1 / jnp.maximum(mu_c, tiny) - 1 / jnp.maximum(mu_l, tiny))  # b − a
+        # (e^{−a} − e^{−b})/(b − a) = e^{−a} (1 − e^{−d})/d, finite at d → 0 (→ e^{−a})
+        small = jnp.abs(d) < 1e-4
+        d_safe = jnp.where(small, 1.0, d)
+        phi = jnp.where(small, 1 - 0.5 * d, -jnp.expm1(-d_safe) / d_safe)
+        return p * thickness / jnp.maximum(mu_c, tiny) * jnp.exp(-a) * phi
     G = mu_c / mu_l
     rate = sigma_t * (1 + G) if sampling == "sigma_tc" else sigma_t
     u = (jnp.arange(n_samples, dtype=dtype) + jitter) / n_samples
@@ -121,13 +135,16 @@ def _beam_factor(radiometry, cos_i, ray_l, normal, eta_exit):
     return cos_i / jnp.abs(jnp.dot(ray_l, normal)) / (eta_exit * eta_exit)
 
 
-def _geometry_ok(w_o, w_i, normal):
-    return (jnp.dot(w_o, normal) > 0) & (jnp.dot(w_i, normal) > 0)
+def _geometry_ok(w_o, w_i, normal, transmitted=False):
+    """The viewer above the exit face; the light above it (half-space) or, for
+    light through the back face of a wall (``transmitted``), below it."""
+    lit = jnp.dot(w_i, normal) < 0 if transmitted else jnp.dot(w_i, normal) > 0
+    return (jnp.dot(w_o, normal) > 0) & lit
 
 
 @functools.partial(jax.jit, static_argnames=("n_samples", "sampling", "radiometry", "entry_distance"))
 def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradiance=1.0, n_samples=16,
-                      sampling="sigma_tc", radiometry="physical", jitter=0.5, entry_distance=None):
+                      sampling="sigma_tc", radiometry="physical", jitter=0.5, entry_distance=None, thickness=None):
     r"""Once-scattered radiance L_o(x_o, w_o) of an isotropic medium (Jensen 2001 / Hery 2003).
 
     See the module docstring for the geometry, the defining integral and the
@@ -135,24 +152,32 @@ def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradi
     ``normal``, ``w_i`` unit (3,); ``sigma_a``, ``sigma_s`` mm⁻¹ (scalars);
     ``g`` HG mean cosine; ``eta`` = n_medium/n_outside (> 0); keyword
     ``irradiance`` E⊥; ``n_samples``, ``sampling``, ``radiometry``,
-    ``entry_distance`` static; ``jitter`` in [0, 1).
-    **Returns:** scalar radiance (0 when the light or viewer is below the surface).
+    ``entry_distance`` static; ``jitter`` in [0, 1); ``thickness`` (mm,
+    optional): the light enters through the back face of a wall with parallel
+    faces this far below x_o (outward normal −``normal``; w_i then points
+    below the exit face's plane): the single-scattering *transmission* of a
+    slab (Hanrahan & Krueger 1993), the integral in closed form
+    (``_ray_integral``); ``n_samples``, ``sampling``, ``jitter`` and
+    ``entry_distance`` are then unused.
+    **Returns:** scalar radiance (0 when the light or viewer is on the wrong side).
     """
     _check(sampling, radiometry)
     x_o, w_o, normal, w_i = (jnp.asarray(v) for v in (x_o, w_o, normal, w_i))
     n_in = -normal
     one = jnp.ones_like(jnp.asarray(eta))
     cam = refract_ordinary(-w_o, n_in, one, eta)
-    lig = refract_ordinary(-w_i, n_in, one, eta)
+    transmitted = thickness is not None
+    lig = refract_ordinary(-w_i, normal if transmitted else n_in, one, eta)
     cos_i = jnp.abs(jnp.dot(w_i, normal))
     cos_o = jnp.abs(jnp.dot(w_o, normal))
     T_in = 1 - fresnel_dielectric(cos_i, one, eta).R
     T_out = 1 - fresnel_dielectric(cos_o, one, eta).R
     sigma_t = sigma_a + sigma_s
-    I = _ray_integral(x_o, normal, cam.direction, lig.direction, cam.direction, lig.direction, sigma_t, g, n_samples, sampling, jitter, entry_distance)
+    I = _ray_integral(x_o, normal, cam.direction, lig.direction, cam.direction, lig.direction, sigma_t, g, n_samples, sampling, jitter,
+                      entry_distance, thickness)
     factor = _beam_factor(radiometry, cos_i, lig.direction, normal, eta)
     L = irradiance * factor * T_in * T_out * sigma_s * I
-    return jnp.where(_geometry_ok(w_o, w_i, normal), L, jnp.zeros_like(L))
+    return jnp.where(_geometry_ok(w_o, w_i, normal, transmitted), L, jnp.zeros_like(L))
 
 
 @functools.partial(
@@ -162,7 +187,7 @@ def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradi
 def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n_o, delta_n, optic_axis, n_outside=1.0,
                                    *, irradiance=1.0, n_samples=16, sampling="sigma_tc", radiometry="physical",
                                    jitter=0.5, entry_distance=None, weighting="fresnel", extraordinary=True,
-                                   phase_direction="wave_normal", fresnel_method="exact", return_modes=False):
+                                   phase_direction="wave_normal", fresnel_method="exact", return_modes=False, thickness=None):
     r"""Once-scattered radiance of a uniaxial medium along the o and e rays (seed eqs. 4–5).
 
     Each refracted leg (camera ray refracted at x_o from −w_o; light ray
@@ -217,6 +242,9 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
     split, for both legs). ``return_modes``
     (static) returns the (2, 2) array of terms [light mode a, camera mode b]
     (index 0 = o, 1 = e) instead of their sum ("seed": diagonal only, each ½L_xx).
+    ``thickness``: light through the back face of a parallel-faced wall, as
+    in :func:`single_scattering` (both legs then refract at their own face:
+    the light at the back face, inward normal +``normal``).
     """
     _check(sampling, radiometry)
     if weighting not in ("fresnel", "seed"):
@@ -224,7 +252,9 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
     if phase_direction not in ("wave_normal", "ray"):
         raise ValueError(f"phase_direction must be 'wave_normal' or 'ray', got {phase_direction!r}")
     eta_o = n_o / n_outside
-    kw = dict(irradiance=irradiance, n_samples=n_samples, sampling=sampling, radiometry=radiometry, jitter=jitter, entry_distance=entry_distance)
+    kw = dict(irradiance=irradiance, n_samples=n_samples, sampling=sampling, radiometry=radiometry, jitter=jitter, entry_distance=entry_distance,
+              thickness=thickness)
+    transmitted = thickness is not None
     if not extraordinary:
         L = single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta_o, **kw)
         if return_modes:
@@ -239,18 +269,20 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
     cos_o = jnp.abs(jnp.dot(w_o, normal))
 
     # Refraction of both legs into o and e (rays ŝ, wave normals k̂, phase indices).
-    def legs(d):
+    n_in_l = normal if transmitted else n_in  # inward normal of the face the light enters through
+
+    def legs(d, n_in):
         o = refract_ordinary(d, n_in, n_out, n_o)
         e = refract_extraordinary(d, n_in, optic_axis, n_out, n_o, delta_n=delta_n)
         ray = (o.direction, e.ray)
         k = (o.direction, e.wave_normal) if phase_direction == "wave_normal" else ray
         return ray, k, (jnp.asarray(n_o), e.n_phase)
 
-    ray_c, k_c, n_c = legs(-w_o)
-    ray_l, k_l, n_l = legs(-w_i)
+    ray_c, k_c, n_c = legs(-w_o, n_in)
+    ray_l, k_l, n_l = legs(-w_i, n_in_l)
 
     def integral(a, b):
-        return _ray_integral(x_o, normal, ray_c[b], ray_l[a], k_c[b], k_l[a], sigma_t, g, n_samples, sampling, jitter, entry_distance)
+        return _ray_integral(x_o, normal, ray_c[b], ray_l[a], k_c[b], k_l[a], sigma_t, g, n_samples, sampling, jitter, entry_distance, thickness)
 
     def beam_factor(a, n_exit):
         return _beam_factor(radiometry, cos_i, ray_l[a], normal, n_exit / n_out)
@@ -265,7 +297,8 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
         # T_b^exit(w_o) = 2 T_b^entry(−w_o) (equal to birefjax.optics.fresnel_exit,
         # see papers/gao-xiao-single-scattering.md). Both legs in one vmapped
         # boundary solve keeps the compiled program small.
-        split = jax.vmap(lambda d: fresnel_split(d, n_in, optic_axis, n_out, n_o, delta_n=delta_n, method=method))(jnp.stack([-w_i, -w_o]))
+        split = jax.vmap(lambda d, m: fresnel_split(d, m, optic_axis, n_out, n_o, delta_n=delta_n, method=method))(
+            jnp.stack([-w_i, -w_o]), jnp.stack([n_in_l, n_in]))
         T_a = (split.T_o[0], split.T_e[0])
         T_b = (2 * split.T_o[1], 2 * split.T_e[1])
         for a in (0, 1):
@@ -278,5 +311,5 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
         z = jnp.zeros_like(terms[0][0])
         terms[0][1] = terms[1][0] = z
     M = irradiance * jnp.stack([jnp.stack(terms[0]), jnp.stack(terms[1])])
-    M = jnp.where(_geometry_ok(w_o, w_i, normal), M, jnp.zeros_like(M))
+    M = jnp.where(_geometry_ok(w_o, w_i, normal, transmitted), M, jnp.zeros_like(M))
     return M if return_modes else jnp.sum(M)
