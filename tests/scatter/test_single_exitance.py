@@ -141,8 +141,11 @@ def test_wall_transmission_birefringent_at_zero_delta_n(x64):
 @pytest.mark.parametrize("inc", [0.0, 45.0])
 def test_slab_walk_once_scattered_matches(inc, x64):
     """The slab walk's once-scattered reflectance of a half-space and transmittance of a 3 mm slab (the cup's
-    wall) against the renderer's exitance: within 4σ of the walk plus 1 % (the walk also counts the once-scattered
-    light of internally reflected unscattered beams, which the term leaves out: ≈ 0.3 % here)."""
+    wall) against the renderer's exitance. Reflectance: within 4σ of the walk plus 1 %. Transmittance: the walk
+    also counts once-scattered light that met one face reflection on the way (the unscattered beam reflected at
+    the exit face, the scattered light reflected at the entry face), which the closed form leaves out: the walk
+    is 3.2 % (0°) and 2.9 % (45°) above it at 10⁶ photons (papers/gao-xiao-single-scattering.md); asserted:
+    the term below the walk by 0–5 % (4σ each side)."""
     from birefjax.materials.crystals import seed_table2_medium
     from birefjax.montecarlo import simulate_slab
 
@@ -150,7 +153,7 @@ def test_slab_walk_once_scattered_matches(inc, x64):
     import equinox as eqx
 
     med = eqx.tree_at(lambda m: m.delta_n, med, jnp.float32(0.0))
-    kw = dict(n_photons=200_000, birefringent=False, r_edges=np.array([0.0, 1.0]), incidence_deg=inc, map_pixels=2,
+    kw = dict(n_photons=1_000_000, birefringent=False, r_edges=np.array([0.0, 1.0]), incidence_deg=inc, map_pixels=2,
               tally_r_edges=np.array([0.0, 1e4]), tally_k_edges=np.array([1, 2]), k_max=2, batch=4096)
     eta = 1.61
     ci = math.cos(math.radians(inc))
@@ -160,4 +163,19 @@ def test_slab_walk_once_scattered_matches(inc, x64):
     wall = simulate_slab(jax.random.key(4), med, thickness=3.0, **kw)
     Et = _exitance(lambda wo: single_scattering(jnp.zeros(3), wo, jnp.asarray(NRM), _light(inc, True), SA, SS, 0.0, eta,
                                                 thickness=3.0), 16, 32) / ci
-    assert abs(Et - float(wall.single_transmittance)) <= 4 * float(wall.single_transmittance_stderr) + 0.01 * Et
+    T1, dT1 = float(wall.single_transmittance), float(wall.single_transmittance_stderr)
+    assert 0.95 * T1 - 4 * dT1 <= Et <= T1 + 4 * dT1
+
+
+@pytest.mark.parametrize("t", [0.0, 1e-6, 1e6])
+def test_wall_transmission_extremes_float32(t):
+    """Finite values and gradients at zero, tiny and huge walls, grazing light (float32); 0 for t = 0."""
+    wo = jnp.asarray([0.0, 0.0, 1.0], jnp.float32)
+    wi = jnp.asarray([math.sqrt(1 - 1e-6), 0.0, -1e-3], jnp.float32)
+    f = lambda t, s: single_scattering_birefringent(jnp.zeros(3), wo, jnp.asarray(NRM, jnp.float32), wi, SA, s, 0.5, 1.61, 0.03,
+                                                     jnp.asarray([0.7, 0.0, 0.7]), 1.0, thickness=t)
+    v = f(jnp.float32(t), jnp.float32(SS))
+    grads = jax.grad(f, argnums=(0, 1))(jnp.float32(t), jnp.float32(SS))
+    assert np.isfinite(float(v)) and float(v) >= 0 and all(np.isfinite(float(x)) for x in grads)
+    if t == 0.0:
+        assert float(v) == 0.0
