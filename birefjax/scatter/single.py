@@ -102,12 +102,13 @@ def _ray_integral(x_o, normal, ray_c, ray_l, k_c, k_l, sigma_t, g, n_samples, sa
     if thickness is not None:
         tiny = jnp.finfo(dtype).tiny
         a = sigma_t * thickness / jnp.maximum(mu_l, tiny)
-        d = sigma_t * thickness * (1 / jnp.maximum(mu_c, tiny) - 1 / jnp.maximum(mu_l, tiny))  # b − a
-        # (e^{−a} − e^{−b})/(b − a) = e^{−a} (1 − e^{−d})/d, finite at d → 0 (→ e^{−a})
-        small = jnp.abs(d) < 1e-4
+        b = sigma_t * thickness / jnp.maximum(mu_c, tiny)
+        # (e^{−a} − e^{−b})/(b − a) = e^{−min(a,b)} (1 − e^{−|b−a|})/|b−a|: symmetric, no overflow, → e^{−a} at b → a
+        d = jnp.abs(b - a)
+        small = d < 1e-4
         d_safe = jnp.where(small, 1.0, d)
         phi = jnp.where(small, 1 - 0.5 * d, -jnp.expm1(-d_safe) / d_safe)
-        return p * thickness / jnp.maximum(mu_c, tiny) * jnp.exp(-a) * phi
+        return p * thickness / jnp.maximum(mu_c, tiny) * jnp.exp(-jnp.minimum(a, b)) * phi
     G = mu_c / mu_l
     rate = sigma_t * (1 + G) if sampling == "sigma_tc" else sigma_t
     u = (jnp.arange(n_samples, dtype=dtype) + jitter) / n_samples
