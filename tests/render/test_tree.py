@@ -245,3 +245,28 @@ def test_plan_with_active_samples_matches_dense(dtype, setup):
     assert len(traces) == 1
     with pytest.raises(InputError, match="plan was built for other points"):
         gather_tree(qj[:-1], tree, wz, PROF, plan=plan)
+
+
+@pytest.mark.parametrize("name", ["better_dipole", "pbd"])
+def test_walk_finite_with_unlit_clusters(name):
+    """In-program walk with a profile that is NaN at η = 0 (better dipole, PBD)
+    and whole clusters of weight 0 (unlit half of the sphere): finite values
+    and gradients equal to the dense sum's (an empty cluster's argument mean
+    was 0/0 → 0, so its W · R(η = 0) term was 0 · NaN)."""
+    from birefjax.scatter import profile
+
+    m = 512
+    s = jnp.asarray(_sphere_points(m, 0), jnp.float32)
+    q = jnp.asarray(_sphere_points(8, 1), jnp.float32)
+    w = np.random.default_rng(2).uniform(0.5, 1.5, m) * 4 * np.pi * RADIUS**2 / m
+    w = jnp.asarray(np.where(np.asarray(s)[:, 2] > 0, w, 0.0), jnp.float32)
+    eta = jnp.asarray(1.3 + 0.1 * np.asarray(s)[:, 0] / RADIUS, jnp.float32)
+    k = profile(name).radial_kernel(0.02, 1.0, eta)
+    tree = build_sample_tree(s, leaf_size=LEAF)
+    walk = lambda e: gather_tree(q, tree, k.weigh(w), k.fn, sample_args=(e,), capacity=tree.n_leaves)
+    out = walk(eta)
+    ref = gather(q, s, k.weigh(w), k.fn, sample_args=(eta,))
+    assert np.all(np.isfinite(np.asarray(out)))
+    assert _rel_l2(out, ref) <= 2e-3
+    g = jax.grad(lambda e: jnp.sum(walk(e)))(eta)
+    assert np.all(np.isfinite(np.asarray(g)))

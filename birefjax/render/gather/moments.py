@@ -34,12 +34,18 @@ def cluster_moments(tree: SampleTree, w, args):
     aw = jnp.abs(ws)
     u = tree.leaf_points.reshape(-1, 3) - origin
     uu = jnp.stack([u[:, 0] * u[:, 0], u[:, 1] * u[:, 1], u[:, 2] * u[:, 2], u[:, 0] * u[:, 1], u[:, 0] * u[:, 2], u[:, 1] * u[:, 2]], 1)
-    # columns: W, |W|, |w|u (3), w u (3), w uu (6), |w| a_k; each summed per leaf on its own (a reduction
+    # columns: W, |W|, |w|u (3), w u (3), w uu (6), |w| a_k, then (with arguments) the real-sample count
+    # and plain a_k sums (the fallback of a node without weight); each summed per leaf on its own (a reduction
     # XLA fuses with its producer: the (M, 14) matrix is never formed; formed, it took 0.31 s at 2^20 samples)
     leaf_sum = lambda v: v.reshape((tree.n_leaves, tree.leaf_size) + v.shape[1:]).sum(1)
-    cols = [ws[:, None], aw[:, None], aw[:, None] * u, ws[:, None] * u, ws[:, None] * uu] + [(aw * a[tree.order])[:, None] for a in args]
+    a_slots = [a[tree.order] for a in args]
+    cols = [ws[:, None], aw[:, None], aw[:, None] * u, ws[:, None] * u, ws[:, None] * uu] + [(aw * a)[:, None] for a in a_slots]
+    if args:
+        cols += [tree.slot_mask[:, None]] + [(tree.slot_mask * a)[:, None] for a in a_slots]
     x = jnp.concatenate([leaf_sum(c) for c in cols], axis=1)
     sums = [x]
+    # plain mean of each argument over all samples (root of the real-sample sums)
+    mean_all = tuple(jnp.sum(x[:, 15 + len(args) + k]) / jnp.maximum(jnp.sum(x[:, 14 + len(args)]), 1) for k in range(len(args)))
     for _ in range(1, tree.n_levels):
         x = x.reshape(x.shape[0] // 2, 2, -1).sum(1)
         sums.append(x)
@@ -60,9 +66,26 @@ def cluster_moments(tree: SampleTree, w, args):
             1,
         )  # fmt: skip
         S = m2 - mp + W[:, None] * pp
-        abar = tuple(jnp.where(pos, x[:, 14 + k] / safe, jnp.zeros_like(A)) for k in range(len(args)))
-        out.append((W, p + origin, D, S, abar))
+        out.append((W, p + origin, D, S, _argument_means(x, pos, safe, len(args), mean_all)))
     return out
+
+
+def _argument_means(x, pos, safe, n_args, mean_all):
+    """ā_k = Σ|w| a_k / Σ|w| of each node where its weight is nonzero; else
+    (no weight: e.g. every sample unlit) the plain mean of its samples' a_k,
+    and the mean over all samples for a node without samples, so that the
+    profile is always called inside its domain (a 0 there, e.g. η = 0, gave
+    NaN · 0 = NaN). Divisions by a safe 1 on the other branch, so gradients
+    stay finite (the safe-where pattern)."""
+    n = 14 + n_args
+    cnt = x[:, n] if n_args else None
+    has = None if cnt is None else cnt > 0
+    safe_cnt = None if cnt is None else jnp.where(has, cnt, jnp.ones_like(cnt))
+    out = []
+    for k in range(n_args):
+        plain = jnp.where(has, x[:, n + 1 + k] / safe_cnt, mean_all[k])
+        out.append(jnp.where(pos, x[:, 14 + k] / safe, plain))
+    return tuple(out)
 
 
 def far_field(y, W, D, S, abar, profile_fn, quadrupole, use_quad):
