@@ -12,7 +12,13 @@ folder (``JAX_COMPILATION_CACHE_DIR``). Reported per run:
   timer, and the sums of its stages' ``.compile_s`` / ``.run_s``);
 - ``rerender_s``: ``timings.json`` ``rerender_new_material.run_s`` (the
   re-render with new material values), where the target writes it;
-- ``cache_hits`` / ``cache_misses``: from run.json ``compilation_cache``.
+- ``cache_hits`` / ``cache_misses``: from run.json ``compilation_cache``;
+- ``cost_ratio_run``: ``timings.json`` ``cost_ratio_run`` (the run time with
+  / without double refraction of paper_cup), where the target writes it.
+
+Each variant's runs also share one fresh array cache
+(``BIREFJAX_ARRAY_CACHE_DIR``: tables, plans), so the first run is a fresh
+clone's.
 
 Ratios are second / first. The issue's target (#17): second run ≤ 0.5 ×
 the first (``target_second_over_first``). The machine is shared: the load
@@ -87,6 +93,7 @@ def _one_run(target: Path, smoke: bool, out: Path, env: dict, precision: str, ti
         "run_s": rec.get("run_s"),
         "rerender_s": rr.get("run_s"),
         "rerender_compile_s": rr.get("compile_s"),
+        "cost_ratio_run": tim.get("cost_ratio_run"),
         "cache_hits": cc.get("hits"),
         "cache_misses": cc.get("misses"),
         "cache_entries_after": cc.get("entries_after"),
@@ -110,7 +117,7 @@ def run(cfg, ctx):
     try:
         for variant in b.variants:
             cache_dir = work / f"cache-{variant}"  # fresh and private per variant
-            env_v = dict(env, JAX_COMPILATION_CACHE_DIR=str(cache_dir))
+            env_v = dict(env, JAX_COMPILATION_CACHE_DIR=str(cache_dir), BIREFJAX_ARRAY_CACHE_DIR=str(work / f"arrays-{variant}"))
             runs = []
             for i in range(b.runs):
                 ctx.log(f"bench_loop: {target.name} {variant} run {i + 1}/{b.runs}")
@@ -135,7 +142,7 @@ def run(cfg, ctx):
         "loadavg_after": os.getloadavg(),
     }
     ctx.write_json("bench_loop.json", out)
-    lines = [f"{'variant':8s} {'run':>3s} {'process_s':>9s} {'wall_s':>7s} {'compile_s':>9s} {'rerender_s':>10s} {'hits':>5s} {'misses':>6s}"]
+    lines = [f"{'variant':8s} {'run':>3s} {'process_s':>9s} {'wall_s':>7s} {'compile_s':>9s} {'rerender_s':>10s} {'hits':>5s} {'misses':>6s} {'bire/iso':>8s}"]
 
     def f(x, w, p=2):
         return f"{x:{w}.{p}f}" if isinstance(x, int | float) else f"{'-':>{w}s}"
@@ -143,7 +150,7 @@ def run(cfg, ctx):
     for name, v in variants.items():
         for i, r in enumerate(v["runs"]):
             lines.append(f"{name:8s} {i + 1:3d} {f(r['process_s'], 9)} {f(r['wall_s'], 7)} {f(r['compile_s'], 9)} "
-                         f"{f(r['rerender_s'], 10)} {r['cache_hits']!s:>5s} {r['cache_misses']!s:>6s}")
+                         f"{f(r['rerender_s'], 10)} {r['cache_hits']!s:>5s} {r['cache_misses']!s:>6s} {f(r['cost_ratio_run'], 8)}")
         lines.append(f"{name:8s} second/first: process {f(v['second_over_first_process'], 4)}, wall {f(v['second_over_first_wall'], 4)}, "
                      f"compile {f(v['second_over_first_compile'], 4, 3)} (target ≤ {TARGET_RATIO}: {'met' if v['meets_target'] else 'NOT met'})")
     lines.append(f"load average {load0[0]:.1f} before, {out['loadavg_after'][0]:.1f} after ({os.cpu_count()} CPUs)")

@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["exit_law_at", "exit_law_norm", "hemisphere_quadrature", "outgoing_directions", "tangent_frame"]
+__all__ = ["exit_law_at", "exit_law_from_reflectance", "exit_law_nodes", "exit_law_norm", "hemisphere_quadrature",
+           "outgoing_directions", "tangent_frame"]
 
 N_AXIS_NODES = 9  # (n·ĉ)² nodes of the birefringent c(n), uniform on [0, 1]
 
@@ -78,6 +79,39 @@ def exit_law_norm(medium, normals, *, birefringent: bool, fresnel: str = "exact"
     from outside; ≈ 0.092 at n = 1.5)."""
     c = _norms(medium, normals, birefringent=birefringent, fresnel=fresnel, n_mu=n_mu, n_phi=n_phi)
     return jnp.reshape(c, (c.shape[0], -1))[:, 0]
+
+
+def exit_law_nodes(medium, dtype, *, n_mu: int = 16, n_phi: int = 16):
+    """The boundary solves behind the birefringent :func:`exit_law_at`:
+    ``(d, normals)`` ``(N_AXIS_NODES · n_mu · n_phi, 3)`` each, the view
+    directions (into the surface) and outward normals of the hemispherical
+    integrals at the ``N_AXIS_NODES`` angles to the optic axis, so that a
+    caller can solve them in one vmapped batch with its own
+    (:func:`birefjax.render.shade_surface`) and hand the reflectances to
+    :func:`exit_law_from_reflectance`."""
+    axis = jnp.asarray(medium.optic_axis, dtype)
+    axis = axis / jnp.sqrt(jnp.sum(axis * axis))
+    u, _ = tangent_frame(axis)
+    t = jnp.linspace(0.0, 1.0, N_AXIS_NODES, dtype=dtype)
+    nodes = jnp.sqrt(1 - t)[:, None] * u + jnp.sqrt(t)[:, None] * axis
+    mu, phi, _ = hemisphere_quadrature(n_mu, n_phi, dtype)
+    d = jax.vmap(lambda n: -outgoing_directions(n, mu, phi))(nodes)  # (nodes, n_mu·n_phi, 3)
+    return d.reshape(-1, 3), jnp.repeat(nodes, mu.shape[0], axis=0)
+
+
+def exit_law_from_reflectance(medium, normals, R, *, n_mu: int = 16, n_phi: int = 16):
+    """:func:`exit_law_at` (birefringent, scalar indices) from the
+    reflectances ``R`` ``(N_AXIS_NODES · n_mu · n_phi,)`` of the solves
+    :func:`exit_law_nodes` lists: the same quadrature and interpolation."""
+    normals = jnp.asarray(normals)
+    dtype = normals.dtype
+    _, _, w = hemisphere_quadrature(n_mu, n_phi, dtype)
+    c = jnp.tensordot(1 - R.reshape(N_AXIS_NODES, -1), w, axes=(1, 0)) / jnp.pi  # (N_AXIS_NODES,)
+    axis = jnp.asarray(medium.optic_axis, dtype)
+    axis = axis / jnp.sqrt(jnp.sum(axis * axis))
+    t = jnp.linspace(0.0, 1.0, N_AXIS_NODES, dtype=dtype)
+    tq = jnp.clip(jnp.sum(normals * axis, axis=-1) ** 2, 0.0, 1.0)
+    return jnp.interp(tq, t, c)
 
 
 def exit_law_at(medium, normals, *, birefringent: bool, fresnel: str = "exact", n_mu: int = 16, n_phi: int = 16):

@@ -21,6 +21,8 @@ from .scene import Scene
 from .settings import RenderSettings
 from .stages import (
     compact_indices,
+    gather_boundary,
+    gather_settings,
     irradiance_stage,
     multiple_scattering,
     primary_visibility,
@@ -200,9 +202,13 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
                 bounce["E_bounce"] = bounce["E_bounce"][jnp.asarray(np.flatnonzero(lit).astype(np.int32))]
         # dense gather: the points split over the devices here; the tree's interaction lists: their query
         # blocks split inside gather_tree (each device sums whole blocks; several processes: all their devices)
+        # the per-sample boundary (entry split, modes) as a stage of its own: the gather program then takes it
+        # as arrays, and the variants with and without double refraction share it (stages.gather_settings)
+        boundary = _timed(timings, f"{prefix}boundary", gather_boundary, gscene, settings, girr.shape[1:])
         ms = _on_devices(multiple_scattering, devs, (True, True, False)) if plan is None else multiple_scattering
-        multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.exit_law, girr, plan=plan,
-                          devices=None if plan is None else devs, compiler_options=gather_compiler_options(), **bounce)
+        multiple = _timed(timings, f"{prefix}gather", ms, gscene, gather_settings(settings), x, sh.exit_law, girr, plan=plan,
+                          devices=None if plan is None else devs, compiler_options=gather_compiler_options(), boundary=boundary,
+                          **bounce)
         note_devices("render.gather", len(devs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {

@@ -90,7 +90,7 @@ def mesh_entry_distance(bvh):
     return entry
 
 
-def single_scatter_view(scene, settings, x, n, d):
+def single_scatter_view(scene, settings, x, n, d, split=None):
     """``(L_o, L_e)``: single-scattered radiance towards the camera at one
     pixel, split by the camera-side mode (o, e), per channel, for the light's
     ``irradiance``.
@@ -105,6 +105,10 @@ def single_scatter_view(scene, settings, x, n, d):
     ``settings.single_e`` off its static ``extraordinary=False`` path is used:
     no e-ray work is traced. ``"mesh"`` entry distances come from a ray cast
     through the scene's BVH (``birefjax.geometry.distance_to_surface``).
+    ``split``: the light and view legs' o/e split, fields ``(2,)`` [light
+    −ω_l, view d] (``fresnel_split`` at −n; :func:`birefjax.render.shade_surface`
+    solves them with its others), for a medium with one index for all
+    channels; None: computed here.
     """
     from ..scatter import single_scattering_birefringent
 
@@ -115,22 +119,26 @@ def single_scatter_view(scene, settings, x, n, d):
         entry = mesh_entry_distance(scene.bvh)
 
     ch = jnp.broadcast_shapes(med.channel_shape, jnp.shape(light.irradiance))
-    mc = med.channels(ch)
+    # the term is linear in the irradiance: evaluated per channel of the medium at unit irradiance, then
+    # times the light's colour (a grey medium under an RGB light marches once, not three times)
+    cm = med.channel_shape
+    mc = med.channels(cm)
     sig_a, sig_s = mc.sigma_a.reshape(-1), mc.sigma_s.reshape(-1)
-    E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch).reshape(-1)
+    E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch)
 
-    def one(a, s_, e, n_o, delta_n):
+    def one(a, s_, n_o, delta_n):
         M = single_scattering_birefringent(
             x, -d, n, light.to_light, a, s_, med.g, n_o, delta_n, med.optic_axis, med.n_outside,
-            irradiance=e, n_samples=settings.samples_per_ray, entry_distance=entry,
+            irradiance=1.0, n_samples=settings.samples_per_ray, entry_distance=entry,
             extraordinary=settings.single_e, fresnel_method=settings.fresnel, return_modes=True,
+            split=None if _dispersive(med) else split,
         )
         return jnp.sum(M, axis=0)  # (camera mode o, e)
 
     if not _dispersive(med):  # one index for all channels: closed over
-        L = jax.vmap(lambda a, s_, e: one(a, s_, e, med.n_o, med.delta_n))(sig_a, sig_s, E)  # (ch, 2)
+        L = jax.vmap(lambda a, s_: one(a, s_, med.n_o, med.delta_n))(sig_a, sig_s)  # (ch_medium, 2)
     else:  # dispersive: the refraction, split and marching differ per channel
-        L = jax.vmap(one)(sig_a, sig_s, E, mc.n_o.reshape(-1), mc.delta_n.reshape(-1))  # (ch, 2)
-    L_o = L[:, 0].reshape(ch) if settings.single_o else jnp.zeros(ch, x.dtype)
-    L_e = L[:, 1].reshape(ch) if settings.single_e else jnp.zeros(ch, x.dtype)
+        L = jax.vmap(one)(sig_a, sig_s, mc.n_o.reshape(-1), mc.delta_n.reshape(-1))  # (ch_medium, 2)
+    L_o = jnp.broadcast_to(L[:, 0].reshape(cm), ch) * E if settings.single_o else jnp.zeros(ch, x.dtype)
+    L_e = jnp.broadcast_to(L[:, 1].reshape(cm), ch) * E if settings.single_e else jnp.zeros(ch, x.dtype)
     return L_o, L_e

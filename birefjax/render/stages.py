@@ -40,8 +40,8 @@ from .scene import Scene
 from .settings import RenderSettings
 
 __all__ = ["Visibility", "SurfaceShading", "primary_visibility", "compact_indices", "shade_surface", "irradiance_stage",
-           "sample_transmittance", "sample_boundary", "gathered_profile", "footprint_profile", "multiple_scattering",
-           "gathered_exitance",
+           "sample_transmittance", "sample_boundary", "gather_boundary", "gather_settings", "gathered_profile", "footprint_profile",
+           "multiple_scattering", "gathered_exitance",
            "scatter_to_image"]
 
 
@@ -131,13 +131,33 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
     med = scene.medium
     ch = jnp.broadcast_shapes(med.channel_shape, jnp.shape(scene.light.irradiance))
 
-    from .exit_law import exit_law_at
-    from .single import single_scatter_view, view_split
+    from .exit_law import exit_law_at, exit_law_from_reflectance, exit_law_nodes
+    from .single import _dispersive, single_scatter_view, view_split
 
-    c = exit_law_at(med, n, birefringent=settings.single_e, fresnel=settings.fresnel)  # (K,) + R.shape
+    shared = settings.single_e and not _dispersive(med)
+    splits = None
+    if shared:
+        # Every o/e boundary solve of the stage in one vmapped batch (one copy of the solve in the program):
+        # each pixel's light leg −ω_l and view leg d (R here, both in the single term) and the exit law's
+        # hemispherical nodes (exit_law_at).
+        from ..optics import fresnel_split
 
-    def one(xi, ni, di, li, ci):
-        R = view_split(med, di, ni, birefringent=settings.single_e, fresnel=settings.fresnel).R
+        K = x.shape[0]
+        nd, nn = exit_law_nodes(med, x.dtype)
+        d_all = jnp.concatenate([jnp.broadcast_to(-scene.light.to_light.astype(d.dtype), d.shape), d, nd], axis=0)
+        n_all = jnp.concatenate([n, n, nn], axis=0)
+        sp = jax.vmap(lambda di, ni: fresnel_split(di, -ni, med.optic_axis, med.n_outside, med.n_o, delta_n=med.delta_n,
+                                                   method=settings.fresnel))(d_all, n_all)
+        splits = jax.tree_util.tree_map(lambda a: jnp.stack([a[:K], a[K:2 * K]], axis=1), sp)  # fields (K, 2): light, view
+        c = exit_law_from_reflectance(med, n, sp.R[2 * K:])
+    else:
+        c = exit_law_at(med, n, birefringent=settings.single_e, fresnel=settings.fresnel)  # (K,) + R.shape
+
+    def one(xi, ni, di, li, ci, split):
+        if shared:
+            R = split.R[1]
+        else:
+            R = view_split(med, di, ni, birefringent=settings.single_e, fresnel=settings.fresnel).R
         zeros = jnp.zeros(ch, xi.dtype)
         spec = zeros
         if settings.specular:
@@ -146,13 +166,13 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
         s_o = zeros
         s_e = zeros
         if settings.single_o or settings.single_e:
-            s_o, s_e = single_scatter_view(scene, settings, xi, ni, di)
+            s_o, s_e = single_scatter_view(scene, settings, xi, ni, di, split=split)
             s_o = jnp.broadcast_to(jnp.where(li, s_o, 0), ch)
             s_e = jnp.broadcast_to(jnp.where(li, s_e, 0), ch)
         T_view = jnp.broadcast_to(1 - R, ch)
         return SurfaceShading(spec, s_o, s_e, T_view, jnp.broadcast_to((1 - R) / ci, ch))
 
-    return jax.vmap(one)(x, n, d, lit, c)
+    return jax.vmap(one)(x, n, d, lit, c, splits)
 
 
 
@@ -250,7 +270,7 @@ def sample_boundary(scene: Scene, settings: RenderSettings, n_o=None, delta_n=No
 
 
 def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None, plan=None, devices=None,
-                        E_bounce=None):
+                        E_bounce=None, boundary=None):
     """Stage 4: L_ms(x) = (1/π) T_view Σ_j (T_o,j + T_e,j) E_j A_j Σ_k w_jk Rd(|x − x_j|; η_jk).
 
     ``T_view``: the exit law's angular factor; :func:`render_image` passes
@@ -267,11 +287,17 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     model, :func:`birefjax.scatter.boundary_modes` (default depolarised: one
     mode η_mix = ½(η_o + η̄_e(n_j)), η̄_e the effective e-mode index at the
     entry sample's normal; papers/birefringent-multiple-scattering.md),
-    evaluated once per sample and passed to the gather as a per-sample
-    profile argument, one gather per boundary mode k (linear in the
-    weights). With ``settings.single_e`` False, η = n_o/n_outside for every
-    sample and no e-mode quantity is traced; the gather then gets η as one
-    scalar (at Δn = 0 the two coincide). A medium with per-band indices
+    evaluated once per sample (:func:`gather_boundary`;
+    :func:`render_image` runs it as a stage of its own) and passed to the
+    gather as a per-sample profile argument; with two modes (o and e,
+    ``mixing="independent"``) one gather vmapped over the modes, which
+    share its interaction lists, gathered points and pair distances
+    (linear in the weights). With ``settings.single_e`` False, η =
+    n_o/n_outside for every sample and no e-mode quantity is traced; the
+    gather then gets η as one scalar (at Δn = 0 the two coincide), unless
+    the boundary comes from outside: :func:`render_image` compiles the
+    gather with :func:`gather_settings`, so that both variants of the cup
+    share one gather program. A medium with per-band indices
     (``n_o``, ``delta_n`` of shape ``(ch,)``, dispersion) gets T_j and the
     modes per band. The medium's ``g`` is passed to the profile (diffusion
     profiles ignore it).
@@ -294,13 +320,16 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     ``E_bounce`` ``(M, ch_medium)`` or None: light between
     surfaces already through the entry boundary
     (:func:`birefjax.render.bounce.bounce_irradiance`), added to each
-    sample's T_j E_j; left out, the program is today's.
+    sample's T_j E_j; left out, the program is today's. ``boundary``: the
+    :func:`gather_boundary` of ``scene`` computed beforehand (None: here).
     """
-    M = gathered_exitance(scene, settings, x, E_lit, profile_fn=profile_fn, plan=plan, devices=devices, E_bounce=E_bounce)
+    M = gathered_exitance(scene, settings, x, E_lit, profile_fn=profile_fn, plan=plan, devices=devices, E_bounce=E_bounce,
+                          boundary=boundary)
     return T_view * (M * scene.light.irradiance) / jnp.pi
 
 
-def gathered_exitance(scene: Scene, settings: RenderSettings, x, E_lit, *, profile_fn=None, plan=None, devices=None, E_bounce=None):
+def gathered_exitance(scene: Scene, settings: RenderSettings, x, E_lit, *, profile_fn=None, plan=None, devices=None, E_bounce=None,
+                      boundary=None):
     """The gather of :func:`multiple_scattering` before the exit law and the
     light's colour: M(x) ``(K, ch_medium)`` per unit light irradiance
     (Σ_j (T_j E_j + E_bounce,j) A_j Σ_k w_jk Rd(|x − x_j|; η_jk))."""
@@ -308,16 +337,8 @@ def gathered_exitance(scene: Scene, settings: RenderSettings, x, E_lit, *, profi
 
     med = scene.medium.channels(E_lit.shape[1:])
     s = scene.samples
-    if jnp.ndim(scene.medium.n_o) == 0 and jnp.ndim(scene.medium.delta_n) == 0:
-        T, modes = sample_boundary(scene, settings)  # (M,), (M, K): shared by all channels
-        T = T[:, None]
-        wk = modes.weight.T[:, :, None]  # (K, M, 1)
-        eta_axis = None
-    else:  # per-band indices (dispersion): entry split and modes per band
-        T, modes = jax.vmap(lambda a, b: sample_boundary(scene, settings, a, b))(med.n_o, med.delta_n)  # (ch, M), (ch, M, K)
-        T = T.T  # (M, ch)
-        wk = jnp.moveaxis(modes.weight, -1, 0).transpose(0, 2, 1)  # (K, M, ch)
-        eta_axis = 0
+    T, wk, eta = gather_boundary(scene, settings, E_lit.shape[1:]) if boundary is None else boundary
+    eta_axis = None if _shared_indices(scene) else 0
     profile = gathered_profile(settings, s.areas, profile_fn)
     tree = None
     if settings.gather == "tree":
@@ -331,12 +352,57 @@ def gathered_exitance(scene: Scene, settings: RenderSettings, x, E_lit, *, profi
         return gather_exitance(x, s.points, w, profile, a, sp, eta[0] if uniform_eta else eta, g=g, settings=settings,
                                tree=tree, plan=plan, devices=devices)
 
-    M = 0
-    for k in range(modes.eta.shape[-1]):  # static: 1 (depolarised) or 2 (independent) modes
-        ET = E_lit * T if E_bounce is None else E_lit * T + E_bounce  # bounce light: the light's mode weights
-        w = (ET * wk[k] * s.areas[:, None]).T  # (ch, M)
-        M = M + jax.vmap(one_material, in_axes=(0, 0, 0, 0, eta_axis))(w, med.sigma_a, med.sigma_s_prime, med.g, modes.eta[..., k]).T
-    return M
+    ET = E_lit * T if E_bounce is None else E_lit * T + E_bounce  # bounce light: the light's mode weights
+    per_channel = jax.vmap(one_material, in_axes=(0, 0, 0, 0, eta_axis))
+    if eta.shape[-1] == 1:  # static: 1 mode (depolarised)
+        return per_channel((ET * wk[0] * s.areas[:, None]).T, med.sigma_a, med.sigma_s_prime, med.g, eta[..., 0]).T
+    # 2 modes (independent): one gather for both, vmapped over the modes; the tree's lists, the gathered
+    # points and the pair distances do not depend on the mode, so they stay unbatched (one walk for o and e)
+    w = jnp.moveaxis((ET[None] * wk * s.areas[None, :, None]), 2, 1)  # (K, ch, M)
+    both = jax.vmap(per_channel, in_axes=(0, None, None, None, -1))(w, med.sigma_a, med.sigma_s_prime, med.g, eta)  # (K, ch, N)
+    return jnp.sum(both, axis=0).T
+
+
+def _shared_indices(scene) -> bool:
+    """True when the medium has one (n_o, Δn) for all channels (static: from shapes)."""
+    return jnp.ndim(scene.medium.n_o) == 0 and jnp.ndim(scene.medium.delta_n) == 0
+
+
+def gather_boundary(scene: Scene, settings: RenderSettings, channel_shape=None):
+    """The per-sample boundary the gather weighs: ``(T, wk, eta)`` with ``T``
+    ``(M, 1)`` (or ``(M, ch)`` per band) the entry transmittance T_o + T_e,
+    ``wk`` ``(K, M, 1)`` (``(K, M, ch)``) the mode weights and ``eta``
+    ``(M, K)`` (``(ch, M, K)``) the modes' relative indices
+    (:func:`sample_boundary`, per band for a dispersive medium).
+    :func:`birefjax.render.render_image` runs it as a stage of its own
+    (``boundary``), so that the gather program, which then takes these as
+    arrays, is the same for both variants of the cup where the profile has
+    no cheaper form at one shared η (:func:`gather_settings`)."""
+    if _shared_indices(scene):
+        T, modes = sample_boundary(scene, settings)  # (M,), (M, K): shared by all channels
+        return T[:, None], modes.weight.T[:, :, None], modes.eta
+    ch = scene.medium.channel_shape if channel_shape is None else channel_shape
+    med = scene.medium.channels(ch)
+    T, modes = jax.vmap(lambda a, b: sample_boundary(scene, settings, a, b))(med.n_o, med.delta_n)  # (ch, M), (ch, M, K)
+    return T.T, jnp.moveaxis(modes.weight, -1, 0).transpose(0, 2, 1), modes.eta
+
+
+def gather_settings(settings: RenderSettings, profile_fn=None) -> RenderSettings:
+    """The static settings the gather stage compiles with when the boundary
+    comes from :func:`gather_boundary`: ``single_e`` matters there only
+    through the one-η form (η as one scalar when the e-mode is off), which
+    only profiles with material-hoisting hooks (``"mc_table"``'s one-row
+    table) make cheaper; for the others (the dipole's per-sample ẑ_v is
+    one array either way) it is set, so the isotropic and birefringent
+    renders share one compiled gather."""
+    from ..scatter import FunctionProfile, profile
+
+    if settings.single_e or profile_fn is not None:
+        return settings
+    prof = profile(settings.profile)
+    if isinstance(prof, FunctionProfile) and (prof.radial_hook is not None or prof.pair_hook is not None):
+        return settings
+    return settings.replace(single_e=True)
 
 
 def gathered_profile(settings: RenderSettings, areas, profile_fn=None):

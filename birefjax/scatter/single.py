@@ -162,7 +162,7 @@ def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradi
 def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n_o, delta_n, optic_axis, n_outside=1.0,
                                    *, irradiance=1.0, n_samples=16, sampling="sigma_tc", radiometry="physical",
                                    jitter=0.5, entry_distance=None, weighting="fresnel", extraordinary=True,
-                                   phase_direction="wave_normal", fresnel_method="exact", return_modes=False):
+                                   phase_direction="wave_normal", fresnel_method="exact", return_modes=False, split=None):
     r"""Once-scattered radiance of a uniaxial medium along the o and e rays (seed eqs. 4–5).
 
     Each refracted leg (camera ray refracted at x_o from −w_o; light ray
@@ -217,6 +217,10 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
     split, for both legs). ``return_modes``
     (static) returns the (2, 2) array of terms [light mode a, camera mode b]
     (index 0 = o, 1 = e) instead of their sum ("seed": diagonal only, each ½L_xx).
+    ``split``: optionally the :class:`birefjax.optics.FresnelSplit` of
+    ``fresnel_split(d, −normal, …, method=fresnel_method)`` for
+    d = (−w_i, −w_o), fields of shape (2,), computed by the caller (the
+    renderer shares the view ray's with its specular term); None: here.
     """
     _check(sampling, radiometry)
     if weighting not in ("fresnel", "seed"):
@@ -265,7 +269,8 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
         # T_b^exit(w_o) = 2 T_b^entry(−w_o) (equal to birefjax.optics.fresnel_exit,
         # see papers/gao-xiao-single-scattering.md). Both legs in one vmapped
         # boundary solve keeps the compiled program small.
-        split = jax.vmap(lambda d: fresnel_split(d, n_in, optic_axis, n_out, n_o, delta_n=delta_n, method=method))(jnp.stack([-w_i, -w_o]))
+        if split is None:
+            split = jax.vmap(lambda d: fresnel_split(d, n_in, optic_axis, n_out, n_o, delta_n=delta_n, method=method))(jnp.stack([-w_i, -w_o]))
         T_a = (split.T_o[0], split.T_e[0])
         T_b = (2 * split.T_o[1], 2 * split.T_e[1])
         for a in (0, 1):

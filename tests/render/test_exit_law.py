@@ -76,3 +76,26 @@ def test_rendered_exitance_is_the_profiles(birefringent):
     total = float(np.sum(w * (1 - np.asarray(R))) / (math.pi * float(c)))
     assert total == pytest.approx(1.0, abs=2e-5)
     assert float(c) < 0.9
+
+
+def test_exit_law_from_the_shade_stages_batched_solves():
+    """The renderer's form (the exit law's boundary solves batched with the
+    pixels', render.shade_surface): ``exit_law_from_reflectance`` of
+    ``exit_law_nodes``' solves equals :func:`exit_law_at` at every normal."""
+    from birefjax.optics import fresnel_split
+    from birefjax.render.exit_law import exit_law_from_reflectance, exit_law_nodes
+
+    med = Medium(0.01, 1.0, 0.0, 1.61, 0.03, optic_axis=jnp.asarray([0.6, 0.0, 0.8]))
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(64, 3))
+    n = jnp.asarray(n / np.linalg.norm(n, axis=1, keepdims=True), jnp.float32)
+
+    @jax.jit
+    def both(med, n):
+        d, nn = exit_law_nodes(med, n.dtype)
+        R = jax.vmap(lambda di, ni: fresnel_split(di, -ni, med.optic_axis, med.n_outside, med.n_o, delta_n=med.delta_n).R)(d, nn)
+        return exit_law_from_reflectance(med, n, R), exit_law_at(med, n, birefringent=True)
+
+    c, ref = both(med, n)
+    assert float(jnp.ptp(ref)) > 1e-4  # the birefringent c(n) varies with the normal
+    np.testing.assert_allclose(np.asarray(c), np.asarray(ref), rtol=1e-6)

@@ -247,6 +247,7 @@ def test_plan_with_active_samples_matches_dense(dtype, setup):
         gather_tree(qj[:-1], tree, wz, PROF, plan=plan)
 
 
+@pytest.mark.slow  # 198 s / 95 s at load ≈ 14 on 2 cores (the gradient through the walk compiles the profile): CI time
 @pytest.mark.parametrize("name", ["better_dipole", "pbd"])
 def test_walk_finite_with_unlit_clusters(name):
     """In-program walk with a profile that is NaN at η = 0 (better dipole, PBD)

@@ -124,3 +124,41 @@ def test_tree_gather_mc_table_one_eta_hook(cup):
     tree = ms(scene, st.replace(gather="tree"), None)
     assert float(jnp.min(dense)) >= 0 and float(jnp.max(dense)) > 0
     assert rel_l2(np.asarray(tree), np.asarray(dense)) <= 1e-3
+
+
+def test_two_boundary_modes_share_one_gather(cup):
+    """Two boundary modes (``scatter.boundary_modes(mixing="independent")``:
+    η_o and η̄_e with the entry split's weights) gathered in one call, vmapped
+    over the modes with one set of interaction lists, equal the sum of one
+    gather per mode (the linearity of M in the weights, stages.gathered_exitance)."""
+    import jax
+    import jax.numpy as jnp
+
+    from birefjax.render.gather import plan_tree_gather
+    from birefjax.render.stages import (
+        gathered_exitance,
+        irradiance_stage,
+        sample_transmittance,
+    )
+    from birefjax.scatter import boundary_modes
+
+    scene = cup
+    x = scene.samples.points[::17][:200] + 0.01 * scene.samples.normals[::17][:200]
+    st = SETTINGS.replace(gather="tree", gather_query_block=8)
+    plan = plan_tree_gather(np.asarray(x), scene.sample_tree, accuracy=st.gather_accuracy, query_block=8)
+
+    @jax.jit
+    def boundary(sc):
+        med = sc.medium
+        T_o, T_e = sample_transmittance(sc, st)
+        one = lambda n, a, b: boundary_modes(med.n_o, med.delta_n, med.optic_axis, n, med.n_outside, T_o=a, T_e=b, mixing="independent")
+        modes = jax.vmap(one)(sc.samples.normals, T_o, T_e)
+        return irradiance_stage(sc), (T_o + T_e)[:, None], modes.weight.T[:, :, None], modes.eta  # (M, 1), (2, M, 1), (M, 2)
+
+    e_lit, T, wk, eta = boundary(scene)
+    assert float(jnp.max(jnp.abs(eta[:, 1] - eta[:, 0]))) > 1e-3 and float(jnp.min(wk[1])) > 0.1
+    gather = jax.jit(lambda sc, b: gathered_exitance(sc, st, x, e_lit, plan=plan, boundary=b))
+    both = gather(scene, (T, wk, eta))
+    each = sum(gather(scene, (T, wk[k : k + 1], eta[:, k : k + 1])) for k in range(2))
+    assert float(jnp.max(both)) > 0
+    np.testing.assert_allclose(np.asarray(both), np.asarray(each), rtol=2e-6, atol=1e-7 * float(jnp.max(each)))
