@@ -110,7 +110,7 @@ def wall_behind(bvh, x, n, to_light):
     return jnp.maximum(t, 0), lit
 
 
-def single_scatter_view(scene, settings, x, n, d, lit=None):
+def single_scatter_view(scene, settings, x, n, d, lit=None, split=None):
     """``(L_o, L_e)``: single-scattered radiance towards the camera at one
     pixel, split by the camera-side mode (o, e), per channel, for the light's
     ``irradiance``.
@@ -135,6 +135,11 @@ def single_scatter_view(scene, settings, x, n, d, lit=None):
     the term for a wall with parallel faces (closed form). The mesh walk's
     once-scattered tally counts this light; the half-space term alone does
     not (``papers/gao-xiao-single-scattering.md``, the cup).
+
+    ``split``: the light and view legs' o/e split, fields ``(2,)`` [light
+    −ω_l, view d] (``fresnel_split`` at −n; :func:`birefjax.render.shade_surface`
+    solves them with its others), for a medium with one index for all
+    channels; None: computed here.
     """
     from ..scatter import single_scattering_birefringent
 
@@ -145,16 +150,20 @@ def single_scatter_view(scene, settings, x, n, d, lit=None):
         entry = mesh_entry_distance(scene.bvh)
 
     ch = jnp.broadcast_shapes(med.channel_shape, jnp.shape(light.irradiance))
-    mc = med.channels(ch)
+    # the term is linear in the irradiance: evaluated per channel of the medium at unit irradiance, then
+    # times the light's colour (a grey medium under an RGB light marches once, not three times)
+    cm = med.channel_shape
+    mc = med.channels(cm)
     sig_a, sig_s = mc.sigma_a.reshape(-1), mc.sigma_s.reshape(-1)
-    E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch).reshape(-1)
+    E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch)
 
     back = wall_behind(scene.bvh, x, n, light.to_light) if settings.entry_distance == "mesh" else None
 
-    def one(a, s_, e, n_o, delta_n):
-        kw = dict(irradiance=e, extraordinary=settings.single_e, fresnel_method=settings.fresnel, return_modes=True)
+    def one(a, s_, n_o, delta_n):
+        kw = dict(irradiance=1.0, extraordinary=settings.single_e, fresnel_method=settings.fresnel, return_modes=True)
         args = (x, -d, n, light.to_light, a, s_, med.g, n_o, delta_n, med.optic_axis, med.n_outside)
-        M = jnp.sum(single_scattering_birefringent(*args, n_samples=settings.samples_per_ray, entry_distance=entry, **kw), axis=0)
+        M = jnp.sum(single_scattering_birefringent(*args, n_samples=settings.samples_per_ray, entry_distance=entry,
+                                                   split=None if _dispersive(med) else split, **kw), axis=0)
         if lit is not None:
             M = jnp.where(lit, M, jnp.zeros_like(M))
         if back is not None:
@@ -164,9 +173,9 @@ def single_scatter_view(scene, settings, x, n, d, lit=None):
         return M  # (camera mode o, e)
 
     if not _dispersive(med):  # one index for all channels: closed over
-        L = jax.vmap(lambda a, s_, e: one(a, s_, e, med.n_o, med.delta_n))(sig_a, sig_s, E)  # (ch, 2)
+        L = jax.vmap(lambda a, s_: one(a, s_, med.n_o, med.delta_n))(sig_a, sig_s)  # (ch_medium, 2)
     else:  # dispersive: the refraction, split and marching differ per channel
-        L = jax.vmap(one)(sig_a, sig_s, E, mc.n_o.reshape(-1), mc.delta_n.reshape(-1))  # (ch, 2)
-    L_o = L[:, 0].reshape(ch) if settings.single_o else jnp.zeros(ch, x.dtype)
-    L_e = L[:, 1].reshape(ch) if settings.single_e else jnp.zeros(ch, x.dtype)
+        L = jax.vmap(one)(sig_a, sig_s, mc.n_o.reshape(-1), mc.delta_n.reshape(-1))  # (ch_medium, 2)
+    L_o = jnp.broadcast_to(L[:, 0].reshape(cm), ch) * E if settings.single_o else jnp.zeros(ch, x.dtype)
+    L_e = jnp.broadcast_to(L[:, 1].reshape(cm), ch) * E if settings.single_e else jnp.zeros(ch, x.dtype)
     return L_o, L_e
