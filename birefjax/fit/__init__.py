@@ -10,6 +10,8 @@ Units: r in mm, profiles R(r) in mm⁻², coefficients in mm⁻¹.
 - :func:`fit_profiles` many profiles, one compile per chunk shape (chunked
   vmap; lane compaction moves the lanes still iterating into smaller chunks,
   :mod:`birefjax.fit.lanes`) → :class:`BatchFitResult`.
+- :func:`fit_image` camera images of a known object (the renderer's
+  differentiable stages, or any :class:`ImageModel`) → :class:`ImageFitResult`.
 - :func:`fit_bands` per-band or joint fits with σs′(λ) = a (λ/λ0)^−b.
 - :func:`bootstrap`, :func:`profile_likelihood` for one parameter.
 - data: :func:`load_profile`, :func:`validate_profile`, :func:`synthetic_profile`,
@@ -48,6 +50,12 @@ _EXPORTS = {
     "fit_beam_spot": "beam_spot",
     "beam_spot_coverage": "coverage",
     "interval_coverage": "coverage",
+    "fit_image": "image",
+    "DetectorNoise": "image",
+    "ImageFitResult": "image",
+    "ImageModel": "image",
+    "RendererView": "image",
+    "renderer_view": "image",
     "chi2_grid": "scan",
     "least_squares_scale": "scan",
     "Profile": "data",
@@ -100,4 +108,5 @@ __all__ = [
     "result_name", "SpotImageConfig", "load_spot_image", "intensity_centroid",
     "fitted_medium_toml", "medium_table", "ADEQUACY_P_VALUE", "adequacy", "chi2_p_value",
     "chi2_grid", "least_squares_scale", "interval_coverage", "beam_spot_coverage",
+    "fit_image", "DetectorNoise", "ImageFitResult", "ImageModel", "RendererView", "renderer_view",
 ]

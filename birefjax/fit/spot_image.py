@@ -132,6 +132,60 @@ def _bin(a, k, how):
     return b.all(axis=(1, 3))
 
 
+def calibrate_frame(raw, dark=None, *, dark_level: float = 0.0, saturation: float | None = None, noise: str | None = None,
+                    gain: float | None = None, read_noise: float = 0.0, sigma: float | None = None, sigma_channel=None,
+                    path=None):
+    """Steps 1–3 of the module docstring for one frame of any shape (a
+    channel ``(H, W)`` or all channels ``(H, W, ch)``): dark subtraction,
+    saturation mask, noise model. The beam-spot loader and the image fit
+    (:func:`birefjax.fit.fit_image` with a :class:`birefjax.fit.image.DetectorNoise`)
+    share it.
+
+    ``raw``: stored values (file units); ``dark``: a dark frame (broadcast to
+    ``raw``) or None; ``saturation``: stored level at or above which a pixel
+    (or its dark value) is masked, None for none; ``noise``: ``"poisson"``,
+    ``"sigma"``, ``"channel"`` (σ = ``sigma_channel``) or None, picked from
+    what is given as in :func:`load_beam_spot`. Returns ``(signal, usable, σ
+    or None, saturation, noise)``; every defect raises
+    :class:`~birefjax.errors.InputError` naming ``path``."""
+    raw = np.asarray(raw)
+    dark_arr = np.zeros_like(raw) if dark is None else np.broadcast_to(np.asarray(dark), raw.shape)
+    signal = raw - dark_arr - float(dark_level)
+    if not np.any(signal > 0):
+        what = "the image is 0 everywhere" if not np.any(raw) else (
+            f"the image minus the dark frame and dark_level = {float(dark_level):g} is <= 0 everywhere "
+            f"(values {float(raw.min()):g} to {float(raw.max()):g})")
+        raise InputError(f"no pixel above the dark level: {what}; check the file, the channel, dark and dark_level",
+                         path=path)
+
+    sat = saturation
+    usable = np.ones(raw.shape, bool) if sat is None else (raw < sat) & (dark_arr < sat)
+
+    noise = noise or ("poisson" if gain is not None else "sigma" if sigma is not None
+                      else "channel" if sigma_channel is not None else None)
+    if noise is not None and noise not in NOISE_MODELS:
+        raise InputError(f"unknown noise model {noise!r} ({', '.join(NOISE_MODELS)})", path=path)
+    if noise == "poisson":
+        if gain is None or not (float(gain) > 0 and math.isfinite(float(gain))):
+            raise InputError(f"the Poisson noise model needs gain > 0 (counts per file unit), got {gain}", path=path)
+        g = float(gain)
+        err = np.sqrt(np.maximum(g * signal, 1.0) / g**2 + float(read_noise) ** 2)
+    elif noise == "sigma":
+        if sigma is None or not (float(sigma) > 0 and math.isfinite(float(sigma))):
+            raise InputError(f"the constant-sigma noise model needs sigma > 0, got {sigma}", path=path)
+        err = np.full(raw.shape, float(sigma))
+    elif noise == "channel":
+        if sigma_channel is None:
+            raise InputError("noise model 'channel' needs a 'sigma' channel in the file", path=path)
+        err = np.asarray(sigma_channel, np.float64)
+        if not np.all(np.isfinite(err) & (err > 0)):
+            raise InputError("channel 'sigma' must be finite and > 0", path=path)
+    else:
+        err = None
+
+    return signal, usable, err, sat, noise
+
+
 def load_beam_spot(path, *, channel: str | None = None, pixel_size_mm: float | None = None, center_px=None,
                    dark=None, dark_level: float = 0.0, saturation: float | None = None, noise: str | None = None,
                    gain: float | None = None, read_noise: float = 0.0, sigma: float | None = None, scale: float = 1.0,
@@ -178,39 +232,10 @@ def load_beam_spot(path, *, channel: str | None = None, pixel_size_mm: float | N
                              f"{path.name} is {raw.shape[1]}x{raw.shape[0]}", path=dark)
     else:
         dark_arr = np.broadcast_to(np.asarray(dark, np.float64), raw.shape)
-    signal = raw - dark_arr - float(dark_level)
-    if not np.any(signal > 0):
-        what = "the image is 0 everywhere" if not np.any(raw) else (
-            f"the image minus the dark frame and dark_level = {float(dark_level):g} is <= 0 everywhere "
-            f"(values {float(raw.min()):g} to {float(raw.max()):g})")
-        raise InputError(f"no pixel above the dark level: {what}; check the file, the channel, dark and dark_level",
-                         path=path)
-
-    sat = img.full_scale if saturation is None else float(saturation)
-    usable = np.ones(raw.shape, bool) if sat is None else (raw < sat) & (dark_arr < sat)
+    signal, usable, err, sat, noise = calibrate_frame(
+        raw, dark_arr, dark_level=dark_level, saturation=img.full_scale if saturation is None else float(saturation),
+        noise=noise, gain=gain, read_noise=read_noise, sigma=sigma, sigma_channel=img.channels.get("sigma"), path=path)
     n_sat = int((~usable).sum())
-
-    noise = noise or ("poisson" if gain is not None else "sigma" if sigma is not None
-                      else "channel" if "sigma" in img.channels else None)
-    if noise is not None and noise not in NOISE_MODELS:
-        raise InputError(f"unknown noise model {noise!r} ({', '.join(NOISE_MODELS)})", path=path)
-    if noise == "poisson":
-        if gain is None or not (float(gain) > 0 and math.isfinite(float(gain))):
-            raise InputError(f"the Poisson noise model needs gain > 0 (counts per file unit), got {gain}", path=path)
-        g = float(gain)
-        err = np.sqrt(np.maximum(g * signal, 1.0) / g**2 + float(read_noise) ** 2)
-    elif noise == "sigma":
-        if sigma is None or not (float(sigma) > 0 and math.isfinite(float(sigma))):
-            raise InputError(f"the constant-sigma noise model needs sigma > 0, got {sigma}", path=path)
-        err = np.full(raw.shape, float(sigma))
-    elif noise == "channel":
-        if "sigma" not in img.channels:
-            raise InputError("noise model 'channel' needs a 'sigma' channel in the file", path=path)
-        err = img.channels["sigma"]
-        if not np.all(np.isfinite(err) & (err > 0)):
-            raise InputError("channel 'sigma' must be finite and > 0", path=path)
-    else:
-        err = None
 
     h, w = raw.shape
     if center_px is None:

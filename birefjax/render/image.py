@@ -115,6 +115,43 @@ def _on_devices(fn, devices: tuple, batched: tuple):
     return fn if len(devices) < 2 else _split_points(fn, devices, batched)
 
 
+def gather_inputs(scene: Scene, settings: RenderSettings, x, n_valid: int, irradiance, *, timings=None, prefix: str = ""):
+    """Host preparation of the multiple-scattering gather for the shading
+    points ``x`` (the first ``n_valid`` real; :func:`render_image` and the
+    image fit, :func:`birefjax.fit.fit_image`, share it): the lit samples
+    (unlit ones add exactly nothing), ``settings.gather = "auto"`` resolved
+    (:func:`birefjax.render.gather.choose_gather`), and either the tree of
+    the sample points and its interaction lists for ``x`` (cached:
+    :mod:`birefjax.render.gather.lists`) or the dense gather's lit subset.
+    Geometry only: a new material reuses all of it. Returns
+    ``(settings, gather_scene, gather_irradiance, plan)`` (``plan`` None for
+    the dense gather)."""
+    from .gather import cached_plan, choose_gather, lit_samples, lit_subset
+
+    lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather.lists)
+    settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
+    gscene, girr, plan = scene, irradiance, None
+    if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
+        import time
+
+        t0 = time.perf_counter()
+        tree0 = scene.sample_tree
+        gscene = with_sample_tree(scene)
+        if timings is not None and gscene.sample_tree is not tree0:
+            timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
+        if settings.gather_query_block == 0:  # host: static block size from these points
+            from .gather import default_query_block
+
+            settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
+        t0 = time.perf_counter()  # host: interaction lists of these points (cached: a new material reuses them)
+        plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
+        if timings is not None:
+            timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
+    else:
+        gscene, girr = lit_subset(scene, irradiance, lit)
+    return settings, gscene, girr, plan
+
+
 def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix: str = "", visibility=None, irradiance=None, block: int = 2048, fast_compile: bool = False, devices=None) -> dict:
     """Render all terms of ``scene``. Returns numpy images ``(H, W, ch)``:
     ``total``, ``single_o``, ``single_e``, ``multiple``, ``specular``,
@@ -166,31 +203,9 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
     if settings.multiple:
-        from .gather import cached_plan, choose_gather, lit_samples, lit_subset
-
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
-        lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather.lists)
-        settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
-        gscene, girr, plan = scene, irradiance, None
-        if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
-            import time
-
-            t0 = time.perf_counter()
-            tree0 = scene.sample_tree
-            gscene = with_sample_tree(scene)
-            if timings is not None and gscene.sample_tree is not tree0:
-                timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
-            if settings.gather_query_block == 0:  # host: static block size from these points
-                from .gather import default_query_block
-
-                settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
-            t0 = time.perf_counter()  # host: interaction lists of these points (cached: a new material reuses them)
-            plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
-            if timings is not None:
-                timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
-        else:
-            gscene, girr = lit_subset(scene, irradiance, lit)
+        settings, gscene, girr, plan = gather_inputs(scene, settings, x, n_valid, irradiance, timings=timings, prefix=prefix)
         # dense gather: the points split over the devices here; the tree's interaction lists: their query
         # blocks split inside gather_tree (each device sums whole blocks; several processes: all their devices)
         ms = _on_devices(multiple_scattering, devs, (True, True, False)) if plan is None else multiple_scattering

@@ -104,11 +104,14 @@ def build_camera(camera, dtype=None):
 def build_mesh(scene, resolve=None):
     """``[scene]`` → validated mesh: the file ``scene.mesh`` (through
     ``resolve``, e.g. ``RunContext.resolve`` for paths relative to the
-    config) or the procedural cup."""
-    from ..geometry import cup_mesh, load_mesh, validate_mesh
+    config) or the procedural solid of ``scene.shape`` (the cup, or an
+    icosphere of ``sphere_radius`` about ``sphere_center``)."""
+    from ..geometry import cup_mesh, load_mesh, sphere_mesh, validate_mesh
 
     if scene.mesh:
         return load_mesh(resolve(scene.mesh) if resolve else scene.mesh)
+    if scene.shape == "sphere":
+        return validate_mesh(sphere_mesh(scene.sphere_radius, scene.sphere_subdivisions, scene.sphere_center))
     return validate_mesh(cup_mesh(scene.cup_height, scene.cup_radius, scene.cup_wall, scene.cup_base,
                                   scene.cup_segments, scene.cup_rings))
 

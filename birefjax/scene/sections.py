@@ -68,21 +68,27 @@ class MediumConfig:
 
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
-    """The cup (procedural unless ``mesh`` names a file), one directional light, background."""
+    """The solid (a mesh file, or the procedural cup or sphere), one directional light, background."""
 
-    mesh: str = param("", doc="OBJ/PLY/STL mesh file relative to the config; empty = the procedural cup")
+    mesh: str = param("", doc="OBJ/PLY/STL mesh file relative to the config; empty = the procedural solid named by shape")
+    shape: str = param("cup", doc="procedural solid when mesh is empty: 'cup' (cup_* keys) or 'sphere' (an icosphere, sphere_* keys)")
     cup_height: float = param(60.0, doc="cup height", unit="mm", gt=0)
     cup_radius: float = param(30.0, doc="cup outer radius", unit="mm", gt=0)
     cup_wall: float = param(3.0, doc="wall thickness", unit="mm", gt=0)
     cup_base: float = param(4.0, doc="base thickness", unit="mm", gt=0)
     cup_segments: int = param(96, doc="facets around the axis", ge=8)
     cup_rings: int = param(16, doc="subdivisions of each wall along z", ge=1)
+    sphere_radius: float = param(5.0, doc="sphere radius (shape = 'sphere')", unit="mm", gt=0)
+    sphere_center: tuple[float, float, float] = param((0.0, 0.0, 0.0), doc="sphere centre (shape = 'sphere')", unit="mm")
+    sphere_subdivisions: int = param(3, doc="icosphere subdivisions: 20·4^k triangles (shape = 'sphere')", ge=0, le=7)
     to_light: tuple[float, float, float] = param((0.45, -0.55, 0.70), doc="direction towards the directional light (normalised)")
     light_irradiance: tuple[float, ...] = param((1.0, 0.97, 0.92), doc="light irradiance normal to the beam, per RGB channel", unit="relative", ge=0, nonempty=True)
     light_angular_radius_deg: float = param(3.0, doc="angular radius of the light's disk in the specular reflection", unit="deg", gt=0, lt=45)
     background: tuple[float, float, float] = param((0.03, 0.03, 0.035), doc="environment radiance (RGB)", unit="relative", ge=0)
 
     def validate(self):
+        if self.shape not in ("cup", "sphere"):
+            return "shape", f"must be 'cup' or 'sphere', got {self.shape!r}"
         if self.cup_wall >= self.cup_radius:
             return "cup_wall", "must be smaller than cup_radius"
         if self.cup_base >= self.cup_height:
