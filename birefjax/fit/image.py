@@ -82,7 +82,7 @@ from .solve import (
 )
 
 __all__ = ["ALL_TERMS", "SUBSURFACE_TERMS", "CHANNEL_PARAMS", "SCALAR_PARAMS", "ImageModel", "RendererView",
-           "DetectorNoise", "ImageFitResult", "renderer_view", "medium_from_params", "parameter_names", "fit_image",
+           "DetectorNoise", "ImageFitResult", "renderer_view", "medium_from_params", "medium_parameters", "parameter_names", "fit_image",
            "fit_image_compiles"]
 
 ALL_TERMS = ("specular", "single_o", "single_e", "multiple", "background")
@@ -347,6 +347,12 @@ def medium_from_params(params: dict, base):
     if "delta_n" in params:
         med = eqx.tree_at(lambda m: m.delta_n, med, jnp.broadcast_to(params["delta_n"].astype(dt), jnp.shape(base.delta_n)))
     return med
+
+
+def medium_parameters(medium) -> dict:
+    """Every image-fit parameter's value in ``medium`` (floats, names of
+    :func:`parameter_names`; ``exposure`` 1): the truth of a synthetic image."""
+    return _base_values(medium, _n_channels(medium))
 
 
 def _base_values(base, n_channels: int) -> dict:

@@ -11,12 +11,20 @@ lines that say how well the fit went and what its errors are.
 import tomli_w
 
 
+def _bands(v) -> list:
+    """A scalar or a per-band sequence as a list of floats."""
+    import numpy as np
+
+    return [float(x) for x in np.atleast_1d(np.asarray(v, np.float64))]
+
+
 def medium_table(*, sigma_a, sigma_s_prime, g, n_o, delta_n, optic_axis, n_outside) -> dict:
-    """A ``[medium]`` table (floats; σa and σs as one-band lists) from fitted values."""
+    """A ``[medium]`` table (floats; σa and σs as lists: one band, or one per
+    band when ``sigma_a``, ``sigma_s_prime`` are sequences) from fitted values."""
     g = float(g)
     return {
-        "sigma_a": [float(sigma_a)],
-        "sigma_s": [float(sigma_s_prime) / (1.0 - g)],
+        "sigma_a": _bands(sigma_a),
+        "sigma_s": [s / (1.0 - g) for s in _bands(sigma_s_prime)],
         "g": g,
         "n_o": float(n_o),
         "delta_n": float(delta_n),
