@@ -40,7 +40,8 @@ the mesh walk.
 
 **One compile.** The whole solve (start → LM steps → Jacobian, covariance)
 is one program from the library's keyed cache
-(:func:`birefjax.cache.compile_cached`), keyed on the static parts and the
+(:func:`birefjax.cache.compile_cached`, through
+:func:`birefjax.render.image.compile_stage`), keyed on the static parts and the
 arrays' shapes: a new image, σ, mask, start or fixed value of the same
 views never recompiles (tests/fit/test_fit_image.py counts the cache misses).
 
@@ -61,6 +62,7 @@ by χ²_red, no adequacy test).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Protocol, runtime_checkable
 
@@ -386,7 +388,7 @@ def _check_scalar_free(base, free) -> None:
 # ---------------------------------------------------------------------------
 
 
-def _predict(params: dict, x):
+def _render_all(params: dict, x):
     """All views' images for ``params``, flattened and concatenated."""
     base, forwards = x
     med = medium_from_params(params, base)
@@ -394,20 +396,41 @@ def _predict(params: dict, x):
     return jnp.concatenate([jnp.ravel(f.render(med)) * s for f in forwards])
 
 
-def _image_model():
+def _predict(params: dict, x, *, free: tuple):
+    """:func:`_render_all` with a derivative rule that forms the Jacobian
+    columns of the ``free`` parameters on the primal side (``jax.jacfwd``:
+    one batched tangent pass) and applies them as a matrix.
+
+    optimistix builds its Gauss–Newton operator with ``jax.linearize``, which
+    keeps every intermediate of the forward pass that the tangent map needs:
+    for the renderer that is each (pixel, sample) pair of the gather, 39 GB
+    at 256² px. With this rule the only residual kept is J (n × p)."""
+    keep = {k: v for k, v in params.items() if k not in free}
+
+    def f(fp):
+        return _render_all({**keep, **fp}, x)
+
+    g = jax.custom_jvp(f)
+
+    @g.defjvp
+    def _jvp(primals, tangents):
+        (fp,), (dfp,) = primals, tangents
+        J, y = jax.jacfwd(lambda q: (f(q), f(q)), has_aux=True)(fp)
+        dy = sum(J[k] * dfp[k] for k in fp)
+        return y, dy
+
+    return g({k: params[k] for k in free})
+
+
+@functools.lru_cache(maxsize=64)
+def _image_model(free: tuple):
     from .models import ForwardModel
 
-    return ForwardModel(_predict, parameter_names(1), name="render_image")
-
-
-_MODEL = None
+    return ForwardModel(functools.partial(_predict, free=free), parameter_names(1), name="render_image")
 
 
 def _solve_image(u0, fixed, x, y, w, *, spec: ParamSpec, settings: SolveSettings):
-    global _MODEL
-    if _MODEL is None:
-        _MODEL = _image_model()
-    return solve_one(u0, fixed, x, y, w, spec=spec, model=_MODEL, settings=settings)
+    return solve_one(u0, fixed, x, y, w, spec=spec, model=_image_model(spec.free), settings=settings)
 
 
 def fit_image_compiles() -> int:
@@ -513,7 +536,7 @@ def _spec(free_names, fixed_names, bounds, n_channels):
 
 def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_prime"), fixed=None, init=None, mask=None,
               bounds=None, forward=None, terms=ALL_TERMS, solver: str = "lm", max_steps: int = 128, rtol: float | None = None,
-              atol: float | None = None, block: int = 2048, views=None) -> ImageFitResult:
+              atol: float | None = None, block: int = 2048) -> ImageFitResult:
     """Fit the medium of ``scene`` to camera ``image`` (s) of it.
 
     **Arguments:**
@@ -543,13 +566,14 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
       one per view). ``terms``: the rendered components that model the
       data (:data:`ALL_TERMS`: ``render_image``'s ``total``;
       :data:`SUBSURFACE_TERMS` for a mesh Monte Carlo view).
-    - ``solver``, ``max_steps``, ``rtol``, ``atol``: as for ``fit_profile``.
+    - ``solver``, ``max_steps``, ``rtol``, ``atol``: as for ``fit_profile``;
+      ``block``: pixels per block of the visibility pass (as ``render_image``).
 
     **Returns:** :class:`ImageFitResult` (never raised for a failed fit;
     bad input raises :class:`~birefjax.errors.InputError`).
     """
     t_setup = time.perf_counter()
-    vlist = _as_views(scene, image, sigma, mask, forward) if views is None else _as_views(views, None, None, None, forward)
+    vlist = _as_views(scene, image, sigma, mask, forward)
     base = None
     forwards, datas, sigmas, masks = [], [], [], []
     for v in vlist:
@@ -630,11 +654,11 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
     x = (base, tuple(forwards))
     setup_s = time.perf_counter() - t_setup
 
-    from birefjax.cache import compile_cached
     from birefjax.render.gather import gather_compiler_options
+    from birefjax.render.image import compile_stage
 
     t0 = time.perf_counter()
-    call, compile_s = compile_cached(_solve_image, u0, fixed_arr, x, y, w, spec=spec, settings=st,
+    call, compile_s = compile_stage(_solve_image, u0, fixed_arr, x, y, w, spec=spec, settings=st,
                                      compiler_options=gather_compiler_options())
     if compile_s > 0:
         _COMPILES[0] += 1

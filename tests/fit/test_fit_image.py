@@ -86,9 +86,12 @@ def test_round_trip_and_no_recompile(sphere, x64_on):
     assert r2.success and all(r2.params[k] == pytest.approx(v, rel=0.02) for k, v in TRUTH.items())
 
 
+@pytest.mark.slow
 def test_two_views_in_one_fit(sphere, x64_on):
     """Two lights on the same sphere (one medium): one fit of both images
-    recovers the truth, with the degrees of freedom of both."""
+    recovers the truth, with the degrees of freedom of both (slow: a second
+    renderer program; the views' bookkeeping runs by default with the
+    stand-in model, test_protocol_views_exposure_and_detector_noise)."""
     from birefjax.fit import fit_image
     from birefjax.geometry import DirectionalLight
     from birefjax.render import render_image
