@@ -126,8 +126,9 @@ class Config(SceneSections):
     fit: FitSection = section(FitSection)
 
 
+# CI size: 16² px, a coarser sphere, the multiple-scattering term only (the smallest program), no coverage
 SMOKE = {"camera.width": 16, "camera.height": 16, "scene.sphere_subdivisions": 2, "synthetic.coverage_draws": 0,
-         "render.specular": False}
+         "render.specular": False, "render.single": False}
 
 
 def _channel_names(img, wanted, path):

@@ -406,20 +406,22 @@ def _predict(params: dict, x, *, free: tuple):
     for the renderer that is each (pixel, sample) pair of the gather, 39 GB
     at 256² px. With this rule the only residual kept is J (n × p)."""
     keep = {k: v for k, v in params.items() if k not in free}
+    dyn, stat = eqx.partition(x, eqx.is_array)  # arrays in as arguments: a custom_jvp closing over tracers breaks AOT calls
 
-    def f(fp):
-        return _render_all({**keep, **fp}, x)
+    def f(fp, kp, xd):
+        return _render_all({**kp, **fp}, eqx.combine(xd, stat))
 
     g = jax.custom_jvp(f)
 
     @g.defjvp
-    def _jvp(primals, tangents):
-        (fp,), (dfp,) = primals, tangents
-        J, y = jax.jacfwd(lambda q: (f(q), f(q)), has_aux=True)(fp)
+    def _jvp(primals, tangents):  # derivatives in the free parameters only (the fit never differentiates the rest)
+        fp, kp, xd = primals
+        dfp = tangents[0]
+        J, y = jax.jacfwd(lambda q: (f(q, kp, xd), f(q, kp, xd)), has_aux=True)(fp)
         dy = sum(J[k] * dfp[k] for k in fp)
         return y, dy
 
-    return g({k: params[k] for k in free})
+    return g({k: params[k] for k in free}, keep, dyn)
 
 
 @functools.lru_cache(maxsize=64)
