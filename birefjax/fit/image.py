@@ -171,6 +171,9 @@ def renderer_view(scene, settings, *, terms=ALL_TERMS, block: int = 2048, visibi
     )
 
     terms = tuple(terms)
+    if settings.bounces:
+        raise InputError("the image fit's renderer model has no light between surfaces yet (render.bounces): "
+                         "set bounces = 0", key="settings.bounces")
     bad = [t for t in terms if t not in ALL_TERMS]
     if bad or not terms:
         raise InputError(f"terms must be a non-empty subset of {', '.join(ALL_TERMS)}, got {list(terms)}", key="terms")
@@ -195,7 +198,7 @@ def renderer_view(scene, settings, *, terms=ALL_TERMS, block: int = 2048, visibi
         if irradiance is None:
             call, _ = compile_stage(irradiance_stage, scene)
             irradiance = jax.block_until_ready(call())
-        settings, gscene, girr, plan = gather_inputs(scene, settings, x, n_valid, irradiance)
+        settings, gscene, girr, plan, _ = gather_inputs(scene, settings, x, n_valid, irradiance)
     ch = jnp.broadcast_shapes(scene.medium.channel_shape, jnp.shape(scene.light.irradiance))
     ch = int(np.prod(ch)) if ch else 1
     return RendererView(scene=scene, gather_scene=gscene, gather_irradiance=girr, plan=plan, x=x, n=n, d=d, lit=lit,

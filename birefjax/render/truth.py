@@ -35,7 +35,9 @@ Compared: the exitance (angle-integrated) per face or face group. Not
 compared: the angular distribution of the leaving light (the truth image
 borrows the renderer's), specular reflection (the MC books it apart), the
 background. The MC includes inter-reflection (light leaving one wall and
-re-entering another); the renderer does not.
+re-entering another); the renderer only with ``settings.bounces`` > 0
+(:mod:`birefjax.render.bounce`, diffuse light between surfaces; not the
+specular reflection between them).
 
 Single scattering: the renderer's single-scattering radiance is not
 Lambertian, so its exitance is the hemispherical integral
@@ -238,7 +240,13 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
     ms = np.zeros(x.shape[0])
     if settings.multiple:
         one = jnp.ones((x.shape[0],) + tuple(ch), x.dtype)
-        M = multiple_scattering(scene, settings, x, one, irradiance_stage(scene)) * jnp.pi  # (K, ch): M × E
+        E_lit = irradiance_stage(scene)
+        bounce = {}
+        if settings.bounces:  # light between surfaces (render.bounce)
+            from .image import bounce_light
+
+            bounce["E_bounce"] = bounce_light(scene, settings, E_lit)
+        M = multiple_scattering(scene, settings, x, one, E_lit, **bounce) * jnp.pi  # (K, ch): M × E
         ms = np.asarray(jnp.reshape(M, (M.shape[0], -1))[:, 0], np.float64) / E0
     ss = np.zeros(x.shape[0])
     if settings.single_o or settings.single_e:
