@@ -250,6 +250,7 @@ class ImageFitResult(FitResult):
     channels: int = 1
     compile_s: float = 0.0
     setup_s: float = 0.0
+    model_variance: bool = False
 
     def normalised_residuals(self, k: int = 0):
         """(data − model)/σ of view ``k`` (NaN off the fitted pixels)."""
@@ -269,6 +270,7 @@ class ImageFitResult(FitResult):
         out["fitted_pixels"] = [int(np.sum(m)) for m in self.masks]
         out["compile_s"] = self.compile_s
         out["setup_s"] = self.setup_s
+        out["model_variance"] = self.model_variance
         return out
 
 
@@ -541,7 +543,7 @@ def _spec(free_names, fixed_names, bounds, n_channels):
 
 def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_prime"), fixed=None, init=None, mask=None,
               bounds=None, forward=None, terms=ALL_TERMS, solver: str = "lm", max_steps: int = 128, rtol: float | None = None,
-              atol: float | None = None, block: int = 2048) -> ImageFitResult:
+              atol: float | None = None, block: int = 2048, model_variance: bool | None = None) -> ImageFitResult:
     """Fit the medium of ``scene`` to camera ``image`` (s) of it.
 
     **Arguments:**
@@ -571,6 +573,15 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
       one per view). ``terms``: the rendered components that model the
       data (:data:`ALL_TERMS`: ``render_image``'s ``total``;
       :data:`SUBSURFACE_TERMS` for a mesh Monte Carlo view).
+    - ``model_variance``: add the forward model's own variance to σ² (a
+      Monte Carlo model, e.g. :class:`birefjax.montecarlo.replay.ReplayImageModel`,
+      has one: ``variance(medium) -> (H, W, ch)``). Default: on when σ is
+      given and a view's model has ``variance``. The fit then runs twice
+      through the same compiled solve: once with the data's σ, then from
+      that result with σ² = σ_data² + s²·V(θ̂₁) (V at the first fit's
+      parameters, s the exposure; V is held fixed within a solve, so the
+      χ² stays a least-squares sum). V is per pixel: pixels of one face
+      share its tally, a correlation this σ does not carry.
     - ``solver``, ``max_steps``, ``rtol``, ``atol``: as for ``fit_profile``;
       ``block``: pixels per block of the visibility pass (as ``render_image``).
 
@@ -668,6 +679,27 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
     if compile_s > 0:
         _COMPILES[0] += 1
     out = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(call()))
+    has_var = [callable(getattr(getattr(f, "inner", f), "variance", None)) for f in forwards]
+    if model_variance is None:
+        model_variance = (not relative) and any(has_var)
+    if model_variance:
+        if relative:
+            raise InputError("model_variance needs the data's sigma (it is added to σ²)", key="model_variance")
+        if not any(has_var):
+            raise InputError("model_variance: no view's forward model has a variance(medium) method", key="model_variance")
+        p1 = dict(fixed_arr)  # the fixed values and the first fit's (the rest: the medium's, as in the solve)
+        p1.update({k: jnp.asarray(out["theta"][i], dtype) for i, k in enumerate(spec.free)})
+        V = np.asarray(_model_variances(p1, x, tuple(has_var)), np.float64)
+        sig_all = np.concatenate([s_.ravel() for s_ in sigmas])
+        sig_all = np.sqrt(sig_all**2 + V)
+        sigmas = [sig_all[o:o + d.size].reshape(d.shape) for o, d in zip(np.cumsum([0] + [d.size for d in datas[:-1]]), datas, strict=True)]
+        w = jnp.where(jnp.asarray(used), 1.0 / jnp.asarray(sig_all, dtype), 0.0).astype(dtype)
+        call, c2 = compile_stage(_solve_image, jnp.asarray(out["u"], dtype), fixed_arr, x, y, w, spec=spec, settings=st,
+                                 compiler_options=gather_compiler_options())
+        if c2 > 0:
+            _COMPILES[0] += 1
+        compile_s += c2
+        out = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(call()))
     elapsed = time.perf_counter() - t0
     res = finalize(out, spec, user_fixed, start, relative=relative, elapsed=elapsed, model_name="render_image", solver=solver)
     params = dict(start_all)
@@ -682,9 +714,23 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
                 for s, m in zip(sigmas, models, strict=True)]
     fields = {f.name: getattr(res, f.name) for f in dataclasses.fields(FitResult)}
     result = ImageFitResult(**fields, data=datas, model_images=models, sigma_images=sig_imgs, masks=masks,
-                            names=[v["name"] for v in vlist], channels=nch, compile_s=compile_s, setup_s=setup_s)
+                            names=[v["name"] for v in vlist], channels=nch, compile_s=compile_s, setup_s=setup_s,
+                            model_variance=bool(model_variance))
     result.warnings = _warnings(result, compile_s, setup_s)
     return result
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _model_variances(params: dict, x, has_var: tuple):
+    """All views' model variances s²·V(θ) (0 for a view without one), flattened."""
+    base, forwards = x
+    med = medium_from_params(params, base)
+    s = params.get("exposure", 1.0)
+    out = []
+    for f, h in zip(forwards, has_var, strict=True):
+        v = f.variance(med) if h else None
+        out.append(jnp.ravel(v) * s * s if v is not None else jnp.zeros(int(np.prod(jax.eval_shape(f.render, med).shape))))
+    return jnp.concatenate(out)
 
 
 class _Reshaped(eqx.Module):
@@ -695,6 +741,9 @@ class _Reshaped(eqx.Module):
 
     def render(self, medium):
         return jnp.reshape(self.inner.render(medium), self.shape)
+
+    def variance(self, medium):
+        return jnp.reshape(self.inner.variance(medium), self.shape)
 
 
 def _warnings(res: ImageFitResult, compile_s: float, setup_s: float) -> list:

@@ -258,8 +258,8 @@ class ReplayImageModel(eqx.Module):
         return jax.vmap(f)(sa.reshape(-1), ss.reshape(-1))
 
     def _image(self, per_face, law):
-        m = self.face >= 0
-        fi = np.clip(self.face, 0, None)
+        m = self.face >= 0  # jnp, not np: inside a fit the module's arrays are traced (fit_image passes it as an argument)
+        fi = jnp.clip(self.face, 0, None)
         vals = per_face.T[fi]  # (H, W, ch)
         return jnp.where(m[..., None], jnp.asarray(law, vals.dtype)[..., None] * vals, 0)
 

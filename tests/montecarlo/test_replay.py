@@ -88,11 +88,16 @@ def test_replay_at_sigma0_is_the_walks_face_exitance(recorded):
     np.testing.assert_allclose(np.asarray(E1), result.single_face_exitance, rtol=2e-5, atol=0)
 
 
-def test_replay_matches_an_independent_walk(recorded):
+@pytest.fixture(scope="module")
+def fresh():
+    """An independent walk at (σa₁, σs₁) (another key, 2·N0 photons)."""
+    return simulate_mesh(jax.random.key(7), CUBE, medium(SA1, SS1), n_photons=2 * N0, **RUN)
+
+
+def test_replay_matches_an_independent_walk(recorded, fresh):
     """Record at (σa₀, σs₀), replay at (σa₁, σs₁) 22–30 % away; a fresh walk
     there with another key agrees per cube side within the combined noise."""
     _, _, rec = recorded
-    fresh = simulate_mesh(jax.random.key(7), CUBE, medium(SA1, SS1), n_photons=2 * N0, **RUN)
     E, V = replay_face_exitance(rec, SA1, SS1)
     groups, areas = plane_groups(CUBE), CUBE.face_areas()
     p, vp = group_sums(E, V, areas, groups)
@@ -195,6 +200,44 @@ def test_image_model(recorded):
         model.render(medium(g=0.5))
     with pytest.raises(Exception, match="recorded"):
         jax.jit(lambda g: model.render(Medium(SA0, SS0, g, n_o=ETA)))(jnp.asarray(0.5)).block_until_ready()
+
+
+def test_fit_image_with_the_replayed_walk(recorded, fresh):
+    """``fit_image(forward=ReplayImageModel)``: (1) its own image at (σa₁, σs₁),
+    fitted from 40 % off, gives (σa₁, σs₁′) back (the replay is exact for
+    its record: a consistency check of the fit through it); (2) the image of
+    the independent walk at (σa₁, σs₁) (another key: data noise its own
+    standard errors, model noise the replay's variance, added to σ²) covers
+    the truth within 4 reported σ, χ²_red of order 1. A "pixel" per face,
+    law 1/π."""
+    from birefjax.fit import fit_image
+
+    _, _, rec = recorded
+    F = CUBE.n_faces
+    face = np.arange(F).reshape(F, 1)
+    law = np.full((F, 1), 1 / np.pi)
+    model = ReplayImageModel(rec, face, law)
+    truth = {"sigma_a": SA1, "sigma_s_prime": SS1 * (1 - G)}
+    start = {k: 1.4 * v for k, v in truth.items()}
+    med = medium()
+    own = np.asarray(model.render(medium(SA1, SS1)), np.float64)
+    lit = own[..., 0] > 0
+    assert lit.sum() >= 6
+    r1 = fit_image(med, own, 0.01 * np.where(own > 0, own, 1.0), settings=None, forward=model, init=start, mask=lit,
+                   model_variance=False)
+    assert r1.success and not r1.model_variance
+    for k, v in truth.items():
+        assert abs(r1.params[k] / v - 1) < 1e-4, (k, r1.params[k], v)
+    data = (law * np.asarray(fresh.face_exitance)[face])[..., None]
+    err = (law * np.asarray(fresh.face_exitance_errors)[face])[..., None]
+    ok = (data[..., 0] > 0) & (err[..., 0] > 0)
+    r2 = fit_image(med, data, np.where(ok[..., None], err, 1.0), settings=None, forward=model, init=start, mask=ok)
+    assert r2.success and r2.model_variance
+    assert np.all(r2.sigma_images[0][ok] >= err[ok])  # the replay's variance was added
+    for k, v in truth.items():
+        assert abs(r2.params[k] - v) < 4 * r2.stderr[k], (k, r2.params[k], v, r2.stderr[k])
+        assert r2.stderr[k] < 0.2 * v
+    assert 0.2 < r2.reduced_chi2 < 3.0, r2.reduced_chi2
 
 
 @pytest.mark.slow
