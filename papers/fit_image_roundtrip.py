@@ -9,7 +9,11 @@ every fit after the first reuses the program). Prints one JSON line per fit
 and a summary (errors, 1σ coverage, pulls, times: wall and process CPU).
 
     python papers/fit_image_roundtrip.py                   # 48², 20 draws
-    python papers/fit_image_roundtrip.py --size 256 --draws 2   # the 256² time
+    python papers/fit_image_roundtrip.py --size 256 --draws 3 --cache DIR   # the 256² time
+
+``--cache DIR``: JAX's persistent compile cache in DIR (``birefjax.enable_cache``);
+run twice, the second process's first fit is the one with a warm compile
+cache (its ``compile_s``: the load from disk).
 
 Reference: the parameters that rendered the image (a consistency test of
 the fit; the coverage checks the reported σ).
@@ -42,7 +46,12 @@ def main():
     ap.add_argument("--rel-sigma", type=float, default=0.01)
     ap.add_argument("--offset", type=float, default=0.4)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cache", default=None, help="persistent compile cache folder (default: off)")
     a = ap.parse_args()
+    if a.cache:
+        import birefjax
+
+        birefjax.enable_cache(a.cache)
 
     t0 = time.perf_counter()
     cfg = load_scene_config(a.config, {"camera.width": a.size, "camera.height": a.size})
@@ -79,7 +88,7 @@ def main():
             "first_wall_s": rows[0]["wall_s"], "first_cpu_s": rows[0]["cpu_s"], "first_compile_s": rows[0]["compile_s"],
             "refit_wall_s_median": float(np.median([r["wall_s"] for r in rows[1:]])) if len(rows) > 1 else None,
             "refit_cpu_s_median": float(np.median([r["cpu_s"] for r in rows[1:]])) if len(rows) > 1 else None,
-            "loadavg": os.getloadavg()}
+            "loadavg": os.getloadavg(), "cache": a.cache}
     print(json.dumps({"summary": summ}), flush=True)
 
 

@@ -35,8 +35,12 @@ with :data:`SUBSURFACE_TERMS` = ``("single_o", "single_e", "multiple")``.
 
 **Another forward model** (``forward=``): anything with a method
 ``render(medium) -> (H, W, ch)`` traceable in the medium's values (the
-:class:`ImageModel` protocol), e.g. a perturbation Monte Carlo replay of
-the mesh walk.
+:class:`ImageModel` protocol), e.g. the perturbation Monte Carlo replay of
+the mesh walk, :class:`birefjax.montecarlo.replay.ReplayImageModel`
+(transport-exact for its mesh and light). A model with a
+``variance(medium)`` has it added to σ² (``model_variance``: a second solve
+from the first fit's parameters with σ² = σ_data² + s²V(θ̂₁), same program).
+The renderer model has no light between surfaces (``bounces > 0`` is refused).
 
 **One compile.** The whole solve (start → LM steps → Jacobian, covariance)
 is one program from the library's keyed cache
@@ -668,6 +672,14 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
     st = SolveSettings(solver=solver, max_steps=int(max_steps), rtol=float(rtol if rtol is not None else r0),
                        atol=float(atol if atol is not None else a0))
     x = (base, tuple(forwards))
+    has_var = [callable(getattr(getattr(f, "inner", f), "variance", None)) for f in forwards]
+    if model_variance is None:
+        model_variance = (not relative) and any(has_var)
+    if model_variance:
+        if relative:
+            raise InputError("model_variance needs the data's sigma (it is added to σ²)", key="model_variance")
+        if not any(has_var):
+            raise InputError("model_variance: no view's forward model has a variance(medium) method", key="model_variance")
     setup_s = time.perf_counter() - t_setup
 
     from birefjax.render.gather import gather_compiler_options
@@ -679,14 +691,7 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
     if compile_s > 0:
         _COMPILES[0] += 1
     out = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(call()))
-    has_var = [callable(getattr(getattr(f, "inner", f), "variance", None)) for f in forwards]
-    if model_variance is None:
-        model_variance = (not relative) and any(has_var)
     if model_variance:
-        if relative:
-            raise InputError("model_variance needs the data's sigma (it is added to σ²)", key="model_variance")
-        if not any(has_var):
-            raise InputError("model_variance: no view's forward model has a variance(medium) method", key="model_variance")
         p1 = dict(fixed_arr)  # the fixed values and the first fit's (the rest: the medium's, as in the solve)
         p1.update({k: jnp.asarray(out["theta"][i], dtype) for i, k in enumerate(spec.free)})
         V = np.asarray(_model_variances(p1, x, tuple(has_var)), np.float64)

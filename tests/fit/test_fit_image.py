@@ -227,6 +227,10 @@ def test_bad_input_is_one_input_error(sphere, x64_on):
         args = dict(image=img, sigma=sig) | kw
         with pytest.raises(InputError, match=words):
             fit_image(scene, args.pop("image"), args.pop("sigma"), settings=st, **args)
+    with pytest.raises(InputError, match="variance"):  # the renderer has no variance of its own
+        fit_image(scene, img, sig, settings=st, model_variance=True)
+    with pytest.raises(InputError, match="bounces"):  # no light between surfaces in the renderer model yet
+        fit_image(scene, img, sig, settings=st.replace(bounces=1))
     assert fit_image_compiles() == n
 
 
