@@ -117,6 +117,49 @@ def _on_devices(fn, devices: tuple, batched: tuple):
     return fn if len(devices) < 2 else _split_points(fn, devices, batched)
 
 
+def gather_inputs(scene: Scene, settings: RenderSettings, x, n_valid: int, irradiance, *, E_bounce=None, timings=None, prefix: str = ""):
+    """Host preparation of the multiple-scattering gather for the shading
+    points ``x`` (the first ``n_valid`` real; :func:`render_image` and the
+    image fit, :func:`birefjax.fit.fit_image`, share it): the lit samples
+    (unlit ones add exactly nothing), ``settings.gather = "auto"`` resolved
+    (:func:`birefjax.render.gather.choose_gather`), and either the tree of
+    the sample points and its interaction lists for ``x`` (cached:
+    :mod:`birefjax.render.gather.lists`) or the dense gather's lit subset.
+    ``E_bounce``: the bounce light at the samples (:func:`bounce_light`), or
+    None; samples it reaches count as lit. Geometry only: a new material
+    reuses all of it. Returns ``(settings, gather_scene, gather_irradiance,
+    plan, E_bounce)`` (``plan`` None for the dense gather; ``E_bounce`` cut
+    to the dense gather's lit subset, None when not given)."""
+    from .gather import cached_plan, choose_gather, lit_samples, lit_subset
+
+    lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather.lists)
+    if E_bounce is not None:
+        lit = lit | lit_samples(E_bounce)
+    settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
+    gscene, girr, plan = scene, irradiance, None
+    if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
+        import time
+
+        t0 = time.perf_counter()
+        tree0 = scene.sample_tree
+        gscene = with_sample_tree(scene)
+        if timings is not None and gscene.sample_tree is not tree0:
+            timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
+        if settings.gather_query_block == 0:  # host: static block size from these points
+            from .gather import default_query_block
+
+            settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
+        t0 = time.perf_counter()  # host: interaction lists of these points (cached: a new material reuses them)
+        plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
+        if timings is not None:
+            timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
+    else:
+        gscene, girr = lit_subset(scene, irradiance, lit)
+        if E_bounce is not None and not lit.all():
+            E_bounce = E_bounce[jnp.asarray(np.flatnonzero(lit).astype(np.int32))]
+    return settings, gscene, girr, plan, E_bounce
+
+
 def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix: str = "", visibility=None, irradiance=None, block: int = 2048, fast_compile: bool = False, devices=None) -> dict:
     """Render all terms of ``scene``. Returns numpy images ``(H, W, ch)``:
     ``total``, ``single_o``, ``single_e``, ``multiple``, ``specular``,
@@ -169,37 +212,15 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
     if settings.multiple:
-        from .gather import cached_plan, choose_gather, lit_samples, lit_subset
-
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
-        lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather.lists)
         bounce = {}
         if settings.bounces:  # light between surfaces (render.bounce): E_bounce at the samples it reaches
             bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
-            lit = lit | lit_samples(bounce["E_bounce"])
-        settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
-        gscene, girr, plan = scene, irradiance, None
-        if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
-            import time
-
-            t0 = time.perf_counter()
-            tree0 = scene.sample_tree
-            gscene = with_sample_tree(scene)
-            if timings is not None and gscene.sample_tree is not tree0:
-                timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
-            if settings.gather_query_block == 0:  # host: static block size from these points
-                from .gather import default_query_block
-
-                settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
-            t0 = time.perf_counter()  # host: interaction lists of these points (cached: a new material reuses them)
-            plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
-            if timings is not None:
-                timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
-        else:
-            gscene, girr = lit_subset(scene, irradiance, lit)
-            if bounce and not lit.all():
-                bounce["E_bounce"] = bounce["E_bounce"][jnp.asarray(np.flatnonzero(lit).astype(np.int32))]
+        settings, gscene, girr, plan, e_b = gather_inputs(scene, settings, x, n_valid, irradiance, E_bounce=bounce.get("E_bounce"),
+                                                          timings=timings, prefix=prefix)
+        if bounce:
+            bounce["E_bounce"] = e_b
         # dense gather: the points split over the devices here; the tree's interaction lists: their query
         # blocks split inside gather_tree (each device sums whole blocks; several processes: all their devices)
         # the per-sample boundary (entry split, modes) as a stage of its own: the gather program then takes it
