@@ -43,3 +43,4 @@ from .samples import n_samples_for_spacing as n_samples_for_spacing
 from .samples import sample_mesh as sample_mesh
 from .samples import sample_mesh_spacing as sample_mesh_spacing
 from .samples import save_samples as save_samples
+from .thickness import local_thickness as local_thickness

@@ -42,6 +42,7 @@ from .gather import plan_tree_gather as plan_tree_gather
 from .image import Scene as Scene
 from .image import render_image as render_image
 from .image import resolve_profile as resolve_profile
+from .image import with_sample_thickness as with_sample_thickness
 from .image import with_sample_tree as with_sample_tree
 from .settings import RenderSettings as RenderSettings
 from .slices import beam_entry as beam_entry

@@ -53,6 +53,21 @@ def with_sample_tree(scene: Scene, *, leaf_size: int | None = None) -> Scene:
     return eqx.tree_at(lambda s: s.sample_tree, scene, tree, is_leaf=lambda x: x is None)
 
 
+def with_sample_thickness(scene: Scene) -> Scene:
+    """``scene`` with ``sample_thickness`` set: the local wall thickness at
+    each sample along −n (:func:`birefjax.geometry.local_thickness`, one BVH
+    cast per sample, geometry only); kept when it is already there for this
+    many samples."""
+    d = scene.sample_thickness
+    if d is not None and jnp.shape(d) == (scene.samples.n,):
+        return scene
+    from ..geometry import local_thickness
+
+    s = scene.samples
+    d = jax.jit(local_thickness)(scene.bvh, s.points, s.normals)
+    return eqx.tree_at(lambda sc: sc.sample_thickness, scene, d, is_leaf=lambda x: x is None)
+
+
 # ---------------------------------------------------------------------------
 # Driver: all stages, with compile and run times kept apart.
 # ---------------------------------------------------------------------------
@@ -171,7 +186,17 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
         lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather.lists)
+        local = settings.thickness == "local"
+        if local and settings.gather == "auto":  # the wall gather is dense only
+            settings = settings.replace(gather="dense")
         settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
+        extra, batched = (), (True, True, False)
+        if local:  # one cast per sample (once per sample set) and one per visible pixel
+            from ..geometry import local_thickness
+
+            scene = with_sample_thickness(scene)
+            d_x = _timed(timings, f"{prefix}thickness", local_thickness, scene.bvh, x, n)
+            extra, batched = (n, d_x), (True, True, False, True, True)
         gscene, girr, plan = scene, irradiance, None
         if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
             import time
@@ -193,8 +218,8 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
             gscene, girr = lit_subset(scene, irradiance, lit)
         # dense gather: the points split over the devices here; the tree's interaction lists: their query
         # blocks split inside gather_tree (each device sums whole blocks; several processes: all their devices)
-        ms = _on_devices(multiple_scattering, devs, (True, True, False)) if plan is None else multiple_scattering
-        multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.exit_law, girr, plan=plan,
+        ms = _on_devices(multiple_scattering, devs, batched) if plan is None else multiple_scattering
+        multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.exit_law, girr, *extra, plan=plan,
                           devices=None if plan is None else devs, compiler_options=gather_compiler_options())
         note_devices("render.gather", len(devs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)

@@ -30,6 +30,10 @@ class Scene(eqx.Module):
       only: a new medium or light keeps it; :func:`with_sample_tree`), or
       None. :func:`render_image` checks it against the points (fingerprint)
       and builds it for that call when it is missing or stale.
+    - ``sample_thickness``: ``(M,)`` local wall thickness (mm) at each
+      sample along −n (:func:`birefjax.geometry.local_thickness`; geometry
+      only: a new medium keeps it; :func:`birefjax.render.with_sample_thickness`),
+      or None; read only by ``RenderSettings(thickness="local")``.
     """
 
     medium: object
@@ -40,3 +44,4 @@ class Scene(eqx.Module):
     light_angular_radius: jnp.ndarray
     background: jnp.ndarray
     sample_tree: object = None
+    sample_thickness: object = None

@@ -63,6 +63,18 @@ class RenderSettings:
       blocks; ``gather_tree(query_block=)``); 0: chosen by
       :func:`birefjax.render.default_query_block` from the visible points
       and the tree (host, before the gather compiles). Unused by the dense gather.
+    - ``thickness``: ``"semi_infinite"`` (default: every pair joined by the
+      semi-infinite ``profile`` at the Euclidean distance, the seed's model)
+      or ``"local"`` (walls of finite thickness, issue 25: each sample and
+      shading point knows its wall thickness along −n,
+      :func:`birefjax.geometry.local_thickness`; a pair on one side,
+      n_i·n_j ≥ 0, takes the slab pair's front R(r; d), a pair across a
+      wall, n_i·n_j < 0, its back T at the lateral offset;
+      :func:`birefjax.render.gather.gather_walls`). ``"local"`` needs the
+      dense gather and no footprint.
+    - ``slab_profile``: the slab pair of ``thickness = "local"``
+      (``birefjax.scatter.slab_profile_names()``; ``"multipole"`` = Donner
+      & Jensen 2005); unused by ``"semi_infinite"``.
     - ``chunk_queries``, ``chunk_samples``: gather block sizes (memory bound).
       The renderer compiles its gather with YNNPACK fusion off
       (:func:`birefjax.render.gather_compiler_options`); on that path few
@@ -87,6 +99,8 @@ class RenderSettings:
     gather_query_block: int = 0
     chunk_queries: int = 16
     chunk_samples: int = 65536
+    thickness: Literal["semi_infinite", "local"] = "semi_infinite"
+    slab_profile: str = "multipole"
 
     def __post_init__(self):
         if self.entry_distance not in ("planar", "mesh"):
@@ -101,9 +115,12 @@ class RenderSettings:
             raise ValueError(f"gather_query_block must be >= 0 (0: automatic), got {self.gather_query_block!r}")
         if self.samples_per_ray < 1 or self.n_mesh_samples < 0:
             raise ValueError("samples_per_ray must be >= 1 and n_mesh_samples >= 0")
-        from ..scatter import profile
+        if self.thickness not in ("semi_infinite", "local"):
+            raise ValueError(f"thickness must be 'semi_infinite' or 'local', got {self.thickness!r}")
+        from ..scatter import profile, slab_profile
 
         profile(self.profile)  # the scatter registry is the one list of names
+        slab_profile(self.slab_profile)
 
     @property
     def birefringent(self) -> bool:

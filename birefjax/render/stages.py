@@ -248,7 +248,8 @@ def sample_boundary(scene: Scene, settings: RenderSettings, n_o=None, delta_n=No
     return T_o + T_e, modes
 
 
-def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, *, profile_fn=None, plan=None, devices=None):
+def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit, normals=None, thickness=None, *, profile_fn=None,
+                        plan=None, devices=None):
     """Stage 4: L_ms(x) = (1/π) T_view Σ_j (T_o,j + T_e,j) E_j A_j Σ_k w_jk Rd(|x − x_j|; η_jk).
 
     ``T_view``: the exit law's angular factor; :func:`render_image` passes
@@ -288,6 +289,14 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     builds them on the host), else the in-program walk. ``devices``: where
     the lists' query blocks run (:func:`birefjax.render.gather_tree`; None:
     one device, the caller splits the points).
+
+    ``settings.thickness = "local"`` (walls of finite thickness): each pair
+    through the slab between its points, front R or back T of
+    ``settings.slab_profile`` (:func:`birefjax.render.gather.gather_walls`);
+    needs the shading points' outward ``normals`` ``(K, 3)`` and local
+    ``thickness`` ``(K,)`` (:func:`birefjax.geometry.local_thickness`), the
+    scene's ``sample_thickness`` (:func:`birefjax.render.with_sample_thickness`)
+    and the dense gather. ``"semi_infinite"`` traces none of it.
     """
     from .gather import gather_exitance
 
@@ -303,6 +312,9 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
         T = T.T  # (M, ch)
         wk = jnp.moveaxis(modes.weight, -1, 0).transpose(0, 2, 1)  # (K, M, ch)
         eta_axis = 0
+    local = settings.thickness == "local"
+    if local:
+        _check_local(scene, settings, normals, thickness, profile_fn)
     profile = gathered_profile(settings, s.areas, profile_fn)
     tree = None
     if settings.gather == "tree":
@@ -313,6 +325,8 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     uniform_eta = not settings.single_e  # η = n_o/n_outside at every sample (sample_boundary): one scalar
 
     def one_material(w, a, sp, g, eta):
+        if local:
+            return _gather_through_walls(scene, settings, x, normals, thickness, w, a, sp, g, eta[0] if uniform_eta else eta)
         return gather_exitance(x, s.points, w, profile, a, sp, eta[0] if uniform_eta else eta, g=g, settings=settings,
                                tree=tree, plan=plan, devices=devices)
 
@@ -321,6 +335,31 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
         w = (E_lit * T * wk[k] * s.areas[:, None]).T  # (ch, M)
         M = M + jax.vmap(one_material, in_axes=(0, 0, 0, 0, eta_axis))(w, med.sigma_a, med.sigma_s_prime, med.g, modes.eta[..., k]).T
     return T_view * (M * scene.light.irradiance) / jnp.pi
+
+
+def _check_local(scene, settings, normals, thickness, profile_fn):
+    if settings.gather != "dense":
+        raise InputError(f"render: settings.thickness = 'local' needs gather = 'dense' (got {settings.gather!r}): the tree's "
+                         "cluster moments carry no normals or thicknesses yet", key="gather")
+    if settings.footprint or profile_fn is not None:
+        raise InputError("render: settings.thickness = 'local' takes the slab pair settings.slab_profile: "
+                         "no footprint, no profile_fn", key="thickness")
+    if normals is None or thickness is None or getattr(scene, "sample_thickness", None) is None:
+        raise InputError("render: settings.thickness = 'local' needs the shading points' normals and thickness and "
+                         "scene.sample_thickness (render.with_sample_thickness; render_image builds both)", key="thickness")
+
+
+def _gather_through_walls(scene, settings, x, normals, thickness, w, sigma_a, sigma_s_prime, g, eta):
+    """One material's wall gather (:func:`birefjax.render.gather.gather_walls`) with the slab pair's kernel."""
+    from ..scatter import slab_pair_kernel
+    from .gather import gather_walls
+
+    s = scene.samples
+    k = slab_pair_kernel(settings.slab_profile, sigma_a, sigma_s_prime, eta, g=g)
+    d_s = jnp.asarray(scene.sample_thickness, x.dtype)
+    return gather_walls(x, jnp.asarray(normals, x.dtype), jnp.asarray(thickness, x.dtype), s.points, s.normals, d_s,
+                        k.weigh(w), k.fn, sample_args=k.per_sample(s.n), chunk_queries=settings.chunk_queries,
+                        chunk_samples=settings.chunk_samples)
 
 
 def gathered_profile(settings: RenderSettings, areas, profile_fn=None):

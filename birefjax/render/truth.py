@@ -238,7 +238,15 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
     ms = np.zeros(x.shape[0])
     if settings.multiple:
         one = jnp.ones((x.shape[0],) + tuple(ch), x.dtype)
-        M = multiple_scattering(scene, settings, x, one, irradiance_stage(scene)) * jnp.pi  # (K, ch): M × E
+        extra = ()
+        if settings.thickness == "local":  # walls: the points' and the samples' local thickness (render.gather.walls)
+            from ..geometry import local_thickness
+            from .image import with_sample_thickness
+
+            scene = with_sample_thickness(scene)
+            settings = settings.replace(gather="dense") if settings.gather == "auto" else settings
+            extra = (n, jax.jit(local_thickness)(scene.bvh, x, n))
+        M = multiple_scattering(scene, settings, x, one, irradiance_stage(scene), *extra) * jnp.pi  # (K, ch): M × E
         ms = np.asarray(jnp.reshape(M, (M.shape[0], -1))[:, 0], np.float64) / E0
     ss = np.zeros(x.shape[0])
     if settings.single_o or settings.single_e:

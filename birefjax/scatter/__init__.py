@@ -62,6 +62,12 @@ from .profiles import register_profile as register_profile
 from .single import planar_entry_distance as planar_entry_distance
 from .single import single_scattering as single_scattering
 from .single import single_scattering_birefringent as single_scattering_birefringent
+from .slab import multipole_slab as multipole_slab
+from .slab import multipole_totals as multipole_totals
+from .slab import register_slab_profile as register_slab_profile
+from .slab import slab_pair_kernel as slab_pair_kernel
+from .slab import slab_profile as slab_profile
+from .slab import slab_profile_names as slab_profile_names
 from .tables import ProfileTable as ProfileTable
 from .tables import TableGrid as TableGrid
 from .tables import albedo_from_total_tabulated as albedo_from_total_tabulated

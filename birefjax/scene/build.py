@@ -182,8 +182,9 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
     ``scene``, ``camera``, ``render`` and ``seed`` (e.g.
     :class:`~birefjax.scene.SceneSections`): mesh → BVH, sample set, light,
     camera, background and, with ``render.gather = "tree"``, the samples'
-    cluster tree (host work; timed as ``mesh.build_s``, ``bvh.build_s``,
-    ``samples.build_s``, ``sample_tree.build_s`` in ``timings``). In spectral mode the medium, the
+    cluster tree, with ``render.thickness = "local"`` the samples' local wall
+    thickness instead (host work; timed as ``mesh.build_s``, ``bvh.build_s``,
+    ``samples.build_s``, ``sample_tree.build_s``, ``sample_thickness.build_s`` in ``timings``). In spectral mode the medium, the
     light (``light_irradiance[0]`` × ``render.light_spectrum``) and the
     background (Mallett–Yuksel basis under D65) are per band. Returns
     ``(scene, info)`` with ``info = {n_faces, n_samples, surface_area_mm2}``."""
@@ -222,7 +223,12 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         light_angular_radius=jnp.asarray(math.radians(sc.light_angular_radius_deg), dtype),
         background=background,
     )
-    if cfg.render.multiple and cfg.render.gather in ("tree", "auto"):
+    if cfg.render.multiple and cfg.render.thickness == "local":
+        from ..render import with_sample_thickness
+
+        with _timed(timings, "sample_thickness.build_s"):
+            scene = with_sample_thickness(scene)
+    elif cfg.render.multiple and cfg.render.gather in ("tree", "auto"):
         from ..render import with_sample_tree
 
         with _timed(timings, "sample_tree.build_s"):
@@ -255,6 +261,8 @@ def render_settings(render, delta_n, *, birefringent: bool = True):
         gather=r.gather,
         gather_accuracy=r.gather_accuracy,
         gather_query_block=r.gather_query_block,
+        thickness=r.thickness,
+        slab_profile=r.slab_profile,
     )
     return s.for_medium(delta_n if birefringent else 0.0)
 

@@ -13,6 +13,8 @@ One idea per module:
   (:func:`plan_tree_gather` → :class:`GatherPlan`, :func:`cached_plan`,
   :func:`lit_samples`) and their ``shard_map`` kernel.
 - :mod:`.tree` — :func:`gather_tree`, the hierarchical gather (lists or walk).
+- :mod:`.walls` — :func:`gather_walls`, the dense sum through finite walls
+  (front R / back T of a slab pair, ``RenderSettings(thickness="local")``).
 - :mod:`.exitance` — :func:`gather_exitance`, the renderer's one dispatcher
   (the profile gives the kernel, the settings dense or tree), with
   :func:`choose_gather` and :func:`lit_subset`.
@@ -39,3 +41,4 @@ from .lists import cached_plan as cached_plan
 from .lists import lit_samples as lit_samples
 from .lists import plan_tree_gather as plan_tree_gather
 from .tree import gather_tree as gather_tree
+from .walls import gather_walls as gather_walls

@@ -64,4 +64,5 @@ def lit_subset(scene, irradiance, lit):
     s = scene.samples
     sub = dataclasses.replace(s, points=s.points[j], normals=s.normals[j], areas=s.areas[j], triangle=s.triangle[j],
                               attributes={k: v[j] for k, v in s.attributes.items()})
-    return dataclasses.replace(scene, samples=sub, sample_tree=None), irradiance[j]
+    d = scene.sample_thickness
+    return dataclasses.replace(scene, samples=sub, sample_tree=None, sample_thickness=None if d is None else d[j]), irradiance[j]
