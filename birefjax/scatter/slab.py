@@ -44,8 +44,10 @@ to [1e-6, 1e6] (an infinite thickness is the semi-infinite limit, finite
 gradients); r = 0 is regular, including a source on the far face.
 """
 
+import functools
 from collections.abc import Callable
 
+import jax
 import jax.numpy as jnp
 
 from .._numerics import safe_sqrt
@@ -114,6 +116,7 @@ def multipole_terms(rho2, mu, zv, d_hat, back, *, n_images=N_IMAGES):
     return jnp.where(back, -s, s)
 
 
+@functools.partial(jax.jit, static_argnames=("n_images", "exact_fdr"))
 def multipole_slab(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0, n_images=N_IMAGES, exact_fdr=False):
     r"""``(R, T)`` of the Donner–Jensen multipole (module docstring), mm⁻².
 
@@ -131,6 +134,7 @@ def multipole_slab(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0, n_images
     return R, T
 
 
+@functools.partial(jax.jit, static_argnames=("n_images", "exact_fdr"))
 def multipole_totals(sigma_a, sigma_s_prime, eta, thickness, *, n_images=N_IMAGES, exact_fdr=False):
     r"""Plane integrals ``(R_tot, T_tot)`` of :func:`multipole_slab` in closed form:
     $\frac{\alpha'}{2}\sum_i[\operatorname{sgn}(h_{r,i})e^{-\mu|h_{r,i}|} - \operatorname{sgn}(h_{v,i})e^{-\mu|h_{v,i}|}]$
