@@ -11,6 +11,7 @@ pair sum. Small meshes, dense gather.
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -113,7 +114,7 @@ def test_settings_and_errors(small_scene):
         RenderSettings(slab_profile="bogus")
     from birefjax.render.stages import multiple_scattering
 
-    scene = with_sample_thickness(small_scene)
+    scene = with_sample_thickness(small_scene[0])
     assert scene.sample_thickness.shape == (scene.samples.n,)
     x = scene.samples.points[:4]
     one = jnp.ones((4, 1), x.dtype)
@@ -130,13 +131,16 @@ def test_semi_infinite_program_untouched(small_scene):
     the scene carries sample thicknesses (nothing of the wall path is traced)."""
     from birefjax.render.stages import multiple_scattering
 
+    scene = small_scene[0]
     s = RenderSettings(gather="dense", single_e=False)
-    x = small_scene.samples.points[:8]
+    x = scene.samples.points[:8]
     one = jnp.ones((8, 1), x.dtype)
-    E = jnp.ones((small_scene.samples.n, 1), x.dtype)
-    a = jax.make_jaxpr(lambda sc: multiple_scattering(sc, s, x, one, E))(small_scene)
-    b = jax.make_jaxpr(lambda sc: multiple_scattering(sc, s, x, one, E))(with_sample_thickness(small_scene))
-    assert str(a) == str(b)
+    E = jnp.ones((scene.samples.n, 1), x.dtype)
+    f = eqx.filter_make_jaxpr(lambda sc: multiple_scattering(sc, s, x, one, E))
+    a, b = f(scene)[0], f(with_sample_thickness(scene))[0]
+    eqns = lambda j: [(e.primitive.name, tuple(str(v.aval) for v in e.outvars)) for e in j.jaxpr.eqns]
+    assert eqns(a) == eqns(b)  # the same program; b has one more (unused) input, the thicknesses
+    assert len(b.jaxpr.invars) == len(a.jaxpr.invars) + 1
 
 
 def test_toml_setting(tmp_path):
@@ -144,10 +148,10 @@ def test_toml_setting(tmp_path):
     from birefjax.scene import load_scene_config, render_settings
 
     p = tmp_path / "c.toml"
-    p.write_text('[render]\nthickness = "local"\nslab_profile = "multipole"\n')
+    p.write_text('experiment = "x"\n[render]\nthickness = "local"\nslab_profile = "multipole"\n')
     cfg = load_scene_config(p)
     st = render_settings(cfg.render, 0.0)
     assert st.thickness == "local" and st.slab_profile == "multipole"
-    p.write_text('[render]\nthickness = "thin"\n')
+    p.write_text('experiment = "x"\n[render]\nthickness = "thin"\n')
     with pytest.raises(ConfigError, match="thickness"):
         load_scene_config(p)
