@@ -49,7 +49,7 @@ def main():
         mesh = build_mesh(cfg.scene)
         tri = mesh.triangles()
         cen, nrm = tri.mean(axis=1), mesh.face_normals()
-        groups, ng = face_groups(cen, nrm, n_height=cfg.mc.n_height, n_angle=cfg.mc.n_angle)
+        groups, ng = face_groups(cen, nrm, n_height=3, n_angle=6)  # mesh_truth.toml [mc]
         pick = np.arange(0, mesh.n_faces, a.every)
         res = {}
         for name, st in [("semi_infinite", base.replace(gather="dense")), ("local", base.replace(gather="dense", thickness="local"))]:
@@ -66,8 +66,8 @@ def main():
                 continue
             si = float(np.sum(A[sel] * res["semi_infinite"][sel]) / A[sel].sum())
             lo = float(np.sum(A[sel] * res["local"][sel]) / A[sel].sum())
-            o, rem = divmod(k, cfg.mc.n_height * cfg.mc.n_angle)
-            h, ang = divmod(rem, cfg.mc.n_angle)
+            o, rem = divmod(k, 18)
+            h, ang = divmod(rem, 6)
             rows.append({"group": k, "orientation": ["outer", "inner", "up", "down", "other"][o], "height": h,
                          "angle_deg": f"{60 * ang}-{60 * ang + 60}", "semi_infinite": si, "local": lo, "ratio": lo / si if si > 0 else None,
                          "n_faces": int(sel.sum())})
