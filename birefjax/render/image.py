@@ -176,7 +176,8 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     j = jnp.asarray(idx)
     x, n, d, lit = vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j]
     shade = _on_devices(shade_surface, devs, (True, True, True, True))
-    sh = _timed(timings, f"{prefix}shade", shade, scene, settings, x, n, d, lit, compiler_options=fc)
+    surface = settings.replace(bounces=0, bounce_directions=RenderSettings.bounce_directions)  # one shading program for every bounce count
+    sh = _timed(timings, f"{prefix}shade", shade, scene, surface, x, n, d, lit, compiler_options=fc)
     note_devices("render.shade", len(devs))
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
@@ -189,6 +190,10 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         local = settings.thickness == "local"
         if local and settings.gather == "auto":  # the wall gather is dense only
             settings = settings.replace(gather="dense")
+        bounce = {}
+        if settings.bounces:  # light between surfaces (render.bounce): E_bounce at the samples it reaches
+            bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
+            lit = lit | lit_samples(bounce["E_bounce"])
         settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
         extra, batched = (), (True, True, False)
         if local:  # one cast per sample (once per sample set) and one per visible pixel
@@ -216,11 +221,13 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
                 timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
         else:
             gscene, girr = lit_subset(scene, irradiance, lit)
+            if bounce and not lit.all():
+                bounce["E_bounce"] = bounce["E_bounce"][jnp.asarray(np.flatnonzero(lit).astype(np.int32))]
         # dense gather: the points split over the devices here; the tree's interaction lists: their query
         # blocks split inside gather_tree (each device sums whole blocks; several processes: all their devices)
         ms = _on_devices(multiple_scattering, devs, batched) if plan is None else multiple_scattering
         multiple = _timed(timings, f"{prefix}gather", ms, gscene, settings, x, sh.exit_law, girr, *extra, plan=plan,
-                          devices=None if plan is None else devs, compiler_options=gather_compiler_options())
+                          devices=None if plan is None else devs, compiler_options=gather_compiler_options(), **bounce)
         note_devices("render.gather", len(devs))
     img = lambda v: scatter_to_image(v, idx, n_valid, P).reshape((H, W) + ch)
     out = {
@@ -241,3 +248,38 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     out["n_devices"] = len(devs)
     out["gather_method"] = settings.gather if settings.multiple else None  # "auto" resolved
     return out
+
+
+def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
+    """Light between surfaces (:mod:`birefjax.render.bounce`), host driver for
+    :func:`render_image` and :func:`birefjax.render.renderer_exitance`: the geometry (cached; timed as
+    ``{prefix}bounce_geometry.build_s``), the senders' gather resolved
+    (``"auto"`` → tree or dense, tree and interaction lists built on the
+    host), the compiled stage (``{prefix}bounce.compile_s`` / ``.run_s``).
+    Returns E^b ``(M, ch_medium)``."""
+    import time
+
+    from .bounce import bounce_geometry, bounce_irradiance
+    from .gather import (
+        cached_plan,
+        choose_gather,
+        default_query_block,
+        gather_compiler_options,
+        lit_samples,
+    )
+
+    t0 = time.perf_counter()
+    geom = bounce_geometry(scene.bvh, scene.samples, settings.bounce_directions)
+    if timings is not None:
+        timings.add(f"{prefix}bounce_geometry.build_s", time.perf_counter() - t0)
+    active = lit_samples(E_lit) | geom.receives
+    st = settings.replace(gather=choose_gather(settings, int(active.sum())))
+    plan = None
+    if st.gather == "tree":
+        scene = with_sample_tree(scene)
+        x = np.asarray(scene.samples.points)[np.asarray(geom.senders)]
+        if st.gather_query_block == 0:
+            st = st.replace(gather_query_block=default_query_block(x, scene.sample_tree))
+        plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
+    return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan,
+                  compiler_options=gather_compiler_options())

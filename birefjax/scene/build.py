@@ -263,6 +263,8 @@ def render_settings(render, delta_n, *, birefringent: bool = True):
         gather_query_block=r.gather_query_block,
         thickness=r.thickness,
         slab_profile=r.slab_profile,
+        bounces=r.bounces,
+        bounce_directions=r.bounce_directions,
     )
     return s.for_medium(delta_n if birefringent else 0.0)
 

@@ -175,6 +175,8 @@ class RenderConfig:
     fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
     thickness: str = param("semi_infinite", doc="multiple scattering through walls: 'semi_infinite' (the profile at the Euclidean distance, the seed's model) or 'local' (each sample's and pixel's wall thickness along −n; same-side pairs the slab pair's front R(r; d), pairs across a wall its back T; dense gather only; birefjax.render.gather.gather_walls)")
     slab_profile: str = param("multipole", doc="slab pair of thickness = 'local' (birefjax.scatter.slab_profile_names(); 'multipole' = Donner & Jensen 2005)", nonempty=True)
+    bounces: int = param(0, doc="light between surfaces: transport steps of the sample set's exitance to the samples it reaches (visibility through the BVH, birefjax.render.bounce); 0 = the light's irradiance only", ge=0)
+    bounce_directions: int = param(32, doc="rays per sample for the light between surfaces (cosine-weighted, stratified; cast once per sample set)", ge=1)
     single: bool = param(True, doc="render single scattering")
     multiple: bool = param(True, doc="render multiple scattering")
     specular: bool = param(True, doc="render the specular reflection")

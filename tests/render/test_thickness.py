@@ -12,7 +12,6 @@ pair sum. Small meshes, dense gather.
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
