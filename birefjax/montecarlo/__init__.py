@@ -19,12 +19,14 @@ from .mesh import simulate_mesh as simulate_mesh
 from .slab import SlabResult as SlabResult
 from .slab import simulate_slab as simulate_slab
 from .tables import build_profile_table as build_profile_table
+from .tables import build_slab_node as build_slab_node
 from .tables import default_k_edges as default_k_edges
 from .tables import default_k_max as default_k_max
 from .tables import default_rho_edges as default_rho_edges
 from .tables import save_profile_table as save_profile_table
+from .tables import save_slab_table as save_slab_table
 
 __all__ = [
-    "MeshResult", "PencilBeam", "ProfileTable", "SlabResult", "build_profile_table", "check_mesh_source", "default_k_edges", "default_k_max",
-    "default_rho_edges", "save_profile_table", "simulate_mesh", "simulate_slab",
+    "MeshResult", "PencilBeam", "ProfileTable", "SlabResult", "build_profile_table", "build_slab_node", "check_mesh_source", "default_k_edges", "default_k_max",
+    "default_rho_edges", "save_profile_table", "save_slab_table", "simulate_mesh", "simulate_slab",
 ]

@@ -76,6 +76,10 @@ class Static(NamedTuple):
     # and k bins; 0 = off (the walk is then exactly the plain one)
     tally_radial: int = 0
     tally_k: int = 0
+    # with the tally on: far-face exits are tallied too (a second block of
+    # tally_radial · tally_k rows after the lit face's); False = the plain
+    # lit-face tally (the half-space tables' program, unchanged)
+    tally_far: bool = False
     # the boundary kind (hashable; None = PLANES, the slab)
     boundary: object = None
 
@@ -162,7 +166,7 @@ def n_lane_sums(static: Static) -> int:
 
 
 def n_hist(static: Static) -> int:
-    return static.tally_radial * static.tally_k + 1
+    return (2 if static.tally_far else 1) * static.tally_radial * static.tally_k + 1
 
 
 # ---------------------------------------------------------------- RNG
@@ -484,7 +488,10 @@ def _flush(static: Static, p: Params, L: Lanes, t: Tallies, quota) -> tuple[Lane
     if static.tally:
         tr_w = jnp.where(truncated, L.w, 0)
         cols += [tr_w, tr_w * tr_w]
-        hist = _tally_interactions(static, p, L, top, r_w, hist)
+        if static.tally_far:
+            hist = _tally_both_faces(static, p, L, top, bot, r_w, t_w, hist)
+        else:
+            hist = _tally_interactions(static, p, L, top, r_w, hist)
     cols += geo.extra_columns(static, p, L)
     lane_sums = t.lane_sums + jnp.stack(cols, axis=1)
     idx, wv = geo.bin_values(static, p, L, top, bot, once, r_w, t_w)
@@ -616,6 +623,26 @@ def _tally_interactions(static: Static, p: Params, L: Lanes, top, r_w, hist):
     idx = jnp.where(ok, ir * static.tally_k + ik, dump)
     dk = (k - p.tally_k_edges[jnp.clip(ik, 0, static.tally_k)]).astype(dtype)
     vals = jnp.stack([r_w, r_w * r_w, r_w * dk, r_w * dk * dk], axis=1)
+    return hist.at[idx].add(vals, mode="drop")
+
+
+def _tally_both_faces(static: Static, p: Params, L: Lanes, top, bot, r_w, t_w, hist):
+    """:func:`_tally_interactions` for exits through either face
+    (``Static.tally_far``): lit-face exits in rows ``[0, n_r·n_k)``, far-face
+    exits (radius from the beam's axis on the far face) in rows
+    ``[n_r·n_k, 2·n_r·n_k)``; one scatter-add (a lane leaves through one face)."""
+    dtype = L.w.dtype
+    dump = n_hist(static) - 1
+    block = static.tally_radial * static.tally_k
+    r = jnp.sqrt(L.pos[0] * L.pos[0] + L.pos[1] * L.pos[1])
+    ir = jnp.searchsorted(p.tally_r_edges, r, side="right").astype(jnp.int32) - 1
+    k = L.n_scatter
+    ik = jnp.searchsorted(p.tally_k_edges, k, side="right").astype(jnp.int32) - 1
+    ok = (top | bot) & (ir >= 0) & (ir < static.tally_radial) & (ik >= 0) & (ik < static.tally_k)
+    idx = jnp.where(ok, ir * static.tally_k + ik + jnp.where(bot, block, 0), dump)
+    w = jnp.where(top, r_w, t_w)
+    dk = (k - p.tally_k_edges[jnp.clip(ik, 0, static.tally_k)]).astype(dtype)
+    vals = jnp.stack([w, w * w, w * dk, w * dk * dk], axis=1)
     return hist.at[idx].add(vals, mode="drop")
 
 

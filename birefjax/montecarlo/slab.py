@@ -80,6 +80,8 @@ class SlabResult(eqx.Module):
     k_lo = ``tally_k_edges[j]``. ``truncated`` / ``truncated_stderr``: weight
     per incident photon of photons stopped at K_max = ``tally_k_edges[-1]``
     interactions (kept in ``energy_balance``; 0 without the tally).
+    ``far_interaction_tally`` (with ``tally_far_face``): the same sums for
+    far-face exits (radius on the face z = thickness).
 
     ``n_photons``: incident photons; ``iterations``: loop iterations run
     (summed over the lane sets); ``n_streams`` lane sets on ``n_devices`` devices.
@@ -116,6 +118,7 @@ class SlabResult(eqx.Module):
     tally_r_edges: np.ndarray | None = None
     tally_k_edges: np.ndarray | None = None
     interaction_tally: np.ndarray | None = None
+    far_interaction_tally: np.ndarray | None = None
     k_max: int | None = eqx.field(static=True, default=None)
     truncated: np.ndarray = eqx.field(default_factory=lambda: np.float64(0.0))
     truncated_stderr: np.ndarray = eqx.field(default_factory=lambda: np.float64(0.0))
@@ -235,6 +238,7 @@ def simulate_slab(
     tally_r_edges=None,
     tally_k_edges=None,
     k_max=None,
+    tally_far_face=False,
     **legacy,
 ) -> SlabResult:
     r"""Photon-packet Monte Carlo for a slab under a pencil beam.
@@ -300,6 +304,10 @@ def simulate_slab(
       ``k_max`` (default and at most ``tally_k_edges[-1]``) is then stopped
       and booked as truncated.
       Without them the walk is the plain one (same compiled code and result).
+    - ``tally_far_face``: with the tally, far-face exits (radius from the
+      beam's axis on the face z = thickness) are tallied too, into
+      ``far_interaction_tally`` (a static switch: without it the walk's
+      compiled program is the lit-face one).
 
     Deprecated (one release): the old form without a medium, with keywords
     ``sigma_a, sigma_s, g, eta`` (isotropic, relative index) and, for a
@@ -323,12 +331,13 @@ def simulate_slab(
                      map_half_width=map_half_width, map_pixels=map_pixels, batch=batch, chunk_photons=chunk_photons,
                      weight_threshold=weight_threshold, roulette_chance=roulette_chance, max_iterations=max_iterations,
                      flush_every=flush_every, fresnel_method=fresnel_method, streams=streams, devices=devices,
-                     progress=progress, dtype=dtype, tally_r_edges=tally_r_edges, tally_k_edges=tally_k_edges, k_max=k_max)
+                     progress=progress, dtype=dtype, tally_r_edges=tally_r_edges, tally_k_edges=tally_k_edges, k_max=k_max,
+                     tally_far_face=tally_far_face)
 
 
 def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_deg, map_half_width, map_pixels, batch,
               chunk_photons, weight_threshold, roulette_chance, max_iterations, flush_every, fresnel_method, streams,
-              devices, progress, dtype, tally_r_edges, tally_k_edges, k_max) -> SlabResult:
+              devices, progress, dtype, tally_r_edges, tally_k_edges, k_max, tally_far_face=False) -> SlabResult:
     """:func:`simulate_slab` on the walk's medium ``wm`` (walk frame)."""
     n_photons = int(n_photons)
     if n_photons < 1:
@@ -346,6 +355,8 @@ def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_
     if (tally_r_edges is None) != (tally_k_edges is None):
         raise ValueError("give both tally_r_edges and tally_k_edges, or neither")
     tally = tally_r_edges is not None
+    if tally_far_face and not tally:
+        raise ValueError("tally_far_face needs tally_r_edges and tally_k_edges")
     if tally:
         tr = np.asarray(tally_r_edges, np.float64)
         tk = np.asarray(tally_k_edges)
@@ -374,6 +385,7 @@ def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_
         fresnel_method=fresnel_method,
         tally_radial=tr.size - 1 if tally else 0,
         tally_k=tk.size - 1 if tally else 0,
+        tally_far=bool(tally_far_face),
     )
     f = lambda x: jnp.asarray(x, dtype)
     d_in = to_walk_frame(beam_direction(math.radians(float(incidence_deg)), dtype))
@@ -417,10 +429,11 @@ def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_
     res = dataclasses.replace(res, n_streams=n_streams, n_devices=n_dev)
     if not tally:
         return res
-    hist = sum(o[4] for o in outs)[:-1].reshape(static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
+    faces = sum(o[4] for o in outs)[:-1].reshape(-1, static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
     trunc, trunc_e = _mean_and_stderr(lane_sums[K.N_LANE_SUMS], lane_sums[K.N_LANE_SUMS + 1], n_photons)
     return dataclasses.replace(
-        res, tally_r_edges=tr, tally_k_edges=tk.astype(np.int64), interaction_tally=hist,
+        res, tally_r_edges=tr, tally_k_edges=tk.astype(np.int64), interaction_tally=faces[0],
+        far_interaction_tally=faces[1] if static.tally_far else None,
         k_max=k_max, truncated=np.float64(trunc), truncated_stderr=np.float64(trunc_e),
     )
 

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 from ..medium import Medium
-from ..scatter.tables import ProfileTable
+from ..scatter.tables import ProfileTable, SlabTable
 from .slab import simulate_slab
 
 RHO_PER_DECADE = 10  # log-spaced ρ̃ annuli per decade
@@ -96,8 +96,16 @@ def build_profile_table(
         r_edges=[0.0, 1.0], map_pixels=1, batch=batch, streams=streams, devices=devices, progress=progress,
         dtype=dtype, tally_r_edges=walk_rho, tally_k_edges=ks, k_max=k_max,
     )
+    return _tally_table(res.interaction_tally, res, key=key, g=g, eta=eta, rho=rho, ks=ks, k_max=k_max,
+                        n_photons=n_photons, batch=batch, dtype=dtype, seed=seed, t0=t0)
+
+
+def _tally_table(h, res, *, key, g, eta, rho, ks, k_max, n_photons, batch, dtype, seed, t0, extra=None):
+    """A :class:`ProfileTable` from one face's interaction tally ``h``
+    ((n_ρ, n_k, 4) weight sums of the run ``res``): exit counts per bin (each
+    exit carries the entering weight 1 − R_sp), the k moments, the truncated
+    photons and the provenance (``extra`` entries added to it)."""
     w0 = 1.0 - float(res.specular)
-    h = res.interaction_tally
     counts = np.rint(h[..., 0] / w0).astype(np.int64)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(counts > 0, h[..., 2] / (counts * w0), 0.0)
@@ -114,6 +122,7 @@ def build_profile_table(
         "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "build_s": round(time.time() - t0, 1),
         "lost": float(res.lost), "energy_balance": float(res.energy_balance),
         "specular": float(res.specular), "total_reflectance": float(res.total_reflectance),
+        **(extra or {}),
     }
     return ProfileTable(
         g=float(g), eta=float(eta), rho_edges=rho, k_edges=ks, counts=counts,
@@ -123,9 +132,62 @@ def build_profile_table(
     )
 
 
+def build_slab_node(
+    key,
+    *,
+    g,
+    eta,
+    thickness,
+    n_photons,
+    k_max=None,
+    rho_edges=None,
+    k_edges=None,
+    batch=1024,
+    streams=None,
+    devices=None,
+    progress=None,
+    dtype=None,
+    seed=None,
+) -> SlabTable:
+    r"""Baseline slab Monte Carlo run (σa = 0, σs = σt = 1, so the slab's
+    thickness in mm is its optical thickness d̃ = σt·d) tallied by (ρ̃, k)
+    on **both faces**: a :class:`birefjax.scatter.tables.SlabTable` with the one
+    node ``thickness``, its lit-face table R̃ and far-face table T̃ (same bins
+    and settings as :func:`build_profile_table`; exits with k = 0 — the
+    ballistic light, a delta on the axis — are in neither). Arguments as
+    :func:`build_profile_table`, plus ``thickness`` (mfp, finite).
+    """
+    rho = default_rho_edges() if rho_edges is None else np.asarray(rho_edges, np.float64)
+    ks = default_k_edges() if k_edges is None else np.asarray(k_edges, np.int64)
+    k_max = default_k_max(g) if k_max is None else int(k_max)
+    d = float(thickness)
+    if not (rho[0] == 0 and np.isinf(rho[-1])):
+        raise ValueError("rho_edges must start at 0 and end at inf")
+    if not (0 < d < math.inf):
+        raise ValueError(f"thickness must be finite and > 0 (mfp), got {thickness}")
+    walk_rho = rho.copy()
+    walk_rho[-1] = 1e30
+    t0 = time.time()
+    res = simulate_slab(
+        key, Medium(0.0, 1.0, g, n_o=eta), n_photons=n_photons, thickness=d,
+        r_edges=[0.0, 1.0], map_pixels=1, batch=batch, streams=streams, devices=devices, progress=progress,
+        dtype=dtype, tally_r_edges=walk_rho, tally_k_edges=ks, k_max=k_max, tally_far_face=True,
+    )
+    extra = {"thickness_mfp": d, "total_transmittance": float(res.total_transmittance)}
+    kw = dict(key=key, g=g, eta=eta, rho=rho, ks=ks, k_max=k_max, n_photons=n_photons, batch=batch, dtype=dtype,
+              seed=seed, t0=t0, extra=extra)
+    reflect = _tally_table(res.interaction_tally, res, **kw)
+    transmit = _tally_table(res.far_interaction_tally, res, **kw)
+    # one run: both faces share its truncated photons (each face's table books them)
+    return SlabTable(g=float(g), eta=float(eta), thickness=np.array([d]), reflect=(reflect,), transmit=(transmit,))
+
+
 def save_profile_table(table: ProfileTable, path):
     """Write ``table`` as a compressed ``.npz`` atomically (temp file + rename);
     :meth:`ProfileTable.load` reads it. Returns the path."""
     from ..atomic import atomic_write_bytes
 
     return atomic_write_bytes(path, table.to_bytes())
+
+
+save_slab_table = save_profile_table  # a SlabTable has the same ``to_bytes``

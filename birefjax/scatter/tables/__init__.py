@@ -24,6 +24,7 @@ module                  holds (imports only the modules above it)
 :mod:`.radial`          the 1-D per-material table of the renderer's pair loops
 :mod:`.noise`           the tables' own Monte Carlo noise
 :mod:`.inverse`         albedo′ from R_d
+:mod:`.slab_pair`       finite thickness: :func:`slab_table_pair` (front R, back T)
 ======================  ========================================================
 
 This ``__init__`` re-exports the public names and registers the profile
@@ -41,7 +42,9 @@ from .evaluate import tabulated_total as tabulated_total
 from .exact import tabulated_profile_exact as tabulated_profile_exact
 from .exact import tabulated_total_exact as tabulated_total_exact
 from .format import FORMAT as FORMAT
+from .format import SLAB_FORMAT as SLAB_FORMAT
 from .format import ProfileTable as ProfileTable
+from .format import SlabTable as SlabTable
 from .format import table_filename as table_filename
 from .grid import PARTS as PARTS
 from .grid import TableGrid as TableGrid
@@ -67,6 +70,14 @@ from .radial import radial_sample_args as radial_sample_args
 from .radial import radial_table as radial_table
 from .radial import tabulated_radial as tabulated_radial
 from .single_part import SingleKernelGrid as SingleKernelGrid
+from .slab_pair import SlabGrid as SlabGrid
+from .slab_pair import check_slab_range as check_slab_range
+from .slab_pair import load_slab_grid as load_slab_grid
+from .slab_pair import slab_ballistic as slab_ballistic
+from .slab_pair import slab_table_dir as slab_table_dir
+from .slab_pair import slab_table_pair as slab_table_pair
+from .slab_pair import slab_table_pair_at as slab_table_pair_at
+from .slab_pair import slab_table_totals as slab_table_totals
 from .single_part import critical_cosine as critical_cosine
 from .single_part import critical_path as critical_path
 from .single_part import kernel_at as kernel_at

@@ -23,6 +23,7 @@ from ..._npz import read_npz
 from ...errors import InputError
 
 FORMAT = "birefjax-profile-table/1"
+SLAB_FORMAT = "birefjax-slab-table/1"  # finite-thickness tables (:class:`SlabTable`)
 
 
 def table_filename(g, eta) -> str:
@@ -238,4 +239,154 @@ class ProfileTable(eqx.Module):
         return None
 
 
-__all__ = ["FORMAT", "ProfileTable", "table_filename", "width_one_columns"]
+# ---------------------------------------------------------------- the slab variant
+_FACES = ("R", "T")
+_PER_FACE = ("counts", "k_offset_mean", "k_offset_var")
+_PER_NODE = ("n_photons", "truncated", "k_max")
+_FEW_PER_NODE = ("few_n_photons", "few_truncated", "few_k_max")
+
+
+class SlabTable(eqx.Module):
+    r"""Finite-thickness tables of one (g, η): per optical thickness node
+    d̃ (``thickness``, mean free paths, increasing), one baseline slab run
+    (σa = 0, σt = 1, slab 0 < z < d̃, normal pencil beam) tallied by (ρ̃, k) on
+    its lit face (``reflect[i]``, R̃) and on its far face (``transmit[i]``,
+    T̃), each a :class:`ProfileTable` of the half-space tables' bins, k moments,
+    truncation and few-interaction supplement (both faces of a node share its
+    photons, its truncated count and its provenance; a face's ``counts`` are
+    its own exits). Exits with k = 0 (ballistic, on the axis) are in neither.
+
+    File: one compressed ``.npz`` per (g, η), ``format = "birefjax-slab-table/1"``,
+    the per-node fields stacked on a leading thickness axis
+    (:meth:`to_bytes`, :meth:`load`; ``papers/slab-tables.md``).
+    """
+
+    g: float = eqx.field(static=True)
+    eta: float = eqx.field(static=True)
+    thickness: np.ndarray
+    reflect: tuple
+    transmit: tuple
+
+    def node(self, i) -> "SlabTable":
+        """The one-node table of thickness node ``i``."""
+        return SlabTable(g=self.g, eta=self.eta, thickness=np.asarray(self.thickness)[i:i + 1],
+                         reflect=(self.reflect[i],), transmit=(self.transmit[i],))
+
+    @staticmethod
+    def merge(nodes) -> "SlabTable":
+        """One table from tables of the same (g, η) (their nodes sorted by thickness)."""
+        nodes = list(nodes)
+        g, eta = nodes[0].g, nodes[0].eta
+        if any(abs(n.g - g) > 1e-9 or abs(n.eta - eta) > 1e-9 for n in nodes):
+            raise ValueError("slab tables of different (g, eta) cannot be merged")
+        d = np.concatenate([np.asarray(n.thickness, np.float64) for n in nodes])
+        R = sum((tuple(n.reflect) for n in nodes), ())
+        T = sum((tuple(n.transmit) for n in nodes), ())
+        o = np.argsort(d, kind="stable")
+        return SlabTable(g=g, eta=eta, thickness=d[o], reflect=tuple(R[i] for i in o), transmit=tuple(T[i] for i in o))
+
+    def face(self, name):
+        """The node tables of face ``"R"`` (lit face) or ``"T"`` (far face)."""
+        return self.reflect if name == "R" else self.transmit
+
+    @property
+    def provenance_list(self) -> list:
+        """Per node: its run's provenance (a dict)."""
+        return [json.loads(t.provenance) for t in self.reflect]
+
+    def to_bytes(self) -> bytes:
+        """The ``.npz`` (compressed) file content; :meth:`load` reads it back."""
+        R0 = self.reflect[0]
+        few = R0.few_counts is not None
+        if any((t.few_counts is not None) != few for t in self.reflect + self.transmit):
+            raise ValueError("every node needs a few-interaction supplement, or none")
+        out = dict(
+            format=np.array(SLAB_FORMAT), g=np.float64(self.g), eta=np.float64(self.eta),
+            thickness=np.asarray(self.thickness, np.float64),
+            rho_edges=np.asarray(R0.rho_edges, np.float64), k_edges=np.asarray(R0.k_edges, np.int64),
+            provenance=np.array(json.dumps([json.loads(t.provenance) for t in self.reflect], sort_keys=True)),
+        )
+        for f in _PER_NODE:
+            out[f] = np.asarray([getattr(t, f) for t in self.reflect], np.int64)
+        for face in _FACES:
+            ts = self.face(face)
+            out[f"{face}_counts"] = np.stack([np.asarray(t.counts, np.int64) for t in ts])
+            out[f"{face}_k_offset_mean"] = np.stack([np.asarray(t.k_offset_mean, np.float32) for t in ts])
+            out[f"{face}_k_offset_var"] = np.stack([np.asarray(t.k_offset_var, np.float32) for t in ts])
+            if few:
+                out[f"{face}_few_counts"] = np.stack([np.asarray(t.few_counts, np.int64) for t in ts])
+        if few:
+            for f in _FEW_PER_NODE:
+                out[f] = np.asarray([getattr(t, f) for t in self.reflect], np.int64)
+            out["few_provenance"] = np.array(json.dumps([json.loads(t.few_provenance) for t in self.reflect],
+                                                        sort_keys=True))
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **out)
+        return buf.getvalue()
+
+    @classmethod
+    def load(cls, path, *, g=None, eta=None) -> "SlabTable":
+        """Read a slab table file; with ``g``/``eta`` given, check it was
+        built for them. A missing, unreadable or inconsistent file (or a
+        half-space table, or one for other settings) raises a one-line
+        :class:`InputError` naming it."""
+        path = Path(path)
+        d = read_npz(path, "slab table file")
+        if "format" in d and str(d["format"]) == FORMAT:
+            raise InputError(f"a half-space profile table ({FORMAT!r}), expected {SLAB_FORMAT!r}", path=path)
+        need = ("format", "g", "eta", "thickness", "rho_edges", "k_edges", "provenance", *_PER_NODE,
+                *(f"{f}_{x}" for f in _FACES for x in _PER_FACE))
+        missing = [k for k in need if k not in d]
+        if missing:
+            raise InputError(f"slab table lacks {', '.join(missing)}", path=path)
+        if str(d["format"]) != SLAB_FORMAT:
+            raise InputError(f"slab table format {str(d['format'])!r}, expected {SLAB_FORMAT!r}", path=path)
+        few_need = ("few_provenance", *_FEW_PER_NODE, *(f"{f}_few_counts" for f in _FACES))
+        have = [k for k in few_need if k in d]
+        if have and len(have) != len(few_need):
+            raise InputError(f"slab table lacks {', '.join(k for k in few_need if k not in d)}", path=path)
+        thick = np.asarray(d["thickness"], np.float64)
+        n = thick.size
+        if thick.ndim != 1 or n < 1 or np.any(~np.isfinite(thick)) or np.any(thick <= 0) or np.any(np.diff(thick) <= 0):
+            raise InputError("inconsistent slab table: thickness must be finite, > 0 and increasing", path=path)
+        try:
+            prov = json.loads(str(d["provenance"]))
+            few_prov = json.loads(str(d["few_provenance"])) if have else None
+        except ValueError as e:
+            raise InputError(f"slab table provenance is not JSON ({e})", path=path) from None
+        shapes = [np.shape(d[k])[:1] for k in need[7:]] + [(len(prov),)]
+        if have:
+            shapes += [np.shape(d[k])[:1] for k in few_need[1:]] + [(len(few_prov),)]
+        if any(s != (n,) for s in shapes):
+            raise InputError(f"inconsistent slab table: per-node fields do not all have {n} thickness nodes", path=path)
+        faces = {}
+        for face in _FACES:
+            ts = []
+            for i in range(n):
+                extra = dict(few_counts=d[f"{face}_few_counts"][i], few_n_photons=int(d["few_n_photons"][i]),
+                             few_truncated=int(d["few_truncated"][i]), few_k_max=int(d["few_k_max"][i]),
+                             few_provenance=json.dumps(few_prov[i], sort_keys=True)) if have else {}
+                t = ProfileTable(
+                    g=float(d["g"]), eta=float(d["eta"]), rho_edges=d["rho_edges"], k_edges=d["k_edges"],
+                    counts=d[f"{face}_counts"][i], k_offset_mean=d[f"{face}_k_offset_mean"][i],
+                    k_offset_var=d[f"{face}_k_offset_var"][i], n_photons=int(d["n_photons"][i]),
+                    truncated=int(d["truncated"][i]), k_max=int(d["k_max"][i]),
+                    provenance=json.dumps(prov[i], sort_keys=True), **extra,
+                )
+                problem = t._consistency_problem()
+                if problem:
+                    raise InputError(f"inconsistent slab table, node {i} face {face}: {problem}", path=path)
+                ts.append(t)
+            faces[face] = tuple(ts)
+        for i in range(n):
+            R, T = faces["R"][i], faces["T"][i]
+            if R.counts.sum() + T.counts.sum() > R.n_photons:
+                raise InputError(f"inconsistent slab table, node {i}: R and T exits exceed n_photons", path=path)
+        t = cls(g=float(d["g"]), eta=float(d["eta"]), thickness=thick, reflect=faces["R"], transmit=faces["T"])
+        for name, want, got in (("g", g, t.g), ("eta", eta, t.eta)):
+            if want is not None and abs(float(want) - got) > 1e-9:
+                raise InputError(f"slab table built for {name} = {got}, expected {float(want)}", path=path)
+        return t
+
+
+__all__ = ["FORMAT", "SLAB_FORMAT", "ProfileTable", "SlabTable", "table_filename", "width_one_columns"]

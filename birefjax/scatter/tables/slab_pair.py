@@ -1,0 +1,323 @@
+r"""Finite-thickness profiles from the slab tables: front R(r) and back T(r) of a slab of thickness d.
+
+The scaling law of the half-space tables holds for a slab too, with the
+thickness scaled alike: a slab of thickness d at (σa, σs) is the unit slab
+(σt = 1) of optical thickness d̃ = σt·d, so
+
+$$R(r) = \sigma_t^2\,\tilde R(\sigma_t r;\,a,\,\tilde d), \qquad
+T(r) = \sigma_t^2\,\tilde T(\sigma_t r;\,a,\,\tilde d), \qquad
+\tilde X(\tilde\rho; a, \tilde d) = \sum_k H_X(\tilde\rho, k; \tilde d)\,a^k,$$
+
+with H_R, H_T the lit-face and far-face exit densities of one baseline run
+(σa = 0) per thickness node (:class:`~birefjax.scatter.tables.format.SlabTable`;
+Kienle & Patterson, Phys. Med. Biol. 41, 2221 (1996), for the rescaling; the
+far face adds nothing to it but the second tally). Evaluation:
+
+- per node: the a^k bin sums and the ρ̃ interpolation of
+  :mod:`birefjax.scatter.tables.bins` (sparse radius bins pooled), **all k
+  columns from the tables** (k = 1 included; the half-space evaluator's exact
+  single part has no slab twin yet);
+- between thickness nodes: cubic Hermite in (ln d̃, log X̃) with the node
+  slopes by (non-uniform) central differences; below the first node log X̃
+  continues linearly in ln d̃ (both vanish like d̃ as d̃ → 0);
+- beyond the last node d̃_N the semi-infinite table (the half-space
+  :class:`~birefjax.scatter.tables.format.ProfileTable` of the same (g, η),
+  evaluated the same way) is the node at 1/d̃ = 0, joined linearly in 1/d̃:
+  $R = R_\infty + (R_N - R_\infty)\,\tilde d_N/\tilde d$, $T = T_N\,\tilde d_N/\tilde d$
+  (T ∝ 1/d̃ is the conservative diffusion limit; with absorption T_N is
+  already negligible there);
+- between (g, η) grid tables: log-bilinear per face over the 4 corners, each
+  at the same (σa, σs′) with its own g (σs = σs′/(1 − g_corner)), as
+  the half-space tables.
+
+Ballistic light (k = 0: no interaction; on the axis, a delta in r) is in
+neither R nor T: :func:`slab_ballistic` gives its totals. Measured errors and
+the shipped grid: ``papers/slab-tables.md``.
+"""
+
+import functools
+from importlib import resources
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..._numerics import promote_floats
+from ...errors import InputError
+from .bins import MIN_BIN_COUNT, bin_arrays, ln_albedo, log_bin_probability, log_profile_at, log_profile_nodes, take_tables
+from .format import SlabTable, table_filename
+from .grid import bilinear_corners, cell, cell_np, is_concrete, load_grid
+
+BUILD_COMMAND = ("birefjax run configs/slab_tables.toml --set 'tables.g_values=[{g}]' --set 'tables.eta_values=[{eta}]' "
+                 "(then copy runs/slab_tables/{name} into birefjax/data/slab_tables/)")
+
+
+def slab_table_dir() -> Path:
+    """Folder of the shipped slab tables (package data)."""
+    return Path(str(resources.files("birefjax") / "data" / "slab_tables"))
+
+
+class SlabGrid(eqx.Module):
+    """The slab tables of a folder on their (g, η) grid (``present[i, j]``);
+    every table has the same ``thickness`` nodes and bins."""
+
+    g_values: np.ndarray
+    eta_values: np.ndarray
+    thickness: np.ndarray
+    present: np.ndarray
+    tables: tuple  # flat (g-major); a missing slot holds the nearest present table of its g row
+    folder: str = eqx.field(static=True)
+    half_folder: str | None = eqx.field(static=True)
+
+
+@functools.lru_cache(maxsize=4)
+def load_slab_grid(folder=None, half_folder=None) -> SlabGrid:
+    """Load every ``g*_eta*.npz`` slab table of ``folder`` (default: the
+    shipped package data); ``half_folder`` (default: the shipped half-space
+    tables) supplies the semi-infinite limit of each (g, η)."""
+    folder = Path(folder) if folder is not None else slab_table_dir()
+    files = sorted(folder.glob("g*_eta*.npz")) if folder.is_dir() else []
+    if not files:
+        raise InputError("no slab tables (g*_eta*.npz) found", path=folder)
+    tabs = [SlabTable.load(f) for f in files]
+    for f, t in zip(files, tabs, strict=True):
+        if f.name != table_filename(t.g, t.eta):
+            raise InputError(f"holds the slab table for g = {t.g}, eta = {t.eta} (name mismatch)", path=f)
+        if t.thickness.shape != tabs[0].thickness.shape or np.any(t.thickness != tabs[0].thickness):
+            raise InputError(f"thickness nodes differ from {files[0].name}", path=f)
+        r0, r = tabs[0].reflect[0], t.reflect[0]
+        if r.rho_edges.shape != r0.rho_edges.shape or np.any(r.rho_edges != r0.rho_edges) \
+                or r.k_edges.shape != r0.k_edges.shape or np.any(r.k_edges != r0.k_edges):
+            raise InputError(f"bins differ from {files[0].name}", path=f)
+    gs = np.array(sorted({t.g for t in tabs}))
+    es = np.array(sorted({t.eta for t in tabs}))
+    present = np.zeros((gs.size, es.size), bool)
+    slots = {}
+    for t in tabs:
+        i, j = int(np.searchsorted(gs, t.g)), int(np.searchsorted(es, t.eta))
+        present[i, j] = True
+        slots[i, j] = t
+    ordered = []
+    for i in range(gs.size):
+        for j in range(es.size):
+            if (i, j) not in slots:  # nearest present table (of the g row if any): only traced requests read it
+                cand = sorted(slots, key=lambda ij: (ij[0] != i, abs(ij[0] - i), abs(es[ij[1]] - es[j])))
+                ordered.append(slots[cand[0]])
+            else:
+                ordered.append(slots[i, j])
+    return SlabGrid(g_values=gs, eta_values=es, thickness=np.asarray(tabs[0].thickness, np.float64), present=present,
+                    tables=tuple(ordered), folder=str(folder), half_folder=None if half_folder is None else str(half_folder))
+
+
+def _half_table(grid: SlabGrid, t: SlabTable):
+    half = load_grid(grid.half_folder)
+    i = np.flatnonzero(np.abs(half.g_values - t.g) < 1e-9)
+    j = np.flatnonzero(np.abs(half.eta_values - t.eta) < 1e-9)
+    if not (i.size and j.size and half.present[i[0], j[0]]):
+        raise InputError(f"no half-space profile table for g = {t.g}, eta = {t.eta} (the slab tables' thick limit)",
+                         path=Path(half.folder) / table_filename(t.g, t.eta))
+    return half.tables[int(i[0]) * half.eta_values.size + int(j[0])]
+
+
+@functools.lru_cache(maxsize=8)
+def slab_arrays(folder, half_folder, dtype_name):
+    """The grid and its stacked evaluation arrays (pooled radius bins, all k
+    columns): per (g, η) slot, 2N + 1 tables — R̃ at the N nodes, T̃ at the N
+    nodes, the half-space R̃."""
+    grid = load_slab_grid(folder, half_folder)
+    tables = []
+    for t in grid.tables:
+        tables += [*t.reflect, *t.transmit, _half_table(grid, t)]
+    return grid, bin_arrays(tables, jnp.dtype(dtype_name), "total", MIN_BIN_COUNT)
+
+
+# ---------------------------------------------------------------- range checks
+def check_slab_range(g, eta, *, folder=None):
+    """Raise a one-line :class:`InputError` unless every concrete (g, η) lies
+    inside the slab grid with its corner tables built (the message names the
+    missing (g, η) and the command that builds it)."""
+    grid = load_slab_grid(folder)
+    g_np, e_np = np.asarray(g, np.float64), np.asarray(eta, np.float64)
+    for name, vals, gv in (("g", g_np.ravel(), grid.g_values), ("eta", e_np.ravel(), grid.eta_values)):
+        bad = vals[(vals < gv[0] - 1e-6) | (vals > gv[-1] + 1e-6) | ~np.isfinite(vals)]
+        if bad.size:
+            raise InputError(f"{float(bad[0])} is outside the slab table grid [{gv[0]}, {gv[-1]}] (no extrapolation)",
+                             key=name)
+    for gq, eq in sorted({(float(a), float(b)) for a, b in np.broadcast(g_np, e_np)}):
+        for i, wi in cell_np(grid.g_values, gq):
+            for j, wj in cell_np(grid.eta_values, eq):
+                if wi > 1e-6 and wj > 1e-6 and not grid.present[i, j]:
+                    gm, em = grid.g_values[i], grid.eta_values[j]
+                    raise InputError(
+                        f"slab table for g = {gm}, eta = {em} is not built (needed for g = {gq}, eta = {eq}); build it: "
+                        + BUILD_COMMAND.format(g=gm, eta=em, name=table_filename(gm, em)))
+
+
+def _check(g, eta, thickness, folder):
+    if is_concrete(g) or is_concrete(eta):
+        grid = load_slab_grid(folder)
+        check_slab_range(g if is_concrete(g) else grid.g_values[0], eta if is_concrete(eta) else grid.eta_values[0],
+                         folder=folder)
+    if is_concrete(thickness) and np.any(~(np.asarray(thickness, np.float64) > 0)):
+        raise InputError("thickness must be > 0 (mm)", key="thickness")
+
+
+# ---------------------------------------------------------------- the thickness axis
+def _hermite_in_log_d(u_nodes, L, u):
+    """log X̃ at u = ln d̃ from its values ``L`` (…, N) at ``u_nodes`` (N,):
+    cubic Hermite with non-uniform central-difference slopes, linear in u
+    below the first node; u is clamped to the last node (the caller joins
+    the thick limit beyond)."""
+    n = u_nodes.shape[0]
+    if n == 1:
+        return L[..., 0]
+    x = jnp.asarray(u_nodes, L.dtype)
+    dx = x[1:] - x[:-1]
+    d = (L[..., 1:] - L[..., :-1]) / dx
+    if n > 2:
+        w = x[2:] - x[:-2]
+        mid = (d[..., 1:] * dx[:-1] + d[..., :-1] * dx[1:]) / w
+        m = jnp.concatenate([d[..., :1], mid, d[..., -1:]], axis=-1)
+    else:
+        m = jnp.concatenate([d, d], axis=-1)
+    uc = jnp.clip(u, x[0], x[-1])
+    i = jnp.clip(jnp.searchsorted(x, uc, side="right") - 1, 0, n - 2)
+    h = dx[i]
+    t = (uc - x[i]) / h
+    L0, L1 = L[..., i], L[..., i + 1]
+    m0, m1 = m[..., i] * h, m[..., i + 1] * h
+    t2, t3 = t * t, t * t * t
+    val = (2 * t3 - 3 * t2 + 1) * L0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * L1 + (t3 - t2) * m1
+    return val + m[..., 0] * jnp.minimum(u - x[0], 0)
+
+
+def _join_thick(grid, L_R, L_T, L_inf, d):
+    """(log R̃, log T̃) at optical thickness d̃ from the node logs (…, N) and
+    the half-space log R̃ (…): Hermite in ln d̃ up to the last node, linear in
+    1/d̃ to the half-space limit beyond."""
+    u_nodes = np.log(grid.thickness)
+    u = jnp.log(d)
+    lr = _hermite_in_log_d(u_nodes, L_R, u)
+    lt = _hermite_in_log_d(u_nodes, L_T, u)
+    d_last = grid.thickness[-1]
+    beyond = d > d_last
+    f = jnp.where(beyond, d_last / jnp.where(beyond, d, d_last), 1.0)  # d̃_N/d̃ ≤ 1
+    r_inf = jnp.exp(L_inf)
+    R_far = r_inf + (jnp.exp(lr) - r_inf) * f
+    lr = jnp.where(beyond, jnp.log(jnp.maximum(R_far, jnp.finfo(d.dtype).tiny)), lr)
+    return lr, lt + jnp.log(f)
+
+
+def _corner_slots(grid, g, eta):
+    ig, tg = cell(grid.g_values, g)
+    ie, te = cell(grid.eta_values, eta)
+    ng, ne = grid.g_values.size, grid.eta_values.size
+    gv = jnp.asarray(grid.g_values, g.dtype)
+    return [(gi * ne + ei, gv[gi], w) for (gi, ei), w in bilinear_corners(ig, tg, ng, ie, te, ne)]
+
+
+def _pair_one(grid, A, r, sigma_a, sigma_s_prime, eta, thickness, g, totals=False):
+    """Scalar material, r any shape → (R, T) mm⁻² (``totals``: the plane
+    integrals, unitless, r unused)."""
+    n = grid.thickness.size
+    per = 2 * n + 1
+    outs_R, outs_T = [], []
+    ws = []
+    for slot, gc, w in _corner_slots(grid, g, eta):
+        sigma_s = sigma_s_prime / (1 - gc)
+        st = sigma_a + sigma_s
+        ln_a = ln_albedo(sigma_a, sigma_s)
+        sub = take_tables(A, slot * per + jnp.arange(per))
+        if totals:
+            L = jax.nn.logsumexp(log_bin_probability(sub, ln_a), axis=-1)  # (2N + 1,)
+            Lr, Lt, Li = L[:n], L[n:2 * n], L[2 * n]
+            extra = 0.0
+        else:
+            nodes, slopes = log_profile_nodes(sub, ln_a)  # (2N + 1, m)
+            rho = st * jnp.reshape(r, (-1, 1))  # (p, 1)
+            L = log_profile_at(sub.log_node, nodes, slopes, rho)  # (p, 2N + 1)
+            Lr, Lt, Li = L[:, :n], L[:, n:2 * n], L[:, 2 * n]
+            extra = 2 * jnp.log(st)
+        lr, lt = _join_thick(grid, Lr, Lt, Li, st * thickness)
+        outs_R.append(lr + extra)
+        outs_T.append(lt + extra)
+        ws.append(w)
+    R = jnp.exp(sum(w * x for w, x in zip(ws, outs_R, strict=True)))
+    T = jnp.exp(sum(w * x for w, x in zip(ws, outs_T, strict=True)))
+    return (R, T) if totals else (R.reshape(jnp.shape(r)), T.reshape(jnp.shape(r)))
+
+
+def _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, folder, half_folder, totals):
+    _check(g, eta, thickness, folder)
+    r, sigma_a, sigma_s_prime, eta, thickness, g = promote_floats(r, sigma_a, sigma_s_prime, eta, thickness, g)
+    grid, A = slab_arrays(folder, half_folder, jnp.dtype(r.dtype).name)
+    pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, thickness.shape, g.shape)
+    if pshape == ():
+        return _pair_one(grid, A, r, sigma_a, sigma_s_prime, eta, thickness, g, totals)
+    shape = pshape if totals else jnp.broadcast_shapes(r.shape, pshape)
+    args = [jnp.broadcast_to(x, shape).ravel() for x in (r if not totals else jnp.zeros(shape, r.dtype),
+                                                           sigma_a, sigma_s_prime, eta, thickness, g)]
+    f = lambda rr, sa, sp, e, d, gg: _pair_one(grid, A, rr, sa, sp, e, d, gg, totals)
+    R, T = jax.vmap(f)(*args)
+    return R.reshape(shape), T.reshape(shape)
+
+
+def slab_table_pair(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0):
+    r"""Front reflectance R(r) and back transmittance T(r) of a slab of
+    ``thickness`` mm under a normal pencil beam, from the slab Monte Carlo
+    tables: mm⁻², exitance density per unit power **entering** the slab,
+    after the exit Fresnel (the convention of
+    :func:`birefjax.scatter.tabulated_profile`), T at the lateral offset r
+    on the far face from the beam's axis.
+
+    $X(r) = \sigma_t^2\,\tilde X(\sigma_t r;\,a,\,\sigma_t d)$ (module text),
+    σt = σa + σs′/(1 − g). All interaction counts k ≥ 1 (single scattering
+    from the tables' k = 1 column); the ballistic k = 0 light is not in T
+    (:func:`slab_ballistic`).
+
+    **Arguments:** ``r`` mm (≥ 0, any shape, broadcast against the
+    parameters); ``sigma_a``, ``sigma_s_prime`` mm⁻¹; ``eta`` relative index
+    n_medium/n_outside (both faces); ``thickness`` mm (> 0; σt·d beyond the
+    last node joins the semi-infinite table, T → 0); ``g`` HG mean cosine.
+    g and η inside the shipped slab grid with their corner tables built
+    (concrete values are checked: :func:`check_slab_range`; traced values
+    are clamped to the grid). Differentiable in σa, σs′ and thickness;
+    jit/vmap-safe, dtype-generic.
+
+    **Returns:** ``(R, T)``, each of the broadcast shape.
+    """
+    return _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, None, None, totals=False)
+
+
+def slab_table_pair_at(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0, folder=None, half_folder=None):
+    """:func:`slab_table_pair` on the tables of ``folder`` (slab tables) and
+    ``half_folder`` (their half-space limits); default: the shipped ones."""
+    return _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, folder, half_folder, totals=False)
+
+
+def slab_table_totals(sigma_a, sigma_s_prime, eta, thickness, *, g=0.0, folder=None, half_folder=None):
+    r"""Plane integrals (R_d, T_d) of :func:`slab_table_pair` (unitless, per
+    entering power; k ≥ 1, every bin, the outer annulus to ∞ included),
+    interpolated in thickness and (g, η) in the same way (log domain)."""
+    return _evaluate(jnp.zeros(()), sigma_a, sigma_s_prime, eta, thickness, g, folder, half_folder, totals=True)
+
+
+def slab_ballistic(sigma_a, sigma_s_prime, eta, thickness, *, g=0.0):
+    r"""The unscattered (k = 0) light per entering power: (R₀, T₀) of a
+    normal beam in a slab of optical thickness τ = σt·d between two faces of
+    normal-incidence Fresnel reflectance F = ((η − 1)/(η + 1))²:
+    $T_0 = (1 - F)e^{-\tau}/(1 - F^2 e^{-2\tau})$,
+    $R_0 = F(1 - F)e^{-2\tau}/(1 - F^2 e^{-2\tau})$ (a geometric series of
+    internal reflections). A delta on the axis, in neither table."""
+    sigma_a, sigma_s_prime, eta, thickness, g = promote_floats(sigma_a, sigma_s_prime, eta, thickness, g)
+    tau = (sigma_a + sigma_s_prime / (1 - g)) * thickness
+    F = ((eta - 1) / (eta + 1)) ** 2
+    e = jnp.exp(-tau)
+    den = 1 - F * F * e * e
+    return F * (1 - F) * e * e / den, (1 - F) * e / den
+
+
+__all__ = ["BUILD_COMMAND", "SlabGrid", "check_slab_range", "load_slab_grid", "slab_arrays", "slab_ballistic",
+           "slab_table_dir", "slab_table_pair", "slab_table_pair_at", "slab_table_totals"]
