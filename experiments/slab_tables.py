@@ -32,6 +32,8 @@ class TablesSection:
     g_values: tuple[float, ...] = param((0.0, 0.5, 0.9), doc="HG mean cosines of the grid", nonempty=True)
     eta_values: tuple[float, ...] = param((1.0, 1.025, 1.05, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8), doc="relative indices n_medium/n_outside of the grid", nonempty=True)
     thickness: tuple[float, ...] = param((0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0), doc="optical thickness nodes d̃ = σt·d (mean free paths), increasing", nonempty=True, gt=0)
+    thickness_high_g: tuple[float, ...] = param((0.25, 0.595, 1.414, 3.364, 8.0, 19.03, 45.25, 107.6, 256.0), doc="the nodes for g >= high_g (as many as thickness): the same transport range needs more mean free paths there", nonempty=True, gt=0)
+    high_g: float = param(0.7, doc="g from which thickness_high_g is used", ge=0, le=1)
     n_photons: int = param(200_000, doc="photons per node", ge=1)
     batch: int = param(1024, doc="photon lanes per stream", ge=1)
     streams: int = param(0, doc="lane sets of the walk (0: one per device)", ge=0)
@@ -44,8 +46,11 @@ class TablesSection:
             return "g_values", "every g must be in [0, 1)"
         if any(not (e >= 1.0) for e in self.eta_values):
             return "eta_values", "every eta must be >= 1"
-        if list(self.thickness) != sorted(set(self.thickness)):
-            return "thickness", "the nodes must increase"
+        for name in ("thickness", "thickness_high_g"):
+            if list(getattr(self, name)) != sorted(set(getattr(self, name))):
+                return name, "the nodes must increase"
+        if len(self.thickness_high_g) != len(self.thickness):
+            return "thickness_high_g", "needs as many nodes as thickness"
         return None
 
 
@@ -55,6 +60,7 @@ class Config(ExperimentConfig):
 
 
 SMOKE = {"tables.g_values": [0.0], "tables.eta_values": [1.4], "tables.thickness": [0.5, 4.0],
+         "tables.thickness_high_g": [0.5, 16.0],
          "tables.n_photons": 2048, "tables.few_photons": 2048, "tables.few_k_max": 16,
          "tables.batch": 256, "tables.folder": ""}
 HOST_DEVICES = True
@@ -162,7 +168,7 @@ def run(cfg, ctx):
     for g, eta in ctx.progress(grid, desc="slab tables", total=len(grid)):
         t0 = time.perf_counter()
         per, n_built = [], 0
-        for d in t.thickness:
+        for d in (t.thickness_high_g if g >= t.high_g else t.thickness):
             tab, built = _node(cfg, ctx, nodes, g, eta, d)
             per.append(tab)
             n_built += built

@@ -281,6 +281,30 @@ def test_tally_off_path_unchanged_and_sums_match(key):
     assert np.all(mean >= -1e-6) and np.all(mean <= width - 1 + 1e-6)
 
 
+def test_far_face_tally_adds_the_far_face_and_changes_nothing_else(key):
+    """``tally_far_face``: the lit-face tally and every total are bitwise
+    those of the lit-face-only tally run (same key; the tally draws no random
+    numbers); the far-face bins sum to T minus the ballistic k = 0 light
+    (exits with k < 1 are in no bin), their k = 1 column to the single T."""
+    kw = dict(medium=iso(0.2, 2.0, 0.5, 1.4), thickness=1.0, tally_r_edges=TALLY_R, tally_k_edges=TALLY_K)
+    front = run(key, 4_000, **kw)
+    both = run(key, 4_000, **kw, tally_far_face=True)
+    assert front.far_interaction_tally is None
+    np.testing.assert_array_equal(both.interaction_tally, front.interaction_tally)
+    for name in ("total_reflectance", "total_transmittance", "absorbed", "single_transmittance"):
+        assert float(getattr(both, name)) == float(getattr(front, name)), name
+    h = both.far_interaction_tally
+    assert h.shape == (4, 6, 4)
+    k0 = float(both.total_transmittance) - h[..., 0].sum() / 4_000  # the ballistic part
+    w0 = 1 - float(both.specular)
+    f = float(fresnel_dielectric(jnp.float32(1.0), jnp.float32(1.4), jnp.float32(1.0)).R)
+    e = math.exp(-2.2 * 1.0)
+    assert k0 == pytest.approx(w0 * (1 - f) * e / (1 - f * f * e * e), rel=0.15)  # ≈ 440 photons: 3σ
+    assert h[:, 0, 0].sum() / 4_000 == pytest.approx(float(both.single_transmittance), rel=1e-5)
+    with pytest.raises(ValueError, match="tally_far_face"):
+        run(key, 10, iso(0.0, 1.0, 0.0, 1.0), thickness=1.0, tally_far_face=True)
+
+
 def test_truncation_booked_in_energy_identity(key):
     """σa = 0 half-space, K_max = 16: every photon either leaves through the
     lit face (with k < 16, at its entering weight) or is stopped and booked as

@@ -85,8 +85,8 @@ def load_slab_grid(folder=None, half_folder=None) -> SlabGrid:
     for f, t in zip(files, tabs, strict=True):
         if f.name != table_filename(t.g, t.eta):
             raise InputError(f"holds the slab table for g = {t.g}, eta = {t.eta} (name mismatch)", path=f)
-        if t.thickness.shape != tabs[0].thickness.shape or np.any(t.thickness != tabs[0].thickness):
-            raise InputError(f"thickness nodes differ from {files[0].name}", path=f)
+        if t.thickness.shape != tabs[0].thickness.shape:
+            raise InputError(f"has {t.thickness.size} thickness nodes, {files[0].name} {tabs[0].thickness.size}", path=f)
         r0, r = tabs[0].reflect[0], t.reflect[0]
         if r.rho_edges.shape != r0.rho_edges.shape or np.any(r.rho_edges != r0.rho_edges) \
                 or r.k_edges.shape != r0.k_edges.shape or np.any(r.k_edges != r0.k_edges):
@@ -107,7 +107,8 @@ def load_slab_grid(folder=None, half_folder=None) -> SlabGrid:
                 ordered.append(slots[cand[0]])
             else:
                 ordered.append(slots[i, j])
-    return SlabGrid(g_values=gs, eta_values=es, thickness=np.asarray(tabs[0].thickness, np.float64), present=present,
+    nodes = np.stack([np.asarray(t.thickness, np.float64) for t in ordered])
+    return SlabGrid(g_values=gs, eta_values=es, thickness=nodes, present=present,
                     tables=tuple(ordered), folder=str(folder), half_folder=None if half_folder is None else str(half_folder))
 
 
@@ -121,14 +122,16 @@ def _half_table(grid: SlabGrid, t: SlabTable):
     return half.tables[int(i[0]) * half.eta_values.size + int(j[0])]
 
 
-@functools.lru_cache(maxsize=8)
-def slab_arrays(folder, half_folder, dtype_name):
-    """The grid and its stacked evaluation arrays (pooled radius bins, all k
-    columns): per (g, η) slot, 2N + 1 tables — R̃ at the N nodes, T̃ at the N
-    nodes, the half-space R̃."""
+@functools.lru_cache(maxsize=64)
+def slab_arrays(folder, half_folder, dtype_name, slots=None):
+    """The grid and the stacked evaluation arrays (pooled radius bins, all k
+    columns) of its (g, η) ``slots`` (flat g-major indices; None: all), in
+    that order: per slot 2N + 1 tables — R̃ at the N nodes, T̃ at the N nodes,
+    the half-space R̃."""
     grid = load_slab_grid(folder, half_folder)
     tables = []
-    for t in grid.tables:
+    for k in range(len(grid.tables)) if slots is None else slots:
+        t = grid.tables[k]
         tables += [*t.reflect, *t.transmit, _half_table(grid, t)]
     return grid, bin_arrays(tables, jnp.dtype(dtype_name), "total", MIN_BIN_COUNT)
 
@@ -169,17 +172,20 @@ def _hermite_in_log_d(u_nodes, L, u):
     """log X̃ at u = ln d̃ from its values ``L`` (…, N) at ``u_nodes`` (N,):
     cubic Hermite with non-uniform central-difference slopes, linear in u
     below the first node; u is clamped to the last node (the caller joins
-    the thick limit beyond)."""
+    the thick limit beyond). Returns (value, slope at the last node)."""
     n = u_nodes.shape[0]
     if n == 1:
-        return L[..., 0]
+        return L[..., 0], jnp.zeros_like(L[..., 0])
     x = jnp.asarray(u_nodes, L.dtype)
     dx = x[1:] - x[:-1]
     d = (L[..., 1:] - L[..., :-1]) / dx
     if n > 2:
         w = x[2:] - x[:-2]
         mid = (d[..., 1:] * dx[:-1] + d[..., :-1] * dx[1:]) / w
-        m = jnp.concatenate([d[..., :1], mid, d[..., -1:]], axis=-1)
+        # ends: the slope of the parabola through the end's three nodes
+        first = ((2 * dx[0] + dx[1]) * d[..., 0] - dx[0] * d[..., 1]) / (dx[0] + dx[1])
+        last = ((2 * dx[-1] + dx[-2]) * d[..., -1] - dx[-1] * d[..., -2]) / (dx[-1] + dx[-2])
+        m = jnp.concatenate([first[..., None], mid, last[..., None]], axis=-1)
     else:
         m = jnp.concatenate([d, d], axis=-1)
     uc = jnp.clip(u, x[0], x[-1])
@@ -190,42 +196,67 @@ def _hermite_in_log_d(u_nodes, L, u):
     m0, m1 = m[..., i] * h, m[..., i + 1] * h
     t2, t3 = t * t, t * t * t
     val = (2 * t3 - 3 * t2 + 1) * L0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * L1 + (t3 - t2) * m1
-    return val + m[..., 0] * jnp.minimum(u - x[0], 0)
+    return val + m[..., 0] * jnp.minimum(u - x[0], 0), m[..., -1]
 
 
-def _join_thick(grid, L_R, L_T, L_inf, d):
+def thickness_coordinate(xp, d):
+    """The coordinate the node values are interpolated in: ln d̃ (chosen by
+    measurement, ``papers/slab-tables.md``)."""
+    return xp.log(d)
+
+
+def _join_thick(nodes, L_R, L_T, L_inf, d):
     """(log R̃, log T̃) at optical thickness d̃ from the node logs (…, N) and
-    the half-space log R̃ (…): Hermite in ln d̃ up to the last node, linear in
-    1/d̃ to the half-space limit beyond."""
-    u_nodes = np.log(grid.thickness)
-    u = jnp.log(d)
-    lr = _hermite_in_log_d(u_nodes, L_R, u)
-    lt = _hermite_in_log_d(u_nodes, L_T, u)
-    d_last = grid.thickness[-1]
+    the half-space log R̃ (…): Hermite in ln d̃ up to the last node d̃_N;
+    beyond, T̃ = T̃_N (d̃_N/d̃) e^{−κ(d̃ − d̃_N)} with κ ≥ 0 from T̃'s log-log
+    slope s at d̃_N (κ = −(s + 1)/d̃_N: T ∝ 1/d̃ without absorption, the
+    diffusion limit, exponential with it; continuous slope where s ≤ −1), and
+    R̃ = R̃_∞ + (R̃_N − R̃_∞)·T̃/T̃_N (the half-space table's R̃_∞ the limit)."""
+    u_nodes = thickness_coordinate(jnp, jnp.asarray(nodes, d.dtype))
+    u = thickness_coordinate(jnp, d)
+    lr, _ = _hermite_in_log_d(u_nodes, L_R, u)
+    lt, s_t = _hermite_in_log_d(u_nodes, L_T, u)
+    d_last = jnp.asarray(nodes, d.dtype)[-1]
     beyond = d > d_last
-    f = jnp.where(beyond, d_last / jnp.where(beyond, d, d_last), 1.0)  # d̃_N/d̃ ≤ 1
+    db = jnp.where(beyond, d, d_last)
+    kappa = jnp.maximum(-(s_t + 1) / d_last, 0)
+    log_f = -jnp.log(db / d_last) - kappa * (db - d_last)  # 0 up to the last node
     r_inf = jnp.exp(L_inf)
-    R_far = r_inf + (jnp.exp(lr) - r_inf) * f
+    R_far = r_inf + (jnp.exp(lr) - r_inf) * jnp.exp(log_f)
     lr = jnp.where(beyond, jnp.log(jnp.maximum(R_far, jnp.finfo(d.dtype).tiny)), lr)
-    return lr, lt + jnp.log(f)
+    return lr, lt + log_f
 
 
 def _corner_slots(grid, g, eta):
+    """[(slot, its g, weight)] of the 4 corners, bilinear in (g, η) (traced)."""
     ig, tg = cell(grid.g_values, g)
     ie, te = cell(grid.eta_values, eta)
     ng, ne = grid.g_values.size, grid.eta_values.size
     gv = jnp.asarray(grid.g_values, g.dtype)
-    return [(gi * ne + ei, gv[gi], w) for (gi, ei), w in bilinear_corners(ig, tg, ng, ie, te, ne)]
+    th = jnp.asarray(grid.thickness, g.dtype)
+    return [(gi * ne + ei, gv[gi], w, th[gi * ne + ei]) for (gi, ei), w in bilinear_corners(ig, tg, ng, ie, te, ne)]
 
 
-def _pair_one(grid, A, r, sigma_a, sigma_s_prime, eta, thickness, g, totals=False):
+def _static_slots(grid, g, eta):
+    """The corners of concrete scalar g, η without those of zero weight:
+    [(slot, g, weight)] as Python values; None when traced or not scalar."""
+    if not (is_concrete(g) and is_concrete(eta)) or np.size(g) != 1 or np.size(eta) != 1:
+        return None
+    ne = grid.eta_values.size
+    return [(gi * ne + ei, float(grid.g_values[gi]), wg * we)
+            for gi, wg in cell_np(grid.g_values, float(np.asarray(g)))
+            for ei, we in cell_np(grid.eta_values, float(np.asarray(eta))) if wg * we > 0]
+
+
+def _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, totals=False):
     """Scalar material, r any shape → (R, T) mm⁻² (``totals``: the plane
-    integrals, unitless, r unused)."""
-    n = grid.thickness.size
+    integrals, unitless, r unused); ``corners``: the static corner list with
+    slots local to ``A`` (None: all 4 corners, traced, ``A`` the whole grid)."""
+    n = grid.thickness.shape[-1]
     per = 2 * n + 1
     outs_R, outs_T = [], []
     ws = []
-    for slot, gc, w in _corner_slots(grid, g, eta):
+    for slot, gc, w, d_nodes in _corner_slots(grid, g, eta) if corners is None else corners:
         sigma_s = sigma_s_prime / (1 - gc)
         st = sigma_a + sigma_s
         ln_a = ln_albedo(sigma_a, sigma_s)
@@ -235,12 +266,12 @@ def _pair_one(grid, A, r, sigma_a, sigma_s_prime, eta, thickness, g, totals=Fals
             Lr, Lt, Li = L[:n], L[n:2 * n], L[2 * n]
             extra = 0.0
         else:
-            nodes, slopes = log_profile_nodes(sub, ln_a)  # (2N + 1, m)
+            node_logs, slopes = log_profile_nodes(sub, ln_a)  # (2N + 1, m)
             rho = st * jnp.reshape(r, (-1, 1))  # (p, 1)
-            L = log_profile_at(sub.log_node, nodes, slopes, rho)  # (p, 2N + 1)
+            L = log_profile_at(sub.log_node, node_logs, slopes, rho)  # (p, 2N + 1)
             Lr, Lt, Li = L[:, :n], L[:, n:2 * n], L[:, 2 * n]
             extra = 2 * jnp.log(st)
-        lr, lt = _join_thick(grid, Lr, Lt, Li, st * thickness)
+        lr, lt = _join_thick(d_nodes, Lr, Lt, Li, st * thickness)
         outs_R.append(lr + extra)
         outs_T.append(lt + extra)
         ws.append(w)
@@ -252,14 +283,21 @@ def _pair_one(grid, A, r, sigma_a, sigma_s_prime, eta, thickness, g, totals=Fals
 def _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, folder, half_folder, totals):
     _check(g, eta, thickness, folder)
     r, sigma_a, sigma_s_prime, eta, thickness, g = promote_floats(r, sigma_a, sigma_s_prime, eta, thickness, g)
-    grid, A = slab_arrays(folder, half_folder, jnp.dtype(r.dtype).name)
+    grid = load_slab_grid(folder, half_folder)
+    static = _static_slots(grid, g, eta)
+    if static is None:
+        corners = None
+        grid, A = slab_arrays(folder, half_folder, jnp.dtype(r.dtype).name)
+    else:  # only the corner tables that weigh, in local slots
+        grid, A = slab_arrays(folder, half_folder, jnp.dtype(r.dtype).name, tuple(s for s, _, _ in static))
+        corners = [(k, gc, w, grid.thickness[slot]) for k, (slot, gc, w) in enumerate(static)]
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, thickness.shape, g.shape)
     if pshape == ():
-        return _pair_one(grid, A, r, sigma_a, sigma_s_prime, eta, thickness, g, totals)
+        return _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, totals)
     shape = pshape if totals else jnp.broadcast_shapes(r.shape, pshape)
     args = [jnp.broadcast_to(x, shape).ravel() for x in (r if not totals else jnp.zeros(shape, r.dtype),
                                                            sigma_a, sigma_s_prime, eta, thickness, g)]
-    f = lambda rr, sa, sp, e, d, gg: _pair_one(grid, A, rr, sa, sp, e, d, gg, totals)
+    f = lambda rr, sa, sp, e, d, gg: _pair_one(grid, A, corners, rr, sa, sp, e, d, gg, totals)
     R, T = jax.vmap(f)(*args)
     return R.reshape(shape), T.reshape(shape)
 

@@ -1,0 +1,229 @@
+"""The finite-thickness tables (``scatter.tables.slab_table_pair``, ``SlabTable``).
+
+References: adding-doubling totals (S. A. Prahl's adding-doubling method,
+iadpython, 32 quadrature points; test-only) at (α′, d̃, η) between the
+thickness and η nodes; an independent slab walk with absorption
+(``simulate_slab(..., thickness=..., tally_far_face=True)``, another key) for
+the radial T(r) and R(r) in annuli; today's half-space table for the thick
+limit. Cases use g = 0 around η = 1.6 (the shipped seed cup's tables).
+"""
+
+import math
+
+import iadpython
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from birefjax.errors import InputError
+from birefjax.medium import Medium
+from birefjax.montecarlo import simulate_slab
+from birefjax.scatter.tables import (
+    SLAB_FORMAT,
+    ProfileTable,
+    SlabTable,
+    load_slab_grid,
+    slab_ballistic,
+    slab_table_dir,
+    slab_table_pair,
+    slab_table_pair_at,
+    slab_table_totals,
+    table_dir,
+    table_filename,
+    tabulated_profile,
+)
+
+SEED_TABLE = slab_table_dir() / table_filename(0.0, 1.6)
+
+
+def _adding_doubling(albedo_prime, d_tilde, g, eta):
+    """(R, T) per entering power without the specular and ballistic parts."""
+    sa, sp = 1 - albedo_prime, albedo_prime
+    st = sa + sp / (1 - g)
+    s = iadpython.Sample(a=sp / (1 - g) / st, b=d_tilde, g=g, n=eta, n_above=1.0, n_below=1.0, quad_pts=32)
+    ur1, ut1, _, _ = s.rt()
+    r_sp = ((eta - 1) / (eta + 1)) ** 2
+    R0, T0 = slab_ballistic(sa, sp, eta, d_tilde / st, g=g)
+    return (float(ur1) - r_sp) / (1 - r_sp) - float(R0), float(ut1) / (1 - r_sp) - float(T0)
+
+
+# ---------------------------------------------------------------- format
+def test_shipped_seed_tables_load_with_provenance_and_supplement():
+    grid = load_slab_grid()
+    assert {0.0} <= set(grid.g_values.tolist()) and {1.6, 1.7} <= set(grid.eta_values.tolist())
+    t = SlabTable.load(SEED_TABLE, g=0.0, eta=1.6)
+    assert t.thickness[0] == pytest.approx(0.25) and t.thickness[-1] == pytest.approx(64.0)
+    for i, (R, T) in enumerate(zip(t.reflect, t.transmit, strict=True)):
+        prov = t.provenance_list[i]
+        assert prov["thickness_mfp"] == pytest.approx(t.thickness[i]) and prov["n_photons"] == R.n_photons
+        assert {"seed", "git", "versions", "key_data", "built_utc"} <= set(prov)
+        assert R.few_n_photons > 0 and T.few_n_photons == R.few_n_photons and R.few_k_max == 64
+        assert R.counts.sum() + T.counts.sum() + R.truncated <= R.n_photons
+    # R + T + ballistic ≈ 1 at σa = 0 (truncated photons aside)
+    R, T = t.reflect[0], t.transmit[0]
+    R0, T0 = slab_ballistic(0.0, 1.0, 1.6, 0.25)
+    assert (R.counts.sum() + T.counts.sum()) / R.n_photons + float(R0 + T0) == pytest.approx(1.0, abs=5e-3)
+
+
+def test_round_trip_and_format_errors(tmp_path):
+    t = SlabTable.load(SEED_TABLE)
+    p = tmp_path / "x.npz"
+    p.write_bytes(t.to_bytes())
+    u = SlabTable.load(p)
+    np.testing.assert_array_equal(u.thickness, t.thickness)
+    for a, b in zip(t.reflect + t.transmit, u.reflect + u.transmit, strict=True):
+        np.testing.assert_array_equal(a.counts, b.counts)
+        np.testing.assert_array_equal(a.few_counts, b.few_counts)
+        assert a.provenance_dict == b.provenance_dict
+    one = SlabTable.merge([t.node(3), t.node(1)])
+    assert list(one.thickness) == [t.thickness[1], t.thickness[3]]
+    # a half-space table is refused by the slab loader, a slab table by the half-space loader
+    with pytest.raises(InputError, match="half-space"):
+        SlabTable.load(table_dir() / table_filename(0.0, 1.6))
+    with pytest.raises(InputError, match="lacks"):
+        ProfileTable.load(SEED_TABLE)
+    d = dict(np.load(SEED_TABLE))
+    assert str(d["format"]) == SLAB_FORMAT
+
+    def broken(name, **change):
+        q = tmp_path / name
+        e = {k: v for k, v in d.items() if k not in change or change[k] is not None}
+        e.update({k: v for k, v in change.items() if v is not None})
+        with open(q, "wb") as f:
+            np.savez_compressed(f, **e)
+        with pytest.raises(InputError) as err:
+            SlabTable.load(q)
+        assert name in str(err.value) and "\n" not in str(err.value)
+        return str(err.value)
+
+    assert "lacks T_counts" in broken("a.npz", T_counts=None)
+    assert "format" in broken("b.npz", format=np.array("birefjax-slab-table/0"))
+    assert "increasing" in broken("c.npz", thickness=d["thickness"][::-1].copy())
+    assert "nodes" in broken("d.npz", n_photons=d["n_photons"][:-1])
+    assert "few" in broken("e.npz", R_few_counts=None)
+    assert "exceed" in broken("f.npz", T_counts=d["R_counts"])  # each face fits, both do not
+    with pytest.raises(InputError, match="built for eta"):
+        SlabTable.load(SEED_TABLE, eta=1.5)
+
+
+# ---------------------------------------------------------------- against references
+@pytest.mark.parametrize("albedo_prime, d_tilde, eta", [
+    (0.9, 0.7, 1.6), (0.99, 2.83, 1.65), (0.999, 11.3, 1.6), (0.5, 1.4, 1.7), (0.3, 0.35, 1.65), (0.99, 45.0, 1.6),
+])
+def test_totals_against_adding_doubling(albedo_prime, d_tilde, eta):
+    """Between thickness nodes (and between η nodes at 1.65): R_d within 1.5 %,
+    T_d within 2 % where T_d ≥ 0.01 (measured ≤ 1.4 %, papers/slab-tables.md)."""
+    R_ad, T_ad = _adding_doubling(albedo_prime, d_tilde, 0.0, eta)
+    sa, sp = 1 - albedo_prime, albedo_prime
+    R, T = slab_table_totals(sa, sp, eta, d_tilde / (sa + sp))
+    assert float(R) == pytest.approx(R_ad, rel=0.015)
+    if T_ad >= 0.01:
+        assert float(T) == pytest.approx(T_ad, rel=0.02)
+    else:
+        assert abs(float(T) - T_ad) < 1e-3
+
+
+def _annulus_means(f, edges):
+    """Annulus averages of a radial density ``f`` (trapezoid in ln r, 64 nodes per annulus)."""
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        r = np.geomspace(lo, hi, 64)
+        v = np.asarray(f(jnp.asarray(r, jnp.float32)), np.float64)
+        out.append(np.trapezoid(2 * np.pi * r * r * v, np.log(r)) / (np.pi * (hi * hi - lo * lo)))
+    return np.array(out)
+
+
+def test_radial_profiles_against_an_independent_walk_with_absorption():
+    """σa = 0.02, σs = 1 mm⁻¹, g = 0, η = 1.6, d = 3 mm (d̃ = 3.06, between nodes):
+    T(r) and R(r) (k ≥ 1) in annuli of 0.3 … 12 mm against a walk with
+    absorption (another key, 60 000 photons): |z| < 4 with the table's 2 %
+    noise added, rms z < 2."""
+    sa, ss, eta, d = 0.02, 1.0, 1.6, 3.0
+    edges = np.array([0.3, 0.6, 1.2, 2.4, 4.8, 12.0])
+    tr = np.concatenate([[0.0], edges, [1e30]])
+    n = 60_000
+    res = simulate_slab(jax.random.key(2026), Medium(sa, ss, 0.0, n_o=eta), n_photons=n, thickness=d,
+                        r_edges=[0.0, 1.0], map_pixels=1, batch=1024, tally_r_edges=tr,
+                        tally_k_edges=[1, 2, 1 << 20], tally_far_face=True, progress=False)
+    w0 = 1 - float(res.specular)
+    area = np.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
+    zs = []
+    for h, face in ((res.far_interaction_tally, 1), (res.interaction_tally, 0)):
+        s1, s2 = h[1:-1, :, 0].sum(axis=1), h[1:-1, :, 1].sum(axis=1)
+        mc = s1 / (n * w0 * area)
+        err = np.sqrt(np.maximum(s2 / n - (s1 / n) ** 2, 0) / n) / (w0 * area)
+        tab = _annulus_means(lambda r, face=face: slab_table_pair(r, sa, ss, eta, d)[face], edges)
+        z = (tab - mc) / np.sqrt(err**2 + (0.02 * tab) ** 2)
+        assert np.all(np.abs(z) < 4), (face, tab, mc, z)
+        zs.append(z)
+    assert float(np.sqrt(np.mean(np.concatenate(zs) ** 2))) < 2
+
+
+def test_thick_limit_is_the_half_space_table():
+    """A slab of 10⁴ mm: R(r) = today's half-space ``tabulated_profile`` (total;
+    its exact single part against the tables' k = 1 column: within 3 %), T ≈ 0;
+    at the last node the two joins meet (continuity)."""
+    r = jnp.geomspace(0.05, 10.0, 12).astype(jnp.float32)
+    for sa in (0.1, 0.01):
+        R, T = slab_table_pair(r, sa, 1.0, 1.6, 1e4)
+        ref = tabulated_profile(r, sa, 1.0, 1.6)
+        np.testing.assert_allclose(np.asarray(R), np.asarray(ref), rtol=0.03)
+        assert float(jnp.max(T / R)) < 1e-6
+        d_last = 64.0 / (sa + 1.0)
+        lo = slab_table_pair(r, sa, 1.0, 1.6, d_last * (1 - 1e-4))
+        hi = slab_table_pair(r, sa, 1.0, 1.6, d_last * (1 + 1e-4))
+        for a, b in zip(lo, hi, strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-3)
+
+
+# ---------------------------------------------------------------- JAX behaviour
+def test_jit_vmap_grad_and_dtype():
+    r = jnp.asarray([0.2, 1.0, 4.0], jnp.float32)
+    f = lambda sa, sp, d: slab_table_pair(r, sa, sp, 1.6, d)
+    R, T = f(0.01, 0.714, 3.0)
+    Rj, Tj = jax.jit(f)(0.01, 0.714, 3.0)
+    np.testing.assert_allclose(np.asarray(Rj), np.asarray(R), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(Tj), np.asarray(T), rtol=1e-5)
+    ds = jnp.asarray([0.5, 3.0, 40.0, 300.0], jnp.float32)
+    Rv, Tv = jax.vmap(lambda d: f(0.01, 0.714, d))(ds)
+    for i, d in enumerate(ds):
+        Ri, Ti = f(0.01, 0.714, float(d))
+        np.testing.assert_allclose(np.asarray(Rv[i]), np.asarray(Ri), rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(Tv[i]), np.asarray(Ti), rtol=1e-5)
+    # broadcasting: parameters of shape (4, 1) against r (3,)
+    Rb, _ = slab_table_pair(r, 0.01, 0.714, 1.6, ds[:, None])
+    assert Rb.shape == (4, 3)
+    np.testing.assert_allclose(np.asarray(Rb), np.asarray(Rv), rtol=1e-5)
+    for face in (0, 1):
+        for d in (3.0, 150.0, 0.2):  # between nodes, beyond the last, below the first
+            grads = jax.grad(lambda sa, sp, dd, face=face: jnp.sum(f(sa, sp, dd)[face]), argnums=(0, 1, 2))(0.01, 0.714, d)
+            assert all(bool(jnp.isfinite(x)) for x in grads), (face, d, grads)
+        assert float(grads[2]) != 0.0
+    # traced η (all corners, clamped to the grid) agrees with the concrete one
+    Re, _ = jax.jit(lambda e: slab_table_pair(r, 0.01, 0.714, e, 3.0))(jnp.float32(1.65))
+    Rc, _ = slab_table_pair(r, 0.01, 0.714, 1.65, 3.0)
+    np.testing.assert_allclose(np.asarray(Re), np.asarray(Rc), rtol=1e-4)
+    with jax.enable_x64():
+        R64, T64 = slab_table_pair(jnp.asarray([1.0], jnp.float64), 0.01, 0.714, 1.6, 3.0)
+        assert R64.dtype == jnp.float64 and T64.dtype == jnp.float64
+        assert float(R64[0]) == pytest.approx(float(R[1]), rel=1e-4)
+
+
+def test_missing_table_and_range_errors(tmp_path):
+    (tmp_path / SEED_TABLE.name).write_bytes(SEED_TABLE.read_bytes())
+    with pytest.raises(InputError) as e:
+        slab_table_pair_at(1.0, 0.01, 1.0, 1.65, 3.0, folder=tmp_path)
+    msg = str(e.value)
+    assert "\n" not in msg and "outside the slab table grid" in msg
+    (tmp_path / table_filename(0.0, 1.8)).write_bytes((slab_table_dir() / table_filename(0.0, 1.8)).read_bytes())
+    load_slab_grid.cache_clear()
+    with pytest.raises(InputError) as e:
+        slab_table_pair_at(1.0, 0.01, 1.0, 1.65, 3.0, folder=tmp_path)
+    msg = str(e.value)
+    assert "g = 0.0, eta = 1.7 is not built" in msg and "configs/slab_tables.toml" in msg and "\n" not in msg
+    with pytest.raises(InputError, match="thickness"):
+        slab_table_pair(1.0, 0.01, 1.0, 1.6, 0.0)
+    with pytest.raises(InputError, match="outside"):
+        slab_table_pair(1.0, 0.01, 1.0, 1.6, 3.0, g=0.97)
+    assert math.isfinite(float(slab_table_pair(1.0, 0.01, 1.0, 1.6, 3.0)[1]))
