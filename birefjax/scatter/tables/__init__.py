@@ -70,14 +70,6 @@ from .radial import radial_sample_args as radial_sample_args
 from .radial import radial_table as radial_table
 from .radial import tabulated_radial as tabulated_radial
 from .single_part import SingleKernelGrid as SingleKernelGrid
-from .slab_pair import SlabGrid as SlabGrid
-from .slab_pair import check_slab_range as check_slab_range
-from .slab_pair import load_slab_grid as load_slab_grid
-from .slab_pair import slab_ballistic as slab_ballistic
-from .slab_pair import slab_table_dir as slab_table_dir
-from .slab_pair import slab_table_pair as slab_table_pair
-from .slab_pair import slab_table_pair_at as slab_table_pair_at
-from .slab_pair import slab_table_totals as slab_table_totals
 from .single_part import critical_cosine as critical_cosine
 from .single_part import critical_path as critical_path
 from .single_part import kernel_at as kernel_at
@@ -86,6 +78,14 @@ from .single_part import log_single_kernel as log_single_kernel
 from .single_part import log_single_total as log_single_total
 from .single_part import single_kernel_values as single_kernel_values
 from .single_part import single_total as single_total
+from .slab_pair import SlabGrid as SlabGrid
+from .slab_pair import check_slab_range as check_slab_range
+from .slab_pair import load_slab_grid as load_slab_grid
+from .slab_pair import slab_ballistic as slab_ballistic
+from .slab_pair import slab_table_dir as slab_table_dir
+from .slab_pair import slab_table_pair as slab_table_pair
+from .slab_pair import slab_table_pair_at as slab_table_pair_at
+from .slab_pair import slab_table_totals as slab_table_totals
 
 register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",),
                  pair_kernel=mc_table_pair_kernel, radial_kernel=mc_table_radial_kernel)

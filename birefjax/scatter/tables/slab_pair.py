@@ -46,7 +46,15 @@ import numpy as np
 
 from ..._numerics import promote_floats
 from ...errors import InputError
-from .bins import MIN_BIN_COUNT, bin_arrays, ln_albedo, log_bin_probability, log_profile_at, log_profile_nodes, take_tables
+from .bins import (
+    MIN_BIN_COUNT,
+    bin_arrays,
+    ln_albedo,
+    log_bin_probability,
+    log_profile_at,
+    log_profile_nodes,
+    take_tables,
+)
 from .format import SlabTable, table_filename
 from .grid import bilinear_corners, cell, cell_np, is_concrete, load_grid
 
@@ -280,25 +288,38 @@ def _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, to
     return (R, T) if totals else (R.reshape(jnp.shape(r)), T.reshape(jnp.shape(r)))
 
 
+@functools.lru_cache(maxsize=64)
+def _compiled(folder, half_folder, dtype_name, slots, corners, totals, batched):
+    """The jitted evaluation of one grid, corner set (``corners``: hashable,
+    slots local to the arrays; None = all 4 traced corners) and result kind;
+    the table arrays are its first argument (not constants of the program)."""
+    grid, _ = slab_arrays(folder, half_folder, dtype_name, slots)
+    cs = None if corners is None else [(k, gc, w, np.asarray(nodes)) for k, gc, w, nodes in corners]
+    one = lambda A, rr, sa, sp, e, d, gg: _pair_one(grid, A, cs, rr, sa, sp, e, d, gg, totals)
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0)) if batched else one)
+
+
 def _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, folder, half_folder, totals):
     _check(g, eta, thickness, folder)
     r, sigma_a, sigma_s_prime, eta, thickness, g = promote_floats(r, sigma_a, sigma_s_prime, eta, thickness, g)
+    dname = jnp.dtype(r.dtype).name
     grid = load_slab_grid(folder, half_folder)
     static = _static_slots(grid, g, eta)
     if static is None:
-        corners = None
-        grid, A = slab_arrays(folder, half_folder, jnp.dtype(r.dtype).name)
+        slots = corners = None
     else:  # only the corner tables that weigh, in local slots
-        grid, A = slab_arrays(folder, half_folder, jnp.dtype(r.dtype).name, tuple(s for s, _, _ in static))
-        corners = [(k, gc, w, grid.thickness[slot]) for k, (slot, gc, w) in enumerate(static)]
+        slots = tuple(s for s, _, _ in static)
+        corners = tuple((k, gc, w, tuple(float(x) for x in grid.thickness[slot]))
+                        for k, (slot, gc, w) in enumerate(static))
+    _, A = slab_arrays(folder, half_folder, dname, slots)
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, thickness.shape, g.shape)
     if pshape == ():
-        return _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, totals)
+        return _compiled(folder, half_folder, dname, slots, corners, totals, False)(
+            A, r, sigma_a, sigma_s_prime, eta, thickness, g)
     shape = pshape if totals else jnp.broadcast_shapes(r.shape, pshape)
     args = [jnp.broadcast_to(x, shape).ravel() for x in (r if not totals else jnp.zeros(shape, r.dtype),
                                                            sigma_a, sigma_s_prime, eta, thickness, g)]
-    f = lambda rr, sa, sp, e, d, gg: _pair_one(grid, A, corners, rr, sa, sp, e, d, gg, totals)
-    R, T = jax.vmap(f)(*args)
+    R, T = _compiled(folder, half_folder, dname, slots, corners, totals, True)(A, *args)
     return R.reshape(shape), T.reshape(shape)
 
 

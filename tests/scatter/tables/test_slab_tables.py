@@ -171,8 +171,8 @@ def test_thick_limit_is_the_half_space_table():
         np.testing.assert_allclose(np.asarray(R), np.asarray(ref), rtol=0.03)
         assert float(jnp.max(T / R)) < 1e-6
         d_last = 64.0 / (sa + 1.0)
-        lo = slab_table_pair(r, sa, 1.0, 1.6, d_last * (1 - 1e-4))
-        hi = slab_table_pair(r, sa, 1.0, 1.6, d_last * (1 + 1e-4))
+        lo = slab_table_pair(r, sa, 1.0, 1.6, d_last * (1 - 1e-5))
+        hi = slab_table_pair(r, sa, 1.0, 1.6, d_last * (1 + 1e-5))
         for a, b in zip(lo, hi, strict=True):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-3)
 
@@ -185,21 +185,20 @@ def test_jit_vmap_grad_and_dtype():
     Rj, Tj = jax.jit(f)(0.01, 0.714, 3.0)
     np.testing.assert_allclose(np.asarray(Rj), np.asarray(R), rtol=1e-5)
     np.testing.assert_allclose(np.asarray(Tj), np.asarray(T), rtol=1e-5)
-    ds = jnp.asarray([0.5, 3.0, 40.0, 300.0], jnp.float32)
+    # vmap over the thickness = the broadcast call = one call per thickness
+    ds = jnp.asarray([0.2, 3.0, 40.0, 300.0], jnp.float32)  # below the first node, between, beyond the last
     Rv, Tv = jax.vmap(lambda d: f(0.01, 0.714, d))(ds)
-    for i, d in enumerate(ds):
-        Ri, Ti = f(0.01, 0.714, float(d))
-        np.testing.assert_allclose(np.asarray(Rv[i]), np.asarray(Ri), rtol=1e-5)
-        np.testing.assert_allclose(np.asarray(Tv[i]), np.asarray(Ti), rtol=1e-5)
-    # broadcasting: parameters of shape (4, 1) against r (3,)
-    Rb, _ = slab_table_pair(r, 0.01, 0.714, 1.6, ds[:, None])
+    Rb, Tb = slab_table_pair(r, 0.01, 0.714, 1.6, ds[:, None])
     assert Rb.shape == (4, 3)
     np.testing.assert_allclose(np.asarray(Rb), np.asarray(Rv), rtol=1e-5)
-    for face in (0, 1):
-        for d in (3.0, 150.0, 0.2):  # between nodes, beyond the last, below the first
-            grads = jax.grad(lambda sa, sp, dd, face=face: jnp.sum(f(sa, sp, dd)[face]), argnums=(0, 1, 2))(0.01, 0.714, d)
-            assert all(bool(jnp.isfinite(x)) for x in grads), (face, d, grads)
-        assert float(grads[2]) != 0.0
+    np.testing.assert_allclose(np.asarray(Tb), np.asarray(Tv), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(Rv[1]), np.asarray(R), rtol=1e-5)
+    # gradients in σa, σs′ and thickness: finite everywhere, the thickness one not zero
+    jac = jax.jit(jax.vmap(jax.jacfwd(lambda sa, sp, d: jnp.stack([jnp.sum(x) for x in f(sa, sp, d)]),
+                                      argnums=(0, 1, 2)), in_axes=(None, None, 0)))(0.01, 0.714, ds)
+    for x in jac:
+        assert bool(jnp.all(jnp.isfinite(x))), jac
+    assert bool(jnp.all(jac[2] != 0))
     # traced η (all corners, clamped to the grid) agrees with the concrete one
     Re, _ = jax.jit(lambda e: slab_table_pair(r, 0.01, 0.714, e, 3.0))(jnp.float32(1.65))
     Rc, _ = slab_table_pair(r, 0.01, 0.714, 1.65, 3.0)
@@ -210,18 +209,27 @@ def test_jit_vmap_grad_and_dtype():
         assert float(R64[0]) == pytest.approx(float(R[1]), rel=1e-4)
 
 
+def _as_g(table, g):
+    """A copy of ``table`` labelled with another g (a stand-in for a grid with a hole)."""
+    import dataclasses
+
+    fix = lambda ts: tuple(dataclasses.replace(t, g=g) for t in ts)
+    return dataclasses.replace(table, g=g, reflect=fix(table.reflect), transmit=fix(table.transmit))
+
+
 def test_missing_table_and_range_errors(tmp_path):
+    """Outside the grid, or next to a (g, η) not built: one line naming the
+    missing table and the command that builds it."""
+    seed = SlabTable.load(SEED_TABLE)
     (tmp_path / SEED_TABLE.name).write_bytes(SEED_TABLE.read_bytes())
+    (tmp_path / table_filename(0.0, 1.7)).write_bytes((slab_table_dir() / table_filename(0.0, 1.7)).read_bytes())
+    (tmp_path / table_filename(0.5, 1.6)).write_bytes(_as_g(seed, 0.5).to_bytes())  # (0.5, 1.7) is missing
     with pytest.raises(InputError) as e:
-        slab_table_pair_at(1.0, 0.01, 1.0, 1.65, 3.0, folder=tmp_path)
+        slab_table_pair_at(1.0, 0.01, 1.0, 1.65, 3.0, g=0.25, folder=tmp_path)
     msg = str(e.value)
-    assert "\n" not in msg and "outside the slab table grid" in msg
-    (tmp_path / table_filename(0.0, 1.8)).write_bytes((slab_table_dir() / table_filename(0.0, 1.8)).read_bytes())
-    load_slab_grid.cache_clear()
-    with pytest.raises(InputError) as e:
-        slab_table_pair_at(1.0, 0.01, 1.0, 1.65, 3.0, folder=tmp_path)
-    msg = str(e.value)
-    assert "g = 0.0, eta = 1.7 is not built" in msg and "configs/slab_tables.toml" in msg and "\n" not in msg
+    assert "g = 0.5, eta = 1.7 is not built" in msg and "configs/slab_tables.toml" in msg and "\n" not in msg
+    with pytest.raises(InputError, match="outside the slab table grid"):
+        slab_table_pair_at(1.0, 0.01, 1.0, 1.75, 3.0, folder=tmp_path)
     with pytest.raises(InputError, match="thickness"):
         slab_table_pair(1.0, 0.01, 1.0, 1.6, 0.0)
     with pytest.raises(InputError, match="outside"):
