@@ -108,15 +108,16 @@ def test_round_trip_and_format_errors(tmp_path):
 
 
 # ---------------------------------------------------------------- against references
-@pytest.mark.parametrize("albedo_prime, d_tilde, eta", [
-    (0.9, 0.7, 1.6), (0.99, 2.83, 1.65), (0.999, 11.3, 1.6), (0.5, 1.4, 1.7), (0.3, 0.35, 1.65), (0.99, 45.0, 1.6),
+@pytest.mark.parametrize("albedo_prime, d_tilde, eta, g", [
+    (0.9, 0.7, 1.6, 0.0), (0.99, 2.83, 1.65, 0.0), (0.999, 11.3, 1.6, 0.0), (0.5, 1.4, 1.7, 0.0), (0.3, 0.35, 1.65, 0.0),
+    (0.99, 45.0, 1.6, 0.0), (0.9, 2.83, 1.6, 0.9), (0.999, 100.0, 1.6, 0.9),
 ])
-def test_totals_against_adding_doubling(albedo_prime, d_tilde, eta):
+def test_totals_against_adding_doubling(albedo_prime, d_tilde, eta, g):
     """Between thickness nodes (and between η nodes at 1.65): R_d within 1.5 %,
     T_d within 2 % where T_d ≥ 0.01 (measured ≤ 1.4 %, papers/slab-tables.md)."""
-    R_ad, T_ad = _adding_doubling(albedo_prime, d_tilde, 0.0, eta)
+    R_ad, T_ad = _adding_doubling(albedo_prime, d_tilde, g, eta)
     sa, sp = 1 - albedo_prime, albedo_prime
-    R, T = slab_table_totals(sa, sp, eta, d_tilde / (sa + sp))
+    R, T = slab_table_totals(sa, sp, eta, d_tilde / (sa + sp / (1 - g)), g=g)
     assert float(R) == pytest.approx(R_ad, rel=0.015)
     if T_ad >= 0.01:
         assert float(T) == pytest.approx(T_ad, rel=0.02)
