@@ -298,6 +298,7 @@ def preflight(mod, cfg, config_path: Path):
                              path=config_path, key=key)
     scene_checks.check_profiles(cfg, config_path)
     scene_checks.check_table_media(cfg, config_path)
+    scene_checks.check_slab_media(cfg, config_path)
     check_devices(mod, cfg, config_path)
     hook = mod.check_inputs
     if callable(hook):

@@ -169,6 +169,18 @@ def test_tabulated_profile_off_its_grid_is_refused(sets, key):
     _one_line_refusal(["check", CONFIGS / "paper_cup.toml", *[a for s in sets for a in ("--set", s)]], key)
 
 
+@pytest.mark.parametrize("sets, key", [
+    (["render.thickness=\"local\"", "render.slab_profile=\"mc_table\"", "medium.g=0.95"], "medium.g"),
+    (["render.thickness=\"local\"", "render.slab_profile=\"mc_table\"", "medium.n_o=2.5"], "medium.n_o"),
+    (["render.thickness=\"local\"", "render.slab_profile=\"no_such\""], "render.slab_profile"),
+])
+def test_slab_tables_off_their_grid_are_refused(sets, key):
+    """Issue 25: the slab profile "mc_table" (g in [0, 0.9] on the slab grid, 0.95 is on the
+    half-space grid only) refuses g, η off the slab tables, one line naming the key."""
+    line = _one_line_refusal(["check", CONFIGS / "paper_cup.toml", *[a for s in sets for a in ("--set", s)]], key)
+    assert ("slab table grid" in line) or ("unknown slab profile" in line), line
+
+
 def test_beam_spot_media_are_checked_too():
     _one_line_refusal(["check", CONFIGS / "beam_spot.toml", "--set", 'beam.profile="mc_table"', "--set",
                        "calcite.g=0.97"], "calcite.g", "profile table grid")

@@ -3,10 +3,13 @@
 (1) Per face group (render.face_groups: 3 heights × 6 angles × outer/inner/rim/base),
 the renderer's multiple-scattering exitance at a subset of face centroids,
 thickness = "local" (multipole) over "semi_infinite" (dipole), dense gather.
-(2) Cost: render_image of the cup at SIZE², semi-infinite (auto: the tree;
-and dense) vs local, back to back, best of 2 runs after a warm-up compile.
+(2) Cost: render_image of the cup at SIZE², the semi-infinite table
+(profile "mc_table"; auto: the tree, and dense) vs local (slab profile
+"mc_table", and "multipole"), back to back, best of 2 runs after a warm-up
+compile; then the local "mc_table" re-rendered with a new σa (the
+visibility and the sample set kept).
 
-    PYTHONPATH=. nice -n 10 python papers/thin-walls/cup.py OUT.json [--every 8] [--size 128]
+    PYTHONPATH=. nice -n 10 python papers/thin-walls/cup.py OUT.json [--every 8] [--size 128] [--skip-groups]
 """
 
 import argparse
@@ -76,8 +79,10 @@ def main():
             print(json.dumps(r), flush=True)
     # cost, back to back
     cost = {}
-    variants = [("semi_infinite_auto", base.replace(single_o=True)), ("semi_infinite_dense", base.replace(single_o=True, gather="dense")),
-                ("local", base.replace(single_o=True, thickness="local"))]
+    tab = base.replace(single_o=True, profile="mc_table")
+    variants = [("semi_infinite_auto", tab), ("semi_infinite_dense", tab.replace(gather="dense")),
+                ("local", tab.replace(thickness="local", slab_profile="mc_table")),
+                ("local_multipole", tab.replace(thickness="local", slab_profile="multipole"))]
     vis = None
     for rep in range(3):
         for name, st in variants:
@@ -88,6 +93,16 @@ def main():
             if rep > 0:
                 cost[name] = min(cost.get(name, 1e9), dt)
             print(name, rep, f"{dt:.2f} s", im["gather_method"], flush=True)
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    med = scene.medium
+    for k in range(2):  # new material values: the per-material table rebuilt, nothing recompiled
+        scene2 = eqx.tree_at(lambda sc: sc.medium.sigma_a, scene, med.sigma_a * (1.1 + 0.1 * k) + jnp.zeros_like(med.sigma_a))
+        t0 = time.perf_counter()
+        render_image(scene2, variants[2][1], visibility=vis)
+        cost[f"local_new_material_{k}"] = time.perf_counter() - t0
+        print("local new material", k, f"{cost[f'local_new_material_{k}']:.2f} s", flush=True)
     out["cost_s"] = cost
     out["cost_ratio_local_vs_auto"] = cost["local"] / cost["semi_infinite_auto"]
     out["cost_ratio_local_vs_dense"] = cost["local"] / cost["semi_infinite_dense"]

@@ -3,11 +3,11 @@
 load_scene_config → build_scene → renderer_exitance at the centre of the lit
 (front) and far (back) face of a wide plate (a uniform light is a
 superposition of pencil beams, so these are the plate's R and T per unit
-irradiance), every registered profile semi-infinite and the multipole with
-thickness = "local", against adding-doubling (iadpython, 32 quadrature
+irradiance), every registered profile semi-infinite and every registered slab profile
+with thickness = "local", against adding-doubling (iadpython, 32 quadrature
 points; diffuse: less the unscattered beam's share).
 
-    PYTHONPATH=. nice -n 10 python papers/thin-walls/plates.py OUT.json [--taus 1,2,4,8] [--gs 0,0.5,0.9]
+    PYTHONPATH=. nice -n 10 python papers/thin-walls/plates.py OUT.json [--taus 1,2,4,8] [--gs 0,0.5,0.9] [--local-only] [--n-samples N]
 """
 
 import argparse
@@ -42,7 +42,7 @@ def write_obj(path, mesh):
         fh.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)
 
 
-def toml(mesh_path, g):
+def toml(mesh_path, g, n_samples=0):
     ss = SP / (1 - g)
     return f"""experiment = "thin_walls"
 seed = 0
@@ -63,6 +63,7 @@ width = 8
 height = 8
 [render]
 gather = "dense"
+n_mesh_samples = {n_samples}
 """
 
 
@@ -71,12 +72,14 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--taus", default="1,2,4,8")
     ap.add_argument("--gs", default="0,0.5,0.9")
+    ap.add_argument("--n-samples", type=int, default=0, help="render.n_mesh_samples (0: derived from the medium)")
+    ap.add_argument("--local-only", action="store_true", help="only the thickness = 'local' variants")
     a = ap.parse_args()
     import equinox as eqx
 
     from birefjax.geometry import slab_mesh
     from birefjax.render import renderer_exitance
-    from birefjax.scatter import profile_names
+    from birefjax.scatter import profile_names, slab_profile_names
     from birefjax.scene import (
         build_medium,
         build_scene,
@@ -92,13 +95,13 @@ def main():
         obj = tmp / f"plate_{tau:g}.obj"
         write_obj(obj, slab_mesh(WIDTH, WIDTH, d, n_xy=CELLS))
         cfgp = tmp / f"plate_{tau:g}.toml"
-        cfgp.write_text(toml(obj, 0.0))
+        cfgp.write_text(toml(obj, 0.0, a.n_samples))
         t0 = time.perf_counter()
         scene0, info = build_scene(load_scene_config(cfgp))
         pts = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -d]])
         nrm = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
         for g in [float(x) for x in a.gs.split(",")]:
-            cfgp.write_text(toml(obj, g))
+            cfgp.write_text(toml(obj, g, a.n_samples))
             cfg = load_scene_config(cfgp)
             scene = eqx.tree_at(lambda s: s.medium, scene0, build_medium(cfg.medium))
             base = render_settings(cfg.render, 0.0)
@@ -106,9 +109,10 @@ def main():
             _, single = renderer_exitance(scene, base.replace(multiple=False), pts, nrm)
             row = {"tau_l": tau, "d_mm": d, "g": g, "iad_R": Ri, "iad_T": Ti, "single_R": float(single[0]),
                    "single_T": float(single[1]), "n_samples": info["n_samples"]}
-            variants = [(p, base.replace(profile=p, single_o=False, single_e=False, specular=False)) for p in profile_names()]
-            variants.append(("local+multipole", base.replace(thickness="local", slab_profile="multipole", single_o=False,
-                                                             single_e=False, specular=False)))
+            variants = [(f"local+{p}", base.replace(thickness="local", slab_profile=p, single_o=False, single_e=False,
+                                                    specular=False)) for p in slab_profile_names()]
+            if not a.local_only:
+                variants += [(p, base.replace(profile=p, single_o=False, single_e=False, specular=False)) for p in profile_names()]
             for name, st in variants:
                 try:
                     ms, _ = renderer_exitance(scene, st, pts, nrm)

@@ -12,6 +12,7 @@ pair sum. Small meshes, dense gather.
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -154,3 +155,45 @@ def test_toml_setting(tmp_path):
     p.write_text('experiment = "x"\n[render]\nthickness = "thin"\n')
     with pytest.raises(ConfigError, match="thickness"):
         load_scene_config(p)
+
+
+def test_toml_slab_profile_mc_table(tmp_path):
+    from birefjax.scatter import slab_profile
+    from birefjax.scatter.tables import mc_slab_pair
+    from birefjax.scene import load_scene_config, render_settings
+
+    p = tmp_path / "c.toml"
+    p.write_text('experiment = "x"\n[render]\nthickness = "local"\nslab_profile = "mc_table"\n')
+    st = render_settings(load_scene_config(p).render, 0.0)
+    assert st.slab_profile == "mc_table" and slab_profile("mc_table") is mc_slab_pair
+
+
+@pytest.mark.slow  # ≈ 3 min at load 14 (the per-material table's first compile)
+def test_mc_table_kernel_matches_the_slab_tables(x64):
+    """The walls' "mc_table" kernel (per-material (√r, ln d̃) table) against its
+    evaluator mc_slab_pair (front k ≥ 2, back k ≥ 1): measured ≤ 0.3 % at 1, 3, 8 ℓ*,
+    r 0–8 mm (r = 0 of the thinnest: 0.31 %); per-sample η = scalar η on a grid node; the
+    front part is the table total less its k = 1 column; σa-gradient = central difference."""
+    from birefjax.scatter.tables import mc_slab_pair, slab_table_pair
+
+    sa, sp, g = 0.014, 0.7, 0.5
+    r = jnp.asarray([0.0, 0.1, 0.5, 1.0, 2.0, 4.0, 8.0])
+    front, back = jnp.zeros(r.shape, bool), jnp.ones(r.shape, bool)
+    k = slab_pair_kernel("mc_table", jnp.asarray(sa), jnp.asarray(sp), jnp.asarray(1.6), g=jnp.asarray(g))
+    ke = slab_pair_kernel("mc_table", jnp.asarray(sa), jnp.asarray(sp), jnp.full((3,), 1.6), g=jnp.asarray(g))
+    for d in (1.4, 4.2, 11.2):
+        R, T = mc_slab_pair(r, sa, sp, 1.6, d, g=g)
+        dd = jnp.full(r.shape, d)
+        np.testing.assert_allclose(k.fn(r * r, front, dd, 1.6), R, rtol=5e-3)
+        np.testing.assert_allclose(k.fn(r * r, back, dd, 1.6), T, rtol=5e-3)
+        np.testing.assert_allclose(ke.fn(r * r, back, dd, jnp.full(r.shape, 1.6)), T, rtol=5e-3)
+    R_all, T_all = slab_table_pair(r, sa, sp, 1.6, 4.2, g=g)
+    R, T = mc_slab_pair(r, sa, sp, 1.6, 4.2, g=g)
+    np.testing.assert_allclose(T, T_all, rtol=1e-12)
+    assert np.all(np.asarray(R) < np.asarray(R_all))  # the k = 1 column left out in front
+    assert float(k.fn(jnp.asarray(1.0), jnp.asarray(True), jnp.asarray(jnp.inf), 1.6)) == 0.0  # no far face: no T
+    f = lambda a: jnp.sum(slab_pair_kernel("mc_table", a, jnp.asarray(sp), jnp.asarray(1.6), g=jnp.asarray(g)).fn(
+        r * r, r > 1, jnp.full(r.shape, 4.2), 1.6))
+    h = 1e-5
+    fd = (f(jnp.asarray(sa + h)) - f(jnp.asarray(sa - h))) / (2 * h)
+    np.testing.assert_allclose(jax.grad(f)(jnp.asarray(sa)), fd, rtol=1e-5)

@@ -24,17 +24,21 @@ module                  holds (imports only the modules above it)
 :mod:`.radial`          the 1-D per-material table of the renderer's pair loops
 :mod:`.noise`           the tables' own Monte Carlo noise
 :mod:`.inverse`         albedo′ from R_d
-:mod:`.slab_pair`       finite thickness: :func:`slab_table_pair` (front R, back T)
+:mod:`.slab_pair`       finite thickness: :func:`slab_table_pair` (front R, back T),
+                        the walls' pair kernel :func:`slab_table_pair_kernel`
 ======================  ========================================================
 
 This ``__init__`` re-exports the public names and registers the profile
 ``"mc_table"`` (multiple part; :func:`mc_table_profile`,
 :func:`mc_table_total`, :func:`mc_table_pair_kernel`,
-:func:`mc_table_radial_kernel`) with :func:`birefjax.scatter.register_profile`.
+:func:`mc_table_radial_kernel`) with :func:`birefjax.scatter.register_profile`,
+and the slab pair ``"mc_table"`` (:func:`mc_slab_pair`,
+:func:`slab_table_pair_kernel`) with :func:`birefjax.scatter.register_slab_profile`.
 Measurements: ``papers/profile-tables.md``.
 """
 
 from ..profiles import register_profile
+from ..slab import register_slab_profile
 from .evaluate import mc_table_profile as mc_table_profile
 from .evaluate import mc_table_total as mc_table_total
 from .evaluate import tabulated_profile as tabulated_profile
@@ -81,11 +85,15 @@ from .single_part import single_total as single_total
 from .slab_pair import SlabGrid as SlabGrid
 from .slab_pair import check_slab_range as check_slab_range
 from .slab_pair import load_slab_grid as load_slab_grid
+from .slab_pair import mc_slab_pair as mc_slab_pair
 from .slab_pair import slab_ballistic as slab_ballistic
 from .slab_pair import slab_table_dir as slab_table_dir
 from .slab_pair import slab_table_pair as slab_table_pair
 from .slab_pair import slab_table_pair_at as slab_table_pair_at
+from .slab_pair import slab_table_pair_kernel as slab_table_pair_kernel
 from .slab_pair import slab_table_totals as slab_table_totals
 
 register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",),
                  pair_kernel=mc_table_pair_kernel, radial_kernel=mc_table_radial_kernel)
+# the slab tables as the walls' slab pair (render thickness = "local", slab_profile = "mc_table")
+register_slab_profile("mc_table", mc_slab_pair, pair_kernel=slab_table_pair_kernel)

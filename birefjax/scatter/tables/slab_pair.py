@@ -131,17 +131,18 @@ def _half_table(grid: SlabGrid, t: SlabTable):
 
 
 @functools.lru_cache(maxsize=64)
-def slab_arrays(folder, half_folder, dtype_name, slots=None):
-    """The grid and the stacked evaluation arrays (pooled radius bins, all k
-    columns) of its (g, η) ``slots`` (flat g-major indices; None: all), in
-    that order: per slot 2N + 1 tables — R̃ at the N nodes, T̃ at the N nodes,
-    the half-space R̃."""
+def slab_arrays(folder, half_folder, dtype_name, slots=None, part="total"):
+    """The grid and the stacked evaluation arrays (pooled radius bins, the k
+    columns of ``part``: ``"total"`` k ≥ 1, ``"multiple"`` k ≥ 2) of its
+    (g, η) ``slots`` (flat g-major indices; None: all), in that order: per
+    slot 2N + 1 tables — R̃ at the N nodes, T̃ at the N nodes, the
+    half-space R̃."""
     grid = load_slab_grid(folder, half_folder)
     tables = []
     for k in range(len(grid.tables)) if slots is None else slots:
         t = grid.tables[k]
         tables += [*t.reflect, *t.transmit, _half_table(grid, t)]
-    return grid, bin_arrays(tables, jnp.dtype(dtype_name), "total", MIN_BIN_COUNT)
+    return grid, bin_arrays(tables, jnp.dtype(dtype_name), part, MIN_BIN_COUNT)
 
 
 # ---------------------------------------------------------------- range checks
@@ -256,10 +257,12 @@ def _static_slots(grid, g, eta):
             for ei, we in cell_np(grid.eta_values, float(np.asarray(eta))) if wg * we > 0]
 
 
-def _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, totals=False):
+def _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, totals=False, A_front=None):
     """Scalar material, r any shape → (R, T) mm⁻² (``totals``: the plane
     integrals, unitless, r unused); ``corners``: the static corner list with
-    slots local to ``A`` (None: all 4 corners, traced, ``A`` the whole grid)."""
+    slots local to ``A`` (None: all 4 corners, traced, ``A`` the whole grid);
+    ``A_front``: the arrays of R̃ and the half-space R̃ when they differ
+    from ``A`` (another part: the front face's multiple part)."""
     n = grid.thickness.shape[-1]
     per = 2 * n + 1
     outs_R, outs_T = [], []
@@ -268,17 +271,21 @@ def _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, to
         sigma_s = sigma_s_prime / (1 - gc)
         st = sigma_a + sigma_s
         ln_a = ln_albedo(sigma_a, sigma_s)
-        sub = take_tables(A, slot * per + jnp.arange(per))
-        if totals:
-            L = jax.nn.logsumexp(log_bin_probability(sub, ln_a), axis=-1)  # (2N + 1,)
-            Lr, Lt, Li = L[:n], L[n:2 * n], L[2 * n]
-            extra = 0.0
-        else:
+
+        def logs(arrays, slot=slot, st=st, ln_a=ln_a):
+            sub = take_tables(arrays, slot * per + jnp.arange(per))
+            if totals:
+                L = jax.nn.logsumexp(log_bin_probability(sub, ln_a), axis=-1)  # (2N + 1,)
+                return L[:n], L[n:2 * n], L[2 * n]
             node_logs, slopes = log_profile_nodes(sub, ln_a)  # (2N + 1, m)
             rho = st * jnp.reshape(r, (-1, 1))  # (p, 1)
             L = log_profile_at(sub.log_node, node_logs, slopes, rho)  # (p, 2N + 1)
-            Lr, Lt, Li = L[:, :n], L[:, n:2 * n], L[:, 2 * n]
-            extra = 2 * jnp.log(st)
+            return L[:, :n], L[:, n:2 * n], L[:, 2 * n]
+
+        Lr, Lt, Li = logs(A)
+        if A_front is not None:
+            Lr, _, Li = logs(A_front)
+        extra = 0.0 if totals else 2 * jnp.log(st)
         lr, lt = _join_thick(d_nodes, Lr, Lt, Li, st * thickness)
         outs_R.append(lr + extra)
         outs_T.append(lt + extra)
@@ -292,14 +299,15 @@ def _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, to
 def _compiled(folder, half_folder, dtype_name, slots, corners, totals, batched):
     """The jitted evaluation of one grid, corner set (``corners``: hashable,
     slots local to the arrays; None = all 4 traced corners) and result kind;
-    the table arrays are its first argument (not constants of the program)."""
+    the table arrays (and the front face's, or None) are its first arguments
+    (not constants of the program)."""
     grid, _ = slab_arrays(folder, half_folder, dtype_name, slots)
     cs = None if corners is None else [(k, gc, w, np.asarray(nodes)) for k, gc, w, nodes in corners]
-    one = lambda A, rr, sa, sp, e, d, gg: _pair_one(grid, A, cs, rr, sa, sp, e, d, gg, totals)
-    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0)) if batched else one)
+    one = lambda A, Af, rr, sa, sp, e, d, gg: _pair_one(grid, A, cs, rr, sa, sp, e, d, gg, totals, Af)
+    return jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0, 0, 0)) if batched else one)
 
 
-def _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, folder, half_folder, totals):
+def _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, folder, half_folder, totals, front_part="total"):
     _check(g, eta, thickness, folder)
     r, sigma_a, sigma_s_prime, eta, thickness, g = promote_floats(r, sigma_a, sigma_s_prime, eta, thickness, g)
     dname = jnp.dtype(r.dtype).name
@@ -312,14 +320,15 @@ def _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, folder, half_folder,
         corners = tuple((k, gc, w, tuple(float(x) for x in grid.thickness[slot]))
                         for k, (slot, gc, w) in enumerate(static))
     _, A = slab_arrays(folder, half_folder, dname, slots)
+    Af = None if front_part == "total" else slab_arrays(folder, half_folder, dname, slots, front_part)[1]
     pshape = jnp.broadcast_shapes(sigma_a.shape, sigma_s_prime.shape, eta.shape, thickness.shape, g.shape)
     if pshape == ():
         return _compiled(folder, half_folder, dname, slots, corners, totals, False)(
-            A, r, sigma_a, sigma_s_prime, eta, thickness, g)
+            A, Af, r, sigma_a, sigma_s_prime, eta, thickness, g)
     shape = pshape if totals else jnp.broadcast_shapes(r.shape, pshape)
     args = [jnp.broadcast_to(x, shape).ravel() for x in (r if not totals else jnp.zeros(shape, r.dtype),
                                                            sigma_a, sigma_s_prime, eta, thickness, g)]
-    R, T = _compiled(folder, half_folder, dname, slots, corners, totals, True)(A, *args)
+    R, T = _compiled(folder, half_folder, dname, slots, corners, totals, True)(A, Af, *args)
     return R.reshape(shape), T.reshape(shape)
 
 
@@ -350,6 +359,16 @@ def slab_table_pair(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0):
     return _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, None, None, totals=False)
 
 
+def mc_slab_pair(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0):
+    r"""The slab pair ``"mc_table"`` of the walls' registry
+    (:func:`birefjax.scatter.slab_profile`): :func:`slab_table_pair` with
+    the front face's **multiple** part only (k ≥ 2; the renderer's own
+    single-scattering term gives k = 1 there, as the half-space
+    ``"mc_table"`` profile) and the back face's every k ≥ 1 (the renderer
+    has no single term through a wall). Same arguments and checks."""
+    return _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, None, None, totals=False, front_part="multiple")
+
+
 def slab_table_pair_at(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0, folder=None, half_folder=None):
     """:func:`slab_table_pair` on the tables of ``folder`` (slab tables) and
     ``half_folder`` (their half-space limits); default: the shipped ones."""
@@ -378,5 +397,115 @@ def slab_ballistic(sigma_a, sigma_s_prime, eta, thickness, *, g=0.0):
     return F * (1 - F) * e * e / den, (1 - F) * e / den
 
 
-__all__ = ["BUILD_COMMAND", "SlabGrid", "check_slab_range", "load_slab_grid", "slab_arrays", "slab_ballistic",
-           "slab_table_dir", "slab_table_pair", "slab_table_pair_at", "slab_table_totals"]
+# ---------------------------------------------------------------- the wall gather's kernel
+PAIR_R_NODES = 1024  # u = √r nodes of the per-material pair table
+PAIR_D_NODES = 128  # ln d̃ nodes of the per-material pair table
+PAIR_D_RANGE = (1.0 / 16.0, 1024.0)  # optical thickness σt·d of the first and last ln d̃ node
+PAIR_DECAY_EFOLDS = 40.0  # r_end in diffusion decay lengths 1/σtr (as the half-space radial table)
+
+
+def _pair_rows(grid, A, A_front, r, dt, sigma_a, sigma_s_prime, eta, g):
+    """log (R, T) (2, n_d, n_r) of one scalar material at one scalar η on the
+    radii ``r`` (mm) and the optical thicknesses ``dt`` (σt·d at the
+    medium's own σt): the evaluator of :func:`slab_table_pair` (R̃ from
+    ``A_front``, T̃ from ``A``), all 4 (g, η) corners traced, each corner at
+    its own σt (its own g)."""
+    n = grid.thickness.shape[-1]
+    per = 2 * n + 1
+    st_own = sigma_a + sigma_s_prime / (1 - g)
+    out = 0
+    for slot, gc, w, d_nodes in _corner_slots(grid, g, eta):
+        st = sigma_a + sigma_s_prime / (1 - gc)
+        ln_a = ln_albedo(sigma_a, sigma_s_prime / (1 - gc))
+
+        def logs(arrays, slot=slot, st=st, ln_a=ln_a):
+            sub = take_tables(arrays, slot * per + jnp.arange(per))
+            node_logs, slopes = log_profile_nodes(sub, ln_a)
+            return log_profile_at(sub.log_node, node_logs, slopes, st * r[:, None])  # (n_r, 2N + 1)
+
+        Lf, Lb = logs(A_front), logs(A)
+        Lr, Lt, Li = Lf[:, :n], Lb[:, n:2 * n], Lf[:, 2 * n]
+        lr, lt = jax.vmap(_join_thick, in_axes=(None, None, None, None, 0))(d_nodes, Lr, Lt, Li, dt * (st / st_own))  # (n_d, n_r)
+        out = out + w * (jnp.stack([lr, lt]) + 2 * jnp.log(st))
+    return out
+
+
+def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NODES, n_d=PAIR_D_NODES):
+    r"""The wall gather's :class:`~birefjax.scatter.PairKernel` of :func:`mc_slab_pair`
+    for one material (``register_slab_profile("mc_table", ..., pair_kernel=...)``).
+
+    Once per material (traced: differentiable in σa, σs′, g): log R and
+    log T of :func:`mc_slab_pair` (front multiple part, back k ≥ 1) on ``n_r`` nodes uniform in u = √r over
+    [0, √r_end] (r_end as :mod:`.radial`: 40 diffusion lengths, at most the
+    outermost radius node of the slab grid at the medium's σt) times ``n_d`` nodes uniform in
+    ln d̃ over :data:`PAIR_D_RANGE` (d̃ = σt d), at η itself when ``eta`` is
+    a scalar, else at every η node of the slab grid (per-sample η: linear
+    in η between its two nodes in the log, the evaluator's own η weights).
+    Per pair: bilinear in (u, ln d̃) of the pair's face (T across a wall, R
+    on one side) in the log, one exp. Beyond r_end the kernel is 0; a
+    thickness below the first ln d̃ node continues the first cell linearly
+    (as the evaluator, both logs ~ ln d̃ there), beyond the last node R is
+    the last node's (the semi-infinite limit, within the tables' noise at
+    1024 mean free paths) and T is 0 (an infinite d, a ray that left the
+    mesh, included). g and η as :func:`slab_table_pair` (concrete values
+    checked against the grid; traced ones clamped: the config preflight
+    refuses them, :func:`birefjax.scene.preflight.check_slab_media`).
+    Interpolation error against :func:`mc_slab_pair`: ``papers/thin-walls.md``,
+    tested in ``tests/render/test_thickness.py``.
+    """
+    from ..profile_base import PairKernel
+
+    _check(g, eta, 1.0, None)
+    sigma_a, sigma_s_prime, g = promote_floats(sigma_a, sigma_s_prime, g)
+    dtype = sigma_a.dtype
+    eta = jnp.asarray(eta, dtype)
+    grid, A = slab_arrays(None, None, jnp.dtype(dtype).name, None)
+    _, A_front = slab_arrays(None, None, jnp.dtype(dtype).name, None, "multiple")
+    st = sigma_a + sigma_s_prime / (1 - g)
+    s_tr = jnp.sqrt(3 * jnp.maximum(sigma_a, 0) * (sigma_a + sigma_s_prime))
+    # the farthest radius node of any table (a thin slab's pooled bins end early; the evaluator continues
+    # each table log-linearly beyond its own last node, so only the grid's outermost node bounds r_end)
+    rho_hi = float(np.max(np.exp(np.asarray(A.log_node, np.float64)[..., -1])))
+    r_end = jnp.minimum(rho_hi / st, PAIR_DECAY_EFOLDS / jnp.maximum(s_tr, jnp.finfo(dtype).tiny))
+    u = jnp.sqrt(r_end) * jnp.linspace(0.0, 1.0, n_r, dtype=dtype)
+    v0, v1 = (float(np.log(x)) for x in PAIR_D_RANGE)
+    dt = jnp.exp(jnp.linspace(v0, v1, n_d, dtype=dtype))
+    scalar = jnp.ndim(eta) == 0
+    etas = eta.reshape(1) if scalar else jnp.asarray(grid.eta_values, dtype)
+    ge = jnp.clip(g, grid.g_values[0], grid.g_values[-1])
+    L = jax.vmap(lambda e: _pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, e, ge))(etas)  # (n_e, 2, n_d, n_r)
+    inv_hu = (n_r - 1) / jnp.sqrt(r_end)
+    inv_hv = (n_d - 1) / (v1 - v0)
+    one = jnp.maximum(jnp.minimum(inv_hu, 0), 1).astype(dtype)  # a traced 1: the table stays a buffer (.radial)
+    flat = (L / one).ravel()
+
+    def fn(r2, back, d, e):
+        uq = jnp.sqrt(jnp.sqrt(jnp.maximum(r2, 0))) * inv_hu  # u = √r, r2 = r²
+        iu = jnp.clip(jnp.floor(uq).astype(jnp.int32), 0, n_r - 2)
+        tu = jnp.clip(uq - iu, 0, 1)
+        dq = jnp.where(jnp.isfinite(d), d, 1.0) * st
+        vq = (jnp.log(jnp.maximum(dq, jnp.finfo(dtype).tiny)) - v0) * inv_hv
+        iv = jnp.clip(jnp.floor(vq).astype(jnp.int32), 0, n_d - 2)
+        tv = jnp.minimum(vq - iv, 1)  # below the first node: the first cell continued
+        face = back.astype(jnp.int32)
+        if scalar:
+            rows = [(jnp.zeros_like(iu), 1.0)]
+        else:
+            ie, te = cell(grid.eta_values, jnp.asarray(e, dtype))
+            rows = [(ie, 1 - te), (ie + 1, te)]
+        val = 0
+        for ke, we in rows:
+            base = ((ke * 2 + face) * n_d + iv) * n_r + iu
+            a = flat[base] * (1 - tu) + flat[base + 1] * tu
+            b = flat[base + n_r] * (1 - tu) + flat[base + n_r + 1] * tu
+            val = val + we * (a * (1 - tv) + b * tv)
+        out = jnp.exp(val)
+        gone = (uq > n_r - 1) | (back & ((vq > n_d - 1) | ~jnp.isfinite(d)))
+        return jnp.where(gone, jnp.zeros_like(out), out)
+
+    return PairKernel(fn, (eta,), None, squared=True)
+
+
+__all__ = ["BUILD_COMMAND", "PAIR_D_NODES", "PAIR_D_RANGE", "PAIR_R_NODES", "SlabGrid", "check_slab_range", "load_slab_grid",
+           "mc_slab_pair", "slab_arrays", "slab_ballistic", "slab_table_dir", "slab_table_pair", "slab_table_pair_at", "slab_table_pair_kernel",
+           "slab_table_totals"]
