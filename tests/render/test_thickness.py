@@ -173,7 +173,8 @@ def test_mc_table_kernel_matches_the_slab_tables(x64):
     """The walls' "mc_table" kernel (per-material (√r, ln d̃) table) against its
     evaluator mc_slab_pair (front k ≥ 2, back k ≥ 1): measured ≤ 0.3 % at 1, 3, 8 ℓ*,
     r 0–8 mm (r = 0 of the thinnest: 0.31 %); per-sample η = scalar η on a grid node; the
-    front part is the table total less its k = 1 column; σa-gradient = central difference."""
+    front part plus the k = 1 column is the total (each part's sparse radius bins pooled on its
+    own counts, hence 3 %); σa-gradient = central difference."""
     from birefjax.scatter.tables import mc_slab_pair, slab_table_pair
 
     sa, sp, g = 0.014, 0.7, 0.5
@@ -190,7 +191,10 @@ def test_mc_table_kernel_matches_the_slab_tables(x64):
     R_all, T_all = slab_table_pair(r, sa, sp, 1.6, 4.2, g=g)
     R, T = mc_slab_pair(r, sa, sp, 1.6, 4.2, g=g)
     np.testing.assert_allclose(T, T_all, rtol=1e-12)
-    assert np.all(np.asarray(R) < np.asarray(R_all))  # the k = 1 column left out in front
+    from birefjax.scatter.tables.slab_pair import _evaluate
+
+    R1, _ = _evaluate(r, sa, sp, 1.6, 4.2, g, None, None, totals=False, front_part="single")  # the k = 1 column alone
+    np.testing.assert_allclose(np.asarray(R) + np.asarray(R1), R_all, rtol=0.03)  # front: total = k >= 2 + k = 1
     assert float(k.fn(jnp.asarray(1.0), jnp.asarray(True), jnp.asarray(jnp.inf), 1.6)) == 0.0  # no far face: no T
     f = lambda a: jnp.sum(slab_pair_kernel("mc_table", a, jnp.asarray(sp), jnp.asarray(1.6), g=jnp.asarray(g)).fn(
         r * r, r > 1, jnp.full(r.shape, 4.2), 1.6))

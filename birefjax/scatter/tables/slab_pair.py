@@ -273,7 +273,7 @@ def _pair_one(grid, A, corners, r, sigma_a, sigma_s_prime, eta, thickness, g, to
         ln_a = ln_albedo(sigma_a, sigma_s)
 
         def logs(arrays, slot=slot, st=st, ln_a=ln_a):
-            sub = take_tables(arrays, slot * per + jnp.arange(per))
+            sub = take_tables(arrays, slot * per + jnp.arange(per, dtype=jnp.int32))
             if totals:
                 L = jax.nn.logsumexp(log_bin_probability(sub, ln_a), axis=-1)  # (2N + 1,)
                 return L[:n], L[n:2 * n], L[2 * n]
@@ -419,7 +419,7 @@ def _pair_rows(grid, A, A_front, r, dt, sigma_a, sigma_s_prime, eta, g):
         ln_a = ln_albedo(sigma_a, sigma_s_prime / (1 - gc))
 
         def logs(arrays, slot=slot, st=st, ln_a=ln_a):
-            sub = take_tables(arrays, slot * per + jnp.arange(per))
+            sub = take_tables(arrays, slot * per + jnp.arange(per, dtype=jnp.int32))
             node_logs, slopes = log_profile_nodes(sub, ln_a)
             return log_profile_at(sub.log_node, node_logs, slopes, st * r[:, None])  # (n_r, 2N + 1)
 
@@ -482,11 +482,11 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
     def fn(r2, back, d, e):
         uq = jnp.sqrt(jnp.sqrt(jnp.maximum(r2, 0))) * inv_hu  # u = √r, r2 = r²
         iu = jnp.clip(jnp.floor(uq).astype(jnp.int32), 0, n_r - 2)
-        tu = jnp.clip(uq - iu, 0, 1)
+        tu = jnp.clip(uq - iu.astype(uq.dtype), 0, 1)
         dq = jnp.where(jnp.isfinite(d), d, 1.0) * st
         vq = (jnp.log(jnp.maximum(dq, jnp.finfo(dtype).tiny)) - v0) * inv_hv
         iv = jnp.clip(jnp.floor(vq).astype(jnp.int32), 0, n_d - 2)
-        tv = jnp.minimum(vq - iv, 1)  # below the first node: the first cell continued
+        tv = jnp.minimum(vq - iv.astype(vq.dtype), 1)  # below the first node: the first cell continued
         face = back.astype(jnp.int32)
         if scalar:
             rows = [(jnp.zeros_like(iu), 1.0)]
