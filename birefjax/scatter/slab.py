@@ -7,8 +7,10 @@ entering, after the exit Fresnel: the convention of the semi-infinite
 profiles, :mod:`.profile_base`, :mod:`.dipole`) on the lit face at lateral
 distance r (mm) from the entry point, and T that on the far face at lateral
 offset r. The registry (:func:`slab_profile`, :func:`slab_profile_names`,
-:func:`register_slab_profile`) holds them; registering a new pair (e.g. a
-transport-exact table) is one line, ``register_slab_profile("mc_table", fn)``.
+:func:`register_slab_profile`) holds them; registering a new pair is one
+line. :mod:`birefjax.scatter.tables` registers the transport-exact slab
+tables as ``"mc_table"`` (:func:`birefjax.scatter.tables.mc_slab_pair`, with
+its per-material pair kernel).
 
 Built in: ``"multipole"``, the diffusion multipole of C. Donner and H. W.
 Jensen, "Light diffusion in multi-layered translucent materials", ACM TOG
@@ -179,7 +181,7 @@ _SLAB_KERNELS: dict[str, Callable] = {"multipole": _multipole_kernel}
 def register_slab_profile(name: str, fn: Callable, *, pair_kernel: Callable | None = None) -> Callable:
     """Register slab pair ``fn(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0) -> (R, T)``
     under ``name`` (returns ``fn``; a name already taken is replaced), e.g.
-    ``register_slab_profile("mc_table", slab_table_pair)``. ``pair_kernel``
+    ``register_slab_profile("mc_table", mc_slab_pair, pair_kernel=slab_table_pair_kernel)``. ``pair_kernel``
     (optional): ``(σa, σs′, η, *, g) ->`` :class:`~birefjax.scatter.PairKernel` (:func:`slab_pair_kernel`) with the
     material-only work hoisted (default: ``fn`` pair by pair, both faces)."""
     if not callable(fn):
@@ -210,8 +212,9 @@ def slab_pair_kernel(name, sigma_a, sigma_s_prime, eta, *, g=0.0) -> PairKernel:
     :class:`birefjax.scatter.PairKernel` whose ``fn(r2, back, d, *args)``
     gives R (``back`` False) or T (``back`` True) at squared lateral distance
     r2 (mm²) for thickness d (mm), ``args`` per sample (η's shape), the
-    weights scaled by ``weight_scale``. Hoisted for ``"multipole"``, generic
-    (:func:`slab_profile` pair by pair) for the others."""
+    weights scaled by ``weight_scale``. Hoisted for ``"multipole"`` and
+    ``"mc_table"`` (a per-material table), generic (:func:`slab_profile`
+    pair by pair) for the others."""
     slab_profile(name)
     hook = _SLAB_KERNELS.get(name)
     if hook is not None:
