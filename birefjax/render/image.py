@@ -55,6 +55,21 @@ def with_sample_tree(scene: Scene, *, leaf_size: int | None = None) -> Scene:
     return eqx.tree_at(lambda s: s.sample_tree, scene, tree, is_leaf=lambda x: x is None)
 
 
+def with_sample_thickness(scene: Scene) -> Scene:
+    """``scene`` with ``sample_thickness`` set: the local wall thickness at
+    each sample along −n (:func:`birefjax.geometry.local_thickness`, one BVH
+    cast per sample, geometry only); kept when it is already there for this
+    many samples."""
+    d = scene.sample_thickness
+    if d is not None and jnp.shape(d) == (scene.samples.n,):
+        return scene
+    from ..geometry import local_thickness
+
+    s = scene.samples
+    d = jax.jit(local_thickness)(scene.bvh, s.points, s.normals)
+    return eqx.tree_at(lambda sc: sc.sample_thickness, scene, d, is_leaf=lambda x: x is None)
+
+
 # ---------------------------------------------------------------------------
 # Driver: all stages, with compile and run times kept apart.
 # ---------------------------------------------------------------------------
@@ -214,9 +229,19 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     if settings.multiple:
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
+        local = settings.thickness == "local"
+        if local and settings.gather == "auto":  # the wall gather is dense only
+            settings = settings.replace(gather="dense")
         bounce = {}
         if settings.bounces:  # light between surfaces (render.bounce): E_bounce at the samples it reaches
             bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
+        extra, batched = (), (True, True, False)
+        if local:  # one cast per sample (once per sample set) and one per visible pixel
+            from ..geometry import local_thickness
+
+            scene = with_sample_thickness(scene)
+            d_x = _timed(timings, f"{prefix}thickness", local_thickness, scene.bvh, x, n)
+            extra, batched = (n, d_x), (True, True, False, True, True)
         settings, gscene, girr, plan, e_b = gather_inputs(scene, settings, x, n_valid, irradiance, E_bounce=bounce.get("E_bounce"),
                                                           timings=timings, prefix=prefix)
         if bounce:
@@ -226,8 +251,8 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         # the per-sample boundary (entry split, modes) as a stage of its own: the gather program then takes it
         # as arrays, and the variants with and without double refraction share it (stages.gather_settings)
         boundary = _timed(timings, f"{prefix}boundary", gather_boundary, gscene, settings, girr.shape[1:])
-        ms = _on_devices(multiple_scattering, devs, (True, True, False)) if plan is None else multiple_scattering
-        multiple = _timed(timings, f"{prefix}gather", ms, gscene, gather_settings(settings), x, sh.exit_law, girr, plan=plan,
+        ms = _on_devices(multiple_scattering, devs, batched) if plan is None else multiple_scattering
+        multiple = _timed(timings, f"{prefix}gather", ms, gscene, gather_settings(settings), x, sh.exit_law, girr, *extra, plan=plan,
                           devices=None if plan is None else devs, compiler_options=gather_compiler_options(), boundary=boundary,
                           **bounce)
         note_devices("render.gather", len(devs))

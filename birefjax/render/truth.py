@@ -240,13 +240,21 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
     ms = np.zeros(x.shape[0])
     if settings.multiple:
         one = jnp.ones((x.shape[0],) + tuple(ch), x.dtype)
+        extra = ()
+        if settings.thickness == "local":  # walls: the points' and the samples' local thickness (render.gather.walls)
+            from ..geometry import local_thickness
+            from .image import with_sample_thickness
+
+            scene = with_sample_thickness(scene)
+            settings = settings.replace(gather="dense") if settings.gather == "auto" else settings
+            extra = (n, jax.jit(local_thickness)(scene.bvh, x, n))
         E_lit = irradiance_stage(scene)
         bounce = {}
         if settings.bounces:  # light between surfaces (render.bounce)
             from .image import bounce_light
 
             bounce["E_bounce"] = bounce_light(scene, settings, E_lit)
-        M = multiple_scattering(scene, settings, x, one, E_lit, **bounce) * jnp.pi  # (K, ch): M × E
+        M = multiple_scattering(scene, settings, x, one, E_lit, *extra, **bounce) * jnp.pi  # (K, ch): M × E
         ms = np.asarray(jnp.reshape(M, (M.shape[0], -1))[:, 0], np.float64) / E0
     ss = np.zeros(x.shape[0])
     if settings.single_o or settings.single_e:
