@@ -55,6 +55,8 @@ class MCSection:
     n_angle: int = param(6, doc="face groups: angle bins about the cup's axis", ge=1)
     max_noise: float = param(0.2, doc="groups whose MC relative stderr exceeds this are left out of the summary", gt=0)
     single_directions: tuple[int, int] = param((4, 8), doc="quadrature (cos θ, azimuth) of the renderer's single-scattering exitance", ge=1)
+    chunk_photons: int = param(0, doc="> 0: each cup run in chunks of this many photons, each saved to chunk_dir when done; a rerun loads the chunks there and runs only the missing ones (resume, or raise photons to add chunks); 0 = one run, nothing saved", ge=0)
+    chunk_dir: str = param("runs/mesh_truth_chunks", doc="folder of the chunk files (relative to the working directory; shared by runs of the same MC setting: a file name holds a digest of it)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +95,7 @@ SMOKE = {
     "render.samples_per_ray": 2,
     "mc.photons": 256,
     "mc.reentry_photons": 0,
+    "mc.chunk_photons": 0,
     "mc.batch": 128,
     "mc.n_height": 2,
     "mc.n_angle": 3,
@@ -150,14 +153,40 @@ def _mc_run(cfg, ctx, key, mesh, medium, n, label, **kw):
     from birefjax.geometry import DirectionalLight
     from birefjax.montecarlo import simulate_mesh
 
+    run = lambda k, m: simulate_mesh(k, mesh, medium, n_photons=m, source=DirectionalLight(cfg.scene.to_light, 1.0),
+                                     batch=cfg.mc.batch, streams=cfg.mc.streams, **kw)
     t0 = time.perf_counter()
-    r = simulate_mesh(key, mesh, medium, n_photons=n, source=DirectionalLight(cfg.scene.to_light, 1.0),
-                      batch=cfg.mc.batch, streams=cfg.mc.streams, **kw)
+    if cfg.mc.chunk_photons > 0:
+        r = _chunked(cfg, ctx, run, key, mesh, medium, n, label, kw)
+    else:
+        r = run(key, n)
     wall = time.perf_counter() - t0
     ctx.timings.add(f"mc.{label}.wall_s", wall)
     ctx.log(f"mesh_truth: MC {label}: {n} photons in {wall:.1f} s (incl. compile), R = {float(r.total_reflectance):.2f} "
             f"± {float(r.total_reflectance_stderr):.2f} mm², incident {float(r.incident):.1f} mm², energy {float(r.energy_balance):.6f}")
     return r, wall
+
+
+def _chunked(cfg, ctx, run, key, mesh, medium, n, label, kw):
+    """``n`` photons (rounded up to whole chunks) as chunks of
+    ``mc.chunk_photons`` in ``mc.chunk_dir`` (:func:`birefjax.montecarlo.mesh_chunks.run_in_chunks`):
+    files named by the variant and a digest of everything that sets the walk."""
+    import jax
+    import numpy as np
+
+    from birefjax.montecarlo.mesh_chunks import chunk_digest, run_in_chunks
+
+    setting = {
+        "vertices": chunk_digest({"v": np.asarray(mesh.vertices).tobytes().hex(), "f": np.asarray(mesh.faces).tobytes().hex()}),
+        "medium": {k: np.asarray(getattr(medium, k)).tolist() for k in ("sigma_a", "sigma_s", "g", "n_o", "delta_n", "optic_axis", "n_outside")},
+        "to_light": list(cfg.scene.to_light), "seed": cfg.seed, "batch": cfg.mc.batch, "streams": cfg.mc.streams,
+        "chunk_photons": cfg.mc.chunk_photons, "dtype": str(jax.numpy.zeros(()).dtype), "kw": kw,
+    }
+    stem = f"{label}-{chunk_digest(setting)}"
+    folder = cfg.mc.chunk_dir
+    r, ran, loaded = run_in_chunks(run, key, n, cfg.mc.chunk_photons, folder, stem, log=lambda m: ctx.log(f"mesh_truth: {m}"))
+    ctx.log(f"mesh_truth: MC {label}: {r.n_photons} photons from {ran} new and {loaded} saved chunks in {folder}")
+    return r
 
 
 def _multiple_part(r):

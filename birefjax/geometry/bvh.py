@@ -232,6 +232,25 @@ def triangle_test(ray: RaySetup, origin, verts, *, edge_eps: float = 4.0):
 def sheared_test(ray: RaySetup, a, b, c, *, edge_eps: float = 4.0):
     """:func:`triangle_test` on the corners ``a, b, c`` given relative to the
     ray origin (arrays with last axis 3, or tuples of three arrays)."""
+    U, V, W, T, det, valid = _sheared_parts(ray, a, b, c, edge_eps)
+    det_safe = jnp.where(valid, det, jnp.ones_like(det))
+    t = T / det_safe
+    return t, V / det_safe, W / det_safe, valid
+
+
+def sheared_distance(ray: RaySetup, a, b, c, active, *, edge_eps: float = 4.0):
+    """The ``t`` of :func:`sheared_test` where the test is ``valid`` and
+    ``active``, ``inf`` elsewhere (the same arithmetic). The division comes
+    last, so XLA keeps the test in one fusion with the division rather than
+    repeating it in each consumer of the mask."""
+    _, _, _, T, det, valid = _sheared_parts(ray, a, b, c, edge_eps)
+    ok = valid & active
+    return jnp.where(ok, T, jnp.inf) / jnp.where(ok, det, jnp.ones_like(det))
+
+
+def _sheared_parts(ray: RaySetup, a, b, c, edge_eps):
+    """Edge functions ``U, V, W``, ``T``, ``det`` and ``valid`` of the
+    watertight test (``t = T / det`` where valid)."""
     eps = edge_eps * jnp.finfo(_xyz(a)[0].dtype).eps
 
     def shear(p):
@@ -253,10 +272,8 @@ def sheared_test(ray: RaySetup, a, b, c, *, edge_eps: float = 4.0):
     pos = (U > eU) | (V > eV) | (W > eW)
     det = U + V + W
     valid = ~(neg & pos) & (jnp.abs(det) > eU + eV + eW)
-    det_safe = jnp.where(valid, det, jnp.ones_like(det))
     T = U * az + V * bz + W * cz
-    t = T / det_safe
-    return t, V / det_safe, W / det_safe, valid
+    return U, V, W, T, det, valid
 
 
 # --------------------------------------------------------------------------

@@ -55,6 +55,7 @@ import jax.numpy as jnp
 
 from ..geometry import LaneBVH, closest_hit_lanes, nearest_distance_lanes
 from ..geometry.bvh import BVH
+from ..geometry.grid import TriangleGrid, cell_flight, cell_index
 from ..optics import (
     fresnel_dielectric,
     fresnel_split,
@@ -90,6 +91,8 @@ class MeshParams(NamedTuple):
     plane_faces: jnp.ndarray | None = None  # (P, M) int32
     # the BVH's tables in structure-of-arrays form (the lanes' queries)
     lanes: LaneBVH | None = None
+    # BVH path with MeshBoundary.grid: the cells' triangle lists
+    grid: TriangleGrid | None = None
 
 
 class MeshLanes(NamedTuple):
@@ -105,6 +108,7 @@ class MeshLanes(NamedTuple):
     crossed: jnp.ndarray  # (B,) bool: left the medium through ``face`` in this flush
     entered: jnp.ndarray  # (B,) bool: has been inside the medium
     entry: jnp.ndarray  # (3, B) first entry point, mm
+    cell: jnp.ndarray | None = None  # (B,) int32 grid cell of a lane flying cell to cell (-1: none)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,6 +127,9 @@ class MeshBoundary:
     # lane refilling (0 = all lanes side by side, no refilling)
     query_lanes: int = 0
     n_extra_sums: int = 4
+    # BVH path: fly cell to cell through MeshParams.grid where the cell's
+    # triangle list is short (no BVH query), the safe ball elsewhere
+    grid: bool = False
 
     def n_bins(self, static) -> int:
         return 2 * static.n_radial + 2 * self.n_faces + 1
@@ -135,6 +142,7 @@ class MeshBoundary:
             ray_face=jnp.zeros((b,), jnp.int32), face=-jnp.ones((b,), jnp.int32),
             crossed=jnp.zeros((b,), bool), entered=jnp.zeros((b,), bool),
             entry=jnp.zeros((3, b), dtype),
+            cell=-jnp.ones((b,), jnp.int32) if self.grid else None,
         )
 
     # ---------------------------------------------------------------- step
@@ -154,12 +162,46 @@ class MeshBoundary:
         move = jnp.where(hit, ex.ray_t, jnp.where(stop, jnp.maximum(bound, 0), step))
         move = jnp.where(alive, move, 0)
         status = jnp.where(hit, K.AT_FACE, jnp.where(stop, K.NEED_QUERY, L.status))
-        ex = ex._replace(
-            ray_t=jnp.where(alive, -jnp.ones_like(ex.ray_t), ex.ray_t),
-            face=jnp.where(hit, ex.ray_face, ex.face),
-        )
+        face = jnp.where(hit, ex.ray_face, ex.face)
+        interact = alive & ~hit & ~stop
+        if self.grid:
+            move, status, face, cell, interact = self._flight_grid(p, L, step, alive & ~known, move, status, face, interact)
+            ex = ex._replace(cell=cell)
+        ex = ex._replace(ray_t=jnp.where(alive, -jnp.ones_like(ex.ray_t), ex.ray_t), face=face)
         L = L._replace(pos=(x + move * sx, y + move * sy, z + move * sz), status=status, extra=ex)
-        return L, alive & ~hit & ~stop
+        return L, interact
+
+    def _flight_grid(self, p, L, step, free, move, status, face, interact):
+        """Lanes ``free`` (alive, no cast pending) whose cell has a short
+        triangle list fly inside it (:func:`birefjax.geometry.grid.cell_flight`):
+        to the closest hit of the cell's triangles (AT_FACE; a face met from
+        outside books the weight as LEAKED, as a query does), or their free
+        path (interaction), or to the cell's wall, into the next cell, without
+        interacting (the exponential path is memoryless; a fresh one is drawn
+        in the next step). A lane entering a dense cell (or leaving the grid:
+        rounding) parks for a BVH query. Other lanes keep the safe ball's
+        result and leave the grid (cell -1)."""
+        mp = p.boundary
+        ex = L.extra
+        g = mp.grid
+        cell = jnp.where(ex.cell >= 0, ex.cell, cell_index(g, L.pos, L.s))
+        t_hit, f, t_exit, nxt, dense = cell_flight(g, cell, L.pos, L.s, step)
+        on = free & ~dense
+        hit = on & (f >= 0)
+        n = mp.face_normals[jnp.clip(f, 0, self.n_faces - 1)].T
+        leak = hit & (sum(n[i] * L.s[i] for i in range(3)) <= 0)
+        fly = on & ~hit & (step <= t_exit)
+        cross = on & ~hit & ~fly
+        nxt_dense = jnp.where(nxt >= 0, mp.grid.slot[jnp.maximum(nxt, 0)] < 0, True)
+        park = cross & nxt_dense
+        g_status = jnp.where(leak, K.LEAKED, jnp.where(hit, K.AT_FACE, jnp.where(park, K.NEED_QUERY, L.status)))
+        move = jnp.where(on, jnp.where(hit, t_hit, jnp.where(fly, step, t_exit)), move)
+        status = jnp.where(on, g_status, status)
+        face = jnp.where(hit, f, face)
+        moved = L.status == K.ALIVE
+        cell = jnp.where(on, jnp.where(cross, nxt, cell), jnp.where(moved, -1, ex.cell))
+        interact = jnp.where(on, fly, interact)
+        return move, status, face, cell, interact
 
     def _flight_planes(self, static, p, L, step):
         """Convex mesh: the exit distance along ŝ is the nearest of the face
@@ -399,7 +441,16 @@ class MeshBoundary:
         mp = p.boundary
         ex = L.extra
         dtype = L.w.dtype
-        q = L.status == K.NEED_QUERY
+        q_all = L.status == K.NEED_QUERY
+        q, cell = q_all, ex.cell
+        if self.grid:
+            # a lane in a cell with a short list flies cell to cell (no query);
+            # one that reached a dense cell by stepping keeps it (no lookup)
+            c_pos = cell_index(mp.grid, L.pos, L.s)
+            kept_dense = (ex.cell >= 0) & (mp.grid.slot[jnp.maximum(ex.cell, 0)] < 0)
+            on_grid = q & ~kept_dense & (mp.grid.slot[c_pos] >= 0)
+            q = q & ~on_grid
+            cell = jnp.where(q_all, jnp.where(on_grid, c_pos, -1), ex.cell)
         rng, u = K.uniform(L.rng, dtype)
         path = -jnp.log(1 - u[: L.w.shape[0]]) / (p.sigma_a + p.sigma_s)
         shrink = 1 - jnp.asarray(SAFE_SHRINK, dtype)
@@ -414,7 +465,7 @@ class MeshBoundary:
         small = r * (p.sigma_a + p.sigma_s) < 1
         skip = jnp.where(ball, jnp.where(small, BALL_SKIP, 0), ex.skip - 1)
         return L._replace(
-            status=jnp.where(q, jnp.where(leak, K.LEAKED, K.ALIVE), L.status),
+            status=jnp.where(q_all, jnp.where(leak, K.LEAKED, K.ALIVE), L.status),
             rng=rng,
             extra=ex._replace(
                 safe_c=tuple(jnp.where(q, L.pos[i], ex.safe_c[i]) for i in range(3)),
@@ -423,6 +474,7 @@ class MeshBoundary:
                 ray_face=jnp.where(ok & (f >= 0), f, ex.ray_face),
                 path=jnp.where(ok, path, ex.path),
                 skip=jnp.where(q, skip, ex.skip),
+                cell=cell,
             ),
         )
 

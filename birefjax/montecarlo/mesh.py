@@ -27,6 +27,7 @@ from ..geometry import (
     load_mesh,
     validate_mesh,
 )
+from ..geometry.grid import triangle_grid
 from ..medium import Medium
 from . import _kernel as K
 from ._direct_only import DirectOnlyBoundary
@@ -179,6 +180,11 @@ def convex_planes(mesh: Mesh, max_planes: int):
     return pn, pd, faces
 
 
+# BVH path: cells of the triangle grid hold at most this many triangles (0: no
+# grid, every flight on the safe ball and BVH queries); speed only
+GRID_MAX_PER_CELL = 8
+
+
 def _query_lanes(query_lanes, batch):
     q = max(batch // 8, 1) if query_lanes is None else int(query_lanes)
     if q < 1:
@@ -313,6 +319,7 @@ def simulate_mesh(
     chunk_photons = int(chunk_photons or 16 * batch)
     F = mesh.n_faces
     planes = convex_planes(mesh, int(max_planes))
+    grid = triangle_grid(mesh, max_per_cell=GRID_MAX_PER_CELL, dtype=dtype) if planes is None and GRID_MAX_PER_CELL > 0 else None
     static = K.Static(
         batch=batch, n_radial=r_edges_np.size - 1, map_pixels=0, birefringent=birefringent,
         weight_threshold=float(weight_threshold), roulette_chance=float(roulette_chance),
@@ -321,6 +328,7 @@ def simulate_mesh(
         boundary=(MeshBoundary if reentry else DirectOnlyBoundary)(
             n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1]),
             query_lanes=0 if planes is not None else _query_lanes(query_lanes, batch),
+            grid=grid is not None,
         ),
     )
     f = lambda x: jnp.asarray(x, dtype)
@@ -330,7 +338,7 @@ def simulate_mesh(
         origin=f(origin), direction=f(direction), tangent_u=f(tu), tangent_v=f(tv), disk_radius=f(radius),
         plane_n=None if planes is None else f(planes[0]), plane_d=None if planes is None else f(planes[1]),
         plane_faces=None if planes is None else jnp.asarray(planes[2]),
-        lanes=lane_bvh(bvh) if planes is None else None,
+        lanes=lane_bvh(bvh) if planes is None else None, grid=grid,
     )
     axis = np.asarray(medium.optic_axis, np.float64)
     params = K.Params(
