@@ -44,6 +44,7 @@ class BenchSection:
     bvh_leaf_size_alt: int = param(16, doc="a second BVH-path cube run at this leaf size (0 = skip)", ge=0)
     query_lanes: int = param(0, doc="BVH path: query slots (0 = simulate_mesh's default, batch/8; the 2026-12-20 full run used batch/4)", ge=0)
     cup_photons: int = param(0, doc="photons of the cup run, seed material (0 = skip)", ge=0)
+    cup_batch: int = param(0, doc="photon lanes per stream of the cup run (0 = batch; fewer lanes drain sooner: the cup's longest photons, light guided by the wall, set a chunk's end)", ge=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,6 +119,9 @@ def run(cfg, ctx):
     ql = dict(query_lanes=b.query_lanes) if b.query_lanes else {}
     bvh, bvh_alt = _bvh_runs(cfg, ctx, mesh, s, n_warm, key, ql) if b.bvh_photons > 0 else (None, None)
     cup = _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql) if b.cup_photons > 0 else None
+    if cup:
+        cup["ratio_over_slab"] = cup["photons_per_s"] / s["photons_per_s"]
+        cup["ratio_over_slab_per_cpu_s"] = cup["photons_per_cpu_s"] / s["photons_per_cpu_s"]
     out = {
         "case": f"n=1.4, mu_a=0.01, mu_s=10 /mm, g=0.9, normal pencil beam; cube {b.cube_mm} mm vs semi-infinite slab",
         "dtype": str(jax.numpy.zeros(()).dtype),
@@ -170,10 +174,11 @@ def _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql):
     x_out = float(cm.bounds[1, 0])
     cup_beam = PencilBeam((x_out + 5.0, 0.0, z), (-1.0, 0.0, 0.0))
     cup_medium = Medium(**CUP_MATERIAL, n_o=CUP_N)
+    cup_knobs = dict(knobs, batch=b.cup_batch or knobs["batch"])
     cup_fn = lambda k, n: simulate_mesh(k, cm, cup_medium, n_photons=n, source=cup_beam,
-                                        flush_every=fe, leaf_size=b.bvh_leaf_size, **knobs, **ql)
+                                        flush_every=fe, leaf_size=b.bvh_leaf_size, **cup_knobs, **ql)
     cup_res, cup = _timed(cup_fn, n_warm, b.cup_photons, key)
-    cup.update(n_faces=cm.n_faces, material="seed Table II: " + str(CUP_MATERIAL) + f", n={CUP_N}",
+    cup.update(batch=cup_knobs["batch"], n_faces=cm.n_faces, material="seed Table II: " + str(CUP_MATERIAL) + f", n={CUP_N}",
                specular=float(cup_res.specular), leaked=float(cup_res.leaked), leaf_size=b.bvh_leaf_size)
     ctx.timings.add("cup.compile_s", cup["compile_s"])
     ctx.timings.add("cup.run_s", cup["run_s"])
@@ -189,6 +194,7 @@ def _print_summary(cfg, out, load0):
         f"slab {s['total_reflectance']:.4f} ± {s['total_reflectance_stderr']:.4f}"
         + (f"; BVH path {bvh['photons_per_s']:.0f} photons/s (ratio {bvh['ratio_over_slab']:.3f}, leaf {bvh['leaf_size']})" if bvh else "")
         + (f"; BVH path {bvh_alt['photons_per_s']:.0f} photons/s (ratio {bvh_alt['ratio_over_slab']:.3f}, leaf {bvh_alt['leaf_size']})" if bvh_alt else "")
-        + (f"; cup {cup['photons_per_s']:.0f} photons/s" if cup else "")
+        + (f"; cup {cup['photons_per_s']:.0f} photons/s (ratio {cup['ratio_over_slab']:.3f}, per CPU-s "
+           f"{cup['ratio_over_slab_per_cpu_s']:.3f}; batch {cup['batch']})" if cup else "")
         + f"; load {load0[0]:.1f}"
     )
