@@ -174,6 +174,7 @@ def _chunked(cfg, ctx, run, key, mesh, medium, n, label, kw):
     import jax
     import numpy as np
 
+    from birefjax.montecarlo.mesh import GRID_MAX_PER_CELL
     from birefjax.montecarlo.mesh_chunks import chunk_digest, run_in_chunks
 
     setting = {
@@ -181,6 +182,9 @@ def _chunked(cfg, ctx, run, key, mesh, medium, n, label, kw):
         "medium": {k: np.asarray(getattr(medium, k)).tolist() for k in ("sigma_a", "sigma_s", "g", "n_o", "delta_n", "optic_axis", "n_outside")},
         "to_light": list(cfg.scene.to_light), "seed": cfg.seed, "batch": cfg.mc.batch, "streams": cfg.mc.streams,
         "chunk_photons": cfg.mc.chunk_photons, "dtype": str(jax.numpy.zeros(()).dtype), "kw": kw,
+        # the walk's flight (grid cells of at most this many triangles; 0 = safe ball only): chunks
+        # of different walks are not mixed even where both are exact
+        "grid_max_per_cell": GRID_MAX_PER_CELL,
     }
     stem = f"{label}-{chunk_digest(setting)}"
     folder = cfg.mc.chunk_dir
