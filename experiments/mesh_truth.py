@@ -162,7 +162,7 @@ def _mc_run(cfg, ctx, key, mesh, medium, n, label, **kw):
         r = run(key, n)
     wall = time.perf_counter() - t0
     ctx.timings.add(f"mc.{label}.wall_s", wall)
-    ctx.log(f"mesh_truth: MC {label}: {n} photons in {wall:.1f} s (incl. compile), R = {float(r.total_reflectance):.2f} "
+    ctx.log(f"mesh_truth: MC {label}: {r.n_photons} photons in {wall:.1f} s (incl. compile; chunks loaded from disk count), R = {float(r.total_reflectance):.2f} "
             f"± {float(r.total_reflectance_stderr):.2f} mm², incident {float(r.incident):.1f} mm², energy {float(r.energy_balance):.6f}")
     return r, wall
 
@@ -242,7 +242,7 @@ def run(cfg, ctx):
                           birefringent=st.single_e, fresnel=st.fresnel)
         files = _write_variant(ctx, cfg, name, r, view, img, gm, gs, groups, centroids, normals, areas, ms, ss)
         summary["variants"][name] = {
-            "delta_n": dn, "mc_wall_s": wall, "mc_photons_per_s_incl_compile": cfg.mc.photons / wall,
+            "delta_n": dn, "mc_wall_s": wall, "mc_photons": r.n_photons, "mc_photons_per_s_incl_compile": r.n_photons / wall,
             "incident_mm2": float(r.incident), "total_reflectance_mm2": float(r.total_reflectance),
             "total_reflectance_stderr_mm2": float(r.total_reflectance_stderr), "specular_mm2": float(r.specular),
             "absorbed_mm2": float(r.absorbed), "energy_balance": float(r.energy_balance),

@@ -223,6 +223,7 @@ def simulate_mesh(
     reentry=True,
     query_lanes=None,
     record=False,
+    grid_max_per_cell=None,
 ):
     r"""Photon-packet Monte Carlo inside a closed triangle mesh.
 
@@ -288,6 +289,12 @@ def simulate_mesh(
       :mod:`birefjax.montecarlo.replay`. Crossings beyond a buffer are tallied
       but not recorded and counted in ``WalkRecord.overflow`` (a warning
       says so). The tallies do not depend on it (bitwise).
+    - ``grid_max_per_cell``: BVH path: free flights fly cell to cell
+      through a uniform triangle grid (:func:`birefjax.geometry.grid.triangle_grid`)
+      in cells that meet at most this many triangles (an element-wise test
+      against the cell's list, no BVH query), the safe ball and BVH queries
+      in the other cells; 0 = no grid. Default ``GRID_MAX_PER_CELL`` (8).
+      Both are exact; they differ in speed only.
 
     **Returns:** :class:`MeshResult`; with ``record``: ``(MeshResult,
     WalkRecord)`` (:class:`birefjax.montecarlo.record.WalkRecord`).
@@ -337,7 +344,10 @@ def simulate_mesh(
         raise ValueError(f"record must be a bool or a positive buffer size, got {record!r}")
     F = mesh.n_faces
     planes = convex_planes(mesh, int(max_planes))
-    grid = triangle_grid(mesh, max_per_cell=GRID_MAX_PER_CELL, dtype=dtype) if planes is None and GRID_MAX_PER_CELL > 0 else None
+    k_grid = GRID_MAX_PER_CELL if grid_max_per_cell is None else int(grid_max_per_cell)
+    if k_grid < 0:
+        raise ValueError(f"grid_max_per_cell must be >= 0, got {grid_max_per_cell}")
+    grid = triangle_grid(mesh, max_per_cell=k_grid, dtype=dtype) if planes is None and k_grid > 0 else None
     static = K.Static(
         batch=batch, n_radial=r_edges_np.size - 1, map_pixels=0, birefringent=birefringent,
         weight_threshold=float(weight_threshold), roulette_chance=float(roulette_chance),

@@ -97,3 +97,33 @@ def test_grid_lists_every_triangle_of_a_cell():
     k = grid.max_per_cell
     for i in np.nonzero(slot >= 0)[0]:
         assert f[i] in table[slot[i], 9 * k:].astype(int)
+
+
+def test_cell_flight_hits_what_the_bvh_hits():
+    """For fixed segments inside a sparse cell, the cell's list gives the
+    same closest hit (face and t) as the BVH's cast over the whole mesh
+    (:func:`birefjax.geometry.closest_hit_lanes`, the walk's query)."""
+    from birefjax.geometry import build_bvh, closest_hit_lanes, lane_bvh
+
+    mesh = cup_mesh(n_segments=32, n_rings=6)
+    grid = triangle_grid(mesh, dtype=jnp.float32)
+    lanes = lane_bvh(build_bvh(mesh, leaf_size=4, dtype=jnp.float32))
+    rng = np.random.default_rng(11)
+    lo, hi = mesh.bounds
+    b = 4000
+    x = rng.uniform(lo, hi, (b, 3))
+    d = rng.normal(size=(b, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    X = tuple(jnp.asarray(x[:, i], jnp.float32) for i in range(3))
+    D = tuple(jnp.asarray(d[:, i], jnp.float32) for i in range(3))
+    t_max = jnp.asarray(rng.exponential(float(grid.h), b), jnp.float32)
+    cell = cell_index(grid, X, D)
+    t_hit, face, t_exit, _, dense = jax.jit(cell_flight)(grid, cell, X, D, t_max)
+    seg = jnp.minimum(t_max, t_exit)
+    t_b, f_b = closest_hit_lanes(lanes, X, D, seg, jnp.ones((b,), bool))
+    t_hit, face, dense, t_b, f_b = map(np.asarray, (t_hit, face, dense, t_b, f_b))
+    sparse = ~dense
+    assert sparse.sum() > 3000 and (sparse & (f_b >= 0)).sum() > 100
+    np.testing.assert_array_equal(face[sparse], f_b[sparse])
+    hit = sparse & (f_b >= 0)
+    np.testing.assert_allclose(t_hit[hit], t_b[hit], rtol=1e-6, atol=1e-6)

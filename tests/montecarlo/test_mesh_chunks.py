@@ -49,3 +49,31 @@ def test_resume_adds_only_missing_chunks(tmp_path):
     np.testing.assert_array_equal(r3.face_exitance, fresh.face_exitance)
     np.testing.assert_array_equal(r3.total_reflectance_stderr, fresh.total_reflectance_stderr)
     assert sorted(p.name for p in tmp_path.iterdir()) == [f"cube-{i:05d}.npz" for i in range(3)]
+
+
+def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path):
+    """A run stopped after its second chunk (the process killed: the third
+    chunk raises) and started again gives bitwise the result of a run that
+    was never stopped."""
+    key = jax.random.key(5)
+    full, _, _ = run_in_chunks(_run, key, 384, 128, tmp_path / "full", "cube", log=lambda m: None)
+    calls = []
+
+    def dies_at_third(k, n):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(n)
+        return _run(k, n)
+
+    try:
+        run_in_chunks(dies_at_third, key, 384, 128, tmp_path / "cut", "cube", log=lambda m: None)
+    except KeyboardInterrupt:
+        pass
+    else:
+        raise AssertionError("the interrupted run did not stop")
+    assert sorted(p.name for p in (tmp_path / "cut").iterdir()) == ["cube-00000.npz", "cube-00001.npz"]
+    resumed, ran, loaded = run_in_chunks(_run, key, 384, 128, tmp_path / "cut", "cube", log=lambda m: None)
+    assert (ran, loaded) == (1, 2)
+    for f in ("total_reflectance", "total_reflectance_stderr", "face_exitance", "face_exitance_errors",
+              "profile_values", "absorbed", "leaked", "specular"):
+        np.testing.assert_array_equal(getattr(resumed, f), getattr(full, f))
