@@ -16,7 +16,10 @@ size (the cube's 12 faces in one leaf at 16: the walk's loops then take one
 trip). Optionally (``cup_photons`` > 0) the seed's cup
 (``geometry.cup_mesh``, 7 872 faces, BVH path) with the seed's Table II
 material (σa = 0.014, σs = 0.7 mm⁻¹, g = 0, n = 1.61, Δn = 0) under a
-pencil beam on its outer wall at mid height.
+pencil beam on its outer wall at mid height; the BVH path flies cell to
+cell through a triangle grid where a cell meets few triangles
+(``simulate_mesh(grid_max_per_cell=)``); with ``cup_grid_off`` the cup runs
+again with the grid off (safe ball and BVH queries only), side by side.
 
 The machine is shared: the load average is recorded; the ratio measured in
 one run is what counts.
@@ -44,6 +47,7 @@ class BenchSection:
     bvh_leaf_size_alt: int = param(16, doc="a second BVH-path cube run at this leaf size (0 = skip)", ge=0)
     query_lanes: int = param(0, doc="BVH path: query slots (0 = simulate_mesh's default, batch/8; the 2026-12-20 full run used batch/4)", ge=0)
     cup_photons: int = param(0, doc="photons of the cup run, seed material (0 = skip)", ge=0)
+    cup_grid_off: bool = param(False, doc="also time the cup with the grid flight off (simulate_mesh(grid_max_per_cell=0): safe ball and BVH queries only), side by side")
     cup_batch: int = param(0, doc="photon lanes per stream of the cup run (0 = batch; fewer lanes drain sooner: the cup's longest photons, light guided by the wall, set a chunk's end)", ge=0)
 
 
@@ -119,9 +123,13 @@ def run(cfg, ctx):
     ql = dict(query_lanes=b.query_lanes) if b.query_lanes else {}
     bvh, bvh_alt = _bvh_runs(cfg, ctx, mesh, s, n_warm, key, ql) if b.bvh_photons > 0 else (None, None)
     cup = _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql) if b.cup_photons > 0 else None
-    if cup:
-        cup["ratio_over_slab"] = cup["photons_per_s"] / s["photons_per_s"]
-        cup["ratio_over_slab_per_cpu_s"] = cup["photons_per_cpu_s"] / s["photons_per_cpu_s"]
+    cup_off = _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql, grid=0) if b.cup_photons > 0 and b.cup_grid_off else None
+    for c in (cup, cup_off):
+        if c:
+            c["ratio_over_slab"] = c["photons_per_s"] / s["photons_per_s"]
+            c["ratio_over_slab_per_cpu_s"] = c["photons_per_cpu_s"] / s["photons_per_cpu_s"]
+    if cup and cup_off:
+        cup["speedup_over_grid_off"] = cup["photons_per_s"] / cup_off["photons_per_s"]
     out = {
         "case": f"n=1.4, mu_a=0.01, mu_s=10 /mm, g=0.9, normal pencil beam; cube {b.cube_mm} mm vs semi-infinite slab",
         "dtype": str(jax.numpy.zeros(()).dtype),
@@ -137,6 +145,7 @@ def run(cfg, ctx):
         "reflectance_z": (m["total_reflectance"] - s["total_reflectance"])
         / math.hypot(m["total_reflectance_stderr"], s["total_reflectance_stderr"]),
         "cup": cup,
+        "cup_grid_off": cup_off,
         "cpu_count": os.cpu_count(),
         "loadavg_before": load0,
         "loadavg_after": os.getloadavg(),
@@ -162,8 +171,9 @@ def _bvh_runs(cfg, ctx, mesh, s, n_warm, key, ql):
     return tuple(runs)
 
 
-def _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql):
-    """The default cup (seed material) lit by a horizontal pencil beam on its outer wall."""
+def _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql, grid=None):
+    """The default cup (seed material) lit by a horizontal pencil beam on its
+    outer wall; ``grid``: simulate_mesh's ``grid_max_per_cell`` (None = its default)."""
     from birefjax.geometry import cup_mesh
     from birefjax.medium import Medium
     from birefjax.montecarlo import PencilBeam, simulate_mesh
@@ -176,17 +186,20 @@ def _cup_run(cfg, ctx, n_warm, key, fe, knobs, ql):
     cup_medium = Medium(**CUP_MATERIAL, n_o=CUP_N)
     cup_knobs = dict(knobs, batch=b.cup_batch or knobs["batch"])
     cup_fn = lambda k, n: simulate_mesh(k, cm, cup_medium, n_photons=n, source=cup_beam,
-                                        flush_every=fe, leaf_size=b.bvh_leaf_size, **cup_knobs, **ql)
+                                        flush_every=fe, leaf_size=b.bvh_leaf_size, grid_max_per_cell=grid, **cup_knobs, **ql)
     cup_res, cup = _timed(cup_fn, n_warm, b.cup_photons, key)
     cup.update(batch=cup_knobs["batch"], n_faces=cm.n_faces, material="seed Table II: " + str(CUP_MATERIAL) + f", n={CUP_N}",
-               specular=float(cup_res.specular), leaked=float(cup_res.leaked), leaf_size=b.bvh_leaf_size)
-    ctx.timings.add("cup.compile_s", cup["compile_s"])
-    ctx.timings.add("cup.run_s", cup["run_s"])
+               specular=float(cup_res.specular), leaked=float(cup_res.leaked), leaf_size=b.bvh_leaf_size,
+               grid_max_per_cell="default" if grid is None else grid)
+    name = "cup" if grid is None else "cup_grid_off"
+    ctx.timings.add(f"{name}.compile_s", cup["compile_s"])
+    ctx.timings.add(f"{name}.run_s", cup["run_s"])
     return cup
 
 
 def _print_summary(cfg, out, load0):
     s, m, bvh, bvh_alt, cup, ratio = out["slab"], out["mesh"], out["mesh_bvh"], out["mesh_bvh_alt"], out["cup"], out["ratio_mesh_over_slab"]
+    off = out["cup_grid_off"]
     print(
         f"mesh MC: {m['photons_per_s']:.0f} photons/s (compile {m['compile_s']:.1f} s), slab "
         f"{s['photons_per_s']:.0f} photons/s (compile {s['compile_s']:.1f} s): ratio {ratio:.3f} "
@@ -196,5 +209,7 @@ def _print_summary(cfg, out, load0):
         + (f"; BVH path {bvh_alt['photons_per_s']:.0f} photons/s (ratio {bvh_alt['ratio_over_slab']:.3f}, leaf {bvh_alt['leaf_size']})" if bvh_alt else "")
         + (f"; cup {cup['photons_per_s']:.0f} photons/s (ratio {cup['ratio_over_slab']:.3f}, per CPU-s "
            f"{cup['ratio_over_slab_per_cpu_s']:.3f}; batch {cup['batch']})" if cup else "")
+        + (f"; cup without the grid {off['photons_per_s']:.0f} photons/s (ratio {off['ratio_over_slab']:.3f}; "
+           f"grid speed-up {cup['speedup_over_grid_off']:.2f}×)" if off else "")
         + f"; load {load0[0]:.1f}"
     )
