@@ -32,8 +32,10 @@ Outputs: the images, ``truth_<variant>.npz`` (per-face MC exitance, single
 part, errors, face centroids, normals, areas: what ``speed_accuracy`` loads as
 its cup truth), ``groups_<variant>.json``, ``summary`` in run.json. Photon
 counts are config keys; the cup runs take the BVH path of ``simulate_mesh``
-(≈ 130 photons/s on the shared 2-core machine, cold compile ≈ 3 min per
-variant). Run: ``birefjax run configs/mesh_truth.toml`` (``--smoke`` for CI).
+with its grid flight (2026-12-25: 580–980 photons/s warm at load 11–15 on the
+shared 2-core machine, was ≈ 130 without the grid; cold compile ≈ 2–3 min per
+variant), in resumable chunks of ``mc.chunk_photons`` saved to ``mc.chunk_dir``.
+Run: ``birefjax run configs/mesh_truth.toml`` (``--smoke`` for CI).
 """
 
 import dataclasses
