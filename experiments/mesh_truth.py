@@ -32,8 +32,10 @@ Outputs: the images, ``truth_<variant>.npz`` (per-face MC exitance, single
 part, errors, face centroids, normals, areas: what ``speed_accuracy`` loads as
 its cup truth), ``groups_<variant>.json``, ``summary`` in run.json. Photon
 counts are config keys; the cup runs take the BVH path of ``simulate_mesh``
-(≈ 130 photons/s on the shared 2-core machine, cold compile ≈ 3 min per
-variant). Run: ``birefjax run configs/mesh_truth.toml`` (``--smoke`` for CI).
+with its grid flight (2026-12-25: 580–980 photons/s warm at load 11–15 on the
+shared 2-core machine, was ≈ 130 without the grid; cold compile ≈ 2–3 min per
+variant), in resumable chunks of ``mc.chunk_photons`` saved to ``mc.chunk_dir``.
+Run: ``birefjax run configs/mesh_truth.toml`` (``--smoke`` for CI).
 """
 
 import dataclasses
@@ -55,6 +57,8 @@ class MCSection:
     n_angle: int = param(6, doc="face groups: angle bins about the cup's axis", ge=1)
     max_noise: float = param(0.2, doc="groups whose MC relative stderr exceeds this are left out of the summary", gt=0)
     single_directions: tuple[int, int] = param((4, 8), doc="quadrature (cos θ, azimuth) of the renderer's single-scattering exitance", ge=1)
+    chunk_photons: int = param(0, doc="> 0: each cup run in chunks of this many photons, each saved to chunk_dir when done; a rerun loads the chunks there and runs only the missing ones (resume, or raise photons to add chunks); 0 = one run, nothing saved", ge=0)
+    chunk_dir: str = param("runs/mesh_truth_chunks", doc="folder of the chunk files (relative to the working directory; shared by runs of the same MC setting: a file name holds a digest of it)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +97,7 @@ SMOKE = {
     "render.samples_per_ray": 2,
     "mc.photons": 256,
     "mc.reentry_photons": 0,
+    "mc.chunk_photons": 0,
     "mc.batch": 128,
     "mc.n_height": 2,
     "mc.n_angle": 3,
@@ -150,14 +155,44 @@ def _mc_run(cfg, ctx, key, mesh, medium, n, label, **kw):
     from birefjax.geometry import DirectionalLight
     from birefjax.montecarlo import simulate_mesh
 
+    run = lambda k, m: simulate_mesh(k, mesh, medium, n_photons=m, source=DirectionalLight(cfg.scene.to_light, 1.0),
+                                     batch=cfg.mc.batch, streams=cfg.mc.streams, **kw)
     t0 = time.perf_counter()
-    r = simulate_mesh(key, mesh, medium, n_photons=n, source=DirectionalLight(cfg.scene.to_light, 1.0),
-                      batch=cfg.mc.batch, streams=cfg.mc.streams, **kw)
+    if cfg.mc.chunk_photons > 0:
+        r = _chunked(cfg, ctx, run, key, mesh, medium, n, label, kw)
+    else:
+        r = run(key, n)
     wall = time.perf_counter() - t0
     ctx.timings.add(f"mc.{label}.wall_s", wall)
-    ctx.log(f"mesh_truth: MC {label}: {n} photons in {wall:.1f} s (incl. compile), R = {float(r.total_reflectance):.2f} "
+    ctx.log(f"mesh_truth: MC {label}: {r.n_photons} photons in {wall:.1f} s (incl. compile; chunks loaded from disk count), R = {float(r.total_reflectance):.2f} "
             f"± {float(r.total_reflectance_stderr):.2f} mm², incident {float(r.incident):.1f} mm², energy {float(r.energy_balance):.6f}")
     return r, wall
+
+
+def _chunked(cfg, ctx, run, key, mesh, medium, n, label, kw):
+    """``n`` photons (rounded up to whole chunks) as chunks of
+    ``mc.chunk_photons`` in ``mc.chunk_dir`` (:func:`birefjax.montecarlo.mesh_chunks.run_in_chunks`):
+    files named by the variant and a digest of everything that sets the walk."""
+    import jax
+    import numpy as np
+
+    from birefjax.montecarlo.mesh import GRID_MAX_PER_CELL
+    from birefjax.montecarlo.mesh_chunks import chunk_digest, run_in_chunks
+
+    setting = {
+        "vertices": chunk_digest({"v": np.asarray(mesh.vertices).tobytes().hex(), "f": np.asarray(mesh.faces).tobytes().hex()}),
+        "medium": {k: np.asarray(getattr(medium, k)).tolist() for k in ("sigma_a", "sigma_s", "g", "n_o", "delta_n", "optic_axis", "n_outside")},
+        "to_light": list(cfg.scene.to_light), "seed": cfg.seed, "batch": cfg.mc.batch, "streams": cfg.mc.streams,
+        "chunk_photons": cfg.mc.chunk_photons, "dtype": str(jax.numpy.zeros(()).dtype), "kw": kw,
+        # the walk's flight (grid cells of at most this many triangles; 0 = safe ball only): chunks
+        # of different walks are not mixed even where both are exact
+        "grid_max_per_cell": GRID_MAX_PER_CELL,
+    }
+    stem = f"{label}-{chunk_digest(setting)}"
+    folder = cfg.mc.chunk_dir
+    r, ran, loaded = run_in_chunks(run, key, n, cfg.mc.chunk_photons, folder, stem, log=lambda m: ctx.log(f"mesh_truth: {m}"))
+    ctx.log(f"mesh_truth: MC {label}: {r.n_photons} photons from {ran} new and {loaded} saved chunks in {folder}")
+    return r
 
 
 def _multiple_part(r):
@@ -209,7 +244,7 @@ def run(cfg, ctx):
                           birefringent=st.single_e, fresnel=st.fresnel)
         files = _write_variant(ctx, cfg, name, r, view, img, gm, gs, groups, centroids, normals, areas, ms, ss)
         summary["variants"][name] = {
-            "delta_n": dn, "mc_wall_s": wall, "mc_photons_per_s_incl_compile": cfg.mc.photons / wall,
+            "delta_n": dn, "mc_wall_s": wall, "mc_photons": r.n_photons, "mc_photons_per_s_incl_compile": r.n_photons / wall,
             "incident_mm2": float(r.incident), "total_reflectance_mm2": float(r.total_reflectance),
             "total_reflectance_stderr_mm2": float(r.total_reflectance_stderr), "specular_mm2": float(r.specular),
             "absorbed_mm2": float(r.absorbed), "energy_balance": float(r.energy_balance),

@@ -27,6 +27,7 @@ from ..geometry import (
     load_mesh,
     validate_mesh,
 )
+from ..geometry.grid import triangle_grid
 from ..medium import Medium
 from . import _kernel as K
 from ._direct_only import DirectOnlyBoundary
@@ -179,6 +180,11 @@ def convex_planes(mesh: Mesh, max_planes: int):
     return pn, pd, faces
 
 
+# BVH path: cells of the triangle grid hold at most this many triangles (0: no
+# grid, every flight on the safe ball and BVH queries); speed only
+GRID_MAX_PER_CELL = 8
+
+
 def _query_lanes(query_lanes, batch):
     q = max(batch // 8, 1) if query_lanes is None else int(query_lanes)
     if q < 1:
@@ -217,6 +223,7 @@ def simulate_mesh(
     reentry=True,
     query_lanes=None,
     record=False,
+    grid_max_per_cell=None,
 ):
     r"""Photon-packet Monte Carlo inside a closed triangle mesh.
 
@@ -282,6 +289,12 @@ def simulate_mesh(
       :mod:`birefjax.montecarlo.replay`. Crossings beyond a buffer are tallied
       but not recorded and counted in ``WalkRecord.overflow`` (a warning
       says so). The tallies do not depend on it (bitwise).
+    - ``grid_max_per_cell``: BVH path: free flights fly cell to cell
+      through a uniform triangle grid (:func:`birefjax.geometry.grid.triangle_grid`)
+      in cells that meet at most this many triangles (an element-wise test
+      against the cell's list, no BVH query), the safe ball and BVH queries
+      in the other cells; 0 = no grid. Default ``GRID_MAX_PER_CELL`` (8).
+      Both are exact; they differ in speed only.
 
     **Returns:** :class:`MeshResult`; with ``record``: ``(MeshResult,
     WalkRecord)`` (:class:`birefjax.montecarlo.record.WalkRecord`).
@@ -331,6 +344,10 @@ def simulate_mesh(
         raise ValueError(f"record must be a bool or a positive buffer size, got {record!r}")
     F = mesh.n_faces
     planes = convex_planes(mesh, int(max_planes))
+    k_grid = GRID_MAX_PER_CELL if grid_max_per_cell is None else int(grid_max_per_cell)
+    if k_grid < 0:
+        raise ValueError(f"grid_max_per_cell must be >= 0, got {grid_max_per_cell}")
+    grid = triangle_grid(mesh, max_per_cell=k_grid, dtype=dtype) if planes is None and k_grid > 0 else None
     static = K.Static(
         batch=batch, n_radial=r_edges_np.size - 1, map_pixels=0, birefringent=birefringent,
         weight_threshold=float(weight_threshold), roulette_chance=float(roulette_chance),
@@ -339,6 +356,7 @@ def simulate_mesh(
         boundary=(MeshBoundary if reentry else DirectOnlyBoundary)(
             n_faces=F, source=kind, n_planes=0 if planes is None else len(planes[1]),
             query_lanes=0 if planes is not None else _query_lanes(query_lanes, batch),
+            grid=grid is not None,
             record_capacity=capacity,
         ),
     )
@@ -349,7 +367,7 @@ def simulate_mesh(
         origin=f(origin), direction=f(direction), tangent_u=f(tu), tangent_v=f(tv), disk_radius=f(radius),
         plane_n=None if planes is None else f(planes[0]), plane_d=None if planes is None else f(planes[1]),
         plane_faces=None if planes is None else jnp.asarray(planes[2]),
-        lanes=lane_bvh(bvh) if planes is None else None,
+        lanes=lane_bvh(bvh) if planes is None else None, grid=grid,
     )
     axis = np.asarray(medium.optic_axis, np.float64)
     params = K.Params(
