@@ -191,8 +191,11 @@ def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None
     med = scene.medium.channels(E_lit.shape[1:])
     coef = transport_coefficients(med, geom, scene.samples.normals, birefringent=settings.single_e, fresnel=settings.fresnel)
     x = scene.samples.points[geom.senders]
+    walls = ()
+    if settings.thickness == "local":  # the senders' own normals and wall thickness (scene.sample_thickness)
+        walls = (scene.samples.normals[geom.senders], jnp.asarray(scene.sample_thickness, x.dtype)[geom.senders])
     E_b = None
     for _ in range(settings.bounces if bounces is None else bounces):
-        Mq = gathered_exitance(scene, settings, x, E_lit, profile_fn=profile_fn, plan=plan, E_bounce=E_b)
+        Mq = gathered_exitance(scene, settings, x, E_lit, *walls, profile_fn=profile_fn, plan=plan, E_bounce=E_b)
         E_b = transport(coef, geom, Mq)
     return E_b

@@ -300,6 +300,9 @@ def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
     if timings is not None:
         timings.add(f"{prefix}bounce_geometry.build_s", time.perf_counter() - t0)
     active = lit_samples(E_lit) | geom.receives
+    if settings.thickness == "local":  # the wall gather: dense, with the samples' wall thickness
+        scene = with_sample_thickness(scene)
+        settings = settings.replace(gather="dense") if settings.gather == "auto" else settings
     st = settings.replace(gather=choose_gather(settings, int(active.sum())))
     plan = None
     if st.gather == "tree":

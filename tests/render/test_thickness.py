@@ -201,3 +201,20 @@ def test_mc_table_kernel_matches_the_slab_tables(x64):
     h = 1e-5
     fd = (f(jnp.asarray(sa + h)) - f(jnp.asarray(sa - h))) / (2 * h)
     np.testing.assert_allclose(jax.grad(f)(jnp.asarray(sa)), fd, rtol=1e-5)
+
+
+def test_local_walls_with_bounce_light(small_scene):
+    """thickness = "local" and bounces together (the bounce gather at the
+    sample points carries their own normals and wall thickness): before
+    the two were joined the bounce gather raised for lack of them. The
+    bounce light only adds (E_bounce ≥ 0) and the image stays finite
+    (renderer_exitance takes the same bounce_light path)."""
+    from birefjax.render import render_image
+
+    scene, _ = small_scene
+    st = RenderSettings(single_o=False, single_e=False, specular=False, gather="dense", thickness="local",
+                        slab_profile="multipole", bounce_directions=8)
+    m0 = np.asarray(render_image(scene, st)["multiple"])
+    m1 = np.asarray(render_image(scene, st.replace(bounces=1))["multiple"])
+    assert np.all(np.isfinite(m1))
+    assert np.all(m1 >= m0 - 1e-6 * m0.max()) and m1.sum() > m0.sum()
