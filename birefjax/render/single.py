@@ -132,7 +132,9 @@ def single_scatter_view(scene, settings, x, n, d, lit=None, split=None):
     (single-scattering transmission through a thin wall, e.g. the cup's far
     side lit through its opening): :func:`wall_behind` finds the face and its
     lit flag, and ``single_scattering_birefringent(..., thickness=t)`` gives
-    the term for a wall with parallel faces (closed form). The mesh walk's
+    the term for a wall with parallel faces (closed form); not with
+    ``settings.thickness = "local"``, whose slab pair's back-face T already
+    holds the k = 1 transmission (no double count). The mesh walk's
     once-scattered tally counts this light; the half-space term alone does
     not (``papers/gao-xiao-single-scattering.md``, the cup).
 
@@ -157,7 +159,10 @@ def single_scatter_view(scene, settings, x, n, d, lit=None, split=None):
     sig_a, sig_s = mc.sigma_a.reshape(-1), mc.sigma_s.reshape(-1)
     E = jnp.broadcast_to(jnp.asarray(light.irradiance), ch)
 
-    back = wall_behind(scene.bvh, x, n, light.to_light) if settings.entry_distance == "mesh" else None
+    # the wall's once-scattered transmission: here with mesh entry distances, unless the walls' slab
+    # pair already carries it (thickness = "local": its back face T holds every k >= 1)
+    walls_carry_it = getattr(settings, "thickness", "semi_infinite") == "local"
+    back = wall_behind(scene.bvh, x, n, light.to_light) if settings.entry_distance == "mesh" and not walls_carry_it else None
 
     def one(a, s_, n_o, delta_n):
         kw = dict(irradiance=1.0, extraordinary=settings.single_e, fresnel_method=settings.fresnel, return_modes=True)

@@ -191,9 +191,9 @@ def test_mc_table_kernel_matches_the_slab_tables(x64):
     R_all, T_all = slab_table_pair(r, sa, sp, 1.6, 4.2, g=g)
     R, T = mc_slab_pair(r, sa, sp, 1.6, 4.2, g=g)
     np.testing.assert_allclose(T, T_all, rtol=1e-12)
-    from birefjax.scatter.tables.slab_pair import _evaluate
+    from birefjax.scatter.tables import slab_table_pair_part
 
-    R1, _ = _evaluate(r, sa, sp, 1.6, 4.2, g, None, None, totals=False, front_part="single")  # the k = 1 column alone
+    R1, _ = slab_table_pair_part(r, sa, sp, 1.6, 4.2, g=g, front_part="single")  # the k = 1 column alone
     np.testing.assert_allclose(np.asarray(R) + np.asarray(R1), R_all, rtol=0.03)  # front: total = k >= 2 + k = 1
     assert float(k.fn(jnp.asarray(1.0), jnp.asarray(True), jnp.asarray(jnp.inf), 1.6)) == 0.0  # no far face: no T
     f = lambda a: jnp.sum(slab_pair_kernel("mc_table", a, jnp.asarray(sp), jnp.asarray(1.6), g=jnp.asarray(g)).fn(

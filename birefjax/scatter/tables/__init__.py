@@ -91,6 +91,7 @@ from .slab_pair import slab_table_dir as slab_table_dir
 from .slab_pair import slab_table_pair as slab_table_pair
 from .slab_pair import slab_table_pair_at as slab_table_pair_at
 from .slab_pair import slab_table_pair_kernel as slab_table_pair_kernel
+from .slab_pair import slab_table_pair_part as slab_table_pair_part
 from .slab_pair import slab_table_totals as slab_table_totals
 
 register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",),

@@ -369,6 +369,15 @@ def mc_slab_pair(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0):
     return _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, None, None, totals=False, front_part="multiple")
 
 
+def slab_table_pair_part(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0, front_part="single"):
+    """:func:`slab_table_pair` with the front face's ``front_part``:
+    ``"single"`` (the tables' k = 1 column alone), ``"multiple"`` (k ≥ 2,
+    as :func:`mc_slab_pair`) or ``"total"``; the back face's T as there."""
+    if front_part not in ("single", "multiple", "total"):
+        raise ValueError(f"front_part must be 'single', 'multiple' or 'total', got {front_part!r}")
+    return _evaluate(r, sigma_a, sigma_s_prime, eta, thickness, g, None, None, totals=False, front_part=front_part)
+
+
 def slab_table_pair_at(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0, folder=None, half_folder=None):
     """:func:`slab_table_pair` on the tables of ``folder`` (slab tables) and
     ``half_folder`` (their half-space limits); default: the shipped ones."""
