@@ -172,8 +172,8 @@ def test_wall_transmission_extremes_float32(t):
     """Finite values and gradients at zero, tiny and huge walls, grazing light (float32); 0 for t = 0."""
     wo = jnp.asarray([0.0, 0.0, 1.0], jnp.float32)
     wi = jnp.asarray([math.sqrt(1 - 1e-6), 0.0, -1e-3], jnp.float32)
-    f = lambda t, s: single_scattering_birefringent(jnp.zeros(3), wo, jnp.asarray(NRM, jnp.float32), wi, SA, s, 0.5, 1.61, 0.03,
-                                                     jnp.asarray([0.7, 0.0, 0.7]), 1.0, thickness=t)
+    f = lambda t, s: single_scattering_birefringent(jnp.zeros(3, jnp.float32), wo, jnp.asarray(NRM, jnp.float32), wi, SA, s, 0.5, 1.61,
+                                                     0.03, jnp.asarray([0.7, 0.0, 0.7], jnp.float32), 1.0, thickness=t)
     v = f(jnp.float32(t), jnp.float32(SS))
     grads = jax.grad(f, argnums=(0, 1))(jnp.float32(t), jnp.float32(SS))
     assert np.isfinite(float(v)) and float(v) >= 0 and all(np.isfinite(float(x)) for x in grads)
