@@ -38,7 +38,9 @@ material-dependent (the Fresnel factors, c, M) is traced and differentiable;
 the directions and hits are constants.
 
 Not included: single scattering of the bounce light (it enters the
-diffusion gather only), and the specular reflection between surfaces.
+diffusion gather only). The specular reflection between surfaces and the
+beam through a wall (unscattered) are :mod:`birefjax.render.ballistic`
+(``RenderSettings.ballistic``), passed here as ``E_extra``.
 """
 
 from __future__ import annotations
@@ -180,12 +182,17 @@ def transport(coefficients, geom: BounceGeometry, M_senders):
     return jnp.sum(coefficients * M_senders[geom.slot], axis=1)
 
 
-def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None, profile_fn=None, bounces=None):
+def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None, profile_fn=None, bounces=None, E_extra=None):
     r"""E^b ``(M, ch_medium)`` per unit light irradiance after ``bounces``
     (default ``settings.bounces``) transport steps: M at the senders by
     :func:`birefjax.render.stages.gathered_exitance` (``plan``: the tree's
     interaction lists for ``scene.samples.points[geom.senders]``), then
-    :func:`transport`. Traced in the material; ``geom`` fixed."""
+    :func:`transport`. Traced in the material; ``geom`` fixed.
+
+    ``E_extra`` ``(M, ch_medium)`` or None: light already through the
+    boundary from elsewhere (:func:`birefjax.render.ballistic.collimated_light`'s
+    ``E_coll``): a source of every step, E^{(b+1)} = 𝒯 M(T E + E_extra + E^{(b)}),
+    and returned with the bounce light (E_extra + E^{(n)})."""
     from .stages import gathered_exitance
 
     med = scene.medium.channels(E_lit.shape[1:])
@@ -196,6 +203,9 @@ def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None
         walls = (scene.samples.normals[geom.senders], jnp.asarray(scene.sample_thickness, x.dtype)[geom.senders])
     E_b = None
     for _ in range(settings.bounces if bounces is None else bounces):
-        Mq = gathered_exitance(scene, settings, x, E_lit, *walls, profile_fn=profile_fn, plan=plan, E_bounce=E_b)
+        src = E_b if E_extra is None else (E_extra if E_b is None else E_b + E_extra)
+        Mq = gathered_exitance(scene, settings, x, E_lit, *walls, profile_fn=profile_fn, plan=plan, E_bounce=src)
         E_b = transport(coef, geom, Mq)
-    return E_b
+    if E_extra is None:
+        return E_b
+    return E_extra if E_b is None else E_b + E_extra

@@ -221,7 +221,7 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     j = jnp.asarray(idx)
     x, n, d, lit = vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j]
     shade = _on_devices(shade_surface, devs, (True, True, True, True))
-    surface = settings.replace(bounces=0, bounce_directions=RenderSettings.bounce_directions)  # one shading program for every bounce count
+    surface = settings.replace(bounces=0, bounce_directions=RenderSettings.bounce_directions, ballistic=False)  # one shading program for every bounce count
     sh = _timed(timings, f"{prefix}shade", shade, scene, surface, x, n, d, lit, compiler_options=fc)
     note_devices("render.shade", len(devs))
     ch = sh.specular.shape[1:]
@@ -233,7 +233,7 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         if local and settings.gather == "auto":  # the wall gather is dense only
             settings = settings.replace(gather="dense")
         bounce = {}
-        if settings.bounces:  # light between surfaces (render.bounce): E_bounce at the samples it reaches
+        if settings.bounces or settings.ballistic:  # light between surfaces (render.bounce, render.ballistic)
             bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
         extra, batched = (), (True, True, False)
         if local:  # one cast per sample (once per sample set) and one per visible pixel
@@ -277,13 +277,35 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     return out
 
 
-def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
+def ballistic_light(scene, E_lit, *, timings=None, prefix: str = ""):
+    """The directional light's unscattered paths (:mod:`birefjax.render.ballistic`),
+    host driver: the geometry (cached; ``{prefix}ballistic_geometry.build_s``) at
+    the medium's concrete n_o/n_outside (its first channel), then the traced
+    :func:`~birefjax.render.ballistic.collimated_light` (``{prefix}ballistic``).
+    Returns ``(E_coll, X)`` ``(M, ch_medium)``."""
+    import time
+
+    from .ballistic import collimated_geometry, collimated_light
+
+    t0 = time.perf_counter()
+    med = scene.medium
+    eta = float(np.reshape(np.asarray(med.n_o), -1)[0] / np.reshape(np.asarray(med.n_outside), -1)[0])
+    geom = collimated_geometry(scene.bvh, scene.samples, scene.light.to_light, eta)
+    if timings is not None:
+        timings.add(f"{prefix}ballistic_geometry.build_s", time.perf_counter() - t0)
+    return _timed(timings, f"{prefix}ballistic", collimated_light, med, geom, E_lit, scene.samples.areas)
+
+
+def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = "", E_extra=None):
     """Light between surfaces (:mod:`birefjax.render.bounce`), host driver for
     :func:`render_image` and :func:`birefjax.render.renderer_exitance`: the geometry (cached; timed as
     ``{prefix}bounce_geometry.build_s``), the senders' gather resolved
     (``"auto"`` → tree or dense, tree and interaction lists built on the
     host), the compiled stage (``{prefix}bounce.compile_s`` / ``.run_s``).
-    Returns E^b ``(M, ch_medium)``."""
+    With ``settings.ballistic`` the unscattered light entering elsewhere
+    (``E_extra``, else :func:`ballistic_light` here) is a source of every
+    bounce and part of the result; with ``settings.bounces = 0`` it is the
+    result. Returns E^b ``(M, ch_medium)``."""
     import time
 
     from .bounce import bounce_geometry, bounce_irradiance
@@ -295,11 +317,17 @@ def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
         lit_samples,
     )
 
+    if settings.ballistic and E_extra is None:
+        E_extra = ballistic_light(scene, E_lit, timings=timings, prefix=prefix)[0]
+    if not settings.bounces:
+        return E_extra
     t0 = time.perf_counter()
     geom = bounce_geometry(scene.bvh, scene.samples, settings.bounce_directions)
     if timings is not None:
         timings.add(f"{prefix}bounce_geometry.build_s", time.perf_counter() - t0)
     active = lit_samples(E_lit) | geom.receives
+    if E_extra is not None:
+        active = active | lit_samples(E_extra)
     if settings.thickness == "local":  # the wall gather: dense, with the samples' wall thickness
         scene = with_sample_thickness(scene)
         settings = settings.replace(gather="dense") if settings.gather == "auto" else settings
@@ -311,5 +339,5 @@ def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
         if st.gather_query_block == 0:
             st = st.replace(gather_query_block=default_query_block(x, scene.sample_tree))
         plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
-    return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan,
+    return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan, E_extra=E_extra,
                   compiler_options=gather_compiler_options())

@@ -91,6 +91,12 @@ class RenderSettings:
       n transport steps (the fixed-point iteration of E = E_light + 𝒯 M(E)).
     - ``bounce_directions``: rays per sample for the bounce (cosine-weighted,
       stratified; cast once per sample set, geometry only, cached on the host).
+    - ``ballistic``: the directional light's unscattered paths
+      (:mod:`birefjax.render.ballistic`): the beam through a wall without
+      scattering and its specular reflection at entry, each entering the
+      surface it reaches (added to the gather's light like the bounce
+      light; with ``bounces`` > 0 it bounces too). False (default): nothing
+      of it traced.
     """
 
     single_o: bool = True
@@ -112,6 +118,7 @@ class RenderSettings:
     slab_profile: str = "multipole"
     bounces: int = 0
     bounce_directions: int = 32
+    ballistic: bool = False
 
     def __post_init__(self):
         if self.entry_distance not in ("planar", "mesh"):

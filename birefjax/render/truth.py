@@ -216,6 +216,38 @@ def compare_groups(truth, truth_errors, truth_areas, truth_groups, model, model_
     return {"truth": t, "truth_err": te, "model": m, "rel": rel, "area": A, "ok": ok}, summary
 
 
+def _diffuse_ballistic(scene, E_lit, E_in):
+    """X_d of :func:`birefjax.render.ballistic.diffuse_ballistic_exitance` (the geometry cached)."""
+    from .ballistic import collimated_geometry, diffuse_ballistic_exitance
+
+    med = scene.medium
+    eta = float(np.reshape(np.asarray(med.n_o), -1)[0] / np.reshape(np.asarray(med.n_outside), -1)[0])
+    geom = collimated_geometry(scene.bvh, scene.samples, scene.light.to_light, eta)
+    return jax.jit(diffuse_ballistic_exitance)(med, geom, E_in, scene.samples.areas)
+
+
+def _at_points(samples, values, points, normals):
+    """Per-sample ``values`` (an exitance density per unit area) at ``points``
+    ``(K, 3)``: the area-weighted mean over the samples of the face each
+    point's nearest sample (normal agreeing, n·n > 0.5) lies on, so that a
+    beam deposited on one sample of a face counts for the face."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(samples.points, np.float64)
+    nrm = np.asarray(samples.normals, np.float64)
+    A = np.asarray(samples.areas, np.float64)
+    tri = np.asarray(samples.triangle)
+    k = min(8, pts.shape[0])
+    _, nb = cKDTree(pts).query(points, k=k)
+    nb = nb.reshape(-1, k)
+    agree = np.einsum("qkc,qc->qk", nrm[nb], normals) > 0.5
+    owner = nb[np.arange(nb.shape[0]), np.where(agree.any(axis=1), np.argmax(agree, axis=1), 0)]
+    nf = int(tri.max()) + 1
+    Af = np.bincount(tri, A, nf)
+    per_face = np.bincount(tri, A * values, nf) / np.maximum(Af, 1e-300)
+    return per_face[tri[owner]]
+
+
 def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi: int = 8, law_norm=None):
     r"""The renderer's exitance at surface ``points`` ``(K, 3)`` with outward
     ``normals`` ``(K, 3)``, per unit light irradiance (grey: the first
@@ -227,7 +259,13 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
     L_e) cos θ dω of the single-scattering term
     (:func:`birefjax.render.stages.shade_surface`, shadow test from each
     point) by an ``n_mu`` × ``n_phi`` quadrature (0 when single scattering is
-    off). ``law_norm`` is accepted for compatibility and not used: the
+    off). With ``settings.ballistic`` ``multiple`` also holds the light that
+    crossed a wall unscattered and leaves the point's face
+    (:mod:`birefjax.render.ballistic`'s X, and the light from between surfaces
+    crossing the wall behind its entry unscattered, ``diffuse_ballistic_exitance``;
+    per face): the mesh walk's face
+    tally counts it (k = 0) in what :func:`multiple_part` leaves besides the
+    k = 1 part. ``law_norm`` is accepted for compatibility and not used: the
     renderer's exit law is normalised (:mod:`birefjax.render.exit_law`), so
     its exitance no longer carries c(n)."""
     from ..geometry import occluded_many, offset_origin
@@ -250,12 +288,22 @@ def renderer_exitance(scene, settings, points, normals, *, n_mu: int = 8, n_phi:
             extra = (n, jax.jit(local_thickness)(scene.bvh, x, n))
         E_lit = irradiance_stage(scene)
         bounce = {}
-        if settings.bounces:  # light between surfaces (render.bounce)
+        X = None
+        E_c = None
+        if settings.ballistic:  # the light's unscattered paths (render.ballistic)
+            from .image import ballistic_light
+
+            E_c, X = ballistic_light(scene, E_lit)
+        if settings.bounces or settings.ballistic:  # light between surfaces (render.bounce)
             from .image import bounce_light
 
-            bounce["E_bounce"] = bounce_light(scene, settings, E_lit)
+            bounce["E_bounce"] = bounce_light(scene, settings, E_lit, E_extra=E_c)
         M = multiple_scattering(scene, settings, x, one, E_lit, *extra, **bounce) * jnp.pi  # (K, ch): M × E
         ms = np.asarray(jnp.reshape(M, (M.shape[0], -1))[:, 0], np.float64) / E0
+        if X is not None:  # the ballistic light leaving the points' faces (the walk's k = 0 exitance)
+            X = X + _diffuse_ballistic(scene, E_lit, bounce["E_bounce"])
+            ms = ms + _at_points(scene.samples, np.asarray(jnp.reshape(X, (X.shape[0], -1))[:, 0], np.float64),
+                                 np.asarray(points), np.asarray(normals))
     ss = np.zeros(x.shape[0])
     if settings.single_o or settings.single_e:
         to_light = scene.light.to_light
