@@ -53,7 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["CollimatedGeometry", "collimated_geometry", "collimated_light", "diffuse_ballistic_fraction",
-           "diffuse_ballistic_exitance"]
+           "diffuse_ballistic_exitance", "scattered_share", "oblique_entry_factor"]
 
 
 class CollimatedGeometry(NamedTuple):
@@ -274,3 +274,40 @@ def diffuse_ballistic_exitance(medium, geom: CollimatedGeometry, E_in, areas):
     tau = diffuse_ballistic_fraction(sig_t * d, n_rel)
     P = jnp.where(d > 0, A[:, None] * E_in * tau, 0)
     return jnp.zeros_like(P).at[geom.back_owner].add(P) / A[:, None]
+
+
+def scattered_share(sigma_t_d, mu_t):
+    r"""f = (1 − e^{−σ_t d/μ_t}) / (1 − e^{−σ_t d}): the entering beam's share that
+    scatters in a wall of optical thickness ``sigma_t_d`` at the refracted
+    cosine ``mu_t``, relative to normal incidence. The slab tables are per
+    photon entering at normal incidence, of which e^{−σ_t d} cross unscattered
+    (in neither R nor T); at μ_t < 1 fewer do (:func:`collimated_light` books
+    them) and the scattered response grows by f (first order: the tables'
+    depth distribution is kept). d = ∞: 1; σ_t d → 0: 1/μ_t. The slab walk on
+    the seed's 3 mm wall (σ_t d = 2.14): (R_ms + T_diffuse)(θ)/(…)(0) = 1.013,
+    1.028, 1.043, 1.067 at 30, 45, 60, 75° against f = 1.014, 1.029, 1.044,
+    1.055 (papers/thin-walls.md). Dtype follows the inputs; finite gradients
+    (expm1, d = ∞ guarded)."""
+    x = jnp.asarray(sigma_t_d)
+    dt = jnp.result_type(x, jnp.asarray(mu_t), float)
+    x = jnp.asarray(x, dt)
+    mu = jnp.clip(jnp.asarray(mu_t, dt), jnp.finfo(dt).eps, 1)
+    fin = jnp.isfinite(x) & (x > 0)
+    xs = jnp.where(fin, x, jnp.ones_like(x))
+    f = jnp.expm1(-xs / mu) / jnp.expm1(-xs)
+    return jnp.where(fin, f, jnp.where(x > 0, jnp.ones_like(f), 1 / mu))
+
+
+def oblique_entry_factor(medium, normals, to_light, thickness, channel_shape):
+    """``(M, ch)``: :func:`scattered_share` of the directional light at each
+    sample (μ_t by Snell at n_o/n_outside from the light's incidence on the
+    sample's normal ``(M, 3)``; ``thickness`` ``(M,)`` the local wall, mm;
+    σ_t = σ_a + σ_s per channel). 1 where the light is behind the face."""
+    med = medium.channels(channel_shape)
+    dt = jnp.result_type(normals.dtype, float)
+    w = to_light / jnp.linalg.norm(to_light)
+    c = jnp.clip(normals @ jnp.asarray(w, dt), 0, 1)[:, None]
+    n_rel = jnp.asarray(med.n_o, dt) / jnp.asarray(med.n_outside, dt)
+    mu_t = jnp.sqrt(jnp.maximum(1 - (1 - c * c) / (n_rel * n_rel), 0))
+    sig_t = jnp.asarray(med.sigma_a + med.sigma_s, dt)
+    return scattered_share(sig_t * jnp.asarray(thickness, dt)[:, None], jnp.where(c > 0, mu_t, jnp.ones_like(mu_t)))

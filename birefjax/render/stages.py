@@ -364,6 +364,10 @@ def gathered_exitance(scene: Scene, settings: RenderSettings, x, E_lit, normals=
         return gather_exitance(x, s.points, w, profile, a, sp, eta[0] if uniform_eta else eta, g=g, settings=settings,
                                tree=tree, plan=plan, devices=devices)
 
+    if local and settings.ballistic:  # oblique entry: fewer photons cross unscattered, more scatter (render.ballistic)
+        from .ballistic import oblique_entry_factor
+
+        T = T * oblique_entry_factor(scene.medium, s.normals, scene.light.to_light, scene.sample_thickness, E_lit.shape[1:])
     ET = E_lit * T if E_bounce is None else E_lit * T + E_bounce  # bounce light: the light's mode weights
     per_channel = jax.vmap(one_material, in_axes=(0, 0, 0, 0, eta_axis))
     if eta.shape[-1] == 1:  # static: 1 mode (depolarised)

@@ -20,9 +20,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from birefjax.geometry import Mesh, box_mesh, build_bvh, centroid_samples
+from birefjax.geometry import box_mesh, build_bvh, centroid_samples
 from birefjax.medium import Medium
-from birefjax.render.ballistic import CollimatedGeometry, collimated_geometry, collimated_light
+from birefjax.render.ballistic import (
+    CollimatedGeometry,
+    collimated_geometry,
+    collimated_light,
+)
+
+from .test_bounce import _merge  # the two-mesh union of the bounce tests
 
 
 def _fresnel_R(cos_i, n1, n2):
@@ -31,15 +37,6 @@ def _fresnel_R(cos_i, n1, n2):
     rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t)
     rp = (n2 * cos_i - n1 * cos_t) / (n2 * cos_i + n1 * cos_t)
     return 0.5 * (rs * rs + rp * rp)
-
-
-def _merge(*meshes):
-    v, f, off = [], [], 0
-    for m in meshes:
-        v.append(m.vertices)
-        f.append(m.faces + off)
-        off += m.vertices.shape[0]
-    return Mesh(np.concatenate(v), np.concatenate(f))
 
 
 def _two_plates():
@@ -184,3 +181,39 @@ def test_diffuse_fraction_against_exponential_integral():
     ref = [quad(f, 0, 1, args=(xx, True))[0] / quad(f, 0, 1, args=(xx, False))[0] for xx in x]
     got = np.asarray(tau(jnp.asarray(x, jnp.float32), jnp.float32(n)))
     np.testing.assert_allclose(got, ref, rtol=2e-3)
+
+
+@pytest.mark.slow
+def test_render_image_with_ballistic_light(small_scene):
+    """render_image with ``ballistic``: the test cup's multiple term grows (the beam through the far wall and the
+    reflection at entry land inside), nowhere falls; the surface terms unchanged; ballistic off never enters
+    the module."""
+    from birefjax.render import RenderSettings, render_image
+
+    scene, _ = small_scene
+    st = RenderSettings(samples_per_ray=4, fresnel="projected", gather="dense", single_o=False, single_e=False)
+    a = render_image(scene, st, block=256)
+    b = render_image(scene, st.replace(ballistic=True), visibility=a["visibility"], irradiance=a["irradiance"], block=256)
+    assert np.all(b["multiple"] >= a["multiple"] * (1 - 1e-5) - 1e-7)
+    assert float(b["multiple"].sum()) > 1.001 * float(a["multiple"].sum())
+    np.testing.assert_array_equal(a["specular"], b["specular"])
+
+
+def test_scattered_share_limits_and_slab_walk():
+    """f = (1 − e^{−x/μ})/(1 − e^{−x}): 1 at normal incidence and for a half-space (x = ∞), 1/μ in the thin limit
+    (the scattered share ∝ the path), and against the slab walk's scattered exits (R_ms + T − ballistic, per
+    entering photon) on the seed's 3 mm wall, measured once with ``simulate_slab`` (40 000 photons, key 1;
+    papers/thin-walls.md, the cup decomposed): 1.013, 1.028, 1.043 at 30, 45, 60° (noise ≈ 0.5 %)."""
+    from birefjax.render.ballistic import scattered_share
+
+    f = jax.jit(scattered_share)
+    mu = jnp.asarray([1.0, 0.9, 0.5], jnp.float32)
+    np.testing.assert_allclose(np.asarray(f(jnp.float32(2.0), mu))[0], 1.0, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(f(jnp.float32(jnp.inf), mu)), 1.0)
+    np.testing.assert_allclose(np.asarray(f(jnp.float32(1e-4), mu)), 1 / np.asarray(mu), rtol=1e-3)
+    n = 1.61
+    mu_t = np.array([math.sqrt(1 - (math.sin(math.radians(a)) / n) ** 2) for a in (30.0, 45.0, 60.0)])
+    walk = np.array([1.013, 1.028, 1.043])
+    np.testing.assert_allclose(np.asarray(f(jnp.float32((0.014 + 0.7) * 3.0), jnp.asarray(mu_t, jnp.float32))), walk, atol=0.006)
+    g = jax.grad(lambda x: f(x, jnp.float32(0.8)))
+    assert all(math.isfinite(float(g(jnp.float32(v)))) for v in (0.0, 1e-6, 2.0, 1e4))
