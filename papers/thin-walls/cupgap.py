@@ -10,6 +10,9 @@ per-group table (:func:`birefjax.render.compare_groups`) of every setting agains
     PYTHONPATH=. nice -n 10 python papers/thin-walls/cupgap.py OUT [name:key=value,key=value ...]
 
 Keys: RenderSettings fields; ``cfg.section.key`` a config override (a scene of its own);
+``jitter=true`` (a measurement, not the library's path): the bounce senders' gather at a uniform
+point of a disk of the sample's own area in its tangent plane instead of at the sample itself (whose
+own pair sits at r = 0), by a patched ``birefjax.render.bounce.bounce_irradiance``.
 ``every=N`` the renderer at every N-th face only (groups from those faces); ``at=random``
 the renderer at one uniformly random point of each face (seed 0) instead of its centroid: with
 the ``"centroids"`` sample set one sample sits on every face's centroid, and the gather's sum
@@ -55,6 +58,50 @@ def parse(specs):
     return out
 
 
+_ORIGINAL = {}
+
+
+def _jitter(on):
+    """Patch (or restore) ``bounce_irradiance`` so that the senders' query points are jittered over their cells."""
+    import jax.numpy as jnp
+
+    import birefjax.render.bounce as bounce
+
+    if "f" not in _ORIGINAL:
+        _ORIGINAL["f"] = bounce.bounce_irradiance
+    if not on:
+        bounce.bounce_irradiance = _ORIGINAL["f"]
+        return
+
+    def patched(scene, settings, E_lit, geom, *, plan=None, profile_fn=None, bounces=None, E_extra=None):
+        # bounce.bounce_irradiance with the senders' query points moved (the loop copied; x differs)
+        from birefjax.render.stages import gathered_exitance
+
+        s = scene.samples
+        pts, nrm, A = s.points[geom.senders], s.normals[geom.senders], s.areas[geom.senders]
+        u = np.random.default_rng(1).random((2, geom.senders.shape[0]))  # static count: host constants
+        ex = jnp.where(jnp.abs(nrm[:, :1]) < 0.9, jnp.asarray([[1.0, 0, 0]], pts.dtype), jnp.asarray([[0, 1.0, 0]], pts.dtype))
+        t1 = jnp.cross(nrm, ex)
+        t1 = t1 / jnp.linalg.norm(t1, axis=1, keepdims=True)
+        t2 = jnp.cross(nrm, t1)
+        rad = jnp.sqrt(A / jnp.pi) * jnp.asarray(np.sqrt(u[0]), pts.dtype)
+        phi = jnp.asarray(2 * np.pi * u[1], pts.dtype)
+        x = pts + rad[:, None] * (jnp.cos(phi)[:, None] * t1 + jnp.sin(phi)[:, None] * t2)
+        med = scene.medium.channels(E_lit.shape[1:])
+        coef = bounce.transport_coefficients(med, geom, s.normals, birefringent=settings.single_e, fresnel=settings.fresnel)
+        walls = ()
+        if settings.thickness == "local":
+            walls = (s.normals[geom.senders], jnp.asarray(scene.sample_thickness, x.dtype)[geom.senders])
+        E_b = None
+        for _ in range(settings.bounces if bounces is None else bounces):
+            src = E_b if E_extra is None else (E_extra if E_b is None else E_b + E_extra)
+            Mq = gathered_exitance(scene, settings, x, E_lit, *walls, profile_fn=profile_fn, plan=plan, E_bounce=src)
+            E_b = bounce.transport(coef, geom, Mq)
+        return E_b if E_extra is None else (E_extra if E_b is None else E_b + E_extra)
+
+    bounce.bounce_irradiance = patched
+
+
 def main():
     out = Path(sys.argv[1])
     out.mkdir(parents=True, exist_ok=True)
@@ -85,6 +132,7 @@ def main():
         f = out / f"{name}.npz"
         every = int(kw.pop("every", 1))
         at = kw.pop("at", "centroid")
+        _jitter(bool(kw.pop("jitter", False)))
         q = cen
         if at == "random":  # one uniform point per face: u, v uniform in the unit triangle (seed 0)
             uv = np.random.default_rng(0).random((mesh.n_faces, 2))
