@@ -13,7 +13,8 @@ Keys: RenderSettings fields; ``cfg.section.key`` a config override (a scene of i
 ``jitter=true`` (a measurement, not the library's path): the bounce senders' gather at a uniform
 point of a disk of the sample's own area in its tangent plane instead of at the sample itself (whose
 own pair sits at r = 0), by a patched ``birefjax.render.bounce.bounce_irradiance``.
-``every=N`` the renderer at every N-th face only (groups from those faces); ``at=random``
+``cfg.medium.delta_n=0.03``: the birefringent variant (the e-ray's boundary modes traced; compared
+with the walk's ``birefringent`` chunks too). ``every=N`` the renderer at every N-th face only (groups from those faces); ``at=random``
 the renderer at one uniformly random point of each face (seed 0) instead of its centroid: with
 the ``"centroids"`` sample set one sample sits on every face's centroid, and the gather's sum
 there holds that sample's own pair at r = 0 (see papers/thin-walls.md, the cup decomposed);
@@ -154,7 +155,9 @@ def main():
             light = DirectionalLight(scene.light.to_light, jnp.ones((1,), scene.bvh.node_lo.dtype))
             scenes[key] = (c, dataclasses.replace(scene, light=light, background=jnp.zeros((1,), light.irradiance.dtype)))
         c, scene = scenes[key]
-        st = render_settings(c.render, 0.0).replace(specular=False, single_o=False, single_e=False).replace(**kw)
+        dn = float(c.medium.delta_n)
+        st = render_settings(c.render, dn).replace(specular=False, single_o=False)
+        st = (st if dn else st.replace(single_e=False)).replace(**kw)
         t0 = time.perf_counter()
         ms, _ = renderer_exitance(scene, st, q[pick], nrm[pick])
         wall = time.perf_counter() - t0
@@ -162,6 +165,8 @@ def main():
         print(f"{name}: {kw} {key} {wall:.1f} s", flush=True)
         res[name] = ms
     tr = {"reentry": truth("isotropic"), "no_reentry": truth("isotropic_no_reentry")}
+    if any("cfg.medium.delta_n" in kw for _, kw in specs):  # Δn ≠ 0 settings: against the birefringent walk too
+        tr["birefringent"] = truth("birefringent")
     np.savez(out / "truth.npz", groups=groups, areas=areas, **{f"{k}_{q}": v[q] for k, v in tr.items() for q in ("multiple", "multiple_err", "total", "single")})
     rows = {}
     for tname, t in tr.items():
