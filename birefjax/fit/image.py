@@ -40,7 +40,10 @@ the mesh walk, :class:`birefjax.montecarlo.replay.ReplayImageModel`
 (transport-exact for its mesh and light). A model with a
 ``variance(medium)`` has it added to σ² (``model_variance``: a second solve
 from the first fit's parameters with σ² = σ_data² + s²V(θ̂₁), same program).
-The renderer model has no light between surfaces (``bounces > 0`` is refused).
+The renderer model takes the render settings as they are, walls of finite
+thickness (``thickness = "local"``) and light between surfaces
+(``bounces > 0``, :mod:`birefjax.render.bounce`: traced in the material, its
+rays and interaction lists fixed on the host) included.
 
 **One compile.** The whole solve (start → LM steps → Jacobian, covariance)
 is one program from the library's keyed cache
@@ -138,6 +141,9 @@ class RendererView(eqx.Module):
     terms: tuple = eqx.field(static=True)
     shape: tuple = eqx.field(static=True)  # (H, W, ch)
     n_valid: int = eqx.field(static=True)
+    walls: tuple = ()  # thickness = "local": the shading points' (normals, local wall thickness), else ()
+    bounce: tuple | None = None  # bounces > 0: (scene, geometry, interaction lists, E_lit, dense subset or None)
+    bounce_settings: object = eqx.field(static=True, default=None)
 
     def render(self, medium) -> jnp.ndarray:
         from birefjax.render.stages import multiple_scattering, shade_surface
@@ -150,7 +156,16 @@ class RendererView(eqx.Module):
                 vals = vals + getattr(sh, t)
         if "multiple" in self.terms:
             gsc = eqx.tree_at(lambda s: s.medium, self.gather_scene, medium)
-            vals = vals + multiple_scattering(gsc, self.settings, self.x, sh.exit_law, self.gather_irradiance, plan=self.plan)
+            E_b = None
+            if self.bounce is not None:  # light between surfaces, traced in the material (render.bounce)
+                from birefjax.render.bounce import bounce_irradiance
+
+                bsc, geom, bplan, E_lit, sub = self.bounce
+                bsc = eqx.tree_at(lambda s: s.medium, bsc, medium)
+                E_b = bounce_irradiance(bsc, self.bounce_settings, E_lit, geom, plan=bplan)
+                E_b = E_b if sub is None else E_b[sub]
+            vals = vals + multiple_scattering(gsc, self.settings, self.x, sh.exit_law, self.gather_irradiance, *self.walls,
+                                              plan=self.plan, E_bounce=E_b)
         H, W, ch = self.shape
         img = jnp.zeros((H * W, ch), vals.dtype).at[self.idx].set(vals[: self.n_valid].reshape(self.n_valid, ch))
         if "background" in self.terms:
@@ -175,9 +190,6 @@ def renderer_view(scene, settings, *, terms=ALL_TERMS, block: int = 2048, visibi
     )
 
     terms = tuple(terms)
-    if settings.bounces:
-        raise InputError("the image fit's renderer model has no light between surfaces yet (render.bounces): "
-                         "set bounces = 0", key="settings.bounces")
     bad = [t for t in terms if t not in ALL_TERMS]
     if bad or not terms:
         raise InputError(f"terms must be a non-empty subset of {', '.join(ALL_TERMS)}, got {list(terms)}", key="terms")
@@ -197,17 +209,41 @@ def renderer_view(scene, settings, *, terms=ALL_TERMS, block: int = 2048, visibi
         raise InputError("the object covers no pixel of this camera (check the camera and the mesh)", key="camera")
     j = jnp.asarray(idx)
     x, n, d, lit = vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j]
-    gscene, girr, plan = None, None, None
-    if settings.multiple:
+    gscene, girr, plan, walls, bounce, bst = None, None, None, (), None, None
+    if settings.multiple:  # as render_image: walls, light between surfaces, the gather's inputs (geometry only)
         if irradiance is None:
             call, _ = compile_stage(irradiance_stage, scene)
             irradiance = jax.block_until_ready(call())
-        settings, gscene, girr, plan, _ = gather_inputs(scene, settings, x, n_valid, irradiance)
+        if settings.thickness == "local":  # the wall gather is dense only; one cast per sample and per pixel
+            from birefjax.geometry import local_thickness
+            from birefjax.render.image import with_sample_thickness
+
+            settings = settings.replace(gather="dense") if settings.gather == "auto" else settings
+            scene = with_sample_thickness(scene)
+            call, _ = compile_stage(local_thickness, scene.bvh, x, n)
+            walls = (n, jax.block_until_ready(call()))
+        receives = None
+        if settings.bounces:
+            from birefjax.render.image import bounce_inputs
+
+            bsc, bst, geom, bplan = bounce_inputs(scene, settings, irradiance)
+            receives = np.asarray(geom.receives)
+            bounce = [bsc, geom._replace(receives=None), bplan, irradiance, None]
+        E_b = None if receives is None else jnp.asarray(receives[:, None], irradiance.dtype)  # the samples it can reach count as lit
+        settings, gscene, girr, plan, _ = gather_inputs(scene, settings, x, n_valid, irradiance, E_bounce=E_b)
+        if bounce is not None:
+            from birefjax.render.gather import lit_samples
+
+            active = lit_samples(irradiance) | receives
+            if settings.gather != "tree" and not active.all():  # the dense gather's lit subset (gather_inputs)
+                bounce[4] = jnp.asarray(np.flatnonzero(active).astype(np.int32))
+            bounce = tuple(bounce)
     ch = jnp.broadcast_shapes(scene.medium.channel_shape, jnp.shape(scene.light.irradiance))
     ch = int(np.prod(ch)) if ch else 1
     return RendererView(scene=scene, gather_scene=gscene, gather_irradiance=girr, plan=plan, x=x, n=n, d=d, lit=lit,
                         idx=jnp.asarray(idx[:n_valid]), visible=jnp.asarray(np.asarray(vis.mask).reshape(cam.height, cam.width)),
-                        settings=settings, terms=terms, shape=(cam.height, cam.width, ch), n_valid=int(n_valid))
+                        walls=walls, bounce=bounce, bounce_settings=bst, settings=settings, terms=terms,
+                        shape=(cam.height, cam.width, ch), n_valid=int(n_valid))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -428,7 +464,7 @@ def _predict(params: dict, x, *, free: tuple):
         dfp = tangents[0]
         J, y = jax.jacfwd(lambda q: (f(q, kp, xd), f(q, kp, xd)), has_aux=True)(fp)
         dy = sum(J[k] * dfp[k] for k in fp)
-        return y, dy
+        return y, dy.astype(y.dtype)  # a float32 model (e.g. a float32 walk record) of float64 parameters
 
     return g({k: params[k] for k in free}, keep, dyn)
 

@@ -20,6 +20,7 @@ from .mesh import MeshResult as MeshResult
 from .mesh import PencilBeam as PencilBeam
 from .mesh import simulate_mesh as simulate_mesh
 from .record import WalkRecord as WalkRecord
+from .replay import ReplayGroupModel as ReplayGroupModel
 from .replay import ReplayImageModel as ReplayImageModel
 from .replay import record_mesh_walk as record_mesh_walk
 from .replay import replay_face_exitance as replay_face_exitance
@@ -34,7 +35,7 @@ from .tables import save_profile_table as save_profile_table
 from .tables import save_slab_table as save_slab_table
 
 __all__ = [
-    "MeshResult", "PencilBeam", "ProfileTable", "ReplayImageModel", "SlabResult", "WalkRecord", "build_profile_table", "build_slab_node",
+    "MeshResult", "PencilBeam", "ProfileTable", "ReplayGroupModel", "ReplayImageModel", "SlabResult", "WalkRecord", "build_profile_table", "build_slab_node",
     "check_mesh_source", "default_k_edges", "default_k_max", "default_rho_edges", "record_mesh_walk", "replay_face_exitance",
     "save_profile_table", "save_slab_table", "simulate_mesh", "simulate_slab",
 ]

@@ -51,6 +51,7 @@ from .record import (
 )
 
 __all__ = [
+    "ReplayGroupModel",
     "ReplayImageModel",
     "WalkRecord",
     "effective_sample_size",
@@ -232,30 +233,9 @@ class ReplayImageModel(eqx.Module):
     def shape(self):
         return self.face.shape
 
-    def _checked(self, medium):
-        r0 = self.records[0]
-        x = jnp.asarray(medium.sigma_a)
-        for name in ("g", "n_o", "delta_n", "n_outside"):
-            v = jnp.asarray(getattr(medium, name))
-            ref = getattr(r0, name)
-            tol = 1e-6 * max(abs(ref), 1.0)
-            try:
-                bad = bool(np.any(np.abs(np.asarray(v, np.float64) - ref) > tol))
-            except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
-                x = eqx.error_if(x, jnp.any(jnp.abs(v - ref) > tol), f"ReplayImageModel: medium.{name} differs from the recorded {ref}")
-                continue
-            if bad:
-                raise InputError(f"ReplayImageModel: medium.{name} = {np.asarray(v)} but the record was walked at {ref}; "
-                                 "the replay re-weights σa and σs only (record another walk)")
-        return x
-
     def face_exitance(self, medium):
         """(ch, F) exitance and variance per channel of ``medium``."""
-        sa = self._checked(medium)
-        ss = jnp.asarray(medium.sigma_s)
-        sa, ss = jnp.broadcast_arrays(jnp.atleast_1d(sa), jnp.atleast_1d(ss))
-        f = lambda a, s: replay_face_exitance(self.records, a, s, part=self.part)
-        return jax.vmap(f)(sa.reshape(-1), ss.reshape(-1))
+        return _replay_channels(self.records, medium, self.part, "ReplayImageModel")
 
     def _image(self, per_face, law):
         m = self.face >= 0  # jnp, not np: inside a fit the module's arrays are traced (fit_image passes it as an argument)
@@ -273,3 +253,81 @@ class ReplayImageModel(eqx.Module):
         standard errors through the law; pixels of one face are correlated)."""
         _, V = self.face_exitance(medium)
         return self._image(V, self.law**2)
+
+
+def _checked(records, medium, who):
+    """``medium.sigma_a``, with g, n_o, Δn and n_outside checked against the
+    record's (an :class:`InputError` when concrete, ``equinox.error_if`` under ``jit``)."""
+    r0 = records[0]
+    x = jnp.asarray(medium.sigma_a)
+    for name in ("g", "n_o", "delta_n", "n_outside"):
+        v = jnp.asarray(getattr(medium, name))
+        ref = getattr(r0, name)
+        tol = 1e-6 * max(abs(ref), 1.0)
+        try:
+            bad = bool(np.any(np.abs(np.asarray(v, np.float64) - ref) > tol))
+        except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+            x = eqx.error_if(x, jnp.any(jnp.abs(v - ref) > tol), f"{who}: medium.{name} differs from the recorded {ref}")
+            continue
+        if bad:
+            raise InputError(f"{who}: medium.{name} = {np.asarray(v)} but the record was walked at {ref}; "
+                             "the replay re-weights σa and σs only (record another walk)")
+    return x
+
+
+def _replay_channels(records, medium, part, who):
+    """(ch, F) replayed exitance and variance, one re-weighting of the same
+    record per channel of ``medium``."""
+    sa = _checked(records, medium, who)
+    ss = jnp.asarray(medium.sigma_s)
+    sa, ss = jnp.broadcast_arrays(jnp.atleast_1d(sa), jnp.atleast_1d(ss))
+    f = lambda a, s: replay_face_exitance(records, a, s, part=part)
+    return jax.vmap(f)(sa.reshape(-1), ss.reshape(-1))
+
+
+class ReplayGroupModel(eqx.Module):
+    r"""The replayed walk's power per face group, $P_g = \sum_{f \in g} E_f(\sigma_a, \sigma_s) A_f$
+    (mm² per unit light irradiance for a directional light), as a ``(G, 1,
+    ch)`` "image": the forward protocol of ``birefjax.fit.fit_image``
+    (``forward=``), for data binned the same way (e.g. a mesh-MC truth's
+    ``face_exitance`` by :func:`birefjax.render.truth.face_groups`).
+
+    Why groups: a face's tally of a few crossings is far from Gaussian, and
+    a per-pixel χ² with σ from such tallies is biased (papers/fit-image.md:
+    3–27 % on the sphere at ≈ 24 crossings per face); a group of many faces
+    has hundreds. ``variance`` is Σ_f V_f A_f² (faces independent: each
+    crossing one sample, as :func:`replay_face_exitance`). ``groups`` ``(F,)``
+    int in [0, ``n_groups``); g, n_o, Δn, n_outside must equal the recorded
+    ones (as :class:`ReplayImageModel`)."""
+
+    records: tuple
+    groups: np.ndarray
+    areas: np.ndarray
+    n_groups: int = eqx.field(static=True)
+    part: str = eqx.field(static=True, default="all")
+
+    def __init__(self, records, groups, n_groups, *, areas=None, part="all"):
+        self.records = tuple(_as_nodes(records))
+        groups = np.asarray(groups)
+        F = self.records[0].n_faces
+        if groups.shape != (F,) or groups.min() < 0 or groups.max() >= n_groups:
+            raise InputError(f"ReplayGroupModel: groups must be ({F},) ints in [0, {n_groups})")
+        self.groups = groups.astype(np.int32)
+        self.areas = np.asarray(self.records[0].face_areas if areas is None else areas, np.float64)
+        self.n_groups = int(n_groups)
+        self.part = part
+
+    def _sum(self, per_face, w):
+        # per_face (ch, F) → (G, 1, ch)
+        seg = jax.vmap(lambda v: jax.ops.segment_sum(v * jnp.asarray(w, v.dtype), self.groups, num_segments=self.n_groups))
+        return seg(per_face).T[:, None, :]
+
+    def render(self, medium):
+        """(G, 1, ch) power per group for ``medium``."""
+        E, _ = _replay_channels(self.records, medium, self.part, "ReplayGroupModel")
+        return self._sum(E, self.areas)
+
+    def variance(self, medium):
+        """(G, 1, ch) variance of :meth:`render`."""
+        _, V = _replay_channels(self.records, medium, self.part, "ReplayGroupModel")
+        return self._sum(V, self.areas**2)

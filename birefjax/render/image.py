@@ -277,23 +277,20 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     return out
 
 
-def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
-    """Light between surfaces (:mod:`birefjax.render.bounce`), host driver for
-    :func:`render_image` and :func:`birefjax.render.renderer_exitance`: the geometry (cached; timed as
-    ``{prefix}bounce_geometry.build_s``), the senders' gather resolved
-    (``"auto"`` → tree or dense, tree and interaction lists built on the
-    host), the compiled stage (``{prefix}bounce.compile_s`` / ``.run_s``).
-    Returns E^b ``(M, ch_medium)``."""
+def bounce_inputs(scene, settings, E_lit, *, timings=None, prefix: str = ""):
+    """Host preparation of the light between surfaces (geometry only; a new
+    material reuses it): the rays' geometry (:func:`birefjax.render.bounce.bounce_geometry`,
+    cached; timed as ``{prefix}bounce_geometry.build_s``), the scene with
+    what the senders' gather needs (the samples' wall thickness for
+    ``thickness = "local"``, the sample tree for the tree gather) and the
+    settings with ``"auto"`` resolved, the tree's interaction lists for the
+    senders (None for the dense gather). Returns ``(scene, settings, geom,
+    plan)``: :func:`birefjax.render.bounce.bounce_irradiance` of those (and
+    ``E_lit``) is the bounce light, traced in the material."""
     import time
 
-    from .bounce import bounce_geometry, bounce_irradiance
-    from .gather import (
-        cached_plan,
-        choose_gather,
-        default_query_block,
-        gather_compiler_options,
-        lit_samples,
-    )
+    from .bounce import bounce_geometry
+    from .gather import cached_plan, choose_gather, default_query_block, lit_samples
 
     t0 = time.perf_counter()
     geom = bounce_geometry(scene.bvh, scene.samples, settings.bounce_directions)
@@ -311,5 +308,18 @@ def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
         if st.gather_query_block == 0:
             st = st.replace(gather_query_block=default_query_block(x, scene.sample_tree))
         plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
+    return scene, st, geom, plan
+
+
+def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
+    """Light between surfaces (:mod:`birefjax.render.bounce`), host driver for
+    :func:`render_image` and :func:`birefjax.render.renderer_exitance`: the
+    host preparation :func:`bounce_inputs`, then the compiled stage
+    (``{prefix}bounce.compile_s`` / ``.run_s``).
+    Returns E^b ``(M, ch_medium)``."""
+    from .bounce import bounce_irradiance
+    from .gather import gather_compiler_options
+
+    scene, st, geom, plan = bounce_inputs(scene, settings, E_lit, timings=timings, prefix=prefix)
     return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan,
                   compiler_options=gather_compiler_options())

@@ -229,9 +229,35 @@ def test_bad_input_is_one_input_error(sphere, x64_on):
             fit_image(scene, args.pop("image"), args.pop("sigma"), settings=st, **args)
     with pytest.raises(InputError, match="variance"):  # the renderer has no variance of its own
         fit_image(scene, img, sig, settings=st, model_variance=True)
-    with pytest.raises(InputError, match="bounces"):  # no light between surfaces in the renderer model yet
-        fit_image(scene, img, sig, settings=st.replace(bounces=1))
     assert fit_image_compiles() == n
+
+
+@pytest.mark.slow
+def test_renderer_view_with_walls_and_bounces_is_render_image(x64_on):
+    """The renderer model with walls of local thickness and light between
+    surfaces (the accurate setting's physics; before, fit_image refused
+    bounces > 0) at the scene's own medium equals ``render_image``'s
+    multiple term (the reference: the same stages through its host driver),
+    the bounce light is in it (the image without bounces is smaller), and
+    its Jacobian in σa, σs′ is finite. Small cup, 12² px, 300 samples."""
+    from birefjax.fit.image import medium_from_params, renderer_view
+    from birefjax.render import RenderSettings, render_image
+    from tests.render.conftest import make_scene
+
+    scene, _ = make_scene(size=12, n_samples=300, dtype=jnp.float64)
+    st = RenderSettings(single_o=False, single_e=False, specular=False, gather="dense", thickness="local",
+                        slab_profile="multipole", bounce_directions=8, bounces=1)
+    ref = np.asarray(render_image(scene, st)["multiple"], np.float64)
+    view = renderer_view(scene, st, terms=("multiple",))
+    assert view.bounce is not None and len(view.walls) == 2
+    f = jax.jit(lambda p: view.render(medium_from_params(p, scene.medium)))
+    p0 = {"sigma_a": jnp.asarray(0.014), "sigma_s_prime": jnp.asarray(0.7)}
+    got = np.asarray(f(p0), np.float64)
+    np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-9 * ref.max())
+    flat = np.asarray(render_image(scene, st.replace(bounces=0))["multiple"], np.float64)
+    assert got.sum() > flat.sum() * (1 + 1e-3)
+    J = jax.jacfwd(f)(p0)
+    assert all(np.all(np.isfinite(np.asarray(j))) and np.any(np.asarray(j) != 0) for j in J.values())
 
 
 def _cli(argv):

@@ -23,6 +23,7 @@ from birefjax.geometry import DirectionalLight, Mesh, box_mesh
 from birefjax.medium import Medium
 from birefjax.montecarlo import PencilBeam, simulate_mesh
 from birefjax.montecarlo.replay import (
+    ReplayGroupModel,
     ReplayImageModel,
     effective_sample_size,
     load_walk_record,
@@ -200,6 +201,25 @@ def test_image_model(recorded):
         model.render(medium(g=0.5))
     with pytest.raises(Exception, match="recorded"):
         jax.jit(lambda g: model.render(Medium(SA0, SS0, g, n_o=ETA)))(jnp.asarray(0.5)).block_until_ready()
+
+
+def test_group_model(recorded):
+    """``ReplayGroupModel``: per channel, each group's power Σ_f E_f A_f and
+    its variance Σ_f V_f A_f² (numpy sums of ``replay_face_exitance``), as a
+    (G, 1, ch) image; groups of another mesh are refused."""
+    _, _, rec = recorded
+    groups = plane_groups(CUBE)
+    model = ReplayGroupModel(rec, groups, 6)
+    rgb = Medium.from_reduced(jnp.asarray([SA0, SA1]), jnp.asarray([SS0, SS1]) * (1 - G), G, n_o=ETA)
+    P, V = np.asarray(model.render(rgb)), np.asarray(model.variance(rgb))
+    assert P.shape == V.shape == (6, 1, 2)
+    for c, (sa, ss) in enumerate(((SA0, SS0), (SA1, SS1))):
+        E, var = replay_face_exitance(rec, sa, ss)
+        p, v = group_sums(E, var, CUBE.face_areas(), groups)
+        np.testing.assert_allclose(P[:, 0, c], p, rtol=1e-5)
+        np.testing.assert_allclose(V[:, 0, c], v, rtol=1e-5)
+    with pytest.raises(InputError, match="groups"):
+        ReplayGroupModel(rec, groups[:-1], 6)
 
 
 def test_fit_image_with_the_replayed_walk(recorded, fresh):
