@@ -215,13 +215,10 @@ def renderer_view(scene, settings, *, terms=ALL_TERMS, block: int = 2048, visibi
             call, _ = compile_stage(irradiance_stage, scene)
             irradiance = jax.block_until_ready(call())
         if settings.thickness == "local":  # the wall gather is dense only; one cast per sample and per pixel
-            from birefjax.geometry import local_thickness
-            from birefjax.render.image import with_sample_thickness
+            from birefjax.render.image import local_walls
 
             settings = settings.replace(gather="dense") if settings.gather == "auto" else settings
-            scene = with_sample_thickness(scene)
-            call, _ = compile_stage(local_thickness, scene.bvh, x, n)
-            walls = (n, jax.block_until_ready(call()))
+            scene, walls = local_walls(scene, x, n)
         receives = None
         if settings.bounces:
             from birefjax.render.image import bounce_inputs

@@ -237,11 +237,8 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
             bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
         extra, batched = (), (True, True, False)
         if local:  # one cast per sample (once per sample set) and one per visible pixel
-            from ..geometry import local_thickness
-
-            scene = with_sample_thickness(scene)
-            d_x = _timed(timings, f"{prefix}thickness", local_thickness, scene.bvh, x, n)
-            extra, batched = (n, d_x), (True, True, False, True, True)
+            scene, extra = local_walls(scene, x, n, timings=timings, prefix=prefix)
+            batched = (True, True, False, True, True)
         settings, gscene, girr, plan, e_b = gather_inputs(scene, settings, x, n_valid, irradiance, E_bounce=bounce.get("E_bounce"),
                                                           timings=timings, prefix=prefix)
         if bounce:
@@ -275,6 +272,18 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     out["n_devices"] = len(devs)
     out["gather_method"] = settings.gather if settings.multiple else None  # "auto" resolved
     return out
+
+
+def local_walls(scene, x, n, *, timings=None, prefix: str = ""):
+    """``thickness = "local"``'s geometry for the shading points ``x``
+    (outward normals ``n``): ``(scene with sample_thickness, (n, d_x))``, d_x
+    the points' local wall thickness (:func:`birefjax.geometry.local_thickness`,
+    one cast per point, timed as ``{prefix}thickness``); the arguments
+    :func:`birefjax.render.stages.multiple_scattering` takes after ``E_lit``."""
+    from ..geometry import local_thickness
+
+    scene = with_sample_thickness(scene)
+    return scene, (n, _timed(timings, f"{prefix}thickness", local_thickness, scene.bvh, x, n))
 
 
 def bounce_inputs(scene, settings, E_lit, *, timings=None, prefix: str = ""):
