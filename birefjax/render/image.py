@@ -237,11 +237,8 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
             bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
         extra, batched = (), (True, True, False)
         if local:  # one cast per sample (once per sample set) and one per visible pixel
-            from ..geometry import local_thickness
-
-            scene = with_sample_thickness(scene)
-            d_x = _timed(timings, f"{prefix}thickness", local_thickness, scene.bvh, x, n)
-            extra, batched = (n, d_x), (True, True, False, True, True)
+            scene, extra = local_walls(scene, x, n, timings=timings, prefix=prefix)
+            batched = (True, True, False, True, True)
         settings, gscene, girr, plan, e_b = gather_inputs(scene, settings, x, n_valid, irradiance, E_bounce=bounce.get("E_bounce"),
                                                           timings=timings, prefix=prefix)
         if bounce:
@@ -296,31 +293,34 @@ def ballistic_light(scene, E_lit, *, timings=None, prefix: str = ""):
     return _timed(timings, f"{prefix}ballistic", collimated_light, med, geom, E_lit, scene.samples.areas)
 
 
-def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = "", E_extra=None):
-    """Light between surfaces (:mod:`birefjax.render.bounce`), host driver for
-    :func:`render_image` and :func:`birefjax.render.renderer_exitance`: the geometry (cached; timed as
-    ``{prefix}bounce_geometry.build_s``), the senders' gather resolved
-    (``"auto"`` → tree or dense, tree and interaction lists built on the
-    host), the compiled stage (``{prefix}bounce.compile_s`` / ``.run_s``).
-    With ``settings.ballistic`` the unscattered light entering elsewhere
-    (``E_extra``, else :func:`ballistic_light` here) is a source of every
-    bounce and part of the result; with ``settings.bounces = 0`` it is the
-    result. Returns E^b ``(M, ch_medium)``."""
+def local_walls(scene, x, n, *, timings=None, prefix: str = ""):
+    """``thickness = "local"``'s geometry for the shading points ``x``
+    (outward normals ``n``): ``(scene with sample_thickness, (n, d_x))``, d_x
+    the points' local wall thickness (:func:`birefjax.geometry.local_thickness`,
+    one cast per point, timed as ``{prefix}thickness``); the arguments
+    :func:`birefjax.render.stages.multiple_scattering` takes after ``E_lit``."""
+    from ..geometry import local_thickness
+
+    scene = with_sample_thickness(scene)
+    return scene, (n, _timed(timings, f"{prefix}thickness", local_thickness, scene.bvh, x, n))
+
+
+def bounce_inputs(scene, settings, E_lit, *, timings=None, prefix: str = "", E_extra=None):
+    """Host preparation of the light between surfaces (geometry only; a new
+    material reuses it): the rays' geometry (:func:`birefjax.render.bounce.bounce_geometry`,
+    cached; timed as ``{prefix}bounce_geometry.build_s``), the scene with
+    what the senders' gather needs (the samples' wall thickness for
+    ``thickness = "local"``, the sample tree for the tree gather) and the
+    settings with ``"auto"`` resolved, the tree's interaction lists for the
+    senders (None for the dense gather); ``E_extra`` (light entering other than
+    by the sources, e.g. the ballistic light) widens the active senders. Returns ``(scene, settings, geom,
+    plan)``: :func:`birefjax.render.bounce.bounce_irradiance` of those (and
+    ``E_lit``) is the bounce light, traced in the material."""
     import time
 
-    from .bounce import bounce_geometry, bounce_irradiance
-    from .gather import (
-        cached_plan,
-        choose_gather,
-        default_query_block,
-        gather_compiler_options,
-        lit_samples,
-    )
+    from .bounce import bounce_geometry
+    from .gather import cached_plan, choose_gather, default_query_block, lit_samples
 
-    if settings.ballistic and E_extra is None:
-        E_extra = ballistic_light(scene, E_lit, timings=timings, prefix=prefix)[0]
-    if not settings.bounces:
-        return E_extra
     t0 = time.perf_counter()
     geom = bounce_geometry(scene.bvh, scene.samples, settings.bounce_directions)
     if timings is not None:
@@ -339,5 +339,25 @@ def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = "", E_ex
         if st.gather_query_block == 0:
             st = st.replace(gather_query_block=default_query_block(x, scene.sample_tree))
         plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
+    return scene, st, geom, plan
+
+
+def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = "", E_extra=None):
+    """Light between surfaces (:mod:`birefjax.render.bounce`), host driver for
+    :func:`render_image` and :func:`birefjax.render.renderer_exitance`: the
+    host preparation :func:`bounce_inputs`, then the compiled stage
+    (``{prefix}bounce.compile_s`` / ``.run_s``).
+    With ``settings.ballistic`` the unscattered light entering elsewhere
+    (``E_extra``, else :func:`ballistic_light` here) is a source of every
+    bounce and part of the result; with ``settings.bounces = 0`` it is the
+    result. Returns E^b ``(M, ch_medium)``."""
+    from .bounce import bounce_irradiance
+    from .gather import gather_compiler_options
+
+    if settings.ballistic and E_extra is None:
+        E_extra = ballistic_light(scene, E_lit, timings=timings, prefix=prefix)[0]
+    if not settings.bounces:
+        return E_extra
+    scene, st, geom, plan = bounce_inputs(scene, settings, E_lit, timings=timings, prefix=prefix, E_extra=E_extra)
     return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan, E_extra=E_extra,
                   compiler_options=gather_compiler_options())
