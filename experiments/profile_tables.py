@@ -67,15 +67,45 @@ class CheckSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class ObliqueSection:
+    """Oblique-beam tables (``scatter.tables.oblique``): per (g, η) one
+    baseline run per internal polar angle θ_t, tallied by (ρ̃, φ, k); resumable
+    per θ node (``nodes/`` under the folder), merged per (g, η)."""
+
+    build: bool = param(False, doc="build (or keep) the oblique tables")
+    g_values: tuple[float, ...] = param((0.0,), doc="HG mean cosines", nonempty=True)
+    eta_values: tuple[float, ...] = param((1.5, 1.61, 1.7), doc="relative indices n_medium/n_outside", nonempty=True)
+    theta_t_deg: tuple[float, ...] = param((0.0, 10.0, 20.0, 30.0, 40.0, 50.0), doc="internal polar angles of the beam", unit="deg", nonempty=True)
+    n_photons: int = param(1_000_000, doc="photons per θ node", ge=1)
+    n_azimuth: int = param(16, doc="azimuth bins over [0, π]", ge=1)
+    batch: int = param(1024, doc="photon lanes per stream", ge=1)
+    folder: str = param("../runs/oblique_tables", doc="output folder, relative to the config file (empty: the run folder)")
+    check_photons: int = param(0, doc="photons of each slab walk that the beam-spot slices (profile mc_table, the shipped oblique tables) are checked against (0: no check)", ge=0)
+    check_incidence_deg: tuple[float, ...] = param((0.0, 30.0, 45.0, 60.0), doc="beam incidences of the check", unit="deg", nonempty=True)
+    check_delta_n: tuple[float, ...] = param((0.0,), doc="Δn of the check's seed-material media (0: isotropic walk; else the birefringent walk, axis along the normal tilted by check_axis_theta_deg in the plane of incidence)", nonempty=True)
+    check_axis_theta_deg: float = param(60.0, doc="optic-axis tilt of the birefringent check media", unit="deg")
+    check_half_width: float = param(4.0, doc="half width of the check maps", unit="mm", gt=0)
+    check_pixels: int = param(24, doc="pixels per side of the check maps", ge=4)
+
+    def validate(self):
+        if any(not (0.0 <= t < 90.0) for t in self.theta_t_deg):
+            return "theta_t_deg", "every theta_t must be in [0, 90)"
+        if any(not (e >= 1.0) for e in self.eta_values):
+            return "eta_values", "every eta must be >= 1"
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
 class Config(ExperimentConfig):
     tables: TablesSection = section(TablesSection)
     check: CheckSection = section(CheckSection)
+    oblique: ObliqueSection = section(ObliqueSection)
 
 
 SMOKE = {"tables.g_values": [0.0, 0.5], "tables.eta_values": [1.0, 1.4], "tables.n_photons": 2048,
          "tables.few_photons": 2048, "tables.few_k_max": 16,
          "tables.batch": 256, "tables.folder": "", "check.n_photons": 1024, "check.albedo_prime": [0.9],
-         "check.g_eta": [[0.25, 1.2]], "check.n_annuli": 3, "check.batch": 256}
+         "check.g_eta": [[0.25, 1.2]], "check.n_annuli": 3, "check.batch": 256, "oblique.build": False}
 HOST_DEVICES = True
 
 
@@ -84,6 +114,115 @@ def table_key(seed, g, eta):
     import jax
 
     return jax.random.fold_in(jax.random.key(seed), round(g * 1000) * 10_000 + round(eta * 1000))
+
+
+def oblique_key(seed, g, eta, theta_t_deg):
+    """The PRNG key of one oblique θ node."""
+    import jax
+
+    return jax.random.fold_in(table_key(seed, g, eta), 2_000_000 + round(theta_t_deg * 100))
+
+
+def oblique_tables(cfg, ctx, folder):
+    """Build (or keep) every oblique θ node, merge them per (g, η) into
+    ``folder``; rows of the results."""
+    from birefjax.errors import InputError
+    from birefjax.montecarlo import build_oblique_table, save_oblique_table
+    from birefjax.scatter.tables import ObliqueTable, table_filename
+
+    o = cfg.oblique
+    rows = []
+    for g in sorted(o.g_values):
+        for eta in sorted(o.eta_values):
+            nodes = []
+            for th in sorted(o.theta_t_deg):
+                path = folder / "nodes" / table_filename(g, eta).replace(".npz", f"_th{th:05.2f}.npz")
+                t0 = time.perf_counter()
+                node = None
+                if path.exists():
+                    try:
+                        node = ObliqueTable.load(path, g=g, eta=eta)
+                    except InputError as e:
+                        raise InputError(f"a file in the way of an oblique node is unreadable ({e}); delete it",
+                                         key="oblique.folder") from None
+                    prov = node.nodes[0].provenance_dict
+                    if node.nodes[0].n_photons != o.n_photons or prov.get("seed") != cfg.seed \
+                            or node.n_azimuth != o.n_azimuth or float(node.theta_t_deg[0]) != th:
+                        node = None
+                kept = node is not None
+                if not kept:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    node = build_oblique_table(oblique_key(cfg.seed, g, eta, th), g=g, eta=eta, theta_t_deg=th,
+                                               n_photons=o.n_photons, n_azimuth=o.n_azimuth, batch=o.batch,
+                                               progress=False, seed=cfg.seed)
+                    save_oblique_table(node, path)
+                dt = time.perf_counter() - t0
+                ctx.timings.add("oblique.build_s", dt)
+                ctx.log(f"oblique g={g:.2f} eta={eta:.3f} theta_t={th:g}: {'kept' if kept else f'built in {dt:.0f} s'}")
+                nodes.append(node)
+            merged = ObliqueTable.merge(nodes)
+            out = folder / table_filename(g, eta)
+            save_oblique_table(merged, out)
+            rows.append({"g": g, "eta": eta, "theta_t_deg": list(merged.theta_t_deg), "file": str(out),
+                         "bytes": os.path.getsize(out), "n_photons": o.n_photons, "loadavg": os.getloadavg()[0]})
+    return rows
+
+
+def oblique_check(cfg, ctx):
+    """The beam-spot slices' multiple-scattering map (``mc_table``: the
+    shipped oblique tables; and the radial source of the normal-incidence
+    tables, as before them) against the slab walk's map (all exits minus the
+    once-scattered ones) of the seed material at each incidence and Δn:
+    rel. L2 over the map, beside the walk's own noise (its pixels' standard
+    errors, √(σ² − σ₁²) for the multiple part)."""
+    import math
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from birefjax import scatter
+    from birefjax.materials import seed_table2_medium
+    from birefjax.montecarlo import simulate_slab
+    from birefjax.optics.frame import beam_direction
+    from birefjax.render import RenderSettings, beam_spot_maps
+
+    o = cfg.oblique
+    h, npx = o.check_half_width, o.check_pixels
+    edges = np.linspace(-h, h, npx + 1)
+    xs = jnp.asarray(0.5 * (edges[1:] + edges[:-1]))
+    rows = []
+    for i, (dn, inc) in enumerate((d, a) for d in o.check_delta_n for a in o.check_incidence_deg):
+        tilt = math.radians(o.check_axis_theta_deg)
+        med = seed_table2_medium(optic_axis=(math.sin(tilt), 0.0, math.cos(tilt)))
+        med = type(med)(med.sigma_a, med.sigma_s, med.g, n_o=med.n_o, delta_n=dn, optic_axis=med.optic_axis,
+                        n_outside=med.n_outside)
+        t0 = time.perf_counter()
+        res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 7), i), med, n_photons=o.check_photons,
+                            r_edges=[0.0, h], incidence_deg=inc, map_half_width=h, map_pixels=npx, progress=False)
+        mc_s = time.perf_counter() - t0
+        walk = np.asarray(res.surface_map - res.single_surface_map, np.float64)
+        err = np.sqrt(np.maximum(res.surface_map_errors ** 2 - res.single_surface_map_errors ** 2, 0))
+        norm = float(np.sqrt(np.sum(walk ** 2)))
+        noise = float(np.sqrt(np.sum(err ** 2)) / norm)
+        row = {"delta_n": dn, "incidence_deg": inc, "n_photons": o.check_photons, "mc_s": mc_s, "walk_noise": noise}
+        st = RenderSettings(single_o=False, single_e=False, multiple=True, profile="mc_table").for_medium(dn)
+        st = st.replace(single_e=dn != 0)
+        d = beam_direction(math.radians(inc))
+        for name, fn in (("oblique", None), ("radial", "mc_table")):
+            m = np.asarray(beam_spot_maps(d, med, xs, xs, st, supersample=2,
+                                          profile_fn=None if fn is None else scatter.profile(fn))["multiple"],
+                           np.float64)
+            m = m.reshape(walk.shape)
+            rel = float(np.sqrt(np.sum((m - walk) ** 2)) / norm)
+            row[name] = {"rel_l2": rel, "beyond_noise": math.sqrt(max(rel * rel - noise * noise, 0.0)),
+                         "total_ratio": float(m.sum() / walk.sum())}
+        rows.append(row)
+        ctx.log(f"oblique check dn={dn:+.3f} {inc:g} deg ({o.check_photons} photons, noise {noise:.4f}): "
+                f"oblique tables {row['oblique']['rel_l2']:.4f} (beyond noise {row['oblique']['beyond_noise']:.4f}), "
+                f"radial source {row['radial']['rel_l2']:.4f}")
+    ctx.write_json("oblique_check.json", {"rows": rows})
+    return rows
 
 
 def few_key(seed, g, eta, k_max):
@@ -202,6 +341,12 @@ def run(cfg, ctx):
         rows.append(_table(cfg, ctx, folder / table_filename(g, eta), shown, g, eta))
     out = {"folder": str(shown), "tables": rows, "total_bytes": sum(r["bytes"] for r in rows),
            "n_built": sum(not r["skipped"] for r in rows)}
+    if cfg.oblique.build:
+        ob = ctx.resolve(cfg.oblique.folder) if cfg.oblique.folder else ctx.out_dir
+        ob.mkdir(parents=True, exist_ok=True)
+        out["oblique"] = oblique_tables(cfg, ctx, ob)
+    if cfg.oblique.check_photons > 0:
+        out["oblique_check"] = oblique_check(cfg, ctx)
     if cfg.check.n_photons > 0:
         out["check"] = _check(cfg, ctx, folder if cfg.check.folder == "" else
                               (None if cfg.check.folder == "shipped" else ctx.resolve(cfg.check.folder)))

@@ -25,16 +25,19 @@ from .replay import record_mesh_walk as record_mesh_walk
 from .replay import replay_face_exitance as replay_face_exitance
 from .slab import SlabResult as SlabResult
 from .slab import simulate_slab as simulate_slab
+from .tables import build_oblique_table as build_oblique_table
 from .tables import build_profile_table as build_profile_table
 from .tables import build_slab_node as build_slab_node
 from .tables import default_k_edges as default_k_edges
 from .tables import default_k_max as default_k_max
 from .tables import default_rho_edges as default_rho_edges
+from .tables import oblique_k_edges as oblique_k_edges
+from .tables import save_oblique_table as save_oblique_table
 from .tables import save_profile_table as save_profile_table
 from .tables import save_slab_table as save_slab_table
 
 __all__ = [
-    "MeshResult", "PencilBeam", "ProfileTable", "ReplayImageModel", "SlabResult", "WalkRecord", "build_profile_table", "build_slab_node",
+    "MeshResult", "PencilBeam", "ProfileTable", "ReplayImageModel", "SlabResult", "WalkRecord", "build_oblique_table", "build_profile_table", "build_slab_node", "oblique_k_edges", "save_oblique_table",
     "check_mesh_source", "default_k_edges", "default_k_max", "default_rho_edges", "record_mesh_walk", "replay_face_exitance",
     "save_profile_table", "save_slab_table", "simulate_mesh", "simulate_slab",
 ]

@@ -19,8 +19,8 @@ Layout and loop structure (chosen by measurement on the 2-core CPU):
   seeded once from the JAX key with threefry; threefry per step cost more
   than the whole transport step here.
 
-Optional (radius, interaction-count) tally of lit-face exits
-(``Static.tally_radial``/``tally_k`` > 0, :func:`_tally_interactions`): a
+Optional (radius[, azimuth], interaction-count) tally of lit-face exits
+(``Static.tally_radial``/``tally_k`` > 0, ``tally_azimuth``, :func:`_tally_interactions`): a
 static switch, so the plain walk is unchanged without it; with it a photon
 reaching ``Params.k_max`` interactions stops (status ``TRUNCATED``) and its
 weight is booked apart. Uniaxial optics are called in (n_o, Δn).
@@ -81,6 +81,11 @@ class Static(NamedTuple):
     # tally_radial · tally_k rows after the lit face's); False = the plain
     # lit-face tally (the half-space tables' program, unchanged)
     tally_far: bool = False
+    # with the tally on: azimuth bins of the lit-face exits over φ ∈ [0, π]
+    # (φ = atan2(|y|, x), from the beam's plane of incidence towards +x,
+    # folded in y); the radial index becomes ir · tally_azimuth + iφ
+    # (0 = off: the radial tally, the normal-incidence tables' program)
+    tally_azimuth: int = 0
     # the boundary kind (hashable; None = PLANES, the slab)
     boundary: object = None
 
@@ -170,7 +175,7 @@ def n_lane_sums(static: Static) -> int:
 
 
 def n_hist(static: Static) -> int:
-    return (2 if static.tally_far else 1) * static.tally_radial * static.tally_k + 1
+    return (2 if static.tally_far else 1) * static.tally_radial * max(1, static.tally_azimuth) * static.tally_k + 1
 
 
 # ---------------------------------------------------------------- RNG
@@ -632,6 +637,11 @@ def _tally_interactions(static: Static, p: Params, L: Lanes, top, r_w, hist):
     k = L.n_scatter
     ik = jnp.searchsorted(p.tally_k_edges, k, side="right").astype(jnp.int32) - 1
     ok = top & (ir >= 0) & (ir < static.tally_radial) & (ik >= 0) & (ik < static.tally_k)
+    if static.tally_azimuth:  # (radius, azimuth) cell of the exit, φ = atan2(|y|, x) ∈ [0, π]
+        na = static.tally_azimuth
+        phi = jnp.arctan2(jnp.abs(L.pos[1]), L.pos[0])
+        ia = jnp.clip(jnp.floor(phi * (na / math.pi)).astype(jnp.int32), 0, na - 1)
+        ir = ir * na + ia
     idx = jnp.where(ok, ir * static.tally_k + ik, dump)
     dk = (k - p.tally_k_edges[jnp.clip(ik, 0, static.tally_k)]).astype(dtype)
     vals = jnp.stack([r_w, r_w * r_w, r_w * dk, r_w * dk * dk], axis=1)

@@ -80,6 +80,8 @@ class SlabResult(eqx.Module):
     k_lo = ``tally_k_edges[j]``. ``truncated`` / ``truncated_stderr``: weight
     per incident photon of photons stopped at K_max = ``tally_k_edges[-1]``
     interactions (kept in ``energy_balance``; 0 without the tally).
+    With ``tally_azimuth_bins`` = n_φ the tally is ``(n_r, n_φ, n_k, 4)``,
+    azimuth bin j holding exits with jπ/n_φ ≤ atan2(|y|, x) < (j + 1)π/n_φ.
     ``far_interaction_tally`` (with ``tally_far_face``): the same sums for
     far-face exits (radius on the face z = thickness).
 
@@ -239,6 +241,8 @@ def simulate_slab(
     tally_k_edges=None,
     k_max=None,
     tally_far_face=False,
+    tally_azimuth_bins=0,
+    entry_theta_t_deg=None,
     **legacy,
 ) -> SlabResult:
     r"""Photon-packet Monte Carlo for a slab under a pencil beam.
@@ -308,6 +312,17 @@ def simulate_slab(
       beam's axis on the face z = thickness) are tallied too, into
       ``far_interaction_tally`` (a static switch: without it the walk's
       compiled program is the lit-face one).
+    - ``tally_azimuth_bins``: with the tally (lit face only), also bin the
+      exits by azimuth φ = atan2(|y|, x) ∈ [0, π] (from the plane of
+      incidence, towards +x; folded in y) into that many equal bins:
+      ``interaction_tally`` is then ``(n_r, n_φ, n_k, 4)`` (0: off).
+    - ``entry_theta_t_deg``: the isotropic walk's photons start inside at the
+      origin along the internal polar angle θ_t (degrees, in the x–z plane,
+      towards +x) with the whole weight 1 (no specular reflection, so every
+      tally is per entering photon): the oblique tables' source, any θ_t in
+      [0, 90), also beyond the refraction limit of the medium's own index
+      (the e-ray of a uniaxial medium). None (default): the beam of
+      ``incidence_deg`` refracted at the face.
 
     Deprecated (one release): the old form without a medium, with keywords
     ``sigma_a, sigma_s, g, eta`` (isotropic, relative index) and, for a
@@ -332,12 +347,14 @@ def simulate_slab(
                      weight_threshold=weight_threshold, roulette_chance=roulette_chance, max_iterations=max_iterations,
                      flush_every=flush_every, fresnel_method=fresnel_method, streams=streams, devices=devices,
                      progress=progress, dtype=dtype, tally_r_edges=tally_r_edges, tally_k_edges=tally_k_edges, k_max=k_max,
-                     tally_far_face=tally_far_face)
+                     tally_far_face=tally_far_face, tally_azimuth_bins=tally_azimuth_bins,
+                     entry_theta_t_deg=entry_theta_t_deg)
 
 
 def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_deg, map_half_width, map_pixels, batch,
               chunk_photons, weight_threshold, roulette_chance, max_iterations, flush_every, fresnel_method, streams,
-              devices, progress, dtype, tally_r_edges, tally_k_edges, k_max, tally_far_face=False) -> SlabResult:
+              devices, progress, dtype, tally_r_edges, tally_k_edges, k_max, tally_far_face=False, tally_azimuth_bins=0,
+              entry_theta_t_deg=None) -> SlabResult:
     """:func:`simulate_slab` on the walk's medium ``wm`` (walk frame)."""
     n_photons = int(n_photons)
     if n_photons < 1:
@@ -357,6 +374,11 @@ def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_
     tally = tally_r_edges is not None
     if tally_far_face and not tally:
         raise ValueError("tally_far_face needs tally_r_edges and tally_k_edges")
+    n_az = int(tally_azimuth_bins)
+    if n_az and (not tally or tally_far_face or n_az < 0):
+        raise ValueError("tally_azimuth_bins needs the lit-face tally (tally_r_edges, tally_k_edges, no far face)")
+    if entry_theta_t_deg is not None and (birefringent or not 0.0 <= float(entry_theta_t_deg) < 90.0):
+        raise ValueError("entry_theta_t_deg needs the isotropic walk and 0 <= theta_t < 90 degrees")
     if tally:
         tr = np.asarray(tally_r_edges, np.float64)
         tk = np.asarray(tally_k_edges)
@@ -386,6 +408,7 @@ def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_
         tally_radial=tr.size - 1 if tally else 0,
         tally_k=tk.size - 1 if tally else 0,
         tally_far=bool(tally_far_face),
+        tally_azimuth=n_az,
     )
     f = lambda x: jnp.asarray(x, dtype)
     d_in = to_walk_frame(beam_direction(math.radians(float(incidence_deg)), dtype))
@@ -408,6 +431,9 @@ def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_
         axis, n_o_, dn_, n_out = normal, f(eta), f(0.0), f(1.0)
         specular = float(fresnel_dielectric(d_in[2], f(1.0), f(eta)).R)
         k_o = refract_ordinary(d_in, normal, f(1.0), f(eta)).direction
+        if entry_theta_t_deg is not None:  # the source inside, weight 1 (the tables' entering photon)
+            th = math.radians(float(entry_theta_t_deg))
+            k_o, specular = f([math.sin(th), 0.0, math.cos(th)]), 0.0
         launch_k = launch_s = jnp.stack([k_o, k_o])
         p_e = 0.0
         eta_iso = f(eta)
@@ -429,7 +455,8 @@ def _simulate(key, wm: _WalkMedium, *, n_photons, r_edges, thickness, incidence_
     res = dataclasses.replace(res, n_streams=n_streams, n_devices=n_dev)
     if not tally:
         return res
-    faces = sum(o[4] for o in outs)[:-1].reshape(-1, static.tally_radial, static.tally_k, K.N_HIST_COLUMNS)
+    cells = (static.tally_radial, n_az) if n_az else (static.tally_radial,)
+    faces = sum(o[4] for o in outs)[:-1].reshape((-1,) + cells + (static.tally_k, K.N_HIST_COLUMNS))
     trunc, trunc_e = _mean_and_stderr(lane_sums[K.N_LANE_SUMS], lane_sums[K.N_LANE_SUMS + 1], n_photons)
     return dataclasses.replace(
         res, tally_r_edges=tr, tally_k_edges=tk.astype(np.int64), interaction_tally=faces[0],

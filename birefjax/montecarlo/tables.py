@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 from ..medium import Medium
-from ..scatter.tables import ProfileTable, SlabTable
+from ..scatter.tables import ObliqueTable, ProfileTable, SlabTable
 from .slab import simulate_slab
 
 RHO_PER_DECADE = 10  # log-spaced ρ̃ annuli per decade
@@ -132,6 +132,67 @@ def _tally_table(h, res, *, key, g, eta, rho, ks, k_max, n_photons, batch, dtype
     )
 
 
+OBLIQUE_K_EXACT = 16  # oblique tables: k = 1 … 16 binned exactly
+OBLIQUE_K_PER_OCTAVE = 4  # then 4 integer bins per octave (the k moments carry the rest)
+N_AZIMUTH = 16  # oblique tables: azimuth bins over [0, π]
+
+
+def oblique_k_edges() -> np.ndarray:
+    """Integer k edges of the oblique tables: 1, …, 16, then 4 per octave
+    (rounded) up to 2¹⁸ (72 bins instead of the radial tables' 159: the
+    (ρ̃, φ, k) tally is 16× larger, and the cumulant form of the bins' aᵏ
+    average needs only their k moments)."""
+    octaves = int(round(math.log2(K_TOP / OBLIQUE_K_EXACT)))
+    logs = np.round(OBLIQUE_K_EXACT * 2.0 ** (np.arange(1, octaves * OBLIQUE_K_PER_OCTAVE + 1) / OBLIQUE_K_PER_OCTAVE))
+    return np.unique(np.concatenate([np.arange(1, OBLIQUE_K_EXACT + 1), logs])).astype(np.int64)
+
+
+def _baseline_walk(key, g, eta, n_photons, rho_edges, ks, k_max, *, batch=1024, streams=None, devices=None,
+                   progress=None, dtype=None, **tally):
+    """The σa = 0, σs = σt = 1 half-space walk of the tables with its
+    interaction tally on ``rho_edges`` × ``ks`` (``tally``: more
+    :func:`simulate_slab` keywords). Returns ``(result, ρ̃ edges, K_max, start time)``."""
+    rho = default_rho_edges() if rho_edges is None else np.asarray(rho_edges, np.float64)
+    k_max = default_k_max(g) if k_max is None else int(k_max)
+    if not (rho[0] == 0 and np.isinf(rho[-1])):
+        raise ValueError("rho_edges must start at 0 and end at inf")
+    walk_rho = rho.copy()
+    walk_rho[-1] = 1e30  # the kernel needs finite edges: the outer annulus ends beyond any exit
+    t0 = time.time()
+    res = simulate_slab(
+        key, Medium(0.0, 1.0, g, n_o=eta), n_photons=n_photons, thickness=math.inf, r_edges=[0.0, 1.0],
+        map_pixels=1, batch=batch, streams=streams, devices=devices, progress=progress, dtype=dtype,
+        tally_r_edges=walk_rho, tally_k_edges=ks, k_max=k_max, **tally,
+    )
+    return res, rho, k_max, t0
+
+
+def build_oblique_table(key, *, g, eta, theta_t_deg, n_photons, n_azimuth=N_AZIMUTH, k_max=None, rho_edges=None,
+                        k_edges=None, seed=None, **walk) -> ObliqueTable:
+    r"""Baseline half-space run (σa = 0, σs = σt = 1) for a pencil beam that
+    enters at the origin along the internal polar angle ``theta_t_deg``
+    (degrees; :func:`simulate_slab` with ``entry_theta_t_deg``, weight 1 per
+    entering photon), tallied by (ρ̃ = σt r, φ, k) with φ = atan2(|y|, x) in
+    ``n_azimuth`` bins over [0, π]: an :class:`birefjax.scatter.tables.ObliqueTable`
+    with the one θ node (merge nodes with :meth:`ObliqueTable.merge`). By
+    scale invariance (σt is the only length) it gives R(x, y) of every
+    (σa, σs′) for that θ_t exactly, as :func:`build_profile_table` gives R(r)
+    at normal incidence. Other arguments as :func:`build_profile_table`
+    (``k_edges`` default :func:`oblique_k_edges`; ``walk``: ``batch``,
+    ``streams``, ``devices``, ``progress``, ``dtype``).
+    """
+    ks = oblique_k_edges() if k_edges is None else np.asarray(k_edges, np.int64)
+    na = int(n_azimuth)
+    res, rho, k_max, t0 = _baseline_walk(key, g, eta, n_photons, rho_edges, ks, k_max, tally_azimuth_bins=na,
+                                         entry_theta_t_deg=float(theta_t_deg), **walk)
+    extra = {"theta_t_deg": float(theta_t_deg), "n_azimuth": na}
+    kw = dict(key=key, g=g, eta=eta, rho=rho, ks=ks, k_max=k_max, n_photons=n_photons, batch=walk.get("batch", 1024),
+              dtype=walk.get("dtype"), seed=seed, t0=t0, extra=extra)
+    nodes = tuple(_tally_table(res.interaction_tally[:, j], res, **kw) for j in range(na))
+    return ObliqueTable(g=float(g), eta=float(eta), theta_t_deg=np.array([float(theta_t_deg)]), n_azimuth=na,
+                        nodes=nodes)
+
+
 def build_slab_node(
     key,
     *,
@@ -191,3 +252,4 @@ def save_profile_table(table: ProfileTable, path):
 
 
 save_slab_table = save_profile_table  # a SlabTable has the same ``to_bytes``
+save_oblique_table = save_profile_table  # and an ObliqueTable

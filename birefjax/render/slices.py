@@ -435,6 +435,48 @@ def _pixel_averages(terms, xs, ys, ss: int, ch_shape) -> dict:
     return out
 
 
+def oblique_source(settings: RenderSettings, profile_fn, medium) -> bool:
+    """Whether the slices' multiple scattering comes from the oblique tables
+    (:func:`birefjax.scatter.tables.oblique.oblique_profile`): the registry
+    profile ``"mc_table"`` (no ``profile_fn`` given) and oblique tables that
+    cover the medium's g and η_o = n_o/n_outside (concrete values; traced
+    ones are clamped to the tables)."""
+    if profile_fn is not None or settings.profile != "mc_table":
+        return False
+    from ..scatter.tables.oblique import covers
+
+    return covers(medium.g, medium.n_o / medium.n_outside)
+
+
+def oblique_multiple(X, Y, ray, medium, modes, *, ch: bool = False):
+    r"""Multiple-scattering exitance at surface points (X, Y) (mm) per unit
+    power entering along the internal ray ``ray`` (3,) at the origin, through
+    the exit modes ``modes`` (:class:`birefjax.scatter.BoundaryModes`):
+    $\sum_k w_k R(x', y'; \eta_k, 	heta_t)$ with the oblique tables
+    (:func:`birefjax.scatter.tables.oblique.oblique_profile`), θ_t the ray's
+    polar angle from the inward normal and (x', y') the points in the frame
+    of the ray's azimuth ψ (x' along the ray's projection on the face).
+    ``ch``: the medium has a channel axis (appended to the points). Finite
+    gradients at normal incidence (the azimuth's atan2 guarded where the ray
+    has no tangential part)."""
+    from .._numerics import safe_sqrt
+    from ..scatter.tables.oblique import oblique_profile
+
+    rx, ry = ray[0], ray[1]
+    s2 = rx * rx + ry * ry
+    tang = s2 > 0
+    st = safe_sqrt(s2)
+    theta = jnp.arctan2(st, jnp.abs(ray[2]))
+    cx = jnp.where(tang, rx, 1.0) / jnp.where(tang, st, 1.0)
+    sy = jnp.where(tang, ry, 0.0) / jnp.where(tang, st, 1.0)
+    xr, yr = X * cx + Y * sy, Y * cx - X * sy
+    if ch:
+        xr, yr = xr[..., None], yr[..., None]
+    K = modes.eta.shape[-1]
+    return sum(modes.weight[..., k] * oblique_profile(xr, yr, medium.sigma_a, medium.sigma_s_prime, modes.eta[..., k],
+                                                      theta, g=medium.g) for k in range(K))
+
+
 def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=None, supersample: int = 1) -> dict:
     """Surface maps of a pencil beam along ``d`` hitting the slab at the origin.
 
@@ -462,6 +504,7 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
     if settings.multiple:
         from ..scatter import BoundaryModes, boundary_modes, modes_profile
 
+        oblique = oblique_source(settings, profile_fn, medium)
         if profile_fn is None:
             from .image import resolve_profile
 
@@ -478,6 +521,12 @@ def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=No
         def multiple(X, Y):
             r = jnp.sqrt(X * X + Y * Y)[..., None] if ch_shape else jnp.sqrt(X * X + Y * Y)
             return T * modes_profile(profile_fn, r, medium.sigma_a, medium.sigma_s_prime, modes, g=medium.g)
+
+        if oblique:
+            entries = [(ent.T_o, ent.ray_o)] + ([(ent.T_e, ent.ray_e)] if settings.single_e else [])
+
+            def multiple(X, Y):  # noqa: F811 (the oblique tables replace the radial source)
+                return sum(T_k * oblique_multiple(X, Y, ray, medium, modes, ch=bool(ch_shape)) for T_k, ray in entries)
 
     def terms(X, Y):
         """The three maps at points (X, Y) of any shape: X.shape + ch."""

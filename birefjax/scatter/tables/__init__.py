@@ -47,6 +47,7 @@ from .exact import tabulated_profile_exact as tabulated_profile_exact
 from .exact import tabulated_total_exact as tabulated_total_exact
 from .format import FORMAT as FORMAT
 from .format import SLAB_FORMAT as SLAB_FORMAT
+from .format import ObliqueTable as ObliqueTable
 from .format import ProfileTable as ProfileTable
 from .format import SlabTable as SlabTable
 from .format import table_filename as table_filename

@@ -91,9 +91,18 @@ def _effective_exits(C, inv_n, axis=None):
         return np.where(s2 > 0, s1 * s1 / np.where(s2 > 0, s2, 1.0), 0.0)
 
 
-def _one_table(t, cols, min_count):
+def _pool_starts(t, cols, min_count):
+    """The pooled groups' first bins of one table's part (:func:`_pooled_starts`)."""
+    C = np.asarray(t.merged_counts, np.float64)[:, cols]
+    inv_n = 1.0 / t.column_photons[cols]
+    need = min(min_count, max(25.0, _effective_exits(C, inv_n) / 16))
+    return _pooled_starts(_effective_exits(C, inv_n, axis=-1), need)
+
+
+def _one_table(t, cols, min_count, starts=None):
     """(counts, mean, var, ρ̃ edges) of one table's part, sparse bins pooled
-    (counts add; k moments combine exactly: mean of means, var = E[v + m²] − mean²)."""
+    (counts add; k moments combine exactly: mean of means, var = E[v + m²] − mean²);
+    ``starts``: the groups to pool (default: this table's own, :func:`_pool_starts`)."""
     rho = np.asarray(t.rho_edges, np.float64)
     C = np.asarray(t.merged_counts, np.float64)[:, cols]
     M = np.asarray(t.k_offset_mean, np.float64)[:, cols]
@@ -101,9 +110,7 @@ def _one_table(t, cols, min_count):
     if min_count <= 0:
         return C, M, V, rho
     n_fin = rho.size - 2
-    inv_n = 1.0 / t.column_photons[cols]
-    need = min(min_count, max(25.0, _effective_exits(C, inv_n) / 16))
-    st = _pooled_starts(_effective_exits(C, inv_n, axis=-1), need)
+    st = _pool_starts(t, cols, min_count) if starts is None else starts
     pool = lambda x: np.concatenate([np.add.reduceat(x[:n_fin], st, axis=0), x[n_fin:]], axis=0)
     s1, s2, C = pool(C * M), pool(C * (V + M * M)), pool(C)
     safe = np.maximum(C, 1)
@@ -112,12 +119,17 @@ def _one_table(t, cols, min_count):
     return C, M, V, np.concatenate([rho[st], rho[-2:]])
 
 
-def bin_arrays(tables, dtype, part="total", min_count=0) -> BinArrays:
+def bin_arrays(tables, dtype, part="total", min_count=0, pool_with=None) -> BinArrays:
     """Evaluation arrays of ``tables`` (stacked in order) for the k columns of
     ``part``; ``min_count`` > 0 pools each table's sparse ρ̃ bins
-    (:func:`_one_table`), then pads them to a common count at the centre."""
+    (:func:`_one_table`), then pads them to a common count at the centre.
+    ``pool_with`` (one table per table, optional): pool each table's bins as
+    that table's own pooling groups them (the azimuth bins of an oblique node
+    pooled alike, by the counts of their sum)."""
     cols = COLUMNS[part]
-    per = [_one_table(t, cols, min_count) for t in tables]
+    refs = [None] * len(tables) if pool_with is None else list(pool_with)
+    per = [_one_table(t, cols, min_count, None if ref is None or min_count <= 0 else _pool_starts(ref, cols, min_count))
+           for t, ref in zip(tables, refs, strict=True)]
     n = max(c.shape[0] for c, *_ in per)
     out = {k: [] for k in ("lc", "m", "v", "area", "node", "width", "pad")}
     for (C, M, V, rho), t in zip(per, tables, strict=True):

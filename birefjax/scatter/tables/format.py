@@ -24,6 +24,7 @@ from ...errors import InputError
 
 FORMAT = "birefjax-profile-table/1"
 SLAB_FORMAT = "birefjax-slab-table/1"  # finite-thickness tables (:class:`SlabTable`)
+OBLIQUE_FORMAT = "birefjax-oblique-table/1"  # oblique pencil beams (:class:`ObliqueTable`)
 
 
 def table_filename(g, eta) -> str:
@@ -389,4 +390,129 @@ class SlabTable(eqx.Module):
         return t
 
 
-__all__ = ["FORMAT", "SLAB_FORMAT", "ProfileTable", "SlabTable", "table_filename", "width_one_columns"]
+# ---------------------------------------------------------------- the oblique variant
+_OBLIQUE_PER_NODE = ("n_photons", "truncated", "k_max")
+
+
+class ObliqueTable(eqx.Module):
+    r"""Half-space tables of one (g, η) for oblique pencil beams: per internal
+    polar angle node θ_t (``theta_t_deg``, degrees, increasing), one baseline
+    run (σa = 0, σt = 1, the beam entering at the origin along θ_t in the x–z
+    plane, towards +x; :func:`birefjax.montecarlo.build_oblique_table`)
+    tallied by (ρ̃, φ, k), φ = atan2(|y|, x) in ``n_azimuth`` equal bins over
+    [0, π] (the exitance is even in y). ``nodes[i * n_azimuth + j]`` is the
+    :class:`ProfileTable` of θ node i and azimuth bin j: the exits of that
+    bin, on the node's photons (``n_photons``, ``truncated``, ``k_max`` and
+    the provenance shared by the node's bins). A bin covers 1/n_azimuth of
+    each annulus of the plane, so its exit density is ``n_azimuth`` × its
+    table's R̃ (the evaluator's factor).
+
+    File: one compressed ``.npz`` per (g, η), ``format =
+    "birefjax-oblique-table/1"``, the counts and k moments stacked
+    ``(n_θ, n_φ, n_ρ, n_k)`` (``papers/oblique-tables.md``).
+    """
+
+    g: float = eqx.field(static=True)
+    eta: float = eqx.field(static=True)
+    theta_t_deg: np.ndarray
+    n_azimuth: int = eqx.field(static=True)
+    nodes: tuple
+
+    def node_tables(self, i) -> tuple:
+        """The ``n_azimuth`` bin tables of θ node ``i``."""
+        return tuple(self.nodes[i * self.n_azimuth:(i + 1) * self.n_azimuth])
+
+    def node(self, i) -> "ObliqueTable":
+        """The one-node table of θ node ``i``."""
+        return ObliqueTable(g=self.g, eta=self.eta, theta_t_deg=np.asarray(self.theta_t_deg)[i:i + 1],
+                            n_azimuth=self.n_azimuth, nodes=self.node_tables(i))
+
+    @staticmethod
+    def merge(tables) -> "ObliqueTable":
+        """One table from tables of the same (g, η, n_azimuth) (their nodes
+        sorted by θ_t; a θ_t given twice keeps the later table's node)."""
+        tables = list(tables)
+        t0 = tables[0]
+        if any(abs(t.g - t0.g) > 1e-9 or abs(t.eta - t0.eta) > 1e-9 or t.n_azimuth != t0.n_azimuth for t in tables):
+            raise ValueError("oblique tables of different (g, eta, n_azimuth) cannot be merged")
+        by = {}
+        for t in tables:
+            for i, th in enumerate(np.asarray(t.theta_t_deg, np.float64)):
+                by[float(th)] = t.node_tables(i)
+        ths = sorted(by)
+        return ObliqueTable(g=t0.g, eta=t0.eta, theta_t_deg=np.asarray(ths), n_azimuth=t0.n_azimuth,
+                            nodes=sum((tuple(by[th]) for th in ths), ()))
+
+    def to_bytes(self) -> bytes:
+        """The ``.npz`` (compressed) file content; :meth:`load` reads it back."""
+        n, na = len(self.theta_t_deg), self.n_azimuth
+        T0 = self.nodes[0]
+        if any(t.few_counts is not None for t in self.nodes):
+            raise ValueError("oblique tables carry no few-interaction supplement")
+        heads = [self.nodes[i * na] for i in range(n)]
+        stack = lambda f, dt: np.stack([np.asarray(getattr(t, f), dt) for t in self.nodes]).reshape(
+            (n, na) + np.shape(T0.counts))
+        out = dict(
+            format=np.array(OBLIQUE_FORMAT), g=np.float64(self.g), eta=np.float64(self.eta),
+            theta_t_deg=np.asarray(self.theta_t_deg, np.float64), n_azimuth=np.int64(na),
+            rho_edges=np.asarray(T0.rho_edges, np.float64), k_edges=np.asarray(T0.k_edges, np.int64),
+            counts=stack("counts", np.int64), k_offset_mean=stack("k_offset_mean", np.float32),
+            k_offset_var=stack("k_offset_var", np.float32),
+            provenance=np.array(json.dumps([json.loads(t.provenance) for t in heads], sort_keys=True)),
+            **{f: np.asarray([getattr(t, f) for t in heads], np.int64) for f in _OBLIQUE_PER_NODE},
+        )
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **out)
+        return buf.getvalue()
+
+    @classmethod
+    def load(cls, path, *, g=None, eta=None) -> "ObliqueTable":
+        """Read an oblique table file; with ``g``/``eta`` given, check it was
+        built for them. A missing, unreadable or inconsistent file raises a
+        one-line :class:`InputError` naming it."""
+        path = Path(path)
+        d = read_npz(path, "oblique table file")
+        need = ("format", "g", "eta", "theta_t_deg", "n_azimuth", "rho_edges", "k_edges", "counts", "k_offset_mean",
+                "k_offset_var", "provenance", *_OBLIQUE_PER_NODE)
+        missing = [k for k in need if k not in d]
+        if missing:
+            raise InputError(f"oblique table lacks {', '.join(missing)}", path=path)
+        if str(d["format"]) != OBLIQUE_FORMAT:
+            raise InputError(f"oblique table format {str(d['format'])!r}, expected {OBLIQUE_FORMAT!r}", path=path)
+        th = np.asarray(d["theta_t_deg"], np.float64)
+        n, na = th.size, int(d["n_azimuth"])
+        if th.ndim != 1 or n < 1 or np.any(th < 0) or np.any(th >= 90) or np.any(np.diff(th) <= 0) or na < 1:
+            raise InputError("inconsistent oblique table: theta_t_deg must rise within [0, 90), n_azimuth >= 1",
+                             path=path)
+        try:
+            prov = json.loads(str(d["provenance"]))
+        except ValueError as e:
+            raise InputError(f"oblique table provenance is not JSON ({e})", path=path) from None
+        shape = (n, na, len(d["rho_edges"]) - 1, len(d["k_edges"]) - 1)
+        if any(np.shape(d[k]) != shape for k in ("counts", "k_offset_mean", "k_offset_var")) or len(prov) != n \
+                or any(np.shape(d[k]) != (n,) for k in _OBLIQUE_PER_NODE):
+            raise InputError(f"inconsistent oblique table: per-node fields do not all have the shape {shape}", path=path)
+        nodes = []
+        for i in range(n):
+            if d["counts"][i].sum() + int(d["truncated"][i]) > int(d["n_photons"][i]):
+                raise InputError(f"inconsistent oblique table, node {i}: exits exceed n_photons", path=path)
+            for j in range(na):
+                t = ProfileTable(
+                    g=float(d["g"]), eta=float(d["eta"]), rho_edges=d["rho_edges"], k_edges=d["k_edges"],
+                    counts=d["counts"][i, j], k_offset_mean=d["k_offset_mean"][i, j],
+                    k_offset_var=d["k_offset_var"][i, j], n_photons=int(d["n_photons"][i]),
+                    truncated=int(d["truncated"][i]), k_max=int(d["k_max"][i]),
+                    provenance=json.dumps(prov[i], sort_keys=True),
+                )
+                problem = t._consistency_problem()
+                if problem:
+                    raise InputError(f"inconsistent oblique table, node {i} bin {j}: {problem}", path=path)
+                nodes.append(t)
+        t = cls(g=float(d["g"]), eta=float(d["eta"]), theta_t_deg=th, n_azimuth=na, nodes=tuple(nodes))
+        for name, want, got in (("g", g, t.g), ("eta", eta, t.eta)):
+            if want is not None and abs(float(want) - got) > 1e-9:
+                raise InputError(f"oblique table built for {name} = {got}, expected {float(want)}", path=path)
+        return t
+
+
+__all__ = ["FORMAT", "OBLIQUE_FORMAT", "SLAB_FORMAT", "ObliqueTable", "ProfileTable", "SlabTable", "table_filename", "width_one_columns"]

@@ -158,29 +158,41 @@ def _build_rows(grid, folder, dtype_name, part, kind):
             x0, hx = np.zeros(T), np.ones(T)
         else:
             parts = ("multiple",) if part != "single" else ()
-            As = [grid_arrays(folder, dtype_name, p, pooled=True)[1] for p in parts]
-            # the exact evaluator is constant below the last-but-one placeholder node
-            # (placeholders repeat the first real node; zero slopes there)
-            ends = [(np.asarray(A.log_node, np.float64)[np.arange(T), np.maximum(np.asarray(A.n_pad) - 2, 0)],
-                     np.asarray(A.log_node, np.float64)[:, -1]) for A in As]
-            n_x = int(math.ceil(max((np.max(hi - lo) for lo, hi in ends), default=0.0) / (math.log(10.0) / X_PER_DECADE))) + 3
-            rows, x0, hx = [np.zeros((0, n_x + 1))], [np.zeros(0)], [np.zeros(0)]
-            for A, (first, last) in zip(As, ends, strict=True):
-                h = (last - first) / (n_x - 3)
-                x = (first - h)[:, None] + h[:, None] * np.arange(n_x)
-                vals = np.array(_exact_part_grid(A, ln_a, jnp.asarray(x, dtype)), np.float64)  # a writable copy
-                # ghosts continue the inside linearly (the exact ends are kinks)
-                vals[..., 0] = 2 * vals[..., 1] - vals[..., 2]
-                vals[..., -1] = 2 * vals[..., -2] - vals[..., -3]
-                rho_hi = np.exp(last)
-                far = np.asarray(_exact_part_grid(A, ln_a, jnp.asarray(np.log(2 * rho_hi)[:, None], dtype)), np.float64)[..., 0]
-                tail = np.minimum((far - vals[..., -2]) / rho_hi[:, None], 0)
-                rows.append(np.concatenate([vals, tail[..., None]], axis=-1).reshape(T * v.size, -1))
-                x0.append(first - h)
-                hx.append(h)
-            rows, x0, hx, n_parts = np.concatenate(rows), np.concatenate(x0), np.concatenate(hx), len(parts)
+            rows, x0, hx = profile_rows([grid_arrays(folder, dtype_name, p, pooled=True)[1] for p in parts], T, ln_a,
+                                        dtype)
+            n_parts = len(parts)
     return {"rows": np.asarray(rows, np.float64), "x0": np.asarray(x0, np.float64), "hx": np.asarray(hx, np.float64),
             "n_parts": np.asarray(n_parts)}
+
+
+def profile_rows(As, T, ln_a, dtype):
+    """The profile rows, ``x0`` and ``hx`` of :class:`InterpGrid` (float64
+    numpy) for the stacked pooled tables ``As`` (one :class:`BinArrays` of
+    ``T`` tables per part, parts stacked in order) at the v nodes' ln a:
+    the exact log R̃ of :mod:`.bins` on each table's own x nodes (common
+    count n_x), the ghosts continued linearly, and the tail slope beyond the
+    last node (outside any trace)."""
+    n_v = int(np.shape(ln_a)[0])
+    # the exact evaluator is constant below the last-but-one placeholder node
+    # (placeholders repeat the first real node; zero slopes there)
+    ends = [(np.asarray(A.log_node, np.float64)[np.arange(T), np.maximum(np.asarray(A.n_pad) - 2, 0)],
+             np.asarray(A.log_node, np.float64)[:, -1]) for A in As]
+    n_x = int(math.ceil(max((np.max(hi - lo) for lo, hi in ends), default=0.0) / (math.log(10.0) / X_PER_DECADE))) + 3
+    rows, x0, hx = [np.zeros((0, n_x + 1))], [np.zeros(0)], [np.zeros(0)]
+    for A, (first, last) in zip(As, ends, strict=True):
+        h = (last - first) / (n_x - 3)
+        x = (first - h)[:, None] + h[:, None] * np.arange(n_x)
+        vals = np.array(_exact_part_grid(A, ln_a, jnp.asarray(x, dtype)), np.float64)  # a writable copy
+        # ghosts continue the inside linearly (the exact ends are kinks)
+        vals[..., 0] = 2 * vals[..., 1] - vals[..., 2]
+        vals[..., -1] = 2 * vals[..., -2] - vals[..., -3]
+        rho_hi = np.exp(last)
+        far = np.asarray(_exact_part_grid(A, ln_a, jnp.asarray(np.log(2 * rho_hi)[:, None], dtype)), np.float64)[..., 0]
+        tail = np.minimum((far - vals[..., -2]) / rho_hi[:, None], 0)
+        rows.append(np.concatenate([vals, tail[..., None]], axis=-1).reshape(T * n_v, -1))
+        x0.append(first - h)
+        hx.append(h)
+    return np.concatenate(rows), np.concatenate(x0), np.concatenate(hx)
 
 
 def v_of(sigma_a, sigma_s):
@@ -260,5 +272,5 @@ def total_from_grid(G: InterpGrid, grid, albedo_prime, eta, g):
     return out
 
 
-__all__ = ["V_MAX", "V_MIN", "V_STEP", "X_PER_DECADE", "InterpGrid", "interp_grid", "ln_a_of_v", "log_profile",
+__all__ = ["V_MAX", "V_MIN", "V_STEP", "X_PER_DECADE", "InterpGrid", "interp_grid", "ln_a_of_v", "log_profile", "profile_rows",
            "total_from_grid", "v_cubic", "v_nodes", "v_of"]

@@ -1,0 +1,281 @@
+r"""Transport-exact surface maps of a half-space under an **oblique** pencil beam.
+
+A beam entering the half-space at the origin along the internal polar angle
+θ_t (azimuth 0: towards +x) has no length scale but 1/σt either, so one
+baseline run per θ_t without absorption gives every (σa, σs′) exactly, as the
+normal-incidence tables do (Kienle & Patterson, Phys. Med. Biol. 41, 2221
+(1996); :mod:`.evaluate`): the exits are tallied by (ρ̃ = σt r, φ, k),
+φ = atan2(|y|, x) in n_φ equal bins over [0, π]
+(:class:`~birefjax.scatter.tables.ObliqueTable`,
+:func:`birefjax.montecarlo.build_oblique_table`), and
+
+$R(x, y) = \sigma_t^2 \tilde R(\sigma_t r, \varphi; a)$,
+$\tilde R(\tilde\rho, \varphi; a) = \sum_j n_\varphi F_j(\tilde\rho; a)\, W_j(\varphi)$,
+
+with $F_j$ the bin tables' R̃ (each a :class:`ProfileTable` over its bin's
+exits: the radial machinery of :mod:`.bins` and :mod:`.interp` unchanged —
+k moments, pooling, the precomputed (ln ρ̃, ln σa/σs) grid) and $W_j$ the
+cosine series of the bin averages up to harmonic M (even in φ, so cosines
+only): the bin average of cos mφ is cos(mφ_j)·sinc(mΔ/2), Δ = π/n_φ, so
+
+$n_\varphi W_j(\varphi) = 1 + 2\sum_{m=1}^{M} \cos(m\varphi_j)\cos(m\varphi)/\mathrm{sinc}(m\Delta/2)$
+
+recovers every harmonic m ≤ M exactly from the bins (DCT-II on the bin
+centres φ_j = (j + ½)Δ; harmonics above M are dropped, and with them most of
+the bins' noise). Between θ_t and η nodes: log-linear per bin (each corner at
+the same (σa, σs′)), then the series. Multiple scattering only (k ≥ 2): the
+single part has its own exact integral (:func:`birefjax.render.single_scatter_exitance`).
+
+Measurements (interpolation in θ_t against held-out nodes, the maps against
+the slab walk at 0°–60°): ``papers/oblique-tables.md``.
+"""
+
+import functools
+from importlib import resources
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ...array_cache import cached_arrays, digest, source_digest
+from ...errors import InputError
+from .bins import MIN_BIN_COUNT, bin_arrays
+from .format import ObliqueTable, table_filename
+from .grid import cell, cell_np, is_concrete
+from .interp import InterpGrid, ln_a_of_v, log_profile, profile_rows, v_nodes
+
+N_HARMONICS = 8  # default M: cosine harmonics of the azimuth kept
+
+
+def oblique_table_dir() -> Path:
+    """Folder of the shipped oblique tables (package data)."""
+    return Path(str(resources.files("birefjax") / "data" / "oblique_tables"))
+
+
+class ObliqueGrid(eqx.Module):
+    """The oblique tables of a folder on their (g, η) grid; every table has
+    the same θ_t nodes, azimuth bins and (ρ̃, k) bins. ``tables`` in g-major
+    order; stacked bin index ((i_g·n_η + i_η)·n_θ + i_θ)·n_φ + j."""
+
+    g_values: np.ndarray
+    eta_values: np.ndarray
+    theta_t_deg: np.ndarray
+    n_azimuth: int = eqx.field(static=True)
+    tables: tuple
+    folder: str = eqx.field(static=True)
+
+
+@functools.lru_cache(maxsize=4)
+def load_oblique_grid(folder=None) -> ObliqueGrid:
+    """Load every ``g*_eta*.npz`` oblique table of ``folder`` (default: the
+    shipped ones). They must fill a (g, η) grid and share θ_t nodes and bins;
+    else a one-line :class:`InputError`."""
+    folder = Path(folder) if folder is not None else oblique_table_dir()
+    files = sorted(folder.glob("g*_eta*.npz")) if folder.is_dir() else []
+    if not files:
+        raise InputError("no oblique tables (g*_eta*.npz) found", path=folder)
+    tabs = [ObliqueTable.load(f) for f in files]
+    t0 = tabs[0]
+    for f, t in zip(files, tabs, strict=True):
+        if f.name != table_filename(t.g, t.eta):
+            raise InputError(f"holds the oblique table for g = {t.g}, eta = {t.eta} (name mismatch)", path=f)
+        b, b0 = t.nodes[0], t0.nodes[0]
+        if (t.n_azimuth != t0.n_azimuth or not np.array_equal(t.theta_t_deg, t0.theta_t_deg)
+                or not np.array_equal(b.rho_edges, b0.rho_edges) or not np.array_equal(b.k_edges, b0.k_edges)):
+            raise InputError(f"theta_t nodes, azimuth or (rho, k) bins differ from {files[0].name}", path=f)
+    gs = np.array(sorted({t.g for t in tabs}))
+    es = np.array(sorted({t.eta for t in tabs}))
+    by = {(t.g, t.eta): t for t in tabs}
+    missing = [(g, e) for g in gs for e in es if (g, e) not in by]
+    if missing:
+        raise InputError(f"the oblique tables do not fill their (g, eta) grid: none for {missing}", path=folder)
+    ordered = tuple(by[(g, e)] for g in gs for e in es)
+    return ObliqueGrid(g_values=gs, eta_values=es, theta_t_deg=np.asarray(t0.theta_t_deg, np.float64),
+                       n_azimuth=t0.n_azimuth, tables=ordered, folder=str(folder))
+
+
+@functools.lru_cache(maxsize=8)
+def _oblique_digest(folder) -> str:
+    files = sorted(Path(folder).glob("g*_eta*.npz"))
+    return digest(*[x for f in files for x in (f.name, f.read_bytes())])
+
+
+_CACHE: dict = {}
+
+
+def oblique_interp_grid(folder, dtype_name) -> InterpGrid:
+    """The precomputed (v, x) grid of every bin table of the oblique grid of
+    ``folder`` (multiple part; the rows of :func:`~.interp.profile_rows`),
+    built once per grid and dtype and kept on disk by :mod:`birefjax.array_cache`."""
+    og = load_oblique_grid(folder)
+    key = (folder, dtype_name)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is og:
+        return hit[1]
+    nodes = [n for t in og.tables for n in t.nodes]
+    # every azimuth bin of a θ node pooled by the counts of the node's sum (the
+    # azimuthal average's groups, as a radial table's), so the bins share nodes
+    sums = [node_sum(t, i) for t in og.tables for i in range(t.theta_t_deg.size)]
+    refs = [sums[k // og.n_azimuth] for k in range(len(nodes))]
+    dtype = jnp.dtype(dtype_name)
+
+    def build():
+        with jax.ensure_compile_time_eval():
+            A = bin_arrays(nodes, dtype, "multiple", MIN_BIN_COUNT, pool_with=refs)
+            rows, x0, hx = profile_rows([A], len(nodes), jnp.asarray(ln_a_of_v(v_nodes()), dtype), dtype)
+        return {"rows": rows, "x0": x0, "hx": hx}
+
+    cache_key = {"tables": _oblique_digest(og.folder), "dtype": dtype_name, "kind": "oblique",
+                 "src": source_digest(__name__, *(f"{__package__}.{m}" for m in ("bins", "interp", "format")))}
+    d = cached_arrays("oblique-grid", cache_key, build)
+    out = InterpGrid(rows=np.asarray(d["rows"], dtype), x0=np.asarray(d["x0"], dtype), hx=np.asarray(d["hx"], dtype),
+                     n_v=v_nodes().size, n_x=d["rows"].shape[-1] - 1, n_parts=1, n_tables=len(nodes), single=None)
+    _CACHE[key] = (og, out)
+    return out
+
+
+def node_sum(table: ObliqueTable, i):
+    """θ node ``i`` of ``table`` summed over azimuth: the :class:`ProfileTable`
+    of its azimuthally averaged exits (the radial table of that beam; at
+    θ_t = 0 the normal-incidence table's twin)."""
+    import dataclasses
+
+    ts = table.node_tables(i)
+    C = np.stack([np.asarray(t.counts, np.float64) for t in ts])
+    tot = C.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mom = lambda f: np.stack([np.asarray(getattr(t, f), np.float64) for t in ts])
+        m = np.where(tot > 0, (C * mom("k_offset_mean")).sum(0) / np.maximum(tot, 1), 0.0)
+        e2 = np.where(tot > 0, (C * (mom("k_offset_var") + mom("k_offset_mean") ** 2)).sum(0) / np.maximum(tot, 1), 0.0)
+    return dataclasses.replace(ts[0], counts=tot.astype(np.int64), k_offset_mean=m.astype(np.float32),
+                               k_offset_var=np.maximum(e2 - m * m, 0).astype(np.float32))
+
+
+def check_oblique_range(g, eta, *, folder=None):
+    """Raise :class:`InputError` unless concrete ``g`` and ``eta`` lie on the
+    oblique grid's range (traced values are clamped by the evaluator)."""
+    og = load_oblique_grid(folder)
+    for name, x, vals in (("g", g, og.g_values), ("eta", eta, og.eta_values)):
+        if is_concrete(x):
+            a = np.asarray(x, np.float64)
+            if np.any(a < vals[0] - 1e-6) or np.any(a > vals[-1] + 1e-6):
+                raise InputError(f"{name} = {a} outside the oblique tables' range [{vals[0]}, {vals[-1]}]",
+                                 path=og.folder, key=name)
+
+
+def covers(g, eta, *, folder=None) -> bool:
+    """Whether the oblique tables of ``folder`` exist and cover concrete
+    ``g``, ``eta`` (traced values: whether the tables exist)."""
+    try:
+        check_oblique_range(g, eta, folder=folder)
+    except InputError:
+        return False
+    return True
+
+
+def _axis_corners(values, x):
+    """[(index, weight)] of the linear blend of x on the sorted node
+    ``values``: host indices for a concrete x (zero weights dropped), traced
+    otherwise (clamped to the range)."""
+    if is_concrete(x) and np.ndim(x) == 0:
+        return [(i, w) for i, w in cell_np(values, float(x)) if w != 0.0] or [(0, 1.0)]
+    i, t = cell(values, x)
+    if values.size == 1:
+        return [(i, 1 - t)]
+    return [(i, 1 - t), (jnp.minimum(i + 1, values.size - 1), t)]
+
+
+def _host_or_traced(v):
+    """A concrete scalar as a Python float (host corners), else the array."""
+    return float(np.asarray(v)) if is_concrete(v) and np.ndim(v) == 0 else jnp.asarray(v)
+
+
+def azimuth_weights(phi, n_azimuth: int, n_harmonics: int):
+    r"""$n_\varphi W_j(\varphi)$ of the module docstring, shape ``phi.shape +
+    (n_azimuth,)``: the cosine series up to ``n_harmonics`` (static, < n_φ)
+    of the bin averages (bin centres φ_j = (j + ½)π/n_φ, the box of each bin
+    deconvolved by sinc(mΔ/2))."""
+    n, M = int(n_azimuth), int(n_harmonics)
+    if not 0 <= M < n:
+        raise ValueError(f"n_harmonics must be in [0, {n - 1}] for {n} azimuth bins, got {M}")
+    delta = np.pi / n
+    phij = (np.arange(n) + 0.5) * delta
+    m = np.arange(1, M + 1)
+    coef = 2 * np.cos(np.outer(m, phij)) / np.sinc(m * delta / (2 * np.pi))[:, None]  # (M, n); np.sinc(x) = sin πx/(πx)
+    phi = jnp.asarray(phi)
+    c = jnp.cos(phi[..., None] * jnp.asarray(m, phi.dtype))  # (..., M)
+    return 1 + c @ jnp.asarray(coef, phi.dtype)
+
+
+def oblique_profile(x, y, sigma_a, sigma_s_prime, eta, theta_t, *, g=0.0, n_harmonics: int = N_HARMONICS,
+                    folder=None):
+    r"""Multiple-scattering exitance R(x, y) (mm⁻², per unit power entering)
+    of a half-space under a pencil beam entering at the origin along the
+    internal polar angle ``theta_t`` (radians), in the x–z plane towards +x.
+
+    **Arguments:** ``x``, ``y`` surface points, mm (any matching shapes);
+    ``sigma_a``, ``sigma_s_prime`` (mm⁻¹), ``eta`` (n_medium/n_outside),
+    ``theta_t`` (rad), ``g``: broadcast against the points; ``n_harmonics``
+    (static) M of :func:`azimuth_weights`; ``folder`` the tables (default
+    shipped). Log-linear per azimuth bin between (g, η, θ_t) nodes (traced
+    values clamped to the grid; concrete ones must lie in it,
+    :func:`check_oblique_range`), each corner at its own σs = σs′/(1 − g_c).
+    Differentiable in every array argument; dtype follows the inputs.
+
+    **Returns:** the shape of the broadcast points and parameters.
+    """
+    og = load_oblique_grid(folder)
+    check_oblique_range(g, eta, folder=folder)
+    x, y = jnp.asarray(x), jnp.asarray(y)
+    dtype = jnp.result_type(x, y, sigma_a, sigma_s_prime, eta, theta_t, float)
+    G = oblique_interp_grid(folder, jnp.dtype(dtype).name)
+    x, y = x.astype(dtype), y.astype(dtype)
+    r = jnp.sqrt(x * x + y * y)
+    phi = jnp.arctan2(jnp.abs(y), x)
+    na, nt, ne = og.n_azimuth, og.theta_t_deg.size, og.eta_values.size
+    gc = _axis_corners(og.g_values, _host_or_traced(g))
+    ec = _axis_corners(og.eta_values, _host_or_traced(eta))
+    tc = _axis_corners(og.theta_t_deg, _host_or_traced(theta_t) * (180.0 / np.pi))
+    corners = []  # (stacked table of bin 0, g of the corner, weight)
+    for ig, wg in gc:
+        g_node = jnp.asarray(og.g_values, dtype)[ig] if not isinstance(ig, int) else float(og.g_values[ig])
+        for ie, we in ec:
+            for it, wt in tc:
+                corners.append((((ig * ne + ie) * nt + it) * na, g_node, wg * we * wt))
+    W = azimuth_weights(phi, na, n_harmonics)
+    out = jnp.zeros(jnp.broadcast_shapes(r.shape, *(jnp.shape(a) for a in (sigma_a, sigma_s_prime, eta, theta_t, g))), dtype)
+    for j in range(na):
+        cj = [(t + j, gn, w) for t, gn, w in corners]
+        F = jnp.exp(log_profile(G, None, r, sigma_a, sigma_s_prime, eta, g, corners=cj)[0])
+        out = out + W[..., j] * F
+    return jnp.maximum(out, 0.0)
+
+
+def oblique_total(sigma_a, sigma_s_prime, eta, theta_t, *, g=0.0, folder=None):
+    """Total multiple-scattering reflectance of the oblique beam from the
+    tables' raw bins (log-linear between nodes, as the maps): the check of
+    the maps' integral (numpy reference, concrete values only)."""
+    from .bins import log_bin_probability
+
+    og = load_oblique_grid(folder)
+
+    sa, sp = float(sigma_a), float(sigma_s_prime)
+    out = 0.0
+    for ig, wg in cell_np(og.g_values, float(g)):
+        for ie, we in cell_np(og.eta_values, float(eta)):
+            for it, wt in cell_np(og.theta_t_deg, float(np.degrees(theta_t))):
+                if wg * we * wt == 0:
+                    continue
+                tab = og.tables[ig * og.eta_values.size + ie]
+                A = bin_arrays(tab.node_tables(it), np.float64, "multiple", 0)
+                ss = sp / (1 - og.g_values[ig])
+                ln_a = np.log(ss / (sa + ss))
+                lp = np.asarray(log_bin_probability(A, jnp.asarray(ln_a, jnp.float64)))
+                out += wg * we * wt * np.log(np.sum(np.exp(lp)))
+    return float(np.exp(out))
+
+
+__all__ = ["N_HARMONICS", "ObliqueGrid", "azimuth_weights", "check_oblique_range", "covers", "load_oblique_grid",
+           "oblique_interp_grid", "oblique_profile", "oblique_table_dir", "oblique_total"]
