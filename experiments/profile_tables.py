@@ -83,6 +83,7 @@ class ObliqueSection:
     check_photons: int = param(0, doc="photons of each slab walk that the beam-spot slices (profile mc_table, the shipped oblique tables) are checked against (0: no check)", ge=0)
     check_incidence_deg: tuple[float, ...] = param((0.0, 30.0, 45.0, 60.0), doc="beam incidences of the check", unit="deg", nonempty=True)
     check_delta_n: tuple[float, ...] = param((0.0,), doc="Δn of the check's seed-material media (0: isotropic walk; else the birefringent walk, axis along the normal tilted by check_axis_theta_deg in the plane of incidence)", nonempty=True)
+    check_n_o: float = param(1.61, doc="ordinary index of the check media (the seed's 1.61; calcite 1.6583 at 589.3 nm)", ge=1.0)
     check_axis_theta_deg: float = param(60.0, doc="optic-axis tilt of the birefringent check media", unit="deg")
     check_half_width: float = param(4.0, doc="half width of the check maps", unit="mm", gt=0)
     check_pixels: int = param(24, doc="pixels per side of the check maps", ge=4)
@@ -195,7 +196,7 @@ def oblique_check(cfg, ctx):
     for i, (dn, inc) in enumerate((d, a) for d in o.check_delta_n for a in o.check_incidence_deg):
         tilt = math.radians(o.check_axis_theta_deg)
         med = seed_table2_medium(optic_axis=(math.sin(tilt), 0.0, math.cos(tilt)))
-        med = type(med)(med.sigma_a, med.sigma_s, med.g, n_o=med.n_o, delta_n=dn, optic_axis=med.optic_axis,
+        med = type(med)(med.sigma_a, med.sigma_s, med.g, n_o=o.check_n_o, delta_n=dn, optic_axis=med.optic_axis,
                         n_outside=med.n_outside)
         t0 = time.perf_counter()
         res = simulate_slab(jax.random.fold_in(jax.random.key(cfg.seed + 7), i), med, n_photons=o.check_photons,
@@ -205,7 +206,7 @@ def oblique_check(cfg, ctx):
         err = np.sqrt(np.maximum(res.surface_map_errors ** 2 - res.single_surface_map_errors ** 2, 0))
         norm = float(np.sqrt(np.sum(walk ** 2)))
         noise = float(np.sqrt(np.sum(err ** 2)) / norm)
-        row = {"delta_n": dn, "incidence_deg": inc, "n_photons": o.check_photons, "mc_s": mc_s, "walk_noise": noise}
+        row = {"n_o": o.check_n_o, "delta_n": dn, "axis_theta_deg": o.check_axis_theta_deg, "incidence_deg": inc, "n_photons": o.check_photons, "mc_s": mc_s, "walk_noise": noise}
         st = RenderSettings(single_o=False, single_e=False, multiple=True, profile="mc_table").for_medium(dn)
         st = st.replace(single_e=dn != 0)
         d = beam_direction(math.radians(inc))
@@ -218,7 +219,7 @@ def oblique_check(cfg, ctx):
             row[name] = {"rel_l2": rel, "beyond_noise": math.sqrt(max(rel * rel - noise * noise, 0.0)),
                          "total_ratio": float(m.sum() / walk.sum())}
         rows.append(row)
-        ctx.log(f"oblique check dn={dn:+.3f} {inc:g} deg ({o.check_photons} photons, noise {noise:.4f}): "
+        ctx.log(f"oblique check n_o={o.check_n_o:g} dn={dn:+.4f} {inc:g} deg ({o.check_photons} photons, noise {noise:.4f}): "
                 f"oblique tables {row['oblique']['rel_l2']:.4f} (beyond noise {row['oblique']['beyond_noise']:.4f}), "
                 f"radial source {row['radial']['rel_l2']:.4f}")
     ctx.write_json("oblique_check.json", {"rows": rows})

@@ -28,6 +28,14 @@ Monte Carlo ``surface_map`` tallies them.
   M(x) = (T_o + T_e) Σ_k w_k Rd(|x|; η_k); default depolarised, one mode
   η_mix = ½(η_o + η̄_e) at the surface normal +z (Δn = 0 gives the
   isotropic profile at η_o; papers/birefringent-multiple-scattering.md).
+  With ``profile = "mc_table"`` (and oblique tables for the medium's g, η):
+  the transport-exact exitance of an **oblique** pencil beam instead
+  (:func:`oblique_multiple`, :mod:`birefjax.scatter.tables.oblique`): per
+  entry mode k ∈ {o, e}, T_k Σ_b w_b R(x, y; η_b, θ_k) with θ_k the polar
+  angle of the mode's ray and the map turned to its azimuth (the e-ray's
+  walk-off), the same boundary modes as above; at 45° on the seed material
+  0.022 rel. L2 off the slab walk (its noise 0.021) where the radial source
+  was 0.23 (papers/oblique-tables.md).
 
 Which terms are traced follows :class:`~birefjax.render.RenderSettings`
 (``single_e`` off ⇒ no e-ray work at all).

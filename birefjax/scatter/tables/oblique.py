@@ -187,9 +187,9 @@ def _axis_corners(values, x):
     return [(i, 1 - t), (jnp.minimum(i + 1, values.size - 1), t)]
 
 
-def _host_or_traced(v):
-    """A concrete scalar as a Python float (host corners), else the array."""
-    return float(np.asarray(v)) if is_concrete(v) and np.ndim(v) == 0 else jnp.asarray(v)
+def _host_or_traced(v, dtype):
+    """A concrete scalar as a Python float (host corners), else the array in ``dtype``."""
+    return float(np.asarray(v)) if is_concrete(v) and np.ndim(v) == 0 else jnp.asarray(v, dtype)
 
 
 def azimuth_weights(phi, n_azimuth: int, n_harmonics: int):
@@ -218,7 +218,7 @@ def oblique_profile(x, y, sigma_a, sigma_s_prime, eta, theta_t, *, g=0.0, n_harm
     **Arguments:** ``x``, ``y`` surface points, mm (any matching shapes);
     ``sigma_a``, ``sigma_s_prime`` (mm⁻¹), ``eta`` (n_medium/n_outside),
     ``theta_t`` (rad), ``g``: broadcast against the points; ``n_harmonics``
-    (static) M of :func:`azimuth_weights`; ``folder`` the tables (default
+    (static) M of :func:`azimuth_weights` (at most n_φ − 1); ``folder`` the tables (default
     shipped). Log-linear per azimuth bin between (g, η, θ_t) nodes (traced
     values clamped to the grid; concrete ones must lie in it,
     :func:`check_oblique_range`), each corner at its own σs = σs′/(1 − g_c).
@@ -232,23 +232,25 @@ def oblique_profile(x, y, sigma_a, sigma_s_prime, eta, theta_t, *, g=0.0, n_harm
     dtype = jnp.result_type(x, y, sigma_a, sigma_s_prime, eta, theta_t, float)
     G = oblique_interp_grid(folder, jnp.dtype(dtype).name)
     x, y = x.astype(dtype), y.astype(dtype)
+    sigma_a, sigma_s_prime = jnp.asarray(sigma_a, dtype), jnp.asarray(sigma_s_prime, dtype)
+    eta_d, g_d = jnp.asarray(eta, dtype), jnp.asarray(g, dtype)
     r = jnp.sqrt(x * x + y * y)
     phi = jnp.arctan2(jnp.abs(y), x)
     na, nt, ne = og.n_azimuth, og.theta_t_deg.size, og.eta_values.size
-    gc = _axis_corners(og.g_values, _host_or_traced(g))
-    ec = _axis_corners(og.eta_values, _host_or_traced(eta))
-    tc = _axis_corners(og.theta_t_deg, _host_or_traced(theta_t) * (180.0 / np.pi))
+    gc = _axis_corners(og.g_values, _host_or_traced(g, dtype))
+    ec = _axis_corners(og.eta_values, _host_or_traced(eta, dtype))
+    tc = _axis_corners(og.theta_t_deg, _host_or_traced(theta_t, dtype) * (180.0 / np.pi))
     corners = []  # (stacked table of bin 0, g of the corner, weight)
     for ig, wg in gc:
         g_node = jnp.asarray(og.g_values, dtype)[ig] if not isinstance(ig, int) else float(og.g_values[ig])
         for ie, we in ec:
             for it, wt in tc:
                 corners.append((((ig * ne + ie) * nt + it) * na, g_node, wg * we * wt))
-    W = azimuth_weights(phi, na, n_harmonics)
+    W = azimuth_weights(phi, na, min(int(n_harmonics), na - 1))
     out = jnp.zeros(jnp.broadcast_shapes(r.shape, *(jnp.shape(a) for a in (sigma_a, sigma_s_prime, eta, theta_t, g))), dtype)
     for j in range(na):
         cj = [(t + j, gn, w) for t, gn, w in corners]
-        F = jnp.exp(log_profile(G, None, r, sigma_a, sigma_s_prime, eta, g, corners=cj)[0])
+        F = jnp.exp(log_profile(G, None, r, sigma_a, sigma_s_prime, eta_d, g_d, corners=cj)[0])
         out = out + W[..., j] * F
     return jnp.maximum(out, 0.0)
 
