@@ -17,7 +17,11 @@ import numpy as np
 import pytest
 
 from birefjax.scatter.tables import ObliqueTable, ProfileTable, table_filename
-from birefjax.scatter.tables.oblique import azimuth_weights, load_oblique_grid, oblique_profile
+from birefjax.scatter.tables.oblique import (
+    azimuth_weights,
+    load_oblique_grid,
+    oblique_profile,
+)
 
 N = 10**10  # synthetic photons: every bin holds ≥ 10⁴ exits, nothing is pooled
 NA = 8  # azimuth bins
