@@ -255,29 +255,5 @@ def oblique_profile(x, y, sigma_a, sigma_s_prime, eta, theta_t, *, g=0.0, n_harm
     return jnp.maximum(out, 0.0)
 
 
-def oblique_total(sigma_a, sigma_s_prime, eta, theta_t, *, g=0.0, folder=None):
-    """Total multiple-scattering reflectance of the oblique beam from the
-    tables' raw bins (log-linear between nodes, as the maps): the check of
-    the maps' integral (numpy reference, concrete values only)."""
-    from .bins import log_bin_probability
-
-    og = load_oblique_grid(folder)
-
-    sa, sp = float(sigma_a), float(sigma_s_prime)
-    out = 0.0
-    for ig, wg in cell_np(og.g_values, float(g)):
-        for ie, we in cell_np(og.eta_values, float(eta)):
-            for it, wt in cell_np(og.theta_t_deg, float(np.degrees(theta_t))):
-                if wg * we * wt == 0:
-                    continue
-                tab = og.tables[ig * og.eta_values.size + ie]
-                A = bin_arrays(tab.node_tables(it), np.float64, "multiple", 0)
-                ss = sp / (1 - og.g_values[ig])
-                ln_a = np.log(ss / (sa + ss))
-                lp = np.asarray(log_bin_probability(A, jnp.asarray(ln_a, jnp.float64)))
-                out += wg * we * wt * np.log(np.sum(np.exp(lp)))
-    return float(np.exp(out))
-
-
 __all__ = ["N_HARMONICS", "ObliqueGrid", "azimuth_weights", "check_oblique_range", "covers", "load_oblique_grid",
-           "oblique_interp_grid", "oblique_profile", "oblique_table_dir", "oblique_total"]
+           "oblique_interp_grid", "oblique_profile", "oblique_table_dir"]
