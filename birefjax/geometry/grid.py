@@ -23,7 +23,7 @@ import numpy as np
 
 from .mesh import Mesh
 
-__all__ = ["TriangleGrid", "triangle_grid", "triangle_box_overlap", "cell_index", "cell_flight"]
+__all__ = ["TriangleGrid", "triangle_grid", "triangle_box_overlap", "cell_index", "cell_flight", "in_grid"]
 
 # the cell's box is grown by this fraction of the cell size on each side
 GRID_MARGIN = 1e-3
@@ -164,6 +164,20 @@ def cell_index(grid: TriangleGrid, point, direction):
         ijk.append(jnp.clip(q, 0, grid.shape[i] - 1).astype(jnp.int32))
     nx, ny, _ = grid.shape
     return ijk[0] + nx * (ijk[1] + ny * ijk[2])
+
+
+def in_grid(grid: TriangleGrid, point):
+    """Whether each lane's point (3-tuple of ``(B,)`` arrays) lies in the
+    grid's box (the mesh's bounding box, padded): ``(B,)`` bool. A point
+    outside it is outside the mesh, while :func:`cell_index` clips it to a
+    boundary cell."""
+    import jax.numpy as jnp
+
+    inside = jnp.ones(jnp.shape(point[0]), bool)
+    for i in range(3):
+        q = (point[i] - grid.lo[i]) / grid.h
+        inside &= (q >= 0) & (q <= grid.shape[i])
+    return inside
 
 
 def cell_flight(grid: TriangleGrid, cell, origin, direction, t_max):

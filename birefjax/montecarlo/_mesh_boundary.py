@@ -55,7 +55,7 @@ import jax.numpy as jnp
 
 from ..geometry import LaneBVH, closest_hit_lanes, nearest_distance_lanes
 from ..geometry.bvh import BVH
-from ..geometry.grid import TriangleGrid, cell_flight, cell_index
+from ..geometry.grid import TriangleGrid, cell_flight, cell_index, in_grid
 from ..optics import (
     fresnel_dielectric,
     fresnel_split,
@@ -244,8 +244,13 @@ class MeshBoundary:
         leak = hit & (sum(n[i] * L.s[i] for i in range(3)) <= 0)
         fly = on & ~hit & (step <= t_exit)
         cross = on & ~hit & ~fly
-        nxt_dense = jnp.where(nxt >= 0, mp.grid.slot[jnp.maximum(nxt, 0)] < 0, True)
-        park = cross & nxt_dense
+        # a flight out of the grid has left the mesh's bounding box: the photon
+        # is outside the solid (rounding at a face), booked as LEAKED. (Parked
+        # for a query, its clipped cell would put it back on the grid, at the
+        # same wall: a lane that never ends, 2·10⁶ steps on the 100 mm cube.)
+        out = cross & (nxt < 0)
+        leak = leak | out
+        park = cross & ~out & (mp.grid.slot[jnp.maximum(nxt, 0)] < 0)
         g_status = jnp.where(leak, K.LEAKED, jnp.where(hit, K.AT_FACE, jnp.where(park, K.NEED_QUERY, L.status)))
         move = jnp.where(on, jnp.where(hit, t_hit, jnp.where(fly, step, t_exit)), move)
         status = jnp.where(on, g_status, status)
@@ -495,14 +500,17 @@ class MeshBoundary:
         ex = L.extra
         dtype = L.w.dtype
         q_all = L.status == K.NEED_QUERY
-        q, cell = q_all, ex.cell
+        q, cell, off = q_all, ex.cell, jnp.zeros_like(q_all)
         if self.grid:
             # a lane in a cell with a short list flies cell to cell (no query);
             # one that reached a dense cell by stepping keeps it (no lookup)
+            # (a point outside the grid's box is outside the solid, rounding:
+            # LEAKED, never flown from a clipped cell)
             c_pos = cell_index(mp.grid, L.pos, L.s)
+            off = q & ~in_grid(mp.grid, L.pos)
             kept_dense = (ex.cell >= 0) & (mp.grid.slot[jnp.maximum(ex.cell, 0)] < 0)
-            on_grid = q & ~kept_dense & (mp.grid.slot[c_pos] >= 0)
-            q = q & ~on_grid
+            on_grid = q & ~off & ~kept_dense & (mp.grid.slot[c_pos] >= 0)
+            q = q & ~on_grid & ~off
             cell = jnp.where(q_all, jnp.where(on_grid, c_pos, -1), ex.cell)
         rng, u = K.uniform(L.rng, dtype)
         path = -jnp.log(1 - u[: L.w.shape[0]]) / (p.sigma_a + p.sigma_s)
@@ -518,7 +526,7 @@ class MeshBoundary:
         small = r * (p.sigma_a + p.sigma_s) < 1
         skip = jnp.where(ball, jnp.where(small, BALL_SKIP, 0), ex.skip - 1)
         return L._replace(
-            status=jnp.where(q_all, jnp.where(leak, K.LEAKED, K.ALIVE), L.status),
+            status=jnp.where(q_all, jnp.where(leak | off, K.LEAKED, K.ALIVE), L.status),
             rng=rng,
             extra=ex._replace(
                 safe_c=tuple(jnp.where(q, L.pos[i], ex.safe_c[i]) for i in range(3)),

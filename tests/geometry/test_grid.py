@@ -9,6 +9,7 @@ from birefjax.geometry import box_mesh, cup_mesh
 from birefjax.geometry.grid import (
     cell_flight,
     cell_index,
+    in_grid,
     triangle_box_overlap,
     triangle_grid,
 )
@@ -127,3 +128,27 @@ def test_cell_flight_hits_what_the_bvh_hits():
     np.testing.assert_array_equal(face[sparse], f_b[sparse])
     hit = sparse & (f_b >= 0)
     np.testing.assert_allclose(t_hit[hit], t_b[hit], rtol=1e-6, atol=1e-6)
+
+
+def test_a_point_beyond_a_face_leaves_the_grid():
+    """A point a hair outside a face of the 100 mm cube (a photon through the
+    face by rounding) lies in the grid's padded box but its flight outwards
+    ends at the grid's wall with no cell beyond (``next_cell = -1``), and a
+    point past the pad is outside the box (``in_grid``), while ``cell_index``
+    clips both to a boundary cell: the walk must book such a lane as LEAKED,
+    never fly it from the clipped cell (that lane never ended: 2·10⁶ steps,
+    the bench_mesh regression of 2026-12-25)."""
+    grid = triangle_grid(box_mesh((100.0,) * 3, center=(0.0, 0.0, 50.0)), dtype=jnp.float32)
+    pad = float(-50.0 - grid.lo[0])
+    assert 0 < pad < 1e-3
+    x = jnp.asarray([-50.0 - pad / 2, -50.0 - 2 * pad, 0.0, 10.0], jnp.float32)
+    X = (x, jnp.zeros(4, jnp.float32), jnp.full(4, 10.0, jnp.float32))
+    D = (jnp.asarray([-1.0, -1.0, -1.0, 1.0], jnp.float32), jnp.zeros(4, jnp.float32), jnp.zeros(4, jnp.float32))
+    np.testing.assert_array_equal(np.asarray(in_grid(grid, X)), [True, False, True, True])
+    cell = cell_index(grid, X, D)
+    assert int(cell[0]) == int(cell[1]) == int(cell[2])  # clipped to the boundary cell
+    t_hit, face, t_exit, nxt, dense = cell_flight(grid, cell, X, D, jnp.full(4, 1e3, jnp.float32))
+    assert not bool(jnp.any(dense))
+    assert int(face[0]) == -1 and int(nxt[0]) == -1 and float(t_exit[0]) < pad  # out through the grid's wall
+    assert int(face[2]) >= 0 and abs(float(t_hit[2]) - 50.0) < 1e-4  # from inside: the face x = -50
+    assert int(face[3]) == -1 and int(nxt[3]) == int(cell[3]) + 1  # inside, heading +x: into the next cell
