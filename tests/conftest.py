@@ -17,7 +17,12 @@
   CI runs them in the float32 pass only, the float64 pass is for accuracy).
 - The CLI runs that tests make in-process use the persistent compilation
   cache; unless ``JAX_COMPILATION_CACHE_DIR`` names one (CI does), it goes to
-  a private temporary folder, never the user's ``~/.cache/birefjax``.
+  a private temporary folder, never the user's ``~/.cache/birefjax``. That
+  folder is made once per ``pytest`` run and shared by its xdist workers
+  (they inherit the controller's environment), as are the array cache
+  beneath it and JAX's persistent cache of every test's programs (JAX's
+  own threshold: programs that compile in ≥ 1 s), as CI shares its folder:
+  a program or precomputed array one worker made, another loads.
 """
 
 import os
@@ -27,7 +32,10 @@ import jax
 import pytest
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    # (the xdist workers, started later, inherit both variables and skip this)
     os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="birefjax-test-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.path.join(os.environ["XDG_CACHE_HOME"], "birefjax", "jax-cache")
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
