@@ -31,6 +31,19 @@ constants hoisted out of the pair loop for both paths. In one run, per M:
   (0 = the count derived from the medium): gather compile and run time,
   relative L2 of the two images over the visible pixels.
 
+``bench.mode = "walls"`` (``--set 'bench.mode="walls"'``; not part of
+``"all"``): the cup of ``walls_scene`` (default ``configs/mesh_truth.toml``)
+at ``walls_width``² through ``render_image``, one process, interleaved
+rounds after a compiling one: the fast setting (``profile = "dipole"``,
+semi-infinite), the semi-infinite table (``"mc_table"``, auto: the tree), the
+thickness-aware cup (``thickness = "local"``, ``slab_profile = "mc_table"``)
+through the tree gather (:mod:`birefjax.render.gather.walltree`) and, with
+``walls_dense``, the dense one, and the accurate setting (local walls,
+``bounces = 2``, ``entry_distance = "mesh"``); then each re-rendered with a
+new σa (visibility kept). Run time = the stages' run seconds
+(``Timings``, compile apart), best of ``walls_repeat``; the tree's relative
+L2 against the dense wall gather over the visible pixels.
+
 Then the slope of log(run time) against log(M) (least squares; dense is
 1.0), and at M = ``knob_samples`` the error/time curve of the accuracy knob
 ε. The machine is shared: the load average is recorded before and after, and
@@ -86,7 +99,12 @@ class BenchSection:
     repeat: int = param(2, doc="timed runs per row (best kept)", ge=1)
     cup_width: int = param(128, doc="cup image side for the renderer comparison (0: skip it)", ge=0)
     cup_samples: tuple[int, ...] = param((32768, 0), doc="cup sample counts (render.n_mesh_samples; 0 = derived from the medium)", ge=0, nonempty=True)
-    mode: Literal["all", "profiles"] = param("all", doc="'all': every part; 'profiles': only the mc_table vs dipole comparison")
+    mode: Literal["all", "profiles", "walls"] = param(
+        "all", doc="'all': every part but the walls; 'profiles': only the mc_table vs dipole comparison; 'walls': only the wall gather's cup")
+    walls_scene: str = param("mesh_truth.toml", doc="scene config of the walls comparison (relative to this config's folder)", file=True)
+    walls_width: int = param(256, doc="cup image side of the walls comparison", ge=1)
+    walls_repeat: int = param(2, doc="interleaved timed rounds of the walls comparison (best kept)", ge=1)
+    walls_dense: bool = param(True, doc="also time the dense wall gather (the reference of the tree's error)")
     profile_scene: str = param("paper_cup.toml", doc="scene config of the profile comparison (relative to this config's folder)", file=True)
     profile_width: int = param(256, doc="cup image side of the profile comparison (0: skip the cup part)", ge=0)
     profile_repeat: int = param(5, doc="interleaved rounds of the profile comparison (min and median kept)", ge=1)
@@ -111,6 +129,8 @@ SMOKE = {
     "bench.profile_width": 16,
     "bench.profile_repeat": 1,
     "bench.kernel_pairs": 4096,
+    "bench.walls_width": 16,
+    "bench.walls_repeat": 1,
 }
 
 SIGMA_A, SIGMA_SP, ETA = 0.014, 0.7, 1.61  # seed Table II
@@ -139,6 +159,11 @@ def run(cfg, ctx):
     rng = np.random.default_rng(cfg.seed)
     dt = jnp.zeros(()).dtype
     load0 = os.getloadavg()
+    if b.mode == "walls":
+        out = {"dtype": str(dt), "walls": _walls_rows(b, ctx)}
+        out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
+        ctx.write_json("bench_tree.json", out)
+        return {"summary": out["walls"]["summary"], "loadavg_before": load0}
     if b.mode == "profiles":
         out = {"dtype": str(dt), "profiles": _profile_rows(b, ctx, rng)}
         out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
@@ -456,3 +481,68 @@ def _profile_cup_rows(b, ctx):
                 f"vs dipole {min(d):.3f} s (median {np.median(d):.3f}) → ×{rows[v]['ratio_min']:.2f} (median "
                 f"×{rows[v]['ratio_median']:.2f}); compile {compile_s[v, 'mc_table']:.1f} vs {compile_s[v, 'dipole']:.1f} s")
     return rows
+
+
+def _walls_rows(b, ctx):
+    """The wall gather's cup (``bench.mode = "walls"``, module docstring)."""
+    import dataclasses as dc
+
+    import numpy as np
+
+    from birefjax.render import render_image, with_sample_thickness, with_sample_tree
+    from birefjax.scene import build_scene, load_scene_config, render_settings
+    from birefjax.timing import Timings
+
+    path = ctx.resolve(b.walls_scene)
+    cfg = load_scene_config(path, {"camera.width": b.walls_width, "camera.height": b.walls_width})
+    scene, info = build_scene(cfg, resolve=ctx.resolve)
+    semi = with_sample_tree(scene)
+    local = with_sample_tree(with_sample_thickness(scene), oriented=True)
+    base = render_settings(cfg.render, np.asarray(scene.medium.delta_n))
+    walls = base.replace(profile="mc_table", thickness="local", slab_profile="mc_table")
+    variants = {"dipole": (semi, base.replace(profile="dipole")), "table_semi_infinite": (semi, base.replace(profile="mc_table")),
+                "local_tree": (local, walls)}
+    if b.walls_dense:
+        variants["local_dense"] = (local, walls.replace(gather="dense"))
+    variants["accurate"] = (local, walls.replace(bounces=2, entry_distance="mesh"))
+    vis, runs, walls_s, compile_s, images, method = None, {k: [] for k in variants}, {k: [] for k in variants}, {}, {}, {}
+    for rnd in range(b.walls_repeat + 1):
+        for k, (sc, st) in variants.items():
+            t = Timings()
+            t0 = time.perf_counter()
+            im = render_image(sc, st, visibility=vis, timings=t)
+            wall = time.perf_counter() - t0
+            vis = im["visibility"]
+            if rnd == 0:
+                compile_s[k], images[k], method[k] = t.total(".compile_s"), np.asarray(im["multiple"]), im["gather_method"]
+                ctx.log(f"walls {k}: compile {compile_s[k]:.1f} s ({method[k]})")
+            else:
+                runs[k].append(t.total(".run_s") + t.total(".build_s"))
+                walls_s[k].append(wall)
+    rerender = {}
+    for k in ("dipole", "local_tree", "accurate"):
+        sc, st = variants[k]
+        sc2 = dc.replace(sc, medium=dc.replace(sc.medium, sigma_a=sc.medium.sigma_a * 1.1))
+        t = Timings()
+        render_image(sc2, st, visibility=vis, timings=t)
+        rerender[k] = {"run_s": t.total(".run_s") + t.total(".build_s"), "compile_s": t.total(".compile_s"),
+                       "stages": {n: round(v, 3) for n, v in t.values.items() if v > 0}}
+        ctx.log(f"walls re-render {k}: run {rerender[k]['run_s']:.2f} s, compile {rerender[k]['compile_s']:.2f} s")
+    best = {k: min(v) for k, v in runs.items()}
+    rows = {k: {"run_s": best[k], "run_all_s": runs[k], "wall_all_s": walls_s[k], "compile_s": compile_s[k], "gather": method[k]}
+            for k in variants}
+    ref = images.get("local_dense")
+    rel = None
+    if ref is not None:
+        m = ref > 0
+        rel = float(np.linalg.norm(images["local_tree"][m] - ref[m]) / np.linalg.norm(ref[m]))
+    summary = {"local_over_table": best["local_tree"] / best["table_semi_infinite"],
+               "accurate_over_dipole": best["accurate"] / best["dipole"],
+               "rerender_dipole_s": rerender["dipole"]["run_s"], "rerender_local_s": rerender["local_tree"]["run_s"],
+               "rerender_accurate_s": rerender["accurate"]["run_s"], "tree_vs_dense_rel_l2": rel,
+               "run_s": {k: round(v, 3) for k, v in best.items()}}
+    if ref is not None:
+        summary["local_dense_over_table"] = best["local_dense"] / best["table_semi_infinite"]
+    ctx.log("walls: " + ", ".join(f"{k} {v:.2f} s" for k, v in best.items()) + f"; local/table ×{summary['local_over_table']:.2f}, "
+            f"accurate/dipole ×{summary['accurate_over_dipole']:.2f}, tree vs dense rel. L2 {rel}")
+    return {"n_samples": info["n_samples"], "width": b.walls_width, "rows": rows, "rerender": rerender, "summary": summary}

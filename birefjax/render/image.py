@@ -41,17 +41,22 @@ def resolve_profile(name: str):
     return profile(name)
 
 
-def with_sample_tree(scene: Scene, *, leaf_size: int | None = None) -> Scene:
+def with_sample_tree(scene: Scene, *, leaf_size: int | None = None, oriented: bool | None = None) -> Scene:
     """``scene`` with the cluster tree of its sample points attached
     (:func:`birefjax.render.build_sample_tree`, host work, once per sample
-    set); kept when it already holds the tree of these points."""
+    set); kept when it already holds the tree of these points.
+    ``oriented`` True: the tree ordered by position and normal (the wall
+    gather's, :mod:`birefjax.render.gather.walltree`); None: either kind
+    is kept (the semi-infinite gather reads both)."""
     from .gather import DEFAULT_LEAF_SIZE, build_sample_tree, points_fingerprint
 
     pts = np.asarray(scene.samples.points)
     t = scene.sample_tree
-    if t is not None and t.n_samples == pts.shape[0] and t.fingerprint == points_fingerprint(pts) and leaf_size in (None, t.leaf_size):
+    if (t is not None and t.n_samples == pts.shape[0] and t.fingerprint == points_fingerprint(pts) and leaf_size in (None, t.leaf_size)
+            and oriented in (None, t.oriented)):
         return scene
-    tree = build_sample_tree(pts, leaf_size=DEFAULT_LEAF_SIZE if leaf_size is None else leaf_size, dtype=scene.samples.points.dtype)
+    tree = build_sample_tree(pts, leaf_size=DEFAULT_LEAF_SIZE if leaf_size is None else leaf_size, dtype=scene.samples.points.dtype,
+                             normals=np.asarray(scene.samples.normals) if oriented else None)
     return eqx.tree_at(lambda s: s.sample_tree, scene, tree, is_leaf=lambda x: x is None)
 
 
@@ -132,7 +137,8 @@ def _on_devices(fn, devices: tuple, batched: tuple):
     return fn if len(devices) < 2 else _split_points(fn, devices, batched)
 
 
-def gather_inputs(scene: Scene, settings: RenderSettings, x, n_valid: int, irradiance, *, E_bounce=None, timings=None, prefix: str = ""):
+def gather_inputs(scene: Scene, settings: RenderSettings, x, n_valid: int, irradiance, *, E_bounce=None, timings=None, prefix: str = "",
+                  walls=None):
     """Host preparation of the multiple-scattering gather for the shading
     points ``x`` (the first ``n_valid`` real; :func:`render_image` and the
     image fit, :func:`birefjax.fit.fit_image`, share it): the lit samples
@@ -144,12 +150,26 @@ def gather_inputs(scene: Scene, settings: RenderSettings, x, n_valid: int, irrad
     None; samples it reaches count as lit. Geometry only: a new material
     reuses all of it. Returns ``(settings, gather_scene, gather_irradiance,
     plan, E_bounce)`` (``plan`` None for the dense gather; ``E_bounce`` cut
-    to the dense gather's lit subset, None when not given)."""
-    from .gather import cached_plan, choose_gather, lit_samples, lit_subset
+    to the dense gather's lit subset, None when not given).
+
+    ``settings.thickness = "local"``: ``walls`` = the shading points'
+    ``(normals, thickness)``; the tree is then the oriented one and the plan
+    the wall gather's (:func:`birefjax.render.gather.cached_wall_plan`).
+    Without ``walls`` the local path stays dense."""
+    from .gather import (
+        cached_plan,
+        cached_wall_plan,
+        choose_gather,
+        lit_samples,
+        lit_subset,
+    )
 
     lit = lit_samples(irradiance)  # host: unlit samples add exactly nothing (render.gather.lists)
     if E_bounce is not None:
         lit = lit | lit_samples(E_bounce)
+    local = settings.thickness == "local"
+    if local and walls is None and settings.gather == "auto":
+        settings = settings.replace(gather="dense")
     settings = settings.replace(gather=choose_gather(settings, int(lit.sum())))
     gscene, girr, plan = scene, irradiance, None
     if settings.gather == "tree":  # host: the tree of these points (kept when it matches, else built)
@@ -157,7 +177,7 @@ def gather_inputs(scene: Scene, settings: RenderSettings, x, n_valid: int, irrad
 
         t0 = time.perf_counter()
         tree0 = scene.sample_tree
-        gscene = with_sample_tree(scene)
+        gscene = with_sample_tree(scene, oriented=True if local else None)
         if timings is not None and gscene.sample_tree is not tree0:
             timings.add(f"{prefix}sample_tree.build_s", time.perf_counter() - t0)
         if settings.gather_query_block == 0:  # host: static block size from these points
@@ -165,7 +185,12 @@ def gather_inputs(scene: Scene, settings: RenderSettings, x, n_valid: int, irrad
 
             settings = settings.replace(gather_query_block=default_query_block(np.asarray(x)[: max(1, int(n_valid))], gscene.sample_tree))
         t0 = time.perf_counter()  # host: interaction lists of these points (cached: a new material reuses them)
-        plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
+        if local:
+            n, d = (np.asarray(a) for a in walls)
+            plan = cached_wall_plan(np.asarray(x), n, d, gscene.sample_tree, np.asarray(scene.samples.normals),
+                                    np.asarray(scene.sample_thickness), settings.gather_accuracy, settings.gather_query_block, lit)
+        else:
+            plan = cached_plan(x, gscene.sample_tree, settings.gather_accuracy, settings.gather_query_block, lit)
         if timings is not None:
             timings.add(f"{prefix}gather_plan.build_s", time.perf_counter() - t0)
     else:
@@ -230,20 +255,17 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         if irradiance is None:
             irradiance = _timed(timings, f"{prefix}irradiance", irradiance_stage, scene)
         local = settings.thickness == "local"
-        if local and settings.gather == "auto":  # the wall gather is dense only
-            settings = settings.replace(gather="dense")
         bounce = {}
         if settings.bounces:  # light between surfaces (render.bounce): E_bounce at the samples it reaches
             bounce["E_bounce"] = bounce_light(scene, settings, irradiance, timings=timings, prefix=prefix)
         extra, batched = (), (True, True, False)
         if local:  # one cast per sample (once per sample set) and one per visible pixel
-            from ..geometry import local_thickness
 
             scene = with_sample_thickness(scene)
-            d_x = _timed(timings, f"{prefix}thickness", local_thickness, scene.bvh, x, n)
+            d_x = _pixel_thickness(timings, prefix, scene.bvh, x, n)
             extra, batched = (n, d_x), (True, True, False, True, True)
         settings, gscene, girr, plan, e_b = gather_inputs(scene, settings, x, n_valid, irradiance, E_bounce=bounce.get("E_bounce"),
-                                                          timings=timings, prefix=prefix)
+                                                          timings=timings, prefix=prefix, walls=extra or None)
         if bounce:
             bounce["E_bounce"] = e_b
         # dense gather: the points split over the devices here; the tree's interaction lists: their query
@@ -251,6 +273,10 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
         # the per-sample boundary (entry split, modes) as a stage of its own: the gather program then takes it
         # as arrays, and the variants with and without double refraction share it (stages.gather_settings)
         boundary = _timed(timings, f"{prefix}boundary", gather_boundary, gscene, settings, girr.shape[1:])
+        if local:  # host: the η rows of the slab pair's per-material table these samples' η span
+            from ..scatter import slab_eta_rows
+
+            settings = settings.replace(slab_eta_rows=slab_eta_rows(settings.slab_profile, np.asarray(boundary[2])))
         ms = _on_devices(multiple_scattering, devs, batched) if plan is None else multiple_scattering
         multiple = _timed(timings, f"{prefix}gather", ms, gscene, gather_settings(settings), x, sh.exit_law, girr, *extra, plan=plan,
                           devices=None if plan is None else devs, compiler_options=gather_compiler_options(), boundary=boundary,
@@ -277,6 +303,23 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     return out
 
 
+_THICKNESS: dict = {}
+
+
+def _pixel_thickness(timings, prefix, bvh, x, n):
+    """The shading points' wall thickness (:func:`birefjax.geometry.local_thickness`,
+    stage ``{prefix}thickness``), kept for the last points and mesh seen
+    (geometry only: a re-render with new material values casts nothing)."""
+    from ..geometry import local_thickness
+    from .gather.lists import _key
+
+    key = _key(x, n, bvh.tri_verts)
+    if key not in _THICKNESS:
+        _THICKNESS.clear()
+        _THICKNESS[key] = _timed(timings, f"{prefix}thickness", local_thickness, bvh, x, n)
+    return _THICKNESS[key]
+
+
 def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
     """Light between surfaces (:mod:`birefjax.render.bounce`), host driver for
     :func:`render_image` and :func:`birefjax.render.renderer_exitance`: the geometry (cached; timed as
@@ -289,6 +332,7 @@ def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
     from .bounce import bounce_geometry, bounce_irradiance
     from .gather import (
         cached_plan,
+        cached_wall_plan,
         choose_gather,
         default_query_block,
         gather_compiler_options,
@@ -300,16 +344,26 @@ def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = ""):
     if timings is not None:
         timings.add(f"{prefix}bounce_geometry.build_s", time.perf_counter() - t0)
     active = lit_samples(E_lit) | geom.receives
-    if settings.thickness == "local":  # the wall gather: dense, with the samples' wall thickness
+    local = settings.thickness == "local"
+    if local:  # the wall gather, with the samples' wall thickness (the senders' own)
+        from ..scatter import slab_eta_rows
+        from .stages import gather_boundary
+
         scene = with_sample_thickness(scene)
-        settings = settings.replace(gather="dense") if settings.gather == "auto" else settings
+        eta = _timed(timings, f"{prefix}bounce_boundary", gather_boundary, scene, settings, E_lit.shape[1:])[2]
+        settings = settings.replace(slab_eta_rows=slab_eta_rows(settings.slab_profile, np.asarray(eta)))
     st = settings.replace(gather=choose_gather(settings, int(active.sum())))
     plan = None
     if st.gather == "tree":
-        scene = with_sample_tree(scene)
-        x = np.asarray(scene.samples.points)[np.asarray(geom.senders)]
+        scene = with_sample_tree(scene, oriented=True if local else None)
+        snd = np.asarray(geom.senders)
+        x = np.asarray(scene.samples.points)[snd]
         if st.gather_query_block == 0:
             st = st.replace(gather_query_block=default_query_block(x, scene.sample_tree))
-        plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
+        if local:
+            sn, sd = np.asarray(scene.samples.normals), np.asarray(scene.sample_thickness)
+            plan = cached_wall_plan(x, sn[snd], sd[snd], scene.sample_tree, sn, sd, st.gather_accuracy, st.gather_query_block, active)
+        else:
+            plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
     return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan,
                   compiler_options=gather_compiler_options())

@@ -72,11 +72,18 @@ class RenderSettings:
       :func:`birefjax.geometry.local_thickness`; a pair on one side,
       n_i·n_j ≥ 0, takes the slab pair's front R(r; d), a pair across a
       wall, n_i·n_j < 0, its back T at the lateral offset;
-      :func:`birefjax.render.gather.gather_walls`). ``"local"`` needs the
-      dense gather and no footprint.
+      :func:`birefjax.render.gather.gather_walls`; with the tree,
+      :func:`birefjax.render.gather.gather_walls_tree` over a tree ordered
+      by position and normal, far clusters at their mean normal and
+      thickness). ``"local"`` takes no footprint.
     - ``slab_profile``: the slab pair of ``thickness = "local"``
       (``birefjax.scatter.slab_profile_names()``; ``"multipole"`` = Donner
       & Jensen 2005); unused by ``"semi_infinite"``.
+    - ``slab_eta_rows``: η rows of the slab pair's per-material table
+      (:func:`birefjax.scatter.slab_eta_rows`; 0: every node of its η grid).
+      :func:`birefjax.render.render_image` sets it from the samples'
+      concrete η (the rows their range spans), so a re-render builds 2–3
+      rows instead of 11; static (a new η range that spans more recompiles).
     - ``chunk_queries``, ``chunk_samples``: gather block sizes (memory bound).
       The renderer compiles its gather with YNNPACK fusion off
       (:func:`birefjax.render.gather_compiler_options`); on that path few
@@ -110,6 +117,7 @@ class RenderSettings:
     chunk_samples: int = 65536
     thickness: Literal["semi_infinite", "local"] = "semi_infinite"
     slab_profile: str = "multipole"
+    slab_eta_rows: int = 0
     bounces: int = 0
     bounce_directions: int = 32
 

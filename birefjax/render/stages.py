@@ -322,7 +322,9 @@ def multiple_scattering(scene: Scene, settings: RenderSettings, x, T_view, E_lit
     needs the shading points' outward ``normals`` ``(K, 3)`` and local
     ``thickness`` ``(K,)`` (:func:`birefjax.geometry.local_thickness`), the
     scene's ``sample_thickness`` (:func:`birefjax.render.with_sample_thickness`)
-    and the dense gather. ``"semi_infinite"`` traces none of it.
+    and either the dense gather or the tree with ``plan`` the wall lists
+    (:func:`birefjax.render.gather.plan_wall_gather` over the oriented
+    tree; :func:`render_image` builds both). ``"semi_infinite"`` traces none of it.
 
     ``E_bounce`` ``(M, ch_medium)`` or None: light between
     surfaces already through the entry boundary
@@ -348,7 +350,7 @@ def gathered_exitance(scene: Scene, settings: RenderSettings, x, E_lit, normals=
     eta_axis = None if _shared_indices(scene) else 0
     local = settings.thickness == "local"
     if local:
-        _check_local(scene, settings, normals, thickness, profile_fn)
+        _check_local(scene, settings, normals, thickness, profile_fn, plan)
     profile = gathered_profile(settings, s.areas, profile_fn)
     tree = None
     if settings.gather == "tree":
@@ -360,7 +362,7 @@ def gathered_exitance(scene: Scene, settings: RenderSettings, x, E_lit, normals=
 
     def one_material(w, a, sp, g, eta):
         if local:
-            return _gather_through_walls(scene, settings, x, normals, thickness, w, a, sp, g, eta[0] if uniform_eta else eta)
+            return _gather_through_walls(scene, settings, x, normals, thickness, w, a, sp, g, eta[0] if uniform_eta else eta, plan)
         return gather_exitance(x, s.points, w, profile, a, sp, eta[0] if uniform_eta else eta, g=g, settings=settings,
                                tree=tree, plan=plan, devices=devices)
 
@@ -417,10 +419,15 @@ def gather_settings(settings: RenderSettings, profile_fn=None) -> RenderSettings
     return settings.replace(single_e=True)
 
 
-def _check_local(scene, settings, normals, thickness, profile_fn):
-    if settings.gather != "dense":
-        raise InputError(f"render: settings.thickness = 'local' needs gather = 'dense' (got {settings.gather!r}): the tree's "
-                         "cluster moments carry no normals or thicknesses yet", key="gather")
+def _check_local(scene, settings, normals, thickness, profile_fn, plan):
+    from .gather import WallPlan
+
+    if settings.gather == "tree" and not isinstance(plan, WallPlan):
+        raise InputError("render: settings.thickness = 'local' with gather = 'tree' needs the wall gather's interaction lists "
+                         "(plan = render.gather.plan_wall_gather of the shading points; render_image builds them), or gather = "
+                         "'dense'", key="gather")
+    if settings.gather not in ("tree", "dense"):
+        raise InputError(f"render: settings.gather = {settings.gather!r} must be resolved to 'tree' or 'dense' first", key="gather")
     if settings.footprint or profile_fn is not None:
         raise InputError("render: settings.thickness = 'local' takes the slab pair settings.slab_profile: "
                          "no footprint, no profile_fn", key="thickness")
@@ -429,14 +436,20 @@ def _check_local(scene, settings, normals, thickness, profile_fn):
                          "scene.sample_thickness (render.with_sample_thickness; render_image builds both)", key="thickness")
 
 
-def _gather_through_walls(scene, settings, x, normals, thickness, w, sigma_a, sigma_s_prime, g, eta):
-    """One material's wall gather (:func:`birefjax.render.gather.gather_walls`) with the slab pair's kernel."""
+def _gather_through_walls(scene, settings, x, normals, thickness, w, sigma_a, sigma_s_prime, g, eta, plan=None):
+    """One material's wall gather with the slab pair's kernel: dense
+    (:func:`birefjax.render.gather.gather_walls`) or, with ``settings.gather
+    = "tree"``, through ``scene.sample_tree`` and the wall lists ``plan``
+    (:func:`birefjax.render.gather.gather_walls_tree`)."""
     from ..scatter import slab_pair_kernel
-    from .gather import gather_walls
+    from .gather import gather_walls, gather_walls_tree
 
     s = scene.samples
-    k = slab_pair_kernel(settings.slab_profile, sigma_a, sigma_s_prime, eta, g=g)
+    k = slab_pair_kernel(settings.slab_profile, sigma_a, sigma_s_prime, eta, g=g, eta_rows=settings.slab_eta_rows)
     d_s = jnp.asarray(scene.sample_thickness, x.dtype)
+    if settings.gather == "tree":
+        return gather_walls_tree(x, jnp.asarray(normals, x.dtype), jnp.asarray(thickness, x.dtype), scene.sample_tree, s.normals, d_s,
+                                 k.weigh(w), k.fn, plan=plan, sample_args=k.per_sample(s.n))
     return gather_walls(x, jnp.asarray(normals, x.dtype), jnp.asarray(thickness, x.dtype), s.points, s.normals, d_s,
                         k.weigh(w), k.fn, sample_args=k.per_sample(s.n), chunk_queries=settings.chunk_queries,
                         chunk_samples=settings.chunk_samples)

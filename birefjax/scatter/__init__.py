@@ -65,6 +65,7 @@ from .single import single_scattering_birefringent as single_scattering_birefrin
 from .slab import multipole_slab as multipole_slab
 from .slab import multipole_totals as multipole_totals
 from .slab import register_slab_profile as register_slab_profile
+from .slab import slab_eta_rows as slab_eta_rows
 from .slab import slab_pair_kernel as slab_pair_kernel
 from .slab import slab_profile as slab_profile
 from .slab import slab_profile_names as slab_profile_names

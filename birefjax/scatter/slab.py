@@ -51,6 +51,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._numerics import safe_sqrt
 from ..errors import InputError
@@ -66,6 +67,7 @@ __all__ = [
     "slab_profile_names",
     "register_slab_profile",
     "slab_pair_kernel",
+    "slab_eta_rows",
 ]
 
 # Image pairs on each side of the real pair (i = −N…N, 2N + 1 pairs). A pair i ≠ 0 is
@@ -176,14 +178,18 @@ def _generic_kernel(pair, sigma_a, sigma_s_prime, eta, *, g=0.0):
 
 _SLAB_REGISTRY: dict[str, Callable] = {"multipole": multipole_slab}
 _SLAB_KERNELS: dict[str, Callable] = {"multipole": _multipole_kernel}
+_SLAB_ETA_ROWS: dict[str, Callable] = {}
 
 
-def register_slab_profile(name: str, fn: Callable, *, pair_kernel: Callable | None = None) -> Callable:
+def register_slab_profile(name: str, fn: Callable, *, pair_kernel: Callable | None = None,
+                          eta_rows: Callable | None = None) -> Callable:
     """Register slab pair ``fn(r, sigma_a, sigma_s_prime, eta, thickness, *, g=0.0) -> (R, T)``
     under ``name`` (returns ``fn``; a name already taken is replaced), e.g.
     ``register_slab_profile("mc_table", mc_slab_pair, pair_kernel=slab_table_pair_kernel)``. ``pair_kernel``
     (optional): ``(σa, σs′, η, *, g) ->`` :class:`~birefjax.scatter.PairKernel` (:func:`slab_pair_kernel`) with the
-    material-only work hoisted (default: ``fn`` pair by pair, both faces)."""
+    material-only work hoisted (default: ``fn`` pair by pair, both faces). ``eta_rows`` (optional, with a
+    ``pair_kernel`` that takes ``eta_rows=``): host ``eta -> int``, the rows of a per-material table over an η
+    grid that concrete per-sample η need (:func:`slab_eta_rows`)."""
     if not callable(fn):
         raise InputError(f"register_slab_profile: {name!r} needs a callable, got {type(fn).__name__}", key="slab_profile")
     _SLAB_REGISTRY[str(name)] = fn
@@ -191,7 +197,19 @@ def register_slab_profile(name: str, fn: Callable, *, pair_kernel: Callable | No
         _SLAB_KERNELS.pop(str(name), None)
     else:
         _SLAB_KERNELS[str(name)] = pair_kernel
+    if eta_rows is None or pair_kernel is None:
+        _SLAB_ETA_ROWS.pop(str(name), None)
+    else:
+        _SLAB_ETA_ROWS[str(name)] = eta_rows
     return fn
+
+
+def slab_eta_rows(name, eta) -> int:
+    """Host: the static ``eta_rows`` of slab pair ``name``'s kernel for the
+    concrete per-sample ``eta`` (0: the pair has no η table, or takes every row)."""
+    slab_profile(name)
+    f = _SLAB_ETA_ROWS.get(name)
+    return 0 if f is None or np.ndim(eta) == 0 else int(f(eta))
 
 
 def slab_profile(name) -> Callable:
@@ -207,16 +225,19 @@ def slab_profile_names() -> tuple[str, ...]:
     return tuple(_SLAB_REGISTRY)
 
 
-def slab_pair_kernel(name, sigma_a, sigma_s_prime, eta, *, g=0.0) -> PairKernel:
+def slab_pair_kernel(name, sigma_a, sigma_s_prime, eta, *, g=0.0, eta_rows: int = 0) -> PairKernel:
     r"""The wall gather's kernel of slab pair ``name`` for one material: a
     :class:`birefjax.scatter.PairKernel` whose ``fn(r2, back, d, *args)``
     gives R (``back`` False) or T (``back`` True) at squared lateral distance
     r2 (mm²) for thickness d (mm), ``args`` per sample (η's shape), the
     weights scaled by ``weight_scale``. Hoisted for ``"multipole"`` and
     ``"mc_table"`` (a per-material table), generic (:func:`slab_profile`
-    pair by pair) for the others."""
+    pair by pair) for the others. ``eta_rows`` (static, :func:`slab_eta_rows`):
+    the η rows of a per-material table, for the pairs registered with them."""
     slab_profile(name)
     hook = _SLAB_KERNELS.get(name)
     if hook is not None:
+        if eta_rows and name in _SLAB_ETA_ROWS:
+            return hook(sigma_a, sigma_s_prime, eta, g=g, eta_rows=int(eta_rows))
         return hook(sigma_a, sigma_s_prime, eta, g=g)
     return _generic_kernel(_SLAB_REGISTRY[name], sigma_a, sigma_s_prime, eta, g=g)

@@ -231,6 +231,11 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
 
         with _timed(timings, "sample_thickness.build_s"):
             scene = with_sample_thickness(scene)
+        if cfg.render.gather in ("tree", "auto"):  # the wall gather's tree: ordered by position and normal
+            from ..render import with_sample_tree
+
+            with _timed(timings, "sample_tree.build_s"):
+                scene = with_sample_tree(scene, oriented=True)
     elif cfg.render.multiple and cfg.render.gather in ("tree", "auto"):
         from ..render import with_sample_tree
 

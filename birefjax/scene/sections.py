@@ -179,7 +179,7 @@ class RenderConfig:
     gather_accuracy: float = param(0.2, doc="tree gather: ε of the far-cluster criterion ρ²/d_min² < ε (smaller: more accurate, slower; at most 1: a cluster as wide as its distance is no approximation)", gt=0, le=1)
     gather_query_block: int = param(0, doc="tree gather: shading points per walk (Morton-ordered blocks); 0 = chosen from the visible points' spacing and the tree's leaf size (birefjax.render.default_query_block)", ge=0)
     fresnel: str = param("exact", doc="o/e Fresnel split: 'exact' or 'projected'")
-    thickness: str = param("semi_infinite", doc="multiple scattering through walls: 'semi_infinite' (the profile at the Euclidean distance, the seed's model) or 'local' (each sample's and pixel's wall thickness along −n; same-side pairs the slab pair's front R(r; d), pairs across a wall its back T; dense gather only; birefjax.render.gather.gather_walls)")
+    thickness: str = param("semi_infinite", doc="multiple scattering through walls: 'semi_infinite' (the profile at the Euclidean distance, the seed's model) or 'local' (each sample's and pixel's wall thickness along −n; same-side pairs the slab pair's front R(r; d), pairs across a wall its back T; dense or tree gather: birefjax.render.gather.gather_walls, gather_walls_tree)")
     slab_profile: str = param("multipole", doc="slab pair of thickness = 'local' (birefjax.scatter.slab_profile_names(); 'multipole' = Donner & Jensen 2005)", nonempty=True)
     bounces: int = param(0, doc="light between surfaces: transport steps of the sample set's exitance to the samples it reaches (visibility through the BVH, birefjax.render.bounce); 0 = the light's irradiance only", ge=0)
     bounce_directions: int = param(32, doc="rays per sample for the light between surfaces (cosine-weighted, stratified; cast once per sample set)", ge=1)
@@ -210,8 +210,6 @@ class RenderConfig:
             return "gather", "must be 'dense', 'tree' or 'auto'"
         if self.thickness not in ("semi_infinite", "local"):
             return "thickness", f"must be 'semi_infinite' or 'local', got {self.thickness!r}"
-        if self.thickness == "local" and self.gather == "tree":
-            return "gather", "thickness = 'local' needs gather = 'dense' or 'auto' (the wall gather is dense)"
         if self.color == "rgb":
             if self.dispersion != "none":
                 return "dispersion", "needs render.color = 'spectral' (RGB channels have no wavelengths)"

@@ -119,7 +119,7 @@ def test_settings_and_errors(small_scene):
     x = scene.samples.points[:4]
     one = jnp.ones((4, 1), x.dtype)
     E = jnp.ones((scene.samples.n, 1), x.dtype)
-    with pytest.raises(InputError, match="gather = 'dense'"):
+    with pytest.raises(InputError, match="wall gather's interaction lists"):
         multiple_scattering(scene, RenderSettings(thickness="local", gather="tree"), x, one, E, scene.samples.normals[:4],
                             scene.sample_thickness[:4])
     with pytest.raises(InputError, match="needs the shading points"):

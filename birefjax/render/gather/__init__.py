@@ -15,6 +15,9 @@ One idea per module:
 - :mod:`.tree` — :func:`gather_tree`, the hierarchical gather (lists or walk).
 - :mod:`.walls` — :func:`gather_walls`, the dense sum through finite walls
   (front R / back T of a slab pair, ``RenderSettings(thickness="local")``).
+- :mod:`.walltree` — :func:`gather_walls_tree`, the same wall sum through
+  the cluster tree (an oriented tree, normal and thickness moments,
+  :func:`plan_wall_gather` → :class:`WallPlan`, :func:`cached_wall_plan`).
 - :mod:`.exitance` — :func:`gather_exitance`, the renderer's one dispatcher
   (the profile gives the kernel, the settings dense or tree), with
   :func:`choose_gather` and :func:`lit_subset`.
@@ -42,3 +45,7 @@ from .lists import lit_samples as lit_samples
 from .lists import plan_tree_gather as plan_tree_gather
 from .tree import gather_tree as gather_tree
 from .walls import gather_walls as gather_walls
+from .walltree import WallPlan as WallPlan
+from .walltree import cached_wall_plan as cached_wall_plan
+from .walltree import gather_walls_tree as gather_walls_tree
+from .walltree import plan_wall_gather as plan_wall_gather

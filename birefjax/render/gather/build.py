@@ -32,14 +32,21 @@ DEFAULT_LEAF_SIZE = 16
 DEFAULT_QUERY_BLOCK = 1  # traced query points (no spacing to measure): one query per walk; see default_query_block
 
 
-def morton_codes(points: np.ndarray) -> np.ndarray:
-    """3-D Morton codes with 21 bits per axis (uint64)."""
+def morton_codes(points: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    """3-D Morton codes with 21 bits per axis (uint64); with ``normals``,
+    6-D codes of (position, normal) with 10 bits per axis, each axis scaled
+    to its own range, so that a run of consecutive codes is close in both
+    (the two faces of a thin wall, close in space, fall apart)."""
+    if normals is not None:
+        points = np.concatenate([points, np.asarray(normals, np.float64)], axis=1)
+    dims = points.shape[1]
+    bits = 63 // dims
     lo, hi = points.min(0), points.max(0)
-    q = ((points - lo) / np.maximum(hi - lo, 1e-300) * (2**21 - 1)).astype(np.uint64)
+    q = ((points - lo) / np.maximum(hi - lo, 1e-300) * (2**bits - 1)).astype(np.uint64)
     code = np.zeros(points.shape[0], dtype=np.uint64)
-    for bit in range(21):
-        for ax in range(3):
-            code |= ((q[:, ax] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + ax)
+    for bit in range(bits):
+        for ax in range(dims):
+            code |= ((q[:, ax] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(dims * bit + ax)
     return code
 
 
@@ -75,14 +82,19 @@ class SampleTree(eqx.Module):
     n_leaves: int = eqx.field(static=True)
     n_levels: int = eqx.field(static=True)
     fingerprint: str = eqx.field(static=True)
+    oriented: bool = eqx.field(static=True, default=False)
 
 
-def build_sample_tree(sample_points, *, leaf_size: int = DEFAULT_LEAF_SIZE, dtype=None) -> SampleTree:
+def build_sample_tree(sample_points, *, leaf_size: int = DEFAULT_LEAF_SIZE, dtype=None, normals=None) -> SampleTree:
     """Build the cluster tree of ``sample_points`` ``(M, 3)`` (NumPy, once per sample set).
 
     ``leaf_size`` samples per leaf (static); ``dtype`` of the stored geometry
     defaults to the points' float dtype (or the default float). Cost
     O(M log M) on the host. See the module docstring for the layout.
+    ``normals`` ``(M, 3)``: order the samples by position and normal
+    (:func:`morton_codes`; ``oriented`` True), so that nodes do not mix the
+    two faces of a thin wall: the wall gather's tree (:mod:`.walltree`);
+    the semi-infinite gather accepts it too.
     """
     pts = np.asarray(sample_points)
     if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 1:
@@ -97,7 +109,7 @@ def build_sample_tree(sample_points, *, leaf_size: int = DEFAULT_LEAF_SIZE, dtyp
     dtype = jnp.dtype(dtype)
     m = pts.shape[0]
     p64 = pts.astype(np.float64)
-    perm = np.argsort(morton_codes(p64), kind="stable")
+    perm = np.argsort(morton_codes(p64, None if normals is None else np.asarray(normals, np.float64)), kind="stable")
     n_leaves = 1 << max(0, math.ceil(math.log2(math.ceil(m / leaf_size))))
     slots = n_leaves * leaf_size
     order = np.zeros(slots, dtype=np.int32)
@@ -133,6 +145,7 @@ def build_sample_tree(sample_points, *, leaf_size: int = DEFAULT_LEAF_SIZE, dtyp
         n_leaves=n_leaves,
         n_levels=n_levels,
         fingerprint=points_fingerprint(pts),
+        oriented=normals is not None,
     )
 
 

@@ -133,50 +133,87 @@ def plan_tree_gather(query_points, tree: SampleTree, *, accuracy: float = DEFAUL
     so one plan serves every material and light of a camera.
     """
     q = np.asarray(query_points, dtype=np.float64)
-    if q.ndim != 2 or q.shape[1] != 3 or q.shape[0] < 1:
-        raise InputError(f"plan_tree_gather: query_points must be (N, 3) with N >= 1, got shape {q.shape}")
     eps = float(accuracy)
+    reach = 1.0 + 1.0 / math.sqrt(eps) if eps > 0 else math.inf
+    slot_q, bc, br, qb = query_blocks(q, tree, query_block, "plan_tree_gather")
+    counts = _node_active_counts(tree, active)
+    radii = [np.asarray(r, np.float64) for r in tree.radii]
+    far_fn = lambda lev, cb, cn, dist: (dist - br[cb] > radii[lev][cn] * reach, None)
+    far_b, far_r, _, near_b, near_l, dropped = walk_lists(tree, bc, counts, far_fn)
+    n_rows = sum(tree.n_leaves >> lev for lev in range(tree.n_levels))
+    slots_t, far_t, near_t, _, inv = pack_lists(slot_q, far_b, far_r, near_b, near_l, n_rows, tree, q.shape[0])
+    return GatherPlan(
+        slots=slots_t, far=far_t, near=near_t, inv=inv,
+        n_queries=q.shape[0], query_block=qb, accuracy=eps, tree_fingerprint=tree.fingerprint,
+        n_far=int(far_b.size * qb), n_near=int(near_b.size * qb), n_dropped=dropped,
+    )
+
+
+def query_blocks(q, tree: SampleTree, query_block, who: str, normals=None):
+    """Concrete query points ``q`` ``(N, 3)`` cut into Morton-consecutive
+    blocks (with ``normals``: by position and normal, :func:`morton_codes`):
+    ``(slot_q (nb, Q) query index per slot, block centres (nb, 3),
+    radii (nb,), Q)``; the last block padded by repeating its last query."""
+    if q.ndim != 2 or q.shape[1] != 3 or q.shape[0] < 1:
+        raise InputError(f"{who}: query_points must be (N, 3) with N >= 1, got shape {q.shape}")
     qb = default_query_block(q, tree) if query_block is None else int(query_block)
     if qb < 1:
-        raise InputError(f"plan_tree_gather: query_block must be >= 1 (or None: automatic), got {query_block!r}")
+        raise InputError(f"{who}: query_block must be >= 1 (or None: automatic), got {query_block!r}")
     n = q.shape[0]
     qb = max(1, min(qb, n))
-    perm = np.argsort(morton_codes(q), kind="stable")
+    perm = np.argsort(morton_codes(q, normals), kind="stable")
     nb = -(-n // qb)
     slot_q = np.concatenate([perm, np.repeat(perm[-1:], nb * qb - n)]).reshape(nb, qb)
     pts = q[slot_q]  # (nb, Q, 3)
     lo, hi = pts.min(1), pts.max(1)
     bc = 0.5 * (lo + hi)
     br = np.sqrt(((pts - bc[:, None, :]) ** 2).sum(-1)).max(1) * (1 + 1e-12)
-    reach = 1.0 + 1.0 / math.sqrt(eps) if eps > 0 else math.inf
-    counts = _node_active_counts(tree, active)
+    return slot_q, bc, br, qb
+
+
+def walk_lists(tree: SampleTree, bc, counts, far_fn):
+    """The host walk, top-down for all blocks at once: at each level the
+    (block, node) pairs with an active sample (``counts``) are tested by
+    ``far_fn(lev, blocks, nodes, centre distance) -> (far, tag or None)``;
+    far nodes go to the lists (node-table row, tag), the others are opened,
+    at the leaves summed exactly. Returns ``(far_b, far_r, far_tag or None,
+    near_b, near_l, n_dropped)``."""
+    nb = bc.shape[0]
     centers = [np.asarray(c, np.float64) for c in tree.centers]
-    radii = [np.asarray(r, np.float64) for r in tree.radii]
     sizes = [tree.n_leaves >> lev for lev in range(tree.n_levels)]
     offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-    top = tree.n_levels - 1
     cb = np.arange(nb, dtype=np.int64)
     cn = np.zeros(nb, dtype=np.int64)
-    far_b, far_r, near_b, near_l = [], [], [], []
+    far_b, far_r, far_t, near_b, near_l = [], [], [], [], []
     dropped = 0
-    for lev in range(top, -1, -1):
+    for lev in range(tree.n_levels - 1, -1, -1):
         keep = counts[lev][cn] > 0
         dropped += int((~keep).sum())
         cb, cn = cb[keep], cn[keep]
-        rho = radii[lev][cn]
         dist = np.sqrt(((bc[cb] - centers[lev][cn]) ** 2).sum(-1))
-        far = dist - br[cb] > rho * reach
+        far, tag = far_fn(lev, cb, cn, dist)
         far_b.append(cb[far])
         far_r.append(offsets[lev] + cn[far])
+        if tag is not None:
+            far_t.append(tag[far])
         cb, cn = cb[~far], cn[~far]
         if lev == 0:
             near_b.append(cb)
             near_l.append(cn)
         else:
             cb, cn = np.repeat(cb, 2), (2 * cn[:, None] + np.arange(2)).reshape(-1)
-    far_b, far_r = np.concatenate(far_b), np.concatenate(far_r)
-    near_b, near_l = np.concatenate(near_b), np.concatenate(near_l)
-    n_rows = int(sum(sizes))
+    tags = np.concatenate(far_t) if far_t else None
+    return np.concatenate(far_b), np.concatenate(far_r), tags, np.concatenate(near_b), np.concatenate(near_l), dropped
+
+
+def pack_lists(slot_q, far_b, far_r, near_b, near_l, n_rows, tree, n, far_tag=None):
+    """The walk's flat lists (block of each far node-table row / near leaf)
+    packed into :data:`PLAN_BUCKETS` buckets of blocks with similar list
+    lengths, each padded to its own longest lists (row ``n_rows``: the
+    all-zero node; leaf ``tree.n_leaves``: the all-zero leaf). ``far_tag``:
+    optional per far entry bool packed alike (False in the padding).
+    Returns per bucket ``(slots, far, near, tags)`` tuples and ``inv``."""
+    nb, qb = slot_q.shape
     nf = np.bincount(far_b, minlength=nb)
     nn = np.bincount(near_b, minlength=nb)
     # Buckets of blocks with similar list lengths (cost per block ≈ far + leaf_size · near pairs per query).
@@ -188,7 +225,8 @@ def plan_tree_gather(query_points, tree: SampleTree, *, accuracy: float = DEFAUL
     f_start = np.concatenate([[0], np.cumsum(nf)])
     n_start = np.concatenate([[0], np.cumsum(nn)])
     far_sorted, near_sorted = far_r[fo], near_l[no]
-    slots_t, far_t, near_t = [], [], []
+    tag_sorted = None if far_tag is None else np.asarray(far_tag, bool)[fo]
+    slots_t, far_t, near_t, tag_t = [], [], [], []
     pos = np.empty(nb * qb, dtype=np.int64)  # position of each (block, slot) in the concatenated output
     base = 0
     for a, b in zip(edges[:-1], edges[1:], strict=True):
@@ -197,22 +235,22 @@ def plan_tree_gather(query_points, tree: SampleTree, *, accuracy: float = DEFAUL
         K = max(1, int(nn[blk].max()))
         fa = np.full((blk.size, F), n_rows, dtype=np.int32)  # row n_rows: the all-zero node
         ka = np.full((blk.size, K), tree.n_leaves, dtype=np.int32)  # leaf n_leaves: the all-zero leaf
+        ta = np.zeros((blk.size, F), dtype=bool)
         for i, j in enumerate(blk):
             fa[i, : nf[j]] = far_sorted[f_start[j] : f_start[j + 1]]
             ka[i, : nn[j]] = near_sorted[n_start[j] : n_start[j + 1]]
+            if tag_sorted is not None:
+                ta[i, : nf[j]] = tag_sorted[f_start[j] : f_start[j + 1]]
         slots_t.append(jnp.asarray(slot_q[blk].astype(np.int32)))
         far_t.append(jnp.asarray(fa))
         near_t.append(jnp.asarray(ka))
+        tag_t.append(jnp.asarray(ta))
         pos[(blk[:, None] * qb + np.arange(qb)).reshape(-1)] = base + np.arange(blk.size * qb)
         base += blk.size * qb
     inv = np.empty(n, dtype=np.int64)
     flat_q = slot_q.reshape(-1)
     inv[flat_q[::-1]] = pos[::-1]  # first slot of each query (padding repeats come later)
-    return GatherPlan(
-        slots=tuple(slots_t), far=tuple(far_t), near=tuple(near_t), inv=jnp.asarray(inv.astype(np.int32)),
-        n_queries=n, query_block=qb, accuracy=eps, tree_fingerprint=tree.fingerprint,
-        n_far=int(nf.sum() * qb), n_near=int(nn.sum() * qb), n_dropped=dropped,
-    )
+    return tuple(slots_t), tuple(far_t), tuple(near_t), tuple(tag_t), jnp.asarray(inv.astype(np.int32))
 
 
 def _bucket_edges(sorted_cost, k: int, grid: int = 64) -> np.ndarray:

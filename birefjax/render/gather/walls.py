@@ -25,7 +25,24 @@ import jax.numpy as jnp
 
 from .dense import _pad_rows
 
-__all__ = ["gather_walls"]
+__all__ = ["gather_walls", "wall_pair"]
+
+
+def wall_pair(q, s, kernel_fn, args=()):
+    r"""K_ij of one pair (module docstring), broadcasting: ``q`` and ``s`` the
+    7 columns (x, y, z, n_x, n_y, n_z, d) of the query and the sample
+    points (arrays that broadcast against each other), ``kernel_fn(r2,
+    back, d, *args)`` the slab kernel, ``args`` its per-sample arguments.
+    The one copy of the pair's geometry: the dense gather and the tree's
+    near field (:mod:`.walltree`) both call it."""
+    dx, dy, dz = s[0] - q[0], s[1] - q[1], s[2] - q[2]
+    r2 = dx * dx + dy * dy + dz * dz
+    back = q[3] * s[3] + q[4] * s[4] + q[5] * s[5] < 0
+    h = 0.5 * (dx * (s[3] - q[3]) + dy * (s[4] - q[4]) + dz * (s[5] - q[5]))
+    d = 0.5 * (q[6] + s[6])
+    d_fin = jnp.where(jnp.isinf(d), 0, d)
+    lat2 = jnp.maximum(r2 - h * h, 0) + (h - d_fin) ** 2
+    return kernel_fn(jnp.where(back, lat2, r2), back, d, *args)
 
 
 def gather_walls(query_points, query_normals, query_thickness, sample_points, sample_normals, sample_thickness, weights,
@@ -55,16 +72,7 @@ def gather_walls(query_points, query_normals, query_thickness, sample_points, sa
 
         def step(acc, blk):
             sb, wb, ab = blk
-            sc = [sb[k][None, :] for k in range(7)]
-            dx, dy, dz = sc[0] - qc[0], sc[1] - qc[1], sc[2] - qc[2]
-            r2 = dx * dx + dy * dy + dz * dz
-            cos = qc[3] * sc[3] + qc[4] * sc[4] + qc[5] * sc[5]
-            back = cos < 0
-            h = 0.5 * (dx * (sc[3] - qc[3]) + dy * (sc[4] - qc[4]) + dz * (sc[5] - qc[5]))
-            d = 0.5 * (qc[6] + sc[6])
-            d_fin = jnp.where(jnp.isinf(d), 0, d)
-            lat2 = jnp.maximum(r2 - h * h, 0) + (h - d_fin) ** 2
-            k = kernel_fn(jnp.where(back, lat2, r2), back, d, *(a[None, :] for a in ab))
+            k = wall_pair(qc, [sb[k][None, :] for k in range(7)], kernel_fn, tuple(a[None, :] for a in ab))
             return acc + jnp.sum(k * wb[None, :], axis=1), None
 
         acc0 = jnp.zeros((cq,), dtype=jnp.result_type(qb, w_blocks))

@@ -88,6 +88,7 @@ from .slab_pair import load_slab_grid as load_slab_grid
 from .slab_pair import mc_slab_pair as mc_slab_pair
 from .slab_pair import slab_ballistic as slab_ballistic
 from .slab_pair import slab_table_dir as slab_table_dir
+from .slab_pair import slab_table_eta_rows as slab_table_eta_rows
 from .slab_pair import slab_table_pair as slab_table_pair
 from .slab_pair import slab_table_pair_at as slab_table_pair_at
 from .slab_pair import slab_table_pair_kernel as slab_table_pair_kernel
@@ -97,4 +98,4 @@ from .slab_pair import slab_table_totals as slab_table_totals
 register_profile("mc_table", mc_table_profile, total=mc_table_total, static_knobs=("folder",),
                  pair_kernel=mc_table_pair_kernel, radial_kernel=mc_table_radial_kernel)
 # the slab tables as the walls' slab pair (render thickness = "local", slab_profile = "mc_table")
-register_slab_profile("mc_table", mc_slab_pair, pair_kernel=slab_table_pair_kernel)
+register_slab_profile("mc_table", mc_slab_pair, pair_kernel=slab_table_pair_kernel, eta_rows=slab_table_eta_rows)

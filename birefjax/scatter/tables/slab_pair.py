@@ -439,7 +439,20 @@ def _pair_rows(grid, A, A_front, r, dt, sigma_a, sigma_s_prime, eta, g):
     return out
 
 
-def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NODES, n_d=PAIR_D_NODES):
+def slab_table_eta_rows(eta) -> int:
+    """Host: the η rows :func:`slab_table_pair_kernel` needs for the concrete
+    per-sample ``eta`` (the grid nodes its range spans, at least 2); pass it
+    as ``eta_rows`` (a static count: the window's start is traced)."""
+    grid = load_slab_grid(None, None)
+    e = np.asarray(eta, np.float64)
+    if e.size == 0:
+        return 2
+    lo = cell_np(grid.eta_values, float(e.min()))[0][0]
+    hi = cell_np(grid.eta_values, float(e.max()))[0][0]
+    return int(min(grid.eta_values.size, hi - lo + 2))
+
+
+def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NODES, n_d=PAIR_D_NODES, eta_rows=0):
     r"""The wall gather's :class:`~birefjax.scatter.PairKernel` of :func:`mc_slab_pair`
     for one material (``register_slab_profile("mc_table", ..., pair_kernel=...)``).
 
@@ -449,7 +462,11 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
     outermost radius node of the slab grid at the medium's σt) times ``n_d`` nodes uniform in
     ln d̃ over :data:`PAIR_D_RANGE` (d̃ = σt d), at η itself when ``eta`` is
     a scalar, else at every η node of the slab grid (per-sample η: linear
-    in η between its two nodes in the log, the evaluator's own η weights).
+    in η between its two nodes in the log, the evaluator's own η weights;
+    ``eta_rows`` k > 0, static: only the k consecutive nodes from the one
+    below min η, k rows of per-material work instead of every node;
+    :func:`slab_table_eta_rows` gives the k the concrete η spans, and an η
+    outside the window takes the window's edge row).
     Per pair: bilinear in (u, ln d̃) of the pair's face (T across a wall, R
     on one side) in the log, one exp. Beyond r_end the kernel is 0; a
     thickness below the first ln d̃ node continues the first cell linearly
@@ -480,7 +497,16 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
     v0, v1 = (float(np.log(x)) for x in PAIR_D_RANGE)
     dt = jnp.exp(jnp.linspace(v0, v1, n_d, dtype=dtype))
     scalar = jnp.ndim(eta) == 0
-    etas = eta.reshape(1) if scalar else jnp.asarray(grid.eta_values, dtype)
+    n_eta = grid.eta_values.size
+    rows_k = n_eta if scalar or not eta_rows else int(min(max(2, int(eta_rows)), n_eta))
+    i0 = jnp.zeros((), jnp.int32)
+    if scalar:
+        etas = eta.reshape(1)
+    elif rows_k < n_eta:  # the window of rows_k nodes from the one below min η (start traced)
+        i0 = jnp.clip(cell(grid.eta_values, jnp.min(eta))[0], 0, n_eta - rows_k)
+        etas = jax.lax.dynamic_slice(jnp.asarray(grid.eta_values, dtype), (i0,), (rows_k,))
+    else:
+        etas = jnp.asarray(grid.eta_values, dtype)
     ge = jnp.clip(g, grid.g_values[0], grid.g_values[-1])
     L = jax.vmap(lambda e: _pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, e, ge))(etas)  # (n_e, 2, n_d, n_r)
     inv_hu = (n_r - 1) / jnp.sqrt(r_end)
@@ -501,6 +527,7 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
             rows = [(jnp.zeros_like(iu), 1.0)]
         else:
             ie, te = cell(grid.eta_values, jnp.asarray(e, dtype))
+            ie = jnp.clip(ie - i0, 0, rows_k - 2)
             rows = [(ie, 1 - te), (ie + 1, te)]
         val = 0
         for ke, we in rows:
@@ -517,4 +544,4 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
 
 __all__ = ["BUILD_COMMAND", "PAIR_D_NODES", "PAIR_D_RANGE", "PAIR_R_NODES", "SlabGrid", "check_slab_range", "load_slab_grid",
            "mc_slab_pair", "slab_arrays", "slab_ballistic", "slab_table_dir", "slab_table_pair", "slab_table_pair_at", "slab_table_pair_kernel",
-           "slab_table_totals"]
+           "slab_table_eta_rows", "slab_table_totals"]
