@@ -39,7 +39,7 @@ semi-infinite), the semi-infinite table (``"mc_table"``, auto: the tree), the
 thickness-aware cup (``thickness = "local"``, ``slab_profile = "mc_table"``)
 through the tree gather (:mod:`birefjax.render.gather.walltree`) and, with
 ``walls_dense``, the dense one, and the accurate setting (local walls,
-``bounces = 2``, ``entry_distance = "mesh"``); then each re-rendered with a
+``bounces = 4``, ``ballistic = True``, ``entry_distance = "mesh"``); then each re-rendered with a
 new σa (visibility kept). Run time = the stages' run seconds
 (``Timings``, compile apart), best of ``walls_repeat``; the tree's relative
 L2 against the dense wall gather over the visible pixels.
@@ -504,7 +504,7 @@ def _walls_rows(b, ctx):
                 "local_tree": (local, walls)}
     if b.walls_dense:
         variants["local_dense"] = (local, walls.replace(gather="dense"))
-    variants["accurate"] = (local, walls.replace(bounces=2, entry_distance="mesh"))
+    variants["accurate"] = (local, walls.replace(bounces=4, ballistic=True, entry_distance="mesh"))  # papers/thin-walls.md, the cup decomposed
     vis, runs, walls_s, compile_s, images, method = None, {k: [] for k in variants}, {k: [] for k in variants}, {}, {}, {}
     for rnd in range(b.walls_repeat + 1):
         for k, (sc, st) in variants.items():

@@ -13,10 +13,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[3]
 PKG = ROOT / "birefjax" / "scatter" / "tables"
 # bottom to top: format ← grid ← bins ← single_part ← exact; cubic (generic) ← interp
-# ← evaluate ← radial, noise ← inverse; slab_pair (finite thickness: format, grid, bins) ← __init__ (public names,
-# registration)
+# ← evaluate ← radial, noise ← inverse; slab_pair (finite thickness: format, grid, bins); oblique (oblique beams:
+# format, grid, bins, interp) ← __init__ (public names, registration)
 LAYERS = ("format", "grid", "bins", "single_part", "exact", "cubic", "interp", "evaluate", "radial", "noise", "inverse",
-          "slab_pair", "__init__")
+          "slab_pair", "oblique", "__init__")
 PREFIX = "birefjax.scatter.tables"
 
 
