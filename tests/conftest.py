@@ -28,7 +28,19 @@
 import os
 import tempfile
 
-import jax
+# The suite is compile-bound (hundreds of small programs, each compiled once):
+# XLA's CPU backend at optimisation level 0 compiles them faster, and the
+# tests' programs run on small shapes. Measured on this 2-core machine
+# (2026-12-25, CPU seconds of two compile-heavy and two Monte Carlo test
+# sets): 90 → 60 s and 85 → 61 s. The numerics are the same IEEE
+# arithmetic (no fast math either way). BIREFJAX_TEST_XLA_OPT=default keeps
+# XLA's default level (CI's float64 pass uses it, so the optimised build is
+# tested too). Set before JAX starts its backend; the xdist workers and the
+# CLI subprocesses inherit it.
+if os.environ.get("BIREFJAX_TEST_XLA_OPT", "0") != "default" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402
 import pytest
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
