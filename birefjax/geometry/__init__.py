@@ -30,7 +30,9 @@ from .mesh import validate_mesh as validate_mesh
 from .mesh import weld_vertices as weld_vertices
 from .nearest import nearest_surface_distance as nearest_surface_distance
 from .raycast import Hit as Hit
+from .raycast import closest_face as closest_face
 from .raycast import distance_to_surface as distance_to_surface
+from .raycast import hit_on_face as hit_on_face
 from .raycast import intersect as intersect
 from .raycast import intersect_many as intersect_many
 from .raycast import occluded as occluded

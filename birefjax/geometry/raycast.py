@@ -1,6 +1,8 @@
 """Ray casting against a :class:`~birefjax.geometry.bvh.BVH` (one ray; vmap).
 
-- :func:`intersect`: closest hit → :class:`Hit`.
+- :func:`intersect`: closest hit → :class:`Hit`; its two halves
+  :func:`closest_face` (traversal) and :func:`hit_on_face` (the hit record
+  on a given face).
 - :func:`occluded`: any hit before ``t_max`` (shadow rays; stops early).
 - :func:`distance_to_surface`: distance from a point (e.g. inside the
   solid) to the surface along a direction (light-entry distance).
@@ -33,6 +35,8 @@ from .bvh import BVH, _cast, ray_setup, traverse, traverse_many, triangle_test
 __all__ = [
     "Hit",
     "intersect",
+    "closest_face",
+    "hit_on_face",
     "intersect_many",
     "occluded_many",
     "occluded",
@@ -109,6 +113,40 @@ def intersect(bvh: BVH, origin, direction, t_min=0.0, t_max=jnp.inf) -> Hit:
     bvh = _cast(bvh, origin.dtype)
     _, face = traverse(bvh, origin, direction, t_min, t_max)
     return _hit_on_face(bvh, origin, direction, face)
+
+
+def closest_face(bvh: BVH, origin, direction, t_min=0.0, t_max=jnp.inf):
+    """The face :func:`intersect` hits (int, ``-1`` on a miss): the
+    traversal alone, no hit record. With :func:`hit_on_face` it splits
+    :func:`intersect` into its two halves, so that the face can be found once
+    and the (differentiable) hit recomputed on it later, for moved rays too
+    (the face then held: exact while the ray still crosses it, else that
+    face's plane)."""
+    origin = _inexact(origin)
+    direction = jnp.asarray(direction, origin.dtype)
+    _, face = traverse(_cast(bvh, origin.dtype), origin, direction, t_min, t_max)
+    return face
+
+
+def hit_on_face(bvh: BVH, origin, direction, face) -> Hit:
+    """:func:`intersect`'s hit record of the ray on the given ``face``
+    (from :func:`closest_face`; ``-1``: a miss): ``intersect(bvh, o, d) ==
+    hit_on_face(bvh, o, d, closest_face(bvh, o, d))``. A ray that misses
+    the face (moved since the face was found) gets the distance to the
+    face's plane (``inf`` when parallel to it); its barycentrics then fall
+    outside [0, 1]."""
+    origin = _inexact(origin)
+    direction = jnp.asarray(direction, origin.dtype)
+    bvh = _cast(bvh, origin.dtype)
+    h = _hit_on_face(bvh, origin, direction, face)
+    verts = bvh.tri_verts[jnp.clip(face, 0, bvh.n_faces - 1)]
+    _, _, _, crosses = triangle_test(ray_setup(direction), origin, verts)
+    # off the face: the plane's distance (the test's t is only defined where the ray crosses it)
+    cr = jnp.cross(verts[1] - verts[0], verts[2] - verts[0])
+    den = jnp.dot(direction, cr)
+    ok = jnp.abs(den) > jnp.finfo(den.dtype).tiny
+    t_plane = jnp.where(ok, jnp.dot(verts[0] - origin, cr) / jnp.where(ok, den, jnp.ones_like(den)), jnp.inf)
+    return h._replace(t=jnp.where(crosses | ~h.hit, h.t, t_plane))
 
 
 def intersect_many(bvh: BVH, origins, directions, t_min=0.0, t_max=jnp.inf, *, lanes: int = 2048) -> Hit:

@@ -245,9 +245,12 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     idx, n_valid = compact_indices(vis.mask, math.lcm(block, len(devs)))
     j = jnp.asarray(idx)
     x, n, d, lit = vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j]
-    shade = _on_devices(shade_surface, devs, (True, True, True, True))
     surface = settings.replace(bounces=0, bounce_directions=RenderSettings.bounce_directions, ballistic=False)  # one shading program for every bounce count
-    sh = _timed(timings, f"{prefix}shade", shade, scene, surface, x, n, d, lit, compiler_options=fc)
+    faces = ()
+    if surface.entry_distance == "mesh" and (surface.single_o or surface.single_e):  # the casts once per geometry, η and σt
+        faces = (entry_faces(scene, surface, x, n, d, lit, timings=timings, prefix=prefix),)
+    shade = _on_devices(shade_surface, devs, (True,) * (4 + len(faces)))
+    sh = _timed(timings, f"{prefix}shade", shade, scene, surface, x, n, d, lit, *faces, compiler_options=fc)
     note_devices("render.shade", len(devs))
     ch = sh.specular.shape[1:]
     multiple = jnp.zeros_like(sh.specular)
@@ -299,6 +302,42 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     out["n_devices"] = len(devs)
     out["gather_method"] = settings.gather if settings.multiple else None  # "auto" resolved
     return out
+
+
+# How far σt (any channel) may move from the one the kept entry faces were recorded at before they are
+# recorded again (entry_faces; papers/thin-walls.md, "The mesh entry distances kept"): the σtc
+# quantiles move with 1/σt, and a point whose ray then leaves through a neighbouring face gets the held
+# face's plane instead (measured on the cup: see the paper).
+ENTRY_FACES_RTOL = 0.01
+
+_ENTRY_FACES: dict = {}
+
+
+def entry_faces(scene, settings, x, n, d, lit, *, timings=None, prefix: str = ""):
+    """The single-scattering quadrature points' exit faces for ``entry_distance
+    = "mesh"`` (:func:`birefjax.render.stages.entry_faces_stage`, stage
+    ``{prefix}entry_faces``; one BVH traversal per pixel, mode pair, channel
+    and point), kept for the last geometry, pixels, light direction, indices
+    and static settings seen, and reused for a new material while every
+    channel's σt stays within :data:`ENTRY_FACES_RTOL` of the one they were
+    recorded at (σa, σs, g and the light's colour otherwise move nothing:
+    the shading recomputes each distance on its face, so value and gradient
+    are the cast's at the recorded σt, and the held face's plane where a
+    moved point's ray would leave through another)."""
+    from .gather.lists import _key
+    from .stages import entry_faces_stage
+
+    med = scene.medium
+    key = (_key(x, n, d, lit, scene.bvh.tri_verts, scene.light.to_light, med.n_o, med.delta_n, med.optic_axis, med.n_outside),
+           settings.samples_per_ray, settings.single_e, settings.fresnel)
+    sig_t = np.reshape(np.asarray(med.sigma_a) + np.asarray(med.sigma_s), -1).astype(np.float64)
+    kept = _ENTRY_FACES.get(key)
+    if kept is not None and kept[0].shape == sig_t.shape and np.all(np.abs(sig_t / kept[0] - 1) <= ENTRY_FACES_RTOL):
+        return kept[1]
+    faces = _timed(timings, f"{prefix}entry_faces", entry_faces_stage, scene, settings, x, n, d, lit)
+    _ENTRY_FACES.clear()
+    _ENTRY_FACES[key] = (sig_t, faces)
+    return faces
 
 
 def ballistic_light(scene, E_lit, *, timings=None, prefix: str = ""):

@@ -79,11 +79,30 @@ def mesh_entry_distance(bvh):
     converging.) A straight camera ray that crosses an air gap and enters
     the far wall again is still counted; its attenuation e^{−σt s} over the
     gap makes that negligible for the cup."""
-    from ..geometry import intersect
+    from ..geometry import closest_face
+
+    on_face = mesh_entry_on_face(bvh)
 
     def entry(xx, w):
-        h = intersect(bvh, xx, w)
-        inside = h.hit & (jnp.dot(w, h.normal_geometric) > 0)
+        return on_face(xx, w, closest_face(bvh, xx, w))
+
+    return entry
+
+
+def mesh_entry_on_face(bvh):
+    """``entry_distance(x, w, face)`` callback: :func:`mesh_entry_distance`
+    with the face given (cast from :func:`single_scatter_rays`): no traversal,
+    only the hit recomputed on that face (:func:`birefjax.geometry.hit_on_face`).
+    At the recorded points the same value and gradient as the cast (whose
+    gradient holds the face too); at moved points (a new σt moves the
+    σtc quantiles, a new η the refracted rays) the face is held: exact while
+    the ray still leaves through it, else that face's plane."""
+    from ..geometry import hit_on_face
+
+    def entry(xx, w, face):
+        h = hit_on_face(bvh, xx, w, face)
+        # t > 0: a point moved out through the held face is outside the solid (as the cast finds), not at s' = 0
+        inside = h.hit & (jnp.dot(w, h.normal_geometric) > 0) & (h.t > 0)
         far = jnp.asarray(jnp.finfo(h.t.dtype).max * 1e-3, h.t.dtype)
         return jnp.where(inside, h.t, far)
 
@@ -110,7 +129,7 @@ def wall_behind(bvh, x, n, to_light):
     return jnp.maximum(t, 0), lit
 
 
-def single_scatter_view(scene, settings, x, n, d, lit=None, split=None):
+def single_scatter_view(scene, settings, x, n, d, lit=None, split=None, entry_faces=None):
     """``(L_o, L_e)``: single-scattered radiance towards the camera at one
     pixel, split by the camera-side mode (o, e), per channel, for the light's
     ``irradiance``.
@@ -142,6 +161,12 @@ def single_scatter_view(scene, settings, x, n, d, lit=None, split=None):
     −ω_l, view d] (``fresnel_split`` at −n; :func:`birefjax.render.shade_surface`
     solves them with its others), for a medium with one index for all
     channels; None: computed here.
+
+    ``entry_faces`` (with ``entry_distance="mesh"``): the faces the light's
+    rays leave through at this pixel's quadrature points, ``(ch_medium, 2,
+    2, N)`` (:func:`birefjax.render.stages.entry_faces_stage`, cast once per geometry, η
+    and σt): the BVH is then not traversed, the entry distance is
+    recomputed on each given face (:func:`mesh_entry_on_face`); None: cast here.
     """
     from ..scatter import single_scattering_birefringent
 
@@ -149,7 +174,7 @@ def single_scatter_view(scene, settings, x, n, d, lit=None, split=None):
     light = scene.light
     entry = None
     if settings.entry_distance == "mesh":
-        entry = mesh_entry_distance(scene.bvh)
+        entry = mesh_entry_distance(scene.bvh) if entry_faces is None else mesh_entry_on_face(scene.bvh)
 
     ch = jnp.broadcast_shapes(med.channel_shape, jnp.shape(light.irradiance))
     # the term is linear in the irradiance: evaluated per channel of the medium at unit irradiance, then
@@ -164,11 +189,11 @@ def single_scatter_view(scene, settings, x, n, d, lit=None, split=None):
     walls_carry_it = getattr(settings, "thickness", "semi_infinite") == "local"
     back = wall_behind(scene.bvh, x, n, light.to_light) if settings.entry_distance == "mesh" and not walls_carry_it else None
 
-    def one(a, s_, n_o, delta_n):
+    def one(a, s_, n_o, delta_n, faces):
         kw = dict(irradiance=1.0, extraordinary=settings.single_e, fresnel_method=settings.fresnel, return_modes=True)
         args = (x, -d, n, light.to_light, a, s_, med.g, n_o, delta_n, med.optic_axis, med.n_outside)
         M = jnp.sum(single_scattering_birefringent(*args, n_samples=settings.samples_per_ray, entry_distance=entry,
-                                                   split=None if _dispersive(med) else split, **kw), axis=0)
+                                                   split=None if _dispersive(med) else split, entry_data=faces, **kw), axis=0)
         if lit is not None:
             M = jnp.where(lit, M, jnp.zeros_like(M))
         if back is not None:
@@ -177,10 +202,41 @@ def single_scatter_view(scene, settings, x, n, d, lit=None, split=None):
             M = M + jnp.where(lit_back, Mb, jnp.zeros_like(Mb))
         return M  # (camera mode o, e)
 
+    faces = None if entry is None else entry_faces
     if not _dispersive(med):  # one index for all channels: closed over
-        L = jax.vmap(lambda a, s_: one(a, s_, med.n_o, med.delta_n))(sig_a, sig_s)  # (ch_medium, 2)
+        L = jax.vmap(lambda a, s_, f: one(a, s_, med.n_o, med.delta_n, f))(sig_a, sig_s, faces)  # (ch_medium, 2)
     else:  # dispersive: the refraction, split and marching differ per channel
-        L = jax.vmap(one)(sig_a, sig_s, mc.n_o.reshape(-1), mc.delta_n.reshape(-1))  # (ch_medium, 2)
+        L = jax.vmap(one)(sig_a, sig_s, mc.n_o.reshape(-1), mc.delta_n.reshape(-1), faces)  # (ch_medium, 2)
     L_o = jnp.broadcast_to(L[:, 0].reshape(cm), ch) * E if settings.single_o else jnp.zeros(ch, x.dtype)
     L_e = jnp.broadcast_to(L[:, 1].reshape(cm), ch) * E if settings.single_e else jnp.zeros(ch, x.dtype)
     return L_o, L_e
+
+
+def single_scatter_rays(scene, settings, x, n, d):
+    """The light rays of :func:`single_scatter_view`'s ``entry_distance =
+    "mesh"`` casts at one pixel: ``(ch_medium, 2, 2, N, 6)`` [channel, light
+    mode a, camera mode b, quadrature point k, (origin, direction towards
+    the light)], from the same term with ``record_entry``
+    (:func:`birefjax.scatter.single_scattering`), so the points are the
+    shading's. They depend on the geometry, the pixel, the light direction,
+    the indices (n_o, Δn, optic axis, n_outside: the refracted rays and G)
+    and σt per channel (the σtc quantiles s_k = −ln(1 − u_k)/(σt(1 + G))),
+    not on σa, σs apart from their sum, nor on g or the light's colour.
+    :func:`birefjax.render.stages.entry_faces_stage` casts them;
+    ``single_scatter_view(..., entry_faces=...)`` then recomputes the
+    distances on the faces hit (:func:`mesh_entry_on_face`)."""
+    from ..scatter import single_scattering_birefringent
+
+    med = scene.medium
+    mc = med.channels(med.channel_shape)
+    sig_a, sig_s = mc.sigma_a.reshape(-1), mc.sigma_s.reshape(-1)
+    ray = lambda xx, w: jnp.concatenate([xx, w])
+
+    def one(a, s_, n_o, delta_n):
+        return single_scattering_birefringent(x, -d, n, scene.light.to_light, a, s_, med.g, n_o, delta_n, med.optic_axis, med.n_outside,
+                                              irradiance=1.0, extraordinary=settings.single_e, fresnel_method=settings.fresnel,
+                                              n_samples=settings.samples_per_ray, entry_distance=ray, record_entry=True)
+
+    if not _dispersive(med):
+        return jax.vmap(lambda a, s_: one(a, s_, med.n_o, med.delta_n))(sig_a, sig_s)
+    return jax.vmap(one)(sig_a, sig_s, mc.n_o.reshape(-1), mc.delta_n.reshape(-1))

@@ -39,7 +39,7 @@ from .gather import SampleTree
 from .scene import Scene
 from .settings import RenderSettings
 
-__all__ = ["Visibility", "SurfaceShading", "primary_visibility", "compact_indices", "shade_surface", "irradiance_stage",
+__all__ = ["Visibility", "SurfaceShading", "primary_visibility", "compact_indices", "shade_surface", "entry_faces_stage", "irradiance_stage",
            "sample_transmittance", "sample_boundary", "gather_boundary", "gather_settings", "gathered_profile", "footprint_profile",
            "multiple_scattering", "gathered_exitance",
            "scatter_to_image"]
@@ -122,11 +122,16 @@ def _environment(scene, omega):
     return scene.background + jnp.where(in_disk, disk, jnp.zeros_like(disk))
 
 
-def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> SurfaceShading:
+def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit, entry_faces=None) -> SurfaceShading:
     """Stage 3 for a list of visible surface points (vmapped here).
 
     ``x`` hit points ``(K, 3)``, ``n`` outward normals, ``d`` camera ray
     directions, ``lit`` shadow flags. Terms off in ``settings`` are not traced.
+    ``entry_faces`` ``(K, ch_medium, 2, 2, N)`` (``entry_distance="mesh"``):
+    the light rays' exit faces at the single-scattering quadrature points
+    (:func:`entry_faces_stage`, recorded once per geometry, η and σt); the
+    shading then recomputes the distances on them and casts nothing
+    (:func:`birefjax.render.single.single_scatter_view`). None: cast here.
     """
     med = scene.medium
     ch = jnp.broadcast_shapes(med.channel_shape, jnp.shape(scene.light.irradiance))
@@ -153,7 +158,7 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
     else:
         c = exit_law_at(med, n, birefringent=settings.single_e, fresnel=settings.fresnel)  # (K,) + R.shape
 
-    def one(xi, ni, di, li, ci, split):
+    def one(xi, ni, di, li, ci, split, faces):
         if shared:
             R = split.R[1]
         else:
@@ -166,13 +171,34 @@ def shade_surface(scene: Scene, settings: RenderSettings, x, n, d, lit) -> Surfa
         s_o = zeros
         s_e = zeros
         if settings.single_o or settings.single_e:
-            s_o, s_e = single_scatter_view(scene, settings, xi, ni, di, lit=li, split=split)
+            s_o, s_e = single_scatter_view(scene, settings, xi, ni, di, lit=li, split=split, entry_faces=faces)
             s_o, s_e = jnp.broadcast_to(s_o, ch), jnp.broadcast_to(s_e, ch)
         T_view = jnp.broadcast_to(1 - R, ch)
         return SurfaceShading(spec, s_o, s_e, T_view, jnp.broadcast_to((1 - R) / ci, ch))
 
-    return jax.vmap(one)(x, n, d, lit, c, splits)
+    return jax.vmap(one)(x, n, d, lit, c, splits, entry_faces)
 
+
+def entry_faces_stage(scene: Scene, settings: RenderSettings, x, n, d, lit, *, lanes: int = 2048):
+    """The ``entry_faces`` of :func:`shade_surface` for the visible points
+    ``x`` (outward normals ``n``, camera directions ``d``, shadow flags
+    ``lit``): per point, the faces the light's rays leave through at every
+    single-scattering quadrature point, ``(K, ch_medium, 2, 2, N)`` int
+    (``-1``: a miss). The rays are the shading's
+    (:func:`birefjax.render.single.single_scatter_rays`), cast in one
+    :func:`birefjax.geometry.traverse_many` (lane refilling); a point in
+    shadow (its term is 0) casts none and gets ``-1``. Geometry, light
+    direction, indices and σt only: :func:`birefjax.render.render_image`
+    keeps them for the next render."""
+    from ..geometry import traverse_many
+    from .single import single_scatter_rays
+
+    rays = jax.vmap(lambda xi, ni, di: single_scatter_rays(scene, settings, xi, ni, di))(x, n, d)  # (K, ch, 2, 2, N, 6)
+    shape = rays.shape[:-1]
+    lit_b = jnp.broadcast_to(lit.reshape((-1,) + (1,) * (len(shape) - 1)), shape).reshape(-1)
+    t_max = jnp.where(lit_b, jnp.asarray(jnp.inf, x.dtype), jnp.zeros((), x.dtype))  # t_max = 0: no box is entered
+    _, face = traverse_many(scene.bvh, rays[..., :3].reshape(-1, 3), rays[..., 3:].reshape(-1, 3), 0.0, t_max, lanes=lanes)
+    return jnp.where(lit_b, face, -1).reshape(shape)
 
 
 def irradiance_stage(scene: Scene):

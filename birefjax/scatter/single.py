@@ -87,9 +87,14 @@ def _check(sampling, radiometry):
         raise ValueError(f"radiometry must be 'physical' or 'jensen', got {radiometry!r}")
 
 
-def _ray_integral(x_o, normal, ray_c, ray_l, k_c, k_l, sigma_t, g, n_samples, sampling, jitter, entry_distance, thickness=None):
+def _ray_integral(x_o, normal, ray_c, ray_l, k_c, k_l, sigma_t, g, n_samples, sampling, jitter, entry_distance, thickness=None,
+                  entry_data=None, record_entry=False):
     r"""$\int_0^\infty p\,e^{-\sigma_t s}e^{-\sigma_t s'_i(s)}\,ds$ along camera ray ``ray_c``
     for a light leg along ``ray_l`` (both unit, into the medium).
+
+    ``entry_data`` ``(N, ...)``: per quadrature point, the third argument of
+    ``entry_distance(x, w, data_k)``; ``record_entry``: return the
+    callback's ``(N, ...)`` outputs at the quadrature points instead.
 
     ``thickness`` t (light entering through the parallel back face of a wall,
     :func:`single_scattering_transmitted`): $s'_i = (t - s\mu_c)/\mu_l$ for
@@ -117,7 +122,12 @@ def _ray_integral(x_o, normal, ray_c, ray_l, k_c, k_l, sigma_t, g, n_samples, sa
         s_i = planar_entry_distance(s * mu_c, mu_l)
     else:
         x = x_o[None, :] - 0 * s[:, None] + s[:, None] * ray_c[None, :]
-        s_i = jax.vmap(lambda xx: entry_distance(xx, -ray_l))(x)
+        if entry_data is None:
+            s_i = jax.vmap(lambda xx: entry_distance(xx, -ray_l))(x)
+        else:
+            s_i = jax.vmap(lambda xx, dk: entry_distance(xx, -ray_l, dk))(x, entry_data)
+        if record_entry:
+            return s_i
         s_i = jnp.maximum(jnp.asarray(s_i, dtype), 0)
     if sampling == "sigma_tc":
         # e^{−σt(s + s′i)} / (σtc e^{−σtc s}); exponent 0 on a flat surface.
@@ -143,9 +153,10 @@ def _geometry_ok(w_o, w_i, normal, transmitted=False):
     return (jnp.dot(w_o, normal) > 0) & lit
 
 
-@functools.partial(jax.jit, static_argnames=("n_samples", "sampling", "radiometry", "entry_distance"))
+@functools.partial(jax.jit, static_argnames=("n_samples", "sampling", "radiometry", "entry_distance", "record_entry"))
 def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradiance=1.0, n_samples=16,
-                      sampling="sigma_tc", radiometry="physical", jitter=0.5, entry_distance=None, thickness=None):
+                      sampling="sigma_tc", radiometry="physical", jitter=0.5, entry_distance=None, thickness=None,
+                      entry_data=None, record_entry=False):
     r"""Once-scattered radiance L_o(x_o, w_o) of an isotropic medium (Jensen 2001 / Hery 2003).
 
     See the module docstring for the geometry, the defining integral and the
@@ -160,6 +171,13 @@ def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradi
     slab (Hanrahan & Krueger 1993), the integral in closed form
     (``_ray_integral``); ``n_samples``, ``sampling``, ``jitter`` and
     ``entry_distance`` are then unused.
+    ``record_entry`` (static, needs ``entry_distance``, no ``thickness``):
+    return the callback's outputs at the N quadrature points, ``(N, ...)``,
+    instead of the radiance (e.g. the light rays themselves, to be cast
+    once: :func:`birefjax.render.single.single_scatter_rays`); a later call
+    with data per point as ``entry_data`` calls ``entry_distance(x, w,
+    data_k)`` at the same points (e.g. the faces those rays hit,
+    :func:`birefjax.render.single.mesh_entry_on_face`).
     **Returns:** scalar radiance (0 when the light or viewer is on the wrong side).
     """
     _check(sampling, radiometry)
@@ -175,7 +193,9 @@ def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradi
     T_out = 1 - fresnel_dielectric(cos_o, one, eta).R
     sigma_t = sigma_a + sigma_s
     I = _ray_integral(x_o, normal, cam.direction, lig.direction, cam.direction, lig.direction, sigma_t, g, n_samples, sampling, jitter,
-                      entry_distance, thickness)
+                      entry_distance, thickness, entry_data, record_entry)
+    if record_entry:
+        return I
     factor = _beam_factor(radiometry, cos_i, lig.direction, normal, eta)
     L = irradiance * factor * T_in * T_out * sigma_s * I
     return jnp.where(_geometry_ok(w_o, w_i, normal, transmitted), L, jnp.zeros_like(L))
@@ -183,13 +203,14 @@ def single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta, *, irradi
 
 @functools.partial(
     jax.jit,
-    static_argnames=("n_samples", "sampling", "radiometry", "entry_distance", "weighting", "extraordinary", "phase_direction", "fresnel_method", "return_modes"),
+    static_argnames=("n_samples", "sampling", "radiometry", "entry_distance", "weighting", "extraordinary", "phase_direction", "fresnel_method", "return_modes",
+                     "record_entry"),
 )
 def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n_o, delta_n, optic_axis, n_outside=1.0,
                                    *, irradiance=1.0, n_samples=16, sampling="sigma_tc", radiometry="physical",
                                    jitter=0.5, entry_distance=None, weighting="fresnel", extraordinary=True,
                                    phase_direction="wave_normal", fresnel_method="exact", return_modes=False, thickness=None,
-                                   split=None):
+                                   split=None, entry_data=None, record_entry=False):
     r"""Once-scattered radiance of a uniaxial medium along the o and e rays (seed eqs. 4–5).
 
     Each refracted leg (camera ray refracted at x_o from −w_o; light ray
@@ -252,6 +273,10 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
     d = (−w_i, −w_o), fields of shape (2,), computed by the caller (the
     renderer shares the view ray's with its specular term); None: here.
     Ignored with ``thickness`` (the light leg then enters at the back face).
+    ``record_entry`` / ``entry_data``: as in :func:`single_scattering`, per
+    mode pair: the recorded callback outputs come back as ``(2, 2, N, ...)``
+    [light mode a, camera mode b] (with ``extraordinary=False`` the o–o
+    pair's in every slot), and ``entry_data`` of that shape feeds them back.
     """
     _check(sampling, radiometry)
     if weighting not in ("fresnel", "seed"):
@@ -262,8 +287,13 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
     kw = dict(irradiance=irradiance, n_samples=n_samples, sampling=sampling, radiometry=radiometry, jitter=jitter, entry_distance=entry_distance,
               thickness=thickness)
     transmitted = thickness is not None
+    if record_entry and (entry_distance is None or transmitted):
+        raise ValueError("record_entry needs an entry_distance callback and no thickness")
     if not extraordinary:
-        L = single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta_o, **kw)
+        L = single_scattering(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, eta_o, entry_data=None if entry_data is None else entry_data[0, 0],
+                              record_entry=record_entry, **kw)
+        if record_entry:
+            return jnp.broadcast_to(L, (2, 2) + L.shape)
         if return_modes:
             z = jnp.zeros_like(L)
             return jnp.stack([jnp.stack([L, z]), jnp.stack([z, z])])
@@ -289,7 +319,12 @@ def single_scattering_birefringent(x_o, w_o, normal, w_i, sigma_a, sigma_s, g, n
     ray_l, k_l, n_l = legs(-w_i, n_in_l)
 
     def integral(a, b):
-        return _ray_integral(x_o, normal, ray_c[b], ray_l[a], k_c[b], k_l[a], sigma_t, g, n_samples, sampling, jitter, entry_distance, thickness)
+        data = None if entry_data is None else entry_data[a, b]
+        return _ray_integral(x_o, normal, ray_c[b], ray_l[a], k_c[b], k_l[a], sigma_t, g, n_samples, sampling, jitter, entry_distance, thickness,
+                             data, record_entry)
+
+    if record_entry:  # the callback's outputs at every mode pair's quadrature points
+        return jnp.stack([jnp.stack([integral(a, b) for b in (0, 1)]) for a in (0, 1)])
 
     def beam_factor(a, n_exit):
         return _beam_factor(radiometry, cos_i, ray_l[a], normal, n_exit / n_out)
