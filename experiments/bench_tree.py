@@ -39,8 +39,12 @@ semi-infinite), the semi-infinite table (``"mc_table"``, auto: the tree), the
 thickness-aware cup (``thickness = "local"``, ``slab_profile = "mc_table"``)
 through the tree gather (:mod:`birefjax.render.gather.walltree`) and, with
 ``walls_dense``, the dense one, and the accurate setting (local walls,
-``bounces = 4``, ``ballistic = True``, ``entry_distance = "mesh"``); then each re-rendered with a
-new σa (visibility kept). Run time = the stages' run seconds
+``bounces = 4``, ``ballistic = True``, ``entry_distance = "mesh"``) and the same with two bounces
+and the series' geometric tail (``bounce_closure``; its multiple image against the four bounces');
+then each re-rendered with a new σa (visibility kept; the accurate setting's single scattering
+with the entry faces kept against faces cast again at the new σa, ``kept_faces_vs_cast``). The
+first render's stages (the geometry caches filling: entry faces, bounce coefficients) are kept
+as ``first_render``. Run time = the stages' run seconds
 (``Timings``, compile apart), best of ``walls_repeat``; the tree's relative
 L2 against the dense wall gather over the visible pixels.
 
@@ -505,7 +509,9 @@ def _walls_rows(b, ctx):
     if b.walls_dense:
         variants["local_dense"] = (local, walls.replace(gather="dense"))
     variants["accurate"] = (local, walls.replace(bounces=4, ballistic=True, entry_distance="mesh"))  # papers/thin-walls.md, the cup decomposed
-    vis, runs, walls_s, compile_s, images, method = None, {k: [] for k in variants}, {k: [] for k in variants}, {}, {}, {}
+    # two bounces and the series' geometric tail against the four (render.bounce.closed_series)
+    variants["accurate_b2_closure"] = (local, walls.replace(bounces=2, bounce_closure=True, ballistic=True, entry_distance="mesh"))
+    vis, runs, walls_s, compile_s, images, method, first = None, {k: [] for k in variants}, {k: [] for k in variants}, {}, {}, {}, {}
     for rnd in range(b.walls_repeat + 1):
         for k, (sc, st) in variants.items():
             t = Timings()
@@ -515,19 +521,34 @@ def _walls_rows(b, ctx):
             vis = im["visibility"]
             if rnd == 0:
                 compile_s[k], images[k], method[k] = t.total(".compile_s"), np.asarray(im["multiple"]), im["gather_method"]
-                ctx.log(f"walls {k}: compile {compile_s[k]:.1f} s ({method[k]})")
+                first[k] = {n: round(v, 3) for n, v in t.values.items() if v > 0}  # the first render's stages (geometry caches filled)
+                ctx.log(f"walls {k}: compile {compile_s[k]:.1f} s ({method[k]}); first render {first[k]}")
             else:
                 runs[k].append(t.total(".run_s") + t.total(".build_s"))
                 walls_s[k].append(wall)
     rerender = {}
-    for k in ("dipole", "local_tree", "accurate"):
+    for k in ("dipole", "local_tree", "accurate", "accurate_b2_closure"):
         sc, st = variants[k]
         sc2 = dc.replace(sc, medium=dc.replace(sc.medium, sigma_a=sc.medium.sigma_a * 1.1))
         t = Timings()
-        render_image(sc2, st, visibility=vis, timings=t)
+        im2 = render_image(sc2, st, visibility=vis, timings=t)
         rerender[k] = {"run_s": t.total(".run_s") + t.total(".build_s"), "compile_s": t.total(".compile_s"),
                        "stages": {n: round(v, 3) for n, v in t.values.items() if v > 0}}
-        ctx.log(f"walls re-render {k}: run {rerender[k]['run_s']:.2f} s, compile {rerender[k]['compile_s']:.2f} s")
+        if k == "accurate":  # the entry faces kept from σa × 1 against faces cast at σa × 1.1
+            from birefjax.render import image as render_image_module
+
+            render_image_module._ENTRY_FACES.clear()
+            t3 = Timings()
+            im3 = render_image(sc2, st, visibility=vis, timings=t3)
+            m = np.asarray(im3["mask"]) > 0
+            one = lambda im, m=m: np.asarray(im["single_o"] + im["single_e"])[m]
+            ref = one(im3)
+            rerender[k]["kept_faces_vs_cast"] = {"single_rel_l2": float(np.linalg.norm(one(im2) - ref) / np.linalg.norm(ref)),
+                                                 "single_rel_total": float(one(im2).sum() / ref.sum() - 1),
+                                                 "total_rel_l2": float(np.linalg.norm((im2["total"] - im3["total"])[m]) / np.linalg.norm(im3["total"][m])),
+                                                 "recast_stages": {n: round(v, 3) for n, v in t3.values.items() if v > 0}}
+        ctx.log(f"walls re-render {k}: run {rerender[k]['run_s']:.2f} s, compile {rerender[k]['compile_s']:.2f} s "
+                f"{rerender[k].get('kept_faces_vs_cast', '')}")
     best = {k: min(v) for k, v in runs.items()}
     rows = {k: {"run_s": best[k], "run_all_s": runs[k], "wall_all_s": walls_s[k], "compile_s": compile_s[k], "gather": method[k]}
             for k in variants}
@@ -539,10 +560,19 @@ def _walls_rows(b, ctx):
     summary = {"local_over_table": best["local_tree"] / best["table_semi_infinite"],
                "accurate_over_dipole": best["accurate"] / best["dipole"],
                "rerender_dipole_s": rerender["dipole"]["run_s"], "rerender_local_s": rerender["local_tree"]["run_s"],
-               "rerender_accurate_s": rerender["accurate"]["run_s"], "tree_vs_dense_rel_l2": rel,
+               "rerender_accurate_s": rerender["accurate"]["run_s"], "rerender_b2_closure_s": rerender["accurate_b2_closure"]["run_s"],
+               "rerender_accurate_over_dipole": rerender["accurate"]["run_s"] / rerender["dipole"]["run_s"],
+               "kept_faces_vs_cast": rerender["accurate"].get("kept_faces_vs_cast"), "tree_vs_dense_rel_l2": rel,
                "run_s": {k: round(v, 3) for k, v in best.items()}}
     if ref is not None:
         summary["local_dense_over_table"] = best["local_dense"] / best["table_semi_infinite"]
+    m4 = images["accurate"] > 0
+    summary["b2_closure_over_dipole"] = best["accurate_b2_closure"] / best["dipole"]
+    summary["b2_closure_vs_b4_multiple"] = {"rel_l2": float(np.linalg.norm(images["accurate_b2_closure"][m4] - images["accurate"][m4])
+                                                               / np.linalg.norm(images["accurate"][m4])),
+                                            "sum_ratio": float(images["accurate_b2_closure"][m4].sum() / images["accurate"][m4].sum())}
     ctx.log("walls: " + ", ".join(f"{k} {v:.2f} s" for k, v in best.items()) + f"; local/table ×{summary['local_over_table']:.2f}, "
-            f"accurate/dipole ×{summary['accurate_over_dipole']:.2f}, tree vs dense rel. L2 {rel}")
-    return {"n_samples": info["n_samples"], "width": b.walls_width, "rows": rows, "rerender": rerender, "summary": summary}
+            f"accurate/dipole ×{summary['accurate_over_dipole']:.2f}, tree vs dense rel. L2 {rel}; two bounces + closure "
+            f"×{summary['b2_closure_over_dipole']:.2f}, against four {summary['b2_closure_vs_b4_multiple']}")
+    return {"n_samples": info["n_samples"], "width": b.walls_width, "rows": rows, "rerender": rerender, "first_render": first,
+            "summary": summary}

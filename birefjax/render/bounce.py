@@ -52,8 +52,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["BounceGeometry", "bounce_geometry", "cosine_lattice", "transport_coefficients", "transport",
-           "bounce_irradiance"]
+__all__ = ["BounceGeometry", "bounce_geometry", "cosine_lattice", "transport_coefficients", "bounce_coefficients", "transport",
+           "closed_series", "bounce_irradiance"]
 
 GOLDEN = 0.6180339887498949  # φ⁻¹
 
@@ -182,7 +182,37 @@ def transport(coefficients, geom: BounceGeometry, M_senders):
     return jnp.sum(coefficients * M_senders[geom.slot], axis=1)
 
 
-def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None, profile_fn=None, bounces=None, E_extra=None):
+def bounce_coefficients(scene, settings, geom: BounceGeometry, channel_shape):
+    """:func:`transport_coefficients` of ``scene``'s samples for the bounce
+    light ``(M, K, r)``: the Fresnel factors at both ends of every ray and
+    the senders' exit-law norm, which depend on the geometry and the
+    medium's indices only (not on σa, σs or g): the host driver
+    :func:`birefjax.render.image.bounce_light` runs it as a stage of its own,
+    kept for the next render, and hands it to :func:`bounce_irradiance`."""
+    med = scene.medium.channels(channel_shape)
+    return transport_coefficients(med, geom, scene.samples.normals, birefringent=settings.single_e, fresnel=settings.fresnel)
+
+
+def closed_series(steps, areas):
+    r"""The bounce light's Neumann series closed geometrically after its last
+    terms: with δ_b = E^{(b)} − E^{(b−1)} (``steps`` the iterates
+    E^{(1)} … E^{(n)}, n ≥ 2, each ``(M, ch)``), the ratio of the last two
+    increments' area-weighted sums per channel, q = Σ A δ_n / Σ A δ_{n−1}
+    (clipped to [0, 0.9]), extends the series by its geometric tail,
+    $E^{(\infty)} \approx E^{(n)} + \delta_n\,q/(1-q)$ (each bounce adds a near
+    constant share of the last on the cup: 0.346, 0.352;
+    papers/light-between-surfaces.md). Smooth in the iterates."""
+    d1 = steps[-1] - steps[-2]
+    d0 = steps[-2] - (steps[-3] if len(steps) > 2 else jnp.zeros_like(steps[-2]))
+    a = areas[:, None]
+    num, den = jnp.sum(a * d1, axis=0), jnp.sum(a * d0, axis=0)
+    ok = den > 0
+    q = jnp.clip(jnp.where(ok, num / jnp.where(ok, den, jnp.ones_like(den)), jnp.zeros_like(num)), 0.0, 0.9)
+    return steps[-1] + d1 * (q / (1 - q))
+
+
+def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None, profile_fn=None, bounces=None, E_extra=None,
+                      coefficients=None, boundary=None):
     r"""E^b ``(M, ch_medium)`` per unit light irradiance after ``bounces``
     (default ``settings.bounces``) transport steps: M at the senders by
     :func:`birefjax.render.stages.gathered_exitance` (``plan``: the tree's
@@ -192,20 +222,34 @@ def bounce_irradiance(scene, settings, E_lit, geom: BounceGeometry, *, plan=None
     ``E_extra`` ``(M, ch_medium)`` or None: light already through the
     boundary from elsewhere (:func:`birefjax.render.ballistic.collimated_light`'s
     ``E_coll``): a source of every step, E^{(b+1)} = 𝒯 M(T E + E_extra + E^{(b)}),
-    and returned with the bounce light (E_extra + E^{(n)})."""
+    and returned with the bounce light (E_extra + E^{(n)}).
+
+    ``coefficients``: :func:`bounce_coefficients` computed beforehand (None:
+    here); ``boundary``: the samples' :func:`birefjax.render.stages.gather_boundary`
+    computed beforehand (None: in each step's gather). Both depend on the
+    indices only; given as arrays, the program holds them fixed (exact for
+    σa, σs, g; their η derivative is not traced).
+    ``settings.bounce_closure`` (n ≥ 2): the series after the n steps
+    extended by its geometric tail (:func:`closed_series`)."""
     from .stages import gathered_exitance
 
-    med = scene.medium.channels(E_lit.shape[1:])
-    coef = transport_coefficients(med, geom, scene.samples.normals, birefringent=settings.single_e, fresnel=settings.fresnel)
+    if coefficients is None:
+        coef = bounce_coefficients(scene, settings, geom, E_lit.shape[1:])
+    else:
+        coef = coefficients
     x = scene.samples.points[geom.senders]
     walls = ()
     if settings.thickness == "local":  # the senders' own normals and wall thickness (scene.sample_thickness)
         walls = (scene.samples.normals[geom.senders], jnp.asarray(scene.sample_thickness, x.dtype)[geom.senders])
-    E_b = None
-    for _ in range(settings.bounces if bounces is None else bounces):
+    E_b, steps = None, []
+    n = settings.bounces if bounces is None else bounces
+    for _ in range(n):
         src = E_b if E_extra is None else (E_extra if E_b is None else E_b + E_extra)
-        Mq = gathered_exitance(scene, settings, x, E_lit, *walls, profile_fn=profile_fn, plan=plan, E_bounce=src)
+        Mq = gathered_exitance(scene, settings, x, E_lit, *walls, profile_fn=profile_fn, plan=plan, E_bounce=src, boundary=boundary)
         E_b = transport(coef, geom, Mq)
+        steps.append(E_b)
+    if settings.bounce_closure and n >= 2:
+        E_b = closed_series(steps, scene.samples.areas)
     if E_extra is None:
         return E_b
     return E_extra if E_b is None else E_b + E_extra

@@ -245,7 +245,8 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
     idx, n_valid = compact_indices(vis.mask, math.lcm(block, len(devs)))
     j = jnp.asarray(idx)
     x, n, d, lit = vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j]
-    surface = settings.replace(bounces=0, bounce_directions=RenderSettings.bounce_directions, ballistic=False)  # one shading program for every bounce count
+    surface = settings.replace(bounces=0, bounce_directions=RenderSettings.bounce_directions, ballistic=False,
+                               bounce_closure=False)  # one shading program for every bounce count
     faces = ()
     if surface.entry_distance == "mesh" and (surface.single_o or surface.single_e):  # the casts once per geometry, η and σt
         faces = (entry_faces(scene, surface, x, n, d, lit, timings=timings, prefix=prefix),)
@@ -279,7 +280,7 @@ def render_image(scene: Scene, settings: RenderSettings, *, timings=None, prefix
 
             settings = settings.replace(slab_eta_rows=slab_eta_rows(settings.slab_profile, np.asarray(boundary[2])))
         ms = _on_devices(multiple_scattering, devs, batched) if plan is None else multiple_scattering
-        multiple = _timed(timings, f"{prefix}gather", ms, gscene, gather_settings(settings), x, sh.exit_law, girr, *extra, plan=plan,
+        multiple = _timed(timings, f"{prefix}gather", ms, gscene, gather_settings(settings.replace(bounce_closure=False)), x, sh.exit_law, girr, *extra, plan=plan,
                           devices=None if plan is None else devs, compiler_options=gather_compiler_options(), boundary=boundary,
                           **bounce)
         note_devices("render.gather", len(devs))
@@ -388,6 +389,11 @@ def local_walls(scene, x, n, *, timings=None, prefix: str = ""):
 
 
 def bounce_inputs(scene, settings, E_lit, *, timings=None, prefix: str = "", E_extra=None):
+    """:func:`_bounce_inputs` without the samples' boundary: ``(scene, settings, geom, plan)``."""
+    return _bounce_inputs(scene, settings, E_lit, timings=timings, prefix=prefix, E_extra=E_extra)[:4]
+
+
+def _bounce_inputs(scene, settings, E_lit, *, timings=None, prefix: str = "", E_extra=None):
     """Host preparation of the light between surfaces (geometry only; a new
     material reuses it): the rays' geometry (:func:`birefjax.render.bounce.bounce_geometry`,
     cached; timed as ``{prefix}bounce_geometry.build_s``), the scene with
@@ -397,8 +403,10 @@ def bounce_inputs(scene, settings, E_lit, *, timings=None, prefix: str = "", E_e
     interaction lists for the senders (the wall plan under local walls; None
     for the dense gather); ``E_extra`` (light entering other than by the
     sources, e.g. the ballistic light) widens the active senders. Returns
-    ``(scene, settings, geom, plan)``: :func:`birefjax.render.bounce.bounce_irradiance`
-    of those (and ``E_lit``) is the bounce light, traced in the material."""
+    ``(scene, settings, geom, plan, boundary)``: :func:`birefjax.render.bounce.bounce_irradiance`
+    of those (and ``E_lit``) is the bounce light, traced in the material;
+    ``boundary`` the samples' :func:`birefjax.render.stages.gather_boundary`
+    (stage ``{prefix}bounce_boundary``), for every step's gather."""
     import time
 
     from .bounce import bounce_geometry
@@ -418,13 +426,15 @@ def bounce_inputs(scene, settings, E_lit, *, timings=None, prefix: str = "", E_e
     if E_extra is not None:
         active = active | lit_samples(E_extra)
     local = settings.thickness == "local"
-    if local:  # the wall gather, with the samples' wall thickness (the senders' own)
-        from ..scatter import slab_eta_rows
-        from .stages import gather_boundary
+    from .stages import gather_boundary
 
+    if local:  # the wall gather, with the samples' wall thickness (the senders' own)
         scene = with_sample_thickness(scene)
-        eta = _timed(timings, f"{prefix}bounce_boundary", gather_boundary, scene, settings, E_lit.shape[1:])[2]
-        settings = settings.replace(slab_eta_rows=slab_eta_rows(settings.slab_profile, np.asarray(eta)))
+    boundary = _timed(timings, f"{prefix}bounce_boundary", gather_boundary, scene, settings, E_lit.shape[1:])
+    if local:
+        from ..scatter import slab_eta_rows
+
+        settings = settings.replace(slab_eta_rows=slab_eta_rows(settings.slab_profile, np.asarray(boundary[2])))
     st = settings.replace(gather=choose_gather(settings, int(active.sum())))
     plan = None
     if st.gather == "tree":
@@ -438,7 +448,26 @@ def bounce_inputs(scene, settings, E_lit, *, timings=None, prefix: str = "", E_e
             plan = cached_wall_plan(x, sn[snd], sd[snd], scene.sample_tree, sn, sd, st.gather_accuracy, st.gather_query_block, active)
         else:
             plan = cached_plan(x, scene.sample_tree, st.gather_accuracy, st.gather_query_block, active)
-    return scene, st, geom, plan
+    return scene, st, geom, plan, boundary
+
+
+_COEFFICIENTS: dict = {}
+
+
+def _bounce_coefficients(scene, settings, geom, channel_shape, *, timings=None, prefix: str = ""):
+    """:func:`birefjax.render.bounce.bounce_coefficients` (stage
+    ``{prefix}bounce_coefficients``), kept for the last geometry, indices
+    and settings seen: they depend on neither σa, σs nor g."""
+    from .bounce import bounce_coefficients
+    from .gather.lists import _key
+
+    med = scene.medium
+    key = (_key(scene.samples.normals, geom.directions, geom.hit_normal, geom.hit, med.n_o, med.delta_n, med.optic_axis, med.n_outside),
+           tuple(channel_shape), settings.single_e, settings.fresnel)
+    if key not in _COEFFICIENTS:
+        _COEFFICIENTS.clear()
+        _COEFFICIENTS[key] = _timed(timings, f"{prefix}bounce_coefficients", bounce_coefficients, scene, settings, geom, tuple(channel_shape))
+    return _COEFFICIENTS[key]
 
 
 def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = "", E_extra=None):
@@ -457,6 +486,8 @@ def bounce_light(scene, settings, E_lit, *, timings=None, prefix: str = "", E_ex
         E_extra = ballistic_light(scene, E_lit, timings=timings, prefix=prefix)[0]
     if not settings.bounces:
         return E_extra
-    scene, st, geom, plan = bounce_inputs(scene, settings, E_lit, timings=timings, prefix=prefix, E_extra=E_extra)
+    scene, st, geom, plan, boundary = _bounce_inputs(scene, settings, E_lit, timings=timings, prefix=prefix, E_extra=E_extra)
+    # the Fresnel factors of the rays and the samples' boundary: indices only, given as arrays (a new σ reuses the first)
+    coef = _bounce_coefficients(scene, st, geom, E_lit.shape[1:], timings=timings, prefix=prefix)
     return _timed(timings, f"{prefix}bounce", bounce_irradiance, scene, st, E_lit, geom, plan=plan, E_extra=E_extra,
-                  compiler_options=gather_compiler_options())
+                  coefficients=coef, boundary=boundary, compiler_options=gather_compiler_options())

@@ -98,6 +98,10 @@ class RenderSettings:
       n transport steps (the fixed-point iteration of E = E_light + 𝒯 M(E)).
     - ``bounce_directions``: rays per sample for the bounce (cosine-weighted,
       stratified; cast once per sample set, geometry only, cached on the host).
+    - ``bounce_closure``: with ``bounces`` ≥ 2, the bounce series after its
+      n steps extended by its geometric tail (the ratio of the last two
+      steps' increments, :func:`birefjax.render.bounce.closed_series`);
+      False (default): the n steps alone.
     - ``ballistic``: the directional light's unscattered paths
       (:mod:`birefjax.render.ballistic`): the beam through a wall without
       scattering and its specular reflection at entry, each entering the
@@ -127,6 +131,7 @@ class RenderSettings:
     bounces: int = 0
     bounce_directions: int = 32
     ballistic: bool = False
+    bounce_closure: bool = False
 
     def __post_init__(self):
         if self.entry_distance not in ("planar", "mesh"):

@@ -273,6 +273,7 @@ def render_settings(render, delta_n, *, birefringent: bool = True):
         slab_profile=r.slab_profile,
         bounces=r.bounces,
         bounce_directions=r.bounce_directions,
+        bounce_closure=r.bounce_closure,
         ballistic=r.ballistic,
     )
     return s.for_medium(delta_n if birefringent else 0.0)

@@ -183,6 +183,7 @@ class RenderConfig:
     slab_profile: str = param("multipole", doc="slab pair of thickness = 'local' (birefjax.scatter.slab_profile_names(); 'multipole' = Donner & Jensen 2005)", nonempty=True)
     bounces: int = param(0, doc="light between surfaces: transport steps of the sample set's exitance to the samples it reaches (visibility through the BVH, birefjax.render.bounce); 0 = the light's irradiance only", ge=0)
     bounce_directions: int = param(32, doc="rays per sample for the light between surfaces (cosine-weighted, stratified; cast once per sample set)", ge=1)
+    bounce_closure: bool = param(False, doc="with bounces >= 2: extend the bounce series by its geometric tail (ratio of the last two steps)")
     ballistic: bool = param(False, doc="the light's unscattered paths: the beam through a wall without scattering and its specular reflection at entry, entering the surfaces they reach (birefjax.render.ballistic)")
     single: bool = param(True, doc="render single scattering")
     multiple: bool = param(True, doc="render multiple scattering")

@@ -74,7 +74,7 @@ def _jitter(on):
         bounce.bounce_irradiance = _ORIGINAL["f"]
         return
 
-    def patched(scene, settings, E_lit, geom, *, plan=None, profile_fn=None, bounces=None, E_extra=None):
+    def patched(scene, settings, E_lit, geom, *, plan=None, profile_fn=None, bounces=None, E_extra=None, coefficients=None, boundary=None):
         # bounce.bounce_irradiance with the senders' query points moved (the loop copied; x differs)
         from birefjax.render.stages import gathered_exitance
 
@@ -89,16 +89,17 @@ def _jitter(on):
         phi = jnp.asarray(2 * np.pi * u[1], pts.dtype)
         x = pts + rad[:, None] * (jnp.cos(phi)[:, None] * t1 + jnp.sin(phi)[:, None] * t2)
         med = scene.medium.channels(E_lit.shape[1:])
-        coef = bounce.transport_coefficients(med, geom, s.normals, birefringent=settings.single_e, fresnel=settings.fresnel)
+        coef = bounce.transport_coefficients(med, geom, s.normals, birefringent=settings.single_e, fresnel=settings.fresnel) \
+            if coefficients is None else coefficients
         walls = ()
         if settings.thickness == "local":
             walls = (s.normals[geom.senders], jnp.asarray(scene.sample_thickness, x.dtype)[geom.senders])
         E_b = None
         for _ in range(settings.bounces if bounces is None else bounces):
             src = E_b if E_extra is None else (E_extra if E_b is None else E_b + E_extra)
-            Mq = gathered_exitance(scene, settings, x, E_lit, *walls, profile_fn=profile_fn, plan=plan, E_bounce=src)
+            Mq = gathered_exitance(scene, settings, x, E_lit, *walls, profile_fn=profile_fn, plan=plan, E_bounce=src, boundary=boundary)
             E_b = bounce.transport(coef, geom, Mq)
-        return E_b if E_extra is None else (E_extra if E_b is None else E_b + E_extra)
+        return E_b if E_extra is None else (E_extra if E_b is None else E_b + E_extra)  # (no bounce_closure here)
 
     bounce.bounce_irradiance = patched
 

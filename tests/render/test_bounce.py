@@ -23,6 +23,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from birefjax.geometry import Mesh, box_mesh, build_bvh, centroid_samples, sphere_mesh
 from birefjax.render import RenderSettings, render_image
@@ -172,3 +173,47 @@ def test_bounces_zero_is_todays_program_and_bounce_adds_light(small_scene, monke
     assert np.all(b["multiple"] >= a["multiple"] * (1 - 1e-5) - 1e-7)  # rounding: the bounce gather sums more samples
     assert float(b["multiple"].sum()) > 1.01 * float(a["multiple"].sum())
     np.testing.assert_array_equal(a["specular"], b["specular"])
+
+
+def test_closed_series_sums_a_geometric_series():
+    """The closure's tail: iterates of a geometric series E^(n) = Σ_{k<n} a qᵏ v (q = 0.35, the cup's
+    ratio) closed after 2 or 3 steps give its sum a v/(1 − q) (the series' closed form); a ratio above
+    the 0.9 clip is clipped; a step that adds nothing adds no tail."""
+    from birefjax.render.bounce import closed_series
+
+    v = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1.5, size=(5, 2)), jnp.float32)
+    areas = jnp.asarray([1.0, 2.0, 0.5, 1.0, 3.0], jnp.float32)
+    a, q = 0.3, 0.35
+    steps = [v * sum(a * q**k for k in range(n)) for n in (1, 2, 3)]
+    for n in (2, 3):
+        np.testing.assert_allclose(np.asarray(closed_series(steps[:n], areas)), np.asarray(v * a / (1 - q)), rtol=1e-5)
+    grow = [v, 3 * v]  # ratio 2: clipped to 0.9, a tail of 9 × the last increment
+    np.testing.assert_allclose(np.asarray(closed_series(grow, areas)), np.asarray(3 * v + 2 * v * 9), rtol=1e-5)
+    flat = [v, v]
+    np.testing.assert_array_equal(np.asarray(closed_series(flat, areas)), np.asarray(v))
+
+
+@pytest.mark.slow  # two bounce programs of the small cup
+def test_bounce_with_coefficients_and_boundary_given(small_scene):
+    """bounce_irradiance with the transport coefficients and the samples' boundary computed beforehand
+    (what render_image keeps between renders) equals the one computing them in each step; with
+    bounce_closure (2 steps) it lies above the 2 steps and below 2 + the first step's light × 0.9/0.1."""
+    import equinox as eqx
+
+    from birefjax.render.bounce import bounce_coefficients
+    from birefjax.render.stages import gather_boundary, irradiance_stage
+
+    scene, _ = small_scene
+    st = RenderSettings(samples_per_ray=4, fresnel="projected", gather="dense", single_e=True, bounce_directions=8, bounces=2)
+    E_lit = irradiance_stage(scene)
+    geom = bounce_geometry(scene.bvh, scene.samples, st.bounce_directions)
+    coef = eqx.filter_jit(bounce_coefficients)(scene, st, geom, E_lit.shape[1:])
+    bnd = eqx.filter_jit(gather_boundary)(scene, st, E_lit.shape[1:])
+    f = eqx.filter_jit(lambda sc, s, c, b: bounce_irradiance(sc, s, E_lit, geom, coefficients=c, boundary=b))
+    a = f(scene, st, None, None)
+    b = f(scene, st, coef, bnd)
+    np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-6, atol=1e-9)
+    one = f(scene, st.replace(bounces=1), coef, bnd)
+    closed = f(scene, st.replace(bounce_closure=True), coef, bnd)
+    assert float(jnp.sum(closed)) > float(jnp.sum(b)) > float(jnp.sum(one)) > 0
+    assert float(jnp.sum(closed)) < float(jnp.sum(b)) + 9 * float(jnp.sum(b - one)) + 1e-6
