@@ -193,7 +193,7 @@ def test_closed_series_sums_a_geometric_series():
     np.testing.assert_array_equal(np.asarray(closed_series(flat, areas)), np.asarray(v))
 
 
-@pytest.mark.slow  # two bounce programs of the small cup
+@pytest.mark.slow  # ≈ 70 s at load 9 (two bounce programs of the small cup)
 def test_bounce_with_coefficients_and_boundary_given(small_scene):
     """bounce_irradiance with the transport coefficients and the samples' boundary computed beforehand
     (what render_image keeps between renders) equals the one computing them in each step; with

@@ -84,7 +84,7 @@ def test_kept_faces_give_the_plates_distances(plate):
     assert float(ref(theta)) > 0
 
 
-@pytest.mark.slow  # ≈ 25 s at load 9 (the cast's gradient compiles the traversal)
+@pytest.mark.slow  # ≈ 30 s at load 9 (the cast's gradient compiles the traversal)
 def test_kept_faces_give_the_casts_values_and_gradients(plate):
     """The kept faces' term equals the ray-cast term (``mesh_entry_distance``),
     value and gradient in σa, σs, g and η (the cast's gradient holds its
@@ -145,7 +145,7 @@ def test_distance_on_a_sphere_face_matches_the_chord():
     assert math.isclose(float(np.median(t / t_sphere)), 1.0, rel_tol=4e-3)
 
 
-@pytest.mark.slow  # ≈ 60 s at load 10 (three shading compiles of the small cup)
+@pytest.mark.slow  # ≈ 100 s at load 9 (the faces stage and two shading compiles of the small cup)
 def test_shading_with_kept_faces_equals_the_cast(small_scene, surface_inputs):
     """The image pass's shading (``shade_surface``, ``entry_distance =
     "mesh"``, birefringent) of 64 cup pixels with the faces from
