@@ -252,28 +252,57 @@ def load_samples(path, *, dtype=None, with_meta: bool = False):
     return (s, meta) if with_meta else s
 
 
-def centroid_samples(mesh, n_target: int, *, dtype=None):
-    """A deterministic sample set on ``mesh`` itself: every face is cut into
-    k² congruent sub-triangles (k = round(√(n_target / F)), at least 1) and
-    each contributes its centroid, area A/k² and the face's outward normal —
-    a midpoint quadrature of the surface. Points lie exactly on the render
-    mesh (shadow rays start on its surface) and, unlike random points, show
-    no clumping noise in the gather. Returns ``birefjax.geometry.MeshSamples``
-    with about ``F k²`` points."""
-    F = mesh.n_faces
-    k = max(1, int(round(float(np.sqrt(n_target / F)))))
+def _centroid_barycentrics(k: int):
+    """``(k², 2)`` barycentric weights (of v1, v2) of the centroids of the k²
+    congruent sub-triangles of a triangle."""
     bary = []
     for i in range(k):
         for j in range(k - i):
             bary.append(((i + 1 / 3) / k, (j + 1 / 3) / k))
             if i + j <= k - 2:
                 bary.append(((i + 2 / 3) / k, (j + 2 / 3) / k))
-    uv = np.asarray(bary)  # (k², 2): weights of v1, v2
+    return np.asarray(bary)
+
+
+def centroid_samples(mesh, n_target: int | None = None, *, per_face=None, dtype=None):
+    """A deterministic sample set on ``mesh`` itself: every face is cut into
+    k² congruent sub-triangles (k = round(√(n_target / F)), at least 1) and
+    each contributes its centroid, area A/k² and the face's outward normal —
+    a midpoint quadrature of the surface. Points lie exactly on the render
+    mesh (shadow rays start on its surface) and, unlike random points, show
+    no clumping noise in the gather. Returns ``birefjax.geometry.MeshSamples``
+    with about ``F k²`` points.
+
+    ``per_face``: instead of ``n_target``, an ``(F,)`` int array of each
+    face's k (≥ 1): face f gives k_f² points of area A_f/k_f² (a finer
+    midpoint rule where the surface needs it, e.g. thin walls,
+    :func:`birefjax.scene.density.wall_subdivision`). The samples stay in
+    face order, a face's points together; a constant ``per_face`` is the
+    ``n_target`` set of that k, bitwise."""
+    F = mesh.n_faces
+    if per_face is None:
+        if n_target is None:
+            raise ValueError("centroid_samples: give n_target or per_face")
+        ks = np.full(F, max(1, int(round(float(np.sqrt(n_target / F))))), np.int64)
+    else:
+        ks = np.asarray(per_face, np.int64).reshape(-1)
+        if ks.shape != (F,) or np.any(ks < 1):
+            raise ValueError(f"centroid_samples: per_face must be {F} ints >= 1")
     tris = mesh.triangles()  # (F, 3, 3)
-    w = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)  # (k², 3)
-    pts = np.einsum("sk,fkd->fsd", w, tris).reshape(-1, 3)
-    areas = np.repeat(mesh.face_areas() / (k * k), k * k)
-    normals = np.repeat(mesh.face_normals(), k * k, axis=0)
-    tri = np.repeat(np.arange(F, dtype=np.int32), k * k)
+    fa, fn = mesh.face_areas(), mesh.face_normals()
+    parts = []
+    for k in np.unique(ks):
+        k = int(k)
+        faces = np.flatnonzero(ks == k)
+        uv = _centroid_barycentrics(k)  # (k², 2): weights of v1, v2
+        w = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)  # (k², 3)
+        parts.append((np.repeat(faces, k * k),
+                      np.einsum("sk,fkd->fsd", w, tris[faces]).reshape(-1, 3),
+                      np.repeat(fa[faces] / (k * k), k * k),
+                      np.repeat(fn[faces], k * k, axis=0)))
+    face = np.concatenate([p[0] for p in parts])
+    order = np.argsort(face, kind="stable")  # face order, each face's points in their own order
+    pts, areas, normals = (np.concatenate([p[i] for p in parts])[order] for i in (1, 2, 3))
+    tri = face[order].astype(np.int32)
     as_j = lambda a: jnp.asarray(a, dtype=dtype)
     return MeshSamples(as_j(pts), as_j(normals), as_j(areas), jnp.asarray(tri), {})

@@ -116,7 +116,7 @@ def build_mesh(scene, resolve=None):
                                   scene.cup_segments, scene.cup_rings))
 
 
-def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None):
+def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None, bvh=None):
     """The mesh sample set of the multiple-scattering gather, from
     ``render.sample_set``: ``"centroids"`` (deterministic,
     :func:`birefjax.geometry.centroid_samples`) or ``"stratified"``
@@ -133,17 +133,29 @@ def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None):
     (``n_mesh_samples > 0``) is used as given and warns
     (:class:`~birefjax.scene.density.CoarseSamplesWarning`) when ``medium``
     is given and the set is coarser than the target. ``medium`` None: the
-    count must be forced."""
+    count must be forced.
+
+    Thin walls: with ``render.thickness = "local"``, ``render.wall_spacing``
+    = c > 0 and a derived count, ``bvh`` (of ``mesh``; built here when None)
+    casts one ray along −n from each face's centroid
+    (:func:`birefjax.geometry.local_thickness`) and a face of local
+    thickness d_f < ℓ′/c gets spacing f · c · d_f: per face for the centroids
+    (:func:`~birefjax.scene.density.wall_subdivision`: thick faces keep the
+    medium's k), the smallest face spacing everywhere for the stratified set.
+    A forced count is used as given."""
     import warnings
 
     import jax
+    import numpy as np
 
     from ..errors import InputError
+    from ..geometry import centroid_samples
     from .density import (
         CoarseSamplesWarning,
         centroid_subdivision,
         check_spacing,
         spacing_target,
+        wall_subdivision,
     )
 
     n = int(render.n_mesh_samples)
@@ -151,21 +163,31 @@ def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None):
     if n == 0:
         if target is None:
             raise InputError("render.n_mesh_samples = 0 (derive from the medium) needs the medium")
+        face_h = _wall_face_spacing(mesh, render, target, bvh, dtype)
         if render.sample_set == "centroids":
             k = centroid_subdivision(mesh.face_areas(), target)
             n = mesh.n_faces * k * k
+            if face_h is not None:
+                per_face = wall_subdivision(mesh.face_areas(), face_h, k)
+                n = int(np.sum(per_face**2))
+                if n > mesh.n_faces * k * k and n <= render.max_mesh_samples:
+                    samples = centroid_samples(mesh, per_face=per_face, dtype=dtype)
+                    return jax.block_until_ready(samples)
+                if n > render.max_mesh_samples:
+                    warnings.warn(f"render.max_mesh_samples: the thin walls ask for {n} gather samples (render.wall_spacing); "
+                                  f"the walls keep the medium's spacing {target:.3g} mm", CoarseSamplesWarning, stacklevel=2)
+                    n = mesh.n_faces * k * k
         else:
             from ..geometry.samples import n_samples_for_spacing
 
-            n = n_samples_for_spacing(mesh, target) if math.isfinite(target) else mesh.n_faces
+            h = target if face_h is None else float(np.min(face_h))
+            n = n_samples_for_spacing(mesh, h) if math.isfinite(h) else mesh.n_faces
         if n > render.max_mesh_samples:
             warnings.warn(f"render.max_mesh_samples: the medium asks for {n} gather samples (spacing {target:.3g} mm); "
                           f"capped at {render.max_mesh_samples}", CoarseSamplesWarning, stacklevel=2)
             n = render.max_mesh_samples
             target = None  # the cap was warned about; no second warning
     if render.sample_set == "centroids":
-        from ..geometry import centroid_samples
-
         samples = centroid_samples(mesh, n, dtype=dtype)
     else:
         from ..geometry import sample_mesh
@@ -174,6 +196,25 @@ def build_samples(mesh, render, *, seed: int = 0, dtype=None, medium=None):
     if target is not None:
         check_spacing(samples.areas, target)
     return jax.block_until_ready(samples)
+
+
+def _wall_face_spacing(mesh, render, target, bvh, dtype):
+    """Per-face target spacing of thin walls (``birefjax.scene.density.wall_spacing``)
+    or None when the wall rule is off (semi-infinite walls, c = 0, no extinction)."""
+    if render.thickness != "local" or render.wall_spacing <= 0 or not render.multiple or not math.isfinite(target):
+        return None
+    import jax
+    import numpy as np
+
+    from ..geometry import build_bvh, local_thickness
+    from .density import wall_spacing
+
+    if bvh is None:
+        bvh = build_bvh(mesh, dtype=dtype)
+    tris = np.asarray(mesh.triangles(), np.float64)
+    centroids = jax.numpy.asarray(tris.mean(axis=1), bvh.scale.dtype)
+    d = np.asarray(jax.jit(local_thickness)(bvh, centroids, jax.numpy.asarray(mesh.face_normals(), centroids.dtype)))
+    return wall_spacing(d, target, render.wall_spacing, render.sample_spacing)
 
 
 def _timed(timings, name):
@@ -216,7 +257,7 @@ def build_scene(cfg, *, dtype=None, timings=None, resolve=None):
         # channels (a (1,) light with the 3-valued background cannot broadcast).
         irradiance = jnp.broadcast_to(jnp.asarray(sc.light_irradiance, dtype), (max(len(sc.light_irradiance), len(sc.background)),))
     with _timed(timings, "samples.build_s"):
-        samples = build_samples(mesh, cfg.render, seed=cfg.seed, dtype=dtype, medium=medium)
+        samples = build_samples(mesh, cfg.render, seed=cfg.seed, dtype=dtype, medium=medium, bvh=bvh)
     scene = Scene(
         medium=medium,
         camera=build_camera(cfg.camera, dtype),

@@ -16,6 +16,18 @@ field and no sample shows as a spot. Here:
   N = ⌈A/h²⌉ points; the centroid set cuts every face into k² congruent
   parts with k = ⌈√(max_f A_f)/h⌉, so even the largest face's parts meet
   the target (N = F k²).
+- **thin walls** (``render.thickness = "local"``, ``render.wall_spacing``
+  = c > 0, derived count): a wall's far-face profile T(r; d) peaks at the
+  foot point with a width of order d (its few-scattered part ∝ 1/r), so
+  where the local thickness d_f (one cast along −n from face f's centroid,
+  :func:`birefjax.geometry.local_thickness`) is below ℓ′/c the face's
+  spacing is h_f = f · c · d_f instead of f · ℓ′: h_f = f · min(ℓ′, c d_f).
+  Per face (:func:`wall_subdivision`): the centroid set cuts face f into
+  k_f = max(k, ⌈√A_f / h_f⌉)² parts, so faces of thick regions keep k;
+  the stratified set (uniform in area) takes the smallest h_f everywhere.
+  At c = ½ a wall of d ≥ 2ℓ′ is untouched (the cup's 3 mm wall, 2.1 ℓ′);
+  the 1 ℓ* plate gets spacing ≤ d/4 (papers/thin-walls.md, "A sample
+  density from the local thickness").
 
 A forced count (``n_mesh_samples > 0``) whose largest spacing exceeds the
 target raises a :class:`CoarseSamplesWarning`. For the seed material
@@ -30,7 +42,8 @@ import numpy as np
 
 from .sections import MediumConfig
 
-__all__ = ["CoarseSamplesWarning", "centroid_subdivision", "check_spacing", "reduced_mean_free_path", "spacing_target"]
+__all__ = ["CoarseSamplesWarning", "centroid_subdivision", "check_spacing", "reduced_mean_free_path", "spacing_target",
+           "wall_spacing", "wall_subdivision"]
 
 
 class CoarseSamplesWarning(UserWarning):
@@ -68,6 +81,32 @@ def centroid_subdivision(face_areas, spacing: float) -> int:
     if not math.isfinite(spacing):
         return 1
     return max(1, math.ceil(math.sqrt(amax) / spacing * (1 - 1e-12)))
+
+
+def wall_spacing(face_thickness, spacing: float, fraction: float, sample_spacing: float = 0.5):
+    """``(F,)`` per-face target spacing h_f = min(``spacing``,
+    ``sample_spacing`` · ``fraction`` · d_f), mm (module docstring, thin
+    walls; ``spacing`` = f · ℓ′ the medium's target). ``face_thickness``
+    (F,) mm, inf where the cast missed (no wall: ``spacing``);
+    ``fraction`` = c ≤ 0 turns the wall rule off."""
+    d = np.asarray(face_thickness, np.float64).reshape(-1)
+    h = np.full(d.shape, float(spacing))
+    if fraction > 0:
+        wall = float(sample_spacing) * float(fraction) * np.where(np.isfinite(d) & (d > 0), d, np.inf)
+        h = np.minimum(h, wall)
+    return h
+
+
+def wall_subdivision(face_areas, face_spacing, k_min: int = 1):
+    """``(F,)`` per-face centroid subdivision k_f = max(``k_min``,
+    ⌈√A_f / h_f⌉) for per-face target spacings ``face_spacing`` (mm;
+    :func:`wall_spacing`): every face's parts meet its own target, and no
+    face is cut coarser than ``k_min`` (the medium's uniform k)."""
+    a = np.asarray(face_areas, np.float64).reshape(-1)
+    h = np.asarray(face_spacing, np.float64).reshape(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(np.isfinite(h) & (h > 0), np.ceil(np.sqrt(a) / h * (1 - 1e-12)), 1.0)
+    return np.maximum(k, int(k_min)).astype(np.int64)
 
 
 def check_spacing(areas, target: float, *, what: str = "render.n_mesh_samples") -> float:

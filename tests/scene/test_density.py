@@ -59,3 +59,65 @@ def test_forced_counts_warn_only_when_coarser(cube):
     assert s.n == 500
     with pytest.raises(ValueError, match="needs the medium"):
         build_samples(cube, RenderConfig(n_mesh_samples=0))
+
+
+# Thin walls (render.thickness = "local", render.wall_spacing = c): hand computation on a 20 × 20 mm
+# slab_mesh cut 4 × 4 (top and bottom triangles of 12.5 mm², sides of 20/4 × d / 2) for the seed
+# material (ℓ′ = 1.4006 mm, medium target h = 0.70028 mm: k = ⌈√12.5 / 0.70028⌉ = ⌈5.049⌉ = 6 on every
+# face). A plate 1 ℓ′ thick: the top and bottom faces' casts give d = ℓ′, so h_f = ½ · ½ · 1.4006 =
+# 0.35014 mm and k_f = ⌈3.5355 / 0.35014⌉ = ⌈10.097⌉ = 11; the sides' casts cross the 20 mm plate (h_f
+# stays 0.70028: k 6). A 3 mm plate (d > ℓ′/c = 2.80 mm, the cup's wall): untouched.
+def _slab(d):
+    from birefjax.geometry import slab_mesh
+
+    return slab_mesh(20.0, 20.0, d, n_xy=4)
+
+
+def test_thin_walls_refine_only_the_thin_faces():
+    from birefjax.scene.density import wall_spacing, wall_subdivision
+
+    ell = 1 / 0.714
+    h = wall_spacing([ell, 20.0, math.inf, 3.0], 0.70028, 0.5)
+    np.testing.assert_allclose(h, [0.25 * ell, 0.70028, 0.70028, 0.70028])  # 3 mm: ½ · ½ · 3 = 0.75 > 0.70028
+    np.testing.assert_array_equal(wall_subdivision([12.5, 12.5, 3.5, 12.5], h, 6), [11, 6, 6, 6])
+    np.testing.assert_array_equal(wall_spacing([ell], 0.70028, 0.0), [0.70028])  # c = 0: off
+
+    thin, thick = _slab(ell), _slab(3.0)
+    nz = thin.face_normals()[:, 2]
+    flat = int(np.sum(np.abs(nz) > 0.5))
+    assert flat == 64 and thin.n_faces == 96
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CoarseSamplesWarning)
+        semi = build_samples(thin, RenderConfig(), medium=SEED)
+        loc = build_samples(thin, RenderConfig(thickness="local"), medium=SEED)
+        off = build_samples(thin, RenderConfig(thickness="local", wall_spacing=0.0), medium=SEED)
+        thick_loc = build_samples(thick, RenderConfig(thickness="local"), medium=SEED)
+        thick_semi = build_samples(thick, RenderConfig(), medium=SEED)
+    assert semi.n == 96 * 36
+    assert loc.n == 64 * 121 + 32 * 36
+    a = np.asarray(loc.areas)
+    tri = np.asarray(loc.triangle)
+    assert np.all(np.diff(tri) >= 0)  # face order kept
+    np.testing.assert_allclose(np.bincount(tri, weights=a), thin.face_areas(), rtol=1e-5)  # each face's area, split
+    on_flat = np.abs(np.asarray(loc.normals)[:, 2]) > 0.5
+    np.testing.assert_allclose(np.sqrt(a[on_flat]), math.sqrt(12.5) / 11, rtol=1e-5)  # 0.321 ≤ 0.350 mm
+    for s in (off, semi):  # c = 0 or semi-infinite walls: the medium's set, bitwise
+        assert s.n == semi.n and np.array_equal(np.asarray(s.points), np.asarray(semi.points))
+    assert thick_loc.n == thick_semi.n and np.array_equal(np.asarray(thick_loc.points), np.asarray(thick_semi.points))
+    # the stratified set: the smallest face spacing everywhere, N = ⌈A / 0.35014²⌉
+    strat = build_samples(thin, RenderConfig(thickness="local", sample_set="stratified"), medium=SEED)
+    assert strat.n == math.ceil(float(np.sum(thin.face_areas())) / (0.25 * ell) ** 2)
+    # a forced count is used as given (and warns: coarser than the medium's target)
+    with pytest.warns(CoarseSamplesWarning):
+        assert build_samples(thin, RenderConfig(thickness="local", n_mesh_samples=96 * 4), medium=SEED).n == 96 * 4
+
+
+def test_centroid_samples_per_face_constant_is_the_uniform_set():
+    from birefjax.geometry import centroid_samples
+
+    m = _slab(2.0)
+    a, b = centroid_samples(m, 9 * m.n_faces), centroid_samples(m, per_face=np.full(m.n_faces, 3))
+    for f in ("points", "normals", "areas", "triangle"):
+        assert np.array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)))
+    with pytest.raises(ValueError, match="per_face"):
+        centroid_samples(m, per_face=np.zeros(m.n_faces, int))
