@@ -520,7 +520,7 @@ def _walls_rows(b, ctx):
                 runs[k].append(t.total(".run_s") + t.total(".build_s"))
                 walls_s[k].append(wall)
     rerender = {}
-    for k in ("dipole", "local_tree", "accurate"):
+    for k in ("dipole", "table_semi_infinite", "local_tree", "accurate"):
         sc, st = variants[k]
         sc2 = dc.replace(sc, medium=dc.replace(sc.medium, sigma_a=sc.medium.sigma_a * 1.1))
         t = Timings()
@@ -539,6 +539,8 @@ def _walls_rows(b, ctx):
     summary = {"local_over_table": best["local_tree"] / best["table_semi_infinite"],
                "accurate_over_dipole": best["accurate"] / best["dipole"],
                "rerender_dipole_s": rerender["dipole"]["run_s"], "rerender_local_s": rerender["local_tree"]["run_s"],
+               "rerender_table_s": rerender["table_semi_infinite"]["run_s"],
+               "rerender_local_over_table": rerender["local_tree"]["run_s"] / rerender["table_semi_infinite"]["run_s"],
                "rerender_accurate_s": rerender["accurate"]["run_s"], "tree_vs_dense_rel_l2": rel,
                "run_s": {k: round(v, 3) for k, v in best.items()}}
     if ref is not None:

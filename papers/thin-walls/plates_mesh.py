@@ -19,6 +19,7 @@ normal-incidence Fresnel reflectance) to the renderer's figures. Plate ``TAU:G``
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -77,8 +78,8 @@ def table(a):
     walks = json.loads(Path(a.walk).read_text())
     plates = {(r["tau_l"], r["g"]): r for r in json.loads(Path(a.plates).read_text())}
     F = ((N - 1) / (N + 1)) ** 2
-    print("| ℓ* | g | photons | walk R | walk T | renderer R | renderer T | R (z) | T (z) | ballistic R₀ / T₀ |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| ℓ* | g | photons | walk R | walk T | renderer R | renderer T | R (z) | T (z) | T at random points | ballistic R₀ / T₀ |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     out = []
     for w in walks:
         p = plates.get((w["tau_l"], w["g"]))
@@ -89,11 +90,14 @@ def table(a):
         R, T = p[a.variant]["R"] + r0, p[a.variant]["T"] + t0
         zR, zT = (R - w["walk_R"]) / w["walk_R_err"], (T - w["walk_T"]) / w["walk_T_err"]
         eR, eT = R / w["walk_R"] - 1, T / w["walk_T"] - 1
+        # plates.py --at-random: the mean over uniform points of the central cell (err_* relative to adding-doubling)
+        v = p[a.variant]
+        Tm = (1 + v["random_T_mean"]) * p["iad_T"] + t0 if "random_T_mean" in v else math.nan
         out.append({**w, "renderer_R": R, "renderer_T": T, "err_R": eR, "err_T": eT, "z_R": zR, "z_T": zT,
-                    "ballistic_R": r0, "ballistic_T": t0, "n_samples": p.get("n_samples")})
+                    "ballistic_R": r0, "ballistic_T": t0, "n_samples": p.get("n_samples"), "renderer_T_random_mean": Tm})
         print(f"| {w['tau_l']:g} | {g:g} | {w['photons']} | {w['walk_R']:.4f} ± {w['walk_R_err']:.4f} | "
               f"{w['walk_T']:.4f} ± {w['walk_T_err']:.4f} | {R:.4f} | {T:.4f} | {100 * eR:+.1f} % ({zR:+.1f}) | "
-              f"{100 * eT:+.1f} % ({zT:+.1f}) | {r0:.4f} / {t0:.4f} |")
+              f"{100 * eT:+.1f} % ({zT:+.1f}) | {100 * (Tm / w['walk_T'] - 1):+.1f} % | {r0:.4f} / {t0:.4f} |")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
 

@@ -243,6 +243,31 @@ def log_profile_at(x, nodes, slopes, rho):
     return val + slope * beyond
 
 
+def log_profile_rows(x, nodes, slopes, rho):
+    """:func:`log_profile_at` of T tables at R radii: ``x``, ``nodes``,
+    ``slopes`` (T, n), ``rho`` (R,) → (R, T), the same values bitwise
+    (tested). Reads each table's node arrays by index instead of
+    broadcasting them to (R, T, n) first: the per-material slab table's
+    inner loop (:func:`birefjax.scatter.tables.slab_table_pair_kernel`)."""
+    n = x.shape[-1]
+    cols = jnp.arange(x.shape[0])[None, :]
+    xq = jnp.clip(jnp.log(jnp.maximum(rho, jnp.finfo(x.dtype).tiny))[:, None], x[:, 0], x[:, -1])  # (R, T)
+    i = jax.vmap(lambda xt, q: jnp.searchsorted(xt, q, side="right"), in_axes=(0, 1), out_axes=1)(x, xq)
+    i = jnp.clip(i - 1, 0, n - 2)
+    x0, x1 = x[cols, i], x[cols, i + 1]
+    h = x1 - x0
+    t = (xq - x0) / h
+    L0, L1 = nodes[cols, i], nodes[cols, i + 1]
+    m0, m1 = slopes[cols, i] * h, slopes[cols, i + 1] * h
+    t2, t3 = t * t, t * t * t
+    val = (2 * t3 - 3 * t2 + 1) * L0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * L1 + (t3 - t2) * m1
+    rho_hi, rho_prev = jnp.exp(x[:, -1]), jnp.exp(x[:, -2])
+    slope = jnp.minimum((nodes[:, -1] - nodes[:, -2]) / (rho_hi - rho_prev), 0)
+    rho = rho[:, None]
+    beyond = jnp.where(rho > rho_hi, rho - rho_hi, jnp.zeros_like(rho))
+    return val + slope * beyond
+
+
 def annulus_log_nodes(rho_edges):
     """log ρ̃ of the nodes of the finite radius bins of ``rho_edges`` (numpy):
     the inner disc at ρ̃₁/2, each annulus at its geometric centre."""
@@ -270,4 +295,4 @@ def grid_arrays(folder, dtype_name, part="total", pooled=False):
 
 
 __all__ = ["COLUMNS", "MIN_BIN_COUNT", "BinArrays", "annulus_log_nodes", "bin_arrays", "grid_arrays", "ln_albedo",
-           "log_bin_probability", "log_profile_at", "log_profile_nodes", "take_tables"]
+           "log_bin_probability", "log_profile_at", "log_profile_nodes", "log_profile_rows", "take_tables"]

@@ -53,6 +53,7 @@ from .bins import (
     log_bin_probability,
     log_profile_at,
     log_profile_nodes,
+    log_profile_rows,
     take_tables,
 )
 from .format import SlabTable, table_filename
@@ -413,27 +414,42 @@ PAIR_D_RANGE = (1.0 / 16.0, 1024.0)  # optical thickness σt·d of the first and
 PAIR_DECAY_EFOLDS = 40.0  # r_end in diffusion decay lengths 1/σtr (as the half-space radial table)
 
 
-def _pair_rows(grid, A, A_front, r, dt, sigma_a, sigma_s_prime, eta, g):
+def _pair_rows(grid, A, A_front, r, dt, sigma_a, sigma_s_prime, eta, g, eta_node=None):
     """log (R, T) (2, n_d, n_r) of one scalar material at one scalar η on the
     radii ``r`` (mm) and the optical thicknesses ``dt`` (σt·d at the
     medium's own σt): the evaluator of :func:`slab_table_pair` (R̃ from
     ``A_front``, T̃ from ``A``), all 4 (g, η) corners traced, each corner at
-    its own σt (its own g)."""
+    its own σt (its own g). ``eta_node``: η is the grid's node of this
+    (traced) index, so its two g corners at that node are the only ones of
+    nonzero weight (η weight exactly 1): only they are evaluated, the same
+    values. Of each corner only the tables it uses are read: the front
+    arrays' R̃ nodes and half-space R̃, the back arrays' T̃ nodes."""
     n = grid.thickness.shape[-1]
     per = 2 * n + 1
     st_own = sigma_a + sigma_s_prime / (1 - g)
+    if eta_node is None:
+        slots = _corner_slots(grid, g, eta)
+    else:
+        ig, tg = cell(grid.g_values, g)
+        ne = grid.eta_values.size
+        gv = jnp.asarray(grid.g_values, g.dtype)
+        th = jnp.asarray(grid.thickness, g.dtype)
+        ig1 = jnp.minimum(ig + 1, grid.g_values.size - 1)
+        slots = [(gi * ne + eta_node, gv[gi], w, th[gi * ne + eta_node]) for gi, w in ((ig, 1 - tg), (ig1, tg))]
+    front = np.concatenate([np.arange(n), [2 * n]])  # R̃ at the nodes, the half-space R̃
+    back = np.arange(n, 2 * n)  # T̃ at the nodes
     out = 0
-    for slot, gc, w, d_nodes in _corner_slots(grid, g, eta):
+    for slot, gc, w, d_nodes in slots:
         st = sigma_a + sigma_s_prime / (1 - gc)
         ln_a = ln_albedo(sigma_a, sigma_s_prime / (1 - gc))
 
-        def logs(arrays, slot=slot, st=st, ln_a=ln_a):
-            sub = take_tables(arrays, slot * per + jnp.arange(per, dtype=jnp.int32))
+        def logs(arrays, cols, slot=slot, st=st, ln_a=ln_a):
+            sub = take_tables(arrays, slot * per + jnp.asarray(cols, jnp.int32))
             node_logs, slopes = log_profile_nodes(sub, ln_a)
-            return log_profile_at(sub.log_node, node_logs, slopes, st * r[:, None])  # (n_r, 2N + 1)
+            return log_profile_rows(sub.log_node, node_logs, slopes, st * r)  # (n_r, len(cols))
 
-        Lf, Lb = logs(A_front), logs(A)
-        Lr, Lt, Li = Lf[:, :n], Lb[:, n:2 * n], Lf[:, 2 * n]
+        Lf, Lt = logs(A_front, front), logs(A, back)
+        Lr, Li = Lf[:, :n], Lf[:, n]
         lr, lt = jax.vmap(_join_thick, in_axes=(None, None, None, None, 0))(d_nodes, Lr, Lt, Li, dt * (st / st_own))  # (n_d, n_r)
         out = out + w * (jnp.stack([lr, lt]) + 2 * jnp.log(st))
     return out
@@ -508,7 +524,11 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
     else:
         etas = jnp.asarray(grid.eta_values, dtype)
     ge = jnp.clip(g, grid.g_values[0], grid.g_values[-1])
-    L = jax.vmap(lambda e: _pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, e, ge))(etas)  # (n_e, 2, n_d, n_r)
+    if scalar:
+        L = _pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, etas[0], ge)[None]  # (1, 2, n_d, n_r)
+    else:  # the rows at the grid's η nodes i0 … i0 + k − 1: two (g) corners each
+        nodes = i0 + jnp.arange(rows_k, dtype=jnp.int32)
+        L = jax.vmap(lambda e, j: _pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, e, ge, eta_node=j))(etas, nodes)
     inv_hu = (n_r - 1) / jnp.sqrt(r_end)
     inv_hv = (n_d - 1) / (v1 - v0)
     one = jnp.maximum(jnp.minimum(inv_hu, 0), 1).astype(dtype)  # a traced 1: the table stays a buffer (.radial)

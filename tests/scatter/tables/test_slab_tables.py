@@ -236,3 +236,47 @@ def test_missing_table_and_range_errors(tmp_path):
     with pytest.raises(InputError, match="outside"):
         slab_table_pair(1.0, 0.01, 1.0, 1.6, 3.0, g=0.97)
     assert math.isfinite(float(slab_table_pair(1.0, 0.01, 1.0, 1.6, 3.0)[1]))
+
+
+def test_log_profile_rows_is_log_profile_at():
+    """The per-material kernel's radius read (``bins.log_profile_rows``: each table's nodes by
+    index) gives :func:`log_profile_at`'s values (which broadcast the nodes first), on the
+    shipped tables of one (g, η) slot, r from 0 to beyond the last node."""
+    from birefjax.scatter.tables.bins import (
+        log_profile_at,
+        log_profile_nodes,
+        log_profile_rows,
+        take_tables,
+    )
+    from birefjax.scatter.tables.slab_pair import slab_arrays
+
+    grid, A = slab_arrays(None, None, "float32", None)
+    per = 2 * grid.thickness.shape[-1] + 1
+    sub = take_tables(A, 7 * per + jnp.arange(per))
+    nodes, slopes = log_profile_nodes(sub, jnp.float32(math.log(0.98)))
+    rho = jnp.concatenate([jnp.zeros(1), jnp.geomspace(1e-3, 2e3, 60)]).astype(jnp.float32)
+    a = log_profile_at(sub.log_node, nodes, slopes, rho[:, None])
+    b = log_profile_rows(sub.log_node, nodes, slopes, rho)
+    assert b.shape == (rho.size, per)
+    np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.slow  # ≈ 40 s at load 8 (two compiles); the default twin: test_log_profile_rows_is_log_profile_at
+def test_pair_rows_at_an_eta_node_are_the_four_corner_blend():
+    """``_pair_rows(..., eta_node=j)`` (the per-sample-η kernel's rows: the two g corners at
+    the grid's η node j only, each corner's used tables only) equals the 4-corner (g, η) blend
+    evaluated at η = that node's value (its upper η corners have weight 0), off a g node."""
+    from birefjax.scatter.tables.slab_pair import _pair_rows, slab_arrays
+
+    grid, A = slab_arrays(None, None, "float32", None)
+    _, A_front = slab_arrays(None, None, "float32", None, "multiple")
+    r = jnp.asarray([0.0, 0.3, 1.0, 4.0, 20.0], jnp.float32)
+    dt = jnp.asarray([0.1, 1.0, 3.0, 40.0, 2000.0], jnp.float32)
+    sa, sp, g = jnp.float32(0.014), jnp.float32(0.7), jnp.float32(0.3)
+    blend_of = jax.jit(lambda e: _pair_rows(grid, A, A_front, r, dt, sa, sp, e, g))
+    rows_of = jax.jit(lambda e, j: _pair_rows(grid, A, A_front, r, dt, sa, sp, e, g, eta_node=j))
+    for j in (3, grid.eta_values.size - 1):  # an inner node and the last (cell weight 1 from below)
+        eta = jnp.asarray(grid.eta_values[j], jnp.float32)
+        blend, rows = blend_of(eta), rows_of(eta, jnp.int32(j))
+        assert rows.shape == (2, dt.size, r.size)
+        np.testing.assert_allclose(rows, blend, rtol=1e-6, atol=1e-6)
