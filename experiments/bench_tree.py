@@ -40,7 +40,8 @@ thickness-aware cup (``thickness = "local"``, ``slab_profile = "mc_table"``)
 through the tree gather (:mod:`birefjax.render.gather.walltree`) and, with
 ``walls_dense``, the dense one, and the accurate setting (local walls,
 ``bounces = 4``, ``ballistic = True``, ``entry_distance = "mesh"``); then each re-rendered with a
-new σa (visibility kept). Run time = the stages' run seconds
+new σa (visibility and the samples' shadowed irradiance kept, geometry only, as the CLI's
+``render.check_recompile`` re-render). Run time = the stages' run seconds
 (``Timings``, compile apart), best of ``walls_repeat``; the tree's relative
 L2 against the dense wall gather over the visible pixels.
 
@@ -512,7 +513,7 @@ def _walls_rows(b, ctx):
             t0 = time.perf_counter()
             im = render_image(sc, st, visibility=vis, timings=t)
             wall = time.perf_counter() - t0
-            vis = im["visibility"]
+            vis, irr = im["visibility"], im["irradiance"]
             if rnd == 0:
                 compile_s[k], images[k], method[k] = t.total(".compile_s"), np.asarray(im["multiple"]), im["gather_method"]
                 ctx.log(f"walls {k}: compile {compile_s[k]:.1f} s ({method[k]})")
@@ -524,7 +525,7 @@ def _walls_rows(b, ctx):
         sc, st = variants[k]
         sc2 = dc.replace(sc, medium=dc.replace(sc.medium, sigma_a=sc.medium.sigma_a * 1.1))
         t = Timings()
-        render_image(sc2, st, visibility=vis, timings=t)
+        render_image(sc2, st, visibility=vis, irradiance=irr, timings=t)  # geometry kept, as the CLI's re-render (scene.variants)
         rerender[k] = {"run_s": t.total(".run_s") + t.total(".build_s"), "compile_s": t.total(".compile_s"),
                        "stages": {n: round(v, 3) for n, v in t.values.items() if v > 0}}
         ctx.log(f"walls re-render {k}: run {rerender[k]['run_s']:.2f} s, compile {rerender[k]['compile_s']:.2f} s")
