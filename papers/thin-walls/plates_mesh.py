@@ -5,7 +5,7 @@ Two steps:
     # 1. the walks (simulate_mesh, normal pencil beam at the centre of a 60 mm plate, Δn = 0, the
     #    plane-set path of a convex mesh); resumable: plates already in OUT are skipped
     PYTHONPATH=. nice -n 10 python papers/thin-walls/plates_mesh.py walk WALK.json \
-        --plates 1:0,2:0,4:0,8:0,1:0.5,1:0.9 --photons 40000 [--photons-g 0.9:20000]
+        [--plates 1:0,2:0,...,8:0.9] [--photons 400000] [--photons-g 0.9:N]    # 12 plates: ≈ 2 min at load 9
     # 2. the table: the renderer's local rows (plates.py OUT.json --local-only) + the ballistic share
     PYTHONPATH=. python papers/thin-walls/plates_mesh.py table WALK.json PLATES.json
 
@@ -107,8 +107,9 @@ def main():
     sub = ap.add_subparsers(dest="cmd", required=True)
     w = sub.add_parser("walk")
     w.add_argument("out")
-    w.add_argument("--plates", default="1:0,2:0,4:0,8:0,1:0.5,1:0.9", help="TAU:G,... (thickness in ℓ*, g)")
-    w.add_argument("--photons", type=int, default=40000)
+    w.add_argument("--plates", default="1:0,2:0,4:0,8:0,1:0.5,2:0.5,4:0.5,8:0.5,1:0.9,2:0.9,4:0.9,8:0.9",
+                   help="TAU:G,... (thickness in ℓ*, g)")
+    w.add_argument("--photons", type=int, default=400000, help="per plate (4e5: noise 0.2-0.3 %% on R and T)")
     w.add_argument("--photons-g", default="", help="G:N,... photons for plates at g = G")
     w.add_argument("--seed", type=int, default=0)
     t = sub.add_parser("table")

@@ -187,7 +187,7 @@ def test_mc_table_kernel_matches_the_slab_tables(x64):
         dd = jnp.full(r.shape, d)
         np.testing.assert_allclose(k.fn(r * r, front, dd, 1.6), R, rtol=5e-3)
         np.testing.assert_allclose(k.fn(r * r, back, dd, 1.6), T, rtol=5e-3)
-        np.testing.assert_allclose(ke.fn(r * r, back, dd, jnp.full(r.shape, 1.6)), T, rtol=5e-3)
+        np.testing.assert_allclose(ke.fn(r * r, back, dd, jnp.full(r.shape, ke.args[0][0])), T, rtol=5e-3)  # η's row coordinate
     R_all, T_all = slab_table_pair(r, sa, sp, 1.6, 4.2, g=g)
     R, T = mc_slab_pair(r, sa, sp, 1.6, 4.2, g=g)
     np.testing.assert_allclose(T, T_all, rtol=1e-12)

@@ -482,7 +482,10 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
     ``eta_rows`` k > 0, static: only the k consecutive nodes from the one
     below min η, k rows of per-material work instead of every node;
     :func:`slab_table_eta_rows` gives the k the concrete η spans, and an η
-    outside the window takes the window's edge row).
+    outside the window takes the window's edge row). Per-sample η enters the
+    kernel's ``args`` as its row coordinate (cell index in the window plus
+    the evaluator's weight, computed once per sample), so ``fn``'s last
+    argument is that coordinate, not η.
     Per pair: bilinear in (u, ln d̃) of the pair's face (T across a wall, R
     on one side) in the log, one exp. Beyond r_end the kernel is 0; a
     thickness below the first ln d̃ node continues the first cell linearly
@@ -545,9 +548,10 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
         face = back.astype(jnp.int32)
         if scalar:
             rows = [(jnp.zeros_like(iu), 1.0)]
-        else:
-            ie, te = cell(grid.eta_values, jnp.asarray(e, dtype))
-            ie = jnp.clip(ie - i0, 0, rows_k - 2)
+        else:  # e: the sample's row coordinate (below), row ⌊e⌋ and the next, linear between
+            e = jnp.asarray(e, dtype)
+            ie = jnp.clip(jnp.floor(e).astype(jnp.int32), 0, rows_k - 2)
+            te = e - ie.astype(dtype)
             rows = [(ie, 1 - te), (ie + 1, te)]
         val = 0
         for ke, we in rows:
@@ -559,7 +563,12 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
         gone = (uq > n_r - 1) | (back & ((vq > n_d - 1) | ~jnp.isfinite(d)))
         return jnp.where(gone, jnp.zeros_like(out), out)
 
-    return PairKernel(fn, (eta,), None, squared=True)
+    if scalar:
+        return PairKernel(fn, (eta,), None, squared=True)
+    # per-sample η as its row coordinate (once per sample, not per pair): the window's cell index plus
+    # the evaluator's weight in it (an η outside the window: the edge cell, its own weight)
+    ie, te = cell(grid.eta_values, eta)
+    return PairKernel(fn, (jnp.clip(ie - i0, 0, rows_k - 2).astype(dtype) + te,), None, squared=True)
 
 
 __all__ = ["BUILD_COMMAND", "PAIR_D_NODES", "PAIR_D_RANGE", "PAIR_R_NODES", "SlabGrid", "check_slab_range", "load_slab_grid",
