@@ -230,23 +230,32 @@ def log_profile_at(x, nodes, slopes, rho):
     xq = jnp.clip(jnp.log(jnp.maximum(rho, jnp.finfo(x.dtype).tiny)), x[..., 0], x[..., -1])
     i = jnp.clip(jnp.sum(x <= xq[..., None], axis=-1) - 1, 0, n - 2)
     take = lambda f, k: jnp.take_along_axis(f, k[..., None], axis=-1)[..., 0]
+    val = _hermite(xq, take, x, nodes, slopes, i)
+    return val + _tail(x, nodes, rho)
+
+
+def _hermite(xq, take, x, nodes, slopes, i):
+    """The cubic Hermite of :func:`log_profile_at` in cell ``i`` (``take(f, k)``: f's node k)."""
     x0, x1 = take(x, i), take(x, i + 1)
     h = x1 - x0
     t = (xq - x0) / h
     L0, L1 = take(nodes, i), take(nodes, i + 1)
     m0, m1 = take(slopes, i) * h, take(slopes, i + 1) * h
     t2, t3 = t * t, t * t * t
-    val = (2 * t3 - 3 * t2 + 1) * L0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * L1 + (t3 - t2) * m1
+    return (2 * t3 - 3 * t2 + 1) * L0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * L1 + (t3 - t2) * m1
+
+
+def _tail(x, nodes, rho):
+    """Log-linear decay in ρ̃ beyond the last node (0 up to it)."""
     rho_hi, rho_prev = jnp.exp(x[..., -1]), jnp.exp(x[..., -2])
     slope = jnp.minimum((nodes[..., -1] - nodes[..., -2]) / (rho_hi - rho_prev), 0)
-    beyond = jnp.where(rho > rho_hi, rho - rho_hi, jnp.zeros_like(rho))
-    return val + slope * beyond
+    return slope * jnp.where(rho > rho_hi, rho - rho_hi, jnp.zeros_like(rho))
 
 
 def log_profile_rows(x, nodes, slopes, rho):
     """:func:`log_profile_at` of T tables at R radii: ``x``, ``nodes``,
-    ``slopes`` (T, n), ``rho`` (R,) → (R, T), the same values bitwise
-    (tested). Reads each table's node arrays by index instead of
+    ``slopes`` (T, n) with sorted ``x``, ``rho`` (R,) → (R, T), the same
+    values (tested on every shipped slab table). Reads each table's node arrays by index instead of
     broadcasting them to (R, T, n) first: the per-material slab table's
     inner loop (:func:`birefjax.scatter.tables.slab_table_pair_kernel`)."""
     n = x.shape[-1]
@@ -254,18 +263,8 @@ def log_profile_rows(x, nodes, slopes, rho):
     xq = jnp.clip(jnp.log(jnp.maximum(rho, jnp.finfo(x.dtype).tiny))[:, None], x[:, 0], x[:, -1])  # (R, T)
     i = jax.vmap(lambda xt, q: jnp.searchsorted(xt, q, side="right"), in_axes=(0, 1), out_axes=1)(x, xq)
     i = jnp.clip(i - 1, 0, n - 2)
-    x0, x1 = x[cols, i], x[cols, i + 1]
-    h = x1 - x0
-    t = (xq - x0) / h
-    L0, L1 = nodes[cols, i], nodes[cols, i + 1]
-    m0, m1 = slopes[cols, i] * h, slopes[cols, i + 1] * h
-    t2, t3 = t * t, t * t * t
-    val = (2 * t3 - 3 * t2 + 1) * L0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * L1 + (t3 - t2) * m1
-    rho_hi, rho_prev = jnp.exp(x[:, -1]), jnp.exp(x[:, -2])
-    slope = jnp.minimum((nodes[:, -1] - nodes[:, -2]) / (rho_hi - rho_prev), 0)
-    rho = rho[:, None]
-    beyond = jnp.where(rho > rho_hi, rho - rho_hi, jnp.zeros_like(rho))
-    return val + slope * beyond
+    val = _hermite(xq, lambda f, k: f[cols, k], x, nodes, slopes, i)
+    return val + _tail(x, nodes, rho[:, None])
 
 
 def annulus_log_nodes(rho_edges):

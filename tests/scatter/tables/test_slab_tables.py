@@ -240,8 +240,8 @@ def test_missing_table_and_range_errors(tmp_path):
 
 def test_log_profile_rows_is_log_profile_at():
     """The per-material kernel's radius read (``bins.log_profile_rows``: each table's nodes by
-    index) gives :func:`log_profile_at`'s values (which broadcast the nodes first), on the
-    shipped tables of one (g, η) slot, r from 0 to beyond the last node."""
+    index) gives :func:`log_profile_at`'s values (which broadcast the nodes first), on shipped slab
+    tables of every (g, η) slot and thickness, r from 0 to beyond the last node."""
     from birefjax.scatter.tables.bins import (
         log_profile_at,
         log_profile_nodes,
@@ -251,13 +251,13 @@ def test_log_profile_rows_is_log_profile_at():
     from birefjax.scatter.tables.slab_pair import slab_arrays
 
     grid, A = slab_arrays(None, None, "float32", None)
-    per = 2 * grid.thickness.shape[-1] + 1
-    sub = take_tables(A, 7 * per + jnp.arange(per))
+    assert np.all(np.diff(np.asarray(A.log_node), axis=-1) >= 0)  # every table's nodes sorted: searchsorted's precondition
+    sub = take_tables(A, jnp.arange(0, A.log_node.shape[0], 11))  # every 11th table: all slots, thin to thick
     nodes, slopes = log_profile_nodes(sub, jnp.float32(math.log(0.98)))
     rho = jnp.concatenate([jnp.zeros(1), jnp.geomspace(1e-3, 2e3, 60)]).astype(jnp.float32)
     a = log_profile_at(sub.log_node, nodes, slopes, rho[:, None])
     b = log_profile_rows(sub.log_node, nodes, slopes, rho)
-    assert b.shape == (rho.size, per)
+    assert b.shape == (rho.size, sub.log_node.shape[0])
     np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6)
 
 
