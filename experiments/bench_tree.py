@@ -41,7 +41,8 @@ through the tree gather (:mod:`birefjax.render.gather.walltree`) and, with
 ``walls_dense``, the dense one, and the accurate setting (local walls,
 ``bounces = 4``, ``ballistic = True``, ``entry_distance = "mesh"``) and the same with two bounces
 and the series' geometric tail (``bounce_closure``; its multiple image against the four bounces');
-then each re-rendered with a new σa (visibility kept; the accurate setting's single scattering
+then each re-rendered with a new σa (visibility and the samples' shadowed irradiance kept, geometry
+only, as the CLI's ``render.check_recompile`` re-render; the accurate setting's single scattering
 with the entry faces kept against faces cast again at the new σa, ``kept_faces_vs_cast``). The
 first render's stages (the geometry caches filling: entry faces, bounce coefficients) are kept
 as ``first_render``. Run time = the stages' run seconds
@@ -518,7 +519,7 @@ def _walls_rows(b, ctx):
             t0 = time.perf_counter()
             im = render_image(sc, st, visibility=vis, timings=t)
             wall = time.perf_counter() - t0
-            vis = im["visibility"]
+            vis, irr = im["visibility"], im["irradiance"]
             if rnd == 0:
                 compile_s[k], images[k], method[k] = t.total(".compile_s"), np.asarray(im["multiple"]), im["gather_method"]
                 first[k] = {n: round(v, 3) for n, v in t.values.items() if v > 0}  # the first render's stages (geometry caches filled)
@@ -527,11 +528,11 @@ def _walls_rows(b, ctx):
                 runs[k].append(t.total(".run_s") + t.total(".build_s"))
                 walls_s[k].append(wall)
     rerender = {}
-    for k in ("dipole", "local_tree", "accurate", "accurate_b2_closure"):
+    for k in ("dipole", "table_semi_infinite", "local_tree", "accurate", "accurate_b2_closure"):
         sc, st = variants[k]
         sc2 = dc.replace(sc, medium=dc.replace(sc.medium, sigma_a=sc.medium.sigma_a * 1.1))
         t = Timings()
-        im2 = render_image(sc2, st, visibility=vis, timings=t)
+        im2 = render_image(sc2, st, visibility=vis, irradiance=irr, timings=t)  # geometry kept, as the CLI's re-render (scene.variants)
         rerender[k] = {"run_s": t.total(".run_s") + t.total(".build_s"), "compile_s": t.total(".compile_s"),
                        "stages": {n: round(v, 3) for n, v in t.values.items() if v > 0}}
         if k == "accurate":  # the entry faces kept from σa × 1 against faces cast at σa × 1.1
@@ -560,6 +561,8 @@ def _walls_rows(b, ctx):
     summary = {"local_over_table": best["local_tree"] / best["table_semi_infinite"],
                "accurate_over_dipole": best["accurate"] / best["dipole"],
                "rerender_dipole_s": rerender["dipole"]["run_s"], "rerender_local_s": rerender["local_tree"]["run_s"],
+               "rerender_table_s": rerender["table_semi_infinite"]["run_s"],
+               "rerender_local_over_table": rerender["local_tree"]["run_s"] / rerender["table_semi_infinite"]["run_s"],
                "rerender_accurate_s": rerender["accurate"]["run_s"], "rerender_b2_closure_s": rerender["accurate_b2_closure"]["run_s"],
                "rerender_accurate_over_dipole": rerender["accurate"]["run_s"] / rerender["dipole"]["run_s"],
                "kept_faces_vs_cast": rerender["accurate"].get("kept_faces_vs_cast"), "tree_vs_dense_rel_l2": rel,
