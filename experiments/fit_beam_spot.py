@@ -28,7 +28,9 @@ for the synthetic maps.
 A transport spot (``[transport] n_photons > 0``, synthetic cases only): the
 birefringent slab Monte Carlo's surface map on the same grid, fitted with
 the model of each ``transport.profiles`` entry (dipole, the Monte Carlo
-tables) → ``fit_beam_spot_transport.json``, ``fit_beam_spot_transport.png``.
+tables) → ``fit_beam_spot_transport.json``, ``fit_beam_spot_transport.png``
+and the walks' maps with their σ (mm⁻², per incident photon) in
+``fit_beam_spot_transport.npz``.
 
 Run: ``birefjax run configs/fit_beam_spot.toml`` (``--smoke`` for CI).
 """
@@ -406,6 +408,7 @@ def transport_fits(cfg, ctx, dtype, key):
     cj = jnp.asarray(_grid(cfg), dtype)
     out = {"n_photons": t.n_photons, "profiles": list(t.profiles), "materials": {}}
     mats = materials(cfg)
+    maps = {"pixel_centres_mm": np.asarray(cj, np.float64)}  # the walks' maps and σ, for refits without a new walk
     fig, ax = make_figure(len(mats), 1 + len(t.profiles), figsize=(4.6 * (1 + len(t.profiles)), 3.9 * len(mats)),
                           squeeze=False, layout="constrained")
     for i, (name, truth) in enumerate(mats.items()):
@@ -417,6 +420,7 @@ def transport_fits(cfg, ctx, dtype, key):
                                map_half_width=g.half_width, map_pixels=g.pixels, batch=t.batch, progress=False)
         y = np.asarray(mc.surface_map, np.float64)
         s = np.maximum(np.asarray(mc.surface_map_errors, np.float64), t.sigma_floor * y.max())
+        maps[name], maps[f"{name}_sigma"] = y, s
         init = {n: 1.25 * float(truth[n]) for n in free}
         init.update({n: v for n, v in (("delta_n", cfg.fit.start_delta_n_factor * truth["delta_n"]),
                                        ("axis_theta", math.radians(cfg.fit.start_theta_deg)),
@@ -460,6 +464,7 @@ def transport_fits(cfg, ctx, dtype, key):
         out["materials"][name] = rec
     savefig(fig, ctx.path("fit_beam_spot_transport.png"), metadata={"experiment": "fit_beam_spot", "part": "transport"})
     ctx.write_json("fit_beam_spot_transport.json", out)
+    np.savez_compressed(ctx.path("fit_beam_spot_transport.npz"), **maps)
     return out
 
 

@@ -468,7 +468,7 @@ def oblique_multiple(X, Y, ray, medium, modes, *, ch: bool = False):
     gradients at normal incidence (the azimuth's atan2 guarded where the ray
     has no tangential part)."""
     from .._numerics import safe_sqrt
-    from ..scatter.tables.oblique import oblique_profile
+    from ..scatter.tables.oblique import oblique_profile_polar
 
     rx, ry = ray[0], ray[1]
     s2 = rx * rx + ry * ry
@@ -478,11 +478,13 @@ def oblique_multiple(X, Y, ray, medium, modes, *, ch: bool = False):
     cx = jnp.where(tang, rx, 1.0) / jnp.where(tang, st, 1.0)
     sy = jnp.where(tang, ry, 0.0) / jnp.where(tang, st, 1.0)
     xr, yr = X * cx + Y * sy, Y * cx - X * sy
+    # the radius does not turn with the ray: only the azimuth carries the ray's tangent
+    r, phi = jnp.sqrt(X * X + Y * Y), jnp.arctan2(jnp.abs(yr), xr)
     if ch:
-        xr, yr = xr[..., None], yr[..., None]
+        r, phi = r[..., None], phi[..., None]
     K = modes.eta.shape[-1]
-    return sum(modes.weight[..., k] * oblique_profile(xr, yr, medium.sigma_a, medium.sigma_s_prime, modes.eta[..., k],
-                                                      theta, g=medium.g) for k in range(K))
+    return sum(modes.weight[..., k] * oblique_profile_polar(r, phi, medium.sigma_a, medium.sigma_s_prime,
+                                                            modes.eta[..., k], theta, g=medium.g) for k in range(K))
 
 
 def beam_spot_maps(d, medium, xs, ys, settings: RenderSettings, *, profile_fn=None, supersample: int = 1) -> dict:

@@ -33,6 +33,7 @@ the slab walk at 0°–60°): ``papers/oblique-tables.md``.
 import functools
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -42,9 +43,20 @@ import numpy as np
 from ...array_cache import cached_arrays, digest, source_digest
 from ...errors import InputError
 from .bins import MIN_BIN_COUNT, bin_arrays
+from .cubic import catmull_rom, cr_list, dot4, locate, safe_log, windows
 from .format import ObliqueTable, table_filename
 from .grid import cell, cell_np, is_concrete
-from .interp import InterpGrid, ln_a_of_v, log_profile, profile_rows, v_nodes
+from .interp import (
+    V_MAX,
+    V_MIN,
+    V_STEP,
+    InterpGrid,
+    ln_a_of_v,
+    log_profile,
+    profile_rows,
+    v_nodes,
+    v_of,
+)
 
 N_HARMONICS = 8  # default M: cosine harmonics of the azimuth kept
 
@@ -226,34 +238,107 @@ def oblique_profile(x, y, sigma_a, sigma_s_prime, eta, theta_t, *, g=0.0, n_harm
 
     **Returns:** the shape of the broadcast points and parameters.
     """
+    x, y = jnp.asarray(x), jnp.asarray(y)
+    return oblique_profile_polar(jnp.sqrt(x * x + y * y), jnp.arctan2(jnp.abs(y), x), sigma_a, sigma_s_prime, eta,
+                                 theta_t, g=g, n_harmonics=n_harmonics, folder=folder)
+
+
+def oblique_profile_polar(r, phi, sigma_a, sigma_s_prime, eta, theta_t, *, g=0.0, n_harmonics: int = N_HARMONICS,
+                          folder=None):
+    r""":func:`oblique_profile` at surface points given by their distance ``r``
+    (mm) from the entry point and azimuth ``phi`` ∈ [0, π] (rad) from the
+    beam's plane of incidence (φ = atan2(|y|, x)).
+
+    What is evaluated: per azimuth bin j, log F_j = Σ_c w_c (log R̃_{c,j}(σt r)
+    + 2 ln σt_c) over the (g, η, θ_t) corners c (all bins of a corner in one
+    vectorised pass), then Σ_j W_j(φ) F_j (module docstring). With scalar
+    σa and σs′ (one material, traced or not: a fit of Δn and the axis, a
+    grey medium) the v = ln(σa/σs) direction of every bin table is
+    interpolated once per call (:func:`material_rows`) and each point reads
+    one 4-tap row per bin table instead of a 4 × 4 window (the same value up
+    to rounding); per-channel σ's take the 4 × 4 windows
+    (:func:`~.interp.log_profile`). Keeping ``r`` apart from ``phi`` lets a
+    caller whose points only turn with the parameters (the e-ray's azimuth)
+    leave the radius, and with it the radial interpolation, without a tangent.
+    """
     og = load_oblique_grid(folder)
     check_oblique_range(g, eta, folder=folder)
-    x, y = jnp.asarray(x), jnp.asarray(y)
-    dtype = jnp.result_type(x, y, sigma_a, sigma_s_prime, eta, theta_t, float)
-    G = oblique_interp_grid(folder, jnp.dtype(dtype).name)
-    x, y = x.astype(dtype), y.astype(dtype)
-    sigma_a, sigma_s_prime = jnp.asarray(sigma_a, dtype), jnp.asarray(sigma_s_prime, dtype)
-    eta_d, g_d = jnp.asarray(eta, dtype), jnp.asarray(g, dtype)
-    r = jnp.sqrt(x * x + y * y)
-    phi = jnp.arctan2(jnp.abs(y), x)
+    r, phi = jnp.asarray(r), jnp.asarray(phi)
+    dtype = jnp.result_type(r, phi, sigma_a, sigma_s_prime, eta, theta_t, float)
+    r, phi = r.astype(dtype), phi.astype(dtype)
     na, nt, ne = og.n_azimuth, og.theta_t_deg.size, og.eta_values.size
+    shape = jnp.broadcast_shapes(r.shape, phi.shape, *(jnp.shape(a) for a in (sigma_a, sigma_s_prime, eta, theta_t, g)))
     gc = _axis_corners(og.g_values, _host_or_traced(g, dtype))
     ec = _axis_corners(og.eta_values, _host_or_traced(eta, dtype))
     tc = _axis_corners(og.theta_t_deg, _host_or_traced(theta_t, dtype) * (180.0 / np.pi))
-    corners = []  # (stacked table of bin 0, g of the corner, weight)
-    for ig, wg in gc:
-        g_node = jnp.asarray(og.g_values, dtype)[ig] if not isinstance(ig, int) else float(og.g_values[ig])
-        for ie, we in ec:
-            for it, wt in tc:
-                corners.append((((ig * ne + ie) * nt + it) * na, g_node, wg * we * wt))
-    W = azimuth_weights(phi, na, min(int(n_harmonics), na - 1))
-    out = jnp.zeros(jnp.broadcast_shapes(r.shape, *(jnp.shape(a) for a in (sigma_a, sigma_s_prime, eta, theta_t, g))), dtype)
-    for j in range(na):
-        cj = [(t + j, gn, w) for t, gn, w in corners]
-        F = jnp.exp(log_profile(G, None, r, sigma_a, sigma_s_prime, eta_d, g_d, corners=cj)[0])
-        out = out + W[..., j] * F
-    return jnp.maximum(out, 0.0)
+    bins = jnp.arange(na, dtype=jnp.int32)
+    # a traced index or weight (the parameters' shape) gains the bins' axis
+    tail = lambda a: a if isinstance(a, (int, float)) else jnp.asarray(a)[..., None]
+    # (stacked indices of the corner's bin tables, its g index, weight)
+    corners = [(tail(((ig * ne + ie) * nt + it) * na) + bins, ig, tail(wg * we * wt))
+               for ig, wg in gc for ie, we in ec for it, wt in tc]
+    W = azimuth_weights(phi, na, min(int(n_harmonics), na - 1))  # phi.shape + (na,)
+    G = oblique_interp_grid(folder, jnp.dtype(dtype).name)
+    if np.ndim(sigma_a) == 0 and np.ndim(sigma_s_prime) == 0:
+        M = material_rows(G, og.g_values, jnp.asarray(sigma_a, dtype), jnp.asarray(sigma_s_prime, dtype))
+        n_x = G.n_x
+        logF = jnp.zeros(r.shape + (na,), dtype)
+        for t, _, w in corners:
+            rho = M.sigma_t[t] * r[..., None]
+            x0, hx = M.x0[t], M.hx[t]
+            jx, tx, _ = locate(safe_log(rho), x0, hx, n_x)
+            P = windows(M.rows, jnp.broadcast_to(t, jx.shape), jx - 1, (1, 4))[..., 0, :]
+            wx, _ = cr_list(tx)
+            L = dot4(wx, P) + jnp.maximum(rho - jnp.exp(x0 + (n_x - 2) * hx), 0) * M.slope[t]
+            logF = logF + w * (L + M.log_st2[t])
+    else:
+        sa, sp = jnp.asarray(sigma_a, dtype)[..., None], jnp.asarray(sigma_s_prime, dtype)[..., None]
+        eta_d, g_d = jnp.asarray(eta, dtype)[..., None], jnp.asarray(g, dtype)[..., None]
+        g_nodes = jnp.asarray(og.g_values, dtype)
+        cj = [(t, tail(g_nodes[ig]) if not isinstance(ig, int) else float(og.g_values[ig]), w) for t, ig, w in corners]
+        logF = log_profile(G, None, r[..., None], sa, sp, eta_d, g_d, corners=cj)[0]
+    out = jnp.sum(W * jnp.exp(logF), axis=-1)
+    return jnp.maximum(jnp.broadcast_to(out, shape), 0.0)
 
 
-__all__ = ["N_HARMONICS", "ObliqueGrid", "azimuth_weights", "check_oblique_range", "covers", "load_oblique_grid",
-           "oblique_interp_grid", "oblique_profile", "oblique_table_dir"]
+class MaterialRows(NamedTuple):
+    """Every bin table of an oblique grid at one material (:func:`material_rows`), stacked (T, ...)."""
+
+    rows: jnp.ndarray  # (T, n_x) log R̃ on the table's x = ln ρ̃ nodes, the v direction interpolated
+    slope: jnp.ndarray  # (T,) tail slope d log R̃/dρ̃ beyond the last node (≤ 0)
+    x0: jnp.ndarray  # (T,) first (ghost) x node
+    hx: jnp.ndarray  # (T,) x node step
+    sigma_t: jnp.ndarray  # (T,) σa + σs′/(1 − g_t), mm⁻¹
+    log_st2: jnp.ndarray  # (T,) 2 ln σt
+
+
+def material_rows(G: InterpGrid, g_values, sigma_a, sigma_s_prime) -> MaterialRows:
+    r"""The rows of the precomputed grid ``G`` (:func:`oblique_interp_grid`)
+    at one material: scalar ``sigma_a``, ``sigma_s_prime`` (mm⁻¹, traced or
+    not), each table at σs = σs′/(1 − g) of its own g node (``g_values``,
+    g-major stacking). The v = ln(σa/σs) direction of
+    :func:`~.cubic.bicubic` done once per table — the same Catmull–Rom
+    weights, continued linearly above V_MAX — so that a point then reads one
+    4-tap row per table instead of a 4 × 4 window (the bicubic sum is
+    separable: $\sum_k w^v_k \sum_i w^x_i P_{ki} = \sum_i w^x_i \sum_k w^v_k P_{ki}$).
+    T·4·(n_x + 1) values gathered per call, whatever the number of points.
+    Differentiable in σa, σs′."""
+    T, n_v, n_x = G.n_tables, G.n_v, G.n_x
+    dtype = jnp.result_type(sigma_a, sigma_s_prime)
+    g_t = jnp.asarray(np.repeat(np.asarray(g_values, np.float64), T // np.size(g_values)), dtype)
+    sigma_s = sigma_s_prime / (1 - g_t)
+    st = sigma_a + sigma_s
+    v = v_of(sigma_a, sigma_s)
+    jv, tv, _ = locate(v, V_MIN - V_STEP, V_STEP, n_v)
+    ex = jnp.maximum(v - V_MAX, 0) / V_STEP
+    wv, dwv = catmull_rom(tv)  # (T, 4)
+    row = jnp.arange(T, dtype=jnp.int32) * n_v + jv - 1
+    win = windows(jnp.asarray(G.rows, dtype), row, jnp.zeros_like(row), (4, n_x + 1))  # (T, 4, n_x + 1)
+    line = jnp.einsum("tk,tkx->tx", wv + ex[:, None] * dwv, win[..., :n_x], precision=jax.lax.Precision.HIGHEST)
+    slope = jnp.minimum(jnp.sum(wv * win[..., n_x], axis=-1), 0)
+    return MaterialRows(line, slope, jnp.asarray(G.x0, dtype), jnp.asarray(G.hx, dtype), st, 2 * safe_log(st))
+
+
+__all__ = ["N_HARMONICS", "MaterialRows", "ObliqueGrid", "azimuth_weights", "check_oblique_range", "covers", "load_oblique_grid",
+           "material_rows", "oblique_interp_grid", "oblique_profile", "oblique_profile_polar",
+           "oblique_table_dir"]

@@ -180,3 +180,27 @@ def test_slices_match_walk_at_45_degrees(key):
     m = np.asarray(beam_spot_maps(beam_direction(math.radians(45.0)), med, xs, xs, st, supersample=2)["multiple"])
     rel = np.sqrt(np.sum((m.reshape(walk.shape) - walk) ** 2)) / norm
     assert rel < noise + 0.03, (rel, noise)
+
+
+@pytest.mark.slow  # the synthetic grid
+def test_material_rows_path_matches_window_path(synthetic):
+    """Scalar σa, σs′ (one material: the fits of Δn and the axis) take the
+    rows of ``material_rows`` (the bicubic's v sum done once per table); a
+    per-channel σa the 4 × 4 windows of ``interp.log_profile``. The two routes
+    to the same value agree to rounding, between θ nodes, at the entry
+    point, beyond the last radius node and with v = ln(σa/σs) above V_MAX
+    (the linear continuation); so do their σa, σs′ and θ_t derivatives.
+    (``test_synthetic_law_recovered`` checks the scalar route against the
+    synthetic law.)"""
+    x = jnp.asarray([0.0, 0.02, 0.3, -1.2, 4.0, 30.0], jnp.float32)
+    y = jnp.asarray([0.0, 0.01, 0.2, 0.5, -3.0, 1.0], jnp.float32)
+    f = lambda p, sa: jnp.sum(oblique_profile(x, y, sa, p[1], 1.4, p[2], folder=synthetic)[:-1])
+    for sa, sp, th in ((0.05, 1.3, 0.3), (0.014, 0.7, 0.0), (5.0, 1e-3, 0.6)):
+        rows = np.asarray(oblique_profile(x, y, sa, sp, 1.4, th, folder=synthetic))
+        win = np.asarray(oblique_profile(x, y, jnp.asarray([sa], jnp.float32), sp, 1.4, th, folder=synthetic))
+        np.testing.assert_allclose(rows, win, rtol=2e-5, atol=1e-30)
+        assert np.all(rows[:-1] > 0)
+        p = jnp.asarray([sa, sp, th], jnp.float32)
+        g_rows = np.asarray(jax.grad(lambda p: f(p, p[0]))(p))
+        g_win = np.asarray(jax.grad(lambda p: f(p, p[0:1]))(p))
+        np.testing.assert_allclose(g_rows, g_win, rtol=1e-3, atol=1e-6 * np.abs(g_win).max())
