@@ -318,7 +318,8 @@ def material_rows(G: InterpGrid, g_values, sigma_a, sigma_s_prime) -> MaterialRo
     not), each table at σs = σs′/(1 − g) of its own g node (``g_values``,
     g-major stacking). The v = ln(σa/σs) direction of
     :func:`~.cubic.bicubic` done once per table — the same Catmull–Rom
-    weights, continued linearly above V_MAX — so that a point then reads one
+    weights, continued linearly above V_MAX; the tail slope held at its
+    V_MAX value there, as :func:`~.interp.log_profile` — so that a point then reads one
     4-tap row per table instead of a 4 × 4 window (the bicubic sum is
     separable: $\sum_k w^v_k \sum_i w^x_i P_{ki} = \sum_i w^x_i \sum_k w^v_k P_{ki}$).
     T·4·(n_x + 1) values gathered per call, whatever the number of points.

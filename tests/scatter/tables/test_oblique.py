@@ -204,3 +204,33 @@ def test_material_rows_path_matches_window_path(synthetic):
         g_rows = np.asarray(jax.grad(lambda p: f(p, p[0]))(p))
         g_win = np.asarray(jax.grad(lambda p: f(p, p[0:1]))(p))
         np.testing.assert_allclose(g_rows, g_win, rtol=1e-3, atol=1e-6 * np.abs(g_win).max())
+
+
+def test_material_rows_reproduce_a_linear_v_dependence():
+    """``material_rows`` on a hand-made grid whose log R̃ is linear in v =
+    ln(σa/σs) (any x dependence): Catmull–Rom reproduces linear functions
+    exactly (Keys 1981), and so does the linear continuation above V_MAX,
+    so the rows are c_t + α v + β(x) at the material's v; the tail slope
+    min(γ + δ v, 0), held at V_MAX above it (as ``interp.log_profile``);
+    σt = σa + σs′/(1 − g). Cheap twin of the slow
+    comparison with the 4 × 4 window path."""
+    from birefjax.scatter.tables.interp import V_MAX, V_MIN, V_STEP, InterpGrid, v_nodes
+    from birefjax.scatter.tables.oblique import material_rows
+
+    n_v, n_x, T = v_nodes().size, 7, 2
+    v = V_MIN - V_STEP + V_STEP * np.arange(n_v)  # the grid's v nodes (a ghost at each end)
+    beta = np.array([0.3, -1.0, 2.0, 0.5, -0.7, 1.1, 0.0])
+    c, alpha, gamma, delta = np.array([1.0, -2.0]), -0.8, -0.05, 0.004
+    rows = np.zeros((T, n_v, n_x + 1))
+    rows[..., :n_x] = c[:, None, None] + alpha * v[None, :, None] + beta
+    rows[..., n_x] = gamma + delta * v
+    G = InterpGrid(rows=rows.reshape(T * n_v, n_x + 1).astype(np.float32), x0=np.zeros(T, np.float32),
+                   hx=np.ones(T, np.float32), n_v=n_v, n_x=n_x, n_parts=1, n_tables=T, single=None)
+    for sa, sp in ((0.05, 1.3), (0.014, 0.7), (5.0, 1e-3)):
+        M = material_rows(G, np.array([0.0]), jnp.asarray(sa, jnp.float32), jnp.asarray(sp, jnp.float32))
+        vq = math.log(sa / sp)
+        assert (vq > V_MAX) == (sa == 5.0)  # the continuation is exercised
+        np.testing.assert_allclose(np.asarray(M.rows), c[:, None] + alpha * vq + beta, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(np.asarray(M.slope), np.minimum(gamma + delta * min(vq, V_MAX), 0) * np.ones(T), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(M.sigma_t), sa + sp, rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(M.log_st2), 2 * math.log(sa + sp), rtol=1e-5, atol=1e-6)
