@@ -74,6 +74,10 @@ def main():
     ap.add_argument("--size", type=int, default=64, help="renderer fit: camera pixels per side")
     ap.add_argument("--samples", type=int, default=8192, help="renderer fit: mesh samples")
     ap.add_argument("--bounces", type=int, default=2)
+    ap.add_argument("--ballistic", action="store_true", help="renderer fit: render.ballistic (the light's unscattered paths)")
+    ap.add_argument("--loop", default="auto", choices=("auto", "host", "device"), help="fit_image's loop")
+    ap.add_argument("--fast", action="store_true", help="also fit with the fast setting (dipole, planar entry, no walls)")
+    ap.add_argument("--max-steps", type=int, default=64)
     ap.add_argument("--out", default=None, help="JSON of all rows")
     a = ap.parse_args()
 
@@ -141,10 +145,17 @@ def main():
             show(f"replay_groups_halves_{tag}", dict(row(r, t1, t0), truth=t1, groups_fitted=int(ok2.sum()),
                                                      ess_A1=float(effective_sample_size(A1, sa, ss)[1]),
                                                      ess_A1_sigma0=float(effective_sample_size(A1, sa0, ss0)[1])))
-    if a.renderer:
-        over = {"camera.width": a.size, "camera.height": a.size, "render.n_mesh_samples": a.samples,
-                "render.profile": "mc_table", "render.thickness": "local", "render.slab_profile": "mc_table",
-                "render.entry_distance": "mesh", "render.bounces": a.bounces}
+    settings_sets = []
+    if a.renderer:  # the accurate setting
+        settings_sets.append(("renderer_accurate", {
+            "render.profile": "mc_table", "render.thickness": "local", "render.slab_profile": "mc_table",
+            "render.entry_distance": "mesh", "render.bounces": a.bounces, "render.ballistic": a.ballistic}))
+    if a.fast:  # the fast setting: dipole, planar entry, semi-infinite walls, no light between surfaces
+        settings_sets.append(("renderer_fast", {"render.profile": "dipole", "render.entry_distance": "planar"}))
+    for tag, extra in settings_sets:
+        # one channel: the config's 3-value background would make the grey light 3 identical channels (each pixel fitted 3×)
+        over = {"camera.width": a.size, "camera.height": a.size, "render.n_mesh_samples": a.samples, "scene.background": [0.0],
+                **extra}
         rcfg = load_scene_config(a.config, over)
         t0 = cpu_wall()
         scene, info = build_scene(rcfg)
@@ -153,14 +164,29 @@ def main():
                           birefringent=m.delta_n != 0, fresnel=rcfg.render.fresnel)
         data, err = np.asarray(view.radiance), np.asarray(view.stderr)
         okp = np.asarray(view.mask) & (err > 0) & (data > 0)
+        # the renderer at the truth's own material against the truth (the bias the fit absorbs)
+        # (through the host loop's own model program and keyed cache, so the fit below compiles it no second time)
+        from birefjax.fit.image import _host_model, renderer_view
+        from birefjax.render.gather import gather_compiler_options
+        from birefjax.render.image import compile_stage
+
+        rv = renderer_view(scene, st, terms=SUBSURFACE_TERMS)
+        call, c_truth = compile_stage(_host_model, {k: jax.numpy.asarray(v, jax.numpy.float64) for k, v in truth.items()},
+                                      (scene.medium, (rv,)), compiler_options=gather_compiler_options())
+        t_truth = cpu_wall()
+        at_truth = np.asarray(call(), np.float64).reshape(data.shape)
+        t_truth = [cpu_wall()[i] - t_truth[i] for i in (0, 1)]
         setup = cpu_wall()
         r = fit_image(scene, data[..., None], np.where(okp, err, 1.0)[..., None], settings=st, terms=SUBSURFACE_TERMS,
-                      init=init, mask=okp)
+                      init=init, mask=okp, loop=a.loop, max_steps=a.max_steps)
         model = r.model_images[0][..., 0]
-        # the renderer at the truth's own material against the truth (the bias the fit absorbs)
-        show("renderer_accurate_pixels_meshtruth_sigma0",
-             dict(row(r, truth, setup), pixels=int(okp.sum()), size=a.size, samples=a.samples, bounces=a.bounces,
-                  setup_wall_s=setup[1] - t0[1], compile_s=r.compile_s,
+        show(f"{tag}_pixels_meshtruth_sigma0",
+             dict(row(r, truth, setup), pixels=int(okp.sum()), size=a.size, samples=a.samples, overrides=extra,
+                  setup_wall_s=setup[1] - t0[1], setup_cpu_s=setup[0] - t0[0], compile_s=r.compile_s, loop=r.loop,
+                  model_compile_s_at_truth=c_truth, model_run_s=t_truth[1], model_run_cpu_s=t_truth[0],
+                  model_runs=r.model_runs, jacobian_runs=r.jacobian_runs, fitted=dict(r.params),
+                  at_truth_over_truth_power=float(np.sum(at_truth[okp]) / np.sum(data[okp])),
+                  chi2_red_at_truth=float(np.mean(((at_truth - data)[okp] / err[okp]) ** 2)),
                   fitted_over_truth_power=float(np.sum(model[okp]) / np.sum(data[okp])),
                   median_rel_sigma_data=float(np.median(err[okp] / data[okp]))))
     out["loadavg_end"] = os.getloadavg()

@@ -41,9 +41,12 @@ the mesh walk, :class:`birefjax.montecarlo.replay.ReplayImageModel`
 ``variance(medium)`` has it added to σ² (``model_variance``: a second solve
 from the first fit's parameters with σ² = σ_data² + s²V(θ̂₁), same program).
 The renderer model takes the render settings as they are, walls of finite
-thickness (``thickness = "local"``) and light between surfaces
-(``bounces > 0``, :mod:`birefjax.render.bounce`: traced in the material, its
-rays and interaction lists fixed on the host) included.
+thickness (``thickness = "local"``: the slab pair's η rows set from the
+samples' concrete η, as :func:`birefjax.render.render_image` does), light
+between surfaces (``bounces > 0``, :mod:`birefjax.render.bounce`) and the
+light's unscattered paths (``ballistic``, :mod:`birefjax.render.ballistic`)
+included: each traced in the material, its rays, landing samples and
+interaction lists fixed on the host.
 
 **One compile.** The whole solve (start → LM steps → Jacobian, covariance)
 is one program from the library's keyed cache
@@ -51,6 +54,12 @@ is one program from the library's keyed cache
 :func:`birefjax.render.image.compile_stage`), keyed on the static parts and the
 arrays' shapes: a new image, σ, mask, start or fixed value of the same
 views never recompiles (tests/fit/test_fit_image.py counts the cache misses).
+``loop="host"`` (the default for the renderer with walls, light between
+surfaces or the ballistic light) compiles the model and its Jacobian as two
+programs of the same cache instead and takes the Levenberg–Marquardt steps
+on the host (:mod:`birefjax.fit.hostloop`): optimistix's one program holds
+the model in several places, which for the accurate setting did not finish
+compiling (``papers/fit-image.md``).
 
 **Parameters.** ``sigma_a``, ``sigma_s_prime`` per channel of the medium
 (names ``sigma_a[i]`` when the medium has several channels: RGB or spectral
@@ -142,8 +151,10 @@ class RendererView(eqx.Module):
     shape: tuple = eqx.field(static=True)  # (H, W, ch)
     n_valid: int = eqx.field(static=True)
     walls: tuple = ()  # thickness = "local": the shading points' (normals, local wall thickness), else ()
-    bounce: tuple | None = None  # bounces > 0: (scene, geometry, interaction lists, E_lit, dense subset or None)
+    bounce: tuple | None = None  # bounces > 0: (scene, geometry, interaction lists, E_lit)
     bounce_settings: object = eqx.field(static=True, default=None)
+    ballistic: tuple | None = None  # settings.ballistic: (collimated geometry, sample areas, E_lit)
+    extra_subset: jax.Array | None = None  # the dense gather's lit subset of the samples (bounce / ballistic light), or None
 
     def render(self, medium) -> jnp.ndarray:
         from birefjax.render.stages import multiple_scattering, shade_surface
@@ -157,13 +168,19 @@ class RendererView(eqx.Module):
         if "multiple" in self.terms:
             gsc = eqx.tree_at(lambda s: s.medium, self.gather_scene, medium)
             E_b = None
+            if self.ballistic is not None:  # the light's unscattered paths, traced in the material (render.ballistic)
+                from birefjax.render.ballistic import collimated_light
+
+                cgeom, areas, E_lit = self.ballistic
+                E_b = collimated_light(medium, cgeom, E_lit, areas)[0]
             if self.bounce is not None:  # light between surfaces, traced in the material (render.bounce)
                 from birefjax.render.bounce import bounce_irradiance
 
-                bsc, geom, bplan, E_lit, sub = self.bounce
+                bsc, geom, bplan, E_lit = self.bounce
                 bsc = eqx.tree_at(lambda s: s.medium, bsc, medium)
-                E_b = bounce_irradiance(bsc, self.bounce_settings, E_lit, geom, plan=bplan)
-                E_b = E_b if sub is None else E_b[sub]
+                E_b = bounce_irradiance(bsc, self.bounce_settings, E_lit, geom, plan=bplan, E_extra=E_b)
+            if E_b is not None and self.extra_subset is not None:
+                E_b = E_b[self.extra_subset]
             vals = vals + multiple_scattering(gsc, self.settings, self.x, sh.exit_law, self.gather_irradiance, *self.walls,
                                               plan=self.plan, E_bounce=E_b)
         H, W, ch = self.shape
@@ -197,9 +214,6 @@ def renderer_view(scene, settings, *, terms=ALL_TERMS, block: int = 2048, visibi
     terms = tuple(t for t in terms if t == "background" or getattr(settings, t))
     if not terms:
         raise InputError("every term asked for is off in the render settings", key="terms")
-    if getattr(settings, "ballistic", False) and "multiple" in terms:
-        raise InputError("render.ballistic (the light's unscattered paths) is not part of the fit's renderer model yet:"
-                         " set it false to fit", key="render.ballistic")
     # static: the stages the data need (the e-ray switch stays: it is the birefringent boundary of every term)
     settings = settings.replace(specular="specular" in terms, multiple="multiple" in terms)
     cam = scene.camera
@@ -212,8 +226,10 @@ def renderer_view(scene, settings, *, terms=ALL_TERMS, block: int = 2048, visibi
         raise InputError("the object covers no pixel of this camera (check the camera and the mesh)", key="camera")
     j = jnp.asarray(idx)
     x, n, d, lit = vis.point[j], vis.normal[j], vis.direction[j], vis.lit[j]
-    gscene, girr, plan, walls, bounce, bst = None, None, None, (), None, None
+    gscene, girr, plan, walls, bounce, bst, ball, sub = None, None, None, (), None, None, None, None
     if settings.multiple:  # as render_image: walls, light between surfaces, the gather's inputs (geometry only)
+        from birefjax.render.gather import lit_samples
+
         if irradiance is None:
             call, _ = compile_stage(irradiance_stage, scene)
             irradiance = jax.block_until_ready(call())
@@ -222,27 +238,42 @@ def renderer_view(scene, settings, *, terms=ALL_TERMS, block: int = 2048, visibi
 
             settings = settings.replace(gather="dense") if settings.gather == "auto" else settings
             scene, walls = local_walls(scene, x, n)
-        receives = None
+        reach = None  # the samples the light between surfaces can reach (geometry only): they count as lit
+        E_c = None
+        if settings.ballistic:  # the light's unscattered paths: geometry at the medium's concrete n_o (render_image's)
+            from birefjax.render.ballistic import collimated_geometry
+            from birefjax.render.image import ballistic_light
+
+            E_c = ballistic_light(scene, irradiance)[0]  # at the scene's medium: which samples it reaches
+            m = scene.medium
+            eta = float(np.reshape(np.asarray(m.n_o), -1)[0] / np.reshape(np.asarray(m.n_outside), -1)[0])
+            cgeom = collimated_geometry(scene.bvh, scene.samples, scene.light.to_light, eta)  # cached: ballistic_light's
+            ball = (cgeom, scene.samples.areas, irradiance)
+            reach = lit_samples(E_c)
         if settings.bounces:
             from birefjax.render.image import bounce_inputs
 
-            bsc, bst, geom, bplan = bounce_inputs(scene, settings, irradiance)
+            bsc, bst, geom, bplan = bounce_inputs(scene, settings, irradiance, E_extra=E_c)
             receives = np.asarray(geom.receives)
-            bounce = [bsc, geom._replace(receives=None), bplan, irradiance, None]
-        E_b = None if receives is None else jnp.asarray(receives[:, None], irradiance.dtype)  # the samples it can reach count as lit
+            reach = receives if reach is None else reach | receives
+            bounce = (bsc, geom._replace(receives=None), bplan, irradiance)
+        E_b = None if reach is None else jnp.asarray(reach[:, None], irradiance.dtype)
         settings, gscene, girr, plan, _ = gather_inputs(scene, settings, x, n_valid, irradiance, E_bounce=E_b)
-        if bounce is not None:
-            from birefjax.render.gather import lit_samples
-
-            active = lit_samples(irradiance) | receives
+        if reach is not None:
+            active = lit_samples(irradiance) | reach
             if settings.gather != "tree" and not active.all():  # the dense gather's lit subset (gather_inputs)
-                bounce[4] = jnp.asarray(np.flatnonzero(active).astype(np.int32))
-            bounce = tuple(bounce)
+                sub = jnp.asarray(np.flatnonzero(active).astype(np.int32))
+        if settings.thickness == "local":  # as render_image: the η rows of the slab pair's table these samples' η span
+            from birefjax.render.stages import gather_boundary
+            from birefjax.scatter import slab_eta_rows
+
+            call, _ = compile_stage(gather_boundary, gscene, settings, girr.shape[1:])
+            settings = settings.replace(slab_eta_rows=slab_eta_rows(settings.slab_profile, np.asarray(call()[2])))
     ch = jnp.broadcast_shapes(scene.medium.channel_shape, jnp.shape(scene.light.irradiance))
     ch = int(np.prod(ch)) if ch else 1
     return RendererView(scene=scene, gather_scene=gscene, gather_irradiance=girr, plan=plan, x=x, n=n, d=d, lit=lit,
                         idx=jnp.asarray(idx[:n_valid]), visible=jnp.asarray(np.asarray(vis.mask).reshape(cam.height, cam.width)),
-                        walls=walls, bounce=bounce, bounce_settings=bst, settings=settings, terms=terms,
+                        walls=walls, bounce=bounce, bounce_settings=bst, ballistic=ball, extra_subset=sub, settings=settings, terms=terms,
                         shape=(cam.height, cam.width, ch), n_valid=int(n_valid))
 
 
@@ -291,6 +322,9 @@ class ImageFitResult(FitResult):
     compile_s: float = 0.0
     setup_s: float = 0.0
     model_variance: bool = False
+    loop: str = "device"  # "host": LM steps on the host over the compiled model and Jacobian (fit_image's loop)
+    model_runs: int = 0  # host loop: runs of the model program (trial points)
+    jacobian_runs: int = 0  # host loop: runs of the Jacobian program (accepted points and the final covariance)
 
     def normalised_residuals(self, k: int = 0):
         """(data − model)/σ of view ``k`` (NaN off the fitted pixels)."""
@@ -311,6 +345,9 @@ class ImageFitResult(FitResult):
         out["compile_s"] = self.compile_s
         out["setup_s"] = self.setup_s
         out["model_variance"] = self.model_variance
+        out["loop"] = self.loop
+        out["model_runs"] = self.model_runs
+        out["jacobian_runs"] = self.jacobian_runs
         return out
 
 
@@ -480,6 +517,92 @@ def _solve_image(u0, fixed, x, y, w, *, spec: ParamSpec, settings: SolveSettings
     return solve_one(u0, fixed, x, y, w, spec=spec, model=_image_model(spec.free), settings=settings)
 
 
+def _host_model(params: dict, x):
+    """The host loop's forward program: :func:`_render_all`."""
+    return _render_all(params, x)
+
+
+def _host_jacobian(fp: dict, kp: dict, x, *, free: tuple):
+    """The host loop's Jacobian program: ``(f, ∂f/∂θ)`` (n,), (n, p) for the
+    ``free`` parameters ``fp`` (``jax.jacfwd``: one batched tangent pass)."""
+
+    def f(q):
+        m = _render_all({**kp, **q}, x)
+        return m, m
+
+    J, m = jax.jacfwd(f, has_aux=True)(fp)
+    return m, jnp.stack([jnp.asarray(J[k], m.dtype) for k in free], axis=1)
+
+
+def _host_solve(u0, fixed: dict, x, y, w, *, spec: ParamSpec, settings: SolveSettings):
+    """:func:`birefjax.fit.solve.solve_one`'s result (numpy) with the LM steps
+    on the host (:func:`birefjax.fit.hostloop.host_levenberg_marquardt`) over
+    two programs compiled once each from the library's keyed cache: the model
+    (:func:`_host_model`) and its Jacobian (:func:`_host_jacobian`). Returns
+    ``(out, compile_s, counts)``."""
+    from birefjax.render.gather import gather_compiler_options
+    from birefjax.render.image import compile_stage
+
+    from .hostloop import host_levenberg_marquardt
+    from .solve import covariance_from_jacobian
+
+    if spec.priors:
+        raise InputError("the image fit's host loop takes no priors", key="priors")
+    dt = jnp.asarray(u0).dtype
+    opts = gather_compiler_options()
+    yn = np.asarray(y, np.float64)
+    wn = np.asarray(w, np.float64)
+    free = spec.free
+    compile_s = [0.0]
+
+    def theta(u):
+        return np.asarray(spec.free_values(jnp.asarray(u, dt)), np.float64)
+
+    def params(th):
+        return {k: jnp.asarray(th[i], dt) for i, k in enumerate(free)}
+
+    dtheta_du = jax.jit(jax.jacfwd(spec.free_values))  # diagonal: each θ_i of its own u_i
+
+    def model(u):
+        call, c = compile_stage(_host_model, {**fixed, **params(theta(u))}, x, compiler_options=opts)
+        compile_s[0] += c
+        return np.asarray(call(), np.float64)
+
+    def model_jac(th):
+        call, c = compile_stage(_host_jacobian, params(th), fixed, x, free=free, compiler_options=opts)
+        compile_s[0] += c
+        m, J = call()
+        return np.asarray(m, np.float64), np.asarray(J, np.float64)
+
+    def residual(u):
+        return (model(u) - yn) * wn
+
+    def residual_jacobian(u):
+        m, J = model_jac(theta(u))
+        return (m - yn) * wn, (J * wn[:, None]) @ np.asarray(dtheta_du(jnp.asarray(u, dt)), np.float64)
+
+    sol = host_levenberg_marquardt(residual, residual_jacobian, np.asarray(u0, np.float64), rtol=settings.rtol,
+                                   atol=settings.atol, max_steps=settings.max_steps)
+    u = sol["u"]
+    th = theta(u)
+    m, J = model_jac(th)
+    r = (m - yn) * wn
+    Jw = J * wn[:, None]
+    cov, cond = (np.asarray(a, np.float64) for a in covariance_from_jacobian(jnp.asarray(Jw)))
+    delta = cov @ (Jw.T @ r)
+    sd = np.sqrt(np.maximum(np.diag(cov), np.finfo(np.float64).tiny))
+    out = {"u": u, "theta": th, "cov": cov, "chi2": float(r @ r), "n_used": int(np.sum(wn > 0)), "result": sol["result"],
+           "steps": sol["steps"], "cond": cond, "gn_step_sigma": float(np.max(np.abs(delta) / sd)), "model": m,
+           "rel_noise": np.zeros_like(m)}
+    return out, compile_s[0], {"model_runs": sol["evaluations"], "jacobian_runs": sol["jacobians"] + 1}
+
+
+def _heavy(forward) -> bool:
+    """The renderer at a setting whose one-program solve is slow to compile (walls, light between surfaces)."""
+    st = getattr(forward, "settings", None) if isinstance(forward, RendererView) else None
+    return st is not None and (st.thickness == "local" or bool(st.bounces) or bool(st.ballistic))
+
+
 def fit_image_compiles() -> int:
     """How many solve programs the image fit has compiled in this process
     (cache misses of :func:`birefjax.cache.compile_cached` for it)."""
@@ -583,7 +706,8 @@ def _spec(free_names, fixed_names, bounds, n_channels):
 
 def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_prime"), fixed=None, init=None, mask=None,
               bounds=None, forward=None, terms=ALL_TERMS, solver: str = "lm", max_steps: int = 128, rtol: float | None = None,
-              atol: float | None = None, block: int = 2048, model_variance: bool | None = None) -> ImageFitResult:
+              atol: float | None = None, block: int = 2048, model_variance: bool | None = None,
+              loop: str = "auto") -> ImageFitResult:
     """Fit the medium of ``scene`` to camera ``image`` (s) of it.
 
     **Arguments:**
@@ -624,6 +748,13 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
       share its tally, a correlation this σ does not carry.
     - ``solver``, ``max_steps``, ``rtol``, ``atol``: as for ``fit_profile``;
       ``block``: pixels per block of the visibility pass (as ``render_image``).
+    - ``loop``: ``"device"``: the whole solve one compiled program around
+      optimistix; ``"host"``: the model and its Jacobian compiled as two
+      programs and the Levenberg–Marquardt steps on the host
+      (:mod:`birefjax.fit.hostloop`; ``solver`` must be ``"lm"``), which
+      compiles a heavy model once instead of once per place optimistix
+      evaluates it; ``"auto"``: host for the renderer with walls of local
+      thickness, light between surfaces or the ballistic light, else device.
 
     **Returns:** :class:`ImageFitResult` (never raised for a failed fit;
     bad input raises :class:`~birefjax.errors.InputError`).
@@ -721,12 +852,29 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
     from birefjax.render.gather import gather_compiler_options
     from birefjax.render.image import compile_stage
 
+    if loop not in ("auto", "device", "host"):
+        raise InputError(f"loop must be 'auto', 'device' or 'host', got {loop!r}", key="loop")
+    host = loop == "host" or (loop == "auto" and any(_heavy(f) for f in forwards))
+    if host and solver != "lm":
+        raise InputError(f"the host loop is Levenberg–Marquardt: solver must be 'lm', got {solver!r}", key="solver")
+    runs = {"model_runs": 0, "jacobian_runs": 0}
+
+    def solve(u_start, weights):
+        if host:
+            o, c, n = _host_solve(u_start, fixed_arr, x, y, weights, spec=spec, settings=st)
+            for k in runs:
+                runs[k] += n[k]
+            if c > 0:
+                _COMPILES[0] += 1
+            return o, c
+        call, c = compile_stage(_solve_image, u_start, fixed_arr, x, y, weights, spec=spec, settings=st,
+                                compiler_options=gather_compiler_options())
+        if c > 0:
+            _COMPILES[0] += 1
+        return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(call())), c
+
     t0 = time.perf_counter()
-    call, compile_s = compile_stage(_solve_image, u0, fixed_arr, x, y, w, spec=spec, settings=st,
-                                     compiler_options=gather_compiler_options())
-    if compile_s > 0:
-        _COMPILES[0] += 1
-    out = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(call()))
+    out, compile_s = solve(u0, w)
     if model_variance:
         p1 = dict(fixed_arr)  # the fixed values and the first fit's (the rest: the medium's, as in the solve)
         p1.update({k: jnp.asarray(out["theta"][i], dtype) for i, k in enumerate(spec.free)})
@@ -735,12 +883,8 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
         sig_all = np.sqrt(sig_all**2 + V)
         sigmas = [sig_all[o:o + d.size].reshape(d.shape) for o, d in zip(np.cumsum([0] + [d.size for d in datas[:-1]]), datas, strict=True)]
         w = jnp.where(jnp.asarray(used), 1.0 / jnp.asarray(sig_all, dtype), 0.0).astype(dtype)
-        call, c2 = compile_stage(_solve_image, jnp.asarray(out["u"], dtype), fixed_arr, x, y, w, spec=spec, settings=st,
-                                 compiler_options=gather_compiler_options())
-        if c2 > 0:
-            _COMPILES[0] += 1
+        out, c2 = solve(jnp.asarray(out["u"], dtype), w)
         compile_s += c2
-        out = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(call()))
     elapsed = time.perf_counter() - t0
     res = finalize(out, spec, user_fixed, start, relative=relative, elapsed=elapsed, model_name="render_image", solver=solver)
     params = dict(start_all)
@@ -756,7 +900,7 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
     fields = {f.name: getattr(res, f.name) for f in dataclasses.fields(FitResult)}
     result = ImageFitResult(**fields, data=datas, model_images=models, sigma_images=sig_imgs, masks=masks,
                             names=[v["name"] for v in vlist], channels=nch, compile_s=compile_s, setup_s=setup_s,
-                            model_variance=bool(model_variance))
+                            model_variance=bool(model_variance), loop="host" if host else "device", **runs)
     result.warnings = _warnings(result, compile_s, setup_s)
     return result
 
