@@ -66,7 +66,7 @@ def group_data(E, e, areas, groups, n_groups):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "mesh_truth.toml"))
-    ap.add_argument("--record-chunks", required=True, help="replay_truth's chunk folder (chunk_XXXX.npz)")
+    ap.add_argument("--record-chunks", default=None, help="replay_truth's chunk folder (chunk_XXXX.npz; not with --no-replay)")
     ap.add_argument("--truth", required=True, help="mesh_truth's truth_birefringent.npz")
     ap.add_argument("--offset", type=float, default=0.4)
     ap.add_argument("--renderer", action="store_true")
@@ -78,6 +78,8 @@ def main():
     ap.add_argument("--loop", default="auto", choices=("auto", "host", "device"), help="fit_image's loop")
     ap.add_argument("--fast", action="store_true", help="also fit with the fast setting (dipole, planar entry, no walls)")
     ap.add_argument("--max-steps", type=int, default=64)
+    ap.add_argument("--pearson", type=int, default=0, help="replay per pixel: refits with σ scaled to the model (iterations)")
+    ap.add_argument("--only-pixels", action="store_true", help="replay: the per-pixel fits only")
     ap.add_argument("--out", default=None, help="JSON of all rows")
     a = ap.parse_args()
 
@@ -97,13 +99,14 @@ def main():
     groups, n_groups = face_groups(np.asarray(mesh.vertices)[np.asarray(mesh.faces)].mean(axis=1), mesh.face_normals(),
                                    n_height=3, n_angle=6)
     out = {"loadavg_start": os.getloadavg(), "truth_photons": int(tz["n_photons"]), "truth": truth, "start": init}
-    chunks = sorted(Path(a.record_chunks).glob("chunk_*.npz"))
-    recs = [load_walk_record(p) for p in chunks]
-    half = len(recs) // 2
-    A = merge_walk_records(recs)
-    A1, A2 = merge_walk_records(recs[:half]), merge_walk_records(recs[half:])
-    out.update(record_photons=A.n_photons, record_rows=A.n_records, halves_photons=[A1.n_photons, A2.n_photons],
-               record_sigma=[A.sigma_a0, A.sigma_s0], groups=int(n_groups))
+    if not a.no_replay:
+        chunks = sorted(Path(a.record_chunks).glob("chunk_*.npz"))
+        recs = [load_walk_record(p) for p in chunks]
+        half = len(recs) // 2
+        A = merge_walk_records(recs)
+        A1, A2 = merge_walk_records(recs[:half]), merge_walk_records(recs[half:])
+        out.update(record_photons=A.n_photons, record_rows=A.n_records, halves_photons=[A1.n_photons, A2.n_photons],
+                   record_sigma=[A.sigma_a0, A.sigma_s0], groups=int(n_groups))
     print(json.dumps(out), flush=True)
     fits = out["fits"] = {}
 
@@ -113,12 +116,13 @@ def main():
 
     if not a.no_replay:
         # 1. mesh_truth's independent walk (σ₀) per face group, the whole record as the model
-        P, S, ok = group_data(E_B, e_B, areas, groups, n_groups)
-        model = ReplayGroupModel(A, groups, n_groups)
-        t0 = cpu_wall()
-        r = fit_image(med(sa0, ss0), P, S, settings=None, forward=model, init=init, mask=ok)
-        show("replay_groups_meshtruth_sigma0", dict(row(r, truth, t0), groups_fitted=int(ok.sum()),
-                                                     median_rel_sigma_data=float(np.median(S[ok] / P[ok]))))
+        if not a.only_pixels:
+            P, S, ok = group_data(E_B, e_B, areas, groups, n_groups)
+            model = ReplayGroupModel(A, groups, n_groups)
+            t0 = cpu_wall()
+            r = fit_image(med(sa0, ss0), P, S, settings=None, forward=model, init=init, mask=ok)
+            show("replay_groups_meshtruth_sigma0", dict(row(r, truth, t0), groups_fitted=int(ok.sum()),
+                                                         median_rel_sigma_data=float(np.median(S[ok] / P[ok]))))
         # 2. the same data per pixel (σ from the truth's face tallies; the low-count bias of papers/fit-image.md)
         bvh_scene, _ = build_scene(cfg)
         view = truth_view(bvh_scene.bvh, bvh_scene.camera, med(sa0, ss0), E_B, e_B, face_normals=mesh.face_normals(),
@@ -130,9 +134,19 @@ def main():
                       init=init, mask=okp)
         show("replay_pixels_meshtruth_sigma0", dict(row(r, truth, t0), pixels=int(okp.sum()),
                                                      median_rel_sigma_data=float(np.median(err[okp] / data[okp]))))
+        # 2b. the same, σ scaled to the model (a face tally's variance ∝ its mean: σ_p = σ_data,p √(m_p/d_p), iterated from
+        #     the fit): weights no longer follow the data's own fluctuations (Neyman's χ² → Pearson's)
+        fw = ReplayImageModel.from_truth_view(A, view)
+        for it in range(a.pearson):
+            mod = np.asarray(r.model_images[0], np.float64).reshape(data.shape)
+            err_m = err * np.sqrt(np.clip(np.where(okp, mod, 1.0) / np.where(okp, data, 1.0), 0.05, 20.0))
+            t0 = cpu_wall()
+            r = fit_image(med(sa0, ss0), data, np.where(okp, err_m, 1.0), settings=None, forward=fw,
+                          init={k: r.params[k] for k in truth}, mask=okp)
+            show(f"replay_pixels_meshtruth_sigma0_model_sigma_iter{it + 1}", dict(row(r, truth, t0), pixels=int(okp.sum())))
         # 3. the record's halves: half 2 re-weighted to σ₁ (an unbiased walk estimate there) fitted with half 1
         #    (recorded at σ₀ ≠ σ₁); and half 2 at σ₀
-        for tag, (sa, ss) in (("sigma0", (sa0, ss0)), ("sigma1", (1.2 * sa0, 0.9 * ss0))):
+        for tag, (sa, ss) in () if a.only_pixels else (("sigma0", (sa0, ss0)), ("sigma1", (1.2 * sa0, 0.9 * ss0))):
             t1 = {"sigma_a": sa, "sigma_s_prime": ss * (1 - m.g)}
             m2 = ReplayGroupModel(A2, groups, n_groups)
             P2 = np.asarray(m2.render(med(sa, ss)), np.float64)
@@ -153,9 +167,7 @@ def main():
     if a.fast:  # the fast setting: dipole, planar entry, semi-infinite walls, no light between surfaces
         settings_sets.append(("renderer_fast", {"render.profile": "dipole", "render.entry_distance": "planar"}))
     for tag, extra in settings_sets:
-        # one channel: the config's 3-value background would make the grey light 3 identical channels (each pixel fitted 3×)
-        over = {"camera.width": a.size, "camera.height": a.size, "render.n_mesh_samples": a.samples, "scene.background": [0.0],
-                **extra}
+        over = {"camera.width": a.size, "camera.height": a.size, "render.n_mesh_samples": a.samples, **extra}
         rcfg = load_scene_config(a.config, over)
         t0 = cpu_wall()
         scene, info = build_scene(rcfg)
@@ -174,11 +186,17 @@ def main():
         call, c_truth = compile_stage(_host_model, {k: jax.numpy.asarray(v, jax.numpy.float64) for k, v in truth.items()},
                                       (scene.medium, (rv,)), compiler_options=gather_compiler_options())
         t_truth = cpu_wall()
-        at_truth = np.asarray(call(), np.float64).reshape(data.shape)
+        at_truth = np.asarray(call(), np.float64).reshape(data.shape + (-1,))
         t_truth = [cpu_wall()[i] - t_truth[i] for i in (0, 1)]
         setup = cpu_wall()
+        # one channel fitted: the config's 3-value background makes the grey light 3 identical channels of the model
+        # (one gather: the light's colour multiplies after it); the data broadcast to them, only channel 0 in the mask
+        nch = at_truth.shape[-1]
+        m3 = np.zeros(okp.shape + (nch,), bool)
+        m3[..., 0] = okp
+        at_truth = at_truth[..., 0]
         r = fit_image(scene, data[..., None], np.where(okp, err, 1.0)[..., None], settings=st, terms=SUBSURFACE_TERMS,
-                      init=init, mask=okp, loop=a.loop, max_steps=a.max_steps)
+                      init=init, mask=m3, loop=a.loop, max_steps=a.max_steps)
         model = r.model_images[0][..., 0]
         show(f"{tag}_pixels_meshtruth_sigma0",
              dict(row(r, truth, setup), pixels=int(okp.sum()), size=a.size, samples=a.samples, overrides=extra,

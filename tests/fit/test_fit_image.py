@@ -260,6 +260,34 @@ def test_renderer_view_with_walls_and_bounces_is_render_image(x64_on):
     assert all(np.all(np.isfinite(np.asarray(j))) and np.any(np.asarray(j) != 0) for j in J.values())
 
 
+@pytest.mark.slow
+def test_renderer_view_with_ballistic_light_is_render_image(x64_on):
+    """``render.ballistic`` in the renderer model (before, fit_image refused
+    it): with walls of local thickness and one bounce, the view at the
+    scene's medium equals ``render_image``'s multiple term (the reference:
+    the same stages through its host driver, ballistic_light → bounce_light),
+    the ballistic light is in it (the image without it differs), and its
+    Jacobian in σa, σs′ is finite. Small cup, 12² px, 300 samples."""
+    from birefjax.fit.image import medium_from_params, renderer_view
+    from birefjax.render import RenderSettings, render_image
+    from tests.render.conftest import make_scene
+
+    scene, _ = make_scene(size=12, n_samples=300, dtype=jnp.float64)
+    st = RenderSettings(single_o=False, single_e=False, specular=False, gather="dense", thickness="local",
+                        slab_profile="multipole", bounce_directions=8, bounces=1, ballistic=True)
+    ref = np.asarray(render_image(scene, st)["multiple"], np.float64)
+    view = renderer_view(scene, st, terms=("multiple",))
+    assert view.ballistic is not None and view.bounce is not None
+    f = jax.jit(lambda p: view.render(medium_from_params(p, scene.medium)))
+    p0 = {"sigma_a": jnp.asarray(0.014), "sigma_s_prime": jnp.asarray(0.7)}
+    got = np.asarray(f(p0), np.float64)
+    np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-9 * ref.max())
+    without = np.asarray(render_image(scene, st.replace(ballistic=False))["multiple"], np.float64)
+    assert np.abs(got - without).max() > 1e-3 * ref.max()
+    J = jax.jacfwd(f)(p0)
+    assert all(np.all(np.isfinite(np.asarray(j))) and np.any(np.asarray(j) != 0) for j in J.values())
+
+
 def _cli(argv):
     from birefjax.cli import main
 
