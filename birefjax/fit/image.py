@@ -103,6 +103,9 @@ __all__ = ["ALL_TERMS", "SUBSURFACE_TERMS", "CHANNEL_PARAMS", "SCALAR_PARAMS", "
            "DetectorNoise", "ImageFitResult", "renderer_view", "medium_from_params", "medium_parameters", "parameter_names", "fit_image",
            "fit_image_compiles"]
 
+# sigma_scaling = "model": the ratio model/data that scales σ² is clipped to this range (a pixel whose data are
+# near 0 would otherwise get a σ of 0 or ∞)
+SIGMA_RATIO_CLIP = (0.05, 20.0)
 ALL_TERMS = ("specular", "single_o", "single_e", "multiple", "background")
 SUBSURFACE_TERMS = ("single_o", "single_e", "multiple")
 CHANNEL_PARAMS = ("sigma_a", "sigma_s_prime")
@@ -322,6 +325,7 @@ class ImageFitResult(FitResult):
     compile_s: float = 0.0
     setup_s: float = 0.0
     model_variance: bool = False
+    sigma_scaling: str = "data"  # "model": σ² scaled to the model (fit_image's sigma_scaling)
     loop: str = "device"  # "host": LM steps on the host over the compiled model and Jacobian (fit_image's loop)
     model_runs: int = 0  # host loop: runs of the model program (trial points)
     jacobian_runs: int = 0  # host loop: runs of the Jacobian program (accepted points and the final covariance)
@@ -346,6 +350,7 @@ class ImageFitResult(FitResult):
         out["setup_s"] = self.setup_s
         out["model_variance"] = self.model_variance
         out["loop"] = self.loop
+        out["sigma_scaling"] = self.sigma_scaling
         out["model_runs"] = self.model_runs
         out["jacobian_runs"] = self.jacobian_runs
         return out
@@ -707,7 +712,7 @@ def _spec(free_names, fixed_names, bounds, n_channels):
 def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_prime"), fixed=None, init=None, mask=None,
               bounds=None, forward=None, terms=ALL_TERMS, solver: str = "lm", max_steps: int = 128, rtol: float | None = None,
               atol: float | None = None, block: int = 2048, model_variance: bool | None = None,
-              loop: str = "auto") -> ImageFitResult:
+              loop: str = "auto", sigma_scaling: str = "data", sigma_iterations: int = 1) -> ImageFitResult:
     """Fit the medium of ``scene`` to camera ``image`` (s) of it.
 
     **Arguments:**
@@ -748,6 +753,17 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
       share its tally, a correlation this σ does not carry.
     - ``solver``, ``max_steps``, ``rtol``, ``atol``: as for ``fit_profile``;
       ``block``: pixels per block of the visibility pass (as ``render_image``).
+    - ``sigma_scaling``: ``"data"`` (σ as given) or ``"model"``: σ² of a
+      count-like estimate (Poisson counts, a Monte Carlo tally: variance ∝
+      mean) follows the model, not the data's own fluctuation; after the
+      first solve σ_p² ← σ_p² m_p/d_p (m at that fit, the ratio clipped to
+      :data:`SIGMA_RATIO_CLIP`), held fixed in a re-solve from that result
+      (``sigma_iterations`` times; iteratively reweighted least squares,
+      whose fixed point is the Poisson likelihood's). With σ taken from the
+      data (σ_p² ∝ d_p: Neyman's χ²) pixels that fluctuated low weigh more
+      and the fit is pulled low: on the cup's per-pixel truth view (σ from
+      its face tallies) σa +6.5 % with ``"data"``, −1.3 % with ``"model"``
+      (``papers/fit-image.md``). The model's own variance, when on, is added.
     - ``loop``: ``"device"``: the whole solve one compiled program around
       optimistix; ``"host"``: the model and its Jacobian compiled as two
       programs and the Levenberg–Marquardt steps on the host
@@ -852,6 +868,12 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
     from birefjax.render.gather import gather_compiler_options
     from birefjax.render.image import compile_stage
 
+    if sigma_scaling not in ("data", "model"):
+        raise InputError(f"sigma_scaling must be 'data' or 'model', got {sigma_scaling!r}", key="sigma_scaling")
+    if sigma_scaling == "model" and relative:
+        raise InputError("sigma_scaling = 'model' scales the data's sigma: give sigma", key="sigma_scaling")
+    if sigma_scaling == "model" and int(sigma_iterations) < 1:
+        raise InputError(f"sigma_iterations must be >= 1, got {sigma_iterations}", key="sigma_iterations")
     if loop not in ("auto", "device", "host"):
         raise InputError(f"loop must be 'auto', 'device' or 'host', got {loop!r}", key="loop")
     host = loop == "host" or (loop == "auto" and any(_heavy(f) for f in forwards))
@@ -875,14 +897,23 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
 
     t0 = time.perf_counter()
     out, compile_s = solve(u0, w)
-    if model_variance:
-        p1 = dict(fixed_arr)  # the fixed values and the first fit's (the rest: the medium's, as in the solve)
-        p1.update({k: jnp.asarray(out["theta"][i], dtype) for i, k in enumerate(spec.free)})
-        V = np.asarray(_model_variances(p1, x, tuple(has_var)), np.float64)
-        sig_all = np.concatenate([s_.ravel() for s_ in sigmas])
-        sig_all = np.sqrt(sig_all**2 + V)
+    sig_data = None if relative else np.concatenate([s_.ravel() for s_ in sigmas])
+    y_np = np.asarray(y, np.float64)
+    for _it in range(int(sigma_iterations) if sigma_scaling == "model" else (1 if model_variance else 0)):
+        var = np.zeros_like(sig_data) if sigma_scaling == "data" else None
+        if sigma_scaling == "model":  # σ² ∝ mean (a count, a Monte Carlo tally): σ_data² m/d at the last fit, held fixed
+            m1 = np.asarray(out["model"], np.float64)
+            ratio = np.where(used & (y_np > 0), m1 / np.where(y_np > 0, y_np, 1.0), 1.0)
+            var = sig_data**2 * np.clip(ratio, SIGMA_RATIO_CLIP[0], SIGMA_RATIO_CLIP[1])
+        if model_variance:
+            p1 = dict(fixed_arr)  # the fixed values and the last fit's (the rest: the medium's, as in the solve)
+            p1.update({k: jnp.asarray(out["theta"][i], dtype) for i, k in enumerate(spec.free)})
+            var = var + np.asarray(_model_variances(p1, x, tuple(has_var)), np.float64)
+            if sigma_scaling == "data":
+                var = var + sig_data**2
+        sig_all = np.sqrt(var)
         sigmas = [sig_all[o:o + d.size].reshape(d.shape) for o, d in zip(np.cumsum([0] + [d.size for d in datas[:-1]]), datas, strict=True)]
-        w = jnp.where(jnp.asarray(used), 1.0 / jnp.asarray(sig_all, dtype), 0.0).astype(dtype)
+        w = jnp.where(jnp.asarray(used), 1.0 / jnp.asarray(np.where(used, sig_all, 1.0), dtype), 0.0).astype(dtype)
         out, c2 = solve(jnp.asarray(out["u"], dtype), w)
         compile_s += c2
     elapsed = time.perf_counter() - t0
@@ -900,7 +931,8 @@ def fit_image(scene, image, sigma=None, *, settings, free=("sigma_a", "sigma_s_p
     fields = {f.name: getattr(res, f.name) for f in dataclasses.fields(FitResult)}
     result = ImageFitResult(**fields, data=datas, model_images=models, sigma_images=sig_imgs, masks=masks,
                             names=[v["name"] for v in vlist], channels=nch, compile_s=compile_s, setup_s=setup_s,
-                            model_variance=bool(model_variance), loop="host" if host else "device", **runs)
+                            model_variance=bool(model_variance), loop="host" if host else "device", sigma_scaling=sigma_scaling,
+                            **runs)
     result.warnings = _warnings(result, compile_s, setup_s)
     return result
 
