@@ -79,6 +79,7 @@ def main():
     ap.add_argument("--fast", action="store_true", help="also fit with the fast setting (dipole, planar entry, no walls)")
     ap.add_argument("--max-steps", type=int, default=64)
     ap.add_argument("--pearson", type=int, default=0, help="replay per pixel: refits with σ scaled to the model (iterations)")
+    ap.add_argument("--model-sigma", action="store_true", help="renderer fits: again with sigma_scaling = 'model'")
     ap.add_argument("--only-pixels", action="store_true", help="replay: the per-pixel fits only")
     ap.add_argument("--out", default=None, help="JSON of all rows")
     a = ap.parse_args()
@@ -207,6 +208,13 @@ def main():
                   chi2_red_at_truth=float(np.mean(((at_truth - data)[okp] / err[okp]) ** 2)),
                   fitted_over_truth_power=float(np.sum(model[okp]) / np.sum(data[okp])),
                   median_rel_sigma_data=float(np.median(err[okp] / data[okp]))))
+        if a.model_sigma:  # the same fit with σ scaled to the model (fit_image's sigma_scaling; the programs reused)
+            t1 = cpu_wall()
+            r2 = fit_image(scene, data[..., None], np.where(okp, err, 1.0)[..., None], settings=st, terms=SUBSURFACE_TERMS,
+                           init=init, mask=m3, loop=a.loop, max_steps=a.max_steps, sigma_scaling="model")
+            show(f"{tag}_pixels_meshtruth_sigma0_model_sigma",
+                 dict(row(r2, truth, t1), compile_s=r2.compile_s, loop=r2.loop, model_runs=r2.model_runs,
+                      jacobian_runs=r2.jacobian_runs, fitted=dict(r2.params)))
     out["loadavg_end"] = os.getloadavg()
     if a.out:
         Path(a.out).write_text(json.dumps(out, indent=1))

@@ -13,33 +13,19 @@ The slow case fits the renderer's own image of a 16² sphere both ways.
 from pathlib import Path
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+from tests.fit import test_fit_image as _base
 
 pytestmark = pytest.mark.precision_pinned
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture
-def x64_on():
-    old = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", old)
-
-
-class _Slab(eqx.Module):
-    """I_c = e^{−σa_c L} σs′_c L/(1 + σs′_c L) over a map of path lengths L (mm)."""
-
-    L: jax.Array
-
-    def render(self, medium):
-        ssp = medium.sigma_s * (1 - medium.g)
-        L = self.L[..., None]
-        return jnp.exp(-medium.sigma_a * L) * ssp * L / (1 + ssp * L)
+_Slab = _base._Slab  # the closed-form stand-in model: I_c = e^{−σa_c L} σs′_c L/(1 + σs′_c L)
+x64_on = _base.x64_on  # the x64 fixture
 
 
 def _case(nch=1, seed=0, rel=0.002):
