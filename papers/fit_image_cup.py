@@ -13,6 +13,12 @@ Every fit starts 40 % off (σ × 1.4). Truth: σa = 0.014, σs′ = 0.7 mm⁻¹ 
 
     python papers/fit_image_cup.py --record-chunks /work/truth/cup_record/chunks \
         --truth /work/truth/cup_1e5/run_4e5/truth_birefringent.npz [--renderer --size 64 --samples 8192]
+    # the renderer fits of papers/fit-image.md (host loop; no record needed):
+    python papers/fit_image_cup.py --truth /work/truth/cup_1e5/run_4e5/truth_birefringent.npz --no-replay \
+        --renderer --fast --ballistic --size 64 --samples 8192 --bounces 2
+    python papers/fit_image_cup.py --truth ... --no-replay --renderer --ballistic --model-sigma --size 48 --samples 4096
+    # the replay per pixel with σ scaled to the model:
+    python papers/fit_image_cup.py --record-chunks ... --truth ... --only-pixels --pearson 2
 """
 
 import argparse
