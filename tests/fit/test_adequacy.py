@@ -125,6 +125,7 @@ def test_model_noise_is_added_to_sigma(key):
     assert fit_profile(R_GRID, y, None, model=noisy, init=START).model_noise is None
 
 
+@pytest.mark.slow  # 16 s in CI; test_wrong_model_is_flagged_inadequate stays
 def test_dipole_on_transport_profile_is_inadequate(key):
     """The issue's user scenario: a transport profile (the Monte Carlo tables,
     n = 1.4, g = 0.9, r 0.3–8 mm, 0.5 % Gaussian errors) fitted with the dipole:

@@ -99,6 +99,7 @@ def test_isotropic_limit_matches_isotropic_path():
         np.testing.assert_allclose(a, iso, rtol=2e-4, atol=1e-6 * iso.max())
 
 
+@pytest.mark.slow  # 28 s in CI: central differences of the whole spot fit's model
 def test_gradients_match_fd_and_are_finite(x64):
     """d/d(Δn, θ, φ) of a weighted sum of the map through ``beam_spot_maps``
     (reverse mode) agrees with central differences for the seed material and

@@ -16,6 +16,7 @@ from ._models import TOY, TRUE
 MAX_STEPS_CODE = 7  # optimistix RESULTS.nonlinear_max_steps_reached
 
 
+@pytest.mark.slow  # 14 s in CI: lane compaction against the plain batch
 @pytest.mark.single_pass
 def test_compaction_gives_the_same_fits():
     """40 lanes (per-lane grids, so the gathered inputs include x) from starts

@@ -97,6 +97,7 @@ def test_face_exitance_integrates_to_total(cube_and_slab):
     assert np.all(m.face_exitance_errors >= 0)
 
 
+@pytest.mark.slow  # 17 s in CI: the same walk by two geometry paths
 @pytest.mark.precision_pinned
 def test_bvh_path_matches_plane_path(cube_and_slab):
     """The general walk (safe ball from the BVH nearest-surface query, ray

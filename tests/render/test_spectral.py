@@ -83,6 +83,7 @@ def test_dispersive_shading_equals_per_band_scalar_renders(small_scene, surface_
     assert np.ptp(s.mean(0)) > 1e-3 * s.mean()
 
 
+@pytest.mark.slow  # 14 s in CI; the dispersive shading's per-band equality stays
 @pytest.mark.single_pass
 def test_dispersive_render_equals_per_band_renders(small_scene, surface_inputs):
     """The whole image pass (specular, single o/e and the multiple-scattering

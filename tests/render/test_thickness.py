@@ -82,6 +82,7 @@ def test_plate_local_matches_multipole_totals():
     assert ms[1] > 1.5 * ms_si[1]  # the semi-infinite path passes less through the wall
 
 
+@pytest.mark.slow  # 13 s in CI: the thick limit (the plates against the multipole and the cup stay)
 def test_thick_plate_local_is_semi_infinite():
     d = 30.0  # 33 ℓ*: the far face adds e^{-17}
     scene = plate_scene(d, width=12.0, cells=12, per_face=4)
@@ -203,6 +204,7 @@ def test_mc_table_kernel_matches_the_slab_tables(x64):
     np.testing.assert_allclose(jax.grad(f)(jnp.asarray(sa)), fd, rtol=1e-5)
 
 
+@pytest.mark.slow  # 19 s in CI; tests/render/test_bounce.py holds the bounce on its own
 def test_local_walls_with_bounce_light(small_scene):
     """thickness = "local" and bounces together (the bounce gather at the
     sample points carries their own normals and wall thickness): before

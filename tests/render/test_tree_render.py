@@ -126,6 +126,7 @@ def test_tree_gather_mc_table_one_eta_hook(cup):
     assert rel_l2(np.asarray(tree), np.asarray(dense)) <= 1e-3
 
 
+@pytest.mark.slow  # 16 s in CI: the birefringent image through one tree walk (the isotropic tree render against the dense one stays)
 def test_two_boundary_modes_share_one_gather(cup):
     """Two boundary modes (``scatter.boundary_modes(mixing="independent")``:
     η_o and η̄_e with the entry split's weights) gathered in one call, vmapped

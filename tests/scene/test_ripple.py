@@ -50,6 +50,7 @@ def test_high_frequency_energy_sees_a_lattice():
     assert hf == pytest.approx(0.05, rel=0.15)  # a checkerboard loses all of its ±5 % to the blur
 
 
+@pytest.mark.slow  # three dense renders of the small cup, 32 s in CI; test_high_frequency_energy_sees_a_lattice stays
 @pytest.mark.precision_pinned
 def test_derived_sample_set_shows_no_ripple_small_cup():
     """Small cup (seed material, 40², dense gather): derived set at the 4× reference's level."""

@@ -414,7 +414,7 @@ PAIR_D_RANGE = (1.0 / 16.0, 1024.0)  # optical thickness σt·d of the first and
 PAIR_DECAY_EFOLDS = 40.0  # r_end in diffusion decay lengths 1/σtr (as the half-space radial table)
 
 
-def _pair_rows(grid, A, A_front, r, dt, sigma_a, sigma_s_prime, eta, g, eta_node=None):
+def pair_rows(grid, A, A_front, r, dt, sigma_a, sigma_s_prime, eta, g, eta_node=None):
     """log (R, T) (2, n_d, n_r) of one scalar material at one scalar η on the
     radii ``r`` (mm) and the optical thicknesses ``dt`` (σt·d at the
     medium's own σt): the evaluator of :func:`slab_table_pair` (R̃ from
@@ -528,10 +528,10 @@ def slab_table_pair_kernel(sigma_a, sigma_s_prime, eta, *, g=0.0, n_r=PAIR_R_NOD
         etas = jnp.asarray(grid.eta_values, dtype)
     ge = jnp.clip(g, grid.g_values[0], grid.g_values[-1])
     if scalar:
-        L = _pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, etas[0], ge)[None]  # (1, 2, n_d, n_r)
+        L = pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, etas[0], ge)[None]  # (1, 2, n_d, n_r)
     else:  # the rows at the grid's η nodes i0 … i0 + k − 1: two (g) corners each
         nodes = i0 + jnp.arange(rows_k, dtype=jnp.int32)
-        L = jax.vmap(lambda e, j: _pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, e, ge, eta_node=j))(etas, nodes)
+        L = jax.vmap(lambda e, j: pair_rows(grid, A, A_front, u * u, dt, sigma_a, sigma_s_prime, e, ge, eta_node=j))(etas, nodes)
     inv_hu = (n_r - 1) / jnp.sqrt(r_end)
     inv_hv = (n_d - 1) / (v1 - v0)
     one = jnp.maximum(jnp.minimum(inv_hu, 0), 1).astype(dtype)  # a traced 1: the table stays a buffer (.radial)

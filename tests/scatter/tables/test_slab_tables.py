@@ -263,18 +263,18 @@ def test_log_profile_rows_is_log_profile_at():
 
 @pytest.mark.slow  # ≈ 40 s at load 8 (two compiles); the default twin: test_log_profile_rows_is_log_profile_at
 def test_pair_rows_at_an_eta_node_are_the_four_corner_blend():
-    """``_pair_rows(..., eta_node=j)`` (the per-sample-η kernel's rows: the two g corners at
+    """``pair_rows(..., eta_node=j)`` (the per-sample-η kernel's rows: the two g corners at
     the grid's η node j only, each corner's used tables only) equals the 4-corner (g, η) blend
     evaluated at η = that node's value (its upper η corners have weight 0), off a g node."""
-    from birefjax.scatter.tables.slab_pair import _pair_rows, slab_arrays
+    from birefjax.scatter.tables.slab_pair import pair_rows, slab_arrays
 
     grid, A = slab_arrays(None, None, "float32", None)
     _, A_front = slab_arrays(None, None, "float32", None, "multiple")
     r = jnp.asarray([0.0, 0.3, 1.0, 4.0, 20.0], jnp.float32)
     dt = jnp.asarray([0.1, 1.0, 3.0, 40.0, 2000.0], jnp.float32)
     sa, sp, g = jnp.float32(0.014), jnp.float32(0.7), jnp.float32(0.3)
-    blend_of = jax.jit(lambda e: _pair_rows(grid, A, A_front, r, dt, sa, sp, e, g))
-    rows_of = jax.jit(lambda e, j: _pair_rows(grid, A, A_front, r, dt, sa, sp, e, g, eta_node=j))
+    blend_of = jax.jit(lambda e: pair_rows(grid, A, A_front, r, dt, sa, sp, e, g))
+    rows_of = jax.jit(lambda e, j: pair_rows(grid, A, A_front, r, dt, sa, sp, e, g, eta_node=j))
     for j in (3, grid.eta_values.size - 1):  # an inner node and the last (cell weight 1 from below)
         eta = jnp.asarray(grid.eta_values[j], jnp.float32)
         blend, rows = blend_of(eta), rows_of(eta, jnp.int32(j))
