@@ -5,22 +5,17 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+from oblique_cases import spot_cases  # papers/oblique_cases.py, beside this script
 
-from birefjax.fit.beam_spot import DEFAULTS, medium_params, optic_axis_from_angles
-from birefjax.materials import birefringence, seed_table2_medium
+from birefjax.fit.beam_spot import DEFAULTS, optic_axis_from_angles
 from birefjax.medium import Medium
 from birefjax.montecarlo import simulate_slab
 from birefjax.render import RenderSettings
 
 inc = float(sys.argv[1])
 nph = int(float(sys.argv[2]))
-ax = tuple(float(v) for v in optic_axis_from_angles(math.radians(60), 0.0))
-seed = medium_params(seed_table2_medium(ax), incidence=math.radians(inc))
-seed["axis_theta"], seed["axis_phi"] = math.radians(60), 0.0
-n_o, dn = birefringence("calcite", 589.3)
-mats = {"calcite": dict(seed, n_o=float(n_o), delta_n=float(dn)), "seed": seed}
-e = np.linspace(-4, 4, 25)
-c = jnp.asarray(0.5 * (e[1:] + e[:-1]), jnp.float32)
+mats, c = spot_cases(inc)
+c = jnp.asarray(c, jnp.float32)
 st = RenderSettings(samples_per_ray=16, profile="mc_table")
 f = jax.jit(lambda p: {k: v for k, v in __import__("birefjax").render.beam_spot_maps(
     __import__("birefjax").optics.frame.beam_direction(p["incidence"]),

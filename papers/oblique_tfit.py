@@ -7,20 +7,14 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from oblique_cases import spot_cases  # papers/oblique_cases.py, beside this script
 
-from birefjax.fit.beam_spot import fit_beam_spot, medium_params, optic_axis_from_angles
-from birefjax.materials import birefringence, seed_table2_medium
+from birefjax.fit.beam_spot import fit_beam_spot, optic_axis_from_angles
 from birefjax.render import RenderSettings
 
 mode, inc, path = sys.argv[1], float(sys.argv[2]), sys.argv[3]
 nph = int(float(sys.argv[4])) if len(sys.argv) > 4 else 10**6
-ax = tuple(float(v) for v in optic_axis_from_angles(math.radians(60), 0.0))
-seed = medium_params(seed_table2_medium(ax), incidence=math.radians(inc))
-seed["axis_theta"], seed["axis_phi"] = math.radians(60), 0.0
-n_o, dn = birefringence("calcite", 589.3)
-mats = {"calcite": dict(seed, n_o=float(n_o), delta_n=float(dn)), "seed": seed}
-e = np.linspace(-4, 4, 25)
-c = 0.5 * (e[1:] + e[:-1])
+mats, c = spot_cases(inc)
 cj = jnp.asarray(c, jnp.float32)
 if mode == "walk":
     from birefjax.medium import Medium
